@@ -1,0 +1,1 @@
+"""ROS message <-> numpy conversions, for rclpy messages and rosbags-deserialised messages alike."""

@@ -1,0 +1,99 @@
+"""What every Osiris node shares: parameter declaration, a stop request, a shutdown hook, main().
+
+Nodes stay thin (DESIGN.md): they subclass :class:`OsirisNode`, declare their parameters with
+:meth:`OsirisNode.param`, convert messages with ``msg_adapters`` and call a ROS-free stage object.
+:func:`run_node` is the body of every node's ``main()``: it spins the node until SIGINT/SIGTERM
+(rclpy's own signal handlers, installed by ``rclpy.init``), the end of the node's work
+(:meth:`OsirisNode.request_stop`) or an error, then calls :meth:`OsirisNode.on_shutdown` exactly once
+so that a node can save what it has built (e.g. the scene graph) before the process exits.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+
+class OsirisNode(Node):
+    """An rclpy node with Osiris conventions (parameters from ``config/osiris.yaml``)."""
+
+    def __init__(self, name: str, **kwargs: Any) -> None:
+        super().__init__(name, **kwargs)
+        self._stop_requested = False
+        self.exit_code = 0
+
+    def param(self, name: str, default: Any, description: str = "") -> Any:
+        """Declare ``name`` with ``default`` and return its value (params file or ``-p`` override).
+
+        An empty list cannot tell rclpy its element type, so it is declared as a string array.
+        """
+        descriptor = ParameterDescriptor(description=description)
+        if isinstance(default, list | tuple) and not default:
+            descriptor.type = ParameterType.PARAMETER_STRING_ARRAY
+            value = self.declare_parameter(name, descriptor=descriptor).value
+            return list(value) if value is not None else []
+        value = self.declare_parameter(name, default, descriptor).value
+        return list(value) if isinstance(value, list | tuple) else value
+
+    def request_stop(self, exit_code: int = 0) -> None:
+        """Ask :func:`run_node` to leave its spin loop (e.g. at the end of a bag)."""
+        self._stop_requested = True
+        self.exit_code = exit_code
+
+    @property
+    def stop_requested(self) -> bool:
+        return self._stop_requested
+
+    def on_shutdown(self) -> None:
+        """Called once when the node stops, before it is destroyed; override to save state."""
+
+
+def _help_requested(argv: Sequence[str]) -> bool:
+    user_args = list(argv[1:])
+    if "--ros-args" in user_args:
+        user_args = user_args[: user_args.index("--ros-args")]
+    return "-h" in user_args or "--help" in user_args
+
+
+def run_node(node_cls: type[OsirisNode], args: Sequence[str] | None = None) -> None:
+    """Create ``node_cls``, spin it until it is told to stop, shut it down cleanly, exit.
+
+    ``--help`` prints the node module's docstring (its topics and parameters) and exits.
+    """
+    argv = list(sys.argv if args is None else args)
+    if _help_requested(argv):
+        module = sys.modules.get(node_cls.__module__)
+        print((module.__doc__ if module else None) or node_cls.__doc__ or node_cls.__name__)
+        return
+    rclpy.init(args=argv)
+    node: OsirisNode | None = None
+    executor = SingleThreadedExecutor()
+    try:
+        node = node_cls()
+        executor.add_node(node)
+        node.get_logger().info("ready")
+        while rclpy.ok() and not node.stop_requested:
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            if rclpy.ok():
+                node.get_logger().info("shutting down")
+            else:  # a signal shut the context down: rosout is gone, stderr is not
+                print(f"[{node.get_name()}] shutting down on signal", file=sys.stderr)
+            try:
+                node.on_shutdown()
+            finally:
+                executor.remove_node(node)
+                node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown()
+    if node is not None and node.exit_code:
+        sys.exit(node.exit_code)
