@@ -1,0 +1,171 @@
+"""Plant objects (layer 3, paper III-C) and the store that keeps them across keyframes.
+
+A plant object is a set of labelled mesh vertices (ids + positions). Its centroid and axis-aligned
+bounding box are always derived from its current vertices, as Hydra's ``updateObjectGeometry`` does
+from the mesh connections of an object node (Hughes et al., RSS 2022). Vertex ids are those of the
+mesh (``/osiris/mesh/updated_vertices`` field ``id``): a vertex seen again replaces its old position.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from osiris_ros.semantics import CLASSES
+
+
+@dataclass
+class VertexSet:
+    """Labelled vertices: ``vertex_ids`` (n,) int64 sorted unique, ``points`` (n,3), ``labels`` (n,)."""
+
+    vertex_ids: np.ndarray
+    points: np.ndarray
+    labels: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.vertex_ids = np.asarray(self.vertex_ids, dtype=np.int64).reshape(-1)
+        self.points = np.asarray(self.points, dtype=np.float64).reshape(-1, 3)
+        self.labels = np.asarray(self.labels, dtype=np.int64).reshape(-1)
+        n = len(self.vertex_ids)
+        if len(self.points) != n or len(self.labels) != n:
+            raise ValueError(
+                f"VertexSet: vertex_ids ({n}), points ({len(self.points)}) and labels "
+                f"({len(self.labels)}) must have the same length"
+            )
+        order = np.argsort(self.vertex_ids, kind="stable")
+        if n and not np.all(np.diff(self.vertex_ids[order]) > 0):
+            raise ValueError("VertexSet: vertex_ids must be unique")
+        self.vertex_ids = self.vertex_ids[order]
+        self.points, self.labels = self.points[order], self.labels[order]
+
+    def __len__(self) -> int:
+        return len(self.vertex_ids)
+
+    @property
+    def centroid(self) -> np.ndarray:
+        return self.points.mean(axis=0)
+
+    @property
+    def bbox_min(self) -> np.ndarray:
+        return self.points.min(axis=0)
+
+    @property
+    def bbox_max(self) -> np.ndarray:
+        return self.points.max(axis=0)
+
+    @property
+    def label(self) -> int:
+        """Majority semantic class of the vertices (e.g. 3 plant over 4 fruit)."""
+        values, counts = np.unique(self.labels, return_counts=True)
+        return int(values[np.argmax(counts)])
+
+    @property
+    def anchor_vertex(self) -> tuple[int, np.ndarray]:
+        """The vertex nearest the centroid: the mesh node (layer 1) the plant node links to."""
+        i = int(np.argmin(np.linalg.norm(self.points - self.centroid, axis=1)))
+        return int(self.vertex_ids[i]), self.points[i]
+
+    def union(self, other: VertexSet) -> VertexSet:
+        """Vertices of both sets; where an id is in both, ``other``'s position and label win."""
+        keep = ~np.isin(self.vertex_ids, other.vertex_ids, assume_unique=True)
+        return VertexSet(
+            np.concatenate([self.vertex_ids[keep], other.vertex_ids]),
+            np.concatenate([self.points[keep], other.points]),
+            np.concatenate([self.labels[keep], other.labels]),
+        )
+
+    def without(self, vertex_ids: np.ndarray) -> VertexSet:
+        keep = ~np.isin(self.vertex_ids, vertex_ids)
+        return VertexSet(self.vertex_ids[keep], self.points[keep], self.labels[keep])
+
+
+@dataclass
+class PlantObject:
+    """One plant node: a stable ``id`` and its vertices; stamps in ns of first and last observation."""
+
+    id: int
+    vertices: VertexSet
+    first_seen_ns: int
+    last_seen_ns: int
+
+    @property
+    def centroid(self) -> np.ndarray:
+        return self.vertices.centroid
+
+    @property
+    def bbox_min(self) -> np.ndarray:
+        return self.vertices.bbox_min
+
+    @property
+    def bbox_max(self) -> np.ndarray:
+        return self.vertices.bbox_max
+
+    @property
+    def label(self) -> int:
+        return self.vertices.label
+
+
+@dataclass
+class ObjectUpdate:
+    """What one keyframe changed: objects created or modified, ids that no longer exist (``removed``,
+    including merged ones) and, for the merged subset, the surviving id each was merged into."""
+
+    updated: list[PlantObject] = field(default_factory=list)
+    removed: list[int] = field(default_factory=list)
+    merged: dict[int, int] = field(default_factory=dict)
+
+
+class ObjectMap:
+    """The plant objects of the whole map, with a vectorised bounding-box query."""
+
+    def __init__(self) -> None:
+        self._objects: dict[int, PlantObject] = {}
+        self._next_id = 0
+        self._boxes: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def __len__(self) -> int:
+        return len(self._objects)
+
+    def __contains__(self, object_id: int) -> bool:
+        return object_id in self._objects
+
+    def __getitem__(self, object_id: int) -> PlantObject:
+        return self._objects[object_id]
+
+    def __iter__(self):
+        return iter(self._objects.values())
+
+    def add(self, vertices: VertexSet, stamp_ns: int) -> PlantObject:
+        obj = PlantObject(self._next_id, vertices, stamp_ns, stamp_ns)
+        self._objects[obj.id] = obj
+        self._next_id += 1
+        self._boxes = None
+        return obj
+
+    def set_vertices(self, object_id: int, vertices: VertexSet, stamp_ns: int) -> PlantObject:
+        obj = self._objects[object_id]
+        obj.vertices = vertices
+        obj.last_seen_ns = max(obj.last_seen_ns, stamp_ns)
+        self._boxes = None
+        return obj
+
+    def remove(self, object_id: int) -> None:
+        del self._objects[object_id]
+        self._boxes = None
+
+    def overlapping(self, lo: np.ndarray, hi: np.ndarray, margin: float = 0.0) -> list[int]:
+        """Ids (ascending) of objects whose bounding box, grown by ``margin``, intersects [lo, hi]."""
+        if not self._objects:
+            return []
+        if self._boxes is None:
+            ids = np.fromiter(self._objects, dtype=np.int64, count=len(self._objects))
+            mins = np.array([o.bbox_min for o in self._objects.values()])
+            maxs = np.array([o.bbox_max for o in self._objects.values()])
+            self._boxes = (ids, mins, maxs)
+        ids, mins, maxs = self._boxes
+        hit = np.all((mins - margin <= hi) & (maxs + margin >= lo), axis=1)
+        return sorted(int(i) for i in ids[hit])
+
+
+LABEL_NAMES: dict[int, str] = {c.id: c.name for c in CLASSES}

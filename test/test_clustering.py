@@ -1,0 +1,166 @@
+"""Euclidean clustering of produce vertices and Hydra-style merging across keyframes (III-C)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from osiris_ros.objects import messages
+from osiris_ros.objects.clustering import (
+    ClusteringConfig,
+    ObjectSegmenter,
+    euclidean_cluster_labels,
+    extract_clusters,
+)
+from osiris_ros.objects.objects import VertexSet
+
+PLANT, FRUIT, SOIL = 3, 4, 1
+
+
+def bush(center, radius=0.3, n=600, seed=0, azimuth=(-np.pi, np.pi)):
+    """Points on the surface of a spherical bush, restricted to an azimuth range (a partial view)."""
+    rng = np.random.default_rng(seed)
+    az = rng.uniform(*azimuth, n)
+    el = np.arcsin(rng.uniform(-1, 1, n))
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+    return np.asarray(center, dtype=float) + radius * d
+
+
+def line_of_bushes(k=5, spacing=1.0, **kw):
+    return [bush((i * spacing, 0.0, 0.5), seed=i, **kw) for i in range(k)]
+
+
+def stack(parts, label=PLANT, id0=0):
+    pts = np.concatenate(parts)
+    return pts, np.full(len(pts), label), np.arange(id0, id0 + len(pts))
+
+
+def test_exact_cluster_count_and_geometry():
+    parts = line_of_bushes(5)
+    pts, lab, ids = stack(parts)
+    clusters = extract_clusters(pts, lab, ids, ClusteringConfig(cluster_tolerance=0.22))
+    assert len(clusters) == 5
+    centroids = sorted((c.centroid for c in clusters), key=lambda c: c[0])
+    for i, c in enumerate(centroids):
+        np.testing.assert_allclose(c, [i * 1.0, 0.0, 0.5], atol=0.03)
+    for c, part in zip(sorted(clusters, key=lambda c: c.centroid[0]), parts, strict=True):
+        np.testing.assert_allclose(c.bbox_min, part.min(axis=0))
+        np.testing.assert_allclose(c.bbox_max, part.max(axis=0))
+        assert len(c) == 600
+
+
+def test_non_produce_labels_ignored_and_fruit_joins_its_bush():
+    pts, lab, ids = stack(line_of_bushes(3))
+    # soil plane touching every bush, posts between bushes: must not bridge or form objects
+    gx, gy = np.meshgrid(np.arange(-0.5, 2.5, 0.05), np.arange(-0.5, 0.5, 0.05))
+    soil = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, 0.2)], axis=1)
+    posts = np.array([[0.5, 0.0, z] for z in np.arange(0.0, 1.0, 0.05)] * 3)
+    fruit = bush((1.0, 0.0, 0.5), radius=0.32, n=100, seed=9)
+    all_pts = np.concatenate([pts, soil, posts, fruit])
+    all_lab = np.concatenate([lab, np.full(len(soil), SOIL), np.full(len(posts), 5), np.full(100, FRUIT)])
+    all_ids = np.arange(len(all_pts))
+    clusters = extract_clusters(all_pts, all_lab, all_ids, ClusteringConfig())
+    assert len(clusters) == 3
+    members = np.concatenate([c.vertex_ids for c in clusters])
+    assert set(members.tolist()) == set(ids.tolist()) | set(range(len(all_pts) - 100, len(all_pts)))
+    middle = min(clusters, key=lambda c: abs(c.centroid[0] - 1.0))
+    assert len(middle) == 700 and middle.label == PLANT
+    assert set(np.unique(middle.labels).tolist()) == {PLANT, FRUIT}
+
+
+def test_cluster_tolerance_is_the_joining_distance():
+    a = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.2, 0, 0]])
+    b = a + [0.2 + 0.15, 0, 0]  # nearest pair 0.15 m apart
+    pts = np.concatenate([a, b])
+    assert euclidean_cluster_labels(pts, 0.16).tolist() == [0, 0, 0, 0, 0, 0]
+    assert euclidean_cluster_labels(pts, 0.14).tolist() == [0, 0, 0, 1, 1, 1]
+    # two bushes 0.4 m apart (surfaces 1.0 - 2*0.3): one object at 0.45 m, two at 0.22 m
+    p, lab, ids = stack(line_of_bushes(2))
+    assert len(extract_clusters(p, lab, ids, ClusteringConfig(cluster_tolerance=0.45))) == 1
+    assert len(extract_clusters(p, lab, ids, ClusteringConfig(cluster_tolerance=0.22))) == 2
+
+
+def test_min_and_max_cluster_size():
+    p, lab, ids = stack([*line_of_bushes(2), bush((5, 0, 0.5), n=10, seed=3)])
+    assert len(extract_clusters(p, lab, ids, ClusteringConfig(min_cluster_size=20))) == 2
+    assert len(extract_clusters(p, lab, ids, ClusteringConfig(min_cluster_size=5))) == 3
+    assert len(extract_clusters(p, lab, ids, ClusteringConfig(min_cluster_size=5, max_cluster_size=100))) == 1
+    with pytest.raises(ValueError, match="min_cluster_size"):
+        ClusteringConfig(min_cluster_size=50, max_cluster_size=10)
+    with pytest.raises(ValueError, match="cluster_tolerance"):
+        ClusteringConfig(cluster_tolerance=0.0)
+
+
+def test_merge_across_overlapping_keyframes_keeps_ids_stable():
+    seg = ObjectSegmenter(ClusteringConfig())
+    # keyframe 1: the -y halves of five bushes; keyframe 2: the +x/-y to +y quarter, new vertex ids
+    kf1 = stack(line_of_bushes(5, azimuth=(-np.pi, 0.0)), id0=0)
+    u1 = seg.process(*kf1, stamp_ns=1)
+    assert sorted(o.id for o in u1.updated) == [0, 1, 2, 3, 4] and u1.removed == []
+    by_x = {round(float(o.centroid[0])): o.id for o in u1.updated}
+    kf2 = stack(line_of_bushes(5, azimuth=(-0.5, 1.5)), id0=10_000)
+    u2 = seg.process(*kf2, stamp_ns=2)
+    assert len(seg.objects) == 5 and u2.removed == [] and u2.merged == {}
+    assert sorted(o.id for o in u2.updated) == [0, 1, 2, 3, 4]
+    for o in u2.updated:
+        assert by_x[round(float(o.centroid[0]))] == o.id
+        assert len(o.vertices) > 600 and o.first_seen_ns == 1 and o.last_seen_ns == 2
+    # keyframe 3 sees the rest, re-observing vertices of keyframe 1 (shared ids, moved 1 cm)
+    p1, l1, i1 = kf1
+    u3 = seg.process(p1[:300] + 0.01, l1[:300], i1[:300], stamp_ns=3)
+    assert len(seg.objects) == 5 and u3.removed == []
+    assert sum(len(o.vertices) for o in seg.objects) == 5 * 600 + 5 * 600
+
+
+def test_bridging_cluster_merges_objects_into_oldest_id():
+    seg = ObjectSegmenter(ClusteringConfig(cluster_tolerance=0.1))
+    hedge = np.stack([np.arange(0, 3, 0.05), np.zeros(60), np.full(60, 0.5)], axis=1)
+    left, mid, right = hedge[:20], hedge[20:40], hedge[40:]
+    seg.process(*stack([left]), stamp_ns=1)
+    seg.process(*stack([right], id0=100), stamp_ns=2)
+    assert sorted(o.id for o in seg.objects) == [0, 1]
+    u = seg.process(*stack([mid], id0=200), stamp_ns=3)
+    assert [o.id for o in u.updated] == [0] and u.removed == [1] and u.merged == {1: 0}
+    assert len(seg.objects[0].vertices) == 60
+    np.testing.assert_allclose(seg.objects[0].centroid, hedge.mean(axis=0))
+    assert seg.objects[0].first_seen_ns == 1
+
+
+def test_relabelled_vertices_leave_their_object():
+    seg = ObjectSegmenter(ClusteringConfig(min_cluster_size=20))
+    pts, lab, ids = stack(line_of_bushes(2))
+    seg.process(pts, lab, ids, stamp_ns=1)
+    # all of bush 1 and 100 vertices of bush 0 are now seen as soil
+    relabel = np.concatenate([ids[:100], ids[600:]])
+    u = seg.process(pts[relabel], np.full(len(relabel), SOIL), relabel, stamp_ns=2)
+    assert u.removed == [1] and [o.id for o in u.updated] == [0]
+    assert len(seg.objects[0].vertices) == 500 and 1 not in seg.objects
+
+
+def test_vertexset_validation():
+    with pytest.raises(ValueError, match="same length"):
+        VertexSet([1, 2], np.zeros((3, 3)), [3, 3])
+    with pytest.raises(ValueError, match="unique"):
+        VertexSet([1, 1], np.zeros((2, 3)), [3, 3])
+
+
+def test_objects_json_roundtrip_and_bad_input():
+    seg = ObjectSegmenter()
+    u = seg.process(*stack(line_of_bushes(2)), stamp_ns=12_000_000_345)
+    msg = messages.from_update(u, 12_000_000_345)
+    text = messages.to_json(msg)
+    doc = json.loads(text)
+    assert doc["stamp"] == {"sec": 12, "nanosec": 345} and doc["schema"] == "osiris_objects/1"
+    assert [o["id"] for o in doc["objects"]] == [0, 1] and doc["objects"][0]["label_name"] == "plant"
+    back = messages.from_json(text)
+    assert back == msg
+    with pytest.raises(ValueError, match="not valid JSON"):
+        messages.from_json("{oops")
+    bad = dict(doc, objects=[{k: v for k, v in doc["objects"][0].items() if k != "centroid"}])
+    with pytest.raises(ValueError, match=r"objects\[0\]: missing fields \['centroid'\]"):
+        messages.from_json(json.dumps(bad))
+    with pytest.raises(ValueError, match="stamp"):
+        messages.from_json(json.dumps({k: v for k, v in doc.items() if k != "stamp"}))
+    bad = dict(doc, objects=[dict(doc["objects"][0], centroid=[0, "x", 1])])
+    with pytest.raises(ValueError, match="centroid"):
+        messages.from_json(json.dumps(bad))
