@@ -15,6 +15,7 @@ NODES = {
     "clustering_node": "osiris_ros.nodes.clustering_node:main",
     "scene_graph_node": "osiris_ros.nodes.scene_graph_node:main",
     "bag_player": "osiris_ros.nodes.bag_player:main",
+    "composed": "osiris_ros.nodes.composed:main",
 }
 
 setup(

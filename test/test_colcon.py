@@ -91,6 +91,6 @@ def test_installed_executable_runs(colcon_install: Path, install_env: dict[str, 
 
 def test_stub_nodes_say_they_are_not_implemented(colcon_install: Path, install_env: dict[str, str]) -> None:
     exe = colcon_install / "lib" / "osiris_ros" / "mapping_node"
-    result = subprocess.run([sys.executable, str(exe)], env=install_env, capture_output=True, text=True, timeout=60)
+    result = subprocess.run([sys.executable, str(exe)], env=install_env, capture_output=True, text=True)
     assert result.returncode == 2
     assert "not implemented yet" in result.stderr

@@ -66,34 +66,50 @@ def run_node(node_cls: type[OsirisNode], args: Sequence[str] | None = None) -> N
 
     ``--help`` prints the node module's docstring (its topics and parameters) and exits.
     """
+    run_nodes([node_cls], args)
+
+
+def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | None = None) -> None:
+    """Run several nodes composed in one process on one executor (see ``composed.py``).
+
+    Spins until SIGINT/SIGTERM or until any node requests a stop; every node's
+    :meth:`OsirisNode.on_shutdown` is called once, even if another one fails.
+    """
     argv = list(sys.argv if args is None else args)
     if _help_requested(argv):
-        module = sys.modules.get(node_cls.__module__)
-        print((module.__doc__ if module else None) or node_cls.__doc__ or node_cls.__name__)
+        for cls in node_classes:
+            module = sys.modules.get(cls.__module__)
+            print((module.__doc__ if module else None) or cls.__doc__ or cls.__name__)
         return
     rclpy.init(args=argv)
-    node: OsirisNode | None = None
+    nodes: list[OsirisNode] = []
     executor = SingleThreadedExecutor()
     try:
-        node = node_cls()
-        executor.add_node(node)
-        node.get_logger().info("ready")
-        while rclpy.ok() and not node.stop_requested:
+        for cls in node_classes:
+            nodes.append(cls())
+            executor.add_node(nodes[-1])
+            nodes[-1].get_logger().info("ready")
+        while rclpy.ok() and not any(n.stop_requested for n in nodes):
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
-            if rclpy.ok():
-                node.get_logger().info("shutting down")
-            else:  # a signal shut the context down: rosout is gone, stderr is not
-                print(f"[{node.get_name()}] shutting down on signal", file=sys.stderr)
-            try:
-                node.on_shutdown()
-            finally:
-                executor.remove_node(node)
-                node.destroy_node()
+        for node in nodes:
+            _shutdown(node, executor)
         executor.shutdown()
         rclpy.try_shutdown()
-    if node is not None and node.exit_code:
-        sys.exit(node.exit_code)
+    exit_code = max((n.exit_code for n in nodes), default=0)
+    if exit_code:
+        sys.exit(exit_code)
+
+
+def _shutdown(node: OsirisNode, executor: SingleThreadedExecutor) -> None:
+    if rclpy.ok():
+        node.get_logger().info("shutting down")
+    else:  # a signal shut the context down: rosout is gone, stderr is not
+        print(f"[{node.get_name()}] shutting down on signal", file=sys.stderr)
+    try:
+        node.on_shutdown()
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
