@@ -307,6 +307,10 @@ class SceneGraph:
         """The id the allocator hands out next; ids below it are never reallocated."""
         return self._next_id
 
+    def advance_ids(self, next_id: int) -> None:
+        """Make the allocator skip every id below ``next_id`` (loaders use it to keep ids stable)."""
+        self._next_id = max(self._next_id, int(next_id))
+
     def upsert_node(
         self,
         layer: Layer,
