@@ -15,9 +15,10 @@ from collections.abc import Sequence
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 
 class OsirisNode(Node):
@@ -35,9 +36,8 @@ class OsirisNode(Node):
         """
         descriptor = ParameterDescriptor(description=description)
         if isinstance(default, list | tuple) and not default:
-            descriptor.type = ParameterType.PARAMETER_STRING_ARRAY
-            value = self.declare_parameter(name, descriptor=descriptor).value
-            return list(value) if value is not None else []
+            declared = self.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor)
+            return list(declared.value) if declared.type_ != Parameter.Type.NOT_SET else []
         value = self.declare_parameter(name, default, descriptor).value
         return list(value) if isinstance(value, list | tuple) else value
 

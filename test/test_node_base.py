@@ -1,0 +1,71 @@
+"""The node base on real rclpy: params-file layout, parameter typing, QoS profiles, --help."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import rclpy
+import yaml
+from rclpy.context import Context
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+from osiris_ros.nodes.base import OsirisNode
+from osiris_ros.nodes.qos import LATCHED_QOS, reliable_qos, sensor_qos
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def params_context(tmp_path: Path):
+    params = tmp_path / "params.yaml"
+    params.write_text(
+        yaml.safe_dump(
+            {"/**/probe_node": {"ros__parameters": {"cluster_tolerance": 0.3, "classes": ["plant", "fruit"]}}}
+        )
+    )
+    context = Context()
+    rclpy.init(args=["probe", "--ros-args", "--params-file", str(params)], context=context)
+    yield context
+    context.try_shutdown()
+
+
+def test_params_file_reaches_a_namespaced_node(params_context: Context) -> None:
+    node = OsirisNode("probe_node", namespace="/husky1", context=params_context)
+    try:
+        assert node.param("cluster_tolerance", 0.22) == pytest.approx(0.3)
+        assert node.param("classes", []) == ["plant", "fruit"]
+        assert node.param("unset_list", []) == []
+        assert node.param("unset_float", 1.5) == pytest.approx(1.5)
+        assert not node.stop_requested
+        node.request_stop(3)
+        assert node.stop_requested and node.exit_code == 3
+    finally:
+        node.destroy_node()
+
+
+def test_qos_profiles() -> None:
+    assert LATCHED_QOS.depth == 1
+    assert LATCHED_QOS.reliability == ReliabilityPolicy.RELIABLE
+    assert LATCHED_QOS.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert sensor_qos().reliability == ReliabilityPolicy.BEST_EFFORT
+    assert sensor_qos(reliable=True, depth=2).reliability == ReliabilityPolicy.RELIABLE
+    assert reliable_qos().durability == DurabilityPolicy.VOLATILE
+
+
+def test_shipped_params_file_uses_wildcard_node_keys() -> None:
+    config = yaml.safe_load((ROOT / "config" / "osiris.yaml").read_text())
+    assert config, "config/osiris.yaml is empty"
+    for key, section in config.items():
+        assert key.startswith("/**/"), f"{key}: use /**/<node_name> so namespaced nodes get their parameters"
+        assert "ros__parameters" in section, key
+
+
+def test_composed_without_nodes_prints_usage() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "osiris_ros.nodes.composed"], capture_output=True, text=True, cwd=ROOT
+    )
+    assert result.returncode == 2
+    assert "composed in one process" in result.stdout
