@@ -1,0 +1,240 @@
+"""JSON document of the Osiris scene graph, in Spark-DSG's layout (DESIGN.md "Scene graph JSON").
+
+The document is what ``spark_dsg.DynamicSceneGraph.save()`` writes (Spark-DSG 1.1, Hydra's
+scene-graph library), so ``spark_dsg.DynamicSceneGraph.load(path)`` reads it, plus a top-level
+``"schema": "osiris_scene_graph/1"``; a planner needs nothing but ``json``::
+
+    {"schema": "osiris_scene_graph/1",
+     "SPARK_DSG_header": {"project_name": "osiris", "version": {"major": 1, "minor": 1, "patch": 3}},
+     "directed": false, "multigraph": false,
+     "metadata": {"schema": ..., "frame": "odom", "next_id": N, "stamp_ns": int | null},
+     "layer_keys": [{"layer": 1, "partition": 0}, ... 6],
+     "layer_names": {"mesh": {"layer": 1, "partition": 0}, "paths": ..., "plants": ..., "lines": ...,
+                     "rows": ..., "sections": ...},
+     "nodes": [{"id": int, "layer": 1..6, "partition": 0,
+                "attributes": {"type": <Spark-DSG attribute class>, "position": [x, y, z],
+                               "name": str, <native fields>, "metadata": {<Osiris attributes>}}}],
+     "edges": [{"source": int, "target": int, "info": {"type": "EdgeAttributes", "weighted": bool,
+                                                       "weight": float, "metadata": {}}}]}
+
+Design decisions (constrained by Spark-DSG):
+
+* Layers are Spark-DSG layer keys 1..6 (partition 0) named as :class:`Layer` in lower case; Spark-DSG
+  accepts any layer ids when ``layer_keys``/``layer_names`` list them.
+* Node ids are our integer ids as they are (Spark-DSG ids are 64-bit ``NodeSymbol`` values and
+  need not carry a category letter); ids are unique over the whole graph in both libraries.
+* Attribute types: mesh vertices and planting lines ``SemanticNodeAttributes``, paths
+  ``PlaceNodeAttributes`` (``distance``, ``num_basis_points``), plants ``ObjectNodeAttributes``
+  (axis-aligned ``bounding_box``, ``last_update_time_ns``), rows ``RoomNodeAttributes`` (Hydra's
+  navigable regions above places), sections ``SemanticNodeAttributes``.  Spark-DSG defaults every
+  missing attribute field, but a ``bounding_box`` needs all its keys and every edge needs ``info``.
+* ``attributes.metadata`` holds every field of the Osiris attribute dataclass (+ ``name`` when set,
+  keeping its str/int type): it is the source of truth on load; the native Spark-DSG fields are
+  derived from it for Spark-DSG users.  A document re-saved by Spark-DSG therefore still loads here.
+* Edges: parent -> child edges are written as ``source`` = parent; intra-layer edges with the smaller
+  id first.  Paths edges carry their Euclidean length as weight.  Spark-DSG allows several parents.
+
+A delta document (:func:`delta_to_json`, :func:`apply_delta`) carries one update's changes with the
+same node and edge entries, for incremental publication.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from osiris_ros.graph.scene_graph import (
+    Delta,
+    Edge,
+    Layer,
+    Node,
+    SceneGraph,
+    attrs_from_dict,
+    attrs_to_dict,
+)
+
+SCHEMA = "osiris_scene_graph/1"
+DELTA_SCHEMA = "osiris_scene_graph_delta/1"
+SCHEMA_PATH = Path(__file__).resolve().parent / "schema" / "scene_graph.schema.json"
+SPARK_DSG_VERSION = {"major": 1, "minor": 1, "patch": 3}
+
+#: Spark-DSG attribute class written for each layer.
+SPARK_TYPE: dict[Layer, str] = {
+    Layer.MESH: "SemanticNodeAttributes",
+    Layer.PATHS: "PlaceNodeAttributes",
+    Layer.PLANTS: "ObjectNodeAttributes",
+    Layer.LINES: "SemanticNodeAttributes",
+    Layer.ROWS: "RoomNodeAttributes",
+    Layer.SECTIONS: "SemanticNodeAttributes",
+}
+
+
+def layer_key(layer: Layer) -> dict:
+    return {"layer": int(layer), "partition": 0}
+
+
+def node_to_json(node: Node) -> dict:
+    """One ``nodes`` entry: Spark-DSG attributes derived from the node + Osiris fields in ``metadata``."""
+    meta = attrs_to_dict(node.attrs)
+    if node.name is not None:
+        meta["name"] = node.name
+    attrs: dict = {
+        "type": SPARK_TYPE[node.layer],
+        "position": list(node.position),
+        "name": "" if node.name is None else str(node.name),
+        "metadata": meta,
+    }
+    a = node.attrs
+    if node.layer in (Layer.MESH, Layer.PLANTS):
+        attrs["semantic_label"] = a.label
+    if node.layer == Layer.PATHS:
+        attrs["distance"] = a.distance
+        attrs["num_basis_points"] = a.num_basis_points
+    if node.layer == Layer.PLANTS:
+        attrs["bounding_box"] = {
+            "type": "AABB",
+            "dimensions": [hi - lo for lo, hi in zip(a.bbox_min, a.bbox_max, strict=True)],
+            "world_P_center": [(lo + hi) / 2 for lo, hi in zip(a.bbox_min, a.bbox_max, strict=True)],
+            "world_R_center": {"w": 1.0, "x": 0.0, "y": 0.0, "z": 0.0},
+        }
+        attrs["last_update_time_ns"] = a.last_seen_ns
+    return {"id": node.id, "layer": int(node.layer), "partition": 0, "attributes": attrs}
+
+
+def edge_to_json(graph: SceneGraph, edge: Edge) -> dict:
+    """One ``edges`` entry; paths-graph edges are weighted by their length (m)."""
+    src, dst = graph.node(edge[0]), graph.node(edge[1])
+    info: dict = {"type": "EdgeAttributes", "weighted": False, "weight": 1.0, "metadata": {}}
+    if src.layer == dst.layer == Layer.PATHS:
+        info["weighted"] = True
+        info["weight"] = math.dist(src.position, dst.position)
+    return {"source": edge[0], "target": edge[1], "info": info}
+
+
+def to_json(graph: SceneGraph, *, stamp_ns: int | None = None, frame: str = "odom") -> dict:
+    """The whole graph as a JSON-ready dict (nodes sorted by id, edges by (source, target))."""
+    return {
+        "schema": SCHEMA,
+        "SPARK_DSG_header": {"project_name": "osiris", "version": dict(SPARK_DSG_VERSION)},
+        "directed": False,
+        "multigraph": False,
+        "metadata": {"schema": SCHEMA, "frame": frame, "next_id": graph.next_id, "stamp_ns": stamp_ns},
+        "layer_keys": [layer_key(layer) for layer in Layer],
+        "layer_names": {layer.name.lower(): layer_key(layer) for layer in Layer},
+        "nodes": [node_to_json(n) for n in sorted(graph.nodes(), key=lambda n: n.id)],
+        "edges": [edge_to_json(graph, e) for e in sorted(graph.edges())],
+    }
+
+
+def node_from_json(entry: dict) -> Node:
+    """Parse one ``nodes`` entry; ValueError naming the node and the problem."""
+    try:
+        nid, layer, attrs = entry["id"], Layer(entry["layer"]), entry["attributes"]
+        meta = dict(attrs["metadata"])
+        position = attrs["position"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"scene graph JSON: node entry {str(entry)[:120]} is malformed ({exc!r})") from None
+    if attrs.get("type") != SPARK_TYPE[layer]:
+        raise ValueError(
+            f"scene graph JSON: node {nid} of layer {layer.name} has type {attrs.get('type')!r}, "
+            f"expected {SPARK_TYPE[layer]!r}"
+        )
+    name = meta.pop("name", None)
+    try:
+        node_attrs = attrs_from_dict(layer, meta)
+    except ValueError as exc:
+        raise ValueError(f"scene graph JSON: node {nid}: {exc}") from None
+    return Node(nid, layer, tuple(float(v) for v in position), node_attrs, name)  # type: ignore[arg-type]
+
+
+def _edge_ends(entry: dict) -> tuple[int, int]:
+    try:
+        return int(entry["source"]), int(entry["target"])
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"scene graph JSON: edge {str(entry)[:120]} needs int source and target") from None
+
+
+def _check_schema(doc: dict, expected: str) -> None:
+    if not isinstance(doc, dict):
+        raise ValueError(f"scene graph JSON: expected an object, got {type(doc).__name__}")
+    schema = doc.get("schema") or (doc.get("metadata") or {}).get("schema")
+    if schema != expected:
+        raise ValueError(f"scene graph JSON: schema is {schema!r}, expected {expected!r}")
+
+
+def from_json(doc: dict) -> SceneGraph:
+    """Rebuild the graph of :func:`to_json` (ids, attributes, edges and the id allocator exactly)."""
+    _check_schema(doc, SCHEMA)
+    graph = SceneGraph()
+    nodes = sorted((node_from_json(e) for e in doc.get("nodes", [])), key=lambda n: n.id)
+    for n in nodes:
+        graph.upsert_node(n.layer, n.id, n.position, n.attrs, n.name)
+    for entry in doc.get("edges", []):
+        graph.add_edge(*_edge_ends(entry))
+    graph.advance_ids(int((doc.get("metadata") or {}).get("next_id") or 0))
+    return graph
+
+
+def save(graph: SceneGraph, path: str | Path, *, stamp_ns: int | None = None, frame: str = "odom") -> None:
+    """Write :func:`to_json` to ``path`` (atomically: a temporary file renamed over it)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(dumps(to_json(graph, stamp_ns=stamp_ns, frame=frame)))
+    tmp.replace(path)
+
+
+def dumps(doc: dict) -> str:
+    """Compact JSON text of a document (what is published on /osiris/scene_graph)."""
+    return json.dumps(doc, separators=(",", ":"), allow_nan=False)
+
+
+def load(path: str | Path) -> SceneGraph:
+    """Read a document written by :func:`save` (or re-saved by Spark-DSG)."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"scene graph JSON {path}: not valid JSON ({exc})") from None
+    return from_json(doc)
+
+
+def validate(doc: dict) -> None:
+    """Validate a document against the shipped JSON Schema (needs ``jsonschema``); raises
+    ``jsonschema.ValidationError`` on the first violation."""
+    import jsonschema
+
+    schema = json.loads(SCHEMA_PATH.read_text())
+    jsonschema.Draft202012Validator(schema).validate(doc)
+
+
+def delta_to_json(graph: SceneGraph, delta: Delta, *, stamp_ns: int | None = None) -> dict:
+    """The changes of one update as a document: added/updated nodes (full entries), removed node ids,
+    added edges (full entries) and removed edges as [source, target]; ``graph`` is the graph after
+    the update (for edge weights)."""
+    changed = {**delta.added_nodes, **delta.updated_nodes}
+    return {
+        "schema": DELTA_SCHEMA,
+        "stamp_ns": stamp_ns,
+        "next_id": graph.next_id,
+        "nodes": [node_to_json(changed[i]) for i in sorted(changed)],
+        "removed_nodes": sorted(delta.removed_nodes),
+        "edges": [edge_to_json(graph, e) for e in sorted(delta.added_edges)],
+        "removed_edges": [list(e) for e in sorted(delta.removed_edges)],
+    }
+
+
+def apply_delta(graph: SceneGraph, doc: dict) -> None:
+    """Apply a :func:`delta_to_json` document to ``graph`` (a replica of the graph before the update):
+    removals first, then node upserts, then new edges."""
+    _check_schema(doc, DELTA_SCHEMA)
+    for src, dst in doc.get("removed_edges", []):
+        graph.remove_edge(src, dst)
+    for nid in doc.get("removed_nodes", []):
+        graph.remove_node(nid)
+    for n in sorted((node_from_json(e) for e in doc.get("nodes", [])), key=lambda n: n.id):
+        graph.upsert_node(n.layer, n.id, n.position, n.attrs, n.name)
+    for entry in doc.get("edges", []):
+        graph.add_edge(*_edge_ends(entry))
+    graph.advance_ids(int(doc.get("next_id") or 0))
+
