@@ -1,0 +1,160 @@
+"""Builders for ``visualization_msgs/Marker`` and ``MarkerArray`` (RViz display of mesh and graph).
+
+Colours are RGBA floats in [0, 1]: one colour for the whole marker, or one per point/vertex
+(N x 3 or N x 4, floats in [0, 1] or uint8 in [0, 255]).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from msg_adapters.stamps import make_header
+
+Color = Sequence[float] | np.ndarray
+
+
+def _rgba(color: Any) -> np.ndarray:
+    c = np.asarray(color)
+    c = c.astype(np.float64) / 255.0 if c.dtype == np.uint8 else c.astype(np.float64)
+    if c.shape[-1] == 3:
+        c = np.concatenate([c, np.ones(c.shape[:-1] + (1,))], axis=-1)
+    if c.shape[-1] != 4:
+        raise ValueError(f"marker colour must have 3 or 4 components, got shape {np.asarray(color).shape}")
+    return np.clip(c, 0.0, 1.0)
+
+
+def _color_msg(rgba: np.ndarray) -> Any:
+    from std_msgs.msg import ColorRGBA
+
+    r, g, b, a = (float(v) for v in rgba)
+    return ColorRGBA(r=r, g=g, b=b, a=a)
+
+
+def _points(xyz: np.ndarray) -> list:
+    from geometry_msgs.msg import Point
+
+    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    return [Point(x=x, y=y, z=z) for x, y, z in xyz.tolist()]
+
+
+def _marker(marker_type: int, stamp: Any, frame_id: str, ns: str, marker_id: int) -> Any:
+    from visualization_msgs.msg import Marker
+
+    msg = Marker(header=make_header(stamp, frame_id), ns=ns, id=int(marker_id), type=marker_type)
+    msg.action = Marker.ADD
+    msg.pose.orientation.w = 1.0
+    msg.scale.x = msg.scale.y = msg.scale.z = 1.0
+    return msg
+
+
+def _apply_colors(msg: Any, colors: Color, count: int) -> None:
+    rgba = _rgba(colors)
+    if rgba.ndim == 1:
+        msg.color = _color_msg(rgba)
+        return
+    if rgba.shape[0] != count:
+        raise ValueError(f"marker {msg.ns!r}: {rgba.shape[0]} colours for {count} points")
+    msg.color = _color_msg(np.array([1.0, 1.0, 1.0, 1.0]))
+    msg.colors = [_color_msg(c) for c in rgba]
+
+
+def mesh_marker(
+    vertices: np.ndarray,
+    triangles: np.ndarray,
+    colors: Color,
+    stamp: Any,
+    frame_id: str = "odom",
+    ns: str = "mesh",
+    marker_id: int = 0,
+) -> Any:
+    """TRIANGLE_LIST of a triangle mesh; ``colors`` per vertex (N x 3/4) or one colour."""
+    from visualization_msgs.msg import Marker
+
+    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    if triangles.size and (triangles.min() < 0 or triangles.max() >= len(vertices)):
+        raise ValueError(f"mesh_marker: triangle indices outside [0, {len(vertices)})")
+    corners = triangles.reshape(-1)
+    msg = _marker(Marker.TRIANGLE_LIST, stamp, frame_id, ns, marker_id)
+    msg.points = _points(vertices[corners])
+    per_vertex = np.asarray(colors)
+    _apply_colors(msg, per_vertex[corners] if per_vertex.ndim == 2 else per_vertex, len(corners))
+    return msg
+
+
+def sphere_list_marker(
+    centers: np.ndarray,
+    diameter: float,
+    colors: Color,
+    stamp: Any,
+    frame_id: str = "odom",
+    ns: str = "spheres",
+    marker_id: int = 0,
+) -> Any:
+    """SPHERE_LIST of equal spheres (graph nodes, plant centroids)."""
+    from visualization_msgs.msg import Marker
+
+    msg = _marker(Marker.SPHERE_LIST, stamp, frame_id, ns, marker_id)
+    msg.scale.x = msg.scale.y = msg.scale.z = float(diameter)
+    msg.points = _points(centers)
+    _apply_colors(msg, colors, len(msg.points))
+    return msg
+
+
+def line_list_marker(
+    segments: np.ndarray,
+    width: float,
+    colors: Color,
+    stamp: Any,
+    frame_id: str = "odom",
+    ns: str = "lines",
+    marker_id: int = 0,
+) -> Any:
+    """LINE_LIST from ``segments`` (M x 2 x 3 endpoints; graph edges); colours per endpoint or one."""
+    from visualization_msgs.msg import Marker
+
+    msg = _marker(Marker.LINE_LIST, stamp, frame_id, ns, marker_id)
+    msg.scale.x = float(width)
+    msg.points = _points(np.asarray(segments).reshape(-1, 2, 3))
+    _apply_colors(msg, colors, len(msg.points))
+    return msg
+
+
+def text_marker(
+    position: Sequence[float],
+    text: str,
+    height: float,
+    color: Color,
+    stamp: Any,
+    frame_id: str = "odom",
+    ns: str = "labels",
+    marker_id: int = 0,
+) -> Any:
+    """TEXT_VIEW_FACING label at ``position``; ``height`` is the letter height in metres."""
+    from visualization_msgs.msg import Marker
+
+    msg = _marker(Marker.TEXT_VIEW_FACING, stamp, frame_id, ns, marker_id)
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in position)
+    msg.scale.z = float(height)
+    msg.text = text
+    msg.color = _color_msg(_rgba(color))
+    return msg
+
+
+def delete_all_marker(stamp: Any, frame_id: str = "odom", ns: str = "") -> Any:
+    """DELETEALL: clears every marker (of ``ns`` if RViz honours it) before a full redraw."""
+    from visualization_msgs.msg import Marker
+
+    msg = _marker(Marker.CUBE, stamp, frame_id, ns, 0)
+    msg.action = Marker.DELETEALL
+    return msg
+
+
+def marker_array(markers: Iterable[Any]) -> Any:
+    """``MarkerArray`` of ``markers`` (put :func:`delete_all_marker` first for a full redraw)."""
+    from visualization_msgs.msg import MarkerArray
+
+    return MarkerArray(markers=list(markers))

@@ -1,0 +1,191 @@
+"""bag_player: play a ROS 2 (.db3/.mcap) or ROS 1 (.bag) bag through rclpy publishers.
+
+Every recorded topic is published with its recorded name (after ``remap``) and type, as the
+recorded CDR bytes (no per-message Python conversion; ROS 1 payloads are converted to CDR by
+rosbags). Types not importable from the installed message packages are skipped with one warning.
+
+Lock-step (``lockstep: true``): the next message of ``lockstep_trigger_topic`` is published only
+when the previous one was acknowledged by a message on ``lockstep_topic`` carrying its header
+stamp (e.g. ``/osiris/odometry`` from keyframe_node), or after ``lockstep_timeout`` seconds.
+
+Published: every bag topic; ``/clock`` (rosgraph_msgs/Clock, if ``publish_clock``);
+``/bag_player/done`` (std_msgs/Empty, latched) at the end of the bag.
+Subscribed: ``lockstep_topic`` (``lockstep_type``, header-stamped) in lock-step mode.
+
+Parameters:
+  bag (str)                     path to a bag directory, .db3, .mcap or .bag file
+  rate (float, 1.0)             playback speed factor; 0 = as fast as possible
+  start_offset (float s, 0.0)   skip the first seconds of the bag
+  duration (float s, 0.0)       play only this long (0 = to the end)
+  loop (bool, false)            restart at the end (never signals done)
+  remap (str[], [])             "from:=to" topic renames
+  publish_clock (bool, false)   publish /clock with the bag time (for use_sim_time)
+  lockstep (bool, false)        wait for the pipeline's acknowledgement of each trigger message
+  lockstep_topic (str, /osiris/odometry)   acknowledgement topic
+  lockstep_type (str, nav_msgs/msg/Odometry)  its type (first field must be std_msgs/Header)
+  lockstep_trigger_topic (str, "")  trigger topic as recorded; "" = first image topic by name
+  lockstep_timeout (float s, 10.0)  release an unacknowledged trigger after this long
+  reliable (bool, true)         RELIABLE QoS on sensor topics (lock-step needs it); else BEST_EFFORT
+  queue_depth (int, 10)         publisher history depth
+  wait_for_subscribers (float s, 0.0)  before playing, wait up to this long until every played
+                                topic has a subscriber
+  exit_on_end (bool, true)      exit after the done signal
+"""
+
+from __future__ import annotations
+
+import importlib
+import threading
+import time
+from typing import Any
+
+from rclpy.duration import Duration
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Empty
+
+from msg_adapters.stamps import ns_to_stamp
+from osiris_ros.nodes.base import OsirisNode, run_node
+from osiris_ros.nodes.qos import LATCHED_QOS, reliable_qos, sensor_qos
+from osiris_ros.playback.bag_source import BagSource, TopicInfo
+from osiris_ros.playback.scheduler import NS_PER_S, PlaybackConfig, Player, header_stamp_ns, parse_remaps
+
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+ACK_TIMEOUT = Duration(seconds=5.0)  # how long the end of the bag waits for reliable delivery
+
+
+def import_msg_type(msgtype: str) -> Any:
+    """``"sensor_msgs/msg/Image"`` -> the rclpy class ``sensor_msgs.msg.Image`` (ImportError if absent)."""
+    package, _, name = msgtype.rpartition("/")
+    module_name = package.replace("/", ".")
+    try:
+        return getattr(importlib.import_module(module_name), name)
+    except (ImportError, AttributeError, ValueError) as err:
+        raise ImportError(f"message type {msgtype!r} is not importable ({err})") from None
+
+
+def default_trigger_topic(topics: list[TopicInfo]) -> str:
+    """The first image topic by name (``.../left/...`` sorts before ``.../right/...``), or ""."""
+    images = sorted(t.topic for t in topics if t.msgtype in IMAGE_TYPES and t.count)
+    return images[0] if images else ""
+
+
+class BagPlayerNode(OsirisNode):
+    """Thin wiring of :class:`~osiris_ros.playback.scheduler.Player` to rclpy publishers."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("bag_player", **kwargs)
+        bag = self.param("bag", "", "bag directory, .db3, .mcap or .bag file")
+        lockstep = self.param("lockstep", False)
+        self.exit_on_end = self.param("exit_on_end", True)
+        self.wait_for_subscribers = float(self.param("wait_for_subscribers", 0.0))
+        reliable = self.param("reliable", True)
+        depth = int(self.param("queue_depth", 10))
+        if not bag:
+            raise ValueError("bag_player: parameter 'bag' (path of the bag to play) is required")
+        self.source = BagSource(bag)
+        self.source.open()
+        for warning in self.source.warnings:
+            self.get_logger().warning(warning)
+        topics = self.source.topics()
+        trigger = self.param("lockstep_trigger_topic", "") or default_trigger_topic(topics)
+        config = PlaybackConfig(
+            rate=float(self.param("rate", 1.0)),
+            start_offset_s=float(self.param("start_offset", 0.0)),
+            duration_s=float(self.param("duration", 0.0)),
+            loop=self.param("loop", False),
+            remap=parse_remaps(self.param("remap", [])),
+            lockstep_trigger_topic=trigger if lockstep else "",
+            lockstep_timeout_s=float(self.param("lockstep_timeout", 10.0)),
+        )
+        self.publishers_by_topic: dict[str, Any] = {}
+        for info in topics:
+            try:
+                msg_cls = import_msg_type(info.msgtype)
+            except ImportError as err:
+                self.get_logger().warning(f"skipping topic {info.topic!r}: {err}")
+                continue
+            out = config.remap.get(info.topic, info.topic)
+            qos = LATCHED_QOS if info.latched else sensor_qos(reliable=reliable, depth=depth)
+            self.publishers_by_topic[out] = self.create_publisher(msg_cls, out, qos)
+        played = [t.topic for t in topics if config.remap.get(t.topic, t.topic) in self.publishers_by_topic]
+        clock_pub = None
+        if self.param("publish_clock", False):
+            clock_pub = self.create_publisher(Clock, "/clock", reliable_qos(depth=depth))
+        self.done_pub = self.create_publisher(Empty, "/bag_player/done", LATCHED_QOS)
+        self.player = Player(
+            self.source,
+            config,
+            self._publish,
+            publish_clock=(lambda ns: clock_pub.publish(Clock(clock=ns_to_stamp(ns)))) if clock_pub else None,
+            topics=played,
+            on_timeout=self._on_timeout,
+        )
+        if lockstep:
+            if not trigger:
+                raise ValueError(
+                    f"bag_player: lockstep needs an image topic or lockstep_trigger_topic in {bag}"
+                )
+            ack_topic = self.param("lockstep_topic", "/osiris/odometry")
+            ack_type = import_msg_type(self.param("lockstep_type", "nav_msgs/msg/Odometry"))
+            self.create_subscription(ack_type, ack_topic, self._on_ack, reliable_qos(), raw=True)
+            self.get_logger().info(f"lock-step: trigger {trigger!r}, acknowledgement on {ack_topic!r}")
+        self.get_logger().info(
+            f"playing {bag}: {len(played)} of {len(topics)} topics, "
+            f"{(self.source.end_ns - self.source.start_ns) / NS_PER_S:.2f} s, rate {config.rate}"
+        )
+        self._thread = threading.Thread(target=self._play, name="bag_player", daemon=True)
+        self._thread.start()
+
+    def _publish(self, topic: str, msgtype: str, cdr: bytes) -> None:
+        self.publishers_by_topic[topic].publish(cdr)
+
+    def _on_ack(self, cdr: bytes) -> None:
+        try:
+            self.player.acknowledge(header_stamp_ns(cdr))
+        except ValueError as err:
+            self.get_logger().warning(f"ignoring malformed acknowledgement: {err}")
+
+    def _on_timeout(self, stamp_ns: int) -> None:
+        self.get_logger().warning(f"lock-step: no acknowledgement of stamp {stamp_ns} in time; going on")
+
+    def _await_subscribers(self) -> None:
+        deadline = time.monotonic() + self.wait_for_subscribers
+        pubs = list(self.publishers_by_topic.values())
+        while time.monotonic() < deadline and not self.player.stopped:
+            if all(p.get_subscription_count() > 0 for p in pubs):
+                return
+            time.sleep(0.05)
+
+    def _play(self) -> None:
+        try:
+            self._await_subscribers()
+            stats = self.player.run()
+        except Exception as err:  # a broken bag must end the node with a clear message
+            self.get_logger().error(f"playback failed: {err}")
+            self.request_stop(1)
+            return
+        if self.player.stopped:
+            return
+        for pub in self.publishers_by_topic.values():
+            pub.wait_for_all_acked(ACK_TIMEOUT)
+        self.done_pub.publish(Empty())
+        self.get_logger().info(
+            f"end of bag: published {stats.published} messages, lock-step waits "
+            f"{stats.lockstep_waits_s:.2f} s, {len(stats.lockstep_timeouts)} timeouts; /bag_player/done sent"
+        )
+        if self.exit_on_end:
+            self.done_pub.wait_for_all_acked(ACK_TIMEOUT)
+            self.request_stop()
+
+    def on_shutdown(self) -> None:
+        self.player.stop()
+        self._thread.join(timeout=2.0)
+        self.source.close()
+
+
+def main(args: list[str] | None = None) -> None:
+    run_node(BagPlayerNode, args)
+
+
+if __name__ == "__main__":
+    main()
