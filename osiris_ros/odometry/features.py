@@ -1,0 +1,108 @@
+"""ORB features with grid bucketing (paper III-A: ego-motion front end).
+
+ORB (Rublee et al., ICCV 2011) keypoints are detected on the rectified image, then
+bucketed on a regular grid so that every cell keeps at most its strongest responses
+(the spread that ORB-SLAM obtains with its per-cell FAST thresholds, Mur-Artal et al.
+2015). Descriptors are only computed for the kept keypoints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class FeatureConfig:
+    """ORB and bucketing parameters (pixels refer to the full-resolution image)."""
+
+    n_features: int = 1200  # keypoints kept per image after bucketing
+    scale_factor: float = 1.2  # pyramid scale between ORB levels
+    n_levels: int = 4  # ORB pyramid levels
+    fast_threshold: int = 12  # FAST intensity threshold (grey levels)
+    grid_cell_px: int = 48  # bucketing cell size
+    oversample: float = 2.0  # detected / kept ratio before bucketing
+
+
+@dataclass
+class Features:
+    """Keypoints of one image: pixel positions, pyramid octave, ORB descriptors."""
+
+    xy: np.ndarray  # (N, 2) float32 pixel coordinates
+    octave: np.ndarray  # (N,) int pyramid level
+    desc: np.ndarray  # (N, 32) uint8 ORB descriptors
+
+    def __len__(self) -> int:
+        return len(self.xy)
+
+
+class OrbExtractor:
+    """Grid-bucketed ORB detector/descriptor for one camera resolution."""
+
+    def __init__(self, cfg: FeatureConfig | None = None):
+        self.cfg = cfg or FeatureConfig()
+        c = self.cfg
+        self._orb = cv2.ORB_create(
+            nfeatures=int(c.n_features * c.oversample),
+            scaleFactor=c.scale_factor,
+            nlevels=c.n_levels,
+            edgeThreshold=19,
+            patchSize=19,
+            fastThreshold=c.fast_threshold,
+        )
+
+    def scale(self, octave: np.ndarray) -> np.ndarray:
+        """Pixel scale of each keypoint's pyramid level."""
+        return self.cfg.scale_factor ** octave.astype(np.float32)
+
+    def detect(self, gray: np.ndarray) -> Features:
+        """Detect, bucket and describe ORB keypoints on an 8-bit grey image."""
+        if gray.ndim != 2 or gray.dtype != np.uint8:
+            raise ValueError(f"ORB needs a 2-D uint8 grey image, got shape {gray.shape} dtype {gray.dtype}")
+        kps = self._orb.detect(gray, None)
+        kps = self._bucket(kps, gray.shape)
+        kps, desc = self._orb.compute(gray, kps)
+        if desc is None or not kps:
+            return Features(np.zeros((0, 2), np.float32), np.zeros(0, np.int32), np.zeros((0, 32), np.uint8))
+        xy = np.array([k.pt for k in kps], np.float32)
+        octave = np.array([k.octave for k in kps], np.int32)
+        return Features(xy, octave, desc)
+
+    def _bucket(self, kps: tuple, shape: tuple[int, int]) -> list:
+        """Keep at most n_features / n_cells strongest keypoints per grid cell (ties by response)."""
+        if not kps:
+            return []
+        c = self.cfg
+        h, w = shape
+        ncols = max(1, int(np.ceil(w / c.grid_cell_px)))
+        nrows = max(1, int(np.ceil(h / c.grid_cell_px)))
+        xy = np.array([k.pt for k in kps], np.float32)
+        resp = np.array([k.response for k in kps], np.float32)
+        cell = (xy[:, 1] // c.grid_cell_px).astype(np.int64) * ncols + (xy[:, 0] // c.grid_cell_px)
+        order = np.lexsort((-resp, cell))
+        cell_sorted = cell[order]
+        first = np.searchsorted(cell_sorted, cell_sorted, side="left")
+        rank = np.arange(len(order)) - first
+        rank_of = np.empty_like(rank)
+        rank_of[order] = rank
+        per_cell = max(1, int(np.ceil(c.n_features / (ncols * nrows))) * 2)
+        keep = np.flatnonzero(rank_of < per_cell)
+        if len(keep) > c.n_features:
+            # Round-robin over cells (rank within its cell first), response breaks ties.
+            keep = keep[np.lexsort((-resp[keep], rank_of[keep]))[: c.n_features]]
+        return [kps[i] for i in keep]
+
+
+def to_gray(img: np.ndarray) -> np.ndarray:
+    """8-bit grey from mono8 (H,W), BGR (H,W,3) or BGRA (H,W,4) arrays (ZED publishes bgra8)."""
+    if img.dtype != np.uint8:
+        raise ValueError(f"stereo VO needs 8-bit images (mono8, bgr8, bgra8), got dtype {img.dtype}")
+    if img.ndim == 2:
+        return img
+    if img.ndim == 3 and img.shape[2] == 3:
+        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if img.ndim == 3 and img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY)
+    raise ValueError(f"stereo VO needs a grey, BGR or BGRA image, got shape {img.shape}")

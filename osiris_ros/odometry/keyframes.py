@@ -1,0 +1,51 @@
+"""Keyframe selection after significant motion (paper III-A).
+
+A frame becomes a keyframe when the camera moved more than a translation or rotation
+threshold since the last keyframe, or when the fraction of the last keyframe's map
+points still tracked falls below a ratio (the scene changed: ORB-SLAM's criterion).
+The selector only needs poses, so it also serves external odometry sources.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class KeyframeConfig:
+    min_translation_m: float = 0.4  # camera displacement since the last keyframe
+    min_rotation_deg: float = 12.0  # camera rotation since the last keyframe
+    min_tracked_ratio: float = 0.5  # tracked / last keyframe's map points
+
+
+def relative_motion(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    """Translation (m) and rotation angle (deg) between two 4x4 poses."""
+    R = T_a[:3, :3].T @ T_b[:3, :3]
+    angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+    return float(np.linalg.norm(T_b[:3, 3] - T_a[:3, 3])), float(angle)
+
+
+class KeyframeSelector:
+    """Decides whether the current pose (and tracking state) makes a new keyframe."""
+
+    def __init__(self, cfg: KeyframeConfig | None = None):
+        self.cfg = cfg or KeyframeConfig()
+        self.last_pose: np.ndarray | None = None
+
+    def decide(self, T_wc: np.ndarray, tracked_ratio: float | None = None) -> str | None:
+        """Return the reason ('first', 'translation', 'rotation', 'tracked_ratio') or None."""
+        if self.last_pose is None:
+            return "first"
+        dt, dr = relative_motion(self.last_pose, T_wc)
+        if dt >= self.cfg.min_translation_m:
+            return "translation"
+        if dr >= self.cfg.min_rotation_deg:
+            return "rotation"
+        if tracked_ratio is not None and tracked_ratio < self.cfg.min_tracked_ratio:
+            return "tracked_ratio"
+        return None
+
+    def accept(self, T_wc: np.ndarray) -> None:
+        self.last_pose = T_wc.copy()

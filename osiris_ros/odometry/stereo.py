@@ -1,0 +1,219 @@
+"""Row-constrained stereo matching of ORB features and triangulation (paper III-A).
+
+For a rectified pair every left keypoint is matched against right keypoints lying in
+a narrow band around the same row (band grows with the ORB octave) and inside the
+disparity range allowed by [min_depth, max_depth]; the best Hamming distance must pass
+Lowe's ratio test. The integer match is then refined to sub-pixel disparity by a
+zero-mean SAD patch search along the left keypoint's row of the right image and a
+parabola fit of the cost (the stereo scheme of ORB-SLAM2, Mur-Artal & Tardós 2017).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .features import Features
+
+
+@dataclass(frozen=True)
+class StereoCamera:
+    """Rectified stereo pair: left intrinsics, baseline (m) and principal-point offset (px)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    baseline: float  # metres, = -P_right[0,3] / P_right[0,0]
+    doffs: float  # cx_right - cx_left (px), 0 for ROS-rectified pairs
+    width: int
+    height: int
+
+    @classmethod
+    def from_projections(
+        cls, p_left: np.ndarray, p_right: np.ndarray, width: int, height: int
+    ) -> StereoCamera:
+        """Build from the 3x4 projection matrices P of the left and right CameraInfo."""
+        p_left = np.asarray(p_left, float).reshape(3, 4)
+        p_right = np.asarray(p_right, float).reshape(3, 4)
+        baseline = -(p_right[0, 3] - p_left[0, 3]) / p_right[0, 0]
+        if not baseline > 0:
+            raise ValueError(
+                f"right camera P must encode a positive baseline (P[0,3] < 0), got P={p_right[0]}"
+            )
+        return cls(
+            fx=float(p_left[0, 0]),
+            fy=float(p_left[1, 1]),
+            cx=float(p_left[0, 2]),
+            cy=float(p_left[1, 2]),
+            baseline=float(baseline),
+            doffs=float(p_right[0, 2] - p_left[0, 2]),
+            width=int(width),
+            height=int(height),
+        )
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1]], float)
+
+    def disparity_to_depth(self, disparity: np.ndarray) -> np.ndarray:
+        return self.fx * self.baseline / (disparity + self.doffs)
+
+    def depth_to_disparity(self, depth: float) -> float:
+        return self.fx * self.baseline / depth - self.doffs
+
+    def backproject(self, xy: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """Pixels (N,2) with depths (N,) -> points (N,3) in the left optical frame."""
+        x = (xy[:, 0] - self.cx) * depth / self.fx
+        y = (xy[:, 1] - self.cy) * depth / self.fy
+        return np.column_stack([x, y, depth])
+
+    def project(self, pts: np.ndarray) -> np.ndarray:
+        """Points (N,3) in the left optical frame -> pixels (N,2)."""
+        z = pts[:, 2]
+        return np.column_stack([self.fx * pts[:, 0] / z + self.cx, self.fy * pts[:, 1] / z + self.cy])
+
+
+@dataclass
+class StereoConfig:
+    row_band_px: float = 1.5  # epipolar band half-width at octave 0 (scaled by the octave's scale)
+    max_hamming: int = 60  # ORB descriptor distance accepted (of 256 bits)
+    ratio: float = 0.85  # Lowe ratio best / second best in the band
+    min_depth: float = 0.3  # m
+    max_depth: float = 20.0  # m
+    patch_half: int = 5  # SAD patch half size (px, level 0)
+    search_half: int = 3  # sub-pixel search half range around the ORB match (px)
+    max_patch_mad: float = 14.0  # mean absolute (zero-mean) patch difference accepted, grey levels
+
+
+@dataclass
+class StereoMatches:
+    """Left keypoints with a stereo match: index into the left Features, disparity, 3-D point."""
+
+    left_idx: np.ndarray  # (M,) int
+    disparity: np.ndarray  # (M,) float px (x_left - x_right)
+    points: np.ndarray  # (M, 3) left optical frame, metres
+
+    def __len__(self) -> int:
+        return len(self.left_idx)
+
+
+def hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise Hamming distance between two (N,32) uint8 descriptor arrays."""
+    return np.bitwise_count(np.bitwise_xor(a, b)).sum(axis=-1, dtype=np.int32)
+
+
+def best_two(group: np.ndarray, dist: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per group: position (in the pair arrays) of the best pair, its distance, second-best distance.
+
+    Groups without a candidate get position -1; groups with one candidate get second = large.
+    """
+    big = np.iinfo(np.int32).max
+    best_pos = np.full(n_groups, -1, np.int64)
+    best_d = np.full(n_groups, big, np.int64)
+    second_d = np.full(n_groups, big, np.int64)
+    if len(group) == 0:
+        return best_pos, best_d, second_d
+    order = np.lexsort((dist, group))
+    g = group[order]
+    first = np.r_[True, g[1:] != g[:-1]]
+    best_pos[g[first]] = order[first]
+    best_d[g[first]] = dist[order[first]]
+    nxt = np.flatnonzero(first[:-1] & ~first[1:]) + 1  # second element of groups with >= 2 pairs
+    second_d[g[nxt]] = dist[order[nxt]]
+    return best_pos, best_d, second_d
+
+
+class StereoMatcher:
+    """Match left to right ORB features along rows and triangulate with sub-pixel disparity."""
+
+    def __init__(self, cam: StereoCamera, cfg: StereoConfig | None = None, scale_factor: float = 1.2):
+        self.cam = cam
+        self.cfg = cfg or StereoConfig()
+        self.scale_factor = scale_factor
+        self.min_disp = max(0.0, cam.depth_to_disparity(self.cfg.max_depth))
+        self.max_disp = cam.depth_to_disparity(self.cfg.min_depth)
+
+    def match(
+        self, left: Features, right: Features, left_img: np.ndarray, right_img: np.ndarray
+    ) -> StereoMatches:
+        c = self.cfg
+        empty = StereoMatches(np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)))
+        if len(left) == 0 or len(right) == 0:
+            return empty
+        # Candidate pairs: right keypoints within the row band, disparity range and +-1 octave.
+        r_order = np.argsort(right.xy[:, 1], kind="stable")
+        yr = right.xy[r_order, 1]
+        band = c.row_band_px * self.scale_factor ** left.octave.astype(np.float32)
+        lo = np.searchsorted(yr, left.xy[:, 1] - band, side="left")
+        hi = np.searchsorted(yr, left.xy[:, 1] + band, side="right")
+        counts = hi - lo
+        li = np.repeat(np.arange(len(left)), counts)
+        offs = np.arange(len(li)) - np.repeat(np.cumsum(counts) - counts, counts)
+        rj = r_order[np.repeat(lo, counts) + offs]
+        d = left.xy[li, 0] - right.xy[rj, 0]
+        ok = (
+            (d >= self.min_disp - 1)
+            & (d <= self.max_disp + 1)
+            & (np.abs(left.octave[li] - right.octave[rj]) <= 1)
+        )
+        li, rj = li[ok], rj[ok]
+        dist = hamming(left.desc[li], right.desc[rj])
+        pos, best_d, second_d = best_two(li, dist, len(left))
+        good = (pos >= 0) & (best_d <= c.max_hamming) & (best_d < c.ratio * second_d)
+        lidx = np.flatnonzero(good)
+        ridx = rj[pos[good]]
+        # Sub-pixel refinement along the left keypoint's row of the right image.
+        disp, valid = self._subpixel(left.xy[lidx], right.xy[ridx], left_img, right_img)
+        valid &= (disp >= self.min_disp) & (disp <= self.max_disp)
+        lidx, disp = lidx[valid], disp[valid]
+        # One right keypoint may not serve two left keypoints: drop ambiguous ones.
+        _, inv, cnt = np.unique(ridx[valid], return_inverse=True, return_counts=True)
+        uniq = cnt[inv] == 1
+        lidx, disp = lidx[uniq], disp[uniq]
+        if len(lidx) == 0:
+            return empty
+        depth = self.cam.disparity_to_depth(disp)
+        pts = self.cam.backproject(left.xy[lidx].astype(float), depth)
+        return StereoMatches(lidx, disp, pts)
+
+    def _subpixel(
+        self, xy_l: np.ndarray, xy_r: np.ndarray, left_img: np.ndarray, right_img: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Zero-mean SAD search of a level-0 patch along the row, parabola fit of the cost minimum."""
+        c = self.cfg
+        w, s = c.patch_half, c.search_half
+        h, width = left_img.shape
+        xl = np.rint(xy_l[:, 0]).astype(np.int64)
+        yl = np.rint(xy_l[:, 1]).astype(np.int64)
+        xr = np.rint(xy_r[:, 0]).astype(np.int64)
+        inside = (yl - w >= 0) & (yl + w < h) & (xl - w >= 0) & (xl + w < width)
+        inside &= (xr - w - s >= 0) & (xr + w + s < width)
+        disp = np.zeros(len(xl))
+        if not inside.any():
+            return disp, inside
+        xl_i, yl_i, xr_i = xl[inside], yl[inside], xr[inside]
+        dy = np.arange(-w, w + 1)
+        rows = (yl_i[:, None] + dy[None, :])[:, :, None]
+        lp = left_img[rows, xl_i[:, None, None] + dy[None, None, :]].astype(np.float32)
+        strip_cols = xr_i[:, None, None] + np.arange(-w - s, w + s + 1)[None, None, :]
+        rs = right_img[rows, strip_cols].astype(np.float32)  # (n, 2w+1, 2w+2s+1)
+        win = np.lib.stride_tricks.sliding_window_view(rs, 2 * w + 1, axis=2)  # (n, 2w+1, 2s+1, 2w+1)
+        lp0 = lp - lp.mean(axis=(1, 2), keepdims=True)
+        win0 = win - win.mean(axis=(1, 3), keepdims=True)
+        cost = np.abs(win0 - lp0[:, :, None, :]).sum(axis=(1, 3))  # (n, 2s+1)
+        k = np.argmin(cost, axis=1)
+        interior = (k > 0) & (k < 2 * s)
+        kc = np.clip(k, 1, 2 * s - 1)
+        rr = np.arange(len(k))
+        cm, c0, cp = cost[rr, kc - 1], cost[rr, kc], cost[rr, kc + 1]
+        denom = cm - 2 * c0 + cp
+        delta = np.where(denom > 0, 0.5 * (cm - cp) / np.where(denom > 0, denom, 1), 0.0)
+        delta = np.clip(delta, -1.0, 1.0)
+        mad = cost[rr, k] / (2 * w + 1) ** 2
+        x_right = xr_i + (k - s) + delta
+        disp[inside] = xl_i - x_right
+        valid = inside.copy()
+        valid[inside] = interior & (mad <= c.max_patch_mad)
+        return disp, valid

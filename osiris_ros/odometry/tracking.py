@@ -1,0 +1,231 @@
+"""Frame-to-local-map tracking: projection-guided matching, PnP RANSAC, Levenberg-Marquardt.
+
+The local map holds the stereo-triangulated points of the most recent keyframes (a
+point stays while some recent keyframe re-observed it). A frame is tracked by
+projecting the local map with a constant-velocity prediction, matching ORB
+descriptors inside a search radius (ratio test, one map point per keypoint), and
+solving the pose with P3P-RANSAC (Ke & Roumeliotis AP3P) followed by a non-linear
+least-squares refinement of the reprojection error (cv2.solvePnPRefineLM), then a
+second, tighter projection pass with the refined pose (ORB-SLAM's "track local map").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .features import Features
+from .stereo import StereoCamera, best_two, hamming
+
+
+@dataclass
+class TrackingConfig:
+    search_radius_px: float = 20.0  # projection-guided search radius with the motion prediction
+    refine_radius_px: float = 5.0  # search radius of the second pass with the estimated pose
+    max_candidates: int = 8  # nearest keypoints examined per projected map point
+    max_hamming: int = 64  # ORB descriptor distance accepted
+    ratio: float = 0.9  # Lowe ratio between the two best candidate keypoints
+    reproj_px: float = 2.0  # inlier reprojection error (px, at octave 0; scaled by octave)
+    ransac_iterations: int = 100
+    min_inliers: int = 25  # fewer inliers = tracking lost
+    min_matches_guided: int = 40  # below this the guided search falls back to global matching
+
+
+def se3_to_rt(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    rvec, _ = cv2.Rodrigues(T[:3, :3])
+    return rvec, T[:3, 3].reshape(3, 1).copy()
+
+
+def rt_to_se3(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(rvec)[0]
+    T[:3, 3] = np.ravel(tvec)
+    return T
+
+
+def transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ T[:3, :3].T + T[:3, 3]
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    Ti = np.eye(4)
+    Ti[:3, :3] = T[:3, :3].T
+    Ti[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return Ti
+
+
+class LocalMap:
+    """Map points (world frame) with descriptors and the id of the last keyframe that saw them."""
+
+    def __init__(self, max_keyframes: int):
+        self.max_keyframes = max_keyframes
+        self.points = np.zeros((0, 3))
+        self.desc = np.zeros((0, 32), np.uint8)
+        self.last_kf = np.zeros(0, np.int64)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def reset(self) -> None:
+        self.__init__(self.max_keyframes)
+
+    def add(self, points: np.ndarray, desc: np.ndarray, kf_id: int) -> None:
+        self.points = np.vstack([self.points, points])
+        self.desc = np.vstack([self.desc, desc])
+        self.last_kf = np.r_[self.last_kf, np.full(len(points), kf_id, np.int64)]
+
+    def touch(self, idx: np.ndarray, kf_id: int) -> None:
+        """Points re-observed by keyframe kf_id stay in the local map."""
+        self.last_kf[idx] = kf_id
+
+    def prune(self, kf_id: int) -> None:
+        keep = self.last_kf > kf_id - self.max_keyframes
+        self.points, self.desc, self.last_kf = self.points[keep], self.desc[keep], self.last_kf[keep]
+
+
+@dataclass
+class TrackResult:
+    ok: bool
+    T_wc: np.ndarray  # camera -> world pose
+    map_idx: np.ndarray  # inlier map points
+    feat_idx: np.ndarray  # their keypoints in the frame
+    n_matches: int  # matches before outlier rejection
+    guided: bool  # False when the global (unguided) fallback was needed
+
+
+class Tracker:
+    """Estimates the pose of a frame against the local map."""
+
+    def __init__(self, cam: StereoCamera, cfg: TrackingConfig | None = None, scale_factor: float = 1.2):
+        self.cam = cam
+        self.cfg = cfg or TrackingConfig()
+        self.scale_factor = scale_factor
+        self.K = cam.K
+        self._bf = cv2.BFMatcher(cv2.NORM_HAMMING)
+
+    def track(self, feats: Features, local_map: LocalMap, T_wc_pred: np.ndarray) -> TrackResult:
+        c = self.cfg
+        fail = TrackResult(False, T_wc_pred, np.zeros(0, np.int64), np.zeros(0, np.int64), 0, True)
+        if len(feats) < c.min_inliers or len(local_map) < c.min_inliers:
+            return fail
+        tree = cKDTree(feats.xy)
+        mi, fi = self.match_projected(feats, tree, local_map, invert(T_wc_pred), c.search_radius_px)
+        guided = len(mi) >= c.min_matches_guided
+        if not guided:
+            mi, fi = self.match_global(feats, local_map)
+        n_matches = len(mi)
+        ok, T_cw, inl = self.solve_pnp(local_map.points[mi], feats, fi, invert(T_wc_pred), use_guess=guided)
+        if not ok:
+            return TrackResult(False, T_wc_pred, mi[:0], fi[:0], n_matches, guided)
+        # Second pass with the estimated pose: more matches, tighter radius, then refine again.
+        mi2, fi2 = self.match_projected(feats, tree, local_map, T_cw, c.refine_radius_px)
+        if len(mi2) >= inl.sum():
+            T_cw, inl = self.refine(local_map.points[mi2], feats, fi2, T_cw)
+            mi, fi = mi2, fi2
+        else:
+            mi, fi = mi[inl], fi[inl]
+            inl = np.ones(len(mi), bool)
+        if inl.sum() < c.min_inliers:
+            return TrackResult(False, T_wc_pred, mi[:0], fi[:0], n_matches, guided)
+        return TrackResult(True, invert(T_cw), mi[inl], fi[inl], n_matches, guided)
+
+    def match_projected(
+        self, feats: Features, tree: cKDTree, local_map: LocalMap, T_cw: np.ndarray, radius: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Match map points to keypoints near their projection (ratio test, one point per keypoint)."""
+        c, cam = self.cfg, self.cam
+        pc = transform(T_cw, local_map.points)
+        front = np.flatnonzero(pc[:, 2] > 0.1)
+        uv = cam.project(pc[front])
+        vis = (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        front, uv = front[vis], uv[vis]
+        if len(front) == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        k = min(c.max_candidates, len(feats))
+        _, nn = tree.query(uv, k=k, distance_upper_bound=radius)
+        nn = nn.reshape(len(front), k)
+        valid = nn < len(feats)
+        group = np.repeat(np.arange(len(front)), k)[valid.ravel()]
+        cand = nn[valid]
+        dist = hamming(local_map.desc[front[group]], feats.desc[cand])
+        pos, best_d, second_d = best_two(group, dist, len(front))
+        good = (pos >= 0) & (best_d <= c.max_hamming) & (best_d < c.ratio * second_d)
+        m_idx = front[good]
+        f_idx = cand[pos[good]]
+        return self._unique(m_idx, f_idx, best_d[good])
+
+    def match_global(self, feats: Features, local_map: LocalMap) -> tuple[np.ndarray, np.ndarray]:
+        """Appearance-only matching of the frame against the whole local map (recovery)."""
+        c = self.cfg
+        knn = self._bf.knnMatch(feats.desc, local_map.desc, k=2)
+        rows = [
+            (m[0].trainIdx, m[0].queryIdx, m[0].distance)
+            for m in knn
+            if len(m) == 2 and m[0].distance <= c.max_hamming and m[0].distance < c.ratio * m[1].distance
+        ]
+        if not rows:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        arr = np.array(rows)
+        return self._unique(arr[:, 0].astype(np.int64), arr[:, 1].astype(np.int64), arr[:, 2])
+
+    @staticmethod
+    def _unique(m_idx: np.ndarray, f_idx: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Keep, for each keypoint, only its closest map point."""
+        order = np.lexsort((dist, f_idx))
+        f_sorted = f_idx[order]
+        first = np.r_[True, f_sorted[1:] != f_sorted[:-1]] if len(order) else np.zeros(0, bool)
+        sel = order[first]
+        return m_idx[sel], f_idx[sel]
+
+    def _threshold(self, feats: Features, f_idx: np.ndarray) -> np.ndarray:
+        return self.cfg.reproj_px * self.scale_factor ** feats.octave[f_idx].astype(float)
+
+    def solve_pnp(
+        self, pts_w: np.ndarray, feats: Features, f_idx: np.ndarray, T_cw_guess: np.ndarray, use_guess: bool
+    ) -> tuple[bool, np.ndarray, np.ndarray]:
+        """AP3P RANSAC on the 3-D/2-D matches, then LM refinement on the inliers."""
+        c = self.cfg
+        if len(f_idx) < c.min_inliers:
+            return False, T_cw_guess, np.zeros(len(f_idx), bool)
+        xy = feats.xy[f_idx].astype(np.float64)
+        rvec, tvec = se3_to_rt(T_cw_guess)
+        ok, rvec, tvec, inl = cv2.solvePnPRansac(
+            pts_w,
+            xy,
+            self.K,
+            None,
+            rvec,
+            tvec,
+            useExtrinsicGuess=use_guess,
+            iterationsCount=c.ransac_iterations if use_guess else 5 * c.ransac_iterations,
+            reprojectionError=c.reproj_px * 1.5,
+            confidence=0.999,
+            flags=cv2.SOLVEPNP_AP3P,
+        )
+        if not ok or inl is None or len(inl) < c.min_inliers:
+            return False, T_cw_guess, np.zeros(len(f_idx), bool)
+        T_cw, mask = self.refine(pts_w, feats, f_idx, rt_to_se3(rvec, tvec))
+        return bool(mask.sum() >= c.min_inliers), T_cw, mask
+
+    def refine(
+        self, pts_w: np.ndarray, feats: Features, f_idx: np.ndarray, T_cw: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Alternate inlier selection (octave-scaled threshold) and LM refinement, twice."""
+        xy = feats.xy[f_idx].astype(np.float64)
+        thr = self._threshold(feats, f_idx)
+        mask = np.zeros(len(f_idx), bool)
+        for _ in range(2):
+            pc = transform(T_cw, pts_w)
+            err = np.full(len(pc), np.inf)
+            front = pc[:, 2] > 0.1
+            err[front] = np.linalg.norm(self.cam.project(pc[front]) - xy[front], axis=1)
+            mask = err < thr
+            if mask.sum() < 6:
+                return T_cw, mask
+            rvec, tvec = se3_to_rt(T_cw)
+            rvec, tvec = cv2.solvePnPRefineLM(pts_w[mask], xy[mask], self.K, None, rvec, tvec)
+            T_cw = rt_to_se3(rvec, tvec)
+        return T_cw, mask
