@@ -9,9 +9,9 @@ PACKAGE = "osiris_ros"
 # executable -> "module:function"; every node also runs as `python -m <module>`.
 NODES = {
     "keyframe_node": "osiris_ros.nodes.keyframe_node:main",
-    "depth_node": "osiris_ros.nodes.stubs:depth_main",
-    "segmentation_node": "osiris_ros.nodes.stubs:segmentation_main",
-    "mapping_node": "osiris_ros.nodes.stubs:mapping_main",
+    "depth_node": "osiris_ros.nodes.depth_node:main",
+    "segmentation_node": "osiris_ros.nodes.segmentation_node:main",
+    "mapping_node": "osiris_ros.nodes.mapping_node:main",
     "clustering_node": "osiris_ros.nodes.clustering_node:main",
     "scene_graph_node": "osiris_ros.nodes.scene_graph_node:main",
     "bag_player": "osiris_ros.nodes.bag_player:main",

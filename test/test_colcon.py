@@ -89,8 +89,14 @@ def test_installed_executable_runs(colcon_install: Path, install_env: dict[str, 
     assert probe.stdout.strip() == str(colcon_install / "share" / "osiris_ros" / "config" / "osiris.yaml")
 
 
-def test_stub_nodes_say_they_are_not_implemented(colcon_install: Path, install_env: dict[str, str]) -> None:
-    exe = colcon_install / "lib" / "osiris_ros" / "mapping_node"
-    result = subprocess.run([sys.executable, str(exe)], env=install_env, capture_output=True, text=True)
+def test_installed_node_rejects_a_bad_parameter_clearly(
+    colcon_install: Path, install_env: dict[str, str]
+) -> None:
+    exe = colcon_install / "lib" / "osiris_ros" / "depth_node"
+    result = subprocess.run(
+        [sys.executable, str(exe), "--ros-args", "-p", "backend:=pydnet"],
+        env=install_env, capture_output=True, text=True, timeout=60,
+    )
     assert result.returncode == 2
-    assert "not implemented yet" in result.stderr
+    assert "backend='pydnet': expected one of ('sgbm', 'ground_truth')" in result.stderr
+    assert "Traceback" not in result.stderr

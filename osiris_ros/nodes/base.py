@@ -84,6 +84,7 @@ def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | No
     rclpy.init(args=argv)
     nodes: list[OsirisNode] = []
     executor = SingleThreadedExecutor()
+    exit_code = 0
     try:
         for cls in node_classes:
             nodes.append(cls())
@@ -93,12 +94,15 @@ def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | No
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except ValueError as exc:  # a bad parameter or input file at start: say which, no traceback
+        print(f"cannot start: {exc}", file=sys.stderr)
+        exit_code = 2
     finally:
         for node in nodes:
             _shutdown(node, executor)
         executor.shutdown()
         rclpy.try_shutdown()
-    exit_code = max((n.exit_code for n in nodes), default=0)
+    exit_code = max([exit_code, *(n.exit_code for n in nodes)])
     if exit_code:
         sys.exit(exit_code)
 
