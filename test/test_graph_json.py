@@ -12,6 +12,7 @@ import spark_dsg
 from test_scene_graph import grid_farm
 
 from osiris_ros.graph import json_io
+from osiris_ros.graph.reader import GraphReader
 from osiris_ros.graph.scene_graph import Layer, MeshVertexAttrs, PlaceAttrs, SceneGraph
 
 
@@ -111,6 +112,8 @@ def test_spark_dsg_loads_same_layers_nodes_and_edges(tmp_path):
     resaved = tmp_path / "resaved.json"
     dsg.save(str(resaved), include_mesh=False)
     assert json_io.load(resaved) == g
+    reader = GraphReader.load(resaved)
+    assert reader.rows_of_line(farm.lines[2.0]) == {farm.rows[1.0], farm.rows[3.0]}
 
 
 def test_delta_document_replays_an_update_exactly():

@@ -13,9 +13,9 @@ scene-graph library), so ``spark_dsg.DynamicSceneGraph.load(path)`` reads it, pl
                      "rows": ..., "sections": ...},
      "nodes": [{"id": int, "layer": 1..6, "partition": 0,
                 "attributes": {"type": <Spark-DSG attribute class>, "position": [x, y, z],
-                               "name": str, <native fields>, "metadata": {<Osiris attributes>}}}],
-     "edges": [{"source": int, "target": int, "info": {"type": "EdgeAttributes", "weighted": bool,
-                                                       "weight": float, "metadata": {}}}]}
+                               ["name": str,] <native fields>, "metadata": {<Osiris attributes>}}}],
+     "edges": [{"source": int, "target": int,
+                "info": {"type": "EdgeAttributes"[, "weighted": true, "weight": float]}}]}
 
 Design decisions (constrained by Spark-DSG):
 
@@ -79,12 +79,9 @@ def node_to_json(node: Node) -> dict:
     meta = attrs_to_dict(node.attrs)
     if node.name is not None:
         meta["name"] = node.name
-    attrs: dict = {
-        "type": SPARK_TYPE[node.layer],
-        "position": list(node.position),
-        "name": "" if node.name is None else str(node.name),
-        "metadata": meta,
-    }
+    attrs: dict = {"type": SPARK_TYPE[node.layer], "position": list(node.position), "metadata": meta}
+    if node.name is not None:
+        attrs["name"] = str(node.name)
     a = node.attrs
     if node.layer in (Layer.MESH, Layer.PLANTS):
         attrs["semantic_label"] = a.label
@@ -103,9 +100,10 @@ def node_to_json(node: Node) -> dict:
 
 
 def edge_to_json(graph: SceneGraph, edge: Edge) -> dict:
-    """One ``edges`` entry; paths-graph edges are weighted by their length (m)."""
+    """One ``edges`` entry; paths-graph edges are weighted by their length (m), other edges carry
+    Spark-DSG's defaults (unweighted) implicitly."""
     src, dst = graph.node(edge[0]), graph.node(edge[1])
-    info: dict = {"type": "EdgeAttributes", "weighted": False, "weight": 1.0, "metadata": {}}
+    info: dict = {"type": "EdgeAttributes"}
     if src.layer == dst.layer == Layer.PATHS:
         info["weighted"] = True
         info["weight"] = math.dist(src.position, dst.position)

@@ -37,8 +37,11 @@ class GraphReader:
     """Queries on a scene-graph JSON document (see :mod:`osiris_ros.graph.json_io` for the layout)."""
 
     def __init__(self, doc: dict) -> None:
-        if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
-            got = doc.get("schema") if isinstance(doc, dict) else type(doc).__name__
+        if not isinstance(doc, dict):
+            raise ValueError(f"GraphReader: expected a {SCHEMA!r} JSON object, got {type(doc).__name__}")
+        # a document re-saved by Spark-DSG keeps only the copy of the schema in its metadata
+        got = doc.get("schema") or (doc.get("metadata") or {}).get("schema")
+        if got != SCHEMA:
             raise ValueError(f"GraphReader: expected a {SCHEMA!r} document, got schema {got!r}")
         names = doc.get("layer_names", {})
         missing = [n for n in LAYER_NAMES if n not in names]

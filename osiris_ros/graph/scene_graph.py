@@ -66,11 +66,13 @@ class Layer(IntEnum):
 
 def _vec(value: Iterable[float], n: int, what: str) -> tuple[float, ...]:
     """``value`` as a tuple of ``n`` finite floats, or ValueError naming ``what``."""
+    if isinstance(value, str):
+        raise ValueError(f"{what}: expected {n} numbers, got the string {value!r}")
     try:
-        out = tuple(float(v) for v in value)
+        out = tuple(map(float, value))
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{what}: expected {n} numbers, got {value!r}") from exc
-    if len(out) != n or not all(math.isfinite(v) for v in out):
+    if len(out) != n or not all(map(math.isfinite, out)):
         raise ValueError(f"{what}: expected {n} finite numbers, got {value!r}")
     return out
 
@@ -237,20 +239,25 @@ ALLOWED_LINKS: frozenset[tuple[Layer, Layer]] = frozenset(
 )
 
 
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {
+    cls: tuple(f.name for f in fields(cls)) for cls in ATTRS_BY_LAYER.values()
+}
+
+
+def _plain(v: object) -> object:
+    return [_plain(x) for x in v] if isinstance(v, tuple) else v
+
+
 def attrs_to_dict(attrs: NodeAttrs) -> dict:
     """Plain-JSON dict of an attribute dataclass (tuples become lists)."""
-
-    def plain(v: object) -> object:
-        return [plain(x) for x in v] if isinstance(v, tuple) else v
-
-    return {f.name: plain(getattr(attrs, f.name)) for f in fields(attrs)}
+    return {name: _plain(getattr(attrs, name)) for name in _FIELD_NAMES[type(attrs)]}
 
 
 def attrs_from_dict(layer: Layer, data: dict) -> NodeAttrs:
     """Inverse of :func:`attrs_to_dict` for a node of ``layer``; ValueError on unknown/missing keys."""
     cls = ATTRS_BY_LAYER[Layer(layer)]
-    known = {f.name for f in fields(cls)}
-    unknown = set(data) - known
+    known = _FIELD_NAMES[cls]
+    unknown = set(data).difference(known)
     if unknown:
         raise ValueError(f"{cls.__name__}: unknown attribute(s) {sorted(unknown)}; expected {sorted(known)}")
     try:
@@ -326,7 +333,8 @@ class SceneGraph:
         it if it is unused and >= :attr:`next_id` (ids of removed nodes are never reused).
         ``attributes`` must be the attribute class of ``layer`` (:data:`ATTRS_BY_LAYER`).
         """
-        layer = Layer(layer)
+        if type(layer) is not Layer:
+            layer = Layer(layer)
         cls = ATTRS_BY_LAYER[layer]
         if type(attributes) is not cls:
             raise TypeError(
