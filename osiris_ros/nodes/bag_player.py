@@ -99,6 +99,8 @@ class BagPlayerNode(OsirisNode):
         )
         self.publishers_by_topic: dict[str, Any] = {}
         for info in topics:
+            if not info.count:
+                continue  # nothing to play (e.g. /parameter_events recorded empty)
             try:
                 msg_cls = import_msg_type(info.msgtype)
             except ImportError as err:
