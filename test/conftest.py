@@ -10,9 +10,6 @@ from __future__ import annotations
 
 import os
 import random
-import signal
-import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -51,45 +48,14 @@ def ros_context() -> Iterator[object]:
     context.try_shutdown()
 
 
-class NodeProcess(subprocess.Popen):
-    """A node running in its own process; ``log_path`` holds its stdout and stderr."""
-
-    log_path: Path
-
-    def log(self) -> str:
-        return self.log_path.read_text(errors="replace")
-
-
 @pytest.fixture
 def spawn_node(tmp_path: Path) -> Iterator[object]:
     """Factory: ``spawn_node(module, args)`` runs ``python -m module args`` in its own process.
 
+    Returns an ``osiris_ros.launching.NodeProcess`` (a Popen with ``log_path`` and ``log()``).
     Processes are stopped with SIGINT at teardown (then killed after 10 s).
     """
-    procs: list[NodeProcess] = []
+    from osiris_ros.launching import NodeGroup
 
-    def spawn(module: str, args: list[str] | None = None) -> NodeProcess:
-        log_path = tmp_path / f"{module.rsplit('.', 1)[-1]}_{len(procs)}.log"
-        log = log_path.open("w")
-        proc = NodeProcess(
-            [sys.executable, "-m", module, *(args or [])],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            cwd=ROOT,
-            env=os.environ.copy(),
-        )
-        log.close()
-        proc.log_path = log_path
-        procs.append(proc)
-        return proc
-
-    yield spawn
-    for proc in procs:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-    for proc in procs:
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    with NodeGroup(tmp_path, cwd=ROOT) as group:
+        yield group.start
