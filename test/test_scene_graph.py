@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
 import pytest
 
 from osiris_ros.graph.scene_graph import (
@@ -213,6 +214,21 @@ def test_ids_are_stable_and_never_reused():
     g.remove_node(p)
     assert g.find(Layer.PLANTS, 7) is None
     assert g.upsert_node(Layer.PLANTS, None, (0, 0, 0), PlantAttrs((0, 0, 0), (1, 1, 1)), name=7) > p
+
+
+def test_numpy_integers_become_plain_ints():
+    g = SceneGraph()
+    attrs = PlaceAttrs(np.float32(0.5), np.int32(3))
+    a = g.upsert_node(Layer.PATHS, np.int64(3), np.array([0.0, 1.0, 2.0]), attrs)
+    b = g.upsert_node(Layer.PATHS, None, (1, 1, 2), PlaceAttrs(0.5, 3), name=np.int64(9))
+    assert g.add_edge(np.int64(a), np.int64(b))
+    assert type(g.node(a).id) is int and g.node(b).name == 9 and type(g.node(b).name) is int
+    assert all(type(i) is int for e in g.edges() for i in e)
+    assert g.node(a).attrs == PlaceAttrs(0.5, 3) and type(g.node(a).attrs.num_basis_points) is int
+    with pytest.raises(TypeError, match="node_id must be an int, got 2.5"):
+        g.upsert_node(Layer.PATHS, 2.5, (0, 0, 0), PlaceAttrs(0.5, 3))
+    with pytest.raises(ValueError, match="PlaceAttrs.num_basis_points: expected a non-negative integer"):
+        PlaceAttrs(0.5, 2.5)
 
 
 def test_remove_node_removes_its_edges():

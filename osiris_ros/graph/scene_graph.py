@@ -43,6 +43,7 @@ vertices and thousands of plants stays cheap to update.  No ROS imports (pure co
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, fields
 from enum import IntEnum
@@ -86,9 +87,19 @@ def _unit(value: Iterable[float], what: str) -> Vec2:
 
 
 def _nonneg_int(value: int, what: str) -> int:
-    if isinstance(value, bool) or int(value) != value or value < 0:
-        raise ValueError(f"{what}: expected a non-negative integer, got {value!r}")
-    return int(value)
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= 0:
+        return int(value)
+    raise ValueError(f"{what}: expected a non-negative integer, got {value!r}")
+
+
+def _key(value: object, what: str, allow_str: bool) -> object:
+    """An id or name as a plain int (numpy integers accepted) or str; TypeError for anything else."""
+    if value is None or (allow_str and isinstance(value, str)):
+        return value
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        return int(value)
+    expected = "str, int or None" if allow_str else "an int"
+    raise TypeError(f"upsert_node: {what} must be {expected}, got {value!r}")
 
 
 def _set(obj: object, name: str, value: object) -> None:
@@ -341,14 +352,14 @@ class SceneGraph:
                 f"upsert_node: layer {layer.name} expects {cls.__name__}, got {type(attributes).__name__}"
             )
         pos = _vec(position, 3, f"upsert_node({layer.name}).position")
-        if isinstance(name, bool) or (name is not None and not isinstance(name, (str, int))):
-            raise TypeError(f"upsert_node: name must be str, int or None, got {name!r}")
+        name = _key(name, "name", allow_str=True)
         if node_id is None and name is not None:
             node_id = self._by_name[layer].get(name)
         if node_id is None:
             node_id = self._next_id
-        elif isinstance(node_id, bool) or not isinstance(node_id, int) or node_id < 0:
-            raise ValueError(f"upsert_node: node_id must be a non-negative int or None, got {node_id!r}")
+        node_id = _key(node_id, "node_id", allow_str=False)
+        if node_id < 0:
+            raise ValueError(f"upsert_node: node_id must be non-negative, got {node_id}")
         old = self._nodes.get(node_id)
         if old is None and node_id < self._next_id:
             raise ValueError(
@@ -410,7 +421,8 @@ class SceneGraph:
     # ------------------------------------------------------------------ edges
     def edge_key(self, a: int, b: int) -> Edge:
         """Canonical key of the edge between existing nodes ``a`` and ``b`` (see :data:`Edge`)."""
-        la, lb = self._node(a).layer, self._node(b).layer
+        na, nb = self._node(a), self._node(b)
+        a, b, la, lb = na.id, nb.id, na.layer, nb.layer  # plain ints even if numpy integers came in
         if la == lb:
             return (a, b) if a < b else (b, a)
         return (a, b) if la > lb else (b, a)
