@@ -1,0 +1,135 @@
+"""A synthetic farm run on disk: farm model + ground truth + ZED 2i bag, generated on demand.
+
+Output directory layout (`make_farm_bag(..., out=OUT)`):
+  OUT/bag/                rosbag2 directory (metadata.yaml + .mcap or .db3), topics in bag_writer.py
+  OUT/ground_truth.json   osiris_ground_truth/1 document (COMMON.md / README), odom frame
+  OUT/farm/               farm model (farm.json, farm.npz, trajectory.npz), reload with farm.load_farm
+  OUT/manifest.json       the generation arguments + figures; written last, so its presence with the same
+                          arguments means the run is complete and is not generated again
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from osiris_ros.sim.bag_writer import ZedBagWriter
+from osiris_ros.sim.camera import StereoCamera
+from osiris_ros.sim.farm import generate_farm, save_farm
+from osiris_ros.sim.profile import load_profile
+from osiris_ros.sim.renderer import StereoRenderer
+
+GENERATOR_VERSION = 1
+
+
+@dataclass(frozen=True)
+class FarmRun:
+    """Paths of a generated run."""
+
+    root: Path
+    bag: Path
+    ground_truth: Path
+    farm_dir: Path
+    manifest: dict
+
+    @classmethod
+    def at(cls, root: str | Path) -> FarmRun:
+        root = Path(root)
+        manifest = json.loads((root / "manifest.json").read_text())
+        return cls(root, root / "bag", root / "ground_truth.json", root / "farm", manifest)
+
+
+def _dir_size(path: Path) -> int:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+
+
+def make_farm_bag(
+    profile_path: str | Path,
+    out: str | Path,
+    seed: int | None = None,
+    compressed: bool = True,
+    storage: str = "mcap",
+    resolution: str | None = None,
+    duration: float | None = None,
+    force: bool = False,
+    log=print,
+) -> FarmRun:
+    """Generate (or reuse, if OUT holds a complete run for the same arguments) a synthetic farm run."""
+    profile_path = Path(profile_path)
+    profile = load_profile(profile_path)
+    seed = profile.seed if seed is None else int(seed)
+    resolution = resolution or profile.camera.resolution
+    duration = profile.camera.duration if duration is None else float(duration)
+    args = {
+        "profile_sha1": hashlib.sha1(profile_path.read_bytes()).hexdigest(),
+        "profile": profile.name,
+        "seed": seed,
+        "compressed": bool(compressed),
+        "storage": storage,
+        "resolution": resolution,
+        "duration": duration,
+        "generator_version": GENERATOR_VERSION,
+    }
+    out = Path(out)
+    manifest_path = out / "manifest.json"
+    if not force and manifest_path.is_file():
+        old = json.loads(manifest_path.read_text())
+        if old.get("args") == args and (out / "bag" / "metadata.yaml").is_file():
+            log(f"{out}: complete run for these arguments exists, not regenerating")
+            return FarmRun.at(out)
+    for stale in (manifest_path, out / "ground_truth.json"):
+        stale.unlink(missing_ok=True)
+    for stale in (out / "bag", out / "farm"):
+        if stale.exists():
+            shutil.rmtree(stale)
+    out.mkdir(parents=True, exist_ok=True)
+
+    t0 = time.monotonic()
+    profile = replace(profile, camera=replace(profile.camera, resolution=resolution, duration=duration))
+    camera = StereoCamera.zed2i(resolution)
+    farm, traj = generate_farm(profile, seed, camera)
+    t_farm = time.monotonic() - t0
+    save_farm(farm, out / "farm", traj)
+    (out / "ground_truth.json").write_text(json.dumps(farm.ground_truth))
+    n_frames = min(len(traj.times), int(round(duration * profile.camera.fps)))
+    if n_frames < len(traj.times) and duration * profile.camera.fps > len(traj.times):
+        log(f"profile drive lasts {traj.times[-1]:.1f} s < requested {duration} s; writing {n_frames} frames")
+    renderer = StereoRenderer(farm, camera, noise=profile.camera.noise, seed=seed)
+    v_body, w_body = traj.velocities()
+    T_base_cam = farm.T_base_camera  # noqa: N806
+    t_start_ns = int(round(profile.camera.start_time * 1e9))
+    with ZedBagWriter(
+        out / "bag",
+        camera,
+        T_base_cam,
+        storage=storage,
+        compressed=compressed,
+        jpeg_quality=profile.camera.jpeg_quality,
+    ) as bag:
+        bag.write_static_tf(t_start_ns)
+        for k in range(n_frames):
+            stamp = t_start_ns + int(round(traj.times[k] * 1e9))
+            frame = renderer.render(traj.T[k] @ T_base_cam)
+            bag.write_frame(stamp, frame.left, frame.right, traj.T[k], v_body[k], w_body[k])
+            if k % 50 == 0:
+                log(f"frame {k}/{n_frames}  {time.monotonic() - t0:.1f} s")
+    elapsed = time.monotonic() - t0
+    manifest = {
+        "args": args,
+        "frames": n_frames,
+        "fps": profile.camera.fps,
+        "camera": camera.to_dict(),
+        "plants": len(farm.ground_truth["plants"]),
+        "faces": int(len(farm.faces)),
+        "farm_seconds": round(t_farm, 2),
+        "total_seconds": round(elapsed, 2),
+        "bag_bytes": _dir_size(out / "bag"),
+        "counts": bag.counts,
+    }
+    manifest_path.write_text(json.dumps(manifest, indent=1))
+    log(f"{out}: {n_frames} frames, {manifest['bag_bytes'] / 1e6:.1f} MB bag, {elapsed:.1f} s")
+    return FarmRun.at(out)
