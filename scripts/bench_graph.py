@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -122,6 +123,18 @@ def main() -> None:
     back, t_from = timed(lambda: json_io.from_json(doc))
     assert back == g
     print(f"from_json: {t_from * 1e3:.0f} ms (round trip equal)")
+    try:
+        import spark_dsg
+    except ImportError:
+        print("spark_dsg load: skipped (spark-dsg not installed)")
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "scene_graph.json"
+            path.write_text(text)
+            dsg, t_dsg = timed(lambda: spark_dsg.DynamicSceneGraph.load(str(path)))
+        same = (dsg.num_nodes(), dsg.num_edges()) == (g.num_nodes(), g.num_edges())
+        print(f"spark_dsg load: {t_dsg * 1e3:.0f} ms ({dsg.num_nodes()} nodes, {dsg.num_edges()} edges, "
+              f"{'same counts' if same else 'COUNTS DIFFER'})")
     reader, t_reader = timed(lambda: GraphReader.from_text(text))
     print(f"reader load: {t_reader * 1e3:.0f} ms")
     _, t_plants = timed(lambda: [reader.plants_of_row(r) for r in rows], repeat=3)
