@@ -111,6 +111,7 @@ def main() -> None:
             if g.has_node(pid):
                 g.remove_node(pid)
         return g.end_update()
+    writer = json_io.DocumentWriter(g)
     delta, t_kf = timed(keyframe)
     print(f"keyframe update (200 moved, 2000 vertices added, 100 plants removed + "
           f"{len(delta.removed_edges)} edges): {t_kf * 1e3:.1f} ms")
@@ -118,6 +119,11 @@ def main() -> None:
     doc, t_doc = timed(lambda: json_io.to_json(g))
     text, t_dump = timed(lambda: json_io.dumps(doc))
     print(f"to_json: {t_doc * 1e3:.0f} ms; dumps: {t_dump * 1e3:.0f} ms; document {len(text) / 1e6:.1f} MB")
+    _, t_apply = timed(lambda: writer.apply(delta))
+    cached, t_cached = timed(lambda: writer.dumps())
+    assert cached == text
+    print(f"DocumentWriter after the keyframe: apply {t_apply * 1e3:.0f} ms + dumps {t_cached * 1e3:.0f} ms "
+          f"(same text as to_json + dumps)")
     delta_text, t_delta = timed(lambda: json_io.dumps(json_io.delta_to_json(g, delta)))
     print(f"delta document: {t_delta * 1e3:.0f} ms, {len(delta_text) / 1e6:.2f} MB")
     back, t_from = timed(lambda: json_io.from_json(doc))

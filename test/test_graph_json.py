@@ -163,3 +163,27 @@ def test_bad_documents_are_rejected_with_clear_errors(tmp_path):
     path.write_text("{not json")
     with pytest.raises(ValueError, match="broken.json: not valid JSON"):
         json_io.load(path)
+
+
+def test_document_writer_text_equals_full_serialisation():
+    farm = grid_farm()
+    g = farm.graph
+    writer = json_io.DocumentWriter(g)
+    assert writer.dumps(stamp_ns=1) == json_io.dumps(json_io.to_json(g, stamp_ns=1))
+    lane = farm.lane_paths[farm.rows[3.0]]
+    updates = [
+        # move a path node (its lane edges change weight) and a plant; drop a plant
+        lambda: (g.upsert_node(Layer.PATHS, lane[2], (2.0, 3.4, 0.3), PlaceAttrs(0.8, 3)),
+                 g.remove_node(max(farm.plants_of_line[farm.lines[4.0]]))),
+        # new path nodes and edges, a line leaving one row
+        lambda: (g.add_edge(g.upsert_node(Layer.PATHS, None, (10.0, 3.0, 0.3), PlaceAttrs(1.0, 3)), lane[-1]),
+                 g.set_parents(farm.lines[2.0], Layer.ROWS, [farm.rows[1.0]])),
+        # remove a row: its line, section and path links go with it
+        lambda: g.remove_node(farm.rows[11.0]),
+    ]
+    for k, change in enumerate(updates):
+        g.begin_update()
+        change()
+        writer.apply(g.end_update())
+        assert writer.dumps(stamp_ns=k, frame="odom") == json_io.dumps(json_io.to_json(g, stamp_ns=k)), k
+    assert json_io.from_json(json.loads(writer.dumps())) == g

@@ -35,7 +35,8 @@ Design decisions (constrained by Spark-DSG):
   id first.  Paths edges carry their Euclidean length as weight.  Spark-DSG allows several parents.
 
 A delta document (:func:`delta_to_json`, :func:`apply_delta`) carries one update's changes with the
-same node and edge entries, for incremental publication.
+same node and edge entries, for incremental publication.  :class:`DocumentWriter` produces the full
+document text after each update from cached per-node/per-edge text (for a latched full-graph topic).
 """
 
 from __future__ import annotations
@@ -110,8 +111,8 @@ def edge_to_json(graph: SceneGraph, edge: Edge) -> dict:
     return {"source": edge[0], "target": edge[1], "info": info}
 
 
-def to_json(graph: SceneGraph, *, stamp_ns: int | None = None, frame: str = "odom") -> dict:
-    """The whole graph as a JSON-ready dict (nodes sorted by id, edges by (source, target))."""
+def _header(graph: SceneGraph, stamp_ns: int | None, frame: str) -> dict:
+    """Every top-level field of the document but ``nodes`` and ``edges`` (which come last)."""
     return {
         "schema": SCHEMA,
         "SPARK_DSG_header": {"project_name": "osiris", "version": dict(SPARK_DSG_VERSION)},
@@ -120,9 +121,62 @@ def to_json(graph: SceneGraph, *, stamp_ns: int | None = None, frame: str = "odo
         "metadata": {"schema": SCHEMA, "frame": frame, "next_id": graph.next_id, "stamp_ns": stamp_ns},
         "layer_keys": [layer_key(layer) for layer in Layer],
         "layer_names": {layer.name.lower(): layer_key(layer) for layer in Layer},
-        "nodes": [node_to_json(n) for n in sorted(graph.nodes(), key=lambda n: n.id)],
-        "edges": [edge_to_json(graph, e) for e in sorted(graph.edges())],
     }
+
+
+def to_json(graph: SceneGraph, *, stamp_ns: int | None = None, frame: str = "odom") -> dict:
+    """The whole graph as a JSON-ready dict (nodes sorted by id, edges by (source, target))."""
+    doc = _header(graph, stamp_ns, frame)
+    doc["nodes"] = [node_to_json(n) for n in sorted(graph.nodes(), key=lambda n: n.id)]
+    doc["edges"] = [edge_to_json(graph, e) for e in sorted(graph.edges())]
+    return doc
+
+
+class DocumentWriter:
+    """Incremental :func:`dumps` of :func:`to_json` for publishing the whole graph after every update.
+
+    Keeps the JSON text of each node and edge; :meth:`apply` re-serialises only what an update's
+    :class:`Delta` touched, so :meth:`dumps` costs a join of cached strings instead of serialising
+    every mesh vertex again.  The text is byte-identical to ``dumps(to_json(graph, ...))`` as long as
+    every change to ``graph`` reaches :meth:`apply` (call it right after each ``end_update()``;
+    :meth:`rebuild` resynchronises after changes made outside updates)."""
+
+    def __init__(self, graph: SceneGraph) -> None:
+        self.graph = graph
+        self._nodes: dict[int, str] = {}
+        self._edges: dict[Edge, str] = {}
+        self.rebuild()
+
+    def rebuild(self) -> None:
+        """Serialise every node and edge of the graph afresh."""
+        g = self.graph
+        self._nodes = {n.id: dumps(node_to_json(n)) for n in sorted(g.nodes(), key=lambda n: n.id)}
+        self._edges = {e: dumps(edge_to_json(g, e)) for e in g.edges()}
+
+    def apply(self, delta: Delta) -> None:
+        """Bring the cached text up to date with one update of the graph."""
+        g = self.graph
+        for nid in delta.removed_nodes:
+            del self._nodes[nid]
+        for key in delta.removed_edges:
+            del self._edges[key]
+        for nid, node in delta.updated_nodes.items():
+            self._nodes[nid] = dumps(node_to_json(node))
+        # new ids exceed every id allocated before, so appending in id order keeps the dict sorted
+        for nid in sorted(delta.added_nodes):
+            self._nodes[nid] = dumps(node_to_json(delta.added_nodes[nid]))
+        stale = set(delta.added_edges)
+        for nid, node in delta.updated_nodes.items():  # path edge weights follow their end points
+            if node.layer == Layer.PATHS:
+                stale.update(g.edge_key(nid, other) for other in g.neighbors(nid))
+        for key in stale:
+            self._edges[key] = dumps(edge_to_json(g, key))
+
+    def dumps(self, *, stamp_ns: int | None = None, frame: str = "odom") -> str:
+        """The document text of the graph as of the last :meth:`apply`."""
+        head = dumps(_header(self.graph, stamp_ns, frame))
+        edges = ",".join(self._edges[k] for k in sorted(self._edges))
+        return f'{head[:-1]},"nodes":[{",".join(self._nodes.values())}],"edges":[{edges}]}}'
 
 
 def node_from_json(entry: dict) -> Node:
