@@ -156,8 +156,17 @@ def test_bad_documents_are_rejected_with_clear_errors(tmp_path):
     with pytest.raises(ValueError, match=rf"node {vid}: MeshVertexAttrs: unknown attribute\(s\) \['colour"):
         json_io.from_json(bad)
     bad = copy.deepcopy(doc)
-    bad["edges"].append({"source": vid, "target": doc["nodes"][0]["id"], "info": {"type": "EdgeAttributes"}})
-    with pytest.raises(ValueError, match="no LINES->MESH link in the model"):
+    line = doc["nodes"][0]["id"]
+    bad["edges"].append({"source": vid, "target": line, "info": {"type": "EdgeAttributes"}})
+    with pytest.raises(ValueError, match=f"edge {vid}->{line}: add_edge: no LINES->MESH link"):
+        json_io.from_json(bad)
+    bad = copy.deepcopy(doc)
+    bad["edges"].append({"source": vid, "target": 10**6, "info": {"type": "EdgeAttributes"}})
+    with pytest.raises(ValueError, match=f"edge {vid}->1000000: scene graph has no node 1000000"):
+        json_io.from_json(bad)
+    bad = copy.deepcopy(doc)
+    bad["nodes"].append(copy.deepcopy(bad["nodes"][vertex]))
+    with pytest.raises(ValueError, match=f"node id {vid} appears twice"):
         json_io.from_json(bad)
     path = tmp_path / "broken.json"
     path.write_text("{not json")

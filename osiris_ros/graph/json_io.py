@@ -200,11 +200,30 @@ def node_from_json(entry: dict) -> Node:
     return Node(nid, layer, tuple(float(v) for v in position), node_attrs, name)  # type: ignore[arg-type]
 
 
-def _edge_ends(entry: dict) -> tuple[int, int]:
-    try:
-        return int(entry["source"]), int(entry["target"])
-    except (KeyError, TypeError, ValueError):
-        raise ValueError(f"scene graph JSON: edge {str(entry)[:120]} needs int source and target") from None
+def _upsert_nodes(graph: SceneGraph, entries: list[dict]) -> None:
+    """Upsert the parsed ``nodes`` entries in id order; ValueError naming the node on a bad one."""
+    nodes = sorted((node_from_json(e) for e in entries), key=lambda n: n.id)
+    for prev, n in zip(nodes, nodes[1:], strict=False):
+        if prev.id == n.id:
+            raise ValueError(f"scene graph JSON: node id {n.id} appears twice")
+    for n in nodes:
+        try:
+            graph.upsert_node(n.layer, n.id, n.position, n.attrs, n.name)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"scene graph JSON: node {n.id}: {exc}") from None
+
+
+def _add_edges(graph: SceneGraph, entries: list[dict]) -> None:
+    """Add the ``edges`` entries; ValueError naming the edge on a bad one."""
+    for entry in entries:
+        try:
+            src, dst = int(entry["source"]), int(entry["target"])
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"scene graph JSON: edge {str(entry)[:120]}: needs int source, target") from None
+        try:
+            graph.add_edge(src, dst)
+        except (KeyError, ValueError) as exc:
+            raise ValueError(f"scene graph JSON: edge {src}->{dst}: {exc.args[0]}") from None
 
 
 def _check_schema(doc: dict, expected: str) -> None:
@@ -219,11 +238,8 @@ def from_json(doc: dict) -> SceneGraph:
     """Rebuild the graph of :func:`to_json` (ids, attributes, edges and the id allocator exactly)."""
     _check_schema(doc, SCHEMA)
     graph = SceneGraph()
-    nodes = sorted((node_from_json(e) for e in doc.get("nodes", [])), key=lambda n: n.id)
-    for n in nodes:
-        graph.upsert_node(n.layer, n.id, n.position, n.attrs, n.name)
-    for entry in doc.get("edges", []):
-        graph.add_edge(*_edge_ends(entry))
+    _upsert_nodes(graph, doc.get("nodes", []))
+    _add_edges(graph, doc.get("edges", []))
     graph.advance_ids(int((doc.get("metadata") or {}).get("next_id") or 0))
     return graph
 
@@ -284,9 +300,7 @@ def apply_delta(graph: SceneGraph, doc: dict) -> None:
         graph.remove_edge(src, dst)
     for nid in doc.get("removed_nodes", []):
         graph.remove_node(nid)
-    for n in sorted((node_from_json(e) for e in doc.get("nodes", [])), key=lambda n: n.id):
-        graph.upsert_node(n.layer, n.id, n.position, n.attrs, n.name)
-    for entry in doc.get("edges", []):
-        graph.add_edge(*_edge_ends(entry))
+    _upsert_nodes(graph, doc.get("nodes", []))
+    _add_edges(graph, doc.get("edges", []))
     graph.advance_ids(int(doc.get("next_id") or 0))
 
