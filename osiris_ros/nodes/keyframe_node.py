@@ -152,7 +152,10 @@ class KeyframeNode(OsirisNode):
                 self.vo = self._make_vo()
             result = self.vo.process(stamp_ns, to_gray(imgs[0]), to_gray(imgs[1]))
         except ValueError as exc:  # adapters and VO raise ValueError subclasses naming the input
-            self.get_logger().error(f"skipping stereo pair at {stamp_ns} ns: {exc}")
+            fmt = getattr(left, "format", None) or getattr(left, "encoding", "?")
+            self.get_logger().error(
+                f"skipping stereo pair at {stamp_ns} ns on {self.image_topics[0]} ({fmt}): {exc}"
+            )
             return
         self._publish(result, left, right, imgs)
 

@@ -1,0 +1,165 @@
+"""Offline VO over a recorded stereo bag and trajectory evaluation with evo.
+
+`stereo_frames` reads a ZED-layout bag (rosbags via BagSource, msg_adapters for
+decoding), pairs left/right images by header stamp and yields grey stereo pairs;
+`run_bag` runs StereoVO over them; `evaluate` compares the estimated base_link
+trajectory with /ground_truth/odom using evo (Grupp 2017): ATE RMSE after SE(3)
+Umeyama alignment and unaligned (our odom frame is fixed at the first frame, like the
+generator's), RPE of the translation per metre travelled, keyframe statistics.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from msg_adapters.camera_info import camera_info_to_model
+from msg_adapters.compressed import compressed_to_numpy
+from msg_adapters.images import image_to_numpy
+from msg_adapters.poses import odometry_to_matrix
+from msg_adapters.stamps import stamp_to_ns
+from osiris_ros.playback.bag_source import BagSource
+
+from .features import to_gray
+from .stereo import StereoCamera
+from .sync import StampPairer
+from .vo import StereoVO, VOConfig, VOResult
+
+ZED = "/zed/zed_node"
+
+
+@dataclass(frozen=True)
+class BagTopics:
+    left: str = f"{ZED}/left/image_rect_color"
+    right: str = f"{ZED}/right/image_rect_color"
+    left_info: str = f"{ZED}/left/camera_info"
+    right_info: str = f"{ZED}/right/camera_info"
+    ground_truth: str = "/ground_truth/odom"
+
+
+@dataclass
+class StereoFrame:
+    stamp_ns: int
+    left: np.ndarray  # grey uint8
+    right: np.ndarray
+
+
+def read_camera(bag: BagSource, topics: BagTopics) -> StereoCamera:
+    """Stereo model from the first CameraInfo of each camera in the bag."""
+    models = {}
+    for m in bag.messages([topics.left_info, topics.right_info]):
+        models.setdefault(m.topic, camera_info_to_model(bag.deserialize(m.cdr, m.msgtype)))
+        if len(models) == 2:
+            left, right = models[topics.left_info], models[topics.right_info]
+            return StereoCamera.from_projections(left.P, right.P, left.width, left.height)
+    raise ValueError(f"{bag.path}: needs CameraInfo on {topics.left_info} and {topics.right_info}")
+
+
+def stereo_frames(bag: BagSource, topics: BagTopics, tolerance_ns: int = 5_000_000) -> Iterator[StereoFrame]:
+    """Stamp-paired grey stereo frames; uses <topic>/compressed when the raw topic is absent."""
+    present = {t.topic for t in bag.topics()}
+    names = []
+    for t in (topics.left, topics.right):
+        if t in present:
+            names.append(t)
+        elif t + "/compressed" in present:
+            names.append(t + "/compressed")
+        else:
+            raise ValueError(f"{bag.path}: no image topic {t} (or {t}/compressed); topics: {sorted(present)}")
+    pairer = StampPairer(tolerance_ns)
+    for m in bag.messages(names):
+        msg = bag.deserialize(m.cdr, m.msgtype)
+        side = names.index(m.topic)
+        img = compressed_to_numpy(msg, m.topic) if m.topic.endswith("/compressed") else image_to_numpy(msg)
+        pair = pairer.add(side, stamp_to_ns(msg.header.stamp), img)
+        if pair is not None:
+            yield StereoFrame(pair[0], to_gray(pair[1]), to_gray(pair[2]))
+
+
+def ground_truth(bag: BagSource, topic: str) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Stamps (ns) and 4x4 base_link poses of the ground-truth odometry topic."""
+    stamps, poses = [], []
+    for m in bag.messages([topic]):
+        msg = bag.deserialize(m.cdr, m.msgtype)
+        stamps.append(stamp_to_ns(msg.header.stamp))
+        poses.append(odometry_to_matrix(msg))
+    if not stamps:
+        raise ValueError(f"{bag.path}: no ground truth on {topic}")
+    return np.array(stamps, np.int64), poses
+
+
+def run_bag(path: str | Path, cfg: VOConfig | None = None, topics: BagTopics | None = None) -> list[VOResult]:
+    """Run StereoVO over every stereo frame of the bag."""
+    topics = topics or BagTopics()
+    with BagSource(Path(path)) as bag:
+        vo = StereoVO(read_camera(bag, topics), cfg)
+        return [vo.process(f.stamp_ns, f.left, f.right) for f in stereo_frames(bag, topics)]
+
+
+def _trajectory(stamps_ns: np.ndarray, poses: list[np.ndarray]):
+    from evo.core.trajectory import PoseTrajectory3D
+
+    return PoseTrajectory3D(poses_se3=[np.asarray(p, float) for p in poses], timestamps=stamps_ns * 1e-9)
+
+
+def evaluate(results: list[VOResult], gt_stamps_ns: np.ndarray, gt_poses: list[np.ndarray]) -> dict:
+    """ATE / RPE / keyframe figures of a VO run against ground truth (evo)."""
+    import copy
+
+    from evo.core import metrics, sync
+    from evo.core.units import Unit
+
+    est = _trajectory(np.array([r.stamp_ns for r in results], np.int64), [r.pose_base for r in results])
+    ref = _trajectory(gt_stamps_ns, gt_poses)
+    ref, est = sync.associate_trajectories(ref, est, max_diff=0.005)
+    distance = float(ref.path_length)
+
+    def ape_rmse(e) -> float:
+        ape = metrics.APE(metrics.PoseRelation.translation_part)
+        ape.process_data((ref, e))
+        return float(ape.get_statistic(metrics.StatisticsType.rmse))
+
+    ate_unaligned = ape_rmse(est)
+    aligned = copy.deepcopy(est)
+    aligned.align(ref, correct_scale=False)
+    ate_aligned = ape_rmse(aligned)
+    rpe_per_m = float("nan")
+    if distance > 1.0:
+        rpe = metrics.RPE(
+            metrics.PoseRelation.translation_part, delta=1.0, delta_unit=Unit.meters, all_pairs=True
+        )
+        rpe.process_data((ref, est))
+        rpe_per_m = float(rpe.get_statistic(metrics.StatisticsType.rmse))
+    yaw_err = _final_yaw_error_deg(ref.poses_se3[-1], est.poses_se3[-1])
+    kf = [r for r in results if r.is_keyframe]
+    kf_pos = np.array([r.pose_base[:3, 3] for r in kf]) if kf else np.zeros((0, 3))
+    spacing = np.linalg.norm(np.diff(kf_pos, axis=0), axis=1) if len(kf_pos) > 1 else np.zeros(0)
+    statuses = [r.status for r in results]
+    return {
+        "frames": len(results),
+        "matched_frames": int(est.num_poses),
+        "distance_m": distance,
+        "ate_rmse_m": ate_aligned,
+        "ate_rmse_unaligned_m": ate_unaligned,
+        "ate_pct_distance": 100.0 * ate_aligned / distance if distance > 0 else float("nan"),
+        "ate_unaligned_pct_distance": 100.0 * ate_unaligned / distance if distance > 0 else float("nan"),
+        "rpe_trans_rmse_per_m": rpe_per_m,
+        "final_yaw_error_deg": yaw_err,
+        "tracking_losses": statuses.count("lost"),
+        "recoveries": statuses.count("recovered"),
+        "keyframes": len(kf),
+        "keyframe_spacing_mean_m": float(spacing.mean()) if len(spacing) else float("nan"),
+        "keyframe_spacing_min_m": float(spacing.min()) if len(spacing) else float("nan"),
+        "keyframe_spacing_max_m": float(spacing.max()) if len(spacing) else float("nan"),
+        "keyframe_reasons": {
+            k: sum(r.keyframe_reason == k for r in kf) for k in sorted({r.keyframe_reason for r in kf})
+        },
+    }
+
+
+def _final_yaw_error_deg(T_ref: np.ndarray, T_est: np.ndarray) -> float:
+    d = T_ref[:3, :3].T @ T_est[:3, :3]
+    return float(np.degrees(np.arctan2(d[1, 0], d[0, 0])))

@@ -1,0 +1,98 @@
+#!/usr/bin/env python3
+"""Benchmark the stereo VO per frame at VGA (672x376) and HD720 (1280x720), single-threaded.
+
+Frames come from synthetic demo-farm runs (generated once into --cache, or given with
+--vga-bag / --hd720-bag). Prints ms per frame for tracking-only frames and for frames that
+create a keyframe, plus the cost of the parts (ORB on one image, stereo matching).
+"""
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from osiris_ros.odometry.offline import BagTopics, read_camera, stereo_frames  # noqa: E402
+from osiris_ros.odometry.vo import StereoVO  # noqa: E402
+from osiris_ros.playback.bag_source import BagSource  # noqa: E402
+from osiris_ros.sim.dataset import make_farm_bag  # noqa: E402
+
+PROFILE = Path(__file__).resolve().parents[1] / "config" / "farms" / "demo.yaml"
+
+
+def load(bag_path: Path, max_frames: int):
+    with BagSource(bag_path) as bag:
+        cam = read_camera(bag, BagTopics())
+        frames = []
+        for f in stereo_frames(bag, BagTopics()):
+            frames.append(f)
+            if len(frames) >= max_frames:
+                break
+    return cam, frames
+
+
+def bench(name: str, bag_path: Path, max_frames: int) -> None:
+    cam, frames = load(bag_path, max_frames)
+    vo = StereoVO(cam)
+    track_ms, kf_ms = [], []
+    for f in frames:
+        t = time.perf_counter()
+        r = vo.process(f.stamp_ns, f.left, f.right)
+        (kf_ms if r.is_keyframe else track_ms).append(1e3 * (time.perf_counter() - t))
+    orb_ms, stereo_ms = [], []
+    for f in frames[:20]:
+        t = time.perf_counter()
+        fl = vo.orb.detect(f.left)
+        orb_ms.append(1e3 * (time.perf_counter() - t))
+        fr = vo.orb.detect(f.right)
+        t = time.perf_counter()
+        vo.stereo.match(fl, fr, f.left, f.right)
+        stereo_ms.append(1e3 * (time.perf_counter() - t))
+    allm = np.array(track_ms + kf_ms)
+    print(f"{name} {cam.width}x{cam.height}, {len(frames)} frames ({len(kf_ms)} keyframes), 1 thread:")
+    print(
+        f"  all frames      {allm.mean():6.1f} ms mean, {np.percentile(allm, 95):6.1f} ms p95 "
+        f"-> {1e3 / allm.mean():.1f} frames/s"
+    )
+    if track_ms:
+        print(
+            f"  tracking only   {np.mean(track_ms):6.1f} ms mean, {np.percentile(track_ms, 95):6.1f} ms p95"
+        )
+    if kf_ms:
+        print(f"  with keyframe   {np.mean(kf_ms):6.1f} ms mean, {np.max(kf_ms):6.1f} ms max")
+    print(
+        f"  parts: ORB one image {np.mean(orb_ms):.1f} ms, "
+        f"stereo matching + sub-pixel {np.mean(stereo_ms):.1f} ms"
+    )
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--vga-bag", type=Path)
+    ap.add_argument("--hd720-bag", type=Path)
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/osiris_bench_odometry"))
+    ap.add_argument("--seconds", type=float, default=4.0, help="length of generated runs")
+    ap.add_argument("--frames", type=int, default=60)
+    args = ap.parse_args()
+    cv2.setNumThreads(1)
+    for name, bag in (("VGA", args.vga_bag), ("HD720", args.hd720_bag)):
+        if bag is None:
+            run = make_farm_bag(
+                PROFILE,
+                args.cache / name.lower(),
+                compressed=False,
+                resolution=name.lower(),
+                duration=args.seconds,
+                log=lambda *_: None,
+            )
+            bag = run.bag
+        bench(name, bag, args.frames)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,160 @@
+"""keyframe_node in its own process over real DDS, fed stereo pairs of a synthetic farm run."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synthetic farm)
+
+from msg_adapters import image_to_numpy, stamp_to_ns
+from msg_adapters.camera_info import camera_info_to_model, model_to_camera_info
+from msg_adapters.compressed import compressed_to_numpy
+from msg_adapters.images import numpy_to_image
+from msg_adapters.poses import odometry_to_matrix, pose_stamped_to_matrix
+from msg_adapters.stamps import make_header
+from osiris_ros.odometry.world import base_T_camera
+from osiris_ros.playback.bag_source import BagSource
+
+ZED = "/zed/zed_node"
+N_FRAMES = 12
+
+
+def read_frames(bag_path, n):
+    """First n stereo pairs (bgr arrays, stamp) and both CameraInfo models of the bag."""
+    frames, infos, pending = [], {}, {}
+    with BagSource(bag_path) as bag:
+        for m in bag.messages():
+            if m.topic.endswith("camera_info") and m.topic not in infos:
+                infos[m.topic] = camera_info_to_model(bag.deserialize(m.cdr, m.msgtype))
+            elif "image_rect_color" in m.topic:
+                msg = bag.deserialize(m.cdr, m.msgtype)
+                img = compressed_to_numpy(msg, m.topic) if "compressed" in m.topic else image_to_numpy(msg)
+                side = "left" if "/left/" in m.topic else "right"
+                pending.setdefault(stamp_to_ns(msg.header.stamp), {})[side] = np.ascontiguousarray(img)
+            done = [s for s, p in pending.items() if len(p) == 2]
+            for s in sorted(done):
+                frames.append((s, pending.pop(s)))
+            if len(frames) >= n and len(infos) == 2:
+                break
+    return frames[:n], infos[f"{ZED}/left/camera_info"], infos[f"{ZED}/right/camera_info"]
+
+
+class Harness:
+    """Test-process side: publishers of the ZED topics, subscribers of the node's outputs."""
+
+    def __init__(self, context):
+        import rclpy
+        from geometry_msgs.msg import PoseStamped
+        from nav_msgs.msg import Odometry
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import CameraInfo, Image
+
+        from osiris_ros.nodes.qos import reliable_qos
+
+        self.node = rclpy.create_node("keyframe_test", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        q = reliable_qos()
+        self.pub_img = {
+            s: self.node.create_publisher(Image, f"{ZED}/{s}/image_rect_color", q) for s in ("left", "right")
+        }
+        self.pub_info = {
+            s: self.node.create_publisher(CameraInfo, f"{ZED}/{s}/camera_info", q) for s in ("left", "right")
+        }
+        self.odom, self.kf_pose, self.kf_img, self.kf_info = (
+            [],
+            [],
+            {"left": [], "right": []},
+            {"left": [], "right": []},
+        )
+        self.node.create_subscription(Odometry, "/osiris/odometry", self.odom.append, q)
+        self.node.create_subscription(PoseStamped, "/osiris/keyframe/pose", self.kf_pose.append, q)
+        for s in ("left", "right"):
+            self.node.create_subscription(Image, f"/osiris/keyframe/{s}/image_rect", self.kf_img[s].append, q)
+            self.node.create_subscription(
+                CameraInfo, f"/osiris/keyframe/{s}/camera_info", self.kf_info[s].append, q
+            )
+
+    def spin_until(self, cond, timeout):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not cond():
+            self.executor.spin_once(timeout_sec=0.05)
+        return cond()
+
+    def wait_connected(self, timeout=20.0):
+        pubs = [*self.pub_img.values(), *self.pub_info.values()]
+        return self.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs), timeout)
+
+    def publish_infos(self, left, right, stamp):
+        for s, model in (("left", left), ("right", right)):
+            self.pub_info[s].publish(model_to_camera_info(model, make_header(stamp, model.frame_id)))
+
+    def publish_pair(self, stamp, left, right, encoding="bgr8"):
+        for s, img in (("left", left), ("right", right)):
+            self.pub_img[s].publish(
+                numpy_to_image(img, encoding, make_header(stamp, f"zed_{s}_camera_optical_frame"))
+            )
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def harness(ros_context):
+    h = Harness(ros_context)
+    yield h
+    h.close()
+
+
+def test_keyframe_node_odometry_every_frame_and_keyframe_bundles(small_farm, spawn_node, harness):  # noqa: F811
+    frames, linfo, rinfo = read_frames(small_farm.bag, N_FRAMES)
+    assert len(frames) == N_FRAMES
+    proc = spawn_node("osiris_ros.nodes.keyframe_node", ["--ros-args", "-p", "reliable_sensors:=true"])
+    assert harness.wait_connected(), proc.log()
+    h = harness
+    # 1. Images before any CameraInfo: one warning, no output, node keeps running.
+    s0, f0 = frames[0]
+    for k in range(2):
+        h.publish_pair(s0 - (k + 1) * 1000, f0["left"][..., :3].copy(), f0["right"][..., :3].copy())
+    h.spin_until(lambda: "no CameraInfo yet" in proc.log(), 10.0)
+    assert proc.log().count("no CameraInfo yet") == 1 and not h.odom
+    # 2. CameraInfo, then lock-step frames: odometry for each one with the exact stamp.
+    h.publish_infos(linfo, rinfo, s0)
+    h.spin_until(lambda: False, 0.5)
+    bad_at = 5
+    sent = []
+    for k, (stamp, f) in enumerate(frames):
+        if k == bad_at:  # 3. wrong encoding (float image): logged and skipped, node keeps going
+            bad = np.zeros(f["left"].shape[:2], np.float32)
+            h.publish_pair(stamp - 7, bad, bad, encoding="32FC1")
+        left, right = f["left"][..., :3].copy(), f["right"][..., :3].copy()
+        h.publish_pair(stamp, left, right)
+        sent.append(stamp)
+        n_sent = len(sent)
+        assert h.spin_until(lambda: len(h.odom) >= n_sent, 15.0), proc.log()  # noqa: B023
+    assert proc.poll() is None
+    assert [stamp_to_ns(o.header.stamp) for o in h.odom] == sent
+    assert all(o.header.frame_id == "odom" and o.child_frame_id == "base_link" for o in h.odom)
+    assert "skipping stereo pair" in proc.log() and "32FC1" in proc.log()
+    # The first frame is at the odom origin; the robot drives forward along +x.
+    T0, Tn = odometry_to_matrix(h.odom[0]), odometry_to_matrix(h.odom[-1])
+    assert np.allclose(T0, np.eye(4), atol=1e-9)
+    assert Tn[0, 3] > 0.3 and abs(Tn[1, 3]) < 0.1
+    # Keyframe bundles: the first frame at least; all parts carry the same original stamps.
+    h.spin_until(lambda: len(h.kf_info["right"]) >= len(h.kf_pose) > 0, 5.0)
+    kf_stamps = [stamp_to_ns(p.header.stamp) for p in h.kf_pose]
+    assert kf_stamps[0] == sent[0] and set(kf_stamps) <= set(sent)
+    for s in ("left", "right"):
+        assert [stamp_to_ns(m.header.stamp) for m in h.kf_img[s]] == kf_stamps
+        assert [stamp_to_ns(m.header.stamp) for m in h.kf_info[s]] == kf_stamps
+    assert np.array_equal(image_to_numpy(h.kf_img["left"][0]), frames[0][1]["left"][..., :3])
+    assert h.kf_info["right"][0].p[3] == pytest.approx(rinfo.P[0, 3])
+    # Keyframe pose = left optical frame = odometry base pose composed with the camera mount.
+    odom_by_stamp = {stamp_to_ns(o.header.stamp): odometry_to_matrix(o) for o in h.odom}
+    for p in h.kf_pose:
+        T_cam = pose_stamped_to_matrix(p)
+        expected = odom_by_stamp[stamp_to_ns(p.header.stamp)] @ base_T_camera(0.7, 10.0)
+        assert p.header.frame_id == "odom" and np.allclose(T_cam, expected, atol=1e-6)

@@ -1,0 +1,245 @@
+"""Stereo ORB VO core: stereo accuracy on real Middlebury data, PnP on synthetic geometry,
+keyframe selection, mount/ground plane, stamp pairing, and ATE on a synthetic farm bag."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synthetic farm)
+
+from osiris_ros.odometry.external import ExternalOdometry, PoseBuffer
+from osiris_ros.odometry.features import Features, OrbExtractor, to_gray
+from osiris_ros.odometry.keyframes import KeyframeConfig, KeyframeSelector, relative_motion
+from osiris_ros.odometry.stereo import StereoCamera, StereoMatcher
+from osiris_ros.odometry.sync import StampPairer
+from osiris_ros.odometry.tracking import LocalMap, Tracker, invert, transform
+from osiris_ros.odometry.world import (
+    MountConfig,
+    base_T_camera,
+    fit_ground_plane,
+    mount_from_ground_plane,
+    rot_x,
+    rot_y,
+)
+
+# Calibration of the down-sampled pair, from its SOURCE.txt.
+MB_F, MB_CX, MB_CY, MB_DOFFS, MB_BASELINE = 994.978, 311.193, 254.877, 31.086, 0.193001
+
+
+def zed_like_camera(width: int = 672, height: int = 376, f: float = 263.4, baseline: float = 0.12):
+    P = np.array([[f, 0, (width - 1) / 2, 0], [0, f, (height - 1) / 2, 0], [0, 0, 1, 0]])
+    Pr = P.copy()
+    Pr[0, 3] = -f * baseline
+    return StereoCamera.from_projections(P, Pr, width, height)
+
+
+@pytest.fixture(scope="module")
+def middlebury(shared_data: Path):
+    root = shared_data / "middlebury_motorcycle_skimage"
+    left = cv2.imread(str(root / "motorcycle_left.png"), cv2.IMREAD_GRAYSCALE)
+    right = cv2.imread(str(root / "motorcycle_right.png"), cv2.IMREAD_GRAYSCALE)
+    gt = np.load(root / "motorcycle_disp.npz")["arr_0"]
+    P = np.array([[MB_F, 0, MB_CX, 0], [0, MB_F, MB_CY, 0], [0, 0, 1, 0]])
+    Pr = P.copy()
+    Pr[0, 2] += MB_DOFFS
+    Pr[0, 3] = -MB_F * MB_BASELINE
+    cam = StereoCamera.from_projections(P, Pr, left.shape[1], left.shape[0])
+    return cam, left, right, gt
+
+
+def test_stereo_camera_from_camera_info_projections(middlebury):
+    cam = middlebury[0]
+    assert cam.baseline == pytest.approx(MB_BASELINE)
+    assert cam.doffs == pytest.approx(MB_DOFFS)
+    assert cam.disparity_to_depth(np.array([40.0]))[0] == pytest.approx(MB_F * MB_BASELINE / (40 + MB_DOFFS))
+
+
+def test_stereo_subpixel_disparity_matches_middlebury_ground_truth(middlebury):
+    cam, left, right, gt = middlebury
+    orb = OrbExtractor()
+    fl, fr = orb.detect(left), orb.detect(right)
+    m = StereoMatcher(cam).match(fl, fr, left, right)
+    xy = np.rint(fl.xy[m.left_idx]).astype(int)
+    d_gt = gt[xy[:, 1], xy[:, 0]]
+    known = np.isfinite(d_gt)
+    err = m.disparity[known] - d_gt[known]
+    assert known.sum() >= 120
+    assert np.median(np.abs(err)) < 0.3  # sub-pixel
+    assert np.mean(np.abs(err) < 1.0) >= 0.85
+    assert abs(np.median(err)) < 0.15  # no bias from the parabola fit or the doffs handling
+    # Triangulated depth against the structured-light depth.
+    z_gt = MB_F * MB_BASELINE / (d_gt[known] + MB_DOFFS)
+    rel = np.abs(m.points[known, 2] - z_gt) / z_gt
+    assert np.median(rel) < 0.01
+
+
+def test_bucketing_spreads_features_over_the_image(middlebury):
+    left = middlebury[1]
+    f = OrbExtractor().detect(left)
+    h, w = left.shape
+    cells = np.unique((f.xy[:, 1] // (h / 4)).astype(int) * 4 + (f.xy[:, 0] // (w / 4)).astype(int))
+    assert len(f) > 500 and len(cells) >= 14  # at least 14 of 16 image quarters-of-quarters populated
+
+
+def test_to_gray_accepts_zed_encodings_and_rejects_others():
+    bgra = np.zeros((4, 5, 4), np.uint8)
+    bgra[..., 2] = 255  # red
+    assert to_gray(bgra)[0, 0] == 76  # ITU-R 601 luma of pure red
+    with pytest.raises(ValueError, match="8-bit"):
+        to_gray(np.zeros((4, 5), np.float32))
+
+
+def _synthetic_map(rng, cam, n=600):
+    pts = np.column_stack([rng.uniform(-4, 4, n), rng.uniform(-1, 1.5, n), rng.uniform(2, 12, n)])
+    desc = rng.integers(0, 256, (n, 32), dtype=np.uint8)
+    lm = LocalMap(5)
+    lm.add(pts, desc, 0)
+    return lm
+
+
+def _observe(rng, cam, lm, T_wc, outlier_frac=0.2, noise_px=0.5):
+    pc = transform(invert(T_wc), lm.points)
+    uv = cam.project(pc)
+    vis = (
+        (pc[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+    )
+    idx = np.flatnonzero(vis)
+    xy = uv[idx] + rng.normal(0, noise_px, (len(idx), 2))
+    out = rng.random(len(idx)) < outlier_frac
+    ang = rng.uniform(0, 2 * np.pi, out.sum())
+    xy[out] += rng.uniform(10, 40, out.sum())[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+    desc = lm.desc[idx].copy()
+    flips = rng.integers(0, 32, (len(idx), 4))
+    np.bitwise_xor.at(desc, (np.arange(len(idx))[:, None], flips), np.uint8(1))
+    return Features(xy.astype(np.float32), np.zeros(len(idx), np.int32), desc), idx, out
+
+
+@pytest.mark.parametrize("predicted", [True, False])
+def test_pnp_tracking_recovers_pose_on_synthetic_geometry(predicted):
+    rng = np.random.default_rng(3)
+    cam = zed_like_camera()
+    lm = _synthetic_map(rng, cam)
+    T = np.eye(4)
+    T[:3, :3] = rot_y(np.radians(6)) @ rot_x(np.radians(1.5))
+    T[:3, 3] = [0.08, -0.03, 0.35]
+    feats, idx, out = _observe(rng, cam, lm, T)
+    T_pred = T.copy() if predicted else np.eye(4)
+    if predicted:  # a prediction a few cm / a degree off, as constant velocity gives
+        T_pred[:3, 3] += [0.03, 0.0, -0.04]
+        T_pred[:3, :3] = rot_y(np.radians(1.0)) @ T_pred[:3, :3]
+    res = Tracker(cam).track(feats, lm, T_pred)
+    assert res.ok
+    assert res.guided == predicted  # a 35 cm / 6 deg wrong guess needs the global re-matching
+    assert np.linalg.norm(res.T_wc[:3, 3] - T[:3, 3]) < 0.01
+    _, dr = relative_motion(res.T_wc, T)
+    assert dr < 0.2
+    # Inliers are true correspondences only.
+    pos = np.searchsorted(idx, res.map_idx)
+    assert np.all(idx[pos] == res.map_idx) and not out[pos].any()
+    assert len(res.map_idx) >= 0.8 * (~out).sum()
+
+
+def test_tracking_fails_cleanly_without_enough_matches():
+    rng = np.random.default_rng(4)
+    cam = zed_like_camera()
+    lm = _synthetic_map(rng, cam)
+    feats = Features(
+        rng.uniform(0, 300, (100, 2)).astype(np.float32),
+        np.zeros(100, np.int32),
+        rng.integers(0, 256, (100, 32), dtype=np.uint8),
+    )
+    res = Tracker(cam).track(feats, lm, np.eye(4))
+    assert not res.ok and len(res.map_idx) == 0
+
+
+def test_keyframe_selector_thresholds():
+    sel = KeyframeSelector(
+        KeyframeConfig(min_translation_m=0.4, min_rotation_deg=12.0, min_tracked_ratio=0.5)
+    )
+    T = np.eye(4)
+    assert sel.decide(T) == "first"
+    sel.accept(T)
+    T1 = np.eye(4)
+    T1[2, 3] = 0.39
+    assert sel.decide(T1, 0.9) is None
+    T1[2, 3] = 0.41
+    assert sel.decide(T1, 0.9) == "translation"
+    T2 = np.eye(4)
+    T2[:3, :3] = rot_y(np.radians(12.5))
+    assert sel.decide(T2, 0.9) == "rotation"
+    assert sel.decide(np.eye(4), 0.45) == "tracked_ratio"
+
+
+def test_mount_transform_follows_conventions():
+    T = base_T_camera(0.7, 10.0)
+    # Optical z (forward) points along base x, tilted 10 deg down; optical x is base -y.
+    fwd = T[:3, :3] @ [0, 0, 1]
+    assert fwd == pytest.approx([np.cos(np.radians(10)), 0, -np.sin(np.radians(10))])
+    assert T[:3, :3] @ [1, 0, 0] == pytest.approx([0, -1, 0])
+    assert T[:3, 3] == pytest.approx([0, 0, 0.7])
+
+
+def test_ground_plane_fit_recovers_camera_height_pitch_roll():
+    rng = np.random.default_rng(5)
+    T_bc = base_T_camera(0.82, 13.0, 2.0)
+    ground = np.column_stack([rng.uniform(1, 8, 400), rng.uniform(-2, 2, 400), rng.normal(0, 0.005, 400)])
+    clutter = np.column_stack([rng.uniform(1, 8, 100), rng.uniform(-2, 2, 100), rng.uniform(0.2, 1.5, 100)])
+    pts_cam = transform(invert(T_bc), np.vstack([ground, clutter]))
+    plane = fit_ground_plane(pts_cam, MountConfig())
+    assert plane is not None
+    h, pitch, roll = mount_from_ground_plane(*plane)
+    assert h == pytest.approx(0.82, abs=0.01)
+    assert pitch == pytest.approx(13.0, abs=0.3)
+    assert roll == pytest.approx(2.0, abs=0.3)
+
+
+def test_stamp_pairer_pairs_within_tolerance_and_drops_stale():
+    p = StampPairer(tolerance_ns=2_000_000)
+    assert p.add(0, 100_000_000, "L1") is None
+    assert p.add(0, 166_000_000, "L2") is None
+    assert p.add(1, 166_500_000, "R2") == (166_000_000, "L2", "R2")  # L1 can never pair any more
+    assert p.pending[0] == type(p.pending[0])([]) and p.dropped == 1
+    assert p.add(1, 233_000_000, "R3") is None
+    assert p.add(0, 240_000_000, "L4") is None  # 7 ms apart: not a pair
+    assert p.add(1, 240_000_000, "R4") == (240_000_000, "L4", "R4")
+
+
+def test_pose_buffer_interpolates_and_external_odometry_reanchors():
+    buf = PoseBuffer(tolerance_ns=50_000_000)
+    T0, T1 = np.eye(4), np.eye(4)
+    T0[:3, 3] = [5.0, 2.0, 0.0]
+    T1[:3, :3] = rot_y(0.0) @ np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]])  # yaw 90 deg
+    T1[:3, 3] = [6.0, 2.0, 0.0]
+    buf.add(1_000_000_000, T0)
+    buf.add(1_040_000_000, T1)
+    T = buf.lookup(1_010_000_000)
+    assert T[:3, 3] == pytest.approx([5.25, 2.0, 0.0])
+    assert np.degrees(np.arctan2(T[1, 0], T[0, 0])) == pytest.approx(22.5)
+    assert buf.lookup(1_200_000_000) is None
+    ext = ExternalOdometry(MountConfig(camera_height=0.7, camera_pitch_deg=10.0))
+    r0 = ext.process(1_000_000_000, T0)
+    r1 = ext.process(1_040_000_000, T1)
+    assert r0.pose_base == pytest.approx(np.eye(4)) and r0.is_keyframe
+    assert r1.pose_base[:3, 3] == pytest.approx([1.0, 0.0, 0.0])
+    assert r1.is_keyframe and r1.keyframe_reason == "translation"
+    assert r1.pose_cam == pytest.approx(r1.pose_base @ base_T_camera(0.7, 10.0))
+
+
+def test_vo_on_synthetic_farm_meets_ate_bound_without_tracking_loss(small_farm):  # noqa: F811
+    from osiris_ros.odometry.offline import evaluate, ground_truth, run_bag
+    from osiris_ros.playback.bag_source import BagSource
+
+    results = run_bag(small_farm.bag)
+    with BagSource(small_farm.bag) as bag:
+        gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
+    fig = evaluate(results, gt_stamps, gt_poses)
+    assert fig["frames"] == fig["matched_frames"] == len(gt_stamps)
+    assert fig["distance_m"] > 2.0
+    assert fig["tracking_losses"] == 0
+    assert fig["ate_rmse_m"] <= 0.01 * fig["distance_m"] + 0.02
+    assert fig["ate_rmse_unaligned_m"] <= 0.01 * fig["distance_m"] + 0.03
+    assert fig["keyframes"] >= fig["distance_m"] / 0.4 - 1  # a keyframe at least every 0.4 m (+ first)
+    assert fig["keyframe_spacing_max_m"] < 0.5
