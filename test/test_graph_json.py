@@ -133,6 +133,9 @@ def test_delta_document_replays_an_update_exactly():
     delta = g.end_update()
     doc = json.loads(json_io.dumps(json_io.delta_to_json(g, delta, stamp_ns=7)))
     assert doc["schema"] == "osiris_scene_graph_delta/1" and doc["stamp_ns"] == 7
+    json_io.validate(doc)
+    with pytest.raises(jsonschema.ValidationError, match="is too short"):
+        json_io.validate({**doc, "removed_edges": [[1]]})
     assert [e["id"] for e in doc["nodes"]] == [bridge, ground]
     assert doc["removed_nodes"] == [lane[4]]
     assert len(doc["edges"]) == 4 and len(doc["removed_edges"]) == 5

@@ -268,12 +268,18 @@ def load(path: str | Path) -> SceneGraph:
 
 
 def validate(doc: dict) -> None:
-    """Validate a document against the shipped JSON Schema (needs ``jsonschema``); raises
-    ``jsonschema.ValidationError`` on the first violation."""
+    """Validate a scene-graph document, or a delta document (by its ``schema``), against the shipped
+    JSON Schema (needs ``jsonschema``); raises ``jsonschema.ValidationError`` on the first violation."""
     import jsonschema
+    from referencing import Registry, Resource
 
     schema = json.loads(SCHEMA_PATH.read_text())
-    jsonschema.Draft202012Validator(schema).validate(doc)
+    if isinstance(doc, dict) and doc.get("schema") == DELTA_SCHEMA:
+        registry = Registry().with_resource(schema["$id"], Resource.from_contents(schema))
+        delta = {"$ref": f"{schema['$id']}#/$defs/delta_document"}
+        jsonschema.Draft202012Validator(delta, registry=registry).validate(doc)
+    else:
+        jsonschema.Draft202012Validator(schema).validate(doc)
 
 
 def delta_to_json(graph: SceneGraph, delta: Delta, *, stamp_ns: int | None = None) -> dict:
