@@ -151,12 +151,21 @@ class BagPlayerNode(OsirisNode):
         self.get_logger().warning(f"lock-step: no acknowledgement of stamp {stamp_ns} in time; going on")
 
     def _await_subscribers(self) -> None:
-        deadline = time.monotonic() + self.wait_for_subscribers
-        pubs = list(self.publishers_by_topic.values())
-        while time.monotonic() < deadline and not self.player.stopped:
-            if all(p.get_subscription_count() > 0 for p in pubs):
-                return
-            time.sleep(0.05)
+        if self.wait_for_subscribers <= 0:
+            return
+        began = time.monotonic()
+        pubs = self.publishers_by_topic
+        missing = list(pubs)
+        while time.monotonic() < began + self.wait_for_subscribers and not self.player.stopped:
+            missing = [topic for topic, pub in pubs.items() if pub.get_subscription_count() == 0]
+            if not missing:
+                break
+            time.sleep(0.02)
+        waited = time.monotonic() - began
+        if missing:
+            self.get_logger().warning(f"no subscriber after {waited:.1f} s on {missing}; playing anyway")
+        else:
+            self.get_logger().info(f"every topic has a subscriber after {waited:.2f} s; playing")
 
     def _play(self) -> None:
         try:
@@ -170,11 +179,11 @@ class BagPlayerNode(OsirisNode):
             return
         for pub in self.publishers_by_topic.values():
             pub.wait_for_all_acked(ACK_TIMEOUT)
-        self.done_pub.publish(Empty())
         self.get_logger().info(
             f"end of bag: published {stats.published} messages, lock-step waits "
-            f"{stats.lockstep_waits_s:.2f} s, {len(stats.lockstep_timeouts)} timeouts; /bag_player/done sent"
+            f"{stats.lockstep_waits_s:.2f} s, {len(stats.lockstep_timeouts)} timeouts; signalling done"
         )
+        self.done_pub.publish(Empty())
         if self.exit_on_end:
             self.done_pub.wait_for_all_acked(ACK_TIMEOUT)
             self.request_stop()

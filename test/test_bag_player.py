@@ -1,0 +1,290 @@
+"""bag_player: the ROS-free schedule, then the node in its own process over real DDS."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import Writer
+from rosbags.typesys import Stores, get_typestore
+
+from msg_adapters import image_to_numpy, stamp_to_ns
+from osiris_ros.playback.bag_source import BagSource
+from osiris_ros.playback.scheduler import (
+    GateState,
+    LockstepGate,
+    PlaybackConfig,
+    Player,
+    header_stamp_ns,
+    parse_remaps,
+)
+
+JAZZY = get_typestore(Stores.ROS2_JAZZY)
+SPOT_RAW = ("ros1_spot_multi_image_ctu", "raw.bag")
+LEFT, RIGHT = "/zed/zed_node/left/image_rect_color", "/zed/zed_node/right/image_rect_color"
+FRAME_NS = 66_666_667  # 15 Hz
+
+
+def write_stereo_bag(shared_data: Path, path: Path, frames: int) -> list[int]:
+    """A ROS 2 bag of ``frames`` left/right bgra8 pairs cut from the real Spot colour image; stamps."""
+    with AnyReader([shared_data.joinpath(*SPOT_RAW)]) as reader:
+        conn = next(c for c in reader.connections if c.topic == "/spot/camera/hand_color/image")
+        _, _, raw = next(reader.messages(connections=[conn]))
+        rgb = image_to_numpy(reader.deserialize(raw, conn.msgtype))
+    bgra = np.concatenate([rgb, np.full(rgb.shape[:2] + (1,), 255, np.uint8)], axis=2)
+    Img, Header, Time = (
+        JAZZY.types[t]
+        for t in ("sensor_msgs/msg/Image", "std_msgs/msg/Header", "builtin_interfaces/msg/Time")
+    )
+    stamps = [1_700_000_000_000_000_000 + i * FRAME_NS for i in range(frames)]
+    with Writer(path, version=9) as writer:
+        conns = {t: writer.add_connection(t, "sensor_msgs/msg/Image", typestore=JAZZY) for t in (LEFT, RIGHT)}
+        for i, stamp in enumerate(stamps):
+            for topic, shift in ((LEFT, 0), (RIGHT, 8)):
+                crop = np.ascontiguousarray(bgra[100 + i : 196 + i, 200 + shift : 328 + shift])
+                header = Header(
+                    stamp=Time(sec=stamp // 10**9, nanosec=stamp % 10**9), frame_id=topic.split("/")[3]
+                )
+                msg = Img(
+                    header=header,
+                    height=96,
+                    width=128,
+                    encoding="bgra8",
+                    is_bigendian=0,
+                    step=512,
+                    data=crop.reshape(-1),
+                )
+                writer.write(
+                    conns[topic], stamp + (topic == RIGHT) * 1000, JAZZY.serialize_cdr(msg, msg.__msgtype__)
+                )
+    return stamps
+
+
+# -- ROS-free core ----------------------------------------------------------------------------
+def test_parse_remaps():
+    assert parse_remaps(["/a:=/b", " /c := /d "]) == {"/a": "/b", "/c": "/d"}
+    with pytest.raises(ValueError, match="'/a=/b'"):
+        parse_remaps(["/a=/b"])
+
+
+def test_lockstep_gate_state_machine():
+    gate = LockstepGate(timeout_s=1.0)
+    assert gate.poll(0.0) is GateState.OPEN
+    gate.on_trigger(10, now=0.0)
+    assert gate.poll(0.5) is GateState.WAITING
+    assert not gate.on_ack(9)  # stale or foreign stamps do not release
+    with pytest.raises(RuntimeError, match="unacknowledged"):
+        gate.on_trigger(11, now=0.6)
+    assert gate.on_ack(10) and gate.poll(0.7) is GateState.OPEN and gate.acknowledged == 1
+    gate.on_trigger(11, now=1.0)
+    assert gate.poll(1.99) is GateState.WAITING
+    assert gate.poll(2.0) is GateState.OPEN and gate.timeouts == [11]
+    assert not gate.on_ack(11)  # a late ack after the timeout changes nothing
+
+
+def test_player_window_remap_loop_and_rate(shared_data):
+    with BagSource(shared_data / "rosbag2_tests" / "mcap_talker") as source:
+        sent: list[tuple[str, str, bytes]] = []
+        clock: list[int] = []
+        config = PlaybackConfig(rate=0.0, start_offset_s=1.0, duration_s=2.0, remap={"/topic": "/chatter"})
+        stats = Player(source, config, lambda *m: sent.append(m), clock.append, topics=["/topic"]).run()
+        texts = [source.deserialize(cdr, t).data for _, t, cdr in sent]
+        assert texts == [f"Hello, world! {i}" for i in (2, 3, 4, 5)]  # talker publishes every 0.5 s
+        assert {topic for topic, _, _ in sent} == {"/chatter"} and stats.published == 4
+        assert clock == sorted(clock) and len(clock) == 4
+        looped = []
+        player = Player(
+            source,
+            PlaybackConfig(rate=0.0, loop=True),
+            lambda *m: looped.append(m) if len(looped) < 45 else player.stop(),
+        )
+        assert player.run().loops == 2 and len(looped) == 45
+        began = time.monotonic()
+        Player(source, PlaybackConfig(rate=20.0), lambda *m: None).run()
+        assert time.monotonic() - began >= (source.end_ns - source.start_ns) / 1e9 / 20.0
+
+
+def test_player_lockstep_in_process(shared_data, tmp_path):
+    stamps = write_stereo_bag(shared_data, tmp_path / "stereo", frames=12)
+    with BagSource(tmp_path / "stereo") as source:
+        config = PlaybackConfig(rate=0.0, lockstep_trigger_topic=LEFT, lockstep_timeout_s=5.0)
+        published: list[tuple[str, int]] = []
+        acked: list[int] = []
+        player: Player
+
+        def publish(topic: str, msgtype: str, cdr: bytes) -> None:
+            stamp = header_stamp_ns(cdr)
+            if topic == LEFT:  # never more than one unacknowledged trigger
+                assert acked == [s for t, s in published if t == LEFT]
+            published.append((topic, stamp))
+            if topic == LEFT:
+                threading.Timer(0.01, lambda: (acked.append(stamp), player.acknowledge(stamp))).start()
+
+        player = Player(source, config, publish)
+        stats = player.run()
+    assert [s for t, s in published if t == LEFT] == stamps == [s for t, s in published if t == RIGHT]
+    assert stats.lockstep_timeouts == [] and player.gate.acknowledged == 12 and acked == stamps
+
+
+def test_player_lockstep_times_out_without_pipeline(shared_data, tmp_path):
+    stamps = write_stereo_bag(shared_data, tmp_path / "stereo", frames=3)
+    timeouts: list[int] = []
+    with BagSource(tmp_path / "stereo") as source:
+        config = PlaybackConfig(rate=0.0, lockstep_trigger_topic=LEFT, lockstep_timeout_s=0.05)
+        stats = Player(source, config, lambda *m: None, on_timeout=timeouts.append).run()
+    assert stats.lockstep_timeouts == stamps == timeouts and stats.published == 6
+
+
+# -- the node over DDS ------------------------------------------------------------------------
+def spin_until(node, condition: Callable[[], bool], timeout: float, proc=None) -> None:
+    import rclpy
+
+    executor = rclpy.executors.SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    deadline = time.monotonic() + timeout
+    try:
+        while not condition():
+            if time.monotonic() > deadline:
+                log = proc.log() if proc is not None else ""
+                raise AssertionError(f"timed out after {timeout} s; bag_player log:\n{log}")
+            executor.spin_once(timeout_sec=0.02)
+    finally:
+        executor.remove_node(node)
+
+
+def player_args(bag: Path, *params: str) -> list[str]:
+    args = ["--ros-args", "-p", f"bag:={bag}", "-p", "wait_for_subscribers:=15.0"]
+    for p in params:
+        args += ["-p", p]
+    return args
+
+
+def subscribe_done(node, got: list) -> None:
+    from std_msgs.msg import Empty
+
+    from osiris_ros.nodes.qos import LATCHED_QOS
+
+    node.create_subscription(Empty, "/bag_player/done", lambda m: got.append(m), LATCHED_QOS)
+
+
+def test_plays_ros1_spot_images_exactly(shared_data, ros_context, spawn_node):
+    import rclpy
+    from sensor_msgs.msg import Image
+
+    from osiris_ros.nodes.qos import sensor_qos
+
+    bag = shared_data.joinpath(*SPOT_RAW)
+    with AnyReader([bag]) as reader:
+        expected = {
+            c.topic: image_to_numpy(reader.deserialize(raw, c.msgtype)) for c, _, raw in reader.messages()
+        }
+    node = rclpy.create_node("spot_listener", context=ros_context)
+    received: dict[str, list[np.ndarray]] = {t: [] for t in expected}
+    for topic in expected:
+        node.create_subscription(
+            Image,
+            topic,
+            lambda m, t=topic: received[t].append(image_to_numpy(m).copy()),
+            sensor_qos(reliable=True, depth=10),
+        )
+    done: list = []
+    subscribe_done(node, done)
+    proc = spawn_node("osiris_ros.nodes.bag_player", player_args(bag, "rate:=2.0"))
+    spin_until(node, lambda: bool(done), 60.0, proc)
+    assert proc.wait(timeout=15) == 0
+    for topic, arrays in received.items():
+        assert len(arrays) == 1, topic
+        np.testing.assert_array_equal(arrays[0], expected[topic])
+    assert "end of bag: published 4 messages" in proc.log()
+    node.destroy_node()
+
+
+@pytest.mark.parametrize("name", ["sqlite3_talker", "mcap_talker"])
+def test_plays_rosbag2_talker_with_remap(shared_data, ros_context, spawn_node, name):
+    import rclpy
+    from rcl_interfaces.msg import Log
+    from std_msgs.msg import String
+
+    from osiris_ros.nodes.qos import reliable_qos
+
+    node = rclpy.create_node("talker_listener", context=ros_context)
+    strings: list[str] = []
+    logs: list[Log] = []
+    node.create_subscription(String, "/topic", lambda m: strings.append(m.data), reliable_qos())
+    node.create_subscription(Log, "/played/rosout", logs.append, reliable_qos())
+    done: list = []
+    subscribe_done(node, done)
+    proc = spawn_node(
+        "osiris_ros.nodes.bag_player",
+        player_args(shared_data / "rosbag2_tests" / name, "rate:=10.0", "remap:=['/rosout:=/played/rosout']"),
+    )
+    spin_until(node, lambda: bool(done), 60.0, proc)
+    assert strings == [f"Hello, world! {i}" for i in range(10)]
+    assert [log.msg for log in logs] == [f"Publishing: 'Hello, world! {i}'" for i in range(10)]
+    assert stamp_to_ns(logs[0].stamp) == 1585866235112130688
+    assert proc.wait(timeout=15) == 0
+    node.destroy_node()
+
+
+def test_lockstep_over_dds(shared_data, tmp_path, ros_context, spawn_node):
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import Image
+
+    from osiris_ros.nodes.qos import reliable_qos, sensor_qos
+
+    stamps = write_stereo_bag(shared_data, tmp_path / "stereo", frames=20)
+    with BagSource(tmp_path / "stereo") as source:
+        expected = {
+            (m.topic, header_stamp_ns(m.cdr)): image_to_numpy(source.deserialize(m.cdr, m.msgtype))
+            for m in source.messages()
+        }
+    node = rclpy.create_node("pipeline", context=ros_context)
+    ack_pub = node.create_publisher(Odometry, "/osiris/odometry", reliable_qos())
+    left: list[int] = []
+    right: list[int] = []
+    acked: list[int] = []
+    pending: list[tuple[float, object]] = []
+    violations: list[str] = []
+
+    def on_left(msg: Image) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        if acked != left:
+            violations.append(f"frame {stamp} arrived with unacknowledged {sorted(set(left) - set(acked))}")
+        left.append(stamp)
+        np.testing.assert_array_equal(image_to_numpy(msg), expected[(LEFT, stamp)])
+        pending.append((time.monotonic() + 0.03, msg.header.stamp))  # the pipeline takes 30 ms
+
+    def on_right(msg: Image) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        np.testing.assert_array_equal(image_to_numpy(msg), expected[(RIGHT, stamp)])
+        right.append(stamp)
+
+    def ack_due() -> None:
+        while pending and pending[0][0] <= time.monotonic():
+            _, stamp = pending.pop(0)
+            odom = Odometry()
+            odom.header.stamp, odom.header.frame_id, odom.child_frame_id = stamp, "odom", "base_link"
+            acked.append(stamp_to_ns(stamp))
+            ack_pub.publish(odom)
+
+    node.create_subscription(Image, LEFT, on_left, sensor_qos(reliable=True, depth=10))
+    node.create_subscription(Image, RIGHT, on_right, sensor_qos(reliable=True, depth=10))
+    node.create_timer(0.005, ack_due)
+    done: list = []
+    subscribe_done(node, done)
+    proc = spawn_node(
+        "osiris_ros.nodes.bag_player",
+        player_args(tmp_path / "stereo", "rate:=0.0", "lockstep:=true", "lockstep_timeout:=20.0"),
+    )
+    spin_until(node, lambda: bool(done), 90.0, proc)
+    assert proc.wait(timeout=15) == 0
+    assert violations == []
+    assert left == stamps and right == stamps and acked == stamps
+    assert "0 timeouts" in proc.log()
+    node.destroy_node()
