@@ -11,6 +11,7 @@ from osiris_ros.objects.clustering import (
     ObjectSegmenter,
     euclidean_cluster_labels,
     extract_clusters,
+    split_plants,
 )
 from osiris_ros.objects.objects import VertexSet
 
@@ -113,7 +114,7 @@ def test_merge_across_overlapping_keyframes_keeps_ids_stable():
 
 
 def test_bridging_cluster_merges_objects_into_oldest_id():
-    seg = ObjectSegmenter(ClusteringConfig(cluster_tolerance=0.1))
+    seg = ObjectSegmenter(ClusteringConfig(cluster_tolerance=0.1, plant_separation=0.0))
     hedge = np.stack([np.arange(0, 3, 0.05), np.zeros(60), np.full(60, 0.5)], axis=1)
     left, mid, right = hedge[:20], hedge[20:40], hedge[40:]
     seg.process(*stack([left]), stamp_ns=1)
@@ -124,6 +125,60 @@ def test_bridging_cluster_merges_objects_into_oldest_id():
     assert len(seg.objects[0].vertices) == 60
     np.testing.assert_allclose(seg.objects[0].centroid, hedge.mean(axis=0))
     assert seg.objects[0].first_seen_ns == 1
+
+
+def canopy(x, top, half_width=0.5, n=1500, seed=0, azimuth=(-np.pi, np.pi)):
+    """Surface of an ellipsoidal bush canopy standing on the ground, centred at (x, 0)."""
+    rng = np.random.default_rng(seed)
+    az = rng.uniform(*azimuth, n)
+    el = np.arcsin(rng.uniform(-0.2, 1, n))
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+    return np.array([x, 0.0, top / 2]) + d * [half_width, 0.4, top / 2]
+
+
+def hedge(xs, tops, **kw):
+    """Touching canopies along the x axis (neighbours overlap by 0.1-0.3 m)."""
+    return [canopy(x, t, seed=i, **kw) for i, (x, t) in enumerate(zip(xs, tops, strict=True))]
+
+
+def test_touching_canopies_are_split_at_their_tops():
+    parts = hedge([0.0, 0.8, 1.7], [1.2, 1.5, 1.1])
+    pts, lab, ids = stack(parts)
+    cfg = ClusteringConfig(plant_separation=0.35)
+    (cluster,) = extract_clusters(pts, lab, ids, cfg)  # one Euclidean cluster: the canopies touch
+    seg = split_plants(cluster.points, cfg)
+    assert sorted(np.bincount(seg) > 500) == [True, True, True]
+    u = ObjectSegmenter(cfg).process(pts, lab, ids, stamp_ns=1)
+    xs = sorted(float(o.position[0]) for o in u.updated)
+    np.testing.assert_allclose(xs, [0.0, 0.8, 1.7], atol=0.12)
+    # a lone lumpy canopy is not split; splitting disabled keeps the touching ones together
+    assert np.unique(split_plants(parts[1], cfg)).tolist() == [0]
+    off = ClusteringConfig(plant_separation=0.0)
+    assert len(ObjectSegmenter(off).process(pts, lab, ids, stamp_ns=1).updated) == 1
+
+
+def test_hedge_seen_in_sliding_windows_keeps_plant_ids():
+    xs = [0.0, 0.85, 1.75, 2.6, 3.5, 4.3]
+    parts = hedge(xs, [1.2, 1.5, 1.1, 1.4, 1.2, 1.45], azimuth=(-np.pi, 0.0))
+    pts, lab, ids = stack(parts)
+    seg = ObjectSegmenter(ClusteringConfig(plant_separation=0.35))
+    ids_by_plant: dict[int, int] = {}
+    for k, x0 in enumerate(np.arange(-1.0, 4.5, 0.5)):  # a 2 m view advancing 0.5 m per keyframe
+        sel = (pts[:, 0] >= x0) & (pts[:, 0] < x0 + 2.0)
+        seg.process(pts[sel], lab[sel], ids[sel], stamp_ns=k + 1)
+        for plant, x in enumerate(xs):
+            if (
+                parts[plant][:, 0].min() >= x0
+                and parts[plant][:, 0].max() < x0 + 2.0
+                or plant in ids_by_plant
+            ):
+                # from the first full view on, one object within 0.15 m of the plant, always the same id
+                (oid,) = [o.id for o in seg.objects if abs(o.position[0] - x) < 0.15]
+                assert ids_by_plant.setdefault(plant, oid) == oid, (k, plant)
+    assert len(seg.objects) == 6
+    found = sorted(float(o.position[0]) for o in seg.objects)
+    np.testing.assert_allclose(found, xs, atol=0.12)
+    assert len(ids_by_plant) == 6
 
 
 def test_relabelled_vertices_leave_their_object():

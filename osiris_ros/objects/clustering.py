@@ -20,9 +20,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
+from skimage.segmentation import watershed
 
 from osiris_ros.objects.objects import ObjectMap, ObjectUpdate, PlantObject, VertexSet
 from osiris_ros.semantics import PRODUCE_IDS
@@ -33,12 +35,17 @@ class ClusteringConfig:
     """``cluster_tolerance`` [m]: max gap between vertices of one plant (the paper's best: 0.22 m).
     Clusters with fewer than ``min_cluster_size`` or more than ``max_cluster_size`` vertices are
     dropped (noise / not an object), as in PCL and Hydra. An object whose vertices are relabelled
-    away below ``min_cluster_size`` is removed."""
+    away below ``min_cluster_size`` is removed. ``plant_separation`` [m]: the least distance between
+    the tops of two neighbouring plants (about half the closest plant spacing of the crop), used to
+    split touching canopies (``split_plants``; 0 disables); ``height_map_resolution`` [m]: cell of
+    the canopy height model."""
 
     cluster_tolerance: float = 0.22
     min_cluster_size: int = 20
     max_cluster_size: int = 1_000_000
     produce_labels: frozenset[int] = field(default=PRODUCE_IDS)
+    plant_separation: float = 0.35
+    height_map_resolution: float = 0.1
 
     def __post_init__(self) -> None:
         if not self.cluster_tolerance > 0:
@@ -50,6 +57,11 @@ class ClusteringConfig:
             )
         if not self.produce_labels:
             raise ValueError("produce_labels must name at least one semantic class")
+        if self.plant_separation < 0 or not self.height_map_resolution > 0:
+            raise ValueError(
+                f"need plant_separation >= 0 m (got {self.plant_separation}) and height_map_resolution "
+                f"> 0 m (got {self.height_map_resolution})"
+            )
 
 
 def euclidean_cluster_labels(points: np.ndarray, tolerance: float) -> np.ndarray:
@@ -96,6 +108,50 @@ def extract_clusters(
     return clusters
 
 
+def split_plants(points: np.ndarray, config: ClusteringConfig) -> np.ndarray:
+    """Segment index per point (0..k-1) splitting one cluster into plants whose canopies touch.
+
+    Individual-crown delineation on a canopy height model, as for trees in orchards and forests
+    (Koch, Heyder and Weinacker, "Detection of individual tree crowns in airborne lidar data", 2006;
+    local-maximum markers of Popescu and Wynne, 2004): the highest vertex per bird's-eye cell forms the
+    height model, its local maxima at least ``plant_separation`` apart (greedy non-maximum
+    suppression, highest first) mark the plant tops, a marker-controlled watershed of the inverted
+    model assigns cells to tops, and each vertex takes its cell's segment. Cells that no flood
+    reaches (a gap in the model) join the nearest flooded cell."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(points) == 0 or config.plant_separation == 0:
+        return np.zeros(len(points), dtype=np.int64)
+    res = config.height_map_resolution
+    lo = points[:, :2].min(axis=0)
+    ij = np.floor((points[:, :2] - lo) / res).astype(np.int64)
+    shape = tuple(ij.max(axis=0) + 1)
+    height = np.full(shape, -np.inf)
+    np.maximum.at(height, (ij[:, 0], ij[:, 1]), points[:, 2])
+    occupied = np.isfinite(height)
+    floor = height[occupied].min() - 1.0
+    filled = np.where(occupied, height, floor)
+    k = max(1, int(round(config.plant_separation / res)))
+    di, dj = np.mgrid[-k : k + 1, -k : k + 1]
+    peaks = np.argwhere(
+        occupied & (filled == ndimage.maximum_filter(filled, footprint=di**2 + dj**2 <= k * k))
+    )
+    peaks = peaks[np.argsort(-filled[tuple(peaks.T)], kind="stable")]
+    kept: list[np.ndarray] = []
+    for pk in peaks:  # greedy NMS: a few peaks per cluster
+        if all(np.sum((pk - q) ** 2) > k * k for q in kept):
+            kept.append(pk)
+    if len(kept) <= 1:
+        return np.zeros(len(points), dtype=np.int64)
+    markers = np.zeros(shape, dtype=np.int64)
+    for m, pk in enumerate(kept, start=1):
+        markers[tuple(pk)] = m
+    cells = watershed(-filled, markers, mask=occupied)
+    if (occupied & (cells == 0)).any():
+        _, (ni, nj) = ndimage.distance_transform_edt(cells == 0, return_indices=True)
+        cells = cells[ni, nj]
+    return cells[ij[:, 0], ij[:, 1]] - 1
+
+
 class ObjectSegmenter:
     """Turns each keyframe's updated mesh vertices into plant-object updates of an ``ObjectMap``."""
 
@@ -110,27 +166,88 @@ class ObjectSegmenter:
 
         ``points`` (n,3) in the world frame, ``labels`` (n,) semantic class ids, ``vertex_ids`` (n,)
         mesh vertex ids (unique). Vertices of existing objects that now carry a non-produce label
-        leave their object first (Hydra's ``updateOldNodes`` pruning)."""
+        leave their object first (Hydra's ``updateOldNodes`` pruning). Each new cluster and the
+        objects it matches form a region that is re-split into plants (``split_plants``); the
+        resulting segments inherit the ids of the objects they share most vertices with."""
         clusters = extract_clusters(points, labels, vertex_ids, self.config)
         update = ObjectUpdate()
         touched: set[int] = set()
         self._prune_relabelled(points, labels, vertex_ids, stamp_ns, update, touched)
-        for cluster in clusters:
-            targets = self._matches(cluster, exclude=None)
-            if not targets:
-                touched.add(self.objects.add(cluster, stamp_ns).id)
-                continue
-            keep = targets[0]
-            self.objects.set_vertices(keep, self.objects[keep].vertices.union(cluster), stamp_ns)
-            self._absorb(keep, targets[1:], stamp_ns, update)
-            # Hydra's mergeActiveNodes: the grown object may now match others; merge to a fixpoint
-            while more := self._matches(self.objects[keep].vertices, exclude=keep):
-                survivor = min([keep, *more])
-                self._absorb(survivor, sorted({keep, *more} - {survivor}), stamp_ns, update)
-                keep = survivor
-            touched.add(keep)
+        for cluster_idx, object_ids in self._groups(clusters):
+            region = VertexSet.empty()
+            for oid in object_ids:
+                region = region.union(self.objects[oid].vertices)
+            for k in cluster_idx:
+                region = region.union(clusters[k])
+            touched |= self._resegment(region, object_ids, stamp_ns, update)
         update.updated = [self.objects[i] for i in sorted(touched) if i in self.objects]
         return update
+
+    def _groups(self, clusters: list[VertexSet]) -> list[tuple[list[int], list[int]]]:
+        """Connected groups of (clusters, existing objects) under the match relation, in cluster order."""
+        parent: dict[tuple[str, int], tuple[str, int]] = {}
+
+        def find(x):
+            parent.setdefault(x, x)
+            while parent[x] != x:
+                parent[x] = parent[parent[x]]
+                x = parent[x]
+            return x
+
+        for k, cluster in enumerate(clusters):
+            find(("c", k))
+            for oid in self._matches(cluster, exclude=None):
+                parent[find(("o", oid))] = find(("c", k))
+        groups: dict[tuple[str, int], tuple[list[int], list[int]]] = {}
+        for key in sorted(parent):
+            kind, idx = key
+            group = groups.setdefault(find(key), ([], []))
+            group[0 if kind == "c" else 1].append(idx)
+        return sorted(groups.values(), key=lambda g: g[0][0])
+
+    def _resegment(
+        self, region: VertexSet, old_ids: list[int], stamp_ns: int, update: ObjectUpdate
+    ) -> set[int]:
+        """Split ``region`` into plants and give each segment an id: the old object it shares most
+        vertices with (each old id once, largest overlap first) or a new one; old ids left without a
+        segment are merged into the segment holding most of their vertices."""
+        seg = split_plants(region.points, self.config)
+        sizes = np.bincount(seg)
+        order = np.argsort(-sizes, kind="stable")
+        segments = [region.subset(seg == s) for s in order if sizes[s] >= self.config.min_cluster_size]
+        overlap = np.array(
+            [
+                [
+                    np.isin(sg.vertex_ids, self.objects[o].vertices.vertex_ids, assume_unique=True).sum()
+                    for o in old_ids
+                ]
+                for sg in segments
+            ],
+            dtype=np.int64,
+        ).reshape(len(segments), len(old_ids))
+        owner: dict[int, int] = {}  # segment index -> object id
+        for flat in np.argsort(-overlap, axis=None, kind="stable"):
+            s, o = divmod(int(flat), len(old_ids))
+            if overlap[s, o] == 0:
+                break
+            if s not in owner and old_ids[o] not in owner.values():
+                owner[s] = old_ids[o]
+        first_seen = {o: self.objects[o].first_seen_ns for o in old_ids}
+        for s, sg in enumerate(segments):
+            if s in owner:
+                self.objects.set_vertices(owner[s], sg, stamp_ns)
+            else:
+                owner[s] = self.objects.add(sg, stamp_ns).id
+        for o_idx, oid in enumerate(old_ids):
+            if oid in owner.values():
+                continue
+            self.objects.remove(oid)
+            update.removed.append(oid)
+            if len(segments) and overlap[:, o_idx].max() > 0:
+                into = owner[int(np.argmax(overlap[:, o_idx]))]
+                update.merged[oid] = into
+                self.objects[into].first_seen_ns = min(self.objects[into].first_seen_ns, first_seen[oid])
+        return set(owner.values())
 
     def _matches(self, vs: VertexSet, exclude: int | None) -> list[int]:
         """Ids (ascending) of objects that ``vs`` matches (see module docstring)."""
@@ -156,21 +273,6 @@ class ObjectSegmenter:
             if np.any(d <= tol):
                 hits.append(oid)
         return hits
-
-    def _absorb(self, keep: int, others: list[int], stamp_ns: int, update: ObjectUpdate) -> None:
-        """Merge objects ``others`` into ``keep`` and record them as merged."""
-        for oid in others:
-            merged = self.objects[keep].vertices.union(self.objects[oid].vertices)
-            first = min(self.objects[keep].first_seen_ns, self.objects[oid].first_seen_ns)
-            self.objects.set_vertices(keep, merged, stamp_ns)
-            self.objects[keep].first_seen_ns = first
-            self.objects.remove(oid)
-            update.removed.append(oid)
-            update.merged[oid] = keep
-        # an id merged earlier into one now absorbed points at the final survivor
-        for src, dst in update.merged.items():
-            if dst in others:
-                update.merged[src] = keep
 
     def _prune_relabelled(
         self,

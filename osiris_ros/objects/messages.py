@@ -7,10 +7,12 @@ scene-graph updater. One document per keyframe update::
      "objects": [                                 # plant objects created or changed by this update
         {"id": int,                               # stable across updates
          "label": int, "label_name": str,         # majority semantic class of its vertices
-         "centroid": [x, y, z], "bbox_min": [x, y, z], "bbox_max": [x, y, z],   # metres, frame_id
+         "position": [x, y, z],                   # node position: bounding-box centre (metres)
+         "centroid": [x, y, z], "bbox_min": [x, y, z], "bbox_max": [x, y, z],   # vertex mean, box
          "num_vertices": int,
          "vertex_ids": [int, ...],                # mesh vertex ids (layer-1 links), ascending
-         "anchor_vertex": {"id": int, "position": [x, y, z]}}],   # vertex nearest the centroid
+         "anchor_vertex": {"id": int, "position": [x, y, z]},    # vertex nearest the position
+         "first_seen_ns": int, "last_seen_ns": int}],             # keyframe stamps it was seen at
      "removed": [int, ...],                       # ids that no longer exist (merged ones included)
      "merged": [{"from": int, "into": int}, ...]} # the merged subset of removed, and the survivor
 """
@@ -26,19 +28,24 @@ import numpy as np
 from osiris_ros.objects.objects import LABEL_NAMES, ObjectUpdate
 
 SCHEMA = "osiris_objects/1"
-_OBJECT_FIELDS = frozenset({"id", "label", "centroid", "bbox_min", "bbox_max", "vertex_ids", "anchor_vertex"})
+_OBJECT_FIELDS = frozenset(
+    {"id", "label", "position", "centroid", "bbox_min", "bbox_max", "vertex_ids", "anchor_vertex"}
+)
 
 
 @dataclass(frozen=True)
 class ObjectRecord:
     id: int
     label: int
+    position: tuple[float, float, float]
     centroid: tuple[float, float, float]
     bbox_min: tuple[float, float, float]
     bbox_max: tuple[float, float, float]
     vertex_ids: tuple[int, ...]
     anchor_id: int
     anchor_position: tuple[float, float, float]
+    first_seen_ns: int = 0
+    last_seen_ns: int = 0
 
 
 @dataclass(frozen=True)
@@ -63,12 +70,15 @@ def from_update(update: ObjectUpdate, stamp_ns: int, frame_id: str = "odom") -> 
             ObjectRecord(
                 id=obj.id,
                 label=obj.label,
+                position=_vec(obj.position),
                 centroid=_vec(obj.centroid),
                 bbox_min=_vec(obj.bbox_min),
                 bbox_max=_vec(obj.bbox_max),
                 vertex_ids=tuple(int(i) for i in obj.vertices.vertex_ids),
                 anchor_id=anchor_id,
                 anchor_position=_vec(anchor_pos),
+                first_seen_ns=obj.first_seen_ns,
+                last_seen_ns=obj.last_seen_ns,
             )
         )
     return ObjectsMessage(stamp_ns, frame_id, tuple(records), tuple(update.removed), dict(update.merged))
@@ -84,12 +94,15 @@ def to_json(msg: ObjectsMessage) -> str:
                 "id": r.id,
                 "label": r.label,
                 "label_name": LABEL_NAMES.get(r.label, "unknown"),
+                "position": list(r.position),
                 "centroid": list(r.centroid),
                 "bbox_min": list(r.bbox_min),
                 "bbox_max": list(r.bbox_max),
                 "num_vertices": len(r.vertex_ids),
                 "vertex_ids": list(r.vertex_ids),
                 "anchor_vertex": {"id": r.anchor_id, "position": list(r.anchor_position)},
+                "first_seen_ns": r.first_seen_ns,
+                "last_seen_ns": r.last_seen_ns,
             }
             for r in msg.objects
         ],
@@ -164,12 +177,15 @@ def from_json(text: str) -> ObjectsMessage:
             ObjectRecord(
                 id=_int(o["id"], f"{where}.id"),
                 label=_int(o["label"], f"{where}.label"),
+                position=parse_point(o["position"], f"{where}.position"),
                 centroid=parse_point(o["centroid"], f"{where}.centroid"),
                 bbox_min=parse_point(o["bbox_min"], f"{where}.bbox_min"),
                 bbox_max=parse_point(o["bbox_max"], f"{where}.bbox_max"),
                 vertex_ids=_int_list(o["vertex_ids"], f"{where}.vertex_ids"),
                 anchor_id=_int(anchor["id"], f"{where}.anchor_vertex.id"),
                 anchor_position=parse_point(anchor["position"], f"{where}.anchor_vertex.position"),
+                first_seen_ns=_int(o.get("first_seen_ns", 0), f"{where}.first_seen_ns"),
+                last_seen_ns=_int(o.get("last_seen_ns", 0), f"{where}.last_seen_ns"),
             )
         )
     merged_doc = doc.get("merged", [])

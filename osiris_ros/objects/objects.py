@@ -9,6 +9,7 @@ mesh (``/osiris/mesh/updated_vertices`` field ``id``): a vertex seen again repla
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -42,19 +43,31 @@ class VertexSet:
     def __len__(self) -> int:
         return len(self.vertex_ids)
 
-    @property
+    @classmethod
+    def empty(cls) -> VertexSet:
+        return cls(np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=np.int64))
+
+    def subset(self, mask: np.ndarray) -> VertexSet:
+        return VertexSet(self.vertex_ids[mask], self.points[mask], self.labels[mask])
+
+    @cached_property
+    def position(self) -> np.ndarray:
+        """Centre of the bounding box: the node position (paper III-C, as Hydra's object nodes)."""
+        return 0.5 * (self.bbox_min + self.bbox_max)
+
+    @cached_property
     def centroid(self) -> np.ndarray:
         return self.points.mean(axis=0)
 
-    @property
+    @cached_property
     def bbox_min(self) -> np.ndarray:
         return self.points.min(axis=0)
 
-    @property
+    @cached_property
     def bbox_max(self) -> np.ndarray:
         return self.points.max(axis=0)
 
-    @property
+    @cached_property
     def label(self) -> int:
         """Majority semantic class of the vertices (e.g. 3 plant over 4 fruit)."""
         values, counts = np.unique(self.labels, return_counts=True)
@@ -62,8 +75,8 @@ class VertexSet:
 
     @property
     def anchor_vertex(self) -> tuple[int, np.ndarray]:
-        """The vertex nearest the centroid: the mesh node (layer 1) the plant node links to."""
-        i = int(np.argmin(np.linalg.norm(self.points - self.centroid, axis=1)))
+        """The vertex nearest the node position: the mesh node (layer 1) the plant node links to."""
+        i = int(np.argmin(np.linalg.norm(self.points - self.position, axis=1)))
         return int(self.vertex_ids[i]), self.points[i]
 
     def union(self, other: VertexSet) -> VertexSet:
@@ -76,8 +89,7 @@ class VertexSet:
         )
 
     def without(self, vertex_ids: np.ndarray) -> VertexSet:
-        keep = ~np.isin(self.vertex_ids, vertex_ids)
-        return VertexSet(self.vertex_ids[keep], self.points[keep], self.labels[keep])
+        return self.subset(~np.isin(self.vertex_ids, vertex_ids))
 
 
 @dataclass
@@ -88,6 +100,10 @@ class PlantObject:
     vertices: VertexSet
     first_seen_ns: int
     last_seen_ns: int
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.vertices.position
 
     @property
     def centroid(self) -> np.ndarray:
@@ -117,12 +133,16 @@ class ObjectUpdate:
 
 
 class ObjectMap:
-    """The plant objects of the whole map, with a vectorised bounding-box query."""
+    """The plant objects of the whole map, with a vectorised bounding-box query (box arrays kept
+    up to date row by row, so a query costs one numpy comparison over all objects)."""
 
     def __init__(self) -> None:
         self._objects: dict[int, PlantObject] = {}
         self._next_id = 0
-        self._boxes: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._row: dict[int, int] = {}
+        self._ids = np.zeros(0, dtype=np.int64)
+        self._mins = np.zeros((0, 3))
+        self._maxs = np.zeros((0, 3))
 
     def __len__(self) -> int:
         return len(self._objects)
@@ -140,32 +160,38 @@ class ObjectMap:
         obj = PlantObject(self._next_id, vertices, stamp_ns, stamp_ns)
         self._objects[obj.id] = obj
         self._next_id += 1
-        self._boxes = None
+        n = len(self._row)
+        if n == len(self._ids):  # grow the box arrays geometrically
+            cap = max(16, 2 * n)
+            self._ids = np.resize(self._ids, cap)
+            self._mins = np.resize(self._mins, (cap, 3))
+            self._maxs = np.resize(self._maxs, (cap, 3))
+        self._row[obj.id] = n
+        self._ids[n] = obj.id
+        self._mins[n], self._maxs[n] = vertices.bbox_min, vertices.bbox_max
         return obj
 
     def set_vertices(self, object_id: int, vertices: VertexSet, stamp_ns: int) -> PlantObject:
         obj = self._objects[object_id]
         obj.vertices = vertices
         obj.last_seen_ns = max(obj.last_seen_ns, stamp_ns)
-        self._boxes = None
+        r = self._row[object_id]
+        self._mins[r], self._maxs[r] = vertices.bbox_min, vertices.bbox_max
         return obj
 
     def remove(self, object_id: int) -> None:
         del self._objects[object_id]
-        self._boxes = None
+        r, last = self._row.pop(object_id), len(self._row)
+        if r != last:  # move the last row into the hole
+            moved = int(self._ids[last])
+            self._ids[r], self._mins[r], self._maxs[r] = moved, self._mins[last], self._maxs[last]
+            self._row[moved] = r
 
     def overlapping(self, lo: np.ndarray, hi: np.ndarray, margin: float = 0.0) -> list[int]:
         """Ids (ascending) of objects whose bounding box, grown by ``margin``, intersects [lo, hi]."""
-        if not self._objects:
-            return []
-        if self._boxes is None:
-            ids = np.fromiter(self._objects, dtype=np.int64, count=len(self._objects))
-            mins = np.array([o.bbox_min for o in self._objects.values()])
-            maxs = np.array([o.bbox_max for o in self._objects.values()])
-            self._boxes = (ids, mins, maxs)
-        ids, mins, maxs = self._boxes
-        hit = np.all((mins - margin <= hi) & (maxs + margin >= lo), axis=1)
-        return sorted(int(i) for i in ids[hit])
+        n = len(self._row)
+        hit = np.all((self._mins[:n] - margin <= hi) & (self._maxs[:n] + margin >= lo), axis=1)
+        return sorted(int(i) for i in self._ids[:n][hit])
 
 
 LABEL_NAMES: dict[int, str] = {c.id: c.name for c in CLASSES}
