@@ -87,6 +87,8 @@ def _unit(value: Iterable[float], what: str) -> Vec2:
 
 
 def _nonneg_int(value: int, what: str) -> int:
+    if type(value) is int and value >= 0:  # fast path before the (slow) ABC check
+        return value
     if isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= 0:
         return int(value)
     raise ValueError(f"{what}: expected a non-negative integer, got {value!r}")
@@ -94,7 +96,7 @@ def _nonneg_int(value: int, what: str) -> int:
 
 def _key(value: object, what: str, allow_str: bool) -> object:
     """An id or name as a plain int (numpy integers accepted) or str; TypeError for anything else."""
-    if value is None or (allow_str and isinstance(value, str)):
+    if value is None or type(value) is int or (allow_str and isinstance(value, str)):
         return value
     if isinstance(value, numbers.Integral) and not isinstance(value, bool):
         return int(value)
