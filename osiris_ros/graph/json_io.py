@@ -1,8 +1,10 @@
 """JSON document of the Osiris scene graph, in Spark-DSG's layout (DESIGN.md "Scene graph JSON").
 
-The document is what ``spark_dsg.DynamicSceneGraph.save()`` writes (Spark-DSG 1.1, Hydra's
-scene-graph library), so ``spark_dsg.DynamicSceneGraph.load(path)`` reads it, plus a top-level
-``"schema": "osiris_scene_graph/1"``; a planner needs nothing but ``json``::
+The document has the layout ``spark_dsg.DynamicSceneGraph.save()`` writes (Spark-DSG 1.1, Hydra's
+scene-graph library; attribute fields we leave out take Spark-DSG's defaults), so
+``spark_dsg.DynamicSceneGraph.load(path)`` reads it, plus a top-level ``"schema":
+"osiris_scene_graph/1"``.  Positions are metres in ``metadata.frame`` (odom).  A planner needs
+nothing but ``json`` (see :mod:`osiris_ros.graph.reader`)::
 
     {"schema": "osiris_scene_graph/1",
      "SPARK_DSG_header": {"project_name": "osiris", "version": {"major": 1, "minor": 1, "patch": 3}},
