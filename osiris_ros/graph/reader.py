@@ -4,12 +4,14 @@ Needs nothing but ``json`` (``networkx`` only for :meth:`GraphReader.path_to_row
 the rest of Osiris, so a planner can vendor this one file.  Ids are the document's node ids; every
 answer is a node id (or a set / list of them) that :meth:`GraphReader.node`, :meth:`position` and
 :meth:`attrs` resolve.  Links are read from the edges by layer (the higher layer is the parent), so
-they hold whichever way round an edge is written.
+they hold whichever way round an edge is written.  Example::
 
     reader = GraphReader.load("scene_graph.json")
-    row = reader.find("rows", "row-3") or next(iter(reader.ids("rows")))
-    reader.plants_of_row(row)                  # ids of the plants a robot in this row can reach
-    plan = reader.path_to_row((x, y), row)     # waypoints over the paths layer to the nearer entry
+    plant = reader.find("plants", 12)          # the node of survey plant 12 (None if not mapped)
+    row = min(reader.rows_of_plant(plant))     # a row from which it can be reached
+    reader.plants_of_row(row)                  # every plant reachable from that row
+    plan = reader.path_to_row((x, y), row)     # route over the paths layer to the nearer row entry
+    plan.waypoints                             # [(x, y, z), ...] in the document's frame
 """
 
 from __future__ import annotations
