@@ -10,9 +10,10 @@ crops:
     height: [1.0, 1.5]
     width: [0.7, 1.1]
     depth: [0.6, 0.9]
-    lobes: [3, 6]
+    lobes: [5, 9]
     leaf_color: [0.10, 0.24, 0.05]
-    fruit: {count: [20, 45], radius: [0.012, 0.018], color: [0.10, 0.11, 0.30], zone: [0.25, 0.95]}
+    fruit: {count: [10, 18], radius: [0.008, 0.011], color: [0.10, 0.11, 0.30], zone: [0.25, 0.95],
+            bunch: 5, bunch_length: 0.05}
     soil_strip: 1.0
     post_every: 0.0
   grape:
@@ -22,10 +23,11 @@ crops:
     width: [1.2, 1.6]
     depth: [0.45, 0.6]
     canopy_base: 0.75
-    lobes: [4, 6]
+    lobes: [5, 8]
     trunk_radius: 0.045
     leaf_color: [0.16, 0.30, 0.06]
-    fruit: {count: [6, 10], radius: [0.009, 0.012], color: [0.20, 0.06, 0.16], zone: [0.4, 0.62], bunch: 14}
+    fruit: {count: [6, 10], radius: [0.009, 0.012], color: [0.20, 0.06, 0.16], zone: [0.4, 0.62],
+            bunch: 14, bunch_length: 0.16}
     soil_strip: 0.8
     post_height: 1.9
     post_every: 6.0

@@ -87,15 +87,18 @@ class GroundRaster:
     light: np.ndarray  # (H, W) uint8, 255 = sunlit
     tint: np.ndarray  # (H, W) uint8, 128 = neutral
 
-    def lookup(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(class, light, tint) at farm-frame points (N,2); outside the raster: grass, lit, neutral."""
-        ij = np.floor((xy - self.origin) / self.resolution).astype(np.int64)
+    def lookup(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(class, light, tint) at farm-frame points; outside the raster: grass, lit, neutral."""
         h, w = self.classes.shape
-        inside = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
-        flat = np.where(inside, ij[:, 1] * w + ij[:, 0], 0)
-        cls = np.where(inside, self.classes.ravel()[flat], GRASS_ID).astype(np.uint8)
-        light = np.where(inside, self.light.ravel()[flat], 255).astype(np.uint8)
-        tint = np.where(inside, self.tint.ravel()[flat], 128).astype(np.uint8)
+        ix = np.floor((x - self.origin[0]) * (1.0 / self.resolution)).astype(np.int64)
+        iy = np.floor((y - self.origin[1]) * (1.0 / self.resolution)).astype(np.int64)
+        outside = (ix < 0) | (ix >= w) | (iy < 0) | (iy >= h)
+        flat = np.clip(iy, 0, h - 1) * w + np.clip(ix, 0, w - 1)
+        cls = np.take(self.classes, flat)
+        light = np.take(self.light, flat)
+        tint = np.take(self.tint, flat)
+        if outside.any():
+            cls[outside], light[outside], tint[outside] = GRASS_ID, 255, 128
         return cls, light, tint
 
 
@@ -209,11 +212,14 @@ def prism(radius: float, z0: float, z1: float, sides: int = 8) -> tuple[np.ndarr
     return v, faces
 
 
-def _lobe_displacement(rng: np.random.Generator, dirs: np.ndarray, roughness: float) -> np.ndarray:
-    w = rng.normal(size=(6, 3))
-    w *= rng.uniform(1.5, 5.0, (6, 1)) / np.linalg.norm(w, axis=1, keepdims=True)
-    ph = rng.uniform(0, 2 * np.pi, 6)
-    return 1.0 + roughness * np.sin(dirs @ w.T + ph).sum(axis=1) / 2.5
+def _lobe_displacement(rng: np.random.Generator, roughness: float):
+    """Random smooth radial displacement of a unit sphere: two octaves of sinusoids in direction."""
+    w = rng.normal(size=(10, 3))
+    freq = np.r_[rng.uniform(1.5, 4.0, 6), rng.uniform(6.0, 11.0, 4)]
+    w *= (freq / np.linalg.norm(w, axis=1))[:, None]
+    amp = np.r_[np.full(6, roughness / 2.5), np.full(4, roughness * 0.35 / 2.0)]
+    ph = rng.uniform(0, 2 * np.pi, 10)
+    return lambda dirs: 1.0 + np.sin(dirs @ w.T + ph) @ amp
 
 
 def _jitter_color(
@@ -246,27 +252,20 @@ def build_plant(mb: MeshBuilder, rng: np.random.Generator, spec: PlantSpec, crop
     n_lobes = int(rng.integers(int(crop.lobes[0]), int(crop.lobes[1]) + 1))
     lobes = []
     for k in range(n_lobes):
-        r = np.array(
-            [width * rng.uniform(0.28, 0.42), depth * rng.uniform(0.32, 0.48), span * rng.uniform(0.3, 0.42)]
-        )
-        c = np.array(
-            [
-                rng.uniform(-1, 1) * max(width / 2 - r[0], 0.02),
-                rng.uniform(-1, 1) * max(depth / 2 - r[1], 0.02),
-                0.0,
-            ]
-        )
+        r = np.array([width, depth, span]) * rng.uniform([0.22, 0.28, 0.24], [0.34, 0.4, 0.36])
+        c = np.zeros(3)
+        c[:2] = rng.uniform(-1, 1, 2) * np.maximum([width / 2 - r[0], depth / 2 - r[1]], 0.02)
         if k == 0:
             c[2] = z0 + span - r[2]
         elif k == 1 and z0 == 0.0:
             c[2] = 0.8 * r[2]
         else:
             c[2] = z0 + rng.uniform(r[2] * 0.8, max(span - r[2], r[2] * 0.9))
-        disp = _lobe_displacement(rng, uv, crop.roughness)
-        verts = base + c + uv * r * disp[:, None]
+        disp = _lobe_displacement(rng, crop.roughness)
+        verts = base + c + uv * r * disp(uv)[:, None]
         col = _jitter_color(rng, leaf, crop.color_jitter * 0.6, len(uf))
         mb.add(verts, uf, textures.LEAF, PLANT_ID, col)
-        lobes.append((c, r))
+        lobes.append((c, r, disp))
     if crop.trunk_radius > 0 and z0 > 0:
         tv, tf = prism(crop.trunk_radius, -0.05, z0 + 0.15, 6)
         mb.add(base + tv, tf, textures.WOOD, PLANT_ID, _jitter_color(rng, [0.25, 0.17, 0.1], 0.05))
@@ -288,12 +287,16 @@ def _add_fruit(
     cand = rng.normal(size=(n * 8, 3))
     cand /= np.linalg.norm(cand, axis=1, keepdims=True)
     which = rng.integers(0, len(lobes), n * 8)
-    cs = np.array([c for c, _ in lobes])
-    rs = np.array([r for _, r in lobes])
-    pts = cs[which] + cand * rs[which] * 0.97
+    cs = np.array([c for c, _, _ in lobes])
+    rs = np.array([r for _, r, _ in lobes])
+    scale = np.empty(len(cand))
+    for k, (_, _, disp) in enumerate(lobes):
+        sel = which == k
+        scale[sel] = disp(cand[sel])
+    pts = cs[which] + cand * rs[which] * scale[:, None]
     # keep points on the outer surface (inside no other lobe) within the fruit zone
     q = (pts[:, None, :] - cs[None]) / rs[None]
-    inside = (q**2).sum(axis=2) < 0.9
+    inside = (q**2).sum(axis=2) < 0.85
     inside[np.arange(len(pts)), which] = False
     zf = pts[:, 2] / height
     ok = ~inside.any(axis=1) & (zf >= fr.zone[0]) & (zf <= fr.zone[1])
@@ -306,11 +309,11 @@ def _add_fruit(
     k = 0
     for p in pts:
         if fr.bunch > 1:  # hanging bunch: berries in a downward cone below the attachment point
-            m = fr.bunch
-            dz = rng.uniform(0, 0.16, m)
-            rad = (0.05 * (1 - dz / 0.2))[:, None] * rng.uniform(0.2, 1.0, (m, 1))
+            m, ln = fr.bunch, fr.bunch_length
+            dz = rng.uniform(0, ln, m)
+            rad = 0.35 * ln * (1 - dz / (1.25 * ln)) * rng.uniform(0.2, 1.0, m)
             ang = rng.uniform(0, 2 * np.pi, m)
-            centres = p + np.c_[rad[:, 0] * np.cos(ang), rad[:, 0] * np.sin(ang), -dz - 0.02]
+            centres = p + np.c_[rad * np.cos(ang), rad * np.sin(ang), -dz - fr.radius[1]]
         else:
             centres = p[None]
         for c in centres:
@@ -418,7 +421,9 @@ def ground_classes(
 ) -> np.ndarray:
     """Class raster: soil strips under the lines, path tracks on lane centres / headlands / gaps, grass."""
     res = profile.ground.raster_resolution
-    edge = 0.08 * _coarse_noise(rng, gx.shape, max(int(0.3 / res), 1))
+    edge = 0.09 * _coarse_noise(rng, gx.shape, max(int(1.2 / res), 1)) + 0.025 * _coarse_noise(
+        rng, gx.shape, max(int(0.25 / res), 1)
+    )
     yl = gy - lateral_offset(profile, gx)
     cls = np.full(gx.shape, GRASS_ID, np.uint8)
     half_path = profile.ground.path_width / 2

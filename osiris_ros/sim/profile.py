@@ -27,6 +27,7 @@ class FruitProfile:
     color_jitter: float = 0.05
     zone: Range = (0.25, 0.95)  # fraction of plant height where fruit hangs
     bunch: int = 1  # berries per bunch (grapes: ~12)
+    bunch_length: float = 0.05  # m, length of a hanging bunch
 
 
 @dataclass(frozen=True)
@@ -37,8 +38,8 @@ class CropProfile:
     width: Range = (0.7, 1.1)  # m, canopy extent along the line
     depth: Range = (0.6, 0.9)  # m, canopy extent across the line
     canopy_base: float = 0.0  # m, canopy starts this high (vines: trunk below)
-    lobes: Range = (3.0, 6.0)  # ellipsoid lobes per canopy
-    roughness: float = 0.18  # relative radial displacement of the lobe surfaces
+    lobes: Range = (5.0, 9.0)  # ellipsoid lobes per canopy
+    roughness: float = 0.22  # relative radial displacement of the lobe surfaces
     trunk_radius: float = 0.0  # m, 0 = no visible trunk
     leaf_color: tuple[float, float, float] = (0.13, 0.28, 0.07)
     color_jitter: float = 0.04
@@ -62,7 +63,7 @@ class GroundProfile:
     slope: tuple[float, float] = (0.0, 0.0)  # dz/dx, dz/dy
     undulation: float = 0.04  # m amplitude of gentle ground waves
     undulation_wavelength: float = 12.0  # m
-    path_width: float = 1.2  # m, bare track along lane centres and headlands
+    path_width: float = 0.9  # m, bare track along lane centres and headlands
     margin: float = 12.0  # m of modelled grass around the farm (beyond: coarse ground to horizon)
     horizon: float = 250.0  # m, ground extent
     raster_resolution: float = 0.05  # m, ground class / shadow raster cell

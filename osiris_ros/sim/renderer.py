@@ -43,10 +43,10 @@ for _cls, _tex, _rgb in (
     _GROUND_TEX[_cls] = _tex
     _GROUND_RGB[_cls] = _rgb
 # per projection axis: the two world coordinates used as texture (u, v)
-_UV_AXES = np.array([[1, 2], [0, 2], [0, 1]])
 SKY_ZENITH = np.array([0.18, 0.32, 0.62], np.float32)
 SKY_HORIZON = np.array([0.62, 0.70, 0.80], np.float32)
 HAZE_DISTANCE = 350.0  # m, e-folding distance of atmospheric haze
+GROUND_EDGE_JITTER = 0.1  # m per unit of grass-texture contrast
 
 
 @dataclass
@@ -57,49 +57,68 @@ class StereoFrame:
     labels: np.ndarray  # (H, W) uint8 left semantic class
 
 
-def _cast(
-    scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, dirs: np.ndarray, nthreads: int
-) -> tuple[np.ndarray, np.ndarray]:
-    rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
-    out = scene.cast_rays(o3d.core.Tensor(rays), nthreads=nthreads)
+def _fill_rays(rays: np.ndarray, dirs_cam: np.ndarray, T: np.ndarray) -> None:  # noqa: N803
+    """rays[:, :3] = camera origin, rays[:, 3:] = directions rotated into odom (cv2 SIMD transform)."""
+    rays[:, :3] = T[:3, 3]
+    rays[:, 3:] = cv2.transform(dirs_cam.reshape(-1, 1, 3), T[:3, :3]).reshape(-1, 3)
+
+
+def _cast(scene: o3d.t.geometry.RaycastingScene, rays: np.ndarray, nthreads: int) -> tuple[np.ndarray, ...]:
+    out = scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=nthreads)
     return out["t_hit"].numpy(), out["primitive_ids"].numpy()
 
 
-def _camera_rays(camera, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: N803
-    d = pixel_rays(int(camera.width), int(camera.height), np.asarray(camera.K)) @ T[:3, :3].T.astype(
-        np.float32
+def _farm_xy(farm: Farm, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    T = farm.T_farm_odom.astype(np.float32)  # noqa: N806
+    return (
+        T[0, 0] * x + T[0, 1] * y + T[0, 2] * z + T[0, 3],
+        T[1, 0] * x + T[1, 1] * y + T[1, 2] * z + T[1, 3],
     )
-    return np.broadcast_to(T[:3, 3].astype(np.float32), d.shape), d
 
 
-def _ground_labels(farm: Farm, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    T = farm.T_farm_odom  # noqa: N806
-    q = points[:, :2] @ T[:2, :2].T + points[:, 2:3] * T[:2, 2] + T[:2, 3]
-    return farm.raster.lookup(q)
+def ground_lookup(
+    farm: Farm, x: np.ndarray, y: np.ndarray, z: np.ndarray, dist_over_f: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(class, light, tint) of ground hit points (odom x, y, z); `dist_over_f` = distance / fx.
+
+    The raster is looked up at a position jittered by a world-anchored, mip-mapped grass texture
+    (GROUND_EDGE_JITTER m), so class borders are ragged like real grass edges instead of showing
+    raster cells; the same function serves the stereo and the ground-truth renderers.
+    """
+    atlas = textures.build_atlas(farm.texture_seed)
+    mat = np.full(len(x), textures.GRASS, np.uint8)
+    j = atlas.sample(mat, 0.5 * x + 3.3, 0.5 * y + 1.7, 0.5 * dist_over_f, blend=False) - 1.0
+    j *= GROUND_EDGE_JITTER
+    return farm.raster.lookup(*_farm_xy(farm, x + j, y - j, z))
 
 
 def render_ground_truth(
     farm: Farm,
     T_odom_cam_optical: np.ndarray,
-    camera,  # noqa: N803
-    nthreads: int = 0,
+    camera,
+    nthreads: int = 0,  # noqa: N803
 ) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth (depth float32 HxW metres NaN = no hit, labels uint8 HxW) for one camera pose."""
-    T = np.asarray(T_odom_cam_optical, dtype=np.float64)
+    T = np.asarray(T_odom_cam_optical, dtype=np.float64)  # noqa: N806
     if T.shape != (4, 4):
         raise ValueError(f"T_odom_cam_optical: expected a 4x4 matrix, got shape {T.shape}")
     h, w = int(camera.height), int(camera.width)
-    o, d = _camera_rays(camera, T)
-    t, prim = _cast(farm.scene, o, d, nthreads)
-    hit = np.isfinite(t)
+    rays = np.empty((h * w, 6), np.float32)
+    _fill_rays(rays, pixel_rays(w, h, np.asarray(camera.K)), T)
+    t, prim = _cast(farm.scene, rays, nthreads)
+    hit = np.flatnonzero(np.isfinite(t))
     labels = np.full(t.shape, SKY_ID, np.uint8)
-    f = prim[hit]
-    cls = farm.face_class[f]
-    ground = farm.face_material[f] == textures.GROUND
-    pts = o[hit][ground] + t[hit][ground, None] * d[hit][ground]
-    cls[ground] = _ground_labels(farm, pts)[0]
+    f = np.take(prim, hit)
+    cls = np.take(farm.face_class, f)
+    g = np.flatnonzero(np.take(farm.face_material, f) == textures.GROUND)
+    if len(g):
+        r = np.take(rays, hit[g], axis=0)
+        th = np.take(t, hit[g])
+        p = r[:, :3] + th[:, None] * r[:, 3:]
+        dist_f = th * np.linalg.norm(r[:, 3:], axis=1) / np.float32(camera.K[0][0])
+        cls[g] = ground_lookup(farm, p[:, 0], p[:, 1], p[:, 2], dist_f.astype(np.float32))[0]
     labels[hit] = cls
-    depth = np.where(hit, t, np.nan).astype(np.float32)
+    depth = np.where(np.isfinite(t), t, np.nan).astype(np.float32)
     return depth.reshape(h, w), labels.reshape(h, w)
 
 
@@ -122,88 +141,96 @@ class StereoRenderer:
         self.noise = noise
         self.blur_sigma = blur_sigma
         self.exposure = exposure
-        self.rng = np.random.default_rng(seed)
+        cv2.setRNGSeed(seed)
         self.atlas = textures.build_atlas(farm.texture_seed)
         self.dirs = pixel_rays(self.camera.width, self.camera.height, self.camera.K)
+        n = len(self.dirs)
+        self.rays = np.empty((2 * n, 6), np.float32)
         tri = farm.vertices[farm.faces].astype(np.float32)
-        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        self.normals = (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)).astype(np.float32)
-        self.axis = np.abs(self.normals).argmax(axis=1).astype(np.uint8)
-        self.T_farm_odom = farm.T_farm_odom
+        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+        # per-face records, gathered once per hit: float (r, g, b, light, normal, -), uint8 (mat, cls, axis)
+        self.face_f = np.zeros((len(nrm), 8), np.float32)
+        self.face_f[:, :3] = farm.face_color
+        self.face_f[:, 3] = farm.face_light / 255.0
+        self.face_f[:, 4:7] = nrm
+        self.face_u = np.zeros((len(nrm), 4), np.uint8)
+        self.face_u[:, 0] = farm.face_material
+        self.face_u[:, 1] = farm.face_class
+        self.face_u[:, 2] = np.abs(nrm).argmax(axis=1)
         self.up = farm.T_odom_farm[:3, 2].astype(np.float32)  # farm z (gravity up) in odom
         self.sun = farm.sun_direction.astype(np.float32)
+        self.gamma_lut = (np.power(np.linspace(0.0, 1.0, 4096), 1.0 / 2.2) * 255.0).astype(np.float32)
+        self.noise_buf = np.empty((self.camera.height, self.camera.width, 3), np.float32)
         _ = farm.scene  # build the BVH now
 
     def render(self, T_odom_left: np.ndarray) -> StereoFrame:  # noqa: N803
         """Render left and right images (one ray cast) and the left ground truth."""
         cam = self.camera
-        T_r = T_odom_left @ T_left_right(cam.baseline)  # noqa: N806
         n = len(self.dirs)
-        origins = np.empty((2 * n, 3), np.float32)
-        dirs = np.empty((2 * n, 3), np.float32)
-        for k, T in enumerate((T_odom_left, T_r)):  # noqa: N806
-            dirs[k * n : (k + 1) * n] = self.dirs @ T[:3, :3].T.astype(np.float32)
-            origins[k * n : (k + 1) * n] = T[:3, 3]
-        t, prim = _cast(self.farm.scene, origins, dirs, self.nthreads)
-        rgb, labels = self._shade(t, prim, origins, dirs)
-        imgs = []
-        for k in range(2):
-            img = rgb[k * n : (k + 1) * n].reshape(cam.height, cam.width, 3)
-            imgs.append(self._sensor(img))
-        depth = np.where(np.isfinite(t[:n]), t[:n], np.nan).astype(np.float32).reshape(cam.height, cam.width)
-        return StereoFrame(imgs[0], imgs[1], depth, labels[:n].reshape(cam.height, cam.width))
+        T_l = np.asarray(T_odom_left, dtype=np.float64)  # noqa: N806
+        _fill_rays(self.rays[:n], self.dirs, T_l)
+        _fill_rays(self.rays[n:], self.dirs, T_l @ T_left_right(cam.baseline))
+        t, prim = _cast(self.farm.scene, self.rays, self.nthreads)
+        rgb, labels = self._shade(t, prim)
+        left = self._sensor(rgb[:n].reshape(cam.height, cam.width, 3))
+        right = self._sensor(rgb[n:].reshape(cam.height, cam.width, 3))
+        depth = np.where(np.isfinite(t[:n]), t[:n], np.nan).astype(np.float32)
+        return StereoFrame(
+            left, right, depth.reshape(cam.height, cam.width), labels[:n].reshape(cam.height, cam.width)
+        )
 
-    def _shade(
-        self, t: np.ndarray, prim: np.ndarray, origins: np.ndarray, dirs: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _shade(self, t: np.ndarray, prim: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         farm = self.farm
-        hit = np.isfinite(t)
-        idx = np.flatnonzero(hit)
-        f = prim[idx]
-        th = t[idx]
-        d = dirs[idx]
-        p = origins[idx] + th[:, None] * d
-        mat = farm.face_material[f]
-        cls = farm.face_class[f]
-        color = farm.face_color[f]
-        light = farm.face_light[f].astype(np.float32) * (1.0 / 255.0)
-        axis = self.axis[f]
+        hitmask = np.isfinite(t)
+        idx = np.flatnonzero(hitmask)
+        f = np.take(prim, idx)
+        th = np.take(t, idx)
+        r = np.ascontiguousarray(np.take(self.rays, idx, axis=0).T)  # (6, M): origin, direction
+        ff = np.ascontiguousarray(np.take(self.face_f, f, axis=0).T)  # (8, M)
+        fu = np.ascontiguousarray(np.take(self.face_u, f, axis=0).T)  # (4, M)
+        dx, dy, dz = r[3], r[4], r[5]
+        px, py, pz = r[0] + th * dx, r[1] + th * dy, r[2] + th * dz
+        mat, cls, axis = fu[0], fu[1], fu[2]
+        col, light = ff[:3], ff[3]
+        dlen = np.sqrt(dx * dx + dy * dy + dz * dz)
+        dist = th * dlen
         g = np.flatnonzero(mat == textures.GROUND)
         if len(g):
-            gcls, glight, gtint = _ground_labels(farm, p[g])
+            gcls, glight, gtint = ground_lookup(
+                farm, px[g], py[g], pz[g], dist[g] / np.float32(self.camera.fx)
+            )
             cls[g] = gcls
             mat[g] = _GROUND_TEX[gcls]
-            color[g] = _GROUND_RGB[gcls] * (gtint.astype(np.float32) * (1.0 / 128.0))[:, None]
+            col[:, g] = _GROUND_RGB[gcls].T * (gtint.astype(np.float32) * (1.0 / 128.0))
             light[g] = glight.astype(np.float32) * (1.0 / 255.0)
             axis[g] = 2
-        nrm = self.normals[f]
-        dn = np.einsum("ij,ij->i", nrm, d)
-        nrm = np.where((dn > 0)[:, None], -nrm, nrm)
-        dlen = np.linalg.norm(d, axis=1)
+        nx, ny, nz = ff[4], ff[5], ff[6]
+        dn = nx * dx + ny * dy + nz * dz
         cos_i = np.abs(dn) / dlen
-        dist = th * dlen
         footprint = dist / (self.camera.fx * np.maximum(cos_i, 0.2))
-        uv = _UV_AXES[axis]
-        rows = np.arange(len(p))
-        u = p[rows, uv[:, 0]]
-        v = p[rows, uv[:, 1]]
+        u = np.where(axis == 0, py, px)
+        v = np.where(axis == 2, py, pz)
         tex = self.atlas.sample(mat, u, v, footprint)
-        tex2 = self.atlas.sample(mat, 0.37 * u + 0.21 * v + 13.1, 0.37 * v - 0.21 * u + 7.7, footprint * 0.43)
+        tex2 = self.atlas.sample(
+            mat, 0.37 * u + 0.21 * v + 13.1, 0.37 * v - 0.21 * u + 7.7, footprint * 0.43, blend=False
+        )
         tex *= 0.55 + 0.45 * tex2
-        ndl = nrm @ self.sun
-        leaf = mat == textures.LEAF
-        ndl = np.where(leaf, (ndl + 0.35) / 1.35, ndl)  # foliage: light wraps (translucency)
+        ndl = -np.sign(dn) * (
+            nx * self.sun[0] + ny * self.sun[1] + nz * self.sun[2]
+        )  # normal faces the camera
+        ndl = np.where(mat == textures.LEAF, (ndl + 0.35) * (1 / 1.35), ndl)  # foliage: light wraps
         shade = farm.ambient * (0.45 + 0.55 * light) + farm.sun_strength * np.maximum(ndl, 0.0) * light
-        col = color * (tex * shade)[:, None]
-        haze = (1.0 - np.exp(-dist / HAZE_DISTANCE))[:, None]
-        col = col * (1.0 - haze) + SKY_HORIZON * haze
+        haze = 1.0 - np.exp(dist * (-1.0 / HAZE_DISTANCE))
+        k = tex * shade * (1.0 - haze)
         rgb = np.empty((len(t), 3), np.float32)
-        rgb[idx] = col
+        for c in range(3):
+            rgb[idx, c] = col[c] * k + SKY_HORIZON[c] * haze
         labels = np.full(len(t), SKY_ID, np.uint8)
         labels[idx] = cls
-        miss = np.flatnonzero(~hit)
+        miss = np.flatnonzero(~hitmask)
         if len(miss):
-            rgb[miss] = self._sky(dirs[miss])
+            rgb[miss] = self._sky(np.take(self.rays, miss, axis=0)[:, 3:])
         return rgb, labels
 
     def _sky(self, d: np.ndarray) -> np.ndarray:
@@ -212,7 +239,7 @@ class StereoRenderer:
         base = SKY_HORIZON + (SKY_ZENITH - SKY_HORIZON) * np.sqrt(e)[:, None]
         ez = np.maximum(e, 0.03)
         mat = np.full(len(d), textures.CLOUD, np.uint8)
-        cloud = self.atlas.sample(mat, d[:, 0] / ez * 0.5, d[:, 1] / ez * 0.5, np.full(len(d), 0.004) / ez)
+        cloud = self.atlas.sample(mat, d[:, 0] / ez * 0.5, d[:, 1] / ez * 0.5, 0.004 / ez, blend=False)
         cloud *= np.clip(e * 6.0, 0.0, 1.0)
         sun_glow = np.clip(d @ self.sun, 0.0, 1.0) ** 32
         return (
@@ -222,10 +249,14 @@ class StereoRenderer:
         )
 
     def _sensor(self, img: np.ndarray) -> np.ndarray:
-        """Optics and sensor: blur, exposure, gamma, noise, 8-bit BGR."""
+        """Optics and sensor: blur, exposure, gamma (LUT), noise, 8-bit BGR."""
         if self.blur_sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma)
-        srgb = np.power(np.clip(img * self.exposure, 0.0, 1.0), 1.0 / 2.2) * 255.0
+        if self.exposure != 1.0:
+            img = img * self.exposure
+        lut_idx = np.clip(img * 4095.0, 0, 4095).astype(np.int16)
+        srgb = np.take(self.gamma_lut, lut_idx)
         if self.noise > 0:
-            srgb += self.rng.normal(0.0, self.noise, srgb.shape).astype(np.float32)
-        return np.clip(srgb + 0.5, 0, 255).astype(np.uint8)[:, :, ::-1].copy()
+            cv2.randn(self.noise_buf, 0.0, self.noise)
+            srgb += self.noise_buf
+        return cv2.cvtColor(np.clip(srgb + 0.5, 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR)

@@ -11,6 +11,7 @@ matching needs) and multiplies two samples at incommensurate scales so the patte
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -36,26 +37,41 @@ class TextureAtlas:
     def levels(self) -> int:
         return len(self.sizes)
 
-    def sample(self, material: np.ndarray, u: np.ndarray, v: np.ndarray, footprint: np.ndarray) -> np.ndarray:
-        """Trilinear-in-level, nearest-in-texel lookup at world coordinates (u, v) metres.
+    def sample(
+        self, material: np.ndarray, u: np.ndarray, v: np.ndarray, footprint: np.ndarray, blend: bool = True
+    ) -> np.ndarray:
+        """Mip-mapped nearest-texel lookup at world coordinates (u, v) metres.
 
-        `footprint` is the pixel's size on the surface in metres; it picks the mip level.
+        `footprint` (the pixel's size on the surface, metres) picks the mip level; with `blend` the
+        two nearest levels are mixed (trilinear in level), else the nearest level is used.
         """
-        texel = self.texel[material]
-        lev = np.log2(np.maximum(footprint / texel, 1e-6))
-        lev = np.clip(lev, 0.0, self.levels - 1.001)
-        l0 = lev.astype(np.int64)
-        frac = (lev - l0).astype(np.float32)
-        a = self._fetch(material, l0, u / texel, v / texel)
-        b = self._fetch(material, l0 + 1, u / texel, v / texel)
+        inv_texel = np.take(self.inv_texel, material)
+        lev = np.log2(np.maximum(footprint * inv_texel, np.float32(1e-6)))
+        np.clip(lev, 0.0, self.levels - 1.001, out=lev)
+        tu, tv = u * inv_texel, v * inv_texel
+        if not blend:
+            return self._fetch(material, (lev + 0.5).astype(np.int32), tu, tv)
+        l0 = lev.astype(np.int32)
+        frac = lev - l0.astype(np.float32)
+        a = self._fetch(material, l0, tu, tv)
+        b = self._fetch(material, l0 + 1, tu, tv)
         return a + (b - a) * frac
 
     def _fetch(self, material: np.ndarray, level: np.ndarray, tu: np.ndarray, tv: np.ndarray) -> np.ndarray:
-        size = self.sizes[level]
-        scale = np.ldexp(1.0, -level)
-        iu = np.floor(tu * scale).astype(np.int64) % size
-        iv = np.floor(tv * scale).astype(np.int64) % size
-        return self.buffer[self.offsets[material, level] + iv * size + iu]
+        key = material.astype(np.int32) * self.levels + level
+        mask = np.take(self.masks, level)  # tile sides are powers of two
+        scale = np.take(self.scales, level)
+        iu = (tu * scale).astype(np.int32) & mask
+        iv = (tv * scale).astype(np.int32) & mask
+        return np.take(self.buffer, np.take(self.offsets32, key) + iv * (mask + 1) + iu)
+
+    def __post_init__(self) -> None:
+        self.inv_texel = (1.0 / self.texel).astype(np.float32)
+        self.masks = (self.sizes - 1).astype(np.int32)
+        self.scales = np.ldexp(np.float32(1.0), -np.arange(len(self.sizes), dtype=np.int32)).astype(
+            np.float32
+        )
+        self.offsets32 = self.offsets.ravel().astype(np.int32)
 
 
 def fractal_noise(rng: np.random.Generator, size: int, beta: float, aniso: float = 1.0) -> np.ndarray:
@@ -96,37 +112,67 @@ def _leaf_tile(rng: np.random.Generator) -> np.ndarray:
 
 
 def _grass_tile(rng: np.random.Generator) -> np.ndarray:
-    img = (0.8 + 0.2 * fractal_noise(rng, TILE, 2.2)).astype(np.float32)
+    """Dense blades (bright, 2-3 texels wide) over dark gaps, with clump-scale variation."""
+    img = (0.3 + 0.08 * fractal_noise(rng, TILE, 1.2)).astype(np.float32)
 
     def draw(big: np.ndarray, s: int) -> None:
-        for _ in range(9000):
+        for _ in range(14000):
             x, y = rng.uniform(s, 2 * s, 2)
             ang = rng.uniform(0, np.pi)
-            ln = rng.uniform(6, 18)
+            ln = rng.uniform(8, 26)
             p2 = (int(x + ln * np.cos(ang)), int(y + ln * np.sin(ang)))
-            cv2.line(big, (int(x), int(y)), p2, float(rng.uniform(0.45, 1.6)), 1, cv2.LINE_AA)
+            cv2.line(
+                big, (int(x), int(y)), p2, float(rng.uniform(0.5, 1.9)), int(rng.integers(1, 4)), cv2.LINE_AA
+            )
 
-    return _wrap_draw(img, draw)
+    img = _wrap_draw(img, draw)
+    return img * (1.0 + 0.3 * fractal_noise(rng, TILE, 1.6))
 
 
 def _pebbles(rng: np.random.Generator, img: np.ndarray, n: int, rmax: float) -> np.ndarray:
+    """Small bright / dark grains."""
+
     def draw(big: np.ndarray, s: int) -> None:
         for _ in range(n):
             c = (int(rng.uniform(s, 2 * s)), int(rng.uniform(s, 2 * s)))
             r = int(rng.uniform(1, rmax))
-            cv2.circle(big, c, r, float(rng.uniform(0.55, 1.6)), -1, cv2.LINE_AA)
+            cv2.circle(big, c, r, float(rng.uniform(0.45, 1.7)), -1, cv2.LINE_AA)
+
+    return _wrap_draw(img, draw)
+
+
+def _clods(rng: np.random.Generator, img: np.ndarray, n: int, rmin: float, rmax: float) -> np.ndarray:
+    """Lit stones / soil clods: discs with a bright sunward half and a dark cast side."""
+
+    def draw(big: np.ndarray, s: int) -> None:
+        for _ in range(n):
+            c = np.array([rng.uniform(s, 2 * s), rng.uniform(s, 2 * s)])
+            r = rng.uniform(rmin, rmax)
+            shade = float(rng.uniform(0.7, 1.5))
+            cv2.circle(big, (int(c[0] + r * 0.35), int(c[1] + r * 0.35)), int(r), 0.25, -1, cv2.LINE_AA)
+            cv2.circle(big, (int(c[0]), int(c[1])), int(r), shade, -1, cv2.LINE_AA)
+            cv2.circle(
+                big,
+                (int(c[0] - r * 0.3), int(c[1] - r * 0.3)),
+                max(int(r * 0.45), 1),
+                shade * 1.3,
+                -1,
+                cv2.LINE_AA,
+            )
 
     return _wrap_draw(img, draw)
 
 
 def _soil_tile(rng: np.random.Generator) -> np.ndarray:
-    img = 1.0 + 0.22 * fractal_noise(rng, TILE, 2.0) + 0.12 * fractal_noise(rng, TILE, 0.8)
-    return _pebbles(rng, img.astype(np.float32), 1500, 4)
+    img = 0.9 + 0.3 * fractal_noise(rng, TILE, 1.6) + 0.12 * fractal_noise(rng, TILE, 0.6)
+    img = _clods(rng, img.astype(np.float32), 900, 2, 9)
+    return _pebbles(rng, img, 1500, 3)
 
 
 def _path_tile(rng: np.random.Generator) -> np.ndarray:
-    img = 1.0 + 0.18 * fractal_noise(rng, TILE, 2.2) + 0.1 * fractal_noise(rng, TILE, 1.0)
-    return _pebbles(rng, img.astype(np.float32), 2500, 3)
+    img = 1.0 + 0.22 * fractal_noise(rng, TILE, 1.6) + 0.1 * fractal_noise(rng, TILE, 0.6)
+    img = _clods(rng, img.astype(np.float32), 1400, 1.5, 6)
+    return _pebbles(rng, img, 2500, 3)
 
 
 def _wood_tile(rng: np.random.Generator) -> np.ndarray:
@@ -144,10 +190,11 @@ def _cloud_tile(rng: np.random.Generator) -> np.ndarray:
 
 
 # metres per level-0 texel of each material, in material-id order (clouds: units of cloud height)
-TEXEL_SIZE = (0.004, 0.004, 0.003, 0.0025, 0.001, 0.002, 0.01)
+TEXEL_SIZE = (0.004, 0.004, 0.004, 0.0025, 0.001, 0.002, 0.01)
 _MAKERS = (_soil_tile, _path_tile, _grass_tile, _leaf_tile, _fruit_tile, _wood_tile, _cloud_tile)
 
 
+@lru_cache(maxsize=4)
 def build_atlas(seed: int, levels: int = 7) -> TextureAtlas:
     """All material tiles with `levels` mip levels each, deterministic for `seed`."""
     rng = np.random.default_rng(seed)

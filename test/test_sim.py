@@ -1,0 +1,260 @@
+"""Synthetic farm: generator, renderer realism (ORB, SGBM vs ground truth), bag contents, ground truth."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+from sim_fixtures import DEMO_PROFILE, SMALL_FARM_SECONDS, small_farm  # noqa: F401 (fixture)
+
+from osiris_ros.semantics import PRODUCE_IDS, TRAVERSABLE_IDS
+from osiris_ros.sim.bag_writer import COMPRESSED_FORMAT
+from osiris_ros.sim.camera import StereoCamera, read_hd720_intrinsics
+from osiris_ros.sim.dataset import make_farm_bag
+from osiris_ros.sim.farm import generate_farm, load_farm, load_trajectory
+from osiris_ros.sim.profile import SectionProfile, load_profile, profile_from_dict
+from osiris_ros.sim.renderer import StereoRenderer, render_ground_truth
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+CALIB = "/work/shared/data/terrasentia_zed2_calib/sensor_parameters.txt"
+ZED = "/zed/zed_node"
+
+
+def _tiny_profile():
+    """The demo profile shrunk to two short sections (fast generation for determinism tests)."""
+    p = load_profile(DEMO_PROFILE)
+    secs = tuple(replace(s, lines=3, line_length=6.0) for s in p.sections)
+    traj = replace(p.trajectory, lanes=((0, 0), (0, 1)))
+    return replace(p, sections=secs, trajectory=traj)
+
+
+@pytest.fixture(scope="module")
+def renderer(small_farm):  # noqa: F811
+    farm = load_farm(small_farm.farm_dir)
+    return StereoRenderer(farm), load_trajectory(small_farm.farm_dir)
+
+
+def _left_images(bag_dir, every=10):
+    with Reader(bag_dir) as r:
+        conns = [c for c in r.connections if c.topic == f"{ZED}/left/image_rect_color/compressed"]
+        for k, (c, _, raw) in enumerate(r.messages(connections=conns)):
+            if k % every == 0:
+                msg = TS.deserialize_cdr(raw, c.msgtype)
+                yield cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
+
+
+def test_camera_intrinsics_from_calibration():
+    fx, fy, cx, cy = read_hd720_intrinsics(CALIB)
+    hd = StereoCamera.zed2i("hd720", (fx, fy, cx, cy))
+    assert (hd.width, hd.height, hd.fx, hd.cx) == (
+        1280,
+        720,
+        pytest.approx(527.209, abs=1e-3),
+        pytest.approx(627.528, abs=1e-3),
+    )
+    vga = StereoCamera.zed2i("vga", (fx, fy, cx, cy))
+    assert (vga.width, vga.height) == (672, 376)
+    assert vga.fx == pytest.approx(527.209 * 0.525, rel=1e-6) and vga.fx == vga.fy
+    assert vga.P(right=True)[0, 3] == pytest.approx(-vga.fx * 0.12)
+
+
+def test_orb_finds_many_well_spread_features(small_farm):  # noqa: F811
+    orb = cv2.ORB_create(nfeatures=2000)
+    for img in _left_images(small_farm.bag, every=15):
+        kps = orb.detect(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), None)
+        assert len(kps) >= 500
+        h, w = img.shape[:2]
+        pts = np.array([k.pt for k in kps])
+        cells = np.zeros((4, 4), int)
+        np.add.at(cells, ((pts[:, 1] * 4 / h).astype(int), (pts[:, 0] * 4 / w).astype(int)), 1)
+        # the sky (top band) may be featureless; the rest of the image must be covered
+        assert (cells[1:] >= 5).sum() >= 11, cells
+        assert (cells >= 5).sum() >= 12, cells
+
+
+def test_sgbm_disparity_matches_ground_truth_depth(renderer):
+    r, traj = renderer
+    cam = r.camera
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=0,
+        numDisparities=64,
+        blockSize=5,
+        P1=8 * 3 * 25,
+        P2=32 * 3 * 25,
+        uniquenessRatio=10,
+        speckleWindowSize=100,
+        speckleRange=2,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )
+    for k in (0, len(traj.times) // 2):
+        f = r.render(traj.T[k] @ r.farm.T_base_camera)
+        disp = sgbm.compute(f.left, f.right).astype(np.float32) / 16.0
+        depth = cam.fx * cam.baseline / np.where(disp > 0.5, disp, np.nan)
+        valid = np.isfinite(depth) & np.isfinite(f.depth) & (f.depth < 10.0)
+        valid[:, :64] = False
+        assert valid.mean() > 0.4
+        rel = np.abs(depth[valid] - f.depth[valid]) / f.depth[valid]
+        assert np.median(rel) <= 0.05, np.median(rel)
+
+
+def test_ground_truth_renderer_matches_geometry(small_farm):  # noqa: F811
+    farm = load_farm(small_farm.farm_dir)
+    traj = load_trajectory(small_farm.farm_dir)
+    assert np.allclose(traj.T[0], np.eye(4))
+    cam = farm.camera
+    T_cam = traj.T[0] @ farm.T_base_camera  # noqa: N806
+    depth, labels = render_ground_truth(farm, T_cam, cam)
+    assert depth.shape == labels.shape == (cam.height, cam.width) and depth.dtype == np.float32
+    assert np.array_equal(np.isnan(depth), labels == 6)
+    # bottom-centre pixel hits the (nearly flat) ground at the analytic depth, on ground classes
+    v = cam.height - 1
+    below_axis = np.arctan((v - cam.cy) / cam.fy)
+    dep = np.deg2rad(farm.camera_pitch_deg) + below_axis
+    z_expected = farm.camera_height / np.sin(dep) * np.cos(below_axis)
+    assert depth[v, cam.width // 2] == pytest.approx(z_expected, rel=0.05)
+    assert set(np.unique(labels[v - 20 :, cam.width // 3 : 2 * cam.width // 3])) <= TRAVERSABLE_IDS | {1}
+    # bushes are visible on both sides as produce
+    assert np.isin(labels[:, : cam.width // 4], list(PRODUCE_IDS)).mean() > 0.2
+    assert np.isin(labels[:, -cam.width // 4 :], list(PRODUCE_IDS)).mean() > 0.2
+    # the stereo renderer's left ground truth is the same
+    frame = StereoRenderer(farm).render(T_cam)
+    assert np.array_equal(frame.labels, labels)
+    assert np.allclose(frame.depth, depth, equal_nan=True)
+
+
+def test_bag_mcap_compressed_contents(small_farm):  # noqa: F811
+    n = int(round(SMALL_FARM_SECONDS * 15))
+    traj = load_trajectory(small_farm.farm_dir)
+    with Reader(small_farm.bag) as r:
+        topics = {c.topic: (c.msgtype, c.msgcount) for c in r.connections}
+        assert topics == {
+            f"{ZED}/left/image_rect_color/compressed": ("sensor_msgs/msg/CompressedImage", n),
+            f"{ZED}/right/image_rect_color/compressed": ("sensor_msgs/msg/CompressedImage", n),
+            f"{ZED}/left/camera_info": ("sensor_msgs/msg/CameraInfo", n),
+            f"{ZED}/right/camera_info": ("sensor_msgs/msg/CameraInfo", n),
+            "/ground_truth/odom": ("nav_msgs/msg/Odometry", n),
+            "/tf_static": ("tf2_msgs/msg/TFMessage", 1),
+        }
+        stamps: dict[str, list[int]] = {}
+        for c, t, raw in r.messages():
+            msg = TS.deserialize_cdr(raw, c.msgtype)
+            if c.topic == "/tf_static":
+                continue
+            st = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            assert st == t
+            stamps.setdefault(c.topic, []).append(st)
+            if c.topic.endswith("compressed"):
+                assert msg.format == COMPRESSED_FORMAT
+                side = "left" if "/left/" in c.topic else "right"
+                assert msg.header.frame_id == f"zed_{side}_camera_optical_frame"
+            elif c.topic.endswith("right/camera_info"):
+                assert msg.header.frame_id == "zed_right_camera_optical_frame"
+                assert msg.p[3] == pytest.approx(-msg.p[0] * 0.12) and (msg.width, msg.height) == (672, 376)
+            elif c.topic == "/ground_truth/odom":
+                assert (msg.header.frame_id, msg.child_frame_id) == ("odom", "base_link")
+                k = len(stamps[c.topic]) - 1
+                p = msg.pose.pose.position
+                assert [p.x, p.y, p.z] == pytest.approx(traj.T[k, :3, 3].tolist(), abs=1e-9)
+                assert msg.twist.twist.linear.x == pytest.approx(1.0, abs=0.15)
+    ref = stamps["/ground_truth/odom"]
+    assert all(s == ref for s in stamps.values())
+    assert np.allclose(np.diff(ref), 1e9 / 15, atol=1)
+
+
+def test_bag_sqlite3_raw_images(tmp_path):
+    run = make_farm_bag(
+        DEMO_PROFILE, tmp_path / "run", storage="sqlite3", compressed=False, duration=0.2, log=lambda *_: None
+    )
+    assert list(run.bag.glob("*.db3"))
+    with Reader(run.bag) as r:
+        conns = {c.topic: c for c in r.connections}
+        left = conns[f"{ZED}/left/image_rect_color"]
+        assert left.msgtype == "sensor_msgs/msg/Image" and left.msgcount == 3
+        _, _, raw = next(r.messages(connections=[left]))
+        msg = TS.deserialize_cdr(raw, left.msgtype)
+        assert (msg.encoding, msg.width, msg.height, msg.step) == ("bgra8", 672, 376, 672 * 4)
+        img = msg.data.reshape(376, 672, 4)
+        assert (img[:, :, 3] == 255).all() and img[:, :, :3].std() > 20
+    # the same arguments again: the complete run is reused, not regenerated
+    mtime = (run.root / "manifest.json").stat().st_mtime_ns
+    again = make_farm_bag(
+        DEMO_PROFILE, tmp_path / "run", storage="sqlite3", compressed=False, duration=0.2, log=lambda *_: None
+    )
+    assert (again.root / "manifest.json").stat().st_mtime_ns == mtime
+
+
+def test_ground_truth_json_consistent(small_farm):  # noqa: F811
+    gt = json.loads(small_farm.ground_truth.read_text())
+    profile = load_profile(DEMO_PROFILE)
+    assert gt["schema"] == "osiris_ground_truth/1" and gt["frame"] == "odom" and gt["farm"] == "demo"
+    lines = {ln["id"]: ln for ln in gt["lines"]}
+    rows = {r["id"]: r for r in gt["rows"]}
+    assert len(lines) == sum(s.lines for s in profile.sections)
+    assert len(rows) == sum(s.lines - 1 for s in profile.sections)
+    for p in gt["plants"]:
+        ln = lines[p["line"]]
+        assert p["id"] in ln["plants"] and ln["section"] == p["section"] and ln["crop"] == p["crop"]
+        pts = np.array(ln["points"])
+        d = np.min(np.linalg.norm(pts - np.array(p["position"][:2]), axis=1))
+        assert d < 1.0  # polyline vertices every ~1 m
+        assert all(a <= b for a, b in zip(p["bbox_min"], p["bbox_max"], strict=True))
+    for r in gt["rows"]:
+        a, b = (np.array(lines[i]["points"]) for i in r["lines"])
+        spacing = profile.sections[r["section"]].lane_spacing
+        gap = np.linalg.norm(a - b, axis=1)
+        assert np.allclose(gap, spacing, rtol=0.05)
+        assert lines[r["lines"][0]]["section"] == lines[r["lines"][1]]["section"] == r["section"]
+    for sec in gt["sections"]:
+        line_ids = sec["lines"]
+        for lid in line_ids[1:-1]:  # interior lines belong to two rows, edge lines to one
+            assert sum(lid in rows[r]["lines"] for r in sec["rows"]) == 2
+        for lid in (line_ids[0], line_ids[-1]):
+            assert sum(lid in rows[r]["lines"] for r in sec["rows"]) == 1
+    kinds = [lane["kind"] for lane in gt["lanes"]]
+    assert kinds.count("row") == len(rows) and kinds.count("headland") >= 2
+    assert all(lines[p["line"]] for p in gt["posts"]) and len(gt["posts"]) >= 2 * len(lines)
+    # missing plants: some slots are empty, so mean spacing exceeds the mean slot spacing
+    ln = gt["lines"][0]
+    xs = np.sort([gt["plants"][i]["position"][0] for i in ln["plants"]])
+    assert 0.7 <= np.median(np.diff(xs)) <= 1.2
+
+
+def test_generator_deterministic_for_seed():
+    p = _tiny_profile()
+    a, ta = generate_farm(p, seed=3)
+    b, tb = generate_farm(p, seed=3)
+    c, _ = generate_farm(p, seed=4)
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.face_class, b.face_class)
+    assert np.array_equal(a.raster.classes, b.raster.classes) and np.array_equal(ta.T, tb.T)
+    assert json.dumps(a.ground_truth) == json.dumps(b.ground_truth)
+    assert json.dumps(a.ground_truth) != json.dumps(c.ground_truth)
+
+
+def test_trajectory_smooth_and_realistic():
+    p = _tiny_profile()
+    _, traj = generate_farm(p, seed=1)
+    v, w = traj.velocities()
+    speed = np.linalg.norm(v, axis=1)
+    assert 0.55 <= speed.min() and speed.max() <= 1.1
+    acc = np.abs(np.diff(speed)) * 15
+    assert acc.max() < 1.0  # continuous velocity, no jumps
+    assert np.abs(w[:, 2]).max() < 0.8  # U-turn yaw rate, rad/s
+    heading = np.unwrap(np.arctan2(traj.T[:, 1, 0], traj.T[:, 0, 0]))
+    assert abs(heading[-1] - heading[0]) == pytest.approx(np.pi, abs=0.3)  # one U-turn
+    roll = np.degrees(np.arctan2(traj.T[:, 2, 1], traj.T[:, 2, 2]))
+    assert 0.02 < roll.std() < 1.5 and np.abs(roll).max() < 3.0  # small vibration + gentle terrain
+
+
+def test_profile_rejects_bad_input():
+    with pytest.raises(ValueError, match="unknown keys"):
+        profile_from_dict({"sectionz": []})
+    with pytest.raises(ValueError, match="crop 'kiwi' not in crops"):
+        profile_from_dict({"sections": [{"crop": "kiwi"}]})
+    with pytest.raises(ValueError, match="expected float"):
+        profile_from_dict({"headland_width": "wide"})
+    assert SectionProfile().lane_spacing == 3.0
