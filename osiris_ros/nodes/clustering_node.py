@@ -1,0 +1,78 @@
+"""clustering_node: plant objects (layer 3, paper III-C) from the mesh vertices of each keyframe.
+
+Subscribes
+  ``/osiris/mesh/updated_vertices`` (sensor_msgs/PointCloud2, fields x, y, z, label, id): the mesh
+  vertices updated by one keyframe, in the world frame, header stamp = keyframe stamp.
+Publishes
+  ``/osiris/objects`` (std_msgs/String): JSON of the plant objects this update created or changed,
+  removed and merged ids (format: ``osiris_ros/objects/messages.py``), same stamp.
+Parameters
+  ``input_topic``, ``output_topic``; ``cluster_tolerance`` [m] (0.22); ``min_cluster_size``,
+  ``max_cluster_size`` [vertices]; ``produce_labels`` (class ids clustered, default plant, fruit).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import String
+
+from msg_adapters.clouds import pointcloud2_to_array
+from msg_adapters.stamps import stamp_to_ns
+from osiris_ros.nodes.base import OsirisNode, run_node
+from osiris_ros.nodes.qos import reliable_qos
+from osiris_ros.objects import messages
+from osiris_ros.objects.clustering import ClusteringConfig, ObjectSegmenter
+from osiris_ros.semantics import PRODUCE_IDS
+
+REQUIRED_FIELDS = ("x", "y", "z", "label", "id")
+
+
+class ClusteringNode(OsirisNode):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("clustering_node", **kwargs)
+        config = ClusteringConfig(
+            cluster_tolerance=float(self.param("cluster_tolerance", 0.22, "m; vertices closer join")),
+            min_cluster_size=int(self.param("min_cluster_size", 20, "vertices; smaller clusters dropped")),
+            max_cluster_size=int(self.param("max_cluster_size", 1_000_000, "vertices; larger dropped")),
+            produce_labels=frozenset(
+                int(v) for v in self.param("produce_labels", sorted(PRODUCE_IDS), "class ids to cluster")
+            ),
+        )
+        self.segmenter = ObjectSegmenter(config)
+        self.input_topic = self.param("input_topic", "/osiris/mesh/updated_vertices")
+        self.pub = self.create_publisher(
+            String, self.param("output_topic", "/osiris/objects"), reliable_qos()
+        )
+        self.create_subscription(PointCloud2, self.input_topic, self.on_vertices, reliable_qos())
+
+    def on_vertices(self, msg: PointCloud2) -> None:
+        try:
+            cloud = pointcloud2_to_array(msg)
+            missing = [f for f in REQUIRED_FIELDS if f not in (cloud.dtype.names or ())]
+            if missing:
+                raise ValueError(f"PointCloud2 lacks fields {missing} (expected {list(REQUIRED_FIELDS)})")
+            points = np.stack([cloud["x"], cloud["y"], cloud["z"]], axis=1).astype(np.float64)
+            stamp_ns = stamp_to_ns(msg.header.stamp)
+            t0 = time.perf_counter()
+            update = self.segmenter.process(points, cloud["label"], cloud["id"], stamp_ns)
+            dt = (time.perf_counter() - t0) * 1e3
+        except ValueError as exc:
+            self.get_logger().error(f"{self.input_topic}: skipping update: {exc}")
+            return
+        out = messages.from_update(update, stamp_ns, msg.header.frame_id or "odom")
+        self.pub.publish(String(data=messages.to_json(out)))
+        self.get_logger().debug(
+            f"{len(points)} vertices -> {len(update.updated)} objects updated, "
+            f"{len(update.removed)} removed, {len(self.segmenter.objects)} total ({dt:.1f} ms)"
+        )
+
+
+def main(args=None) -> None:
+    run_node(ClusteringNode, args)
+
+
+if __name__ == "__main__":
+    main()
