@@ -12,6 +12,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Writer
 from rosbags.typesys import Stores, get_typestore
+from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synthetic farm)
 
 from msg_adapters import image_to_numpy, stamp_to_ns
 from osiris_ros.playback.bag_source import BagSource
@@ -157,6 +158,16 @@ def spin_until(node, condition: Callable[[], bool], timeout: float, proc=None) -
         executor.remove_node(node)
 
 
+def same_cdr(received: bytes, recorded: bytes) -> bool:
+    """Equal CDR payloads, up to the 4-byte alignment padding DDS adds (counted in the options bytes)."""
+    return (
+        received[:2] == recorded[:2]
+        and received[4 : len(recorded)] == recorded[4:]
+        and not any(received[len(recorded) :])
+        and len(received) - len(recorded) < 4
+    )
+
+
 def player_args(bag: Path, *params: str) -> list[str]:
     args = ["--ros-args", "-p", f"bag:={bag}", "-p", "wait_for_subscribers:=15.0"]
     for p in params:
@@ -231,12 +242,47 @@ def test_plays_rosbag2_talker_with_remap(shared_data, ros_context, spawn_node, n
     node.destroy_node()
 
 
+class LockstepPipeline:
+    """The test process as the pipeline: acknowledges each trigger stamp on /osiris/odometry after
+    ``delay_s`` and records every trigger that arrives while an earlier one is unacknowledged."""
+
+    def __init__(self, node, delay_s: float) -> None:
+        from nav_msgs.msg import Odometry
+
+        from osiris_ros.nodes.qos import reliable_qos
+
+        self.received: list[int] = []
+        self.acked: list[int] = []
+        self.violations: list[str] = []
+        self._pending: list[tuple[float, int]] = []
+        self._delay_s = delay_s
+        self._odometry = Odometry
+        self._pub = node.create_publisher(Odometry, "/osiris/odometry", reliable_qos())
+        node.create_timer(0.005, self._ack_due)
+
+    def on_trigger(self, stamp_ns: int) -> None:
+        if self.acked != self.received:
+            self.violations.append(
+                f"{stamp_ns} arrived before {sorted(set(self.received) - set(self.acked))}"
+            )
+        self.received.append(stamp_ns)
+        self._pending.append((time.monotonic() + self._delay_s, stamp_ns))
+
+    def _ack_due(self) -> None:
+        while self._pending and self._pending[0][0] <= time.monotonic():
+            _, stamp_ns = self._pending.pop(0)
+            odom = self._odometry(child_frame_id="base_link")
+            odom.header.frame_id = "odom"
+            odom.header.stamp.sec, odom.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+            self.acked.append(stamp_ns)
+            self._pub.publish(odom)
+
+
 def test_lockstep_over_dds(shared_data, tmp_path, ros_context, spawn_node):
     import rclpy
-    from nav_msgs.msg import Odometry
     from sensor_msgs.msg import Image
 
-    from osiris_ros.nodes.qos import reliable_qos, sensor_qos
+    from osiris_ros.nodes.qos import sensor_qos
 
     stamps = write_stereo_bag(shared_data, tmp_path / "stereo", frames=20)
     with BagSource(tmp_path / "stereo") as source:
@@ -245,37 +291,23 @@ def test_lockstep_over_dds(shared_data, tmp_path, ros_context, spawn_node):
             for m in source.messages()
         }
     node = rclpy.create_node("pipeline", context=ros_context)
-    ack_pub = node.create_publisher(Odometry, "/osiris/odometry", reliable_qos())
-    left: list[int] = []
+    pipeline = LockstepPipeline(node, delay_s=0.03)  # the pipeline takes 30 ms per frame
     right: list[int] = []
-    acked: list[int] = []
-    pending: list[tuple[float, object]] = []
-    violations: list[str] = []
+    mismatches: list[tuple[str, int]] = []
 
-    def on_left(msg: Image) -> None:
+    def on_image(topic: str, msg: Image) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
-        if acked != left:
-            violations.append(f"frame {stamp} arrived with unacknowledged {sorted(set(left) - set(acked))}")
-        left.append(stamp)
-        np.testing.assert_array_equal(image_to_numpy(msg), expected[(LEFT, stamp)])
-        pending.append((time.monotonic() + 0.03, msg.header.stamp))  # the pipeline takes 30 ms
+        if not np.array_equal(image_to_numpy(msg), expected[(topic, stamp)]):
+            mismatches.append((topic, stamp))
+        if topic == LEFT:
+            pipeline.on_trigger(stamp)
+        else:
+            right.append(stamp)
 
-    def on_right(msg: Image) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
-        np.testing.assert_array_equal(image_to_numpy(msg), expected[(RIGHT, stamp)])
-        right.append(stamp)
-
-    def ack_due() -> None:
-        while pending and pending[0][0] <= time.monotonic():
-            _, stamp = pending.pop(0)
-            odom = Odometry()
-            odom.header.stamp, odom.header.frame_id, odom.child_frame_id = stamp, "odom", "base_link"
-            acked.append(stamp_to_ns(stamp))
-            ack_pub.publish(odom)
-
-    node.create_subscription(Image, LEFT, on_left, sensor_qos(reliable=True, depth=10))
-    node.create_subscription(Image, RIGHT, on_right, sensor_qos(reliable=True, depth=10))
-    node.create_timer(0.005, ack_due)
+    for topic in (LEFT, RIGHT):
+        node.create_subscription(
+            Image, topic, lambda m, t=topic: on_image(t, m), sensor_qos(reliable=True, depth=10)
+        )
     done: list = []
     subscribe_done(node, done)
     proc = spawn_node(
@@ -284,7 +316,63 @@ def test_lockstep_over_dds(shared_data, tmp_path, ros_context, spawn_node):
     )
     spin_until(node, lambda: bool(done), 90.0, proc)
     assert proc.wait(timeout=15) == 0
-    assert violations == []
-    assert left == stamps and right == stamps and acked == stamps
+    assert pipeline.violations == [] and mismatches == []
+    assert pipeline.received == stamps == right and pipeline.acked == stamps
     assert "0 timeouts" in proc.log()
+    node.destroy_node()
+
+
+def test_synthetic_zed_bag_in_lockstep_exact_bytes(small_farm, ros_context, spawn_node):  # noqa: F811
+    """The sim's ZED run (jpeg stereo, camera_info, ground truth) replayed byte for byte in lock-step."""
+    import rclpy
+
+    from osiris_ros.nodes.bag_player import default_trigger_topic, import_msg_type
+    from osiris_ros.nodes.qos import sensor_qos
+
+    with BagSource(small_farm.bag) as source:
+        topics = source.topics()
+        recorded: dict[str, list[bytes]] = {t.topic: [] for t in topics}
+        for m in source.messages():
+            recorded[m.topic].append(m.cdr)
+    trigger = default_trigger_topic(topics)
+    assert trigger == "/zed/zed_node/left/image_rect_color/compressed"
+    node = rclpy.create_node("zed_pipeline", context=ros_context)
+    pipeline = LockstepPipeline(node, delay_s=0.02)
+    received: dict[str, list[bytes]] = {}
+
+    def on_message(topic: str, cdr: bytes) -> None:
+        if topic == trigger:
+            pipeline.on_trigger(header_stamp_ns(cdr))
+        received[topic].append(cdr)
+
+    for info in topics:
+        try:
+            msg_cls = import_msg_type(info.msgtype)
+        except ImportError:  # tf2_msgs is not part of common_interfaces: the player skips it too
+            continue
+        received[info.topic] = []
+        node.create_subscription(
+            msg_cls,
+            info.topic,
+            lambda cdr, t=info.topic: on_message(t, cdr),
+            sensor_qos(reliable=True, depth=50),
+            raw=True,
+        )
+    done: list = []
+    subscribe_done(node, done)
+    proc = spawn_node(
+        "osiris_ros.nodes.bag_player",
+        player_args(small_farm.bag, "rate:=0.0", "lockstep:=true", "lockstep_timeout:=20.0"),
+    )
+    spin_until(node, lambda: bool(done), 120.0, proc)
+    assert proc.wait(timeout=15) == 0
+    assert pipeline.violations == []
+    assert pipeline.received == pipeline.acked == [header_stamp_ns(c) for c in recorded[trigger]]
+    for topic, payloads in received.items():
+        assert len(payloads) == len(recorded[topic]), topic
+        assert all(same_cdr(got, sent) for got, sent in zip(payloads, recorded[topic], strict=True)), topic
+    log = proc.log()
+    assert "0 timeouts" in log
+    for topic in set(recorded) - set(received):
+        assert log.count(f"skipping topic {topic!r}") == 1
     node.destroy_node()
