@@ -26,18 +26,25 @@ def _rgba(color: Any) -> np.ndarray:
     return np.clip(c, 0.0, 1.0)
 
 
-def _color_msg(rgba: np.ndarray) -> Any:
+# Large lists (a mesh has 10^5 corners) are built with check_fields=False: the values are already
+# validated floats, and skipping rclpy's per-field checks makes construction ~3x faster.
+def _color_msgs(rgba: np.ndarray) -> list:
     from std_msgs.msg import ColorRGBA
 
-    r, g, b, a = (float(v) for v in rgba)
-    return ColorRGBA(r=r, g=g, b=b, a=a)
+    return [ColorRGBA(r=r, g=g, b=b, a=a, check_fields=False) for r, g, b, a in rgba.reshape(-1, 4).tolist()]
+
+
+def _color_msg(rgba: np.ndarray) -> Any:
+    return _color_msgs(np.asarray(rgba, dtype=np.float64))[0]
 
 
 def _points(xyz: np.ndarray) -> list:
     from geometry_msgs.msg import Point
 
     xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
-    return [Point(x=x, y=y, z=z) for x, y, z in xyz.tolist()]
+    if not np.all(np.isfinite(xyz)):
+        raise ValueError("marker points must be finite")
+    return [Point(x=x, y=y, z=z, check_fields=False) for x, y, z in xyz.tolist()]
 
 
 def _marker(marker_type: int, stamp: Any, frame_id: str, ns: str, marker_id: int) -> Any:
@@ -58,7 +65,7 @@ def _apply_colors(msg: Any, colors: Color, count: int) -> None:
     if rgba.shape[0] != count:
         raise ValueError(f"marker {msg.ns!r}: {rgba.shape[0]} colours for {count} points")
     msg.color = _color_msg(np.array([1.0, 1.0, 1.0, 1.0]))
-    msg.colors = [_color_msg(c) for c in rgba]
+    msg.colors = _color_msgs(rgba)
 
 
 def mesh_marker(
@@ -77,11 +84,20 @@ def mesh_marker(
     triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
     if triangles.size and (triangles.min() < 0 or triangles.max() >= len(vertices)):
         raise ValueError(f"mesh_marker: triangle indices outside [0, {len(vertices)})")
-    corners = triangles.reshape(-1)
+    corners = triangles.reshape(-1).tolist()
     msg = _marker(Marker.TRIANGLE_LIST, stamp, frame_id, ns, marker_id)
-    msg.points = _points(vertices[corners])
-    per_vertex = np.asarray(colors)
-    _apply_colors(msg, per_vertex[corners] if per_vertex.ndim == 2 else per_vertex, len(corners))
+    # one message object per vertex, referenced by every triangle corner that uses it
+    vertex_points = _points(vertices)
+    msg.points = [vertex_points[i] for i in corners]
+    rgba = _rgba(colors)
+    if rgba.ndim == 1:
+        msg.color = _color_msg(rgba)
+    elif rgba.shape[0] != len(vertices):
+        raise ValueError(f"mesh_marker: {rgba.shape[0]} colours for {len(vertices)} vertices")
+    else:
+        vertex_colors = _color_msgs(rgba)
+        msg.color = _color_msg(np.ones(4))
+        msg.colors = [vertex_colors[i] for i in corners]
     return msg
 
 

@@ -436,6 +436,8 @@ def test_marker_builders():
         Marker.TEXT_VIEW_FACING,
     ]
     assert stamp_to_ns(array.markers[1].header.stamp) == stamp
+    with pytest.raises(ValueError, match="3 colours for 4 vertices"):
+        mesh_marker(vertices, triangles, colors[:3], stamp)
     with pytest.raises(ValueError, match="outside"):
         mesh_marker(vertices, [[0, 1, 4]], colors, stamp)
     with pytest.raises(ValueError, match="3 colours for 4 points"):
