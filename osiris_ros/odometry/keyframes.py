@@ -1,8 +1,9 @@
 """Keyframe selection after significant motion (paper III-A).
 
 A frame becomes a keyframe when the camera moved more than a translation or rotation
-threshold since the last keyframe, or when the fraction of the last keyframe's map
-points still tracked falls below a ratio (the scene changed: ORB-SLAM's criterion).
+threshold since the last keyframe, or when the number of tracked map points falls below
+a fraction of what the first frame after the keyframe tracked (the view changed: the
+tracked-points criterion of ORB-SLAM).
 The selector only needs poses, so it also serves external odometry sources.
 """
 
@@ -17,7 +18,7 @@ import numpy as np
 class KeyframeConfig:
     min_translation_m: float = 0.4  # camera displacement since the last keyframe
     min_rotation_deg: float = 12.0  # camera rotation since the last keyframe
-    min_tracked_ratio: float = 0.5  # tracked / last keyframe's map points
+    min_tracked_ratio: float = 0.5  # tracked now / tracked in the first frame after the last keyframe
 
 
 def relative_motion(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:

@@ -66,7 +66,7 @@ class StereoVO:
         self.T_wc: np.ndarray | None = None  # camera pose in the VO world (= first camera frame)
         self.velocity = np.eye(4)
         self.kf_id = -1
-        self.kf_points = 0  # map points observed by the last keyframe
+        self.kf_tracked: int | None = None  # inliers of the first frame tracked after the last keyframe
         self.n_keyframes = 0
         self.n_lost = 0
 
@@ -87,7 +87,9 @@ class StereoVO:
             return self._lost(stamp_ns, feats, left_gray, right_gray, T_pred, tr.n_matches)
         self.velocity = invert(self.T_wc) @ tr.T_wc
         self.T_wc = tr.T_wc
-        ratio = len(tr.map_idx) / max(self.kf_points, 1)
+        if self.kf_tracked is None:
+            self.kf_tracked = len(tr.map_idx)
+        ratio = len(tr.map_idx) / max(self.kf_tracked, 1)
         reason = self.selector.decide(self.T_wc, ratio)
         is_kf = False
         if reason is not None:
@@ -147,7 +149,7 @@ class StereoVO:
         pts_w = transform(self.T_wc, sm.points[new])
         self.map.add(pts_w, feats.desc[sm.left_idx[new]], self.kf_id)
         self.map.prune(self.kf_id)
-        self.kf_points = len(map_idx) + int(new.sum())
+        self.kf_tracked = None
         self.selector.accept(self.T_wc)
         return True
 
