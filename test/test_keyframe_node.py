@@ -158,3 +158,54 @@ def test_keyframe_node_odometry_every_frame_and_keyframe_bundles(small_farm, spa
         T_cam = pose_stamped_to_matrix(p)
         expected = odom_by_stamp[stamp_to_ns(p.header.stamp)] @ base_T_camera(0.7, 10.0)
         assert p.header.frame_id == "odom" and np.allclose(T_cam, expected, atol=1e-6)
+
+
+def test_keyframe_node_takes_ego_motion_from_an_odometry_topic(small_farm, spawn_node, harness):  # noqa: F811
+    from nav_msgs.msg import Odometry
+
+    from msg_adapters.poses import matrix_to_odometry
+    from osiris_ros.nodes.qos import reliable_qos
+    from osiris_ros.odometry.offline import ground_truth
+
+    frames, linfo, rinfo = read_frames(small_farm.bag, N_FRAMES)
+    with BagSource(small_farm.bag) as bag:
+        gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
+    gt = dict(zip(gt_stamps.tolist(), gt_poses, strict=True))
+    args = [
+        "-p",
+        "reliable_sensors:=true",
+        "-p",
+        "odometry_source:=topic",
+        "-p",
+        "odometry_topic:=/test/odom",
+    ]
+    proc = spawn_node("osiris_ros.nodes.keyframe_node", ["--ros-args", *args])
+    h = harness
+    pub_odom = h.node.create_publisher(Odometry, "/test/odom", reliable_qos())
+    assert h.wait_connected() and h.spin_until(lambda: pub_odom.get_subscription_count() > 0, 10.0), (
+        proc.log()
+    )
+    h.publish_infos(linfo, rinfo, frames[0][0])
+    h.spin_until(lambda: False, 0.5)
+    for k, (stamp, f) in enumerate(frames):
+        odom = matrix_to_odometry(gt[stamp], stamp, "odom", "base_link")
+        if k % 2:  # images first: the node waits for the odometry of that stamp
+            h.publish_pair(stamp, f["left"][..., :3].copy(), f["right"][..., :3].copy())
+            h.spin_until(lambda: False, 0.1)
+            pub_odom.publish(odom)
+        else:
+            pub_odom.publish(odom)
+            h.publish_pair(stamp, f["left"][..., :3].copy(), f["right"][..., :3].copy())
+        n = k + 1
+        assert h.spin_until(lambda: len(h.odom) >= n, 15.0), proc.log()  # noqa: B023
+    stamps = [stamp_to_ns(o.header.stamp) for o in h.odom]
+    assert stamps == [s for s, _ in frames]
+    T0_inv = np.linalg.inv(gt[stamps[0]])
+    for o in h.odom:
+        assert np.allclose(odometry_to_matrix(o), T0_inv @ gt[stamp_to_ns(o.header.stamp)], atol=1e-6)
+    # Keyframes by motion only: the first frame, then every 0.4 m of camera travel at most.
+    h.spin_until(lambda: len(h.kf_pose) >= 2, 5.0)
+    kf = [pose_stamped_to_matrix(p) for p in h.kf_pose]
+    assert stamp_to_ns(h.kf_pose[0].header.stamp) == stamps[0]
+    steps = [np.linalg.norm(b[:3, 3] - a[:3, 3]) for a, b in zip(kf, kf[1:], strict=False)]
+    assert steps and all(0.4 <= s < 0.4 + 0.1 for s in steps)
