@@ -219,6 +219,7 @@ def test_plays_ros1_spot_images_exactly(shared_data, ros_context, spawn_node):
 def test_plays_rosbag2_talker_with_remap(shared_data, ros_context, spawn_node, name):
     import rclpy
     from rcl_interfaces.msg import Log
+    from rosgraph_msgs.msg import Clock
     from std_msgs.msg import String
 
     from osiris_ros.nodes.qos import reliable_qos
@@ -228,16 +229,26 @@ def test_plays_rosbag2_talker_with_remap(shared_data, ros_context, spawn_node, n
     logs: list[Log] = []
     node.create_subscription(String, "/topic", lambda m: strings.append(m.data), reliable_qos())
     node.create_subscription(Log, "/played/rosout", logs.append, reliable_qos())
+    clock: list[int] = []
+    node.create_subscription(Clock, "/clock", lambda m: clock.append(stamp_to_ns(m.clock)), reliable_qos(50))
+    with BagSource(shared_data / "rosbag2_tests" / name) as source:
+        log_times = [m.log_time_ns for m in source.messages()]
     done: list = []
     subscribe_done(node, done)
     proc = spawn_node(
         "osiris_ros.nodes.bag_player",
-        player_args(shared_data / "rosbag2_tests" / name, "rate:=10.0", "remap:=['/rosout:=/played/rosout']"),
+        player_args(
+            shared_data / "rosbag2_tests" / name,
+            "rate:=10.0",
+            "remap:=['/rosout:=/played/rosout']",
+            "publish_clock:=true",
+        ),
     )
     spin_until(node, lambda: bool(done), 60.0, proc)
     assert strings == [f"Hello, world! {i}" for i in range(10)]
     assert [log.msg for log in logs] == [f"Publishing: 'Hello, world! {i}'" for i in range(10)]
     assert stamp_to_ns(logs[0].stamp) == 1585866235112130688
+    assert clock == log_times  # /clock carries the bag time of every message, before it
     assert proc.wait(timeout=15) == 0
     node.destroy_node()
 

@@ -162,6 +162,26 @@ def test_raw_bag_converted_to_ros2_decodes_identically(shared_data, tmp_path, ra
     assert set(msgs) == set(raw_arrays)
     for topic, msg in msgs.items():
         np.testing.assert_array_equal(image_to_numpy(msg), raw_arrays[topic])
+    ros1_compressed = read_bag(shared_data / SPOT / "compressed.bag")
+    convert(
+        [shared_data / SPOT / "compressed.bag"],
+        tmp_path / "c",
+        storage,
+        9,
+        None,
+        "file",
+        None,
+        None,
+        [],
+        [],
+        [],
+        [],
+    )
+    for topic, msg in read_bag(tmp_path / "c").items():
+        assert msg.format == ros1_compressed[topic].format
+        np.testing.assert_array_equal(
+            compressed_to_numpy(msg, topic), compressed_to_numpy(ros1_compressed[topic])
+        )
 
 
 # -- round trips through real rclpy messages ---------------------------------------------------
@@ -237,6 +257,20 @@ def test_lossless_compressed_round_trip(encoding, fmt, expected_format):
     msg = deserialize_message(serialize_message(numpy_to_compressed(arr, fmt, encoding)), CompressedImage)
     assert msg.format == expected_format
     np.testing.assert_array_equal(compressed_to_numpy(msg), arr)
+
+
+def test_plain_format_strings_of_older_drivers():
+    from sensor_msgs.msg import CompressedImage
+
+    gray = np.tile(np.arange(64, dtype=np.uint8) * 4, (32, 1))
+    for fmt in ("png", "jpeg", "jpg"):
+        data = numpy_to_compressed(gray, "jpeg" if fmt == "jpg" else fmt, "mono8").data
+        decoded = compressed_to_numpy(CompressedImage(format=fmt, data=data))
+        assert decoded.shape == gray.shape and np.abs(decoded.astype(int) - gray).max() <= (
+            0 if fmt == "png" else 8
+        )
+    with pytest.raises(UnsupportedCompressionError, match="'/cam/compressed'.*'tiff'"):
+        compressed_to_numpy(CompressedImage(format="tiff", data=data), "/cam/compressed")
 
 
 def test_jpeg_round_trip_is_close_and_drops_alpha():

@@ -110,15 +110,15 @@ class BagPlayerNode(OsirisNode):
             qos = LATCHED_QOS if info.latched else sensor_qos(reliable=reliable, depth=depth)
             self.publishers_by_topic[out] = self.create_publisher(msg_cls, out, qos)
         played = [t.topic for t in topics if config.remap.get(t.topic, t.topic) in self.publishers_by_topic]
-        clock_pub = None
-        if self.param("publish_clock", False):
-            clock_pub = self.create_publisher(Clock, "/clock", reliable_qos(depth=depth))
+        self.clock_pub = None
+        if self.param("publish_clock", False):  # bag time on /clock for use_sim_time nodes
+            self.clock_pub = self.create_publisher(Clock, "/clock", reliable_qos(depth=depth))
         self.done_pub = self.create_publisher(Empty, "/bag_player/done", LATCHED_QOS)
         self.player = Player(
             self.source,
             config,
             self._publish,
-            publish_clock=(lambda ns: clock_pub.publish(Clock(clock=ns_to_stamp(ns)))) if clock_pub else None,
+            publish_clock=self._publish_clock if self.clock_pub is not None else None,
             topics=played,
             on_timeout=self._on_timeout,
         )
@@ -141,6 +141,9 @@ class BagPlayerNode(OsirisNode):
     def _publish(self, topic: str, msgtype: str, cdr: bytes) -> None:
         self.publishers_by_topic[topic].publish(cdr)
 
+    def _publish_clock(self, ns: int) -> None:
+        self.clock_pub.publish(Clock(clock=ns_to_stamp(ns)))
+
     def _on_ack(self, cdr: bytes) -> None:
         try:
             self.player.acknowledge(header_stamp_ns(cdr))
@@ -154,7 +157,9 @@ class BagPlayerNode(OsirisNode):
         if self.wait_for_subscribers <= 0:
             return
         began = time.monotonic()
-        pubs = self.publishers_by_topic
+        pubs = dict(self.publishers_by_topic)
+        if self.clock_pub is not None:
+            pubs["/clock"] = self.clock_pub
         missing = list(pubs)
         while time.monotonic() < began + self.wait_for_subscribers and not self.player.stopped:
             missing = [topic for topic, pub in pubs.items() if pub.get_subscription_count() == 0]

@@ -26,7 +26,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 
-class BagError(RuntimeError):
+class BagError(ValueError):
     """The bag cannot be opened or read."""
 
 

@@ -37,6 +37,7 @@ from osiris_ros.sim.camera import StereoCamera, T_base_camera
 from osiris_ros.sim.profile import CropProfile, FarmProfile, profile_to_dict
 from osiris_ros.sim.trajectory import Trajectory, build_trajectory, plan_path
 
+UNKNOWN_ID = CLASS_BY_NAME["unknown"].id
 SOIL_ID = CLASS_BY_NAME["soil"].id
 PATH_ID = CLASS_BY_NAME["path"].id
 PLANT_ID = CLASS_BY_NAME["plant"].id
@@ -160,6 +161,7 @@ class MeshBuilder:
         self.cls: list[np.ndarray] = []
         self.col: list[np.ndarray] = []
         self.n = 0
+        self.nf = 0
 
     def add(self, verts: np.ndarray, faces: np.ndarray, material: int, cls: int, color: np.ndarray) -> None:
         nf = len(faces)
@@ -170,6 +172,7 @@ class MeshBuilder:
         color = np.asarray(color, dtype=np.float32)
         self.col.append(np.broadcast_to(color, (nf, 3)) if color.ndim == 1 else color)
         self.n += len(verts)
+        self.nf += nf
 
     def arrays(self) -> tuple[np.ndarray, ...]:
         return (
@@ -193,6 +196,12 @@ def icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
         v = np.asarray(mesh.vertices)
         _ICO[subdivisions] = (v / np.linalg.norm(v, axis=1, keepdims=True), np.asarray(mesh.triangles))
     return _ICO[subdivisions]
+
+
+OCTAHEDRON = (
+    np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], np.float64),
+    np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]),
+)
 
 
 def prism(radius: float, z0: float, z1: float, sides: int = 8) -> tuple[np.ndarray, np.ndarray]:
@@ -248,7 +257,7 @@ def build_plant(mb: MeshBuilder, rng: np.random.Generator, spec: PlantSpec, crop
     z0 = crop.canopy_base
     span = height - z0
     leaf = _jitter_color(rng, crop.leaf_color, crop.color_jitter)
-    uv, uf = icosphere(2)
+    uv, uf = icosphere(crop.lobe_subdivisions)
     n_lobes = int(rng.integers(int(crop.lobes[0]), int(crop.lobes[1]) + 1))
     lobes = []
     for k in range(n_lobes):
@@ -303,7 +312,7 @@ def _add_fruit(
     pts = pts[ok][:n]
     if not len(pts):
         return
-    iv, ifc = icosphere(0)
+    iv, ifc = OCTAHEDRON  # berries are a few pixels wide: 8 faces suffice
     color = _jitter_color(rng, fr.color, fr.color_jitter)
     verts, faces = [], []
     k = 0
@@ -328,6 +337,38 @@ def _add_fruit(
         FRUIT_ID,
         _jitter_color(rng, color, fr.color_jitter, k * len(ifc)),
     )
+
+
+def build_treeline(
+    mb: MeshBuilder, rng: np.random.Generator, lay: Layout, ground: Ground, distance: float
+) -> None:
+    """Windbreak trees (class unknown) on a rectangle `distance` m outside the farm: a natural horizon."""
+    x0, x1 = lay.x_min - distance, lay.x_max + distance
+    y0, y1 = lay.y_min - distance, lay.y_max + distance
+    uv, uf = icosphere(2)
+    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]])
+    for a, b in zip(corners[:-1], corners[1:], strict=True):
+        length = float(np.linalg.norm(b - a))
+        for s in np.arange(rng.uniform(0, 3), length, 1.0):
+            if rng.random() > 0.2:  # ~one tree every 5 m on average
+                continue
+            xy = a + (b - a) * s / length + rng.normal(0, 0.8, 2)
+            base = np.array([xy[0], xy[1], float(ground.height(xy[0], xy[1]))])
+            height = rng.uniform(6.0, 12.0)
+            leaf = _jitter_color(rng, [0.07, 0.15, 0.05], 0.08)
+            for _ in range(int(rng.integers(3, 6))):
+                r = np.array([rng.uniform(1.5, 3.0), rng.uniform(1.5, 3.0), rng.uniform(1.5, 3.0)])
+                c = np.array([*rng.normal(0, 1.0, 2), rng.uniform(height * 0.45, height - r[2])])
+                disp = _lobe_displacement(rng, 0.25)
+                mb.add(
+                    base + c + uv * r * disp(uv)[:, None],
+                    uf,
+                    textures.LEAF,
+                    UNKNOWN_ID,
+                    _jitter_color(rng, leaf, 0.05, len(uf)),
+                )
+            tv, tf = prism(0.2, -0.1, height * 0.5, 6)
+            mb.add(base + tv, tf, textures.WOOD, UNKNOWN_ID, _jitter_color(rng, [0.2, 0.15, 0.1], 0.05))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -524,9 +565,9 @@ def generate_farm(
     mb = MeshBuilder()
     plant_faces = []
     for spec in lay.plants:
-        f0 = sum(len(f) for f in mb.f)
+        f0 = mb.nf
         build_plant(mb, rng, spec, profile.crops[spec.crop])
-        plant_faces.append((f0, sum(len(f) for f in mb.f)))
+        plant_faces.append((f0, mb.nf))
     for post in lay.posts:
         crop = profile.crops[lay.lines[post["line"]]["crop"]]
         xy = post["xy"]
@@ -534,20 +575,30 @@ def generate_farm(
         base = np.array([xy[0], xy[1], float(ground.height(xy[0], xy[1]))])
         mb.add(base + pv, pf, textures.WOOD, POST_ID, _jitter_color(rng, [0.33, 0.26, 0.18], 0.05))
         post["position"] = base
+    if profile.treeline_distance > 0:
+        build_treeline(mb, rng, lay, ground, profile.treeline_distance)
     obj_v, obj_f, obj_mat, obj_cls, obj_col = mb.arrays()
 
     # baked sun visibility: objects per face, ground on the raster
     sun = _sun_direction(profile)
     occ = o3d.t.geometry.RaycastingScene()
     occ.add_triangles(o3d.core.Tensor(obj_v.astype(np.float32)), o3d.core.Tensor(obj_f.astype(np.uint32)))
-    tri = obj_v[obj_f]
-    cen = tri.mean(axis=1)
-    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-    lit = _sun_visible(occ, cen + 0.004 * np.sign(nrm @ sun)[:, None] * nrm, sun)
-    gz = np.array([ground.height(*p.base[:2]) for p in lay.plants] or [0.0])
-    rel_h = np.clip((cen[:, 2] - np.median(gz)) / 1.2, 0.0, 1.0)
-    ao = np.where(obj_cls == POST_ID, 1.0, 0.55 + 0.45 * np.sqrt(rel_h))
+    base_z = np.zeros(len(obj_f), np.float32)  # ground height under each plant face
+    for spec, (f0, f1) in zip(lay.plants, plant_faces, strict=True):
+        base_z[f0:f1] = spec.base[2]
+    lit = np.empty(len(obj_f), bool)
+    ao = np.ones(len(obj_f), np.float32)
+    chunk = 1_000_000
+    for s0 in range(0, len(obj_f), chunk):
+        tri = obj_v[obj_f[s0 : s0 + chunk]].astype(np.float32)
+        cen = tri.mean(axis=1)
+        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+        lit[s0 : s0 + chunk] = _sun_visible(occ, cen + 0.004 * np.sign(nrm @ sun)[:, None] * nrm, sun)
+        # ambient occlusion of foliage: darker towards the bottom of the canopy
+        rel_h = np.clip((cen[:, 2] - base_z[s0 : s0 + chunk]) / 1.2, 0.0, 1.0)
+        plant = obj_cls[s0 : s0 + chunk] != POST_ID
+        ao[s0 : s0 + chunk][plant] = 0.55 + 0.45 * np.sqrt(rel_h[plant])
     face_light = (255 * (0.12 + 0.88 * lit) * ao).astype(np.uint8)
 
     res = g.raster_resolution
@@ -568,7 +619,6 @@ def generate_farm(
     r_tint = np.clip(tint, 1, 255).astype(np.uint8)
 
     gv, gf = ground_mesh(profile, lay, ground)
-    n_obj = len(obj_f)
     verts = np.concatenate([obj_v, gv])
     faces = np.concatenate([obj_f, gf + len(obj_v)])
     nf_g = len(gf)
@@ -611,7 +661,6 @@ def generate_farm(
         camera_pitch_deg=tp.camera_pitch_deg,
     )
     farm.ground_truth = ground_truth_json(profile, lay, farm, verts_odom[: len(obj_v)], obj_f, plant_faces)
-    del n_obj
     return farm, traj
 
 

@@ -39,6 +39,7 @@ class CropProfile:
     depth: Range = (0.6, 0.9)  # m, canopy extent across the line
     canopy_base: float = 0.0  # m, canopy starts this high (vines: trunk below)
     lobes: Range = (5.0, 9.0)  # ellipsoid lobes per canopy
+    lobe_subdivisions: int = 2  # icosphere subdivisions per lobe (2: 320 faces, 1: 80 for huge farms)
     roughness: float = 0.22  # relative radial displacement of the lobe surfaces
     trunk_radius: float = 0.0  # m, 0 = no visible trunk
     leaf_color: tuple[float, float, float] = (0.13, 0.28, 0.07)
@@ -113,6 +114,7 @@ class FarmProfile:
     section_gap: float = 6.0  # m between the last line of a section and the first of the next
     curvature_amplitude: float = 0.0  # m lateral offset of all lines (gentle curvature)
     curvature_wavelength: float = 80.0
+    treeline_distance: float = 10.0  # m outside the farm where a windbreak of trees stands (0 = none)
     ground: GroundProfile = field(default_factory=GroundProfile)
     sun: SunProfile = field(default_factory=SunProfile)
     trajectory: TrajectoryProfile = field(default_factory=TrajectoryProfile)

@@ -21,6 +21,7 @@ independent per-camera noise).
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -45,6 +46,7 @@ for _cls, _tex, _rgb in (
 # per projection axis: the two world coordinates used as texture (u, v)
 SKY_ZENITH = np.array([0.18, 0.32, 0.62], np.float32)
 SKY_HORIZON = np.array([0.62, 0.70, 0.80], np.float32)
+CLOUD_RGB = np.array([0.95, 0.95, 0.97], np.float32)
 HAZE_DISTANCE = 350.0  # m, e-folding distance of atmospheric haze
 GROUND_EDGE_JITTER = 0.1  # m per unit of grass-texture contrast
 
@@ -141,7 +143,6 @@ class StereoRenderer:
         self.noise = noise
         self.blur_sigma = blur_sigma
         self.exposure = exposure
-        cv2.setRNGSeed(seed)
         self.atlas = textures.build_atlas(farm.texture_seed)
         self.dirs = pixel_rays(self.camera.width, self.camera.height, self.camera.K)
         n = len(self.dirs)
@@ -161,7 +162,11 @@ class StereoRenderer:
         self.up = farm.T_odom_farm[:3, 2].astype(np.float32)  # farm z (gravity up) in odom
         self.sun = farm.sun_direction.astype(np.float32)
         self.gamma_lut = (np.power(np.linspace(0.0, 1.0, 4096), 1.0 / 2.2) * 255.0).astype(np.float32)
-        self.noise_buf = np.empty((self.camera.height, self.camera.width, 3), np.float32)
+        self.seed = seed
+        self.frames = 0
+        self.pool = ThreadPoolExecutor(
+            max_workers=2
+        )  # shade left and right concurrently (numpy frees the GIL)
         _ = farm.scene  # build the BVH now
 
     def render(self, T_odom_left: np.ndarray) -> StereoFrame:  # noqa: N803
@@ -172,21 +177,28 @@ class StereoRenderer:
         _fill_rays(self.rays[:n], self.dirs, T_l)
         _fill_rays(self.rays[n:], self.dirs, T_l @ T_left_right(cam.baseline))
         t, prim = _cast(self.farm.scene, self.rays, self.nthreads)
-        rgb, labels = self._shade(t, prim)
-        left = self._sensor(rgb[:n].reshape(cam.height, cam.width, 3))
-        right = self._sensor(rgb[n:].reshape(cam.height, cam.width, 3))
-        depth = np.where(np.isfinite(t[:n]), t[:n], np.nan).astype(np.float32)
-        return StereoFrame(
-            left, right, depth.reshape(cam.height, cam.width), labels[:n].reshape(cam.height, cam.width)
-        )
+        h, w = cam.height, cam.width
 
-    def _shade(self, t: np.ndarray, prim: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        def camera_image(k: int) -> tuple[np.ndarray, np.ndarray]:
+            sl = slice(k * n, (k + 1) * n)
+            rgb, labels = self._shade(t[sl], prim[sl], self.rays[sl])
+            return self._sensor(
+                cv2.merge([c.reshape(h, w) for c in rgb]), (self.seed, self.frames, k)
+            ), labels
+
+        (left, labels), (right, _) = self.pool.map(camera_image, (0, 1))
+        self.frames += 1
+        depth = np.where(np.isfinite(t[:n]), t[:n], np.nan).astype(np.float32)
+        return StereoFrame(left, right, depth.reshape(h, w), labels.reshape(h, w))
+
+    def _shade(self, t: np.ndarray, prim: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Planar linear RGB (3, N) and class ids (N,) of the rays `rays` with hits (t, prim)."""
         farm = self.farm
         hitmask = np.isfinite(t)
         idx = np.flatnonzero(hitmask)
         f = np.take(prim, idx)
         th = np.take(t, idx)
-        r = np.ascontiguousarray(np.take(self.rays, idx, axis=0).T)  # (6, M): origin, direction
+        r = np.ascontiguousarray(np.take(rays, idx, axis=0).T)  # (6, M): origin, direction
         ff = np.ascontiguousarray(np.take(self.face_f, f, axis=0).T)  # (8, M)
         fu = np.ascontiguousarray(np.take(self.face_u, f, axis=0).T)  # (4, M)
         dx, dy, dz = r[3], r[4], r[5]
@@ -216,40 +228,42 @@ class StereoRenderer:
             mat, 0.37 * u + 0.21 * v + 13.1, 0.37 * v - 0.21 * u + 7.7, footprint * 0.43, blend=False
         )
         tex *= 0.55 + 0.45 * tex2
-        ndl = -np.sign(dn) * (
-            nx * self.sun[0] + ny * self.sun[1] + nz * self.sun[2]
-        )  # normal faces the camera
-        ndl = np.where(mat == textures.LEAF, (ndl + 0.35) * (1 / 1.35), ndl)  # foliage: light wraps
+        # Lambert term with the normal turned towards the camera; foliage light wraps (translucency)
+        ndl = -np.sign(dn) * (nx * self.sun[0] + ny * self.sun[1] + nz * self.sun[2])
+        ndl = np.where(mat == textures.LEAF, (ndl + 0.35) * (1 / 1.35), ndl)
         shade = farm.ambient * (0.45 + 0.55 * light) + farm.sun_strength * np.maximum(ndl, 0.0) * light
         haze = 1.0 - np.exp(dist * (-1.0 / HAZE_DISTANCE))
         k = tex * shade * (1.0 - haze)
-        rgb = np.empty((len(t), 3), np.float32)
+        rgb = np.empty((3, len(t)), np.float32)
         for c in range(3):
-            rgb[idx, c] = col[c] * k + SKY_HORIZON[c] * haze
+            rgb[c, idx] = col[c] * k + SKY_HORIZON[c] * haze
         labels = np.full(len(t), SKY_ID, np.uint8)
         labels[idx] = cls
         miss = np.flatnonzero(~hitmask)
         if len(miss):
-            rgb[miss] = self._sky(np.take(self.rays, miss, axis=0)[:, 3:])
+            rgb[:, miss] = self._sky(np.ascontiguousarray(np.take(rays, miss, axis=0)[:, 3:].T))
         return rgb, labels
 
     def _sky(self, d: np.ndarray) -> np.ndarray:
-        d = d / np.linalg.norm(d, axis=1, keepdims=True)
-        e = np.clip(d @ self.up, 0.0, 1.0)
-        base = SKY_HORIZON + (SKY_ZENITH - SKY_HORIZON) * np.sqrt(e)[:, None]
+        """Planar RGB (3, M) of sky directions d (3, M): gradient by elevation, clouds, sun glow."""
+        inv = 1.0 / np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        up, sun = self.up, self.sun
+        e = np.clip((d[0] * up[0] + d[1] * up[1] + d[2] * up[2]) * inv, 0.0, 1.0)
         ez = np.maximum(e, 0.03)
-        mat = np.full(len(d), textures.CLOUD, np.uint8)
-        cloud = self.atlas.sample(mat, d[:, 0] / ez * 0.5, d[:, 1] / ez * 0.5, 0.004 / ez, blend=False)
+        mat = np.full(len(e), textures.CLOUD, np.uint8)
+        scale = 0.5 * inv / ez
+        cloud = self.atlas.sample(mat, d[0] * scale, d[1] * scale, 0.004 / ez, blend=False)
         cloud *= np.clip(e * 6.0, 0.0, 1.0)
-        sun_glow = np.clip(d @ self.sun, 0.0, 1.0) ** 32
-        return (
-            base * (1.0 - cloud[:, None])
-            + np.array([0.95, 0.95, 0.97], np.float32) * cloud[:, None]
-            + 0.4 * sun_glow[:, None]
-        )
+        glow = 0.4 * np.clip((d[0] * sun[0] + d[1] * sun[1] + d[2] * sun[2]) * inv, 0.0, 1.0) ** 32
+        se = np.sqrt(e)
+        out = np.empty((3, len(e)), np.float32)
+        for c in range(3):
+            base = SKY_HORIZON[c] + (SKY_ZENITH[c] - SKY_HORIZON[c]) * se
+            out[c] = base + (CLOUD_RGB[c] - base) * cloud + glow
+        return out
 
-    def _sensor(self, img: np.ndarray) -> np.ndarray:
-        """Optics and sensor: blur, exposure, gamma (LUT), noise, 8-bit BGR."""
+    def _sensor(self, img: np.ndarray, noise_key: tuple[int, int, int]) -> np.ndarray:
+        """Optics and sensor: blur, exposure, gamma (LUT), noise (seeded by `noise_key`), 8-bit BGR."""
         if self.blur_sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma)
         if self.exposure != 1.0:
@@ -257,6 +271,6 @@ class StereoRenderer:
         lut_idx = np.clip(img * 4095.0, 0, 4095).astype(np.int16)
         srgb = np.take(self.gamma_lut, lut_idx)
         if self.noise > 0:
-            cv2.randn(self.noise_buf, 0.0, self.noise)
-            srgb += self.noise_buf
+            rng = np.random.default_rng(noise_key)
+            srgb += rng.standard_normal(srgb.shape, dtype=np.float32) * np.float32(self.noise)
         return cv2.cvtColor(np.clip(srgb + 0.5, 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR)

@@ -91,8 +91,15 @@ def _wrap_draw(img: np.ndarray, draw) -> np.ndarray:
     """Draw on a 3x3 tiled canvas and fold it back so shapes wrap around the tile edges."""
     s = img.shape[0]
     big = np.tile(img, (3, 3))
-    draw(big, s)
-    return big[s : 2 * s, s : 2 * s].copy()
+    draw(big, s)  # shapes are centred in the middle tile; parts spilling out are folded back
+    out = big[s : 2 * s, s : 2 * s].copy()
+    for i in range(3):
+        for j in range(3):
+            if (i, j) != (1, 1):
+                tile = big[i * s : (i + 1) * s, j * s : (j + 1) * s]
+                changed = tile != img
+                out[changed] = tile[changed]
+    return out
 
 
 def _leaf_tile(rng: np.random.Generator) -> np.ndarray:
