@@ -21,7 +21,7 @@ from osiris_ros.sim.renderer import StereoRenderer  # noqa: E402
 # BGR colours per class id: unknown, soil, path, plant, fruit, post, sky, grass
 PALETTE = np.array(
     [
-        [0, 0, 0],
+        [90, 90, 90],
         [40, 80, 140],
         [150, 190, 220],
         [40, 160, 40],
@@ -34,9 +34,11 @@ PALETTE = np.array(
 )
 
 
-def depth_colormap(depth: np.ndarray, max_depth: float = 20.0) -> np.ndarray:
-    d = np.nan_to_num(depth, nan=max_depth)
-    img = cv2.applyColorMap((255 * (1 - np.clip(d / max_depth, 0, 1))).astype(np.uint8), cv2.COLORMAP_TURBO)
+def depth_colormap(depth: np.ndarray, near: float = 0.5, far: float = 60.0) -> np.ndarray:
+    """TURBO colours on log depth (red near, blue far), black where there is no surface."""
+    d = np.clip(np.nan_to_num(depth, nan=far), near, far)
+    scaled = 255 * (1 - np.log(d / near) / np.log(far / near))
+    img = cv2.applyColorMap(scaled.astype(np.uint8), cv2.COLORMAP_TURBO)
     img[~np.isfinite(depth)] = 0
     return img
 

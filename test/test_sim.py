@@ -258,3 +258,17 @@ def test_profile_rejects_bad_input():
     with pytest.raises(ValueError, match="expected float"):
         profile_from_dict({"headland_width": "wide"})
     assert SectionProfile().lane_spacing == 3.0
+
+
+def test_long_profile_layout_is_the_papers_farm():
+    """14 rows x 250 m (full mesh generation of it is timed by scripts/bench_render.py --long)."""
+    from osiris_ros.sim.farm import Ground, make_layout
+
+    p = load_profile(DEMO_PROFILE.parent / "long.yaml")
+    g = p.ground
+    lay = make_layout(
+        p, Ground(g.slope, g.undulation, g.undulation_wavelength, np.zeros(4)), np.random.default_rng(0)
+    )
+    assert len(lay.lines) == 15 and all(ln["x1"] - ln["x0"] == 250.0 for ln in lay.lines)
+    per_line = len(lay.plants) / 15
+    assert 250 / 1.2 * 0.85 < per_line < 250 / 0.7  # 0.7-1.2 m spacing, a few missing

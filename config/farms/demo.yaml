@@ -1,6 +1,8 @@
-# Demo farm: a blueberry section (trellised bushes, lanes 3 m) and a grape section (vines on
-# trunks, lanes 2.8 m), rows 18 m long; the robot drives rows 1, 2, 3 of the berries with U-turns
-# in the headland. 30 s at 15 Hz = 450 stereo frames. Modelled on the paper's berry farm.
+# Demo farm: a blueberry section (bushes, lanes 3 m) and a grape section (vines on trunks with
+# trellis posts, lanes 2.8 m), rows 18 m long, a 6 m road between the sections, windbreak trees.
+# The drive goes up and down berry rows 1-3, crosses to the grape rows 0-1, with U-turns in the
+# headland; the default 30 s (450 stereo frames at 15 Hz) covers berry row 1, a U-turn and part
+# of row 2; --duration 140 drives the whole plan through both sections.
 name: demo
 seed: 7
 crops:
@@ -44,7 +46,7 @@ ground:
   undulation_wavelength: 12.0
 sun: {azimuth_deg: 140.0, elevation_deg: 42.0, ambient: 0.35, strength: 0.9}
 trajectory:
-  lanes: [[0, 1], [0, 2], [0, 3]]
+  lanes: [[0, 1], [0, 2], [0, 3], [1, 0], [1, 1]]
   speed: 1.0
   turn_speed: 0.6
   camera_height: 0.7

@@ -92,7 +92,7 @@ class CameraProfile:
     fps: float = 15.0
     duration: float = 30.0  # s of drive rendered into the bag
     noise: float = 1.5  # sensor noise std, 8-bit levels
-    jpeg_quality: int = 90
+    jpeg_quality: int = 85
     start_time: float = 1_700_000_000.0  # s, stamp of the first frame
 
 
