@@ -141,6 +141,20 @@ def test_player_lockstep_times_out_without_pipeline(shared_data, tmp_path):
     assert stats.lockstep_timeouts == stamps == timeouts and stats.published == 6
 
 
+def test_default_wait_topics_are_the_camera_topics():
+    from osiris_ros.nodes.bag_player import default_wait_topics
+    from osiris_ros.playback.bag_source import TopicInfo
+
+    zed = [
+        TopicInfo("/ground_truth/odom", "nav_msgs/msg/Odometry", 45),
+        TopicInfo("/zed/zed_node/left/camera_info", "sensor_msgs/msg/CameraInfo", 45),
+        TopicInfo(LEFT, "sensor_msgs/msg/Image", 45),
+    ]
+    remap = {LEFT: "/left"}
+    assert default_wait_topics(zed, remap) == ["/zed/zed_node/left/camera_info", "/left"]
+    assert default_wait_topics(zed[:1], remap) == ["/ground_truth/odom"]
+
+
 # -- the node over DDS ------------------------------------------------------------------------
 def spin_until(node, condition: Callable[[], bool], timeout: float, proc=None) -> None:
     import rclpy
@@ -373,7 +387,13 @@ def test_synthetic_zed_bag_in_lockstep_exact_bytes(small_farm, ros_context, spaw
     subscribe_done(node, done)
     proc = spawn_node(
         "osiris_ros.nodes.bag_player",
-        player_args(small_farm.bag, "rate:=0.0", "lockstep:=true", "lockstep_timeout:=20.0"),
+        player_args(
+            small_farm.bag,
+            "rate:=0.0",
+            "lockstep:=true",
+            "lockstep_timeout:=20.0",
+            f"wait_topics:={list(received)}",  # not only the camera topics: all of them are compared
+        ),
     )
     spin_until(node, lambda: bool(done), 120.0, proc)
     assert proc.wait(timeout=15) == 0

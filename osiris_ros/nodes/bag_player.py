@@ -27,8 +27,10 @@ Parameters:
   lockstep_timeout (float s, 10.0)  release an unacknowledged trigger after this long
   reliable (bool, true)         RELIABLE QoS on sensor topics (lock-step needs it); else BEST_EFFORT
   queue_depth (int, 10)         publisher history depth
-  wait_for_subscribers (float s, 0.0)  before playing, wait up to this long until every played
-                                topic has a subscriber
+  wait_for_subscribers (float s, 0.0)  before playing, wait up to this long until every topic of
+                                wait_topics has a subscriber (and, in lock-step, lockstep_topic a publisher)
+  wait_topics (str[], [])       topics (as published) to wait for; [] = the bag's camera topics (Image,
+                                CompressedImage, CameraInfo), or every played topic if it has none; + /clock
   exit_on_end (bool, true)      exit after the done signal
 """
 
@@ -50,6 +52,7 @@ from osiris_ros.playback.bag_source import BagSource, TopicInfo
 from osiris_ros.playback.scheduler import NS_PER_S, PlaybackConfig, Player, header_stamp_ns, parse_remaps
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+CAMERA_TYPES = (*IMAGE_TYPES, "sensor_msgs/msg/CameraInfo")
 ACK_TIMEOUT = Duration(seconds=5.0)  # how long the end of the bag waits for reliable delivery
 
 
@@ -67,6 +70,12 @@ def default_trigger_topic(topics: list[TopicInfo]) -> str:
     """The first image topic by name (``.../left/...`` sorts before ``.../right/...``), or ""."""
     images = sorted(t.topic for t in topics if t.msgtype in IMAGE_TYPES and t.count)
     return images[0] if images else ""
+
+
+def default_wait_topics(played: list[TopicInfo], remap: dict[str, str]) -> list[str]:
+    """Output topics whose subscribers mean "the pipeline is up": the camera topics, else all played."""
+    camera = [t for t in played if t.msgtype in CAMERA_TYPES]
+    return [remap.get(t.topic, t.topic) for t in camera or played]
 
 
 class BagPlayerNode(OsirisNode):
@@ -109,17 +118,25 @@ class BagPlayerNode(OsirisNode):
             out = config.remap.get(info.topic, info.topic)
             qos = LATCHED_QOS if info.latched else sensor_qos(reliable=reliable, depth=depth)
             self.publishers_by_topic[out] = self.create_publisher(msg_cls, out, qos)
-        played = [t.topic for t in topics if config.remap.get(t.topic, t.topic) in self.publishers_by_topic]
+        played = [t for t in topics if config.remap.get(t.topic, t.topic) in self.publishers_by_topic]
+        wait_topics = self.param("wait_topics", []) or default_wait_topics(played, config.remap)
+        self._awaited = [
+            (topic, self.publishers_by_topic[topic])
+            for topic in wait_topics
+            if topic in self.publishers_by_topic
+        ]
         self.clock_pub = None
         if self.param("publish_clock", False):  # bag time on /clock for use_sim_time nodes
             self.clock_pub = self.create_publisher(Clock, "/clock", reliable_qos(depth=depth))
+            self._awaited.append(("/clock", self.clock_pub))
+        self._ack_topic = ""
         self.done_pub = self.create_publisher(Empty, "/bag_player/done", LATCHED_QOS)
         self.player = Player(
             self.source,
             config,
             self._publish,
             publish_clock=self._publish_clock if self.clock_pub is not None else None,
-            topics=played,
+            topics=[t.topic for t in played],
             on_timeout=self._on_timeout,
         )
         if lockstep:
@@ -127,10 +144,10 @@ class BagPlayerNode(OsirisNode):
                 raise ValueError(
                     f"bag_player: lockstep needs an image topic or lockstep_trigger_topic in {bag}"
                 )
-            ack_topic = self.param("lockstep_topic", "/osiris/odometry")
+            self._ack_topic = self.param("lockstep_topic", "/osiris/odometry")
             ack_type = import_msg_type(self.param("lockstep_type", "nav_msgs/msg/Odometry"))
-            self.create_subscription(ack_type, ack_topic, self._on_ack, reliable_qos(), raw=True)
-            self.get_logger().info(f"lock-step: trigger {trigger!r}, acknowledgement on {ack_topic!r}")
+            self.create_subscription(ack_type, self._ack_topic, self._on_ack, reliable_qos(), raw=True)
+            self.get_logger().info(f"lock-step: trigger {trigger!r}, acknowledgement on {self._ack_topic!r}")
         self.get_logger().info(
             f"playing {bag}: {len(played)} of {len(topics)} topics, "
             f"{(self.source.end_ns - self.source.start_ns) / NS_PER_S:.2f} s, rate {config.rate}"
@@ -154,23 +171,23 @@ class BagPlayerNode(OsirisNode):
         self.get_logger().warning(f"lock-step: no acknowledgement of stamp {stamp_ns} in time; going on")
 
     def _await_subscribers(self) -> None:
+        """Wait (at most wait_for_subscribers s) until the pipeline listens, so no frame is lost."""
         if self.wait_for_subscribers <= 0:
             return
         began = time.monotonic()
-        pubs = dict(self.publishers_by_topic)
-        if self.clock_pub is not None:
-            pubs["/clock"] = self.clock_pub
-        missing = list(pubs)
+        missing: list[str] = []
         while time.monotonic() < began + self.wait_for_subscribers and not self.player.stopped:
-            missing = [topic for topic, pub in pubs.items() if pub.get_subscription_count() == 0]
+            missing = [topic for topic, pub in self._awaited if pub.get_subscription_count() == 0]
+            if self._ack_topic and self.count_publishers(self._ack_topic) == 0:
+                missing.append(f"{self._ack_topic} (publisher)")
             if not missing:
                 break
             time.sleep(0.02)
         waited = time.monotonic() - began
         if missing:
-            self.get_logger().warning(f"no subscriber after {waited:.1f} s on {missing}; playing anyway")
+            self.get_logger().warning(f"nobody on {missing} after {waited:.1f} s; playing anyway")
         else:
-            self.get_logger().info(f"every topic has a subscriber after {waited:.2f} s; playing")
+            self.get_logger().info(f"pipeline listening after {waited:.2f} s; playing")
 
     def _play(self) -> None:
         try:
