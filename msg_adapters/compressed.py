@@ -121,7 +121,8 @@ def _to_inverse_depth(
     quant_a = np.float32(quantization * (quantization + 1.0))
     quant_b = np.float32(1.0 - quant_a / np.float32(depth_max))
     inv = np.zeros(metres.shape, np.uint16)
-    valid = np.isfinite(metres) & (metres > 0) & (metres < depth_max)
+    nearest = quant_a / (np.float32(65535.0) - quant_b)  # closer depths overflow uint16: no reading
+    valid = np.isfinite(metres) & (metres > nearest) & (metres < depth_max)
     inv[valid] = (quant_a / metres[valid] + quant_b).astype(np.uint16)
     return inv, float(quant_a), float(quant_b)
 

@@ -285,12 +285,12 @@ def test_jpeg_round_trip_is_close_and_drops_alpha():
 
 def test_compressed_depth_32fc1_inverse_depth_quantisation():
     z = np.linspace(0.3, 9.9, 400, dtype=np.float32).reshape(20, 20)
-    z[0, :3] = [np.nan, 0.0, 12.0]  # no reading, no reading, beyond depth_max
+    z[0, :4] = [np.nan, 0.0, 12.0, 0.1]  # no reading, no reading, beyond depth_max, too near for uint16
     msg = numpy_to_compressed(z, "compressedDepth", "32FC1")
     assert msg.format == "32FC1; compressedDepth png"
     decoded = compressed_to_numpy(msg)
-    assert decoded.dtype == np.float32 and np.isnan(decoded[0, :3]).all()
-    valid = np.isfinite(z) & (z > 0) & (z < 10)
+    assert decoded.dtype == np.float32 and np.isnan(decoded[0, :4]).all()
+    valid = np.isfinite(z) & (z > 0.2) & (z < 10)
     quant_a = 100.0 * 101.0  # depth_quantization * (depth_quantization + 1)
     step = z[valid] ** 2 / quant_a  # depth change of one inverse-depth quantum
     assert np.all(np.abs(decoded[valid] - z[valid]) <= step * 1.01 + 1e-6)
