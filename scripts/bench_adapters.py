@@ -92,7 +92,42 @@ def main() -> int:
         print(
             f"BagSource ROS 1 raw.bag -> CDR: {size / 1e6:.2f} MB in {t:.1f} ms ({size / 1e3 / t:.0f} MB/s)"
         )
+    bench_playback(rng)
     return 0
+
+
+def bench_playback(rng: np.random.Generator, frames: int = 60) -> None:
+    """Player core speed (bag read + schedule, rate 0) on a stereo VGA bgra8 bag like the ZED's."""
+    import tempfile
+
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from osiris_ros.playback.scheduler import PlaybackConfig, Player
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    image = numpy_to_image(rng.integers(0, 256, (376, 672, 4), dtype=np.uint8), "bgra8")
+    image.header.frame_id = "zed_left_camera_optical_frame"
+    cdr = serialize_message(image)
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = Path(tmp) / "bag"
+        with Writer(bag, version=9) as writer:
+            conns = [
+                writer.add_connection(f"/zed/{side}", "sensor_msgs/msg/Image", typestore=store)
+                for side in ("left", "right")
+            ]
+            for i in range(frames):
+                for conn in conns:
+                    writer.write(conn, 10**9 + i * 66_666_667, cdr)
+        sent = []
+        with BagSource(bag) as source:
+            began = time.perf_counter()
+            Player(source, PlaybackConfig(rate=0.0), lambda *m: sent.append(len(m[2]))).run()
+            elapsed = time.perf_counter() - began
+    print(
+        f"Player core, {frames} stereo VGA bgra8 frames (mcap), rate 0: {len(sent) / elapsed:.0f} msg/s, "
+        f"{sum(sent) / 1e6 / elapsed:.0f} MB/s"
+    )
 
 
 if __name__ == "__main__":
