@@ -118,9 +118,10 @@ def test_ground_truth_renderer_matches_geometry(small_farm):  # noqa: F811
     z_expected = farm.camera_height / np.sin(dep) * np.cos(below_axis)
     assert depth[v, cam.width // 2] == pytest.approx(z_expected, rel=0.05)
     assert set(np.unique(labels[v - 20 :, cam.width // 3 : 2 * cam.width // 3])) <= TRAVERSABLE_IDS | {1}
-    # bushes are visible on both sides as produce
-    assert np.isin(labels[:, : cam.width // 4], list(PRODUCE_IDS)).mean() > 0.2
-    assert np.isin(labels[:, -cam.width // 4 :], list(PRODUCE_IDS)).mean() > 0.2
+    # inside the row (4 s later), bushes fill both sides of the view as produce
+    _, labels_in = render_ground_truth(farm, traj.T[60] @ farm.T_base_camera, cam)
+    assert np.isin(labels_in[:, : cam.width // 4], list(PRODUCE_IDS)).mean() > 0.3
+    assert np.isin(labels_in[:, -cam.width // 4 :], list(PRODUCE_IDS)).mean() > 0.3
     # the stereo renderer's left ground truth is the same
     frame = StereoRenderer(farm).render(T_cam)
     assert np.array_equal(frame.labels, labels)

@@ -22,11 +22,11 @@ crops:
     spacing: [1.3, 1.7]
     missing: 0.05
     height: [1.6, 1.9]
-    width: [1.2, 1.6]
+    width: [1.5, 1.9]
     depth: [0.45, 0.6]
     canopy_base: 0.75
-    lobes: [5, 8]
-    trunk_radius: 0.045
+    lobes: [6, 9]
+    trunk_radius: 0.035
     leaf_color: [0.16, 0.30, 0.06]
     fruit: {count: [6, 10], radius: [0.009, 0.012], color: [0.20, 0.06, 0.16], zone: [0.4, 0.62],
             bunch: 14, bunch_length: 0.16}

@@ -145,6 +145,8 @@ class StereoRenderer:
         self.exposure = exposure
         self.atlas = textures.build_atlas(farm.texture_seed)
         self.dirs = pixel_rays(self.camera.width, self.camera.height, self.camera.K)
+        self.xn, self.yn = np.ascontiguousarray(self.dirs[:, 0]), np.ascontiguousarray(self.dirs[:, 1])
+        self.dlen = np.sqrt(self.xn**2 + self.yn**2 + 1.0).astype(np.float32)  # ray length per unit z
         n = len(self.dirs)
         self.rays = np.empty((2 * n, 6), np.float32)
         tri = farm.vertices[farm.faces].astype(np.float32)
@@ -174,40 +176,46 @@ class StereoRenderer:
         cam = self.camera
         n = len(self.dirs)
         T_l = np.asarray(T_odom_left, dtype=np.float64)  # noqa: N806
-        _fill_rays(self.rays[:n], self.dirs, T_l)
-        _fill_rays(self.rays[n:], self.dirs, T_l @ T_left_right(cam.baseline))
+        poses = (T_l, T_l @ T_left_right(cam.baseline))
+        for k, T in enumerate(poses):  # noqa: N806
+            _fill_rays(self.rays[k * n : (k + 1) * n], self.dirs, T)
         t, prim = _cast(self.farm.scene, self.rays, self.nthreads)
         h, w = cam.height, cam.width
 
         def camera_image(k: int) -> tuple[np.ndarray, np.ndarray]:
             sl = slice(k * n, (k + 1) * n)
-            rgb, labels = self._shade(t[sl], prim[sl], self.rays[sl])
-            return self._sensor(
-                cv2.merge([c.reshape(h, w) for c in rgb]), (self.seed, self.frames, k)
-            ), labels
+            rgb, labels = self._shade(t[sl], prim[sl], poses[k])
+            img = cv2.merge([c.reshape(h, w) for c in rgb])
+            return self._sensor(img, (self.seed, self.frames, k)), labels
 
         (left, labels), (right, _) = self.pool.map(camera_image, (0, 1))
         self.frames += 1
         depth = np.where(np.isfinite(t[:n]), t[:n], np.nan).astype(np.float32)
         return StereoFrame(left, right, depth.reshape(h, w), labels.reshape(h, w))
 
-    def _shade(self, t: np.ndarray, prim: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Planar linear RGB (3, N) and class ids (N,) of the rays `rays` with hits (t, prim)."""
+    def _shade(self, t: np.ndarray, prim: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: N803
+        """Planar linear RGB (3, N) and class ids (N,) of one camera's pixels (pose T, hits t, prim).
+
+        Every pixel is shaded (misses with face 0, then overwritten by the sky): at 70-90 % hits
+        this is cheaper than compacting the hit pixels.
+        """
         farm = self.farm
-        hitmask = np.isfinite(t)
-        idx = np.flatnonzero(hitmask)
-        f = np.take(prim, idx)
-        th = np.take(t, idx)
-        r = np.ascontiguousarray(np.take(rays, idx, axis=0).T)  # (6, M): origin, direction
-        ff = np.ascontiguousarray(np.take(self.face_f, f, axis=0).T)  # (8, M)
-        fu = np.ascontiguousarray(np.take(self.face_u, f, axis=0).T)  # (4, M)
-        dx, dy, dz = r[3], r[4], r[5]
-        px, py, pz = r[0] + th * dx, r[1] + th * dy, r[2] + th * dz
+        hit = np.isfinite(t)
+        th = np.where(hit, t, np.float32(0.0))
+        f = np.where(hit, prim, np.uint32(0))
+        R = T[:3, :3].astype(np.float32)  # noqa: N806
+        o = T[:3, 3].astype(np.float32)
+        xn, yn = self.xn, self.yn
+        dx = R[0, 0] * xn + R[0, 1] * yn + R[0, 2]
+        dy = R[1, 0] * xn + R[1, 1] * yn + R[1, 2]
+        dz = R[2, 0] * xn + R[2, 1] * yn + R[2, 2]
+        px, py, pz = o[0] + th * dx, o[1] + th * dy, o[2] + th * dz
+        ff = np.ascontiguousarray(np.take(self.face_f, f, axis=0).T)  # (8, N)
+        fu = np.ascontiguousarray(np.take(self.face_u, f, axis=0).T)  # (4, N)
         mat, cls, axis = fu[0], fu[1], fu[2]
         col, light = ff[:3], ff[3]
-        dlen = np.sqrt(dx * dx + dy * dy + dz * dz)
-        dist = th * dlen
-        g = np.flatnonzero(mat == textures.GROUND)
+        dist = th * self.dlen
+        g = np.flatnonzero(hit & (mat == textures.GROUND))
         if len(g):
             gcls, glight, gtint = ground_lookup(
                 farm, px[g], py[g], pz[g], dist[g] / np.float32(self.camera.fx)
@@ -219,8 +227,7 @@ class StereoRenderer:
             axis[g] = 2
         nx, ny, nz = ff[4], ff[5], ff[6]
         dn = nx * dx + ny * dy + nz * dz
-        cos_i = np.abs(dn) / dlen
-        footprint = dist / (self.camera.fx * np.maximum(cos_i, 0.2))
+        footprint = dist / (self.camera.fx * np.maximum(np.abs(dn) / self.dlen, 0.2))
         u = np.where(axis == 0, py, px)
         v = np.where(axis == 2, py, pz)
         tex = self.atlas.sample(mat, u, v, footprint)
@@ -236,12 +243,11 @@ class StereoRenderer:
         k = tex * shade * (1.0 - haze)
         rgb = np.empty((3, len(t)), np.float32)
         for c in range(3):
-            rgb[c, idx] = col[c] * k + SKY_HORIZON[c] * haze
-        labels = np.full(len(t), SKY_ID, np.uint8)
-        labels[idx] = cls
-        miss = np.flatnonzero(~hitmask)
+            rgb[c] = col[c] * k + SKY_HORIZON[c] * haze
+        labels = np.where(hit, cls, np.uint8(SKY_ID))
+        miss = np.flatnonzero(~hit)
         if len(miss):
-            rgb[:, miss] = self._sky(np.ascontiguousarray(np.take(rays, miss, axis=0)[:, 3:].T))
+            rgb[:, miss] = self._sky(np.stack([dx[miss], dy[miss], dz[miss]]))
         return rgb, labels
 
     def _sky(self, d: np.ndarray) -> np.ndarray:
