@@ -153,6 +153,10 @@ class BagPlayerNode(OsirisNode):
             f"{(self.source.end_ns - self.source.start_ns) / NS_PER_S:.2f} s, rate {config.rate}"
         )
         self._thread = threading.Thread(target=self._play, name="bag_player", daemon=True)
+        self._start_timer = self.create_timer(0.0, self._start)  # play once the executor spins
+
+    def _start(self) -> None:
+        self._start_timer.cancel()
         self._thread.start()
 
     def _publish(self, topic: str, msgtype: str, cdr: bytes) -> None:
@@ -212,7 +216,8 @@ class BagPlayerNode(OsirisNode):
 
     def on_shutdown(self) -> None:
         self.player.stop()
-        self._thread.join(timeout=2.0)
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
         self.source.close()
 
 
