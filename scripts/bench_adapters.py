@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Speed of the message adapters and of bag reading (median of a few runs, milliseconds).
 
-Run from the project root: .venv/bin/python scripts/bench_adapters.py
+Run from the project root: .venv/bin/python scripts/bench_adapters.py [--dds]
+(--dds adds bag_player -> subscriber over loopback DDS with HD720 stereo images, ~30 s)
 """
 
 import sys
@@ -93,32 +94,40 @@ def main() -> int:
             f"BagSource ROS 1 raw.bag -> CDR: {size / 1e6:.2f} MB in {t:.1f} ms ({size / 1e3 / t:.0f} MB/s)"
         )
     bench_playback(rng)
+    if "--dds" in sys.argv:
+        bench_dds(rng)
     return 0
+
+
+def write_stereo_bag(bag: Path, rng: np.random.Generator, frames: int, shape: tuple[int, int]) -> None:
+    """A 15 Hz stereo bgra8 bag on /zed/left, /zed/right (header stamps = log times)."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    image = numpy_to_image(rng.integers(0, 256, (*shape, 4), dtype=np.uint8), "bgra8")
+    with Writer(bag, version=9) as writer:
+        conns = [
+            writer.add_connection(f"/zed/{side}", "sensor_msgs/msg/Image", typestore=store)
+            for side in ("left", "right")
+        ]
+        for i in range(frames):
+            stamp = 10**9 + i * 66_666_667
+            image.header.stamp.sec, image.header.stamp.nanosec = divmod(stamp, 10**9)
+            cdr = serialize_message(image)
+            for conn in conns:
+                writer.write(conn, stamp, cdr)
 
 
 def bench_playback(rng: np.random.Generator, frames: int = 60) -> None:
     """Player core speed (bag read + schedule, rate 0) on a stereo VGA bgra8 bag like the ZED's."""
     import tempfile
 
-    from rosbags.rosbag2 import Writer
-    from rosbags.typesys import Stores, get_typestore
-
     from osiris_ros.playback.scheduler import PlaybackConfig, Player
 
-    store = get_typestore(Stores.ROS2_JAZZY)
-    image = numpy_to_image(rng.integers(0, 256, (376, 672, 4), dtype=np.uint8), "bgra8")
-    image.header.frame_id = "zed_left_camera_optical_frame"
-    cdr = serialize_message(image)
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / "bag"
-        with Writer(bag, version=9) as writer:
-            conns = [
-                writer.add_connection(f"/zed/{side}", "sensor_msgs/msg/Image", typestore=store)
-                for side in ("left", "right")
-            ]
-            for i in range(frames):
-                for conn in conns:
-                    writer.write(conn, 10**9 + i * 66_666_667, cdr)
+        write_stereo_bag(bag, rng, frames, (376, 672))
         sent = []
         with BagSource(bag) as source:
             began = time.perf_counter()
@@ -128,6 +137,60 @@ def bench_playback(rng: np.random.Generator, frames: int = 60) -> None:
         f"Player core, {frames} stereo VGA bgra8 frames (mcap), rate 0: {len(sent) / elapsed:.0f} msg/s, "
         f"{sum(sent) / 1e6 / elapsed:.0f} MB/s"
     )
+
+
+def bench_dds(rng: np.random.Generator, frames: int = 30) -> None:
+    """bag_player in its own process -> a subscriber here, HD720 stereo bgra8, reliable QoS, loopback."""
+    import os
+    import random
+    import tempfile
+
+    import rclpy
+
+    from osiris_ros.launching import NodeGroup
+    from osiris_ros.nodes.qos import sensor_qos
+
+    root = Path(__file__).resolve().parents[1]
+    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(101, 200)))
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(root / "config" / "fastdds_localhost.xml"))
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("bench_listener", context=context)
+    arrivals: list[float] = []
+    for side in ("left", "right"):
+        node.create_subscription(
+            Image, f"/zed/{side}", lambda _m: arrivals.append(time.perf_counter()), sensor_qos(True, 10)
+        )
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = Path(tmp) / "bag"
+        write_stereo_bag(bag, rng, frames, (720, 1280))
+        for rate in (1.0, 0.0):
+            arrivals.clear()
+            args = [
+                "--ros-args",
+                "-p",
+                f"bag:={bag}",
+                "-p",
+                f"rate:={rate}",
+                "-p",
+                "wait_for_subscribers:=20.0",
+            ]
+            with NodeGroup(Path(tmp) / "logs", cwd=root) as group:
+                proc = group.start("osiris_ros.nodes.bag_player", args)
+                while proc.poll() is None:
+                    executor.spin_once(timeout_sec=0.01)
+                for _ in range(50):
+                    executor.spin_once(timeout_sec=0.01)
+            per_s = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]) if len(arrivals) > 1 else 0.0
+            print(
+                f"bag_player over DDS, HD720 bgra8 stereo, rate {rate}: {len(arrivals)}/{2 * frames} images "
+                f"received, {per_s:.1f} images/s ({per_s * 1280 * 720 * 4 / 1e6:.0f} MB/s)"
+            )
+    node.destroy_node()
+    context.try_shutdown()
 
 
 if __name__ == "__main__":
