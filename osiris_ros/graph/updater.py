@@ -1,0 +1,389 @@
+"""Scene-graph updater (paper III-D): folds each keyframe's places, plant objects and their mesh
+links into the six-layer graph, then reasons over ALL plants for layers 4-6 (III-E ... III-G).
+
+Per keyframe (one :meth:`SceneGraphUpdater.update` call, one :class:`Delta`):
+
+1. places (layer 2) with their traversability edges and nearest mesh vertex (layer 1);
+2. plant objects (layer 3) from ``/osiris/objects``: upserted under their stable object id (the node
+   ``name``), linked to their anchor mesh vertex; removed / merged ids are deleted with their edges
+   and orphaned mesh vertices;
+3. reasoning over every plant (``osiris_ros.reasoning``), warm-started from the previous keyframe's
+   structure: planting lines, rows, sections are upserted under the reasoning's stable ids, with
+   edges plant->line, line->row (a line may be in two rows), row->section, and path->row for places
+   lying inside a row's lane.
+
+The ``/osiris/places`` JSON document this module reads (written by the mapping stage)::
+
+    {"schema": "osiris_places/1", "stamp": {"sec": int, "nanosec": int}, "frame_id": "odom",
+     "nodes": [{"id": int, "position": [x, y, z],           # id: stable place id of the mapper
+                "distance": float, "num_basis_points": int,  # optional (GVD clearance, basis points)
+                "mesh_vertex": {"id": int, "position": [x, y, z], "label": int}}],   # optional
+     "edges": [[id, id], ...],                               # traversability edges between places
+     "removed": [id, ...]}                                   # places that no longer exist
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from osiris_ros.graph.scene_graph import (
+    Delta,
+    Layer,
+    LineAttrs,
+    MeshVertexAttrs,
+    PlaceAttrs,
+    PlantAttrs,
+    RowAttrs,
+    SceneGraph,
+    SectionAttrs,
+)
+from osiris_ros.objects.messages import ObjectsMessage, parse_point, parse_stamp
+from osiris_ros.reasoning.lines import PlantingLine
+from osiris_ros.reasoning.rows import Row
+from osiris_ros.reasoning.scene import SceneConfig, SceneReasoner, SceneStructure
+from osiris_ros.reasoning.sections import Section
+
+PLACES_SCHEMA = "osiris_places/1"
+
+
+@dataclass(frozen=True)
+class MeshLink:
+    vertex_id: int
+    position: tuple[float, float, float]
+    label: int = 0
+
+
+@dataclass(frozen=True)
+class PlaceRecord:
+    id: int
+    position: tuple[float, float, float]
+    distance: float = 0.0
+    num_basis_points: int = 0
+    mesh_vertex: MeshLink | None = None
+
+
+@dataclass(frozen=True)
+class PlacesMessage:
+    stamp_ns: int
+    frame_id: str = "odom"
+    nodes: tuple[PlaceRecord, ...] = ()
+    edges: tuple[tuple[int, int], ...] = ()
+    removed: tuple[int, ...] = ()
+
+
+def _int(value: Any, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{what}: expected an integer, got {value!r}")
+    return value
+
+
+def places_from_json(text: str) -> PlacesMessage:
+    """Parse and validate an ``/osiris/places`` document; ValueError says what is wrong."""
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"/osiris/places: not valid JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"/osiris/places: expected a JSON object, got {type(doc).__name__}")
+    if doc.get("schema") != PLACES_SCHEMA:
+        raise ValueError(f"/osiris/places: expected schema {PLACES_SCHEMA!r}, got {doc.get('schema')!r}")
+    stamp_ns = parse_stamp(doc, "/osiris/places")
+    nodes_doc, edges_doc = doc.get("nodes", []), doc.get("edges", [])
+    if not isinstance(nodes_doc, list) or not isinstance(edges_doc, list):
+        raise ValueError("/osiris/places: 'nodes' and 'edges' must be lists")
+    nodes = []
+    for k, n in enumerate(nodes_doc):
+        where = f"/osiris/places nodes[{k}]"
+        if not isinstance(n, dict) or not {"id", "position"} <= n.keys():
+            raise ValueError(f"{where}: expected {{'id', 'position', ...}}, got {n!r}")
+        link = n.get("mesh_vertex")
+        if link is not None:
+            if not isinstance(link, dict) or not {"id", "position"} <= link.keys():
+                raise ValueError(f"{where}.mesh_vertex: expected {{'id', 'position', 'label'}}, got {link!r}")
+            link = MeshLink(
+                _int(link["id"], f"{where}.mesh_vertex.id"),
+                parse_point(link["position"], f"{where}.mesh_vertex.position"),
+                _int(link.get("label", 0), f"{where}.mesh_vertex.label"),
+            )
+        distance = n.get("distance", 0.0)
+        if isinstance(distance, bool) or not isinstance(distance, int | float) or not distance >= 0:
+            raise ValueError(f"{where}.distance: expected a number >= 0, got {distance!r}")
+        nodes.append(
+            PlaceRecord(
+                _int(n["id"], f"{where}.id"),
+                parse_point(n["position"], f"{where}.position"),
+                float(distance),
+                _int(n.get("num_basis_points", 0), f"{where}.num_basis_points"),
+                link,
+            )
+        )
+    edges = []
+    for k, e in enumerate(edges_doc):
+        if not (isinstance(e, list) and len(e) == 2):
+            raise ValueError(f"/osiris/places edges[{k}]: expected [id, id], got {e!r}")
+        edges.append((_int(e[0], f"/osiris/places edges[{k}]"), _int(e[1], f"/osiris/places edges[{k}]")))
+    removed = doc.get("removed", [])
+    if not isinstance(removed, list):
+        raise ValueError("/osiris/places: 'removed' must be a list of ids")
+    return PlacesMessage(
+        stamp_ns,
+        str(doc.get("frame_id", "odom")),
+        tuple(nodes),
+        tuple(edges),
+        tuple(_int(r, "/osiris/places removed") for r in removed),
+    )
+
+
+@dataclass
+class UpdaterConfig:
+    """``farm``: the farm profile of the reasoning (row spacing bounds, parallel tolerance, CORAL
+    lambda/beta...); ``reason_every``: run the scene-level reasoning every n-th update (1 = every
+    keyframe, as in the paper)."""
+
+    farm: SceneConfig = field(default_factory=SceneConfig)
+    reason_every: int = 1
+
+
+@dataclass
+class UpdateStats:
+    plants: int = 0
+    lines: int = 0
+    rows: int = 0
+    sections: int = 0
+    places: int = 0
+    skipped: list[str] = field(default_factory=list)
+
+
+class SceneGraphUpdater:
+    """Owns the :class:`SceneGraph` and keeps it consistent with the stream of keyframe updates."""
+
+    def __init__(self, config: UpdaterConfig | None = None, graph: SceneGraph | None = None) -> None:
+        self.config = config or UpdaterConfig()
+        self.graph = graph if graph is not None else SceneGraph()
+        self.reasoner = SceneReasoner(self.config.farm)  # keeps the warm start and stable ids
+        self.last_structure: SceneStructure | None = None
+        self._updates = 0
+        self.last_stamp_ns: int | None = None
+        self.stats = UpdateStats()
+
+    # ------------------------------------------------------------------ public
+    def update(
+        self, stamp_ns: int, places: PlacesMessage | None = None, objects: ObjectsMessage | None = None
+    ) -> Delta:
+        """Apply one keyframe's places and objects (either may be None), reason, return the Delta."""
+        g = self.graph
+        g.begin_update()
+        try:
+            self.stats.skipped = []
+            if places is not None:
+                self._apply_places(places)
+            if objects is not None:
+                self._apply_objects(objects)
+            self._updates += 1
+            if self._updates % max(1, self.config.reason_every) == 0:
+                self.reason()
+        finally:
+            delta = g.end_update()
+        self.last_stamp_ns = stamp_ns
+        self._count()
+        return delta
+
+    def reason(self) -> None:
+        """Layers 4-6 from all plants (III-E ... III-G), warm-started; call inside an open update."""
+        g = self.graph
+        plants = g.nodes(Layer.PLANTS)
+        positions = np.array([p.position for p in plants], dtype=np.float64).reshape(-1, 3)
+        names = np.array([p.name for p in plants], dtype=np.int64)
+        crops = [p.attrs.crop or None for p in plants]
+        st = self.reasoner.reason(positions, names, crops)
+        self.last_structure = st
+        line_nodes = self._sync_layer(
+            Layer.LINES,
+            {ln.id: (st.line_position[ln.id], _line_attrs(ln, st.line_crop[ln.id])) for ln in st.lines},
+        )
+        for p in plants:
+            line_id = st.plant_to_line.get(int(p.name))
+            g.set_parents(p.id, Layer.LINES, [] if line_id is None else [line_nodes[line_id]])
+        row_nodes = self._sync_layer(
+            Layer.ROWS, {r.id: (st.row_position[r.id], _row_attrs(r, st.line_crop)) for r in st.rows}
+        )
+        rows_of_line: dict[int, list[int]] = {node: [] for node in line_nodes.values()}
+        for r in st.rows:  # a line may be in two rows (III-F)
+            for line_id in r.lines:
+                rows_of_line[line_nodes[line_id]].append(row_nodes[r.id])
+        for line_node, parents in rows_of_line.items():
+            g.set_parents(line_node, Layer.ROWS, parents)
+        section_nodes = self._sync_layer(
+            Layer.SECTIONS, {s.id: (st.section_position[s.id], _section_attrs(s)) for s in st.sections}
+        )
+        section_of_row = {row_nodes[r]: section_nodes[s.id] for s in st.sections for r in s.rows}
+        for row_node in row_nodes.values():
+            g.set_parents(
+                row_node, Layer.SECTIONS, [section_of_row[row_node]] if row_node in section_of_row else []
+            )
+        self._link_paths_to_rows()
+
+    # ------------------------------------------------------------------ layers 1-3
+    def _mesh_vertex(self, link_id: int, position, label: int) -> int:
+        return self.graph.upsert_node(Layer.MESH, None, position, MeshVertexAttrs(label), name=link_id)
+
+    def _drop_orphan_mesh(self, mesh_ids: set[int]) -> None:
+        for m in mesh_ids:
+            if self.graph.has_node(m) and not self.graph.parents(m):
+                self.graph.remove_node(m)
+
+    def _remove_named(self, layer: Layer, name: int) -> None:
+        node = self.graph.find(layer, name)
+        if node is None:
+            return
+        mesh = self.graph.children(node, Layer.MESH)
+        self.graph.remove_node(node)
+        self._drop_orphan_mesh(mesh)
+
+    def _apply_places(self, msg: PlacesMessage) -> None:
+        g = self.graph
+        for pid in msg.removed:
+            self._remove_named(Layer.PATHS, pid)
+        for p in msg.nodes:
+            node = g.upsert_node(
+                Layer.PATHS, None, p.position, PlaceAttrs(p.distance, p.num_basis_points), name=p.id
+            )
+            if p.mesh_vertex is not None:
+                old = g.children(node, Layer.MESH)
+                v = p.mesh_vertex
+                mesh = self._mesh_vertex(v.vertex_id, v.position, v.label)
+                g.set_parents(mesh, Layer.PATHS, g.parents(mesh, Layer.PATHS) | {node})
+                for m in old - {mesh}:
+                    g.remove_edge(node, m)
+                self._drop_orphan_mesh(old - {mesh})
+        for a, b in msg.edges:
+            na, nb = g.find(Layer.PATHS, a), g.find(Layer.PATHS, b)
+            if na is None or nb is None or na == nb:
+                self.stats.skipped.append(f"places edge [{a}, {b}]: unknown place or self-loop")
+                continue
+            g.add_edge(na, nb)
+
+    def _apply_objects(self, msg: ObjectsMessage) -> None:
+        g = self.graph
+        for oid in msg.removed:
+            self._remove_named(Layer.PLANTS, oid)
+        for o in msg.objects:
+            attrs = PlantAttrs(
+                bbox_min=o.bbox_min,
+                bbox_max=o.bbox_max,
+                label=o.label,
+                n_vertices=len(o.vertex_ids),
+                first_seen_ns=o.first_seen_ns,
+                last_seen_ns=max(o.first_seen_ns, o.last_seen_ns),
+            )
+            node = g.upsert_node(Layer.PLANTS, None, o.centroid, attrs, name=o.id)
+            old = g.children(node, Layer.MESH)
+            mesh = self._mesh_vertex(o.anchor_id, o.anchor_position, o.label)
+            g.add_edge(node, mesh)
+            for m in old - {mesh}:
+                g.remove_edge(node, m)
+            self._drop_orphan_mesh(old - {mesh})
+
+    # ------------------------------------------------------------------ layers 4-6
+    def _sync_layer(self, layer: Layer, wanted: dict[int, tuple[Any, Any]]) -> dict[int, int]:
+        """Make ``layer`` hold exactly the nodes named by ``wanted`` (stable id -> (position, attrs));
+        returns stable id -> graph node id."""
+        g = self.graph
+        for node in g.nodes(layer):
+            if node.name not in wanted:
+                g.remove_node(node.id)
+        return {sid: g.upsert_node(layer, None, pos, attrs, name=sid) for sid, (pos, attrs) in wanted.items()}
+
+    def _link_paths_to_rows(self) -> None:
+        """path->row for every place inside a row's lane: between its ends along the centreline and
+        within half its width across it (bird's-eye view)."""
+        g = self.graph
+        places = g.nodes(Layer.PATHS)
+        rows = g.nodes(Layer.ROWS)
+        if not places:
+            return
+        xy = np.array([p.position[:2] for p in places], dtype=np.float64)
+        inside = np.zeros((len(places), len(rows)), dtype=bool)
+        for j, r in enumerate(rows):
+            a, d = np.asarray(r.attrs.start), np.asarray(r.attrs.direction)
+            length = float(np.dot(np.asarray(r.attrs.end) - a, d))
+            rel = xy - a
+            along = rel @ d
+            across = rel @ np.array([-d[1], d[0]])
+            inside[:, j] = (
+                (along >= min(0.0, length))
+                & (along <= max(0.0, length))
+                & (np.abs(across) <= r.attrs.width / 2)
+            )
+        for i, p in enumerate(places):
+            g.set_parents(p.id, Layer.ROWS, [rows[j].id for j in np.flatnonzero(inside[i])])
+
+    def _count(self) -> None:
+        g = self.graph
+        s = self.stats
+        s.plants, s.lines = g.num_nodes(Layer.PLANTS), g.num_nodes(Layer.LINES)
+        s.rows, s.sections, s.places = (
+            g.num_nodes(Layer.ROWS),
+            g.num_nodes(Layer.SECTIONS),
+            g.num_nodes(Layer.PATHS),
+        )
+
+
+def _unit(v: np.ndarray) -> tuple[float, float]:
+    v = np.asarray(v, dtype=np.float64)[:2]
+    v = v / np.linalg.norm(v)
+    return float(v[0]), float(v[1])
+
+
+def _line_attrs(line: PlantingLine, crop: str | None) -> LineAttrs:
+    """The line through its midpoint, with the extent of its plants along its direction."""
+    mid, d = np.asarray(line.midpoint, dtype=np.float64), _unit(line.direction)
+    ends = sorted(float(np.dot(np.asarray(e) - mid, d)) for e in (line.start, line.end))
+    return LineAttrs(tuple(mid), d, tuple(ends), len(line.plants), crop or "")
+
+
+def _row_attrs(row: Row, line_crop: dict[int, str | None]) -> RowAttrs:
+    start, end = np.asarray(row.centerline, dtype=np.float64)
+    crops = {line_crop.get(i) for i in row.lines}
+    crop = crops.pop() if len(crops) == 1 else None
+    return RowAttrs(row.width, _unit(end - start), tuple(start), tuple(end), crop or "")
+
+
+def _section_attrs(section: Section) -> SectionAttrs:
+    return SectionAttrs(section.crop or "", tuple(map(tuple, np.asarray(section.polygon, dtype=np.float64))))
+
+
+class StampJoiner:
+    """Exact-time join of the places and objects of one keyframe by header stamp (DESIGN.md: no
+    message_filters). A stamp is released when both halves are in, or ``timeout_ns`` after its first
+    half arrived with only that half (e.g. no mapping stage running). ``timeout_ns`` 0: every
+    message is released at once. Stamps are released in order (an object update must not overtake
+    an earlier one), so a complete stamp waits behind an incomplete earlier one."""
+
+    def __init__(self, timeout_ns: int) -> None:
+        if timeout_ns < 0:
+            raise ValueError(f"StampJoiner: timeout must be >= 0, got {timeout_ns} ns")
+        self.timeout_ns = timeout_ns
+        self._pending: dict[int, list] = {}  # stamp -> [places, objects, first arrival ns]
+
+    def add(self, msg: PlacesMessage | ObjectsMessage, now_ns: int) -> None:
+        slot = self._pending.setdefault(msg.stamp_ns, [None, None, now_ns])
+        slot[0 if isinstance(msg, PlacesMessage) else 1] = msg
+
+    def ready(self, now_ns: int) -> list[tuple[int, PlacesMessage | None, ObjectsMessage | None]]:
+        """Released (stamp, places, objects), in stamp order."""
+        out = []
+        for stamp in sorted(self._pending):
+            places, objects, first = self._pending[stamp]
+            if not ((places is not None and objects is not None) or now_ns - first >= self.timeout_ns):
+                break
+            out.append((stamp, places, objects))
+            del self._pending[stamp]
+        return out
+
+    def __len__(self) -> int:
+        return len(self._pending)
