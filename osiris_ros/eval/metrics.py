@@ -1,0 +1,148 @@
+"""The paper's metrics (IV-B): objects % found / % correct, lines/rows precision-recall (Eq. 2).
+
+Objects (IV-B-1, after Hydra): "% found" is the share of ground-truth objects that have an estimated
+object with the same label within ``radius``; "% correct" the share of estimated objects that have
+a ground-truth object with the same label within ``radius``.
+
+Lines, rows, sections (IV-B-2/3, Eq. 2, adapted from room detection): every structure is a set of
+plants.  An estimated line is the set of plants assigned to it; an estimated row is the union of its
+two lines' plants; a section the union of its lines' plants.  Estimated plants are mapped to
+ground-truth plants one-to-one (nearest first, within ``radius``); an estimated plant without a
+match (clutter) stays a distinct element of its sets, so it lowers precision.  Ground-truth sets are
+restricted to the plants that were detected (matched), so line/row figures measure the grouping
+itself and plant detection is measured by % found.  Then::
+
+    precision = mean_{l_e} max_{l_g} |l_g & l_e| / |l_e|,   recall = mean_{l_g} max_{l_e} |l_e & l_g| / |l_g|
+
+Sections are "exact" when there are as many estimated as true sections and every true section's
+(detected) plant set equals one estimated section's matched plant set.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .ground_truth import GroundTruth
+
+
+@dataclass
+class EstimatedStructure:
+    """Estimated plants and the plant sets of lines, rows and sections (ids of estimated plants)."""
+
+    plant_ids: np.ndarray
+    positions: np.ndarray
+    labels: list | None
+    lines: dict[int, set[int]]
+    rows: dict[int, tuple[int, int]]
+    sections: dict[int, dict]
+
+    @classmethod
+    def from_scene(cls, structure, positions: np.ndarray, ids: np.ndarray | None = None,
+                   labels: list | None = None) -> EstimatedStructure:
+        """From a :class:`osiris_ros.reasoning.scene.SceneStructure` and the arrays it was computed from."""
+        pos = np.asarray(positions, float)
+        ids = np.arange(len(pos)) if ids is None else np.asarray(ids)
+        lines = {ln.id: {int(ids[i]) for i in ln.plants} for ln in structure.lines}
+        rows = {r.id: r.lines for r in structure.rows}
+        sections = {s.id: {"rows": list(s.rows), "lines": list(s.lines), "crop": s.crop}
+                    for s in structure.sections}
+        return cls(plant_ids=ids, positions=pos, labels=labels, lines=lines, rows=rows, sections=sections)
+
+
+def object_metrics(est_pos: np.ndarray, gt_pos: np.ndarray, radius: float,
+                   est_labels: list | None = None, gt_labels: list | None = None) -> dict:
+    """% found and % correct (0..100) within ``radius`` (3D distance), label-aware when labels given."""
+    est_pos = np.asarray(est_pos, float).reshape(-1, 3)
+    gt_pos = np.asarray(gt_pos, float).reshape(-1, 3)
+
+    def share(src, src_lab, dst, dst_lab) -> float:
+        if len(src) == 0:
+            return 0.0
+        if len(dst) == 0:
+            return 0.0
+        hits = cKDTree(dst).query_ball_point(src, r=radius)
+        if src_lab is None or dst_lab is None:
+            ok = [len(h) > 0 for h in hits]
+        else:
+            ok = [any(dst_lab[j] == src_lab[i] for j in h) for i, h in enumerate(hits)]
+        return 100.0 * float(np.mean(ok))
+
+    return {"found": share(gt_pos, gt_labels, est_pos, est_labels),
+            "correct": share(est_pos, est_labels, gt_pos, gt_labels),
+            "n_gt": len(gt_pos), "n_est": len(est_pos), "radius": radius}
+
+
+def match_plants(est_pos: np.ndarray, gt_pos: np.ndarray, radius: float) -> dict[int, int]:
+    """One-to-one matching estimated index -> ground-truth index, nearest pairs first, within ``radius``."""
+    if len(est_pos) == 0 or len(gt_pos) == 0:
+        return {}
+    k = min(8, len(gt_pos))
+    d, j = cKDTree(gt_pos).query(est_pos, k=k, distance_upper_bound=radius)
+    d, j = np.asarray(d).reshape(len(est_pos), k), np.asarray(j).reshape(len(est_pos), k)
+    cand = np.argwhere(np.isfinite(d))
+    order = np.argsort(d[cand[:, 0], cand[:, 1]], kind="stable")
+    out: dict[int, int] = {}
+    used: set[int] = set()
+    for i, c in cand[order]:
+        g = int(j[i, c])
+        if i not in out and g not in used:
+            out[int(i)] = g
+            used.add(g)
+    return out
+
+
+def set_precision_recall(est_sets: list[set], gt_sets: list[set]) -> tuple[float, float]:
+    """Eq. 2 over lists of sets (empty sets are ignored)."""
+    est_sets = [s for s in est_sets if s]
+    gt_sets = [s for s in gt_sets if s]
+    if not est_sets or not gt_sets:
+        return 0.0, 0.0
+    prec = np.mean([max(len(g & e) for g in gt_sets) / len(e) for e in est_sets])
+    rec = np.mean([max(len(e & g) for e in est_sets) / len(g) for g in gt_sets])
+    return float(prec), float(rec)
+
+
+def structure_metrics(est: EstimatedStructure, gt: GroundTruth, radius: float = 0.5) -> dict:
+    """Objects, lines, rows and sections metrics of ``est`` against ``gt`` (see module docstring)."""
+    est_xyz = _xyz(est.positions)
+    gt_xyz = _xyz(gt.positions)
+    match = match_plants(est_xyz[:, :2], gt_xyz[:, :2], radius)
+    # Element of an estimated set: the matched GT plant id, or a unique negative token for clutter.
+    token = {int(est.plant_ids[i]): (int(gt.plant_ids[match[i]]) if i in match else -1 - int(i))
+             for i in range(len(est.plant_ids))}
+    detected = {int(gt.plant_ids[g]) for g in match.values()}
+
+    def est_set(pids) -> set[int]:
+        return {token[p] for p in pids if p in token}
+
+    e_lines = {k: est_set(v) for k, v in est.lines.items()}
+    e_rows = [e_lines.get(a, set()) | e_lines.get(b, set()) for a, b in est.rows.values()]
+    e_secs = [set().union(*(e_lines.get(k, set()) for k in s["lines"])) for s in est.sections.values()]
+    g_lines = [v & detected for v in gt.lines.values()]
+    g_rows = [gt.row_plants(r) & detected for r in gt.rows]
+    g_secs = [gt.section_plants(s) & detected for s in gt.sections]
+    lp, lr = set_precision_recall(list(e_lines.values()), g_lines)
+    rp, rr = set_precision_recall(e_rows, g_rows)
+    sp_, sr = set_precision_recall(e_secs, g_secs)
+    e_secs_matched = [{x for x in s if x >= 0} for s in e_secs if s]
+    exact = len(e_secs_matched) == len([g for g in g_secs if g]) and all(
+        any(g == e for e in e_secs_matched) for g in g_secs if g)
+    obj = object_metrics(est_xyz, gt_xyz, radius, est.labels, None if est.labels is None else gt.crops)
+    return {
+        "objects": obj,
+        "lines": {"precision": lp, "recall": lr, "n_est": len(e_lines), "n_gt": len(g_lines)},
+        "rows": {"precision": rp, "recall": rr, "n_est": len(e_rows), "n_gt": len(g_rows)},
+        "sections": {"precision": sp_, "recall": sr, "exact": bool(exact), "n_est": len(e_secs),
+                     "n_gt": len(g_secs)},
+        "matched_plants": len(match),
+    }
+
+
+def _xyz(p: np.ndarray) -> np.ndarray:
+    p = np.asarray(p, float)
+    if p.ndim != 2 or p.shape[1] not in (2, 3):
+        raise ValueError(f"positions: expected (N, 2) or (N, 3), got shape {p.shape}")
+    return p if p.shape[1] == 3 else np.column_stack([p, np.zeros(len(p))])

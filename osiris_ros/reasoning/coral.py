@@ -1,0 +1,305 @@
+"""CORAL: convex relaxation of multi-model fitting, solved by a first-order primal-dual method.
+
+Amayo, Pinies, Paz, Newman, "Geometric Multi-Model Fitting with a Convex Relaxation Algorithm",
+CVPR 2018; used by Osiris (paper III-E, Eq. 1) to fit planting lines to plant positions.
+
+Relaxed energy over per-point label weights ``u_i`` on the probability simplex (labels are the line
+hypotheses plus one outlier label with a constant cost)::
+
+    E(u) = sum_i sum_l rho_il u_il                                  (data: point-to-line distance)
+         + lam * sum_(i,j) w_ij || u_i - u_j ||_2                   (isotropic TV on a kNN graph)
+         + beta * sum_l max_i u_il                                  (label cost, L-infinity per label)
+
+Saddle-point form ``min_u max_(p,q) <rho,u> + <p, K u> + <q, u> - i_P(p) - i_Q(q) + i_simplex(u)``
+with ``K = lam W D`` (D the edge incidence), ``P = {||p_e||_2 <= 1}`` per edge (isotropic over labels)
+and ``Q = {||q_l||_1 <= beta}`` per label (the dual of the L-infinity norm, so its prox by Moreau is
+the projection onto the L1 ball).  Iterations follow Chambolle & Pock (2011) with the diagonal
+preconditioning of Pock & Chambolle (ICCV 2011): dual ascent + projections, primal descent + simplex
+projection, over-relaxation ``u_bar = 2 u - u_old``.  The primal-dual gap ``E(u) - D(p, q)`` with
+``D(p, q) = sum_i min_l (rho + K^T p + q)_il`` certifies the distance to the optimum and stops the loop.
+
+Each point only carries its ``candidates`` nearest hypotheses (within ``gate``) plus the outlier
+label: the relaxation is solved over that sparse label support (weights of the other labels are 0),
+which keeps the cost linear in the number of points for farms with hundreds of lines.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+_INVALID = -1e9  # value given to padded slots before the simplex projection (never in the support)
+
+
+@dataclass
+class CoralConfig:
+    """Parameters of the relaxation and its solver (units: metres of point-to-line residual)."""
+
+    lam: float = 0.5
+    """lambda: smoothness weight of the kNN total variation."""
+    beta: float = 0.5
+    """beta: cost of using one line model (compactness)."""
+    outlier_cost: float = 0.3
+    """Constant data cost of the outlier label; also the distance beyond which a plant is clutter."""
+    neighbours: int = 6
+    """k of the k-nearest-neighbour graph of the smoothness term."""
+    candidates: int = 4
+    """Hypotheses kept per point (its nearest ones); the outlier label is always kept."""
+    gate: float = 3.0
+    """Only hypotheses closer than ``gate * outlier_cost`` are candidates of a point."""
+    max_iterations: int = 3000
+    tolerance: float = 5e-3
+    """Stop when the primal-dual gap is below ``tolerance * |E|``."""
+    check_every: int = 10
+
+
+@dataclass
+class NeighbourGraph:
+    """Undirected kNN graph: edges ``i < j`` with weights decreasing with distance."""
+
+    i: np.ndarray
+    j: np.ndarray
+    w: np.ndarray
+
+
+def knn_graph(points: np.ndarray, k: int) -> NeighbourGraph:
+    """Symmetric k-nearest-neighbour graph of 2D ``points`` (deduplicated ``i < j`` edges).
+
+    Weights ``w = exp(-d^2 / (2 s^2))`` with ``s`` the median nearest-neighbour distance, so the weight
+    falls with distance on the scale of the planting density (farm independent)."""
+    n = len(points)
+    if n < 2 or k < 1:
+        empty = np.zeros(0, dtype=np.int64)
+        return NeighbourGraph(empty, empty.copy(), np.zeros(0))
+    kk = min(k, n - 1)
+    dist, idx = cKDTree(points).query(points, k=kk + 1)
+    dist, idx = dist[:, 1:], idx[:, 1:]
+    a = np.repeat(np.arange(n), kk)
+    b = idx.ravel()
+    d = dist.ravel()
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = lo.astype(np.int64) * n + hi
+    _, first = np.unique(key, return_index=True)
+    lo, hi, d = lo[first], hi[first], d[first]
+    s = max(float(np.median(dist[:, 0])), 1e-6)
+    return NeighbourGraph(lo.astype(np.int64), hi.astype(np.int64), np.exp(-0.5 * (d / s) ** 2))
+
+
+@dataclass
+class CoralProblem:
+    """One instance of the relaxation over a sparse label support.
+
+    ``slot_label[i, s]`` is the global label of slot ``s`` of point ``i`` (``-1`` = unused slot); the
+    last slot of every point is the outlier label ``n_labels``.  ``costs`` holds rho for every slot."""
+
+    costs: np.ndarray
+    slot_label: np.ndarray
+    n_labels: int
+    graph: NeighbourGraph
+    lam: float
+    beta: float
+
+    def __post_init__(self) -> None:
+        n, s = self.costs.shape
+        self.valid = self.slot_label >= 0
+        flat_label = self.slot_label.ravel()
+        cols = np.flatnonzero(self.valid.ravel())
+        # Smoothness operator K = lam * W * D: one row per (edge, label present at either end).
+        g = self.graph
+        e_idx = np.arange(len(g.i))
+        ends = []
+        for pts, sign in ((g.i, -1.0), (g.j, 1.0)):
+            slot_cols = pts[:, None] * s + np.arange(s)[None, :]
+            ok = self.valid[pts]
+            ends.append((np.broadcast_to(e_idx[:, None], ok.shape)[ok], slot_cols[ok],
+                         np.full(int(ok.sum()), sign)))
+        e_all = np.concatenate([ends[0][0], ends[1][0]])
+        c_all = np.concatenate([ends[0][1], ends[1][1]])
+        sign_all = np.concatenate([ends[0][2], ends[1][2]])
+        key = e_all * (self.n_labels + 1) + flat_label[c_all]
+        ukey, row = np.unique(key, return_inverse=True)
+        self.row_edge = ukey // (self.n_labels + 1)
+        vals = self.lam * g.w[e_all] * sign_all
+        self.K = sp.csr_matrix((vals, (row, c_all)), shape=(len(ukey), n * s))
+        self.KT = self.K.T.tocsr()
+        self.n_edges = len(g.i)
+        # Preconditioners (Pock & Chambolle 2011, alpha = 1).
+        abs_k = abs(self.K)
+        row_sum = np.asarray(abs_k.sum(axis=1)).ravel()
+        self.sigma_p = 1.0 / np.maximum(row_sum, 1e-12)
+        col_sum = np.asarray(abs_k.sum(axis=0)).ravel().reshape(n, s).max(axis=1)
+        self.tau = 1.0 / (col_sum + 1.0)
+        # Label-cost entries: valid, non-outlier slots, grouped by label.
+        lab = self.valid.copy()
+        lab[:, -1] = False
+        self.lab_cols = np.flatnonzero(lab.ravel())
+        self.lab_group = flat_label[self.lab_cols]
+        self.cols = cols
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.costs.shape
+
+    def energy(self, u: np.ndarray) -> float:
+        """Relaxed energy E(u) of Eq. 1 (u must be on the simplex over valid slots)."""
+        data = float(np.sum(np.where(self.valid, self.costs, 0.0) * u))
+        ku = self.K @ u.ravel()
+        tv = float(np.sum(np.sqrt(np.bincount(self.row_edge, ku * ku, minlength=self.n_edges))))
+        lab = 0.0
+        if self.lab_cols.size:
+            mx = np.zeros(self.n_labels)
+            np.maximum.at(mx, self.lab_group, u.ravel()[self.lab_cols])
+            lab = self.beta * float(mx.sum())
+        return data + tv + lab
+
+    def dual_energy(self, p: np.ndarray, q: np.ndarray) -> float:
+        """Dual objective D(p, q) = sum_i min_l (rho + K^T p + q)_il for feasible p, q."""
+        g = self.costs + (self.KT @ p).reshape(self.shape) + q
+        return float(np.sum(np.min(np.where(self.valid, g, np.inf), axis=1)))
+
+
+@dataclass
+class CoralSolution:
+    u: np.ndarray
+    """(N, S) relaxed label weights per slot."""
+    p: np.ndarray
+    q: np.ndarray
+    labels: np.ndarray
+    """(N,) argmax global label per point; ``-1`` for the outlier label."""
+    energy: float
+    gap: float
+    iterations: int
+
+
+def project_simplex_rows(v: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Euclidean projection of each row of ``v`` onto the simplex over its ``valid`` entries
+    (sort-based algorithm of Held et al. / Duchi et al. 2008), vectorised over rows."""
+    v = np.where(valid, v, _INVALID)
+    s = -np.sort(-v, axis=1)
+    css = np.cumsum(s, axis=1) - 1.0
+    r = np.arange(1, v.shape[1] + 1)
+    cond = s - css / r > 0
+    rho = v.shape[1] - 1 - np.argmax(cond[:, ::-1], axis=1)
+    theta = css[np.arange(len(v)), rho] / (rho + 1)
+    return np.maximum(v - theta[:, None], 0.0)
+
+
+def project_l1_groups(v: np.ndarray, group: np.ndarray, radius: float,
+                      n_groups: int | None = None) -> np.ndarray:
+    """Project each group of entries of ``v`` (``group`` ids) onto the L1 ball of ``radius``.
+
+    Michelot's finite algorithm (1986), vectorised over groups: the soft threshold
+    ``theta = (sum_{|v| > theta} |v| - radius) / #{|v| > theta}`` is iterated from below until no
+    group changes; ``theta`` increases monotonically to the exact value."""
+    if v.size == 0:
+        return v
+    m = int(group.max()) + 1 if n_groups is None else n_groups
+    a = np.abs(v)
+    total = np.bincount(group, a, minlength=m)
+    over = total > radius
+    if not np.any(over):
+        return v
+    theta = np.zeros(m)
+    active = np.ones(v.size, dtype=bool)
+    for _ in range(v.size + 1):
+        cnt = np.bincount(group, active, minlength=m)
+        ssum = np.bincount(group, np.where(active, a, 0.0), minlength=m)
+        theta = np.where(over, np.maximum((ssum - radius) / np.maximum(cnt, 1), 0.0), 0.0)
+        still = active & (a > theta[group])
+        if np.array_equal(still, active):
+            break
+        active = still
+    return np.sign(v) * np.maximum(a - theta[group], 0.0)
+
+
+def solve(problem: CoralProblem, config: CoralConfig, u0: np.ndarray | None = None,
+          p0: np.ndarray | None = None, q0: np.ndarray | None = None) -> CoralSolution:
+    """Minimise the relaxed energy by preconditioned primal-dual iterations.
+
+    ``u0, p0, q0`` warm-start the primal and dual variables (shapes of ``problem``); by default u
+    starts at the nearest candidate of each point and the duals at zero."""
+    n, s = problem.shape
+    valid = problem.valid
+    if u0 is None:
+        u = np.zeros((n, s))
+        best = np.argmin(np.where(valid, problem.costs, np.inf), axis=1)
+        u[np.arange(n), best] = 1.0
+    else:
+        u = project_simplex_rows(np.asarray(u0, float), valid)
+    p = np.zeros(problem.K.shape[0]) if p0 is None else _project_ball(problem, np.asarray(p0, float))
+    q = np.zeros(n * s) if q0 is None else np.asarray(q0, float).ravel().copy()
+    if q0 is not None:
+        q[problem.lab_cols] = project_l1_groups(q[problem.lab_cols], problem.lab_group, problem.beta,
+                                                 problem.n_labels)
+    mask_other = np.ones(n * s, dtype=bool)
+    mask_other[problem.lab_cols] = False
+    q[mask_other] = 0.0
+    u_bar = u.copy()
+    tau = problem.tau[:, None]
+    energy = problem.energy(u)
+    gap = np.inf
+    it = 0
+    for it in range(1, config.max_iterations + 1):
+        ub = u_bar.ravel()
+        p = _project_ball(problem, p + problem.sigma_p * (problem.K @ ub))
+        if problem.lab_cols.size:
+            q[problem.lab_cols] = project_l1_groups(q[problem.lab_cols] + ub[problem.lab_cols],
+                                                    problem.lab_group, problem.beta, problem.n_labels)
+        grad = problem.costs + (problem.KT @ p).reshape(n, s) + q.reshape(n, s)
+        u_old = u
+        u = project_simplex_rows(u - tau * grad, valid)
+        u_bar = 2.0 * u - u_old
+        if it % config.check_every == 0 or it == config.max_iterations:
+            energy = problem.energy(u)
+            gap = energy - problem.dual_energy(p, q.reshape(n, s))
+            if gap <= config.tolerance * max(abs(energy), 1e-9):
+                break
+    best = np.argmax(u, axis=1)
+    labels = problem.slot_label[np.arange(n), best]
+    labels = np.where(labels == problem.n_labels, -1, labels)
+    return CoralSolution(u=u, p=p, q=q.reshape(n, s), labels=labels, energy=energy, gap=float(gap),
+                         iterations=it)
+
+
+def _project_ball(problem: CoralProblem, p: np.ndarray) -> np.ndarray:
+    """Project the smoothness dual onto the unit L2 ball of each edge (isotropic over labels)."""
+    norm = np.sqrt(np.bincount(problem.row_edge, p * p, minlength=problem.n_edges))
+    return p / np.maximum(norm, 1.0)[problem.row_edge]
+
+
+def build_problem(points: np.ndarray, lines: np.ndarray, config: CoralConfig,
+                  graph: NeighbourGraph | None = None) -> CoralProblem:
+    """Relaxation instance for 2D ``points`` and normal-form ``lines`` (L, 3).
+
+    rho is the orthogonal point-to-line distance; each point keeps its ``config.candidates``
+    nearest hypotheses closer than ``config.gate * config.outlier_cost`` plus the outlier label."""
+    from .geometry import distances
+
+    n = len(points)
+    n_lines = len(lines)
+    k = min(config.candidates, n_lines)
+    s = k + 1
+    slot_label = np.full((n, s), -1, dtype=np.int64)
+    costs = np.zeros((n, s))
+    if k:
+        d = distances(points, lines)
+        if k < n_lines:
+            near = np.argpartition(d, k - 1, axis=1)[:, :k]
+        else:
+            near = np.tile(np.arange(n_lines), (n, 1))
+        dn = np.take_along_axis(d, near, axis=1)
+        order = np.argsort(dn, axis=1)
+        near = np.take_along_axis(near, order, axis=1)
+        dn = np.take_along_axis(dn, order, axis=1)
+        ok = dn <= config.gate * config.outlier_cost
+        slot_label[:, :k] = np.where(ok, near, -1)
+        costs[:, :k] = np.where(ok, dn, 0.0)
+    slot_label[:, -1] = n_lines
+    costs[:, -1] = config.outlier_cost
+    if graph is None:
+        graph = knn_graph(points, config.neighbours)
+    return CoralProblem(costs=costs, slot_label=slot_label, n_labels=n_lines, graph=graph,
+                        lam=config.lam, beta=config.beta)

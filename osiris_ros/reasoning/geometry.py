@@ -1,0 +1,70 @@
+"""2D line geometry shared by the reasoning stages (paper III-E, III-F).
+
+A line is kept in Hessian normal form ``n . p = c`` with a unit normal ``n``; its direction is
+``d = (-n_y, n_x)``.  Arrays of lines are ``(L, 3)`` float arrays ``[n_x, n_y, c]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def as_points2d(points: np.ndarray, name: str = "points") -> np.ndarray:
+    """Return ``points`` as a float ``(N, 2)`` array (the bird's-eye view of (N, >=2) input)."""
+    arr = np.asarray(points, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] < 2:
+        raise ValueError(f"{name}: expected an (N, 2) or (N, 3) array of positions, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr[:, :2])):
+        raise ValueError(f"{name}: positions must be finite")
+    return arr[:, :2]
+
+
+def line_through(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Lines through point pairs ``p[k], q[k]`` ((K, 2) each) as (K, 3) normal-form rows.
+
+    Degenerate pairs (coincident points) give a zero row, which callers drop."""
+    d = np.asarray(q, float) - np.asarray(p, float)
+    norm = np.linalg.norm(d, axis=1)
+    ok = norm > 1e-9
+    n = np.zeros_like(d)
+    n[ok, 0] = -d[ok, 1] / norm[ok]
+    n[ok, 1] = d[ok, 0] / norm[ok]
+    c = np.einsum("ij,ij->i", n, p)
+    return np.column_stack([n, c])
+
+
+def canonical(lines: np.ndarray) -> np.ndarray:
+    """Flip signs so every normal has a non-negative angle in [0, pi): a unique form per line."""
+    lines = np.array(lines, dtype=float, copy=True).reshape(-1, 3)
+    flip = (lines[:, 1] < 0) | ((lines[:, 1] == 0) & (lines[:, 0] < 0))
+    lines[flip] *= -1.0
+    return lines
+
+
+def distances(points: np.ndarray, lines: np.ndarray) -> np.ndarray:
+    """Absolute point-to-line distances, (N, L)."""
+    return np.abs(points @ lines[:, :2].T - lines[:, 2])
+
+
+def direction(lines: np.ndarray) -> np.ndarray:
+    """Unit directions (L, 2) of normal-form lines."""
+    return np.column_stack([-lines[:, 1], lines[:, 0]])
+
+
+def tls_fit(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Total-least-squares line through ``points`` (M >= 2, (M, 2)).
+
+    Returns ``(line[3], rms)``: the normal is the eigenvector of the scatter matrix with the
+    smallest eigenvalue (orthogonal regression), ``rms`` the root-mean-square orthogonal residual."""
+    centroid = points.mean(axis=0)
+    centred = points - centroid
+    evals, evecs = np.linalg.eigh(centred.T @ centred)
+    n = evecs[:, 0]
+    line = canonical(np.array([[n[0], n[1], float(n @ centroid)]]))[0]
+    return line, float(np.sqrt(max(evals[0], 0.0) / len(points)))
+
+
+def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Unsigned angle (rad, in [0, pi/2]) between undirected lines; broadcasts over leading axes."""
+    cos = np.abs(np.sum(np.asarray(a)[..., :2] * np.asarray(b)[..., :2], axis=-1))
+    return np.arccos(np.clip(cos, 0.0, 1.0))

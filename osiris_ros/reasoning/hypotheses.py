@@ -1,0 +1,121 @@
+"""Line hypotheses for CORAL (paper III-E): minimal samples of two nearby plants.
+
+In row crops the nearest neighbours of a plant are, overwhelmingly, its neighbours in the same
+planting line, so a line through a plant and one of its few nearest neighbours is a good hypothesis;
+hypotheses through two lines are rejected by the data and label-cost terms of the relaxation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .geometry import angle_between, canonical, line_through
+
+
+def sample_nearby_pairs(points: np.ndarray, anchors: np.ndarray, rng: np.random.Generator,
+                        neighbours: int = 4, tree: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One hypothesis per anchor index: the line through the anchor and a random one of its
+    ``neighbours`` nearest plants.  Returns ``(lines (K, 3), midpoints (K, 2))``."""
+    anchors = np.asarray(anchors, dtype=np.int64)
+    if len(points) < 2 or anchors.size == 0:
+        return np.zeros((0, 3)), np.zeros((0, 2))
+    k = min(neighbours, len(points) - 1)
+    tree = tree if tree is not None else cKDTree(points)
+    _, nn = tree.query(points[anchors], k=k + 1)
+    nn = np.asarray(nn).reshape(len(anchors), k + 1)
+    partner = nn[np.arange(len(anchors)), rng.integers(1, k + 1, size=len(anchors))]
+    lines = line_through(points[anchors], points[partner])
+    ok = np.any(lines[:, :2] != 0, axis=1)
+    mid = 0.5 * (points[anchors] + points[partner])
+    return canonical(lines[ok]), mid[ok]
+
+
+def sample_within_groups(points: np.ndarray, groups: list[np.ndarray], per_group: int,
+                         rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Hypotheses re-sampled around current lines: lines through random pairs of the plants of each
+    group (wide baselines, so the direction is accurate).  Returns ``(lines, midpoints)``."""
+    out, mids = [], []
+    for idx in groups:
+        if len(idx) < 2 or per_group < 1:
+            continue
+        a = rng.choice(idx, size=per_group)
+        b = rng.choice(idx, size=per_group)
+        keep = a != b
+        if np.any(keep):
+            out.append(line_through(points[a[keep]], points[b[keep]]))
+            mids.append(0.5 * (points[a[keep]] + points[b[keep]]))
+    if not out:
+        return np.zeros((0, 3)), np.zeros((0, 2))
+    lines, mid = np.vstack(out), np.vstack(mids)
+    ok = np.any(lines[:, :2] != 0, axis=1)
+    return canonical(lines[ok]), mid[ok]
+
+
+def suppress_duplicates(lines: np.ndarray, anchors: np.ndarray, score: np.ndarray,
+                        angle_tol: float, offset_tol: float) -> np.ndarray:
+    """Greedy non-maximum suppression of near-identical hypotheses.
+
+    Hypotheses are visited by decreasing ``score``; one is dropped when a kept one is within
+    ``angle_tol`` (rad) and each passes within ``offset_tol`` of the other's anchor point.
+    Returns the indices kept (in score order)."""
+    order = np.argsort(-np.asarray(score), kind="stable")
+    kept: list[int] = []
+    if len(order) == 0:
+        return np.zeros(0, dtype=np.int64)
+    ang = angle_between(lines[:, None, :], lines[None, :, :])
+    off = np.abs(anchors @ lines[:, :2].T - lines[:, 2][None, :])  # off[a, l]: anchor a to line l
+    close = (ang < angle_tol) & (off < offset_tol) & (off.T < offset_tol)
+    removed = np.zeros(len(lines), dtype=bool)
+    for h in order:
+        if removed[h]:
+            continue
+        kept.append(int(h))
+        removed |= close[h]
+    return np.asarray(kept, dtype=np.int64)
+
+
+def refine_by_consensus(points: np.ndarray, lines: np.ndarray, anchors: np.ndarray, band: float,
+                        window: float, iterations: int = 5, min_inliers: int = 3,
+                        chunk: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Local optimisation of sampled hypotheses (as in LO-RANSAC) with a growing window: refit each
+    line by total least squares on the plants within ``band`` of it and within a radius of its
+    ``anchor`` that starts at ``window`` and doubles every iteration (the last one is unbounded), so a
+    two-plant sample grows into the planting line it lies on instead of drifting across lines.
+
+    Returns ``(lines, centroids of their inliers, inlier counts)``; hypotheses that keep fewer than
+    ``min_inliers`` inliers are dropped."""
+    if len(lines) == 0:
+        return lines, np.zeros((0, 2)), np.zeros(0)
+    pts = np.asarray(points, float)
+    centre = pts.mean(axis=0)
+    q = (pts - centre).astype(np.float32)
+    feats = np.column_stack([np.ones(len(q)), q, q[:, 0] ** 2, q[:, 0] * q[:, 1], q[:, 1] ** 2])
+    feats = feats.astype(np.float32)
+    cur = lines.copy()
+    cur[:, 2] -= cur[:, :2] @ centre
+    anc = (np.asarray(anchors, float) - centre).astype(np.float32)
+    out_mid = np.zeros((len(cur), 2))
+    out_cnt = np.zeros(len(cur))
+    q2 = np.sum(q * q, axis=1)[:, None]
+    for a in range(0, len(cur), chunk):
+        h = cur[a:a + chunk].astype(np.float32)
+        an = anc[a:a + chunk]
+        d2 = q2 - 2.0 * q @ an.T + np.sum(an * an, axis=1)[None, :]
+        for it in range(iterations):
+            m = np.abs(q @ h[:, :2].T - h[:, 2]) < band
+            if it < iterations - 1:
+                m &= d2 < (window * 2.0 ** it) ** 2
+            s = feats.T @ m.astype(np.float32)  # (6, L): count, sums, second moments
+            cnt = np.maximum(s[0], 1.0)
+            mx, my = s[1] / cnt, s[2] / cnt
+            cxx, cxy, cyy = s[3] / cnt - mx * mx, s[4] / cnt - mx * my, s[5] / cnt - my * my
+            theta = 0.5 * np.arctan2(2 * cxy, cxx - cyy)  # major axis of the inliers
+            nx, ny = -np.sin(theta), np.cos(theta)
+            h = np.where((s[0] >= 2)[:, None], np.column_stack([nx, ny, nx * mx + ny * my]), h)
+        out_mid[a:a + chunk] = np.column_stack([mx, my]) + centre
+        out_cnt[a:a + chunk] = s[0]
+        cur[a:a + chunk] = h
+    cur[:, 2] += cur[:, :2] @ centre
+    keep = out_cnt >= min_inliers
+    return canonical(cur[keep]), out_mid[keep], out_cnt[keep]

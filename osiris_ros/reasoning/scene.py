@@ -1,0 +1,193 @@
+"""Scene-level reasoning entry point (paper III-E .. III-G): plants -> lines -> rows -> sections.
+
+``reason(positions, ids, crops, config, previous)`` runs CORAL planting-line detection on the
+bird's-eye view of all plant positions, then row detection and section consolidation, and returns
+a :class:`SceneStructure` with stable ids (warm-started from ``previous``).  :class:`SceneReasoner`
+keeps that state between keyframes.  :class:`SceneConfig` is the farm profile (``farm:`` block of
+config/osiris.yaml).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field, fields
+
+import numpy as np
+
+from .coral import CoralConfig
+from .lines import LineFitConfig, LineFitState, PlantingLine, fit_lines
+from .rows import Row, RowConfig, find_rows
+from .sections import Section, SectionConfig, find_sections
+
+
+@dataclass
+class SceneConfig:
+    """Farm profile: the physical structure of the farm the reasoning expects (metres, degrees)."""
+
+    row_spacing_min: float = 0.5
+    """Smallest distance between the two planting lines of a robot row."""
+    row_spacing_max: float = 4.0
+    """Largest distance between the two planting lines of a robot row."""
+    parallel_tolerance_deg: float = 5.0
+    """Largest angle between two planting lines of one row (t_parallel of III-F)."""
+    line_tolerance: float = 0.3
+    """Largest distance of a plant from its planting line's axis (the CORAL outlier cost)."""
+    line_gap: float = 4.0
+    """Largest gap between consecutive plants of one planting line (a wider gap is a headland)."""
+    min_line_plants: int = 3
+    coral_lambda: float = 0.5
+    """CORAL smoothness weight lambda (Eq. 1)."""
+    coral_beta: float = 0.5
+    """CORAL label cost beta (Eq. 1), in metres of summed plant-to-line residual."""
+    coral_neighbours: int = 6
+    """k of the k-nearest-neighbour graph of the smoothness term."""
+    min_row_overlap: float = 0.3
+    """Overlap of the two lines of a row, as a fraction of the shorter one."""
+    section_spacing_change: float = 0.25
+    """Relative change of row width that starts a new section."""
+    section_plant_spacing_change: float = 0.35
+    """Relative change of plant spacing along the lines that starts a new section."""
+    seed: int = 0
+
+    @classmethod
+    def from_mapping(cls, data: dict | None) -> SceneConfig:
+        """Build from a dict (e.g. the yaml ``farm:`` block); unknown keys are an error."""
+        data = dict(data or {})
+        names = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(data) - set(names))
+        if unknown:
+            raise ValueError(f"farm profile: unknown parameter(s) {unknown}; "
+                             f"expected some of {sorted(names)}")
+        out = {}
+        for k, v in data.items():
+            try:
+                out[k] = int(v) if names[k].type in ("int", int) else float(v)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"farm profile: parameter {k!r} must be a number, got {v!r}") from exc
+        cfg = cls(**out)
+        if not 0 < cfg.row_spacing_min <= cfg.row_spacing_max:
+            raise ValueError("farm profile: need 0 < row_spacing_min <= row_spacing_max")
+        if cfg.line_tolerance <= 0 or cfg.line_gap <= 0:
+            raise ValueError("farm profile: line_tolerance and line_gap must be positive")
+        return cfg
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def line_config(self) -> LineFitConfig:
+        return LineFitConfig(
+            coral=CoralConfig(lam=self.coral_lambda, beta=self.coral_beta, outlier_cost=self.line_tolerance,
+                              neighbours=self.coral_neighbours),
+            line_gap=self.line_gap, min_line_plants=self.min_line_plants,
+            match_angle_deg=self.parallel_tolerance_deg, seed=self.seed)
+
+    def row_config(self) -> RowConfig:
+        return RowConfig(spacing_min=self.row_spacing_min, spacing_max=self.row_spacing_max,
+                         parallel_tolerance_deg=self.parallel_tolerance_deg, min_overlap=self.min_row_overlap)
+
+    def section_config(self) -> SectionConfig:
+        return SectionConfig(parallel_tolerance_deg=self.parallel_tolerance_deg,
+                             spacing_change=self.section_spacing_change,
+                             plant_spacing_change=self.section_plant_spacing_change)
+
+
+@dataclass
+class SceneState:
+    """What one reasoning pass leaves for the next (warm start, stable ids)."""
+
+    lines: LineFitState
+    rows: list[Row]
+    sections: list[Section]
+    next_row_id: int
+    next_section_id: int
+
+
+@dataclass
+class SceneStructure:
+    """Layers 4-6 derived from the plants (ids are stable across calls with the same state)."""
+
+    lines: list[PlantingLine]
+    """Planting lines; ``line.plants`` index the input arrays."""
+    rows: list[Row]
+    sections: list[Section]
+    plant_to_line: dict[int, int]
+    """Plant id -> line id (plants on no line are absent)."""
+    line_position: dict[int, np.ndarray]
+    """Line id -> mean 3D position of its plants (III-E)."""
+    line_crop: dict[int, str | None]
+    row_position: dict[int, np.ndarray]
+    """Row id -> mean of its two line positions (III-F)."""
+    section_position: dict[int, np.ndarray]
+    """Section id -> mean of its row positions (of its line positions for a single-line section)."""
+    state: SceneState
+    stats: dict = field(default_factory=dict)
+
+    def line(self, line_id: int) -> PlantingLine:
+        return next(ln for ln in self.lines if ln.id == line_id)
+
+
+def reason(positions: np.ndarray, ids: np.ndarray | None = None, crops: list | None = None,
+           config: SceneConfig | None = None, previous: SceneState | None = None) -> SceneStructure:
+    """One full reasoning pass over all plants.
+
+    positions: (N, 3) (or (N, 2)) plant centroids in the world frame; ids: (N,) stable plant ids
+    (default 0..N-1); crops: N crop names or None (unknown)."""
+    cfg = config or SceneConfig()
+    pos = np.asarray(positions, dtype=float)
+    if pos.ndim != 2 or pos.shape[1] not in (2, 3):
+        raise ValueError(f"positions: expected an (N, 3) array of plant centroids, got shape {pos.shape}")
+    if pos.shape[1] == 2:
+        pos = np.column_stack([pos, np.zeros(len(pos))])
+    n = len(pos)
+    ids = np.arange(n) if ids is None else np.asarray(ids)
+    if ids.shape != (n,):
+        raise ValueError(f"ids: expected {n} plant ids, got shape {ids.shape}")
+    if len(np.unique(ids)) != n:
+        raise ValueError("ids: plant ids must be unique")
+    if crops is not None and len(crops) != n:
+        raise ValueError(f"crops: expected {n} entries, got {len(crops)}")
+    t0 = time.perf_counter()
+    fit = fit_lines(pos[:, :2], cfg.line_config(), previous.lines if previous else None, point_keys=ids)
+    t1 = time.perf_counter()
+    lines = fit.lines
+    rows, next_row = find_rows(lines, cfg.row_config(), previous.rows if previous else None,
+                               previous.next_row_id if previous else 0)
+    line_crops = []
+    for ln in lines:
+        known = [crops[i] for i in ln.plants if crops is not None and crops[i] not in (None, "")]
+        line_crops.append(Counter(known).most_common(1)[0][0] if known else None)
+    sections, next_sec = find_sections(lines, rows, line_crops, cfg.section_config(),
+                                       previous.sections if previous else None,
+                                       previous.next_section_id if previous else 0)
+    t2 = time.perf_counter()
+    line_pos = {ln.id: pos[ln.plants].mean(axis=0) for ln in lines}
+    row_pos = {r.id: 0.5 * (line_pos[r.lines[0]] + line_pos[r.lines[1]]) for r in rows}
+    sec_pos = {}
+    for s in sections:
+        src = [row_pos[r] for r in s.rows] or [line_pos[k] for k in s.lines]
+        sec_pos[s.id] = np.mean(src, axis=0)
+    plant_to_line = {int(ids[i]): ln.id for ln in lines for i in ln.plants}
+    state = SceneState(lines=fit.state, rows=rows, sections=sections, next_row_id=next_row,
+                       next_section_id=next_sec)
+    stats = {"plants": n, "lines": len(lines), "rows": len(rows), "sections": len(sections),
+             "rounds": fit.rounds, "coral_iterations": fit.iterations, "energy": fit.energy,
+             "time_lines_s": t1 - t0, "time_rows_sections_s": t2 - t1}
+    return SceneStructure(lines=lines, rows=rows, sections=sections, plant_to_line=plant_to_line,
+                          line_position=line_pos, line_crop={ln.id: c for ln, c in zip(lines, line_crops,
+                                                                                        strict=True)},
+                          row_position=row_pos, section_position=sec_pos, state=state, stats=stats)
+
+
+class SceneReasoner:
+    """Stateful wrapper: call :meth:`reason` after every keyframe with all plants of the scene."""
+
+    def __init__(self, config: SceneConfig | None = None) -> None:
+        self.config = config or SceneConfig()
+        self.state: SceneState | None = None
+
+    def reason(self, positions: np.ndarray, ids: np.ndarray | None = None,
+               crops: list | None = None) -> SceneStructure:
+        out = reason(positions, ids, crops, self.config, self.state)
+        self.state = out.state
+        return out
