@@ -112,3 +112,23 @@ def test_missing_or_broken_bag_raises_clear_error(tmp_path):
     broken.write_bytes(b"#ROSBAG V2.0\nnot really")
     with pytest.raises(BagError, match="broken.bag"):
         BagSource(broken).open()
+
+
+def test_corrupt_ros1_message_is_skipped_with_a_warning(shared_data, tmp_path):
+    from rosbags.rosbag1 import Writer
+
+    src = shared_data / "ros1_spot_multi_image_ctu" / "raw.bag"
+    with AnyReader([src]) as reader:
+        conn = next(c for c in reader.connections if c.topic == "/spot/camera/hand_mono/image")
+        _, log_time, raw = next(reader.messages(connections=[conn]))
+        typestore = reader.typestore
+    bag = tmp_path / "corrupt.bag"
+    with Writer(bag) as writer:
+        out = writer.add_connection(conn.topic, conn.msgtype, typestore=typestore)
+        writer.write(out, log_time, raw)
+        writer.write(out, log_time + 1, raw[:-10])  # truncated on disk
+        writer.write(out, log_time + 2, raw)
+    with BagSource(bag) as source:
+        messages = list(source.messages())
+        assert [m.log_time_ns for m in messages] == [log_time, log_time + 2]
+        assert len(source.warnings) == 1 and f"at {log_time + 1} ns" in source.warnings[0]

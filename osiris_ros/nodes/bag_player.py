@@ -95,6 +95,7 @@ class BagPlayerNode(OsirisNode):
         self.source.open()
         for warning in self.source.warnings:
             self.get_logger().warning(warning)
+        self._reported_warnings = len(self.source.warnings)
         topics = self.source.topics()
         trigger = self.param("lockstep_trigger_topic", "") or default_trigger_topic(topics)
         config = PlaybackConfig(
@@ -203,6 +204,8 @@ class BagPlayerNode(OsirisNode):
             return
         if self.player.stopped:
             return
+        for warning in self.source.warnings[self._reported_warnings :]:
+            self.get_logger().warning(warning)
         for pub in self.publishers_by_topic.values():
             pub.wait_for_all_acked(ACK_TIMEOUT)
         self.get_logger().info(

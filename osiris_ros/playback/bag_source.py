@@ -22,6 +22,7 @@ from rosbags.convert.converter import STATIC_MSGTYPE_RENAMES, generate_message_c
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import ConnectionExtRosbag1, ConnectionExtRosbag2, QosDurability
 from rosbags.rosbag2.reader import DirectoryReader
+from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
@@ -180,7 +181,11 @@ class BagSource:
             return
         for conn, log_time, raw in reader.messages(connections=conns, start=start_ns, stop=stop_ns):
             info = self._topics[conn.topic]
-            cdr = raw if info.to_cdr is None else info.to_cdr(raw)
+            try:
+                cdr = raw if info.to_cdr is None else info.to_cdr(raw)
+            except SerdeError as err:  # a corrupt ROS 1 message: skip it, say so, go on
+                self.warnings.append(f"bag {self.path}: skipped {conn.topic} message at {log_time} ns: {err}")
+                continue
             yield BagMessage(conn.topic, info.msgtype, int(log_time), bytes(cdr))
 
     def deserialize(self, cdr: bytes, msgtype: str) -> object:
