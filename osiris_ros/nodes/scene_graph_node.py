@@ -13,12 +13,15 @@ Services
 Parameters
   ``places_topic``, ``objects_topic``, ``graph_topic``, ``markers_topic``, ``frame_id`` (odom);
   ``join_timeout`` [s] (1.0; 0 = never wait); ``save_path`` ('' = none; also saved on shutdown);
-  ``reason_every`` [keyframes] (1).
+  ``reason_every`` [keyframes] (1); ``farm.*``: the farm profile of the reasoning
+  (``osiris_ros.reasoning.scene.SceneConfig``: row_spacing_min/max, parallel_tolerance_deg,
+  line_tolerance, line_gap, coral_lambda, coral_beta, ...).
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import fields
 
 import numpy as np
 from std_msgs.msg import String
@@ -32,6 +35,7 @@ from osiris_ros.graph.updater import SceneGraphUpdater, StampJoiner, UpdaterConf
 from osiris_ros.nodes.base import OsirisNode, run_node
 from osiris_ros.nodes.qos import LATCHED_QOS, reliable_qos
 from osiris_ros.objects import messages
+from osiris_ros.reasoning.scene import SceneConfig
 
 LAYER_COLORS = {
     Layer.PATHS: (0.2, 0.5, 1.0),
@@ -48,7 +52,13 @@ class SceneGraphNode(OsirisNode):
         self.frame_id = self.param("frame_id", "odom")
         self.save_path = self.param("save_path", "", "file the graph is saved to on shutdown / ~/save")
         timeout = float(self.param("join_timeout", 1.0, "s a places/objects half waits for its partner"))
-        self.updater = SceneGraphUpdater(UpdaterConfig(reason_every=int(self.param("reason_every", 1))))
+        farm = SceneConfig.from_mapping(
+            {
+                f.name: self.param(f"farm.{f.name}", getattr(SceneConfig(), f.name))
+                for f in fields(SceneConfig)
+            }
+        )
+        self.updater = SceneGraphUpdater(UpdaterConfig(farm, reason_every=int(self.param("reason_every", 1))))
         self.joiner = StampJoiner(int(timeout * 1e9))
         self.writer = json_io.DocumentWriter(self.updater.graph)
         self.places_topic = self.param("places_topic", "/osiris/places")
