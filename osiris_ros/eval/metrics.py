@@ -20,12 +20,18 @@ Sections are "exact" when there are as many estimated as true sections and every
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .ground_truth import GroundTruth
+from osiris_ros.semantics import PRODUCE_IDS
+
+from .ground_truth import GroundTruth, from_dict
+
+UNKNOWN_CROP = "plant"
+"""Label of an estimated produce object whose crop is unknown: compatible with any ground-truth crop."""
 
 
 @dataclass
@@ -51,27 +57,55 @@ class EstimatedStructure:
                     for s in structure.sections}
         return cls(plant_ids=ids, positions=pos, labels=labels, lines=lines, rows=rows, sections=sections)
 
+    @classmethod
+    def from_graph(cls, doc: dict) -> EstimatedStructure:
+        """From an ``osiris_scene_graph/1`` JSON document (read with :mod:`osiris_ros.graph.reader`).
+
+        A plant's label is its crop name, else ``UNKNOWN_CROP`` for a produce class (semantic ids
+        3/4), else its semantic id; a section's lines are the lines of its rows."""
+        from osiris_ros.graph.reader import GraphReader
+
+        g = GraphReader(doc)
+        plants = sorted(g.ids("plants"))
+        pos = np.array([g.position(p) for p in plants], dtype=float).reshape(-1, 3)
+        labels = []
+        for p in plants:
+            a = g.attrs(p)
+            crop, sem = a.get("crop") or "", int(a.get("label", 3))
+            labels.append(crop or (UNKNOWN_CROP if sem in PRODUCE_IDS else sem))
+        lines = {ln: set(g.plants_of_line(ln)) for ln in g.ids("lines")}
+        rows = {}
+        for r in g.ids("rows"):
+            ls = sorted(g.lines_of_row(r))
+            if len(ls) == 2:
+                rows[r] = (ls[0], ls[1])
+        sections = {}
+        for s in g.ids("sections"):
+            rs = sorted(g.rows_of_section(s))
+            sections[s] = {"rows": rs, "lines": sorted({ln for r in rs for ln in g.lines_of_row(r)}),
+                           "crop": g.attrs(s).get("crop") or None}
+        return cls(plant_ids=np.array(plants, dtype=np.int64), positions=pos, labels=labels, lines=lines,
+                   rows=rows, sections=sections)
+
 
 def object_metrics(est_pos: np.ndarray, gt_pos: np.ndarray, radius: float,
-                   est_labels: list | None = None, gt_labels: list | None = None) -> dict:
-    """% found and % correct (0..100) within ``radius`` (3D distance), label-aware when labels given."""
+                   est_labels: list | None = None, gt_labels: list | None = None,
+                   compatible: Callable[[object, object], bool] | None = None) -> dict:
+    """% found and % correct (0..100) within ``radius`` (3D distance), label-aware when labels are
+    given: ``compatible(est_label, gt_label)`` (default equality) decides a correct label."""
+    same = compatible or (lambda e, g: e == g)
     est_pos = np.asarray(est_pos, float).reshape(-1, 3)
     gt_pos = np.asarray(gt_pos, float).reshape(-1, 3)
 
-    def share(src, src_lab, dst, dst_lab) -> float:
-        if len(src) == 0:
-            return 0.0
-        if len(dst) == 0:
+    def share(src, dst, ok_pair) -> float:
+        if len(src) == 0 or len(dst) == 0:
             return 0.0
         hits = cKDTree(dst).query_ball_point(src, r=radius)
-        if src_lab is None or dst_lab is None:
-            ok = [len(h) > 0 for h in hits]
-        else:
-            ok = [any(dst_lab[j] == src_lab[i] for j in h) for i, h in enumerate(hits)]
-        return 100.0 * float(np.mean(ok))
+        return 100.0 * float(np.mean([any(ok_pair(i, j) for j in h) for i, h in enumerate(hits)]))
 
-    return {"found": share(gt_pos, gt_labels, est_pos, est_labels),
-            "correct": share(est_pos, est_labels, gt_pos, gt_labels),
+    labelled = est_labels is not None and gt_labels is not None
+    return {"found": share(gt_pos, est_pos, lambda g, e: not labelled or same(est_labels[e], gt_labels[g])),
+            "correct": share(est_pos, gt_pos, lambda e, g: not labelled or same(est_labels[e], gt_labels[g])),
             "n_gt": len(gt_pos), "n_est": len(est_pos), "radius": radius}
 
 
@@ -130,7 +164,8 @@ def structure_metrics(est: EstimatedStructure, gt: GroundTruth, radius: float = 
     e_secs_matched = [{x for x in s if x >= 0} for s in e_secs if s]
     exact = len(e_secs_matched) == len([g for g in g_secs if g]) and all(
         any(g == e for e in e_secs_matched) for g in g_secs if g)
-    obj = object_metrics(est_xyz, gt_xyz, radius, est.labels, None if est.labels is None else gt.crops)
+    obj = object_metrics(est_xyz, gt_xyz, radius, est.labels, None if est.labels is None else gt.crops,
+                         compatible=_same_plant)
     return {
         "objects": obj,
         "lines": {"precision": lp, "recall": lr, "n_est": len(e_lines), "n_gt": len(g_lines)},
@@ -139,6 +174,15 @@ def structure_metrics(est: EstimatedStructure, gt: GroundTruth, radius: float = 
                      "n_gt": len(g_secs)},
         "matched_plants": len(match),
     }
+
+
+def evaluate(graph_doc: dict, truth_doc: dict, radius: float = 0.5) -> dict:
+    """All metrics of a scene-graph JSON document against a ground-truth JSON document."""
+    return structure_metrics(EstimatedStructure.from_graph(graph_doc), from_dict(truth_doc), radius)
+
+
+def _same_plant(est_label, gt_crop) -> bool:
+    return est_label == gt_crop or est_label == UNKNOWN_CROP
 
 
 def _xyz(p: np.ndarray) -> np.ndarray:
