@@ -4,9 +4,12 @@
 Frames come from synthetic demo-farm runs (generated once into --cache, or given with
 --vga-bag / --hd720-bag). Prints ms per frame for tracking-only frames and for frames that
 create a keyframe, plus the cost of the parts (ORB on one image, stereo matching).
+The machine may be shared: figures are CPU time of the (only) thread, which is what one
+uncontended core would take; wall-clock time is printed alongside with the load average.
 """
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -38,22 +41,25 @@ def load(bag_path: Path, max_frames: int):
 def bench(name: str, bag_path: Path, max_frames: int) -> None:
     cam, frames = load(bag_path, max_frames)
     vo = StereoVO(cam)
-    track_ms, kf_ms = [], []
+    track_ms, kf_ms, wall_ms = [], [], []
     for f in frames:
-        t = time.perf_counter()
+        t, w = time.thread_time(), time.perf_counter()
         r = vo.process(f.stamp_ns, f.left, f.right)
-        (kf_ms if r.is_keyframe else track_ms).append(1e3 * (time.perf_counter() - t))
+        (kf_ms if r.is_keyframe else track_ms).append(1e3 * (time.thread_time() - t))
+        wall_ms.append(1e3 * (time.perf_counter() - w))
     orb_ms, stereo_ms = [], []
     for f in frames[:20]:
-        t = time.perf_counter()
+        t = time.thread_time()
         fl = vo.orb.detect(f.left)
-        orb_ms.append(1e3 * (time.perf_counter() - t))
+        orb_ms.append(1e3 * (time.thread_time() - t))
         fr = vo.orb.detect(f.right)
-        t = time.perf_counter()
+        t = time.thread_time()
         vo.stereo.match(fl, fr, f.left, f.right)
-        stereo_ms.append(1e3 * (time.perf_counter() - t))
+        stereo_ms.append(1e3 * (time.thread_time() - t))
     allm = np.array(track_ms + kf_ms)
-    print(f"{name} {cam.width}x{cam.height}, {len(frames)} frames ({len(kf_ms)} keyframes), 1 thread:")
+    print(
+        f"{name} {cam.width}x{cam.height}, {len(frames)} frames ({len(kf_ms)} keyframes), 1 thread, CPU time:"
+    )
     print(
         f"  all frames      {allm.mean():6.1f} ms mean, {np.percentile(allm, 95):6.1f} ms p95 "
         f"-> {1e3 / allm.mean():.1f} frames/s"
@@ -68,6 +74,7 @@ def bench(name: str, bag_path: Path, max_frames: int) -> None:
         f"  parts: ORB one image {np.mean(orb_ms):.1f} ms, "
         f"stereo matching + sub-pixel {np.mean(stereo_ms):.1f} ms"
     )
+    print(f"  wall clock {np.mean(wall_ms):.1f} ms mean (load average {os.getloadavg()[0]:.1f})")
 
 
 def main() -> int:

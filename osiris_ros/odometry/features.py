@@ -22,7 +22,7 @@ class FeatureConfig:
     scale_factor: float = 1.2  # pyramid scale between ORB levels
     n_levels: int = 4  # ORB pyramid levels
     fast_threshold: int = 12  # FAST intensity threshold (grey levels)
-    grid_cell_px: int = 48  # bucketing cell size
+    grid_cols: int = 14  # bucketing cells across the image width (square cells)
     oversample: float = 2.0  # detected / kept ratio before bucketing
 
 
@@ -76,11 +76,12 @@ class OrbExtractor:
             return []
         c = self.cfg
         h, w = shape
-        ncols = max(1, int(np.ceil(w / c.grid_cell_px)))
-        nrows = max(1, int(np.ceil(h / c.grid_cell_px)))
+        size = w / max(1, c.grid_cols)
+        ncols = max(1, int(np.ceil(w / size)))
+        nrows = max(1, int(np.ceil(h / size)))
         xy = np.array([k.pt for k in kps], np.float32)
         resp = np.array([k.response for k in kps], np.float32)
-        cell = (xy[:, 1] // c.grid_cell_px).astype(np.int64) * ncols + (xy[:, 0] // c.grid_cell_px)
+        cell = (xy[:, 1] // size).astype(np.int64) * ncols + (xy[:, 0] // size).astype(np.int64)
         order = np.lexsort((-resp, cell))
         cell_sorted = cell[order]
         first = np.searchsorted(cell_sorted, cell_sorted, side="left")

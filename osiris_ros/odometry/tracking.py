@@ -4,7 +4,7 @@ The local map holds the stereo-triangulated points of the most recent keyframes 
 point stays while some recent keyframe re-observed it). A frame is tracked by
 projecting the local map with a constant-velocity prediction, matching ORB
 descriptors inside a search radius (ratio test, one map point per keypoint), and
-solving the pose with P3P-RANSAC (Ke & Roumeliotis AP3P) followed by a non-linear
+solving the pose with EPnP-RANSAC (Lepetit et al. 2009) followed by a non-linear
 least-squares refinement of the reprojection error (cv2.solvePnPRefineLM), then a
 second, tighter projection pass with the refined pose (ORB-SLAM's "track local map").
 """
@@ -186,10 +186,16 @@ class Tracker:
     def solve_pnp(
         self, pts_w: np.ndarray, feats: Features, f_idx: np.ndarray, T_cw_guess: np.ndarray, use_guess: bool
     ) -> tuple[bool, np.ndarray, np.ndarray]:
-        """AP3P RANSAC on the 3-D/2-D matches, then LM refinement on the inliers."""
+        """EPnP RANSAC for the inlier set, then LM refinement from the best starting pose.
+
+        The starting pose is whichever of the RANSAC pose, an SQPnP (Terzakis & Lourakis 2020)
+        solution on the RANSAC inliers and the prediction explains most matches: EPnP alone
+        is unstable on near-degenerate geometry (its pose then disagrees with its own inliers).
+        """
         c = self.cfg
+        fail = False, T_cw_guess, np.zeros(len(f_idx), bool)
         if len(f_idx) < c.min_inliers:
-            return False, T_cw_guess, np.zeros(len(f_idx), bool)
+            return fail
         xy = feats.xy[f_idx].astype(np.float64)
         rvec, tvec = se3_to_rt(T_cw_guess)
         ok, rvec, tvec, inl = cv2.solvePnPRansac(
@@ -203,12 +209,28 @@ class Tracker:
             iterationsCount=c.ransac_iterations if use_guess else 5 * c.ransac_iterations,
             reprojectionError=c.reproj_px * 1.5,
             confidence=0.999,
-            flags=cv2.SOLVEPNP_AP3P,
+            flags=cv2.SOLVEPNP_EPNP,
         )
         if not ok or inl is None or len(inl) < c.min_inliers:
-            return False, T_cw_guess, np.zeros(len(f_idx), bool)
-        T_cw, mask = self.refine(pts_w, feats, f_idx, rt_to_se3(rvec, tvec))
+            return fail
+        starts = [rt_to_se3(rvec, tvec)] + ([T_cw_guess] if use_guess else [])
+        ok_sq, r_sq, t_sq = cv2.solvePnP(
+            pts_w[inl[:, 0]], xy[inl[:, 0]], self.K, None, flags=cv2.SOLVEPNP_SQPNP
+        )
+        if ok_sq:
+            starts.append(rt_to_se3(r_sq, t_sq))
+        thr = self._threshold(feats, f_idx)
+        start = max(starts, key=lambda T: int((self._errors(T, pts_w, xy) < thr).sum()))
+        T_cw, mask = self.refine(pts_w, feats, f_idx, start)
         return bool(mask.sum() >= c.min_inliers), T_cw, mask
+
+    def _errors(self, T_cw: np.ndarray, pts_w: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """Reprojection error (px) of each match; inf behind the camera."""
+        pc = transform(T_cw, pts_w)
+        err = np.full(len(pc), np.inf)
+        front = pc[:, 2] > 0.1
+        err[front] = np.linalg.norm(self.cam.project(pc[front]) - xy[front], axis=1)
+        return err
 
     def refine(
         self, pts_w: np.ndarray, feats: Features, f_idx: np.ndarray, T_cw: np.ndarray
@@ -218,11 +240,7 @@ class Tracker:
         thr = self._threshold(feats, f_idx)
         mask = np.zeros(len(f_idx), bool)
         for _ in range(2):
-            pc = transform(T_cw, pts_w)
-            err = np.full(len(pc), np.inf)
-            front = pc[:, 2] > 0.1
-            err[front] = np.linalg.norm(self.cam.project(pc[front]) - xy[front], axis=1)
-            mask = err < thr
+            mask = self._errors(T_cw, pts_w, xy) < thr
             if mask.sum() < 6:
                 return T_cw, mask
             rvec, tvec = se3_to_rt(T_cw)
