@@ -18,7 +18,9 @@ def small_farm(tmp_path_factory) -> FarmRun:
 
     Returns a FarmRun with .root, .bag (rosbag2 dir), .ground_truth (json path), .farm_dir, .manifest.
     """
-    out = tmp_path_factory.mktemp("small_farm")
+    # a fixed directory of the session: test modules that import this fixture each get their own
+    # session fixture instance, and make_farm_bag reuses the complete run instead of regenerating
+    out = tmp_path_factory.getbasetemp() / "small_farm"
     return make_farm_bag(
         DEMO_PROFILE,
         out,
