@@ -243,3 +243,34 @@ def test_vo_on_synthetic_farm_meets_ate_bound_without_tracking_loss(small_farm):
     assert fig["ate_rmse_unaligned_m"] <= 0.01 * fig["distance_m"] + 0.03
     assert fig["keyframes"] >= fig["distance_m"] / 0.4 - 1  # a keyframe at least every 0.4 m (+ first)
     assert fig["keyframe_spacing_max_m"] < 0.5
+
+
+def test_vo_reinitialises_after_tracking_loss_and_continues_the_trajectory(small_farm):  # noqa: F811
+    from osiris_ros.odometry.offline import BagTopics, ground_truth, read_camera, stereo_frames
+    from osiris_ros.odometry.vo import StereoVO
+    from osiris_ros.playback.bag_source import BagSource
+
+    with BagSource(small_farm.bag) as bag:
+        cam = read_camera(bag, BagTopics())
+        frames = list(stereo_frames(bag, BagTopics()))[:30]
+        gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
+    gt = dict(zip(gt_stamps.tolist(), gt_poses, strict=True))
+    vo = StereoVO(cam)
+    results = []
+    for k, f in enumerate(frames):
+        if k == 15:  # lens covered: a featureless frame
+            blank = np.full_like(f.left, 128)
+            results.append(vo.process(f.stamp_ns, blank, blank))
+        else:
+            results.append(vo.process(f.stamp_ns, f.left, f.right))
+    statuses = [r.status for r in results]
+    assert statuses[15] == "lost" and not results[15].is_keyframe
+    assert "lost" not in statuses[:15] and "lost" not in statuses[17:]
+    # The lost frame's pose is the constant-velocity prediction: close to the truth, no jump.
+    err = [np.linalg.norm(r.pose_base[:3, 3] - gt[r.stamp_ns][:3, 3]) for r in results]
+    assert err[15] < 0.03 and max(err) < 0.06
+    step = [
+        np.linalg.norm(b.pose_base[:3, 3] - a.pose_base[:3, 3])
+        for a, b in zip(results, results[1:], strict=False)
+    ]
+    assert max(step) < 0.12  # 1 m/s at 15 Hz = 0.067 m per frame
