@@ -165,7 +165,7 @@ class MeshBuilder:
 
     def add(self, verts: np.ndarray, faces: np.ndarray, material: int, cls: int, color: np.ndarray) -> None:
         nf = len(faces)
-        self.v.append(np.asarray(verts, dtype=np.float64))
+        self.v.append(np.asarray(verts, dtype=np.float32))
         self.f.append(np.asarray(faces, dtype=np.int64) + self.n)
         self.mat.append(np.full(nf, material, np.uint8))
         self.cls.append(np.full(nf, cls, np.uint8))
