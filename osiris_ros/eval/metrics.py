@@ -14,8 +14,9 @@ itself and plant detection is measured by % found.  Then::
 
     precision = mean_{l_e} max_{l_g} |l_g & l_e| / |l_e|,   recall = mean_{l_g} max_{l_e} |l_e & l_g| / |l_g|
 
-Sections are "exact" when there are as many estimated as true sections and every true section's
-(detected) plant set equals one estimated section's matched plant set.
+Sections are "exact" when the estimated sections partition the plants they hold exactly as the true
+sections do: one estimated section per true section, each holding plants of that section only
+(plants on no line are left out, they count against line recall instead).
 """
 
 from __future__ import annotations
@@ -161,9 +162,7 @@ def structure_metrics(est: EstimatedStructure, gt: GroundTruth, radius: float = 
     lp, lr = set_precision_recall(list(e_lines.values()), g_lines)
     rp, rr = set_precision_recall(e_rows, g_rows)
     sp_, sr = set_precision_recall(e_secs, g_secs)
-    e_secs_matched = [{x for x in s if x >= 0} for s in e_secs if s]
-    exact = len(e_secs_matched) == len([g for g in g_secs if g]) and all(
-        any(g == e for e in e_secs_matched) for g in g_secs if g)
+    exact = _same_partition([{x for x in s if x >= 0} for s in e_secs], g_secs)
     obj = object_metrics(est_xyz, gt_xyz, radius, est.labels, None if est.labels is None else gt.crops,
                          compatible=_same_plant)
     return {
@@ -179,6 +178,16 @@ def structure_metrics(est: EstimatedStructure, gt: GroundTruth, radius: float = 
 def evaluate(graph_doc: dict, truth_doc: dict, radius: float = 0.5) -> dict:
     """All metrics of a scene-graph JSON document against a ground-truth JSON document."""
     return structure_metrics(EstimatedStructure.from_graph(graph_doc), from_dict(truth_doc), radius)
+
+
+def _same_partition(est: list[set], gt: list[set]) -> bool:
+    """One-to-one correspondence of the non-empty sets of ``est`` to those of ``gt`` by inclusion."""
+    est = [e for e in est if e]
+    gt = [g for g in gt if g]
+    if len(est) != len(gt):
+        return False
+    owner = [[k for k, g in enumerate(gt) if e <= g] for e in est]
+    return all(len(o) == 1 for o in owner) and len({o[0] for o in owner}) == len(gt)
 
 
 def _same_plant(est_label, gt_crop) -> bool:

@@ -38,9 +38,9 @@ _INVALID = -1e9  # value given to padded slots before the simplex projection (ne
 class CoralConfig:
     """Parameters of the relaxation and its solver (units: metres of point-to-line residual)."""
 
-    lam: float = 0.5
+    lam: float = 0.1
     """lambda: smoothness weight of the kNN total variation."""
-    beta: float = 0.5
+    beta: float = 1.0
     """beta: cost of using one line model (compactness)."""
     outlier_cost: float = 0.3
     """Constant data cost of the outlier label; also the distance beyond which a plant is clutter."""
@@ -51,7 +51,7 @@ class CoralConfig:
     gate: float = 3.0
     """Only hypotheses closer than ``gate * outlier_cost`` are candidates of a point."""
     max_iterations: int = 3000
-    tolerance: float = 5e-3
+    tolerance: float = 1e-4
     """Stop when the primal-dual gap is below ``tolerance * |E|``."""
     check_every: int = 10
 
@@ -122,14 +122,18 @@ class CoralProblem:
         key = e_all * (self.n_labels + 1) + flat_label[c_all]
         ukey, row = np.unique(key, return_inverse=True)
         self.row_edge = ukey // (self.n_labels + 1)
+        self.n_edges = len(g.i)
         vals = self.lam * g.w[e_all] * sign_all
         self.K = sp.csr_matrix((vals, (row, c_all)), shape=(len(ukey), n * s))
         self.KT = self.K.T.tocsr()
-        self.n_edges = len(g.i)
         # Preconditioners (Pock & Chambolle 2011, alpha = 1).
         abs_k = abs(self.K)
+        # One step per edge (the largest row sum of the edge): the dual prox is a projection onto a
+        # ball per edge, which stays exact only when the metric is uniform over the edge's rows.
         row_sum = np.asarray(abs_k.sum(axis=1)).ravel()
-        self.sigma_p = 1.0 / np.maximum(row_sum, 1e-12)
+        edge_max = np.zeros(self.n_edges)
+        np.maximum.at(edge_max, self.row_edge, row_sum)
+        self.sigma_p = 1.0 / np.maximum(edge_max[self.row_edge], 1e-12)
         col_sum = np.asarray(abs_k.sum(axis=0)).ravel().reshape(n, s).max(axis=1)
         self.tau = 1.0 / (col_sum + 1.0)
         # Label-cost entries: valid, non-outlier slots, grouped by label.

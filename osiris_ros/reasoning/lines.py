@@ -39,9 +39,9 @@ class LineFitConfig:
     refine_window: float = 3.0
     """Initial consensus window radius, in median plant spacings (doubles every refit)."""
     max_rounds: int = 6
-    line_gap: float = 4.0
+    line_gap: float = 5.0
     """Largest gap between consecutive plants inside one planting line."""
-    min_line_plants: int = 3
+    min_line_plants: int = 4
     duplicate_angle_deg: float = 1.0
     """Hypotheses closer than this angle and a third of ``coral.outlier_cost`` are duplicates."""
     match_angle_deg: float = 5.0
@@ -180,8 +180,9 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
 
 def segments_from_labels(points: np.ndarray, labels: np.ndarray, n_labels: int,
                          cfg: LineFitConfig) -> list[tuple[np.ndarray, np.ndarray]]:
-    """TLS line per label, split where consecutive plants are more than ``line_gap`` apart; pieces
-    with fewer than ``min_line_plants`` plants are dropped.
+    """TLS line per label, without the plants farther than the line tolerance from it, split where
+    consecutive plants are more than ``line_gap`` apart; pieces with fewer than ``min_line_plants``
+    plants are dropped.
 
     Returns ``[(line, plant indices ordered along it)]``."""
     out = []
@@ -193,6 +194,12 @@ def segments_from_labels(points: np.ndarray, labels: np.ndarray, n_labels: int,
         if b - a < cfg.min_line_plants:
             continue
         idx = order[a:b]
+        line, _ = tls_fit(points[idx])
+        # A plant is on a planting line only within the line tolerance of its axis (the smoothness
+        # term may pull a stray point next to a line into its label).
+        idx = idx[np.abs(points[idx] @ line[:2] - line[2]) <= cfg.coral.outlier_cost]
+        if len(idx) < cfg.min_line_plants:
+            continue
         line, _ = tls_fit(points[idx])
         t = points[idx] @ direction(line[None])[0]
         srt = np.argsort(t)

@@ -33,12 +33,12 @@ class SceneConfig:
     """Largest angle between two planting lines of one row (t_parallel of III-F)."""
     line_tolerance: float = 0.3
     """Largest distance of a plant from its planting line's axis (the CORAL outlier cost)."""
-    line_gap: float = 4.0
+    line_gap: float = 5.0
     """Largest gap between consecutive plants of one planting line (a wider gap is a headland)."""
-    min_line_plants: int = 3
-    coral_lambda: float = 0.5
+    min_line_plants: int = 4
+    coral_lambda: float = 0.1
     """CORAL smoothness weight lambda (Eq. 1)."""
-    coral_beta: float = 0.5
+    coral_beta: float = 1.0
     """CORAL label cost beta (Eq. 1), in metres of summed plant-to-line residual."""
     coral_neighbours: int = 6
     """k of the k-nearest-neighbour graph of the smoothness term."""
@@ -46,7 +46,7 @@ class SceneConfig:
     """Overlap of the two lines of a row, as a fraction of the shorter one."""
     section_spacing_change: float = 0.25
     """Relative change of row width that starts a new section."""
-    section_plant_spacing_change: float = 0.35
+    section_plant_spacing_change: float = 0.5
     """Relative change of plant spacing along the lines that starts a new section."""
     seed: int = 0
 

@@ -27,7 +27,7 @@ class SectionConfig:
     parallel_tolerance_deg: float = 5.0
     spacing_change: float = 0.25
     """Largest relative change of row width inside one section."""
-    plant_spacing_change: float = 0.35
+    plant_spacing_change: float = 0.5
     """Largest relative change of plant spacing along the lines inside one section."""
 
 
