@@ -115,18 +115,19 @@ def test_keyframe_node_odometry_every_frame_and_keyframe_bundles(small_farm, spa
     proc = spawn_node("osiris_ros.nodes.keyframe_node", ["--ros-args", "-p", "reliable_sensors:=true"])
     assert harness.wait_connected(), proc.log()
     h = harness
-    # 1. Images before any CameraInfo: one warning, no output, node keeps running.
+    # 1. Images before any CameraInfo: one warning, no output; the latest pair waits for the info.
     s0, f0 = frames[0]
-    for k in range(2):
-        h.publish_pair(s0 - (k + 1) * 1000, f0["left"][..., :3].copy(), f0["right"][..., :3].copy())
+    h.publish_pair(s0 - 66_666_667, f0["left"][..., :3].copy(), f0["right"][..., :3].copy())
+    h.publish_pair(s0, f0["left"][..., :3].copy(), f0["right"][..., :3].copy())
     h.spin_until(lambda: "no CameraInfo yet" in proc.log(), 10.0)
-    assert proc.log().count("no CameraInfo yet") == 1 and not h.odom
-    # 2. CameraInfo, then lock-step frames: odometry for each one with the exact stamp.
-    h.publish_infos(linfo, rinfo, s0)
     h.spin_until(lambda: False, 0.5)
+    assert proc.log().count("no CameraInfo yet") == 1 and not h.odom
+    # 2. CameraInfo: the held pair is processed; then lock-step frames, odometry with exact stamps.
+    h.publish_infos(linfo, rinfo, s0)
+    assert h.spin_until(lambda: len(h.odom) == 1, 10.0), proc.log()
     bad_at = 5
-    sent = []
-    for k, (stamp, f) in enumerate(frames):
+    sent = [s0]
+    for k, (stamp, f) in enumerate(frames[1:], start=1):
         if k == bad_at:  # 3. wrong encoding (float image): logged and skipped, node keeps going
             bad = np.zeros(f["left"].shape[:2], np.float32)
             h.publish_pair(stamp - 7, bad, bad, encoding="32FC1")

@@ -11,7 +11,8 @@ Publishes (every message carries the original left image stamp)
   /osiris/keyframe/pose              geometry_msgs/PoseStamped of the left optical frame in odom
 Parameters: see config/osiris.yaml (keyframe_node section) and declare calls below.
 Left/right images are paired by stamp within `sync_tolerance_ms`. Until both CameraInfo
-arrived, one warning is logged and pairs are skipped. Bad input is logged and skipped.
+arrived, one warning is logged and pairs wait (only the latest one is kept, and processed
+when the CameraInfo arrives). Bad input is logged and skipped; the node keeps running.
 """
 
 from __future__ import annotations
@@ -79,6 +80,7 @@ class KeyframeNode(OsirisNode):
         self.vo: StereoVO | None = None
         self.external: ExternalOdometry | None = None
         self._warned_info = False
+        self._held: tuple | None = None
         self.n_frames = 0
 
         sqos, out = sensor_qos(reliable), reliable_qos()
@@ -117,6 +119,9 @@ class KeyframeNode(OsirisNode):
     def _info_cb(self, side: int):
         def cb(msg: CameraInfo) -> None:
             self.infos[side] = msg
+            if self._held is not None and None not in self.infos:
+                held, self._held = self._held, None
+                self._on_pair(*held)
 
         return cb
 
@@ -141,6 +146,7 @@ class KeyframeNode(OsirisNode):
                     f"no CameraInfo yet for the {' and '.join(missing)} camera; waiting"
                 )
                 self._warned_info = True
+            self._held = (stamp_ns, left, right)  # the latest pair is processed once both arrived
             return
         try:
             imgs = [self._decode(m, self.image_topics[s]) for s, m in ((0, left), (1, right))]
