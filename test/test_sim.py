@@ -8,6 +8,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 import pytest
+from rosbags.interfaces import QosDurability
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from sim_fixtures import DEMO_PROFILE, SMALL_FARM_SECONDS, small_farm  # noqa: F401 (fixture)
@@ -144,7 +145,15 @@ def test_bag_mcap_compressed_contents(small_farm):  # noqa: F811
         stamps: dict[str, list[int]] = {}
         for c, t, raw in r.messages():
             msg = TS.deserialize_cdr(raw, c.msgtype)
-            if c.topic == "/tf_static":
+            if c.topic == "/tf_static":  # latched mount: base_link -> left (0.7 m up) -> right (0.12 m)
+                assert c.ext.offered_qos_profiles[0].durability == QosDurability.TRANSIENT_LOCAL
+                left, right = msg.transforms
+                assert (left.header.frame_id, left.child_frame_id) == (
+                    "base_link",
+                    "zed_left_camera_optical_frame",
+                )
+                assert left.transform.translation.z == pytest.approx(0.7)
+                assert right.transform.translation.x == pytest.approx(0.12)
                 continue
             st = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
             assert st == t

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation
@@ -30,6 +31,19 @@ GT_ODOM_TOPIC = "/ground_truth/odom"
 COMPRESSED_FORMAT = "bgra8; jpeg compressed bgr8"
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+_NO_TIME = QosTime(0, 0)
+#: /tf_static is offered latched (RELIABLE + TRANSIENT_LOCAL, depth 1), as tf2's static broadcaster does
+LATCHED = Qos(
+    QosHistory.KEEP_LAST,
+    1,
+    QosReliability.RELIABLE,
+    QosDurability.TRANSIENT_LOCAL,
+    _NO_TIME,
+    _NO_TIME,
+    QosLiveliness.AUTOMATIC,
+    _NO_TIME,
+    False,
+)
 
 
 def image_topics(compressed: bool) -> tuple[str, str]:
@@ -90,7 +104,10 @@ class ZedBagWriter:
             (GT_ODOM_TOPIC, "nav_msgs/msg/Odometry"),
             ("/tf_static", "tf2_msgs/msg/TFMessage"),
         ):
-            self.conn[topic] = self.writer.add_connection(topic, msgtype, typestore=TYPESTORE)
+            qos = (LATCHED,) if topic == "/tf_static" else ()
+            self.conn[topic] = self.writer.add_connection(
+                topic, msgtype, typestore=TYPESTORE, offered_qos_profiles=qos
+            )
         self._topics = (left, right)
         self._types = types
         return self
