@@ -114,7 +114,7 @@ def test_merge_across_overlapping_keyframes_keeps_ids_stable():
 
 
 def test_bridging_cluster_merges_objects_into_oldest_id():
-    seg = ObjectSegmenter(ClusteringConfig(cluster_tolerance=0.1, plant_separation=0.0))
+    seg = ObjectSegmenter(ClusteringConfig(cluster_tolerance=0.1, plant_separation=0.0, min_cluster_size=10))
     hedge = np.stack([np.arange(0, 3, 0.05), np.zeros(60), np.full(60, 0.5)], axis=1)
     left, mid, right = hedge[:20], hedge[20:40], hedge[40:]
     seg.process(*stack([left]), stamp_ns=1)

@@ -75,7 +75,7 @@ def test_clustering_node_publishes_objects_and_survives_bad_clouds(ros_context, 
 
     bushes = [sphere((x, 0.0, 0.6), seed=i) for i, x in enumerate((0.0, 1.2, 2.4))]
     soil = np.stack(np.meshgrid(np.arange(-0.5, 3.0, 0.1), np.arange(-0.5, 0.5, 0.1)), -1).reshape(-1, 2)
-    soil = np.concatenate([soil, np.full((len(soil), 1), 0.3)], axis=1)
+    soil = np.concatenate([soil, np.full((len(soil), 1), 0.2)], axis=1)
     pts = np.concatenate([*bushes, soil])
     cloud = np.zeros(len(pts), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("label", "u1"), ("id", "u4")])
     cloud["x"], cloud["y"], cloud["z"] = pts.T
@@ -102,7 +102,9 @@ def test_clustering_node_publishes_objects_and_survives_bad_clouds(ros_context, 
         assert o["label"] == PLANT and o["label_name"] == "plant" and o["num_vertices"] == 400
         assert o["vertex_ids"] == list(range(1000 + 400 * k, 1400 + 400 * k))
         np.testing.assert_allclose(o["centroid"], bushes[k].astype(np.float32).mean(axis=0), atol=1e-5)
-        np.testing.assert_allclose(o["bbox_min"], bushes[k].astype(np.float32).min(axis=0), atol=1e-6)
+        box_min = bushes[k].astype(np.float32).min(axis=0)
+        box_min[2] = 0.2  # the box reaches down to the soil the bush stands on
+        np.testing.assert_allclose(o["bbox_min"], box_min, atol=1e-6)
         assert o["anchor_vertex"]["id"] in o["vertex_ids"]
     log = proc.log()
     assert "lacks fields ['label']" in log and "inconsistent" in log

@@ -280,7 +280,7 @@ class SceneGraphUpdater:
                 first_seen_ns=o.first_seen_ns,
                 last_seen_ns=max(o.first_seen_ns, o.last_seen_ns),
             )
-            node = g.upsert_node(Layer.PLANTS, None, o.centroid, attrs, name=o.id)
+            node = g.upsert_node(Layer.PLANTS, None, o.position, attrs, name=o.id)
             old = g.children(node, Layer.MESH)
             mesh = self._mesh_vertex(o.anchor_id, o.anchor_position, o.label)
             g.add_edge(node, mesh)

@@ -26,7 +26,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from skimage.segmentation import watershed
 
-from osiris_ros.objects.objects import ObjectMap, ObjectUpdate, PlantObject, VertexSet
+from osiris_ros.objects.objects import GroundHeights, ObjectMap, ObjectUpdate, PlantObject, VertexSet
 from osiris_ros.semantics import PRODUCE_IDS
 
 
@@ -38,14 +38,19 @@ class ClusteringConfig:
     away below ``min_cluster_size`` is removed. ``plant_separation`` [m]: the least distance between
     the tops of two neighbouring plants (about half the closest plant spacing of the crop), used to
     split touching canopies (``split_plants``; 0 disables); ``height_map_resolution`` [m]: cell of
-    the canopy height model."""
+    the canopy height model. ``ground_labels`` (soil, path, grass): classes whose vertices give the
+    ground height, averaged per ``ground_cell`` [m]; an object's box reaches down to the ground
+    found within ``ground_search_radius`` [m] of it (0 disables)."""
 
     cluster_tolerance: float = 0.22
-    min_cluster_size: int = 20
+    min_cluster_size: int = 40
     max_cluster_size: int = 1_000_000
     produce_labels: frozenset[int] = field(default=PRODUCE_IDS)
     plant_separation: float = 0.35
     height_map_resolution: float = 0.1
+    ground_labels: frozenset[int] = field(default=frozenset({1, 2, 7}))
+    ground_cell: float = 0.5
+    ground_search_radius: float = 5.0
 
     def __post_init__(self) -> None:
         if not self.cluster_tolerance > 0:
@@ -57,6 +62,11 @@ class ClusteringConfig:
             )
         if not self.produce_labels:
             raise ValueError("produce_labels must name at least one semantic class")
+        if self.ground_search_radius < 0 or not self.ground_cell > 0:
+            raise ValueError(
+                f"need ground_search_radius >= 0 m (got {self.ground_search_radius}) and ground_cell > 0 m "
+                f"(got {self.ground_cell})"
+            )
         if self.plant_separation < 0 or not self.height_map_resolution > 0:
             raise ValueError(
                 f"need plant_separation >= 0 m (got {self.plant_separation}) and height_map_resolution "
@@ -158,6 +168,7 @@ class ObjectSegmenter:
     def __init__(self, config: ClusteringConfig | None = None, objects: ObjectMap | None = None) -> None:
         self.config = config or ClusteringConfig()
         self.objects = objects if objects is not None else ObjectMap()
+        self.ground = GroundHeights(self.config.ground_cell)
 
     def process(
         self, points: np.ndarray, labels: np.ndarray, vertex_ids: np.ndarray, stamp_ns: int
@@ -173,6 +184,9 @@ class ObjectSegmenter:
         update = ObjectUpdate()
         touched: set[int] = set()
         self._prune_relabelled(points, labels, vertex_ids, stamp_ns, update, touched)
+        if self.config.ground_search_radius > 0:
+            ground = np.isin(np.asarray(labels).reshape(-1), list(self.config.ground_labels))
+            self.ground.add(np.asarray(points, dtype=np.float64).reshape(-1, 3)[ground])
         for cluster_idx, object_ids in self._groups(clusters):
             region = VertexSet.empty()
             for oid in object_ids:
@@ -180,8 +194,17 @@ class ObjectSegmenter:
             for k in cluster_idx:
                 region = region.union(clusters[k])
             touched |= self._resegment(region, object_ids, stamp_ns, update)
+        for oid in touched:
+            if oid in self.objects:
+                self.objects.set_ground(oid, self._ground_below(self.objects[oid].vertices.position))
         update.updated = [self.objects[i] for i in sorted(touched) if i in self.objects]
         return update
+
+    def _ground_below(self, position: np.ndarray) -> float | None:
+        if self.config.ground_search_radius == 0:
+            return None
+        z = float(self.ground.at(position[:2], self.config.ground_search_radius)[0])
+        return None if np.isnan(z) else z
 
     def _groups(self, clusters: list[VertexSet]) -> list[tuple[list[int], list[int]]]:
         """Connected groups of (clusters, existing objects) under the match relation, in cluster order."""
@@ -196,7 +219,7 @@ class ObjectSegmenter:
 
         for k, cluster in enumerate(clusters):
             find(("c", k))
-            for oid in self._matches(cluster, exclude=None):
+            for oid in self._matches(PlantObject(-1, cluster, 0, 0, self._ground_below(cluster.position))):
                 parent[find(("o", oid))] = find(("c", k))
         groups: dict[tuple[str, int], tuple[list[int], list[int]]] = {}
         for key in sorted(parent):
@@ -249,20 +272,18 @@ class ObjectSegmenter:
                 self.objects[into].first_seen_ns = min(self.objects[into].first_seen_ns, first_seen[oid])
         return set(owner.values())
 
-    def _matches(self, vs: VertexSet, exclude: int | None) -> list[int]:
-        """Ids (ascending) of objects that ``vs`` matches (see module docstring)."""
+    def _matches(self, cand: PlantObject) -> list[int]:
+        """Ids (ascending) of the objects a candidate (a new cluster) matches (see module docstring)."""
         tol = self.config.cluster_tolerance
-        lo, hi, c = vs.bbox_min, vs.bbox_max, vs.centroid
+        vs, lo, hi, c = cand.vertices, cand.bbox_min, cand.bbox_max, cand.position
         tree = None
         hits = []
         for oid in self.objects.overlapping(lo, hi, margin=tol):
-            if oid == exclude:
-                continue
             obj = self.objects[oid]
             o_lo, o_hi = obj.bbox_min, obj.bbox_max
             if (
                 np.all((o_lo <= c) & (c <= o_hi))
-                or np.all((lo <= obj.centroid) & (obj.centroid <= hi))
+                or np.all((lo <= obj.position) & (obj.position <= hi))
                 or np.isin(vs.vertex_ids, obj.vertices.vertex_ids, assume_unique=True).any()
             ):
                 hits.append(oid)

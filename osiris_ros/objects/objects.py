@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from osiris_ros.semantics import CLASSES
 
@@ -94,16 +95,21 @@ class VertexSet:
 
 @dataclass
 class PlantObject:
-    """One plant node: a stable ``id`` and its vertices; stamps in ns of first and last observation."""
+    """One plant node: a stable ``id`` and its vertices; stamps in ns of first and last observation.
+
+    ``ground_z``: height of the ground below the plant when known. A plant stands on the ground, so
+    its bounding box reaches down to it even where the camera saw only its top (a plant seen over
+    a nearer planting line); the node position is the centre of that box."""
 
     id: int
     vertices: VertexSet
     first_seen_ns: int
     last_seen_ns: int
+    ground_z: float | None = None
 
     @property
     def position(self) -> np.ndarray:
-        return self.vertices.position
+        return 0.5 * (self.bbox_min + self.bbox_max)
 
     @property
     def centroid(self) -> np.ndarray:
@@ -111,7 +117,10 @@ class PlantObject:
 
     @property
     def bbox_min(self) -> np.ndarray:
-        return self.vertices.bbox_min
+        lo = self.vertices.bbox_min
+        if self.ground_z is None or self.ground_z >= lo[2]:
+            return lo
+        return np.array([lo[0], lo[1], self.ground_z])
 
     @property
     def bbox_max(self) -> np.ndarray:
@@ -175,9 +184,17 @@ class ObjectMap:
         obj = self._objects[object_id]
         obj.vertices = vertices
         obj.last_seen_ns = max(obj.last_seen_ns, stamp_ns)
-        r = self._row[object_id]
-        self._mins[r], self._maxs[r] = vertices.bbox_min, vertices.bbox_max
+        self._update_box(obj)
         return obj
+
+    def set_ground(self, object_id: int, ground_z: float | None) -> None:
+        obj = self._objects[object_id]
+        obj.ground_z = ground_z
+        self._update_box(obj)
+
+    def _update_box(self, obj: PlantObject) -> None:
+        r = self._row[obj.id]
+        self._mins[r], self._maxs[r] = obj.bbox_min, obj.bbox_max
 
     def remove(self, object_id: int) -> None:
         del self._objects[object_id]
@@ -192,6 +209,53 @@ class ObjectMap:
         n = len(self._row)
         hit = np.all((self._mins[:n] - margin <= hi) & (self._maxs[:n] + margin >= lo), axis=1)
         return sorted(int(i) for i in self._ids[:n][hit])
+
+
+class GroundHeights:
+    """Mean height of the ground-labelled vertices per bird's-eye ``cell`` [m], accumulated over
+    keyframes; ``at(xy, radius)`` gives the height of the nearest such cell within ``radius`` (the
+    ground right below a plant is often hidden by the plant itself)."""
+
+    def __init__(self, cell: float) -> None:
+        if not cell > 0:
+            raise ValueError(f"GroundHeights: cell must be > 0 m, got {cell}")
+        self.cell = cell
+        self._sum: dict[tuple[int, int], float] = {}
+        self._count: dict[tuple[int, int], int] = {}
+        self._tree: tuple[cKDTree, np.ndarray] | None = None
+
+    def __len__(self) -> int:
+        return len(self._count)
+
+    def add(self, points: np.ndarray) -> None:
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        points = points[np.all(np.isfinite(points), axis=1)]
+        if not len(points):
+            return
+        cells, inv = np.unique(
+            np.floor(points[:, :2] / self.cell).astype(np.int64), axis=0, return_inverse=True
+        )
+        inv = inv.reshape(-1)
+        sums = np.bincount(inv, points[:, 2], len(cells))
+        counts = np.bincount(inv, minlength=len(cells))
+        for (i, j), sz, n in zip(cells.tolist(), sums.tolist(), counts.tolist(), strict=True):
+            self._sum[(i, j)] = self._sum.get((i, j), 0.0) + sz
+            self._count[(i, j)] = self._count.get((i, j), 0) + n
+        self._tree = None
+
+    def at(self, xy: np.ndarray, radius: float) -> np.ndarray:
+        """Ground height (NaN where no ground cell lies within ``radius``) for each (x, y) of ``xy``."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        if not self._count:
+            return np.full(len(xy), np.nan)
+        if self._tree is None:
+            keys = list(self._count)
+            centres = (np.array(keys, dtype=np.float64) + 0.5) * self.cell
+            heights = np.array([self._sum[k] / self._count[k] for k in keys])
+            self._tree = (cKDTree(centres), heights)
+        tree, heights = self._tree
+        d, i = tree.query(xy, k=1, distance_upper_bound=radius)
+        return np.where(np.isfinite(d), heights[np.minimum(i, len(heights) - 1)], np.nan)
 
 
 LABEL_NAMES: dict[int, str] = {c.id: c.name for c in CLASSES}
