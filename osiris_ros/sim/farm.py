@@ -87,6 +87,7 @@ class GroundRaster:
     classes: np.ndarray  # (H, W) uint8, row = y index, col = x index
     light: np.ndarray  # (H, W) uint8, 255 = sunlit
     tint: np.ndarray  # (H, W) uint8, 128 = neutral
+    _packed: np.ndarray | None = field(default=None, repr=False)
 
     def lookup(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(class, light, tint) at farm-frame points; outside the raster: grass, lit, neutral."""
@@ -95,9 +96,10 @@ class GroundRaster:
         iy = np.floor((y - self.origin[1]) * (1.0 / self.resolution)).astype(np.int64)
         outside = (ix < 0) | (ix >= w) | (iy < 0) | (iy >= h)
         flat = np.clip(iy, 0, h - 1) * w + np.clip(ix, 0, w - 1)
-        cls = np.take(self.classes, flat)
-        light = np.take(self.light, flat)
-        tint = np.take(self.tint, flat)
+        if self._packed is None:  # one 4-byte gather per point instead of three
+            self._packed = np.stack([self.classes, self.light, self.tint, self.tint], axis=-1).reshape(-1, 4)
+        rec = np.take(self._packed, flat, axis=0)
+        cls, light, tint = (np.ascontiguousarray(rec[:, i]) for i in range(3))
         if outside.any():
             cls[outside], light[outside], tint[outside] = GRASS_ID, 255, 128
         return cls, light, tint

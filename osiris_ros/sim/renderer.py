@@ -153,19 +153,25 @@ class StereoRenderer:
         nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
         # per-face records, gathered once per hit: float (r, g, b, light, normal, -), uint8 (mat, cls, axis)
-        self.face_f = np.zeros((len(nrm), 8), np.float32)
-        self.face_f[:, :3] = farm.face_color
-        self.face_f[:, 3] = farm.face_light / 255.0
-        self.face_f[:, 4:7] = nrm
-        self.face_u = np.zeros((len(nrm), 4), np.uint8)
-        self.face_u[:, 0] = farm.face_material
-        self.face_u[:, 1] = farm.face_class
-        self.face_u[:, 2] = np.abs(nrm).argmax(axis=1)
+        # (the last float's 4 bytes hold the uint8s: one 32-byte record per face, one gather per pixel)
+        self.face_rec = np.zeros((len(nrm), 8), np.float32)
+        self.face_rec[:, :3] = farm.face_color
+        self.face_rec[:, 3] = farm.face_light / 255.0
+        self.face_rec[:, 4:7] = nrm
+        packed = self.face_rec.view(np.uint8).reshape(len(nrm), 32)
+        packed[:, 28] = farm.face_material
+        packed[:, 29] = farm.face_class
+        packed[:, 30] = np.abs(nrm).argmax(axis=1)
         self.up = farm.T_odom_farm[:3, 2].astype(np.float32)  # farm z (gravity up) in odom
         self.sun = farm.sun_direction.astype(np.float32)
         self.gamma_lut = (np.power(np.linspace(0.0, 1.0, 4096), 1.0 / 2.2) * 255.0).astype(np.float32)
         self.seed = seed
         self.frames = 0
+        # sensor noise: windows of one long Gaussian buffer, offset chosen per frame and camera
+        size = self.camera.height * self.camera.width * 3
+        self.noise_bank = np.random.default_rng(seed).standard_normal(
+            4 * size, dtype=np.float32
+        ) * np.float32(noise)
         self.pool = ThreadPoolExecutor(
             max_workers=2
         )  # shade left and right concurrently (numpy frees the GIL)
@@ -210,9 +216,10 @@ class StereoRenderer:
         dy = R[1, 0] * xn + R[1, 1] * yn + R[1, 2]
         dz = R[2, 0] * xn + R[2, 1] * yn + R[2, 2]
         px, py, pz = o[0] + th * dx, o[1] + th * dy, o[2] + th * dz
-        ff = np.ascontiguousarray(np.take(self.face_f, f, axis=0).T)  # (8, N)
-        fu = np.ascontiguousarray(np.take(self.face_u, f, axis=0).T)  # (4, N)
-        mat, cls, axis = fu[0], fu[1], fu[2]
+        rec = np.take(self.face_rec, f, axis=0)
+        ff = np.ascontiguousarray(rec[:, :7].T)  # (7, N)
+        rec_u8 = rec.view(np.uint8).reshape(len(f), 32)
+        mat, cls, axis = (np.ascontiguousarray(rec_u8[:, 28 + i]) for i in range(3))
         col, light = ff[:3], ff[3]
         dist = th * self.dlen
         g = np.flatnonzero(hit & (mat == textures.GROUND))
@@ -277,6 +284,6 @@ class StereoRenderer:
         lut_idx = np.clip(img * 4095.0, 0, 4095).astype(np.int16)
         srgb = np.take(self.gamma_lut, lut_idx)
         if self.noise > 0:
-            rng = np.random.default_rng(noise_key)
-            srgb += rng.standard_normal(srgb.shape, dtype=np.float32) * np.float32(self.noise)
+            off = int(np.random.default_rng(noise_key).integers(0, len(self.noise_bank) - srgb.size))
+            srgb += self.noise_bank[off : off + srgb.size].reshape(srgb.shape)
         return cv2.cvtColor(np.clip(srgb + 0.5, 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR)
