@@ -7,6 +7,7 @@ Prints a human summary, then the figures as JSON on the last line.
 
 import argparse
 import json
+import logging
 import sys
 import time
 from pathlib import Path
@@ -30,6 +31,7 @@ def main() -> int:
     ap.add_argument("--camera-pitch", type=float, default=MountConfig.camera_pitch_deg)
     ap.add_argument("--estimate-ground", action="store_true", help="camera mount from a ground-plane fit")
     args = ap.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
     cfg = VOConfig(
         keyframes=KeyframeConfig(
