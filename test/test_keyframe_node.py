@@ -131,6 +131,9 @@ def test_keyframe_node_odometry_every_frame_and_keyframe_bundles(small_farm, spa
         if k == bad_at:  # 3. wrong encoding (float image): logged and skipped, node keeps going
             bad = np.zeros(f["left"].shape[:2], np.float32)
             h.publish_pair(stamp - 7, bad, bad, encoding="32FC1")
+        if k == bad_at + 2:  # 4. image size differing from CameraInfo: logged and skipped
+            small = np.ascontiguousarray(f["left"][::2, ::2, :3])
+            h.publish_pair(stamp - 7, small, small)
         left, right = f["left"][..., :3].copy(), f["right"][..., :3].copy()
         h.publish_pair(stamp, left, right)
         sent.append(stamp)
@@ -140,6 +143,10 @@ def test_keyframe_node_odometry_every_frame_and_keyframe_bundles(small_farm, spa
     assert [stamp_to_ns(o.header.stamp) for o in h.odom] == sent
     assert all(o.header.frame_id == "odom" and o.child_frame_id == "base_link" for o in h.odom)
     assert "skipping stereo pair" in proc.log() and "32FC1" in proc.log()
+    assert (
+        f"image {linfo.width // 2}x{linfo.height // 2} != CameraInfo {linfo.width}x{linfo.height}"
+        in proc.log()
+    )
     # The first frame is at the odom origin; the robot drives forward along +x.
     T0, Tn = odometry_to_matrix(h.odom[0]), odometry_to_matrix(h.odom[-1])
     assert np.allclose(T0, np.eye(4), atol=1e-9)

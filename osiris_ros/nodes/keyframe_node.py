@@ -81,7 +81,6 @@ class KeyframeNode(OsirisNode):
         self.external: ExternalOdometry | None = None
         self._warned_info = False
         self._held: tuple | None = None
-        self.n_frames = 0
 
         sqos, out = sensor_qos(reliable), reliable_qos()
         topics = (
@@ -196,7 +195,6 @@ class KeyframeNode(OsirisNode):
             self._publish(self.external.process(stamp_ns, T), left, right, imgs)
 
     def _publish(self, r: VOResult, left: Any, right: Any, imgs: list) -> None:
-        self.n_frames += 1
         if r.status == "lost":
             self.get_logger().warning(f"frame {r.stamp_ns}: tracking lost, map re-initialised")
         stamp = left.header.stamp

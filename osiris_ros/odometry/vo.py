@@ -64,11 +64,10 @@ class StereoVO:
             c.mount.camera_height, c.mount.camera_pitch_deg, c.mount.camera_roll_deg
         )
         self.T_wc: np.ndarray | None = None  # camera pose in the VO world (= first camera frame)
+        self.T_odom_c0 = self.T_base_cam.copy()  # the VO world in odom (base_link of the first frame)
         self.velocity = np.eye(4)
         self.kf_id = -1
         self.kf_tracked: int | None = None  # inliers of the first frame tracked after the last keyframe
-        self.n_keyframes = 0
-        self.n_lost = 0
 
     def process(self, stamp_ns: int, left_gray: np.ndarray, right_gray: np.ndarray) -> VOResult:
         """Track one rectified stereo pair (8-bit grey, the CameraInfo size)."""
@@ -110,7 +109,7 @@ class StereoVO:
         sm = self.stereo.match(feats, right, left_gray, right_gray)
         if self.cfg.mount.estimate_ground:
             self._estimate_mount(feats, sm)
-        self.T_odom_c0 = self.T_base_cam.copy()  # base_link of the first frame is the odom origin
+        self.T_odom_c0 = self.T_base_cam.copy()  # after a ground-plane estimate of the mount
         is_kf = self._seed(feats, sm, np.zeros(0, np.int64), np.zeros(0, np.int64))
         if not is_kf:
             log.warning(
@@ -143,7 +142,6 @@ class StereoVO:
         if len(sm) < self.cfg.min_stereo_points and len(map_idx) < self.cfg.min_stereo_points:
             return False
         self.kf_id += 1
-        self.n_keyframes += 1
         self.map.touch(map_idx, self.kf_id)
         new = ~np.isin(sm.left_idx, feat_idx)
         pts_w = transform(self.T_wc, sm.points[new])
@@ -155,7 +153,6 @@ class StereoVO:
 
     def _lost(self, stamp_ns, feats, left_gray, right_gray, T_pred, n_matches) -> VOResult:
         """Continue from the prediction and rebuild the local map from this frame."""
-        self.n_lost += 1
         log.warning("tracking lost at %d ns (%d matches); re-initialising the local map", stamp_ns, n_matches)
         self.T_wc = T_pred
         self.map.reset()
