@@ -248,12 +248,13 @@ class PlantSpec:
     section: int
     crop: str
     base: np.ndarray  # farm-frame (x, y, z) on the ground
+    max_width: float = np.inf  # canopy extent along the line allowed by the neighbours (crop min_gap)
 
 
 def build_plant(mb: MeshBuilder, rng: np.random.Generator, spec: PlantSpec, crop: CropProfile) -> None:
     """Canopy lobes (+ trunk) and fruit of one plant, appended to `mb` (farm frame)."""
     height = rng.uniform(*crop.height)
-    width = rng.uniform(*crop.width)
+    width = min(rng.uniform(*crop.width), spec.max_width)
     depth = rng.uniform(*crop.depth)
     base = spec.base
     z0 = crop.canopy_base
@@ -397,6 +398,20 @@ def lateral_offset(profile: FarmProfile, x: np.ndarray) -> np.ndarray:
     return profile.curvature_amplitude * np.sin(2 * np.pi * np.asarray(x) / profile.curvature_wavelength)
 
 
+def _limit_canopies(plants: list[PlantSpec], crop: CropProfile) -> None:
+    """Cap each canopy so neighbouring canopies along a line keep `crop.min_gap` free between them.
+
+    The lobes' surface displacement reaches up to (1 + roughness) of the nominal half-width.
+    """
+    if crop.min_gap < 0 or len(plants) < 2:
+        return
+    x = np.array([p.base[0] for p in plants])
+    gaps = np.diff(x)
+    nearest = np.minimum(np.r_[np.inf, gaps], np.r_[gaps, np.inf])
+    for p, d in zip(plants, nearest, strict=True):
+        p.max_width = max((d - crop.min_gap) / (1.0 + crop.roughness), 0.2)
+
+
 def make_layout(profile: FarmProfile, ground: Ground, rng: np.random.Generator) -> Layout:
     lay = Layout()
     y = 0.0
@@ -431,6 +446,7 @@ def make_layout(profile: FarmProfile, ground: Ground, rng: np.random.Generator) 
                         )
                     )
                 x += rng.uniform(*crop.spacing)
+            _limit_canopies([p for p in lay.plants if p.line == lid], crop)
             post_x = [-0.4, sec.line_length + 0.4]
             if crop.post_every > 0:
                 post_x += list(np.arange(crop.post_every, sec.line_length - 0.5, crop.post_every))

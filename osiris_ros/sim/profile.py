@@ -37,6 +37,7 @@ class CropProfile:
     height: Range = (1.0, 1.5)  # m, top of canopy above ground
     width: Range = (0.7, 1.1)  # m, canopy extent along the line
     depth: Range = (0.6, 0.9)  # m, canopy extent across the line
+    min_gap: float = 0.1  # m kept free between neighbouring canopies along the line (< 0: may overlap)
     canopy_base: float = 0.0  # m, canopy starts this high (vines: trunk below)
     lobes: Range = (5.0, 9.0)  # ellipsoid lobes per canopy
     lobe_subdivisions: int = 2  # icosphere subdivisions per lobe (2: 320 faces, 1: 80 for huge farms)
