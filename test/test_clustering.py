@@ -192,6 +192,25 @@ def test_relabelled_vertices_leave_their_object():
     assert len(seg.objects[0].vertices) == 500 and 1 not in seg.objects
 
 
+def test_plant_boxes_reach_down_to_the_ground_they_stand_on():
+    top = bush((0.0, 0.0, 1.2), radius=0.3, n=600)
+    top = top[top[:, 2] > 1.2]  # only the crown is seen, over a nearer planting line
+    gx, gy = np.meshgrid(np.arange(-4.0, -2.0, 0.1), np.arange(-1.0, 1.0, 0.1))  # soil 2-4 m away
+    soil = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, 0.05)], axis=1)
+    pts = np.concatenate([top, soil])
+    lab = np.r_[np.full(len(top), PLANT), np.full(len(soil), SOIL)]
+    (obj,) = ObjectSegmenter(ClusteringConfig()).process(pts, lab, np.arange(len(pts)), stamp_ns=1).updated
+    assert obj.ground_z == pytest.approx(0.05) and obj.bbox_min[2] == pytest.approx(0.05)
+    assert obj.position[2] == pytest.approx((0.05 + top[:, 2].max()) / 2)
+    # no ground within ground_search_radius: the box is what was seen
+    (far,) = (
+        ObjectSegmenter(ClusteringConfig(ground_search_radius=1.0))
+        .process(pts, lab, np.arange(len(pts)), 1)
+        .updated
+    )
+    assert far.ground_z is None and far.bbox_min[2] == pytest.approx(top[:, 2].min())
+
+
 def test_vertexset_validation():
     with pytest.raises(ValueError, match="same length"):
         VertexSet([1, 2], np.zeros((3, 3)), [3, 3])

@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
+from sim_fixtures import small_farm  # noqa: F401 (pytest fixture)
 
+from osiris_ros.graph import json_io
 from osiris_ros.graph.scene_graph import Layer
 from osiris_ros.graph.updater import SceneGraphUpdater, StampJoiner, places_from_json
 from osiris_ros.objects import messages
@@ -178,3 +183,29 @@ def test_stamp_joiner_pairs_by_stamp_in_order_with_timeout():
     immediate = StampJoiner(timeout_ns=0)
     immediate.add(obj[10], now_ns=0)
     assert immediate.ready(now_ns=0) == [(10, None, obj[10])]
+
+
+def test_ground_truth_pipeline_finds_the_plants_of_the_small_farm(small_farm, tmp_path):  # noqa: F811
+    """GT depth + semantics at keyframes -> clustering -> updater + reasoning, as scripts run it."""
+    out = tmp_path / "scene_graph.json"
+    root = Path(__file__).resolve().parents[1]
+    cmd = [
+        sys.executable,
+        "scripts/run_gt_pipeline.py",
+        str(small_farm.root),
+        "--out",
+        str(out),
+        "--keyframe-distance",
+        "0.5",
+    ]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=root, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    summary = json.loads(res.stdout.strip().splitlines()[-1])
+    objects = summary["metrics"]["objects"]
+    assert objects["radius"] == 0.5 and objects["n_gt"] >= 20 and summary["keyframes"] >= 5
+    assert objects["found"] >= 95.0 and objects["correct"] >= 95.0, objects
+    graph = json_io.load(out)
+    assert graph.num_nodes(Layer.PLANTS) == objects["n_est"] == summary["counts"]["plants"]
+    assert graph.num_nodes(Layer.LINES) >= 2 and graph.num_nodes(Layer.ROWS) >= 1
+    assert all(len(graph.parents(p.id, Layer.LINES)) <= 1 for p in graph.nodes(Layer.PLANTS))
+    assert all(len(graph.children(p.id, Layer.MESH)) == 1 for p in graph.nodes(Layer.PLANTS))

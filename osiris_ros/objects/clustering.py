@@ -17,7 +17,7 @@ centroid (Hydra's test, both ways), or some pair of their vertices is within ``c
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import ndimage
@@ -126,8 +126,9 @@ def split_plants(points: np.ndarray, config: ClusteringConfig) -> np.ndarray:
     local-maximum markers of Popescu and Wynne, 2004): the highest vertex per bird's-eye cell forms the
     height model, its local maxima at least ``plant_separation`` apart (greedy non-maximum
     suppression, highest first) mark the plant tops, a marker-controlled watershed of the inverted
-    model assigns cells to tops, and each vertex takes its cell's segment. Cells that no flood
-    reaches (a gap in the model) join the nearest flooded cell."""
+    model assigns cells to tops, and each vertex takes its cell's segment. Basins of fewer than
+    ``min_cluster_size`` vertices, and cells that no flood reaches (a gap in the model), join the
+    nearest big basin."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(points) == 0 or config.plant_separation == 0:
         return np.zeros(len(points), dtype=np.int64)
@@ -156,10 +157,19 @@ def split_plants(points: np.ndarray, config: ClusteringConfig) -> np.ndarray:
     for m, pk in enumerate(kept, start=1):
         markers[tuple(pk)] = m
     cells = watershed(-filled, markers, mask=occupied)
-    if (occupied & (cells == 0)).any():
-        _, (ni, nj) = ndimage.distance_transform_edt(cells == 0, return_indices=True)
+    # a basin holding fewer than min_cluster_size vertices is no plant: its cells join the nearest
+    # big basin (as do cells no flood reached)
+    counts = np.bincount(cells[ij[:, 0], ij[:, 1]], minlength=len(kept) + 1)
+    small = counts < config.min_cluster_size
+    small[0] = True
+    if small[1:].all():
+        return np.zeros(len(points), dtype=np.int64)
+    orphan = small[cells]
+    if orphan.any():
+        _, (ni, nj) = ndimage.distance_transform_edt(orphan, return_indices=True)
         cells = cells[ni, nj]
-    return cells[ij[:, 0], ij[:, 1]] - 1
+    _, seg = np.unique(cells[ij[:, 0], ij[:, 1]], return_inverse=True)
+    return seg.reshape(-1)
 
 
 class ObjectSegmenter:
@@ -169,6 +179,7 @@ class ObjectSegmenter:
         self.config = config or ClusteringConfig()
         self.objects = objects if objects is not None else ObjectMap()
         self.ground = GroundHeights(self.config.ground_cell)
+        self._reported: set[int] = set()  # ids consumers know (published at least once, not removed)
 
     def process(
         self, points: np.ndarray, labels: np.ndarray, vertex_ids: np.ndarray, stamp_ns: int
@@ -180,7 +191,8 @@ class ObjectSegmenter:
         leave their object first (Hydra's ``updateOldNodes`` pruning). Each new cluster and the
         objects it matches form a region that is re-split into plants (``split_plants``); the
         resulting segments inherit the ids of the objects they share most vertices with."""
-        clusters = extract_clusters(points, labels, vertex_ids, self.config)
+        # small clusters are kept: a plant seen a little per keyframe (far away) grows across keyframes
+        clusters = extract_clusters(points, labels, vertex_ids, replace(self.config, min_cluster_size=1))
         update = ObjectUpdate()
         touched: set[int] = set()
         self._prune_relabelled(points, labels, vertex_ids, stamp_ns, update, touched)
@@ -197,8 +209,25 @@ class ObjectSegmenter:
         for oid in touched:
             if oid in self.objects:
                 self.objects.set_ground(oid, self._ground_below(self.objects[oid].vertices.position))
-        update.updated = [self.objects[i] for i in sorted(touched) if i in self.objects]
-        return update
+        return self._report(update, touched)
+
+    def _report(self, internal: ObjectUpdate, touched: set[int]) -> ObjectUpdate:
+        """The update as consumers see it: objects count once they hold ``min_cluster_size``
+        vertices; an object reported before that shrinks below it (or vanishes) is removed."""
+        big = {
+            i
+            for i in touched
+            if i in self.objects and len(self.objects[i].vertices) >= self.config.min_cluster_size
+        }
+        gone = [i for i in internal.removed if i in self._reported]
+        gone += sorted(i for i in touched if i in self._reported and i in self.objects and i not in big)
+        out = ObjectUpdate(
+            updated=[self.objects[i] for i in sorted(big)],
+            removed=gone,
+            merged={a: b for a, b in internal.merged.items() if a in self._reported and b in big},
+        )
+        self._reported = (self._reported - set(gone)) | big
+        return out
 
     def _ground_below(self, position: np.ndarray) -> float | None:
         if self.config.ground_search_radius == 0:
@@ -237,7 +266,7 @@ class ObjectSegmenter:
         seg = split_plants(region.points, self.config)
         sizes = np.bincount(seg)
         order = np.argsort(-sizes, kind="stable")
-        segments = [region.subset(seg == s) for s in order if sizes[s] >= self.config.min_cluster_size]
+        segments = [region.subset(seg == s) for s in order if sizes[s] > 0]
         overlap = np.array(
             [
                 [
