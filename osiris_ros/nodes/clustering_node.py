@@ -7,8 +7,11 @@ Publishes
   ``/osiris/objects`` (std_msgs/String): JSON of the plant objects this update created or changed,
   removed and merged ids (format: ``osiris_ros/objects/messages.py``), same stamp.
 Parameters
-  ``input_topic``, ``output_topic``; ``cluster_tolerance`` [m] (0.22); ``min_cluster_size``,
-  ``max_cluster_size`` [vertices]; ``produce_labels`` (class ids clustered, default plant, fruit).
+  ``input_topic``, ``output_topic``; ``cluster_tolerance`` [m] (0.22); ``min_cluster_size`` (40),
+  ``max_cluster_size`` [vertices]; ``produce_labels`` (class ids clustered, default plant, fruit);
+  ``plant_separation`` [m] (0.35), ``height_map_resolution`` [m] (0.1): splitting touching canopies;
+  ``ground_labels`` (soil, path, grass), ``ground_cell`` [m] (0.5), ``ground_search_radius`` [m] (5):
+  plant boxes reach down to the ground (see ``osiris_ros/objects/clustering.py``).
 """
 
 from __future__ import annotations
@@ -33,12 +36,33 @@ REQUIRED_FIELDS = ("x", "y", "z", "label", "id")
 class ClusteringNode(OsirisNode):
     def __init__(self, **kwargs) -> None:
         super().__init__("clustering_node", **kwargs)
+        d = ClusteringConfig()
         config = ClusteringConfig(
-            cluster_tolerance=float(self.param("cluster_tolerance", 0.22, "m; vertices closer join")),
-            min_cluster_size=int(self.param("min_cluster_size", 20, "vertices; smaller clusters dropped")),
-            max_cluster_size=int(self.param("max_cluster_size", 1_000_000, "vertices; larger dropped")),
+            cluster_tolerance=float(
+                self.param("cluster_tolerance", d.cluster_tolerance, "m; closer vertices join")
+            ),
+            min_cluster_size=int(
+                self.param("min_cluster_size", d.min_cluster_size, "vertices of a reported object")
+            ),
+            max_cluster_size=int(
+                self.param("max_cluster_size", d.max_cluster_size, "vertices; larger dropped")
+            ),
             produce_labels=frozenset(
                 int(v) for v in self.param("produce_labels", sorted(PRODUCE_IDS), "class ids to cluster")
+            ),
+            plant_separation=float(
+                self.param("plant_separation", d.plant_separation, "m; least distance between plant tops")
+            ),
+            height_map_resolution=float(
+                self.param("height_map_resolution", d.height_map_resolution, "m; canopy height model cell")
+            ),
+            ground_labels=frozenset(
+                int(v)
+                for v in self.param("ground_labels", sorted(d.ground_labels), "class ids of the ground")
+            ),
+            ground_cell=float(self.param("ground_cell", d.ground_cell, "m; ground height cell")),
+            ground_search_radius=float(
+                self.param("ground_search_radius", d.ground_search_radius, "m; 0 = boxes not ground-anchored")
             ),
         )
         self.segmenter = ObjectSegmenter(config)

@@ -8,11 +8,20 @@ neighbourhood graph, built here at once with a k-d tree pair query and sparse co
 clustered, so only plants enter the graph.
 
 Merging follows Hydra's mesh segmenter (Hughes et al., RSS 2022, ``MeshSegmenter::updateGraph`` and
-``mergeActiveNodes``): a new cluster is folded into an existing object it matches, and objects that
-come to match each other are merged, the oldest id surviving, so a bush seen from many keyframes is
-one object with a stable id. Match = shared mesh vertex, or one's bounding box contains the other's
-centroid (Hydra's test, both ways), or some pair of their vertices is within ``cluster_tolerance``
-(the clustering would have joined them had they been seen in the same keyframe).
+``mergeActiveNodes``) so that a bush seen from many keyframes is one object with a stable id. A new
+cluster matches an existing object when they share a mesh vertex, when one's bounding box contains
+the other's position (Hydra's test, both ways), or when some pair of their vertices is within
+``cluster_tolerance`` (the clustering would have joined them had they been seen together).
+
+Canopies of neighbouring plants in a planting line often touch, so one Euclidean cluster can hold
+several plants. Each new cluster and the objects it matches are therefore re-split into plants
+together (``split_plants``: crown delineation on a canopy height model), and each resulting segment
+keeps the id of the old object it shares most vertices with (the oldest surviving a merge) or gets a
+new one; old ids left without a segment are reported as merged into the segment that took their
+vertices. Objects count (are reported) once they hold ``min_cluster_size`` vertices, summed over
+keyframes, so a plant seen a little at a time from far away still becomes an object. A plant stands
+on the ground: its box reaches down to the ground height measured nearby (soil, path and grass
+vertices), and its node position is the centre of that box, as Hydra's object nodes.
 """
 
 from __future__ import annotations
@@ -32,15 +41,19 @@ from osiris_ros.semantics import PRODUCE_IDS
 
 @dataclass(frozen=True)
 class ClusteringConfig:
-    """``cluster_tolerance`` [m]: max gap between vertices of one plant (the paper's best: 0.22 m).
-    Clusters with fewer than ``min_cluster_size`` or more than ``max_cluster_size`` vertices are
-    dropped (noise / not an object), as in PCL and Hydra. An object whose vertices are relabelled
-    away below ``min_cluster_size`` is removed. ``plant_separation`` [m]: the least distance between
-    the tops of two neighbouring plants (about half the closest plant spacing of the crop), used to
-    split touching canopies (``split_plants``; 0 disables); ``height_map_resolution`` [m]: cell of
-    the canopy height model. ``ground_labels`` (soil, path, grass): classes whose vertices give the
-    ground height, averaged per ``ground_cell`` [m]; an object's box reaches down to the ground
-    found within ``ground_search_radius`` [m] of it (0 disables)."""
+    """Parameters of plant-object detection (lengths in metres).
+
+    ``cluster_tolerance``: max gap between vertices of one plant (the paper's best: 0.22 m).
+    ``min_cluster_size`` [vertices] (Hydra's 40): an object is reported once it holds that many
+    vertices, and a split never leaves a smaller plant; clusters of more than
+    ``max_cluster_size`` vertices are dropped (not an object), as in PCL and Hydra. An object
+    whose vertices are relabelled away below ``min_cluster_size`` is removed.
+    ``plant_separation``: least distance between the tops of two neighbouring plants (about half
+    the closest plant spacing of the crop), used to split touching canopies (0 disables);
+    ``height_map_resolution``: cell of the canopy height model.
+    ``ground_labels`` (soil, path, grass): classes whose vertices give the ground height, averaged
+    per ``ground_cell``; a plant's box reaches down to the ground found within
+    ``ground_search_radius`` of it (0 disables)."""
 
     cluster_tolerance: float = 0.22
     min_cluster_size: int = 40
