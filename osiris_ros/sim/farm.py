@@ -564,6 +564,65 @@ def _sun_visible(
     return out
 
 
+def bake_face_light(
+    occ: o3d.t.geometry.RaycastingScene,
+    verts: np.ndarray,
+    faces: np.ndarray,
+    classes: np.ndarray,
+    base_z: np.ndarray,
+    sun: np.ndarray,
+    chunk: int = 1_000_000,
+) -> np.ndarray:
+    """Per-face light (uint8): sun visibility from the face centre x canopy ambient occlusion."""
+    lit = np.empty(len(faces), bool)
+    ao = np.ones(len(faces), np.float32)
+    for s0 in range(0, len(faces), chunk):
+        sl = slice(s0, s0 + chunk)
+        tri = verts[faces[sl]].astype(np.float32)
+        cen = tri.mean(axis=1)
+        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+        lit[sl] = _sun_visible(occ, cen + 0.004 * np.sign(nrm @ sun)[:, None] * nrm, sun)
+        # foliage is darker towards the bottom of the canopy
+        rel_h = np.clip((cen[:, 2] - base_z[sl]) / 1.2, 0.0, 1.0)
+        plant = classes[sl] != POST_ID
+        ao[sl][plant] = 0.55 + 0.45 * np.sqrt(rel_h[plant])
+    return (255 * (0.12 + 0.88 * lit) * ao).astype(np.uint8)
+
+
+def ground_raster(
+    profile: FarmProfile,
+    lay: Layout,
+    ground: Ground,
+    occ: o3d.t.geometry.RaycastingScene,
+    sun: np.ndarray,
+    rng: np.random.Generator,
+) -> GroundRaster:
+    """Ground classes, baked soft sun shadows of all objects and colour tint over farm + margin."""
+    g = profile.ground
+    res = g.raster_resolution
+    x0, y0 = lay.x_min - g.margin, lay.y_min - g.margin
+    nx = int(np.ceil((lay.x_max + g.margin - x0) / res))
+    ny = int(np.ceil((lay.y_max + g.margin - y0) / res))
+    gx, gy = np.meshgrid(x0 + (np.arange(nx) + 0.5) * res, y0 + (np.arange(ny) + 0.5) * res)
+    classes = ground_classes(profile, lay, gx, gy, rng)
+    pts = np.stack([gx.ravel(), gy.ravel(), ground.height(gx.ravel(), gy.ravel()) + 0.01], axis=1)
+    light = _sun_visible(occ, pts, sun).reshape(gx.shape).astype(np.float32)
+    light = cv2.GaussianBlur(light, (0, 0), max(0.03 / res, 0.5))
+    tint = (
+        128
+        + 22 * _coarse_noise(rng, gx.shape, max(int(1.5 / res), 1))
+        + 10 * _coarse_noise(rng, gx.shape, max(int(0.3 / res), 1))
+    )
+    return GroundRaster(
+        np.array([x0, y0]),
+        res,
+        classes,
+        (255 * (0.12 + 0.88 * light)).astype(np.uint8),
+        np.clip(tint, 1, 255).astype(np.uint8),
+    )
+
+
 # ----------------------------------------------------------------------------------------------
 # generation
 
@@ -597,45 +656,14 @@ def generate_farm(
         build_treeline(mb, rng, lay, ground, profile.treeline_distance)
     obj_v, obj_f, obj_mat, obj_cls, obj_col = mb.arrays()
 
-    # baked sun visibility: objects per face, ground on the raster
     sun = _sun_direction(profile)
     occ = o3d.t.geometry.RaycastingScene()
     occ.add_triangles(o3d.core.Tensor(obj_v.astype(np.float32)), o3d.core.Tensor(obj_f.astype(np.uint32)))
     base_z = np.zeros(len(obj_f), np.float32)  # ground height under each plant face
     for spec, (f0, f1) in zip(lay.plants, plant_faces, strict=True):
         base_z[f0:f1] = spec.base[2]
-    lit = np.empty(len(obj_f), bool)
-    ao = np.ones(len(obj_f), np.float32)
-    chunk = 1_000_000
-    for s0 in range(0, len(obj_f), chunk):
-        tri = obj_v[obj_f[s0 : s0 + chunk]].astype(np.float32)
-        cen = tri.mean(axis=1)
-        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-        lit[s0 : s0 + chunk] = _sun_visible(occ, cen + 0.004 * np.sign(nrm @ sun)[:, None] * nrm, sun)
-        # ambient occlusion of foliage: darker towards the bottom of the canopy
-        rel_h = np.clip((cen[:, 2] - base_z[s0 : s0 + chunk]) / 1.2, 0.0, 1.0)
-        plant = obj_cls[s0 : s0 + chunk] != POST_ID
-        ao[s0 : s0 + chunk][plant] = 0.55 + 0.45 * np.sqrt(rel_h[plant])
-    face_light = (255 * (0.12 + 0.88 * lit) * ao).astype(np.uint8)
-
-    res = g.raster_resolution
-    x0, y0 = lay.x_min - g.margin, lay.y_min - g.margin
-    nx = int(np.ceil((lay.x_max + g.margin - x0) / res))
-    ny = int(np.ceil((lay.y_max + g.margin - y0) / res))
-    gx, gy = np.meshgrid(x0 + (np.arange(nx) + 0.5) * res, y0 + (np.arange(ny) + 0.5) * res)
-    r_cls = ground_classes(profile, lay, gx, gy, rng)
-    pts = np.stack([gx.ravel(), gy.ravel(), ground.height(gx.ravel(), gy.ravel()) + 0.01], axis=1)
-    r_light = _sun_visible(occ, pts, sun).reshape(gx.shape).astype(np.float32)
-    r_light = cv2.GaussianBlur(r_light, (0, 0), max(0.03 / res, 0.5))
-    r_light = (255 * (0.12 + 0.88 * r_light)).astype(np.uint8)
-    tint = (
-        128
-        + 22 * _coarse_noise(rng, gx.shape, max(int(1.5 / res), 1))
-        + 10 * _coarse_noise(rng, gx.shape, max(int(0.3 / res), 1))
-    )
-    r_tint = np.clip(tint, 1, 255).astype(np.uint8)
-
+    face_light = bake_face_light(occ, obj_v, obj_f, obj_cls, base_z, sun)
+    raster = ground_raster(profile, lay, ground, occ, sun, rng)
     gv, gf = ground_mesh(profile, lay, ground)
     verts = np.concatenate([obj_v, gv])
     faces = np.concatenate([obj_f, gf + len(obj_v)])
@@ -668,7 +696,7 @@ def generate_farm(
         face_class=classes,
         face_color=colors,
         face_light=light,
-        raster=GroundRaster(np.array([x0, y0]), res, r_cls, r_light, r_tint),
+        raster=raster,
         T_odom_farm=T_odom_farm,
         sun_direction=T_odom_farm[:3, :3] @ sun,
         ambient=profile.sun.ambient,
@@ -678,18 +706,22 @@ def generate_farm(
         camera_height=tp.camera_height,
         camera_pitch_deg=tp.camera_pitch_deg,
     )
-    farm.ground_truth = ground_truth_json(profile, lay, farm, verts_odom[: len(obj_v)], obj_f, plant_faces)
+    farm.ground_truth = ground_truth_json(
+        profile, lay, ground, farm, verts_odom[: len(obj_v)], obj_f, plant_faces
+    )
     return farm, traj
 
 
-def _to_odom_xy(T: np.ndarray, xy: np.ndarray, ground_z: np.ndarray) -> np.ndarray:  # noqa: N803
-    p = np.c_[xy, ground_z] @ T[:3, :3].T + T[:3, 3]
+def _to_odom_xy(T: np.ndarray, xy: np.ndarray, ground: Ground) -> np.ndarray:  # noqa: N803
+    """Farm-frame ground points (x, y, height(x, y)) -> odom x, y."""
+    p = np.c_[xy, ground.height(xy[:, 0], xy[:, 1])] @ T[:3, :3].T + T[:3, 3]
     return p[:, :2]
 
 
 def ground_truth_json(
     profile: FarmProfile,
     lay: Layout,
+    ground: Ground,
     farm: Farm,
     obj_v_odom: np.ndarray,
     obj_f: np.ndarray,
@@ -706,7 +738,7 @@ def ground_truth_json(
         for a, b in zip(sec_lines[:-1], sec_lines[1:], strict=True):
             xs = np.linspace(a["x0"], a["x1"], max(int(a["x1"] - a["x0"]) + 1, 2))
             yc = 0.5 * (a["y"] + b["y"]) + lateral_offset(profile, xs)
-            cl = _to_odom_xy(T, np.c_[xs, yc], np.zeros_like(xs))
+            cl = _to_odom_xy(T, np.c_[xs, yc], ground)
             rid = len(rows)
             rows.append(
                 {
@@ -740,13 +772,13 @@ def ground_truth_json(
                 "crop": sec.crop,
                 "rows": row_ids,
                 "lines": [ln["id"] for ln in sec_lines],
-                "polygon": _to_odom_xy(T, poly, np.zeros(len(poly))).round(4).tolist(),
+                "polygon": _to_odom_xy(T, poly, ground).round(4).tolist(),
             }
         )
     x_end = max(s.line_length for s in profile.sections)
     ys = np.linspace(lay.y_min, lay.y_max, 8)
     for xc in (-profile.headland_width / 2, x_end + profile.headland_width / 2):
-        cl = _to_odom_xy(T, np.c_[np.full_like(ys, xc), ys], np.zeros_like(ys))
+        cl = _to_odom_xy(T, np.c_[np.full_like(ys, xc), ys], ground)
         lanes.append(
             {
                 "id": len(lanes),
@@ -759,9 +791,7 @@ def ground_truth_json(
     for s_id in range(len(profile.sections) - 1):
         a = [ln for ln in lay.lines if ln["section"] == s_id][-1]
         xs = np.linspace(-profile.headland_width / 2, x_end + profile.headland_width / 2, 8)
-        cl = _to_odom_xy(
-            T, np.c_[xs, a["y"] + profile.section_gap / 2 + lateral_offset(profile, xs)], np.zeros_like(xs)
-        )
+        cl = _to_odom_xy(T, np.c_[xs, a["y"] + profile.section_gap / 2 + lateral_offset(profile, xs)], ground)
         lanes.append(
             {
                 "id": len(lanes),
@@ -793,7 +823,7 @@ def ground_truth_json(
     lines = []
     for ln in lay.lines:
         xs = np.linspace(ln["x0"], ln["x1"], max(int(ln["x1"] - ln["x0"]) + 1, 2))
-        pts = _to_odom_xy(T, np.c_[xs, ln["y"] + lateral_offset(profile, xs)], np.zeros_like(xs))
+        pts = _to_odom_xy(T, np.c_[xs, ln["y"] + lateral_offset(profile, xs)], ground)
         lines.append(
             {
                 "id": ln["id"],
