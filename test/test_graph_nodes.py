@@ -124,6 +124,7 @@ def test_scene_graph_node_serves_late_joiners_saves_and_survives_bad_json(ros_co
     import rclpy
     from std_msgs.msg import String
     from std_srvs.srv import Trigger
+    from visualization_msgs.msg import MarkerArray
 
     from osiris_ros.nodes.qos import LATCHED_QOS, reliable_qos
 
@@ -135,9 +136,16 @@ def test_scene_graph_node_serves_late_joiners_saves_and_survives_bad_json(ros_co
     node = rclpy.create_node("test_graph_client", context=ros_context)
     ex = make_executor(ros_context, node)
     pub = node.create_publisher(String, "/osiris/objects", reliable_qos())
-    spin_until(ex, lambda: pub.get_subscription_count() > 0, 30, "scene_graph_node to subscribe")
+    places = node.create_publisher(String, "/osiris/places", reliable_qos())
+    spin_until(
+        ex,
+        lambda: pub.get_subscription_count() > 0 and places.get_subscription_count() > 0,
+        30,
+        "scene_graph_node to subscribe",
+    )
     good = farm_objects_json(7_000_000_000)
     doc = json.loads(good)
+    places.publish(String(data=json.dumps({"nodes": []})))
     pub.publish(String(data="{not json"))
     pub.publish(String(data=json.dumps({**doc, "objects": [{"id": 1}]})))
     pub.publish(String(data=good))
@@ -163,6 +171,13 @@ def test_scene_graph_node_serves_late_joiners_saves_and_survives_bad_json(ros_co
     log = proc.log()
     assert "skipping message: /osiris/objects: not valid JSON" in log
     assert "objects[0]: missing fields" in log
+    assert "/osiris/places: skipping message: /osiris/places: expected schema 'osiris_places/1'" in log
+    markers = []
+    node.create_subscription(MarkerArray, "/osiris/scene_graph/markers", markers.append, LATCHED_QOS)
+    spin_until(ex, lambda: markers, 30, "the latched markers")
+    by_ns = {m.ns: m for m in markers[-1].markers}
+    assert len(by_ns["plants"].points) == 18 and len(by_ns["lines"].points) == 2 * 3
+    assert len(by_ns["rows"].points) == 2 * 2
 
     client = node.create_client(Trigger, "/scene_graph_node/save")
     spin_until(ex, client.service_is_ready, 30, "the ~/save service")
