@@ -267,6 +267,8 @@ def test_profile_rejects_bad_input():
         profile_from_dict({"sections": [{"crop": "kiwi"}]})
     with pytest.raises(ValueError, match="expected float"):
         profile_from_dict({"headland_width": "wide"})
+    with pytest.raises(ValueError, match=r"CropProfile.height = \[1.5, 1.0\]"):
+        profile_from_dict({"crops": {"blueberry": {"height": [1.5, 1.0]}}})
     assert SectionProfile().lane_spacing == 3.0
 
 

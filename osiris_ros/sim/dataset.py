@@ -95,9 +95,10 @@ def make_farm_bag(
     t_farm = time.monotonic() - t0
     save_farm(farm, out / "farm", traj)
     (out / "ground_truth.json").write_text(json.dumps(farm.ground_truth))
-    n_frames = min(len(traj.times), int(round(duration * profile.camera.fps)))
-    if n_frames < len(traj.times) and duration * profile.camera.fps > len(traj.times):
-        log(f"profile drive lasts {traj.times[-1]:.1f} s < requested {duration} s; writing {n_frames} frames")
+    wanted = int(round(duration * profile.camera.fps))
+    n_frames = min(len(traj.times), wanted)
+    if wanted > n_frames:
+        log(f"the profile's drive lasts {traj.times[-1]:.1f} s < requested {duration} s: {n_frames} frames")
     renderer = StereoRenderer(farm, camera, noise=profile.camera.noise, seed=seed)
     v_body, w_body = traj.velocities()
     T_base_cam = farm.T_base_camera  # noqa: N806

@@ -19,6 +19,16 @@ import yaml
 Range = tuple[float, float]
 
 
+def _check_ranges(obj: object) -> None:
+    """Every (lo, hi) range field of a profile dataclass must have 0 <= lo <= hi."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if f.type == "Range" and not (0 <= value[0] <= value[1]):
+            raise ValueError(
+                f"{type(obj).__name__}.{f.name} = {list(value)}: expected [lo, hi] with 0 <= lo <= hi"
+            )
+
+
 @dataclass(frozen=True)
 class FruitProfile:
     count: Range = (15.0, 40.0)  # fruit (or bunches) per plant
@@ -50,6 +60,12 @@ class CropProfile:
     post_height: float = 1.6
     post_radius: float = 0.05
     post_every: float = 0.0  # m between intermediate trellis posts (0 = only at line ends)
+
+    def __post_init__(self) -> None:
+        _check_ranges(self)
+        _check_ranges(self.fruit)
+        if self.spacing[0] <= 0:
+            raise ValueError(f"CropProfile.spacing = {list(self.spacing)}: plant spacing must be > 0 m")
 
 
 @dataclass(frozen=True)
