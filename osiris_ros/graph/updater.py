@@ -44,7 +44,7 @@ from osiris_ros.graph.scene_graph import (
 from osiris_ros.objects.messages import ObjectsMessage, parse_point, parse_stamp
 from osiris_ros.reasoning.lines import PlantingLine
 from osiris_ros.reasoning.rows import Row
-from osiris_ros.reasoning.scene import SceneConfig, SceneReasoner, SceneStructure
+from osiris_ros.reasoning.scene import SceneConfig, SceneReasoner
 from osiris_ros.reasoning.sections import Section
 
 PLACES_SCHEMA = "osiris_places/1"
@@ -150,6 +150,8 @@ class UpdaterConfig:
 
 @dataclass
 class UpdateStats:
+    """Layer sizes after the last update, and what it had to skip (e.g. edges to unknown places)."""
+
     plants: int = 0
     lines: int = 0
     rows: int = 0
@@ -165,7 +167,6 @@ class SceneGraphUpdater:
         self.config = config or UpdaterConfig()
         self.graph = graph if graph is not None else SceneGraph()
         self.reasoner = SceneReasoner(self.config.farm)  # keeps the warm start and stable ids
-        self.last_structure: SceneStructure | None = None
         self._updates = 0
         self.last_stamp_ns: int | None = None
         self.stats = UpdateStats()
@@ -200,7 +201,6 @@ class SceneGraphUpdater:
         names = np.array([p.name for p in plants], dtype=np.int64)
         crops = [p.attrs.crop or None for p in plants]
         st = self.reasoner.reason(positions, names, crops)
-        self.last_structure = st
         line_nodes = self._sync_layer(
             Layer.LINES,
             {ln.id: (st.line_position[ln.id], _line_attrs(ln, st.line_crop[ln.id])) for ln in st.lines},
