@@ -274,7 +274,7 @@ def test_profile_rejects_bad_input():
 
 def test_long_profile_layout_is_the_papers_farm():
     """14 rows x 250 m (full mesh generation of it is timed by scripts/bench_render.py --long)."""
-    from osiris_ros.sim.farm import Ground, make_layout
+    from osiris_ros.sim.layout import Ground, make_layout
 
     p = load_profile(DEMO_PROFILE.parent / "long.yaml")
     g = p.ground
