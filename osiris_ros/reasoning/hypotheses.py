@@ -8,9 +8,10 @@ hypotheses through two lines are rejected by the data and label-cost terms of th
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .geometry import angle_between, canonical, line_through
+from .geometry import canonical, line_through
 
 
 def sample_nearby_pairs(points: np.ndarray, anchors: np.ndarray, rng: np.random.Generator,
@@ -52,26 +53,26 @@ def sample_within_groups(points: np.ndarray, groups: list[np.ndarray], per_group
     return canonical(lines[ok]), mid[ok]
 
 
-def suppress_duplicates(lines: np.ndarray, anchors: np.ndarray, score: np.ndarray,
-                        angle_tol: float, offset_tol: float) -> np.ndarray:
-    """Greedy non-maximum suppression of near-identical hypotheses.
+def suppress_duplicates(points: np.ndarray, lines: np.ndarray, score: np.ndarray, band: float,
+                        max_shared: float = 0.5) -> np.ndarray:
+    """Greedy non-maximum suppression of hypotheses by shared support (as in J-linkage).
 
-    Hypotheses are visited by decreasing ``score``; one is dropped when a kept one is within
-    ``angle_tol`` (rad) and each passes within ``offset_tol`` of the other's anchor point.
-    Returns the indices kept (in score order)."""
-    order = np.argsort(-np.asarray(score), kind="stable")
-    kept: list[int] = []
-    if len(order) == 0:
+    Hypotheses are visited by decreasing ``score``; one is dropped when more than ``max_shared`` of
+    its inliers (plants within ``band``) are inliers of an already kept hypothesis, or when it has no
+    inliers.  Returns the indices kept (in score order)."""
+    if len(lines) == 0:
         return np.zeros(0, dtype=np.int64)
-    ang = angle_between(lines[:, None, :], lines[None, :, :])
-    off = np.abs(anchors @ lines[:, :2].T - lines[:, 2][None, :])  # off[a, l]: anchor a to line l
-    close = (ang < angle_tol) & (off < offset_tol) & (off.T < offset_tol)
-    removed = np.zeros(len(lines), dtype=bool)
-    for h in order:
-        if removed[h]:
+    inl = sp.csc_matrix(np.abs(points @ lines[:, :2].T - lines[:, 2]) < band, dtype=np.float32)
+    shared = (inl.T @ inl).tocsr()
+    support = np.asarray(inl.sum(axis=0)).ravel()
+    kept: list[int] = []
+    dominated = np.zeros(len(lines))
+    for h in np.argsort(-np.asarray(score), kind="stable"):
+        if support[h] == 0 or dominated[h] > max_shared * support[h]:
             continue
         kept.append(int(h))
-        removed |= close[h]
+        row = shared.getrow(h)
+        dominated[row.indices] = np.maximum(dominated[row.indices], row.data)
     return np.asarray(kept, dtype=np.int64)
 
 

@@ -28,7 +28,7 @@ class LineFitConfig:
     coral: CoralConfig = field(default_factory=CoralConfig)
     hypotheses_per_plant: float = 0.3
     """Cold start: number of sampled hypotheses per plant."""
-    explore_fraction: float = 0.02
+    explore_fraction: float = 0.005
     """Warm start: fraction of plants used as anchors of fresh hypotheses anyway."""
     pair_neighbours: int = 3
     """A hypothesis joins a plant to one of its ``pair_neighbours`` nearest plants."""
@@ -39,11 +39,13 @@ class LineFitConfig:
     refine_window: float = 3.0
     """Initial consensus window radius, in median plant spacings (doubles every refit)."""
     max_rounds: int = 6
+    converged_fraction: float = 0.002
+    """The loop stops when fewer than this fraction of the plants change line between rounds."""
     line_gap: float = 5.0
     """Largest gap between consecutive plants inside one planting line."""
     min_line_plants: int = 4
-    duplicate_angle_deg: float = 1.0
-    """Hypotheses closer than this angle and a third of ``coral.outlier_cost`` are duplicates."""
+    duplicate_shared: float = 0.5
+    """A hypothesis sharing more than this fraction of its inliers with a better one is dropped."""
     match_angle_deg: float = 5.0
     """Line-id matching across calls: largest direction change of one line."""
     seed: int = 0
@@ -63,6 +65,8 @@ class PlantingLine:
     rms: float
     plant_spacing: float
     """Median distance between consecutive plants along the line."""
+    vertices: np.ndarray | None = None
+    """(K, 2) polyline through the line's straight pieces (a long line may bend gently)."""
 
     @property
     def direction(self) -> np.ndarray:
@@ -86,6 +90,10 @@ class LineFitState:
     line_of_point: np.ndarray
     """Line id per key, ``-1`` for plants left unexplained."""
     next_id: int
+    segments: np.ndarray
+    """(S, 3) straight pieces of the last solution (the CORAL labels), warm-start hypotheses."""
+    segment_of_point: np.ndarray
+    """Segment index per key, ``-1`` for plants left unexplained."""
 
 
 @dataclass
@@ -119,24 +127,22 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     graph = knn_graph(pts, cc.neighbours)
 
     # Round-0 hypotheses and initial labels.
-    prev_lines = previous.lines if previous is not None else []
+    warm = previous is not None and len(previous.segments) > 0
     labels = np.full(n, -1, dtype=np.int64)
-    if prev_lines:
-        seg_lines = np.array([ln.line for ln in prev_lines])
-        seg_mid = np.array([ln.midpoint for ln in prev_lines])
-        id_to_idx = {ln.id: i for i, ln in enumerate(prev_lines)}
+    if warm:
+        seg_lines = previous.segments
         order = np.argsort(previous.point_keys)
-        pos = np.searchsorted(previous.point_keys, keys, sorter=order)
-        pos = np.clip(pos, 0, len(order) - 1)
+        pos = np.clip(np.searchsorted(previous.point_keys, keys, sorter=order), 0, len(order) - 1)
         found = previous.point_keys[order[pos]] == keys if len(order) else np.zeros(n, bool)
-        prev_id = np.where(found, previous.line_of_point[order[pos]] if len(order) else -1, -1)
-        labels = np.array([id_to_idx.get(int(i), -1) for i in prev_id], dtype=np.int64)
+        labels = np.where(found, previous.segment_of_point[order[pos]] if len(order) else -1, -1)
+        # Fresh hypotheses only where plants are new and no current line explains them (plants
+        # already judged clutter in the previous call are not re-sampled), plus a few explorers.
         d_prev = distances(pts, seg_lines).min(axis=1)
-        unexplained = np.flatnonzero((labels < 0) & (d_prev > cc.outlier_cost))
+        unexplained = np.flatnonzero(~found & (d_prev > cc.outlier_cost))
         explore = rng.choice(n, size=int(np.ceil(cfg.explore_fraction * n)), replace=False)
         anchors = np.union1d(unexplained, explore)
     else:
-        seg_lines, seg_mid = np.zeros((0, 3)), np.zeros((0, 2))
+        seg_lines = np.zeros((0, 3))
         n_h = max(int(np.ceil(cfg.hypotheses_per_plant * n)), 1)
         anchors = rng.choice(n, size=min(n_h, n), replace=False)
     groups = [np.flatnonzero(labels == i) for i in range(len(seg_lines))]
@@ -145,14 +151,16 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     segments: list[tuple[np.ndarray, np.ndarray]] = []
     for rounds in range(1, cfg.max_rounds + 1):
         h_lines, h_mid = sample_nearby_pairs(pts, anchors, rng, cfg.pair_neighbours, tree)
-        r_lines, r_mid = sample_within_groups(pts, groups, cfg.resample_per_line, rng)
-        new_lines, new_mid, new_cnt = refine_by_consensus(
+        # Lines carried over from the previous call are already refined: re-sample them only
+        # after a round that changed the solution.
+        per_line = 0 if warm and rounds == 1 else cfg.resample_per_line
+        r_lines, r_mid = sample_within_groups(pts, groups, per_line, rng)
+        new_lines, _, new_cnt = refine_by_consensus(
             pts, np.vstack([r_lines, h_lines]), np.vstack([r_mid, h_mid]), cc.outlier_cost,
             cfg.refine_window * spacing, cfg.refine_iterations, cfg.min_line_plants)
         hyp = np.vstack([seg_lines, new_lines])
-        mid = np.vstack([seg_mid, new_mid])
         score = np.r_[np.full(len(seg_lines), n + 1.0), new_cnt]
-        keep = suppress_duplicates(hyp, mid, score, np.radians(cfg.duplicate_angle_deg), cc.outlier_cost / 3)
+        keep = suppress_duplicates(pts, hyp, score, cc.outlier_cost, cfg.duplicate_shared)
         # Current lines first, so their labels survive as the warm start.
         keep = np.sort(keep)
         remap = np.full(len(hyp), -1, dtype=np.int64)
@@ -167,15 +175,101 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         new_labels = np.full(n, -1, dtype=np.int64)
         for s, (_, idx) in enumerate(new_segments):
             new_labels[idx] = s
-        converged = _same_partition(new_labels, labels) and (rounds > 1 or bool(prev_lines))
+        known = labels >= 0 if warm and rounds == 1 else np.ones(n, dtype=bool)
+        changed = _changed_points(new_labels[known], labels[known])
+        converged = changed <= cfg.converged_fraction * n and (rounds > 1 or warm)
         segments, labels = new_segments, new_labels
         if converged:
             break
         seg_lines = np.array([ln for ln, _ in segments]).reshape(-1, 3)
-        seg_mid = np.array([pts[idx].mean(axis=0) for _, idx in segments]).reshape(-1, 2)
         groups = [idx for _, idx in segments]
         anchors = np.flatnonzero(labels < 0)
-    return _result(_build_lines(pts, segments), labels, keys, previous, rounds, total_it, energy, cfg)
+    lines, line_labels = lines_from_segments(pts, segments, cfg)
+    res = _result(lines, line_labels, keys, previous, rounds, total_it, energy, cfg)
+    res.state.segments = np.array([ln for ln, _ in segments]).reshape(-1, 3)
+    res.state.segment_of_point = labels
+    return res
+
+
+def lines_from_segments(points: np.ndarray, segments,
+                        cfg: LineFitConfig) -> tuple[list[PlantingLine], np.ndarray]:
+    """Planting lines (ids unset) from straight pieces ``[(line, plant indices)]`` joined by
+    :func:`chain_segments`, and the (N,) index of its line per plant (-1 = none)."""
+    chains = chain_segments(points, segments, cfg)
+    labels = np.full(len(points), -1, dtype=np.int64)
+    for k, chain in enumerate(chains):
+        for sidx in chain:
+            labels[segments[sidx][1]] = k
+    return [_chain_line(points, [segments[i] for i in chain]) for chain in chains], labels
+
+
+def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig) -> list[list[int]]:
+    """Join straight pieces that continue one planting line (a long line that bends gently, or one
+    line split between two labels): within ``match_angle_deg`` of each other, the next piece
+    starting at most ``line_gap`` after the previous ends (or overlapping it), and their ends at
+    most the line tolerance apart sideways (parallel neighbours are a row spacing apart).
+    Returns groups of segment indices."""
+    m = len(segments)
+    if m == 0:
+        return []
+    lines = np.array([ln for ln, _ in segments])
+    d = direction(lines)
+    ang = angle_between(lines[:, None, :], lines[None, :, :])
+    tol = cfg.coral.outlier_cost
+    cands = []
+    for i, j in np.argwhere(np.triu(ang < np.radians(cfg.match_angle_deg), k=1)):
+        dij = d[i] if d[i] @ d[j] >= 0 else -d[i]
+        nrm = np.array([-dij[1], dij[0]])
+        ti, tj = points[segments[i][1]] @ dij, points[segments[j][1]] @ dij
+        a, b = (i, j) if ti.min() <= tj.min() else (j, i)
+        ta, tb = (ti, tj) if a == i else (tj, ti)
+        ia, ib = segments[a][1], segments[b][1]
+        gap = tb.min() - ta.max()
+        if gap > cfg.line_gap:
+            continue
+        end_a, start_b = points[ia[np.argmax(ta)]], points[ib[np.argmin(tb)]]
+        side = abs(float(nrm @ (start_b - end_a))) if gap > 0 else abs(
+            float(np.mean(points[ib] @ nrm) - np.mean(points[ia] @ nrm)))
+        if side <= tol:
+            cands.append((float(np.hypot(max(gap, 0.0), side)), int(a), int(b)))
+    parent = list(range(m))
+
+    def root(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for _, a, b in cands:
+        ra, rb = root(a), root(b)
+        if ra != rb:
+            parent[rb] = ra
+    comps: dict[int, list[int]] = {}
+    for k in range(m):
+        comps.setdefault(root(k), []).append(k)
+    return list(comps.values())
+
+
+def _chain_line(points: np.ndarray, pieces) -> PlantingLine:
+    """One planting line from straight pieces: TLS line of all its plants, polyline through the pieces."""
+    idx = np.concatenate([i for _, i in pieces])
+    line, _ = tls_fit(points[idx])
+    d = direction(line[None])[0]
+    t = points[idx] @ d
+    srt = np.argsort(t)
+    idx, t = idx[srt], t[srt]
+    foot = line[:2] * line[2]
+    verts = []
+    for pl, pi in sorted(pieces, key=lambda p: float(np.mean(points[p[1]] @ d))):
+        pd = direction(pl[None])[0]
+        pf = pl[:2] * pl[2]
+        tt = points[pi] @ pd
+        ends = [pf + pd * tt.min(), pf + pd * tt.max()]
+        verts.extend(sorted(ends, key=lambda e: float(e @ d)))
+    rms = float(np.sqrt(np.mean((points[idx] @ line[:2] - line[2]) ** 2)))
+    spacing = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    return PlantingLine(id=-1, line=line, start=foot + d * t[0], end=foot + d * t[-1], plants=idx, rms=rms,
+                        plant_spacing=spacing, vertices=np.array(verts))
 
 
 def segments_from_labels(points: np.ndarray, labels: np.ndarray, n_labels: int,
@@ -223,25 +317,16 @@ def _initial_primal(problem, labels: np.ndarray) -> np.ndarray:
     return u
 
 
-def _same_partition(a: np.ndarray, b: np.ndarray) -> bool:
-    """True when two labelings group the points identically (label values may differ)."""
-    if a.shape != b.shape:
-        return False
-    pairs = np.unique(np.column_stack([a, b]), axis=0)
-    return len(pairs) == len(np.unique(a)) == len(np.unique(b)) and bool(np.all((a < 0) == (b < 0)))
-
-
-def _build_lines(points: np.ndarray, segments) -> list[PlantingLine]:
-    lines = []
-    for line, idx in segments:
-        d = direction(line[None])[0]
-        t = points[idx] @ d
-        foot = line[:2] * line[2]
-        rms = float(np.sqrt(np.mean((points[idx] @ line[:2] - line[2]) ** 2)))
-        spacing = float(np.median(np.diff(np.sort(t)))) if len(t) > 1 else 0.0
-        lines.append(PlantingLine(id=-1, line=line, start=foot + d * t.min(), end=foot + d * t.max(),
-                                  plants=idx, rms=rms, plant_spacing=spacing))
-    return lines
+def _changed_points(a: np.ndarray, b: np.ndarray) -> int:
+    """Points whose grouping differs between two labelings (label values may differ): each label of
+    ``a`` is matched to the label of ``b`` it shares most points with."""
+    if len(a) == 0:
+        return 0
+    pairs, count = np.unique(np.column_stack([a, b]), axis=0, return_counts=True)
+    best: dict[int, int] = {}
+    for (la, _), c in zip(pairs, count, strict=True):
+        best[int(la)] = max(best.get(int(la), 0), int(c))
+    return int(len(a) - sum(best.values()))
 
 
 def match_lines(new: list[PlantingLine], old: list[PlantingLine], angle_tol: float,
@@ -293,6 +378,7 @@ def _result(lines, labels, keys, previous, rounds, iterations, energy, cfg) -> L
     ids = np.array([ln.id for ln in lines], dtype=np.int64)
     line_of_point = np.where(labels >= 0, ids[np.maximum(labels, 0)] if len(ids) else -1, -1)
     state = LineFitState(lines=lines, point_keys=np.asarray(keys), line_of_point=line_of_point,
-                         next_id=next_id)
+                         next_id=next_id, segments=np.zeros((0, 3)),
+                         segment_of_point=np.full(len(keys), -1, dtype=np.int64))
     return LineFitResult(lines=lines, labels=labels, state=state, rounds=rounds, iterations=iterations,
                          energy=energy)
