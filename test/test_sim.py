@@ -15,7 +15,7 @@ from sim_fixtures import DEMO_PROFILE, SMALL_FARM_SECONDS, small_farm  # noqa: F
 
 from osiris_ros.semantics import PRODUCE_IDS, TRAVERSABLE_IDS
 from osiris_ros.sim.bag_writer import COMPRESSED_FORMAT
-from osiris_ros.sim.camera import StereoCamera, read_hd720_intrinsics
+from osiris_ros.sim.camera import HD720_INTRINSICS, StereoCamera, read_hd720_intrinsics
 from osiris_ros.sim.dataset import make_farm_bag
 from osiris_ros.sim.farm import generate_farm, load_farm, load_trajectory
 from osiris_ros.sim.profile import SectionProfile, load_profile, profile_from_dict
@@ -51,6 +51,7 @@ def _left_images(bag_dir, every=10):
 
 def test_camera_intrinsics_from_calibration():
     fx, fy, cx, cy = read_hd720_intrinsics(CALIB)
+    assert (fx, fy, cx, cy) == pytest.approx(HD720_INTRINSICS)  # the built-in ZED factory values
     hd = StereoCamera.zed2i("hd720", (fx, fy, cx, cy))
     assert (hd.width, hd.height, hd.fx, hd.cx) == (
         1280,
@@ -127,6 +128,10 @@ def test_ground_truth_renderer_matches_geometry(small_farm):  # noqa: F811
     frame = StereoRenderer(farm).render(T_cam)
     assert np.array_equal(frame.labels, labels)
     assert np.allclose(frame.depth, depth, equal_nan=True)
+    # rendering is deterministic (seeded sensor noise), and left and right images differ by parallax
+    again = StereoRenderer(farm).render(T_cam)
+    assert np.array_equal(again.left, frame.left) and np.array_equal(again.right, frame.right)
+    assert not np.array_equal(frame.left, frame.right)
 
 
 def test_bag_mcap_compressed_contents(small_farm):  # noqa: F811
