@@ -70,7 +70,7 @@ class KeyframeNode(OsirisNode):
             features=FeatureConfig(
                 n_features=int(p("orb_features", 1200)), fast_threshold=int(p("orb_fast_threshold", 12))
             ),
-            stereo=StereoConfig(max_depth=float(p("max_depth_m", 20.0))),
+            stereo=StereoConfig(max_depth_baselines=float(p("max_depth_baselines", 50.0))),
             keyframes=self.kf_cfg,
             mount=self.mount,
             local_map_keyframes=int(p("local_map_keyframes", 5)),

@@ -81,7 +81,10 @@ class StereoConfig:
     max_hamming: int = 60  # ORB descriptor distance accepted (of 256 bits)
     ratio: float = 0.85  # Lowe ratio best / second best in the band
     min_depth: float = 0.3  # m
-    max_depth: float = 20.0  # m
+    # Farthest point kept, in baselines (6 m for the ZED's 0.12 m): depth error grows with Z^2
+    # and far points only constrain rotation, so frame-to-map tracking without bundle adjustment
+    # uses close points, as ORB-SLAM2 does for single-frame stereo points (40 baselines).
+    max_depth_baselines: float = 50.0
     patch_half: int = 5  # SAD patch half size (px, level 0)
     search_half: int = 3  # sub-pixel search half range around the ORB match (px)
     max_patch_mad: float = 14.0  # mean absolute (zero-mean) patch difference accepted, grey levels
@@ -132,7 +135,7 @@ class StereoMatcher:
         self.cam = cam
         self.cfg = cfg or StereoConfig()
         self.scale_factor = scale_factor
-        self.min_disp = max(0.0, cam.depth_to_disparity(self.cfg.max_depth))
+        self.min_disp = max(0.0, cam.depth_to_disparity(self.cfg.max_depth_baselines * cam.baseline))
         self.max_disp = cam.depth_to_disparity(self.cfg.min_depth)
 
     def match(
