@@ -235,6 +235,9 @@ def test_objects_json_roundtrip_and_bad_input():
         messages.from_json(json.dumps(bad))
     with pytest.raises(ValueError, match="stamp"):
         messages.from_json(json.dumps({k: v for k, v in doc.items() if k != "stamp"}))
+    bad = dict(doc, objects=[dict(doc["objects"][0], bbox_min=[9, 9, 9])])
+    with pytest.raises(ValueError, match=r"objects\[0\]: bbox_min \[9.0, 9.0, 9.0\] exceeds bbox_max"):
+        messages.from_json(json.dumps(bad))
     bad = dict(doc, objects=[dict(doc["objects"][0], centroid=[0, "x", 1])])
     with pytest.raises(ValueError, match="centroid"):
         messages.from_json(json.dumps(bad))

@@ -173,14 +173,18 @@ def from_json(text: str) -> ObjectsMessage:
         anchor = o["anchor_vertex"]
         if not isinstance(anchor, dict) or not {"id", "position"} <= anchor.keys():
             raise ValueError(f"{where}: anchor_vertex must be {{'id', 'position'}}, got {anchor!r}")
+        bbox_min = parse_point(o["bbox_min"], f"{where}.bbox_min")
+        bbox_max = parse_point(o["bbox_max"], f"{where}.bbox_max")
+        if any(a > b for a, b in zip(bbox_min, bbox_max, strict=True)):
+            raise ValueError(f"{where}: bbox_min {list(bbox_min)} exceeds bbox_max {list(bbox_max)}")
         records.append(
             ObjectRecord(
                 id=_int(o["id"], f"{where}.id"),
                 label=_int(o["label"], f"{where}.label"),
                 position=parse_point(o["position"], f"{where}.position"),
                 centroid=parse_point(o["centroid"], f"{where}.centroid"),
-                bbox_min=parse_point(o["bbox_min"], f"{where}.bbox_min"),
-                bbox_max=parse_point(o["bbox_max"], f"{where}.bbox_max"),
+                bbox_min=bbox_min,
+                bbox_max=bbox_max,
                 vertex_ids=_int_list(o["vertex_ids"], f"{where}.vertex_ids"),
                 anchor_id=_int(anchor["id"], f"{where}.anchor_vertex.id"),
                 anchor_position=parse_point(anchor["position"], f"{where}.anchor_vertex.position"),
