@@ -55,6 +55,8 @@ def main(argv: list[str] | None = None) -> int:
             farm[key.strip()] = value
         cfg = SceneConfig.from_mapping(farm)
         plants = read_survey(a.plants)
+        for w in plants.warnings:
+            print(f"survey_to_graph.py: warning: {w}", file=sys.stderr)
         graph, st = build_graph(plants, cfg)
     except (OSError, ValueError) as exc:
         print(f"survey_to_graph.py: {exc}", file=sys.stderr)

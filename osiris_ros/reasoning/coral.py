@@ -51,7 +51,7 @@ class CoralConfig:
     gate: float = 3.0
     """Only hypotheses closer than ``gate * outlier_cost`` are candidates of a point."""
     max_iterations: int = 3000
-    tolerance: float = 1e-4
+    tolerance: float = 1e-3
     """Stop when the primal-dual gap is below ``tolerance * |E|``."""
     check_every: int = 10
 

@@ -46,6 +46,7 @@ class SurveyPlants:
     crops: list[str | None]
     origin_latlon: tuple[float, float] | None
     """(lat, lon) of the local frame's origin for geographic input, else None."""
+    warnings: list[str]
 
 
 def latlon_to_local(lat: np.ndarray, lon: np.ndarray, lat0: float | None = None,
@@ -124,6 +125,8 @@ def read_geojson(path: str | Path) -> SurveyPlants:
         key = next((p for p in ("id", "name") if p in props), None)
         if key is None:
             key = next((p for p in props if str(p).lower().endswith("id")), None)
+        if key is None:  # e.g. {"Point": "ROW01POLE01"}: the first text property
+            key = next((p for p, v in props.items() if isinstance(v, str)), None)
         names.append(str(props[key]) if key is not None else str(len(names)))
         crops.append(props.get("crop") or None)
     if not lat:
@@ -132,15 +135,19 @@ def read_geojson(path: str | Path) -> SurveyPlants:
 
 
 def _finish(path, a, b, z, names, crops, geo) -> SurveyPlants:
-    if len(set(names)) != len(names):
-        dup = sorted({n for n in names if names.count(n) > 1})[:5]
-        raise ValueError(f"{path}: plant ids must be unique, repeated: {dup}")
+    warnings = []
+    seen: dict[str, int] = {}
+    for k, name in enumerate(names):  # node names must be unique: repeated ids get a suffix
+        seen[name] = seen.get(name, 0) + 1
+        if seen[name] > 1:
+            names[k] = f"{name}~{seen[name]}"
+            warnings.append(f"{path}: plant id {name!r} repeated, renamed {names[k]!r}")
     if geo:
         if np.any(np.abs(a) > 90) or np.any(np.abs(b) > 180):
             raise ValueError(f"{path}: latitude/longitude out of range (degrees expected)")
         east, north, origin = latlon_to_local(a, b)
-        return SurveyPlants(np.column_stack([east, north, z]), names, crops, origin)
-    return SurveyPlants(np.column_stack([a, b, z]), names, crops, None)
+        return SurveyPlants(np.column_stack([east, north, z]), names, crops, origin, warnings)
+    return SurveyPlants(np.column_stack([a, b, z]), names, crops, None, warnings)
 
 
 def read_survey(path: str | Path) -> SurveyPlants:

@@ -1,0 +1,101 @@
+"""CORAL relaxation: projections, primal-dual vs the cvxpy optimum, line fitting and warm start."""
+
+from __future__ import annotations
+
+import cvxpy as cp
+import numpy as np
+import pytest
+
+from osiris_ros.reasoning import coral
+from osiris_ros.reasoning.coral_reference import solve_reference
+from osiris_ros.reasoning.hypotheses import sample_nearby_pairs
+from osiris_ros.reasoning.lines import LineFitConfig, fit_lines
+
+
+def grid_farm(rng, n_lines=6, per_line=50, spacing=2.5, step=1.0, angle=0.3, noise=0.1, drop=0.1,
+              clutter=0.05):
+    """Straight planting lines (rotated by ``angle``), dropped plants, noise and uniform clutter.
+    Returns (points (N, 2), true line per point (-1 = clutter))."""
+    pts, lab = [], []
+    for k in range(n_lines):
+        x = np.arange(per_line) * step
+        pts.append(np.column_stack([x, np.full(per_line, k * spacing)]))
+        lab += [k] * per_line
+    p, lab = np.vstack(pts), np.array(lab)
+    c, s = np.cos(angle), np.sin(angle)
+    p = p @ np.array([[c, s], [-s, c]])
+    keep = rng.random(len(p)) >= drop
+    p, lab = p[keep] + rng.normal(0, noise, (int(keep.sum()), 2)), lab[keep]
+    n_c = int(clutter * len(p))
+    cl = rng.uniform(p.min(axis=0), p.max(axis=0), (n_c, 2))
+    return np.vstack([p, cl]), np.r_[lab, -np.ones(n_c, dtype=int)]
+
+
+def test_simplex_projection_is_euclidean_projection():
+    rng = np.random.default_rng(0)
+    v = rng.normal(0, 1, (40, 5))
+    valid = rng.random((40, 5)) > 0.3
+    valid[:, -1] = True
+    u = coral.project_simplex_rows(v, valid)
+    for i in range(0, 40, 7):
+        x = cp.Variable(int(valid[i].sum()))
+        cp.Problem(cp.Minimize(cp.sum_squares(x - v[i, valid[i]])), [x >= 0, cp.sum(x) == 1]).solve()
+        np.testing.assert_allclose(u[i, valid[i]], x.value, atol=1e-5)
+        assert np.all(u[i, ~valid[i]] == 0)
+
+
+def test_grouped_l1_ball_projection():
+    rng = np.random.default_rng(1)
+    g = rng.integers(0, 6, 80)
+    v = rng.normal(0, 1, 80)
+    out = coral.project_l1_groups(v, g, 1.5)
+    for k in range(6):
+        x = cp.Variable(int((g == k).sum()))
+        cp.Problem(cp.Minimize(cp.sum_squares(x - v[g == k])), [cp.norm1(x) <= 1.5]).solve()
+        np.testing.assert_allclose(out[g == k], x.value, atol=1e-5)
+
+
+@pytest.mark.parametrize("seed,candidates", [(0, 20), (1, 20), (2, 4)])
+def test_primal_dual_reaches_cvxpy_optimum(seed, candidates):
+    """Instances of ~300 plants and 20 hypotheses (full label support, and pruned to 4 per plant)."""
+    rng = np.random.default_rng(seed)
+    pts, _ = grid_farm(rng)
+    hyp, _ = sample_nearby_pairs(pts, rng.choice(len(pts), 20, replace=False), rng, 3)
+    cfg = coral.CoralConfig(candidates=candidates)
+    prob = coral.build_problem(pts, hyp, cfg)
+    pd = coral.solve(prob, cfg)
+    ref = solve_reference(prob)
+    assert ref.status == "optimal"
+    assert len(pts) >= 250 and prob.n_labels == len(hyp) <= 20
+    assert abs(pd.energy - ref.energy) <= 0.01 * ref.energy
+    assert pd.energy >= ref.energy - 1e-6 * ref.energy  # the reference is the optimum
+    assert pd.gap <= cfg.tolerance * pd.energy  # certified by the duality gap
+
+
+def test_fit_lines_recovers_planting_lines_and_warm_start_keeps_ids():
+    rng = np.random.default_rng(3)
+    pts, lab = grid_farm(rng, n_lines=8, per_line=60)
+    res = fit_lines(pts, LineFitConfig())
+    assert len(res.lines) == 8
+    for ln in res.lines:  # every line is one true line, nearly all of its plants
+        truth = lab[ln.plants]
+        major = np.bincount(truth[truth >= 0]).argmax()
+        assert np.mean(truth == major) >= 0.97
+        assert np.sum(lab == major) - np.sum(truth == major) <= 1
+    # next keyframe: the same plants re-estimated (2 cm) plus a few new ones
+    pts2 = np.vstack([pts + rng.normal(0, 0.02, pts.shape), pts[:5] + [0.3, 0.0]])
+    keys2 = np.r_[np.arange(len(pts)), 10_000 + np.arange(5)]
+    warm = fit_lines(pts2, LineFitConfig(), previous=res.state, point_keys=keys2)
+    assert sorted(ln.id for ln in warm.lines) == sorted(ln.id for ln in res.lines)
+    assert warm.rounds == 1 and warm.iterations < res.iterations
+    before = {int(k): int(v) for k, v in zip(res.state.point_keys, res.state.line_of_point, strict=True)}
+    after = {int(k): int(v) for k, v in zip(warm.state.point_keys, warm.state.line_of_point, strict=True)}
+    same = [before[k] == after[k] for k in before if before[k] >= 0]
+    assert np.mean(same) >= 0.99
+
+
+def test_bad_input_is_named():
+    with pytest.raises(ValueError, match="points"):
+        fit_lines(np.zeros((5, 1)))
+    with pytest.raises(ValueError, match="point_keys"):
+        fit_lines(np.zeros((5, 2)), point_keys=np.arange(4))
