@@ -38,7 +38,7 @@ _INVALID = -1e9  # value given to padded slots before the simplex projection (ne
 class CoralConfig:
     """Parameters of the relaxation and its solver (units: metres of point-to-line residual)."""
 
-    lam: float = 0.1
+    lam: float = 0.2
     """lambda: smoothness weight of the kNN total variation."""
     beta: float = 1.0
     """beta: cost of using one line model (compactness)."""

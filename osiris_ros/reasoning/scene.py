@@ -36,7 +36,7 @@ class SceneConfig:
     line_gap: float = 5.0
     """Largest gap between consecutive plants of one planting line (a wider gap is a headland)."""
     min_line_plants: int = 4
-    coral_lambda: float = 0.1
+    coral_lambda: float = 0.2
     """CORAL smoothness weight lambda (Eq. 1)."""
     coral_beta: float = 1.0
     """CORAL label cost beta (Eq. 1), in metres of summed plant-to-line residual."""
