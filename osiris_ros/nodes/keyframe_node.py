@@ -55,25 +55,35 @@ class KeyframeNode(OsirisNode):
             raise ValueError(f"odometry_source must be 'vo' or 'topic', got {self.source!r}")
         self.odom_frame = str(p("odom_frame", "odom"))
         self.base_frame = str(p("base_frame", "base_link"))
+        m, k, f, st, vo = MountConfig(), KeyframeConfig(), FeatureConfig(), StereoConfig(), VOConfig()
         self.mount = MountConfig(
-            camera_height=float(p("camera_height", 0.7, "m, left camera above the ground")),
-            camera_pitch_deg=float(p("camera_pitch_deg", 10.0, "deg, positive looking down")),
-            camera_roll_deg=float(p("camera_roll_deg", 0.0)),
-            estimate_ground=bool(p("estimate_ground", False, "fit the ground plane in the first frame")),
+            camera_height=float(p("camera_height", m.camera_height, "m, left camera above the ground")),
+            camera_pitch_deg=float(p("camera_pitch_deg", m.camera_pitch_deg, "deg, positive looking down")),
+            camera_roll_deg=float(p("camera_roll_deg", m.camera_roll_deg, "deg about the forward axis")),
+            estimate_ground=bool(p("estimate_ground", m.estimate_ground, "fit the ground plane at start")),
         )
         self.kf_cfg = KeyframeConfig(
-            min_translation_m=float(p("keyframe_translation_m", 0.4)),
-            min_rotation_deg=float(p("keyframe_rotation_deg", 12.0)),
-            min_tracked_ratio=float(p("keyframe_tracked_ratio", 0.5)),
+            min_translation_m=float(p("keyframe_translation_m", k.min_translation_m, "m of camera travel")),
+            min_rotation_deg=float(p("keyframe_rotation_deg", k.min_rotation_deg, "deg of camera rotation")),
+            min_tracked_ratio=float(
+                p("keyframe_tracked_ratio", k.min_tracked_ratio, "tracked / tracked just after the keyframe")
+            ),
         )
         self.vo_cfg = VOConfig(
             features=FeatureConfig(
-                n_features=int(p("orb_features", 1200)), fast_threshold=int(p("orb_fast_threshold", 12))
+                n_features=int(p("orb_features", f.n_features, "ORB keypoints per image")),
+                fast_threshold=int(p("orb_fast_threshold", f.fast_threshold, "FAST threshold, grey levels")),
             ),
-            stereo=StereoConfig(max_depth_baselines=float(p("max_depth_baselines", 50.0))),
+            stereo=StereoConfig(
+                max_depth_baselines=float(
+                    p("max_depth_baselines", st.max_depth_baselines, "farthest stereo point, in baselines")
+                )
+            ),
             keyframes=self.kf_cfg,
             mount=self.mount,
-            local_map_keyframes=int(p("local_map_keyframes", 5)),
+            local_map_keyframes=int(
+                p("local_map_keyframes", vo.local_map_keyframes, "keyframes whose points are tracked")
+            ),
         )
         self.pairer = StampPairer(int(float(p("sync_tolerance_ms", 5.0)) * 1e6))
         self.infos: list[Any] = [None, None]
