@@ -15,14 +15,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+import cv2
+import numpy as np
 
-from osiris_ros.sim.camera import StereoCamera  # noqa: E402
-from osiris_ros.sim.dataset import make_farm_bag  # noqa: E402
-from osiris_ros.sim.farm import generate_farm  # noqa: E402
-from osiris_ros.sim.profile import load_profile  # noqa: E402
-from osiris_ros.sim.renderer import StereoRenderer  # noqa: E402
+from osiris_ros.sim.camera import StereoCamera
+from osiris_ros.sim.dataset import make_farm_bag
+from osiris_ros.sim.farm import generate_farm
+from osiris_ros.sim.profile import load_profile
+from osiris_ros.sim.renderer import StereoRenderer
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -42,7 +42,7 @@ def image_quality(renderer: StereoRenderer, poses: list) -> None:
         speckleRange=2,
         mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
     )
-    for T in poses:  # noqa: N806
+    for T in poses:
         f = renderer.render(T)
         jpg = cv2.imdecode(
             cv2.imencode(".jpg", f.left, [cv2.IMWRITE_JPEG_QUALITY, 90])[1], cv2.IMREAD_GRAYSCALE
@@ -87,7 +87,7 @@ def main() -> int:
         poses = [traj.T[k] @ farm.T_base_camera for k in range(0, step * a.frames, step)]
         r.render(poses[0])  # warm-up
         w, c = time.perf_counter(), time.process_time()
-        for T in poses:  # noqa: N806
+        for T in poses:
             r.render(T)
         wall, cpu = time.perf_counter() - w, time.process_time() - c
         print(

@@ -11,7 +11,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from osiris_ros.sim.dataset import make_farm_bag  # noqa: E402
+from osiris_ros.sim.dataset import make_farm_bag
 
 
 def main() -> int:

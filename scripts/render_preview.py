@@ -11,12 +11,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+import cv2
+import numpy as np
 
-from osiris_ros.semantics import CLASSES  # noqa: E402
-from osiris_ros.sim.farm import load_farm, load_trajectory  # noqa: E402
-from osiris_ros.sim.renderer import StereoRenderer  # noqa: E402
+from osiris_ros.semantics import CLASSES
+from osiris_ros.sim.farm import load_farm, load_trajectory
+from osiris_ros.sim.renderer import StereoRenderer
 
 # BGR colours per class id: unknown, soil, path, plant, fruit, post, sky, grass
 PALETTE = np.array(

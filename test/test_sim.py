@@ -109,7 +109,7 @@ def test_ground_truth_renderer_matches_geometry(small_farm):  # noqa: F811
     traj = load_trajectory(small_farm.farm_dir)
     assert np.allclose(traj.T[0], np.eye(4))
     cam = farm.camera
-    T_cam = traj.T[0] @ farm.T_base_camera  # noqa: N806
+    T_cam = traj.T[0] @ farm.T_base_camera
     depth, labels = render_ground_truth(farm, T_cam, cam)
     assert depth.shape == labels.shape == (cam.height, cam.width) and depth.dtype == np.float32
     assert np.array_equal(np.isnan(depth), labels == 6)

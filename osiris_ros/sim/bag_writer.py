@@ -59,7 +59,7 @@ def _header(stamp_ns: int, frame_id: str):
     )
 
 
-def _pose_msgs(T: np.ndarray):  # noqa: N803
+def _pose_msgs(T: np.ndarray):
     t = TYPESTORE.types
     q = Rotation.from_matrix(T[:3, :3]).as_quat()  # x, y, z, w
     return (
@@ -75,7 +75,7 @@ class ZedBagWriter:
         self,
         path: str | Path,
         camera: StereoCamera,
-        T_base_left: np.ndarray,  # noqa: N803
+        T_base_left: np.ndarray,
         storage: str = "mcap",
         compressed: bool = True,
         jpeg_quality: int = 90,
@@ -158,7 +158,7 @@ class ZedBagWriter:
         t = self._types
         tfs = []
         for parent, child, T in (
-            ("base_link", LEFT_FRAME, self.T_base_left),  # noqa: N806
+            ("base_link", LEFT_FRAME, self.T_base_left),
             (LEFT_FRAME, RIGHT_FRAME, T_left_right(self.camera.baseline)),
         ):
             trans, rot = _pose_msgs(T)
@@ -178,7 +178,7 @@ class ZedBagWriter:
         stamp_ns: int,
         left_bgr: np.ndarray,
         right_bgr: np.ndarray,
-        T_odom_base: np.ndarray,  # noqa: N803
+        T_odom_base: np.ndarray,
         v_body: np.ndarray,
         w_body: np.ndarray,
     ) -> None:

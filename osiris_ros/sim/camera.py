@@ -69,10 +69,10 @@ class StereoCamera:
         return cls(w, h, fx * s, fy * s, (cx + 0.5) * s - 0.5, (cy + 0.5) * s - 0.5 - crop)
 
     @property
-    def K(self) -> np.ndarray:  # noqa: N802 (the conventional name)
+    def K(self) -> np.ndarray:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
-    def P(self, right: bool = False) -> np.ndarray:  # noqa: N802
+    def P(self, right: bool = False) -> np.ndarray:
         """3x4 projection of the rectified left (or right: P[0,3] = -fx * baseline) camera."""
         p = np.zeros((3, 4))
         p[:, :3] = self.K
@@ -104,7 +104,7 @@ class StereoCamera:
         )
 
 
-def pixel_rays(width: int, height: int, K: np.ndarray) -> np.ndarray:  # noqa: N803
+def pixel_rays(width: int, height: int, K: np.ndarray) -> np.ndarray:
     """(H*W, 3) float32 ray directions in the optical frame with z = 1 (so ray t = z-depth)."""
     K = np.asarray(K, dtype=np.float64)
     u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
@@ -113,7 +113,7 @@ def pixel_rays(width: int, height: int, K: np.ndarray) -> np.ndarray:  # noqa: N
     return np.stack([x, y, np.ones_like(x)], axis=-1).reshape(-1, 3).astype(np.float32)
 
 
-def T_base_camera(height: float, pitch_deg: float) -> np.ndarray:  # noqa: N802
+def T_base_camera(height: float, pitch_deg: float) -> np.ndarray:
     """4x4 pose of the left optical frame in base_link: `height` m up, pitched down by `pitch_deg`."""
     r0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # optical axes in base_link
     p = np.deg2rad(pitch_deg)
@@ -124,7 +124,7 @@ def T_base_camera(height: float, pitch_deg: float) -> np.ndarray:  # noqa: N802
     return t
 
 
-def T_left_right(baseline: float = ZED2I_BASELINE_M) -> np.ndarray:  # noqa: N802
+def T_left_right(baseline: float = ZED2I_BASELINE_M) -> np.ndarray:
     """4x4 pose of the right optical frame in the left optical frame."""
     t = np.eye(4)
     t[0, 3] = baseline

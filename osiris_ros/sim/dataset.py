@@ -101,7 +101,7 @@ def make_farm_bag(
         log(f"the profile's drive lasts {traj.times[-1]:.1f} s < requested {duration} s: {n_frames} frames")
     renderer = StereoRenderer(farm, camera, noise=profile.camera.noise, seed=seed)
     v_body, w_body = traj.velocities()
-    T_base_cam = farm.T_base_camera  # noqa: N806
+    T_base_cam = farm.T_base_camera
     t_start_ns = int(round(profile.camera.start_time * 1e9))
     with ZedBagWriter(
         out / "bag",

@@ -86,7 +86,7 @@ class Farm:
     face_color: np.ndarray
     face_light: np.ndarray
     raster: GroundRaster
-    T_odom_farm: np.ndarray  # noqa: N815
+    T_odom_farm: np.ndarray
     sun_direction: np.ndarray  # (3,) odom, unit vector towards the sun
     ambient: float
     sun_strength: float
@@ -110,11 +110,11 @@ class Farm:
         return self._scene
 
     @property
-    def T_farm_odom(self) -> np.ndarray:  # noqa: N802
+    def T_farm_odom(self) -> np.ndarray:
         return np.linalg.inv(self.T_odom_farm)
 
     @property
-    def T_base_camera(self) -> np.ndarray:  # noqa: N802
+    def T_base_camera(self) -> np.ndarray:
         return T_base_camera(self.camera_height, self.camera_pitch_deg)
 
 
@@ -191,7 +191,7 @@ def ground_mesh(profile: FarmProfile, lay: Layout, ground: Ground) -> tuple[np.n
 
     xs = axis(lay.x_min - g.margin, lay.x_max + g.margin)
     ys = axis(lay.y_min - g.margin, lay.y_max + g.margin)
-    X, Y = np.meshgrid(xs, ys)  # noqa: N806
+    X, Y = np.meshgrid(xs, ys)
     verts = np.stack([X.ravel(), Y.ravel(), ground.height(X.ravel(), Y.ravel())], axis=1)
     nx = len(xs)
     i, j = np.meshgrid(np.arange(len(ys) - 1), np.arange(nx - 1), indexing="ij")
@@ -340,7 +340,7 @@ def generate_farm(
         lanes.append((centre, a["x0"], a["x1"]))
     path = plan_path(lanes, tp)
     traj_farm = build_trajectory(path, ground.height, ground.gradient, tp, profile.camera.fps, rng)
-    T_odom_farm = np.linalg.inv(traj_farm.T[0])  # noqa: N806
+    T_odom_farm = np.linalg.inv(traj_farm.T[0])
     traj = Trajectory(traj_farm.times, T_odom_farm @ traj_farm.T)
 
     verts_odom = verts @ T_odom_farm[:3, :3].T + T_odom_farm[:3, 3]

@@ -21,7 +21,7 @@ from osiris_ros.sim.profile import FarmProfile, profile_to_dict
 GT_SCHEMA = "osiris_ground_truth/1"
 
 
-def _to_odom_xy(T: np.ndarray, xy: np.ndarray, ground: Ground) -> np.ndarray:  # noqa: N803
+def _to_odom_xy(T: np.ndarray, xy: np.ndarray, ground: Ground) -> np.ndarray:
     """Farm-frame ground points (x, y, height(x, y)) -> odom x, y."""
     p = np.c_[xy, ground.height(xy[:, 0], xy[:, 1])] @ T[:3, :3].T + T[:3, 3]
     return p[:, :2]
@@ -31,13 +31,13 @@ def ground_truth_json(
     profile: FarmProfile,
     lay: Layout,
     ground: Ground,
-    T_odom_farm: np.ndarray,  # noqa: N803
+    T_odom_farm: np.ndarray,
     obj_v_odom: np.ndarray,
     obj_f: np.ndarray,
     plant_faces: list[tuple[int, int]],
 ) -> dict:
     """The `osiris_ground_truth/1` document (COMMON.md) in the odom frame."""
-    T = T_odom_farm  # noqa: N806
+    T = T_odom_farm
     rows, lanes, sections = [], [], []
     line_rows: dict[int, list[int]] = {}
     for s_id, sec in enumerate(profile.sections):

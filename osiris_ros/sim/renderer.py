@@ -32,7 +32,6 @@ from osiris_ros.sim import textures
 from osiris_ros.sim.camera import StereoCamera, T_left_right, pixel_rays
 from osiris_ros.sim.farm import GRASS_ID, PATH_ID, SKY_ID, SOIL_ID, Farm
 
-INVALID = np.uint32(0xFFFFFFFF)
 # ground class -> (texture id, linear RGB)
 _GROUND_TEX = np.zeros(256, np.uint8)
 _GROUND_RGB = np.ones((256, 3), np.float32)
@@ -43,7 +42,6 @@ for _cls, _tex, _rgb in (
 ):
     _GROUND_TEX[_cls] = _tex
     _GROUND_RGB[_cls] = _rgb
-# per projection axis: the two world coordinates used as texture (u, v)
 SKY_ZENITH = np.array([0.18, 0.32, 0.62], np.float32)
 SKY_HORIZON = np.array([0.62, 0.70, 0.80], np.float32)
 CLOUD_RGB = np.array([0.95, 0.95, 0.97], np.float32)
@@ -59,7 +57,7 @@ class StereoFrame:
     labels: np.ndarray  # (H, W) uint8 left semantic class
 
 
-def _fill_rays(rays: np.ndarray, dirs_cam: np.ndarray, T: np.ndarray) -> None:  # noqa: N803
+def _fill_rays(rays: np.ndarray, dirs_cam: np.ndarray, T: np.ndarray) -> None:
     """rays[:, :3] = camera origin, rays[:, 3:] = directions rotated into odom (cv2 SIMD transform)."""
     rays[:, :3] = T[:3, 3]
     rays[:, 3:] = cv2.transform(dirs_cam.reshape(-1, 1, 3), T[:3, :3]).reshape(-1, 3)
@@ -71,7 +69,7 @@ def _cast(scene: o3d.t.geometry.RaycastingScene, rays: np.ndarray, nthreads: int
 
 
 def _farm_xy(farm: Farm, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    T = farm.T_farm_odom.astype(np.float32)  # noqa: N806
+    T = farm.T_farm_odom.astype(np.float32)
     return (
         T[0, 0] * x + T[0, 1] * y + T[0, 2] * z + T[0, 3],
         T[1, 0] * x + T[1, 1] * y + T[1, 2] * z + T[1, 3],
@@ -98,10 +96,10 @@ def render_ground_truth(
     farm: Farm,
     T_odom_cam_optical: np.ndarray,
     camera,
-    nthreads: int = 0,  # noqa: N803
+    nthreads: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth (depth float32 HxW metres NaN = no hit, labels uint8 HxW) for one camera pose."""
-    T = np.asarray(T_odom_cam_optical, dtype=np.float64)  # noqa: N806
+    T = np.asarray(T_odom_cam_optical, dtype=np.float64)
     if T.shape != (4, 4):
         raise ValueError(f"T_odom_cam_optical: expected a 4x4 matrix, got shape {T.shape}")
     h, w = int(camera.height), int(camera.width)
@@ -177,13 +175,13 @@ class StereoRenderer:
         )  # shade left and right concurrently (numpy frees the GIL)
         _ = farm.scene  # build the BVH now
 
-    def render(self, T_odom_left: np.ndarray) -> StereoFrame:  # noqa: N803
+    def render(self, T_odom_left: np.ndarray) -> StereoFrame:
         """Render left and right images (one ray cast) and the left ground truth."""
         cam = self.camera
         n = len(self.dirs)
-        T_l = np.asarray(T_odom_left, dtype=np.float64)  # noqa: N806
+        T_l = np.asarray(T_odom_left, dtype=np.float64)
         poses = (T_l, T_l @ T_left_right(cam.baseline))
-        for k, T in enumerate(poses):  # noqa: N806
+        for k, T in enumerate(poses):
             _fill_rays(self.rays[k * n : (k + 1) * n], self.dirs, T)
         t, prim = _cast(self.farm.scene, self.rays, self.nthreads)
         h, w = cam.height, cam.width
@@ -199,7 +197,7 @@ class StereoRenderer:
         depth = np.where(np.isfinite(t[:n]), t[:n], np.nan).astype(np.float32)
         return StereoFrame(left, right, depth.reshape(h, w), labels.reshape(h, w))
 
-    def _shade(self, t: np.ndarray, prim: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: N803
+    def _shade(self, t: np.ndarray, prim: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Planar linear RGB (3, N) and class ids (N,) of one camera's pixels (pose T, hits t, prim).
 
         Every pixel is shaded (misses with face 0, then overwritten by the sky): at 70-90 % hits
@@ -209,7 +207,7 @@ class StereoRenderer:
         hit = np.isfinite(t)
         th = np.where(hit, t, np.float32(0.0))
         f = np.where(hit, prim, np.uint32(0))
-        R = T[:3, :3].astype(np.float32)  # noqa: N806
+        R = T[:3, :3].astype(np.float32)
         o = T[:3, 3].astype(np.float32)
         xn, yn = self.xn, self.yn
         dx = R[0, 0] * xn + R[0, 1] * yn + R[0, 2]

@@ -25,7 +25,7 @@ class Trajectory:
     """Sampled base_link poses: `times` (N,) seconds from the first frame, `T` (N, 4, 4)."""
 
     times: np.ndarray
-    T: np.ndarray  # noqa: N815
+    T: np.ndarray
 
     def velocities(self) -> tuple[np.ndarray, np.ndarray]:
         """(N,3) linear and (N,3) angular velocity of base_link in base_link (central differences)."""
@@ -138,7 +138,7 @@ def build_trajectory(
     ry = np.stack(
         [np.stack([cp, zero, sp], 1), np.stack([zero, one, zero], 1), np.stack([-sp, zero, cp], 1)], 1
     )
-    T = np.tile(np.eye(4), (len(times), 1, 1))  # noqa: N806
+    T = np.tile(np.eye(4), (len(times), 1, 1))
     T[:, :3, :3] = r_terrain @ rx @ ry
     T[:, :3, 3] = np.stack([x, y, z + bounce], axis=1)
     return Trajectory(times, T)
