@@ -49,10 +49,10 @@ def test_objects_found_and_correct_label_aware():
     assert (m["found"], m["correct"]) == (25.0, 25.0)
 
 
-def test_matching_is_one_to_one_nearest_first():
+def test_matching_nearest_true_plant_within_radius():
     gt = np.array([[0.0, 0.0], [1.0, 0.0]])
-    est = np.array([[0.05, 0.0], [0.1, 0.0], [5.0, 5.0]])
-    assert match_plants(est, gt, 0.5) == {0: 0}  # est 1 would also be near gt 0, which is taken
+    est = np.array([[0.05, 0.0], [0.6, 0.0], [5.0, 5.0]])
+    assert match_plants(est, gt, 0.5) == {0: 0, 1: 1}  # clutter far away matches nothing
 
 
 def test_structure_metrics_with_clutter_and_missed_plants():
@@ -61,7 +61,7 @@ def test_structure_metrics_with_clutter_and_missed_plants():
     est = EstimatedStructure(np.arange(8), pos, None, {0: {0, 1, 2, 7}, 1: {3, 4, 5, 6}}, {0: (0, 1)},
                              {0: {"rows": [0], "lines": [0, 1]}})
     m = structure_metrics(est, gt, radius=0.3)
-    assert m["matched_plants"] == 7
+    assert m["matched_plants"] == 7  # the clutter point lies 0.45 m from plant 12, beyond 0.3
     assert m["lines"]["precision"] == pytest.approx((3 / 4 + 1) / 2)  # the clutter point lowers precision
     assert m["lines"]["recall"] == 1.0  # recall over the detected plants (the miss counts in % found)
     assert m["rows"]["precision"] == pytest.approx(7 / 8) and m["rows"]["recall"] == 1.0

@@ -6,9 +6,10 @@ a ground-truth object with the same label within ``radius``.
 
 Lines, rows, sections (IV-B-2/3, Eq. 2, adapted from room detection): every structure is a set of
 plants.  An estimated line is the set of plants assigned to it; an estimated row is the union of its
-two lines' plants; a section the union of its lines' plants.  Estimated plants are mapped to
-ground-truth plants one-to-one (nearest first, within ``radius``); an estimated plant without a
-match (clutter) stays a distinct element of its sets, so it lowers precision.  Ground-truth sets are
+two lines' plants; a section the union of its lines' plants.  Each estimated plant stands for the
+nearest ground-truth plant within ``radius`` (as a voxel stands for the area it lies in, in the
+paper's voxel sets); an estimated plant without one (clutter) stays a distinct element of its sets,
+so it lowers precision.  Ground-truth sets are
 restricted to the plants that were detected (matched), so line/row figures measure the grouping
 itself and plant detection is measured by % found.  Then::
 
@@ -111,22 +112,12 @@ def object_metrics(est_pos: np.ndarray, gt_pos: np.ndarray, radius: float,
 
 
 def match_plants(est_pos: np.ndarray, gt_pos: np.ndarray, radius: float) -> dict[int, int]:
-    """One-to-one matching estimated index -> ground-truth index, nearest pairs first, within ``radius``."""
+    """Estimated index -> index of the nearest ground-truth plant within ``radius`` (several
+    estimates of one plant, e.g. a bush split in two objects, map to the same plant)."""
     if len(est_pos) == 0 or len(gt_pos) == 0:
         return {}
-    k = min(8, len(gt_pos))
-    d, j = cKDTree(gt_pos).query(est_pos, k=k, distance_upper_bound=radius)
-    d, j = np.asarray(d).reshape(len(est_pos), k), np.asarray(j).reshape(len(est_pos), k)
-    cand = np.argwhere(np.isfinite(d))
-    order = np.argsort(d[cand[:, 0], cand[:, 1]], kind="stable")
-    out: dict[int, int] = {}
-    used: set[int] = set()
-    for i, c in cand[order]:
-        g = int(j[i, c])
-        if i not in out and g not in used:
-            out[int(i)] = g
-            used.add(g)
-    return out
+    d, j = cKDTree(gt_pos).query(est_pos, k=1, distance_upper_bound=radius)
+    return {int(i): int(j[i]) for i in np.flatnonzero(np.isfinite(d))}
 
 
 def set_precision_recall(est_sets: list[set], gt_sets: list[set]) -> tuple[float, float]:
