@@ -13,6 +13,7 @@ crops:
     depth: [0.6, 0.9]
     lobes: [5, 9]
     lobe_subdivisions: 1
+    leaf_clusters: [0, 0]  # scale test: keep the mesh light (~1k faces per bush)
     leaf_color: [0.10, 0.24, 0.05]
     fruit: {count: [10, 18], radius: [0.008, 0.011], color: [0.10, 0.11, 0.30], zone: [0.25, 0.95],
             bunch: 5, bunch_length: 0.05}

@@ -68,15 +68,17 @@ def lateral_offset(profile: FarmProfile, x: np.ndarray) -> np.ndarray:
 def _limit_canopies(plants: list[PlantSpec], crop: CropProfile) -> None:
     """Cap each canopy so neighbouring canopies along a line keep `crop.min_gap` free between them.
 
-    The lobes' surface displacement reaches up to (1 + roughness) of the nominal half-width.
+    The lobes' surface displacement reaches up to (1 + roughness) of the nominal half-width, and
+    leaf clusters protrude by up to their radius.
     """
     if crop.min_gap < 0 or len(plants) < 2:
         return
     x = np.array([p.base[0] for p in plants])
     gaps = np.diff(x)
     nearest = np.minimum(np.r_[np.inf, gaps], np.r_[gaps, np.inf])
+    protrude = 2 * crop.leaf_cluster_radius[1] if crop.leaf_clusters[1] > 0 else 0.0
     for p, d in zip(plants, nearest, strict=True):
-        p.max_width = max((d - crop.min_gap) / (1.0 + crop.roughness), 0.2)
+        p.max_width = max((d - crop.min_gap - protrude) / (1.0 + crop.roughness), 0.2)
 
 
 def make_layout(profile: FarmProfile, ground: Ground, rng: np.random.Generator) -> Layout:

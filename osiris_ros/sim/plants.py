@@ -153,21 +153,18 @@ def build_plant(mb: MeshBuilder, rng: np.random.Generator, spec: PlantSpec, crop
     if crop.trunk_radius > 0 and z0 > 0:
         tv, tf = prism(crop.trunk_radius, -0.05, z0 + 0.15, 6)
         mb.add(base + tv, tf, textures.WOOD, PLANT_ID, jitter_color(rng, [0.25, 0.17, 0.1], 0.05))
+    _add_leaf_clusters(mb, rng, crop, base, lobes, height, leaf)
     _add_fruit(mb, rng, crop, base, lobes, height)
 
 
-def _add_fruit(
-    mb: MeshBuilder,
+def _surface_points(
     rng: np.random.Generator,
-    crop: CropProfile,
-    base: np.ndarray,
-    lobes: list[tuple[np.ndarray, np.ndarray]],
+    lobes: list[tuple[np.ndarray, np.ndarray, Callable]],
+    n: int,
+    zone: tuple[float, float],
     height: float,
-) -> None:
-    fr = crop.fruit
-    n = int(rng.uniform(*fr.count))
-    if n <= 0:
-        return
+) -> np.ndarray:
+    """Up to `n` random points on the outer canopy surface (inside no other lobe), z/height in `zone`."""
     cand = rng.normal(size=(n * 8, 3))
     cand /= np.linalg.norm(cand, axis=1, keepdims=True)
     which = rng.integers(0, len(lobes), n * 8)
@@ -178,13 +175,53 @@ def _add_fruit(
         sel = which == k
         scale[sel] = disp(cand[sel])
     pts = cs[which] + cand * rs[which] * scale[:, None]
-    # keep points on the outer surface (inside no other lobe) within the fruit zone
     q = (pts[:, None, :] - cs[None]) / rs[None]
     inside = (q**2).sum(axis=2) < 0.85
     inside[np.arange(len(pts)), which] = False
     zf = pts[:, 2] / height
-    ok = ~inside.any(axis=1) & (zf >= fr.zone[0]) & (zf <= fr.zone[1])
-    pts = pts[ok][:n]
+    ok = ~inside.any(axis=1) & (zf >= zone[0]) & (zf <= zone[1])
+    return pts[ok][:n]
+
+
+def _add_leaf_clusters(
+    mb: MeshBuilder,
+    rng: np.random.Generator,
+    crop: CropProfile,
+    base: np.ndarray,
+    lobes: list[tuple[np.ndarray, np.ndarray, Callable]],
+    height: float,
+    leaf: np.ndarray,
+) -> None:
+    """Small bumpy leaf clusters half-sunk into the canopy surface: a ragged, leafy silhouette."""
+    n = int(rng.uniform(*crop.leaf_clusters))
+    if n <= 0:
+        return
+    uv, uf = icosphere(1)
+    for p in _surface_points(rng, lobes, n, (0.0, 1.0), height):
+        r = rng.uniform(*crop.leaf_cluster_radius) * rng.uniform(0.7, 1.3, 3)
+        disp = _lobe_displacement(rng, 0.3)
+        mb.add(
+            base + p + uv * r * disp(uv)[:, None],
+            uf,
+            textures.LEAF,
+            PLANT_ID,
+            jitter_color(rng, leaf, crop.color_jitter, len(uf)),
+        )
+
+
+def _add_fruit(
+    mb: MeshBuilder,
+    rng: np.random.Generator,
+    crop: CropProfile,
+    base: np.ndarray,
+    lobes: list[tuple[np.ndarray, np.ndarray, Callable]],
+    height: float,
+) -> None:
+    fr = crop.fruit
+    n = int(rng.uniform(*fr.count))
+    if n <= 0:
+        return
+    pts = _surface_points(rng, lobes, n, fr.zone, height)
     if not len(pts):
         return
     iv, ifc = OCTAHEDRON  # berries are a few pixels wide: 8 faces suffice

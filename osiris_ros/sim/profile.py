@@ -52,6 +52,8 @@ class CropProfile:
     lobes: Range = (5.0, 9.0)  # ellipsoid lobes per canopy
     lobe_subdivisions: int = 2  # icosphere subdivisions per lobe (2: 320 faces, 1: 80 for huge farms)
     roughness: float = 0.22  # relative radial displacement of the lobe surfaces
+    leaf_clusters: Range = (20.0, 40.0)  # small bumpy leaf clusters on the canopy surface per plant
+    leaf_cluster_radius: Range = (0.05, 0.12)  # m
     trunk_radius: float = 0.0  # m, 0 = no visible trunk
     leaf_color: tuple[float, float, float] = (0.13, 0.28, 0.07)
     color_jitter: float = 0.04
