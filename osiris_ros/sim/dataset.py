@@ -23,7 +23,7 @@ from osiris_ros.sim.farm import generate_farm, save_farm
 from osiris_ros.sim.profile import load_profile
 from osiris_ros.sim.renderer import StereoRenderer
 
-GENERATOR_VERSION = 3
+GENERATOR_VERSION = 4
 
 
 @dataclass(frozen=True)
