@@ -151,6 +151,9 @@ def test_keyframe_node_odometry_every_frame_and_keyframe_bundles(small_farm, spa
     T0, Tn = odometry_to_matrix(h.odom[0]), odometry_to_matrix(h.odom[-1])
     assert np.allclose(T0, np.eye(4), atol=1e-9)
     assert Tn[0, 3] > 0.3 and abs(Tn[1, 3]) < 0.1
+    # Twist in base_link: the demo drive goes straight down the row at 1 m/s.
+    speeds = [o.twist.twist.linear.x for o in h.odom[2:]]
+    assert np.allclose(speeds, 1.0, atol=0.1) and all(abs(o.twist.twist.angular.z) < 0.1 for o in h.odom)
     # Keyframe bundles: the first frame at least; all parts carry the same original stamps.
     h.spin_until(lambda: len(h.kf_info["right"]) >= len(h.kf_pose) > 0, 5.0)
     kf_stamps = [stamp_to_ns(p.header.stamp) for p in h.kf_pose]

@@ -274,3 +274,16 @@ def test_vo_reinitialises_after_tracking_loss_and_continues_the_trajectory(small
         for a, b in zip(results, results[1:], strict=False)
     ]
     assert max(step) < 0.12  # 1 m/s at 15 Hz = 0.067 m per frame
+
+
+def test_body_twist_of_a_turning_robot():
+    from osiris_ros.odometry.keyframes import body_twist
+
+    T0, T1 = np.eye(4), np.eye(4)
+    T0[:3, 3] = [2.0, 1.0, 0.0]
+    yaw = 0.1
+    T1[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
+    T1[:3, 3] = [2.0, 1.5, 0.0]  # moved 0.5 m to the left in the world = along +y of T0
+    v, w = body_twist(T0, T1, 0.5)
+    assert w == pytest.approx([0, 0, 0.2])
+    assert v == pytest.approx(T1[:3, :3].T @ [0, 1.0, 0])

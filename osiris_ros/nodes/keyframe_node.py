@@ -6,7 +6,8 @@ Subscribes
   <left_info_topic>, <right_info_topic>  sensor_msgs/CameraInfo (baseline from the right P)
   <odometry_topic>                   nav_msgs/Odometry, only when odometry_source = "topic"
 Publishes (every message carries the original left image stamp)
-  /osiris/odometry                   nav_msgs/Odometry of base_link in odom, every frame
+  /osiris/odometry                   nav_msgs/Odometry of base_link in odom, every frame (twist in
+                                     base_link from the motion since the previous frame)
   /osiris/keyframe/{left,right}/image_rect, /osiris/keyframe/{left,right}/camera_info
   /osiris/keyframe/pose              geometry_msgs/PoseStamped of the left optical frame in odom
 Parameters: see config/osiris.yaml (keyframe_node section) and declare calls below.
@@ -33,7 +34,7 @@ from osiris_ros.nodes.base import OsirisNode, run_node
 from osiris_ros.nodes.qos import reliable_qos, sensor_qos
 from osiris_ros.odometry.external import ExternalOdometry, PoseBuffer
 from osiris_ros.odometry.features import FeatureConfig, to_gray
-from osiris_ros.odometry.keyframes import KeyframeConfig
+from osiris_ros.odometry.keyframes import KeyframeConfig, body_twist
 from osiris_ros.odometry.stereo import StereoCamera, StereoConfig
 from osiris_ros.odometry.sync import StampPairer
 from osiris_ros.odometry.vo import StereoVO, VOConfig, VOResult
@@ -91,6 +92,7 @@ class KeyframeNode(OsirisNode):
         self.external: ExternalOdometry | None = None
         self._warned_info = False
         self._held: tuple | None = None
+        self._last_pose: tuple[int, Any] | None = None  # (stamp ns, pose) of the last odometry, for twist
 
         sqos, out = sensor_qos(reliable), reliable_qos()
         topics = (
@@ -209,6 +211,12 @@ class KeyframeNode(OsirisNode):
             self.get_logger().warning(f"frame {r.stamp_ns}: tracking lost, map re-initialised")
         stamp = left.header.stamp
         odom = matrix_to_odometry(r.pose_base, stamp, self.odom_frame, self.base_frame)
+        if self._last_pose is not None:
+            v, w = body_twist(self._last_pose[1], r.pose_base, (r.stamp_ns - self._last_pose[0]) * 1e-9)
+            lin, ang = odom.twist.twist.linear, odom.twist.twist.angular
+            lin.x, lin.y, lin.z = (float(x) for x in v)
+            ang.x, ang.y, ang.z = (float(x) for x in w)
+        self._last_pose = (r.stamp_ns, r.pose_base)
         self.pub_odom.publish(odom)
         if not r.is_keyframe:
             return

@@ -50,3 +50,15 @@ class KeyframeSelector:
 
     def accept(self, T_wc: np.ndarray) -> None:
         self.last_pose = T_wc.copy()
+
+
+def body_twist(T_prev: np.ndarray, T_cur: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mean linear (m/s) and angular (rad/s) velocity between two poses, in the current body frame."""
+    if dt <= 0:
+        return np.zeros(3), np.zeros(3)
+    D = np.linalg.inv(T_prev) @ T_cur  # motion expressed in the previous body frame
+    R = D[:3, :3]
+    angle = np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
+    axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    rotvec = axis * (angle / (2 * np.sin(angle))) if angle > 1e-9 else 0.5 * axis
+    return R.T @ D[:3, 3] / dt, rotvec / dt
