@@ -227,9 +227,12 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig) -> list[lis
         gap = tb.min() - ta.max()
         if gap > cfg.line_gap:
             continue
-        end_a, start_b = points[ia[np.argmax(ta)]], points[ib[np.argmin(tb)]]
-        side = abs(float(nrm @ (start_b - end_a))) if gap > 0 else abs(
-            float(np.mean(points[ib] @ nrm) - np.mean(points[ia] @ nrm)))
+        if gap > 0:  # the end of one and the start of the next, sideways
+            side = abs(float(nrm @ (points[ib[np.argmin(tb)]] - points[ia[np.argmax(ta)]])))
+        else:  # overlapping pieces: their plants over the overlap (a bending line drifts sideways)
+            lo, hi = tb.min(), ta.max()
+            in_a, in_b = (ta >= lo) & (ta <= hi), (tb >= lo) & (tb <= hi)
+            side = abs(float(np.mean(points[ib[in_b]] @ nrm) - np.mean(points[ia[in_a]] @ nrm)))
         if side <= tol:
             cands.append((float(np.hypot(max(gap, 0.0), side)), int(a), int(b)))
     parent = list(range(m))
