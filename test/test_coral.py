@@ -99,3 +99,16 @@ def test_bad_input_is_named():
         fit_lines(np.zeros((5, 1)))
     with pytest.raises(ValueError, match="point_keys"):
         fit_lines(np.zeros((5, 2)), point_keys=np.arange(4))
+
+
+def test_warm_start_of_primal_and_dual_variables():
+    """Re-solving from a solution's primal and dual variables converges at the first gap check."""
+    rng = np.random.default_rng(5)
+    pts, _ = grid_farm(rng)
+    hyp, _ = sample_nearby_pairs(pts, rng.choice(len(pts), 15, replace=False), rng, 3)
+    cfg = coral.CoralConfig()
+    prob = coral.build_problem(pts, hyp, cfg)
+    cold = coral.solve(prob, cfg)
+    warm = coral.solve(prob, cfg, u0=cold.u, p0=cold.p, q0=cold.q)
+    assert cold.iterations > cfg.check_every and warm.iterations == cfg.check_every
+    assert warm.energy == pytest.approx(cold.energy, rel=cfg.tolerance)
