@@ -37,6 +37,7 @@ import numpy as np  # noqa: E402
 from msg_adapters.poses import odometry_to_matrix, pose_stamped_to_matrix  # noqa: E402
 from msg_adapters.stamps import stamp_to_ns  # noqa: E402
 from osiris_ros.eval.metrics import evaluate  # noqa: E402
+from osiris_ros.eval.observed import observed_truth  # noqa: E402
 from osiris_ros.graph import json_io  # noqa: E402
 from osiris_ros.graph.scene_graph import Layer  # noqa: E402
 from osiris_ros.graph.updater import SceneGraphUpdater  # noqa: E402
@@ -79,18 +80,6 @@ def recorded_keyframes(bag: Path) -> list[tuple[int, np.ndarray]]:
     if not out:
         raise SystemExit(f"{bag}: no {KEYFRAME_POSE_TOPIC} messages")
     return out
-
-
-def observed_truth(truth: dict, produce_points: np.ndarray, min_vertices: int) -> dict:
-    """``truth`` restricted to the plants with at least ``min_vertices`` of ``produce_points``
-    inside their bounding box (lines keep only those plants)."""
-    keep = set()
-    for p in truth["plants"]:
-        inside = np.all((produce_points >= p["bbox_min"]) & (produce_points <= p["bbox_max"]), axis=1)
-        if inside.sum() >= min_vertices:
-            keep.add(p["id"])
-    lines = [{**ln, "plants": [i for i in ln["plants"] if i in keep]} for ln in truth["lines"]]
-    return {**truth, "plants": [p for p in truth["plants"] if p["id"] in keep], "lines": lines}
 
 
 def main() -> None:
@@ -143,7 +132,8 @@ def main() -> None:
     truth_doc = json.loads((a.run / "ground_truth.json").read_text())
     graph_doc = json_io.to_json(graph)
     seen = np.array(list(produce.values()), dtype=np.float64).reshape(-1, 3)
-    observed = observed_truth(truth_doc, seen, segmenter.config.min_cluster_size)
+    observed = observed_truth(truth_doc, seen, segmenter.config.min_cluster_size,
+                              updater.config.farm.min_line_plants)
     scores = evaluate(graph_doc, observed, a.radius)
     scores_all = evaluate(graph_doc, truth_doc, a.radius)
     counts = {layer.name.lower(): graph.num_nodes(layer) for layer in Layer}
