@@ -81,7 +81,7 @@ def refine_by_consensus(points: np.ndarray, lines: np.ndarray, anchors: np.ndarr
                         chunk: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Local optimisation of sampled hypotheses (as in LO-RANSAC) with a growing window: refit each
     line by total least squares on the plants within ``band`` of it and within a radius of its
-    ``anchor`` that starts at ``window`` and doubles every iteration (the last one is unbounded), so a
+    ``anchor`` that starts at ``window`` and doubles every iteration, so a
     two-plant sample grows into the planting line it lies on instead of drifting across lines.
 
     Returns ``(lines, centroids of their inliers, inlier counts)``; hypotheses that keep fewer than
@@ -104,9 +104,7 @@ def refine_by_consensus(points: np.ndarray, lines: np.ndarray, anchors: np.ndarr
         an = anc[a:a + chunk]
         d2 = q2 - 2.0 * q @ an.T + np.sum(an * an, axis=1)[None, :]
         for it in range(iterations):
-            m = np.abs(q @ h[:, :2].T - h[:, 2]) < band
-            if it < iterations - 1:
-                m &= d2 < (window * 2.0 ** it) ** 2
+            m = (np.abs(q @ h[:, :2].T - h[:, 2]) < band) & (d2 < (window * 2.0 ** it) ** 2)
             s = feats.T @ m.astype(np.float32)  # (6, L): count, sums, second moments
             cnt = np.maximum(s[0], 1.0)
             mx, my = s[1] / cnt, s[2] / cnt

@@ -223,16 +223,12 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig) -> list[lis
         ti, tj = points[segments[i][1]] @ dij, points[segments[j][1]] @ dij
         a, b = (i, j) if ti.min() <= tj.min() else (j, i)
         ta, tb = (ti, tj) if a == i else (tj, ti)
-        ia, ib = segments[a][1], segments[b][1]
         gap = tb.min() - ta.max()
         if gap > cfg.line_gap:
             continue
-        if gap > 0:  # the end of one and the start of the next, sideways
-            side = abs(float(nrm @ (points[ib[np.argmin(tb)]] - points[ia[np.argmax(ta)]])))
-        else:  # overlapping pieces: their plants over the overlap (a bending line drifts sideways)
-            lo, hi = tb.min(), ta.max()
-            in_a, in_b = (ta >= lo) & (ta <= hi), (tb >= lo) & (tb <= hi)
-            side = abs(float(np.mean(points[ib[in_b]] @ nrm) - np.mean(points[ia[in_a]] @ nrm)))
+        # the two fitted lines, sideways, in the middle of the junction (of the overlap, if any)
+        t_mid = 0.5 * (ta.max() + tb.min())
+        side = abs(_lateral(lines[a], dij, nrm, t_mid) - _lateral(lines[b], dij, nrm, t_mid))
         if side <= tol:
             cands.append((float(np.hypot(max(gap, 0.0), side)), int(a), int(b)))
     parent = list(range(m))
@@ -251,6 +247,12 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig) -> list[lis
     for k in range(m):
         comps.setdefault(root(k), []).append(k)
     return list(comps.values())
+
+
+def _lateral(line: np.ndarray, d: np.ndarray, nrm: np.ndarray, t: float) -> float:
+    """Coordinate along ``nrm`` of the point of ``line`` whose coordinate along ``d`` is ``t``."""
+    denom = float(line[:2] @ nrm)
+    return float((line[2] - t * (line[:2] @ d)) / (denom if abs(denom) > 1e-9 else 1e-9))
 
 
 def _chain_line(points: np.ndarray, pieces) -> PlantingLine:
