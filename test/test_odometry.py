@@ -287,3 +287,32 @@ def test_body_twist_of_a_turning_robot():
     v, w = body_twist(T0, T1, 0.5)
     assert w == pytest.approx([0, 0, 0.2])
     assert v == pytest.approx(T1[:3, :3].T @ [0, 1.0, 0])
+
+
+def test_orb_keypoints_of_all_octaves_share_level0_pixel_coordinates():
+    """The same corners found at octaves 1-3 and at octave 0 agree to a tenth of a pixel."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(0)
+    img = np.full((376, 672), 60, np.uint8)
+    for _ in range(400):
+        x, y, s = rng.integers(10, 632), rng.integers(10, 336), rng.integers(12, 30)
+        img[y : y + s, x : x + s] = rng.integers(120, 255)
+    img = cv2.GaussianBlur(img, (3, 3), 0.7)
+    orb = OrbExtractor()
+    kps = orb._orb.detect(img, None)  # all detections, before bucketing
+    raw = np.array([k.pt for k in kps])
+    octave = np.array([k.octave for k in kps])
+    fixed = orb._level0_coordinates(raw, octave, img.shape)
+    for xy, bound in ((raw, None), (fixed, 0.1)):
+        tree = cKDTree(xy[octave == 0])
+        worst = 0.0
+        for level in (1, 2, 3):
+            d, i = tree.query(xy[octave == level], distance_upper_bound=4)
+            ok = np.isfinite(d)
+            assert ok.sum() > 300
+            worst = max(worst, np.abs((xy[octave == level][ok] - xy[octave == 0][i[ok]]).mean(axis=0)).max())
+        if bound is None:
+            assert worst > 0.2  # OpenCV's own coordinates are biased at higher octaves
+        else:
+            assert worst < bound

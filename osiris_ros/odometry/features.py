@@ -68,7 +68,24 @@ class OrbExtractor:
             return Features(np.zeros((0, 2), np.float32), np.zeros(0, np.int32), np.zeros((0, 32), np.uint8))
         xy = np.array([k.pt for k in kps], np.float32)
         octave = np.array([k.octave for k in kps], np.int32)
-        return Features(xy, octave, desc)
+        return Features(self._level0_coordinates(xy, octave, gray.shape), octave, desc)
+
+    def _level0_coordinates(self, xy: np.ndarray, octave: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """Exact level-0 pixel coordinates of ORB keypoints.
+
+        OpenCV reports a level-L keypoint as x_L * s^L, but level L is an INTER_LINEAR resize
+        to round(W / s^L) x round(H / s^L), which maps pixel centres as x0 = (x_L + 0.5) k - 0.5
+        with the per-axis factor k = W / round(W / s^L). The difference (up to ~0.4 px at
+        VGA, measured) biases keypoints seen at another octave than when triangulated.
+        """
+        h, w = shape
+        s = self.scale(octave).astype(np.float64)
+        kx = w / np.round(w / s)
+        ky = h / np.round(h / s)
+        out = np.empty_like(xy)
+        out[:, 0] = (xy[:, 0] / s + 0.5) * kx - 0.5
+        out[:, 1] = (xy[:, 1] / s + 0.5) * ky - 0.5
+        return out
 
     def _bucket(self, kps: tuple, shape: tuple[int, int]) -> list:
         """Keep at most n_features / n_cells strongest keypoints per grid cell (ties by response)."""
