@@ -130,7 +130,7 @@ def start_pipeline(group: NodeGroup, args: argparse.Namespace, data: Path, graph
         "mapping_node": [],
         "segmentation_node": [farm],
         "depth_node": [farm, f"backend:={args.depth}"],
-        "keyframe_node": ["compressed:=true"],
+        "keyframe_node": ["compressed:=true", "reliable_sensors:=true"],  # lock-step replay: no frame lost
         "bag_player": [f"bag:={data / 'bag'}", "lockstep:=true", "wait_for_subscribers:=30.0"],
     }
     for node, params in overrides.items():

@@ -54,7 +54,7 @@ def trajectory_errors(est_stamps_ns: np.ndarray, est_poses: list[np.ndarray],
         rpe_per_m = float(rpe.get_statistic(metrics.StatisticsType.rmse))
     pct = (lambda e: 100.0 * e / distance) if distance > 0 else (lambda e: float("nan"))
     return {
-        "matched_poses": int(est.num_poses),
+        "matched_frames": int(est.num_poses),
         "distance_m": distance,
         "ate_rmse_m": aligned,
         "ate_rmse_unaligned_m": unaligned,

@@ -3,9 +3,8 @@
 `stereo_frames` reads a ZED-layout bag (rosbags via BagSource, msg_adapters for
 decoding), pairs left/right images by header stamp and yields grey stereo pairs;
 `run_bag` runs StereoVO over them; `evaluate` compares the estimated base_link
-trajectory with /ground_truth/odom using evo (Grupp 2017): ATE RMSE after SE(3)
-Umeyama alignment and unaligned (our odom frame is fixed at the first frame, like the
-generator's), RPE of the translation per metre travelled, keyframe statistics.
+trajectory with /ground_truth/odom (ATE, RPE: ``osiris_ros.eval.trajectory``, evo) and adds
+the tracking and keyframe statistics.
 """
 
 from __future__ import annotations
@@ -21,6 +20,7 @@ from msg_adapters.compressed import compressed_to_numpy
 from msg_adapters.images import image_to_numpy
 from msg_adapters.poses import odometry_to_matrix
 from msg_adapters.stamps import stamp_to_ns
+from osiris_ros.eval.trajectory import trajectory_errors
 from osiris_ros.playback.bag_source import BagSource
 
 from .features import to_gray
@@ -99,55 +99,17 @@ def run_bag(path: str | Path, cfg: VOConfig | None = None, topics: BagTopics | N
         return [vo.process(f.stamp_ns, f.left, f.right) for f in stereo_frames(bag, topics)]
 
 
-def _trajectory(stamps_ns: np.ndarray, poses: list[np.ndarray]):
-    from evo.core.trajectory import PoseTrajectory3D
-
-    return PoseTrajectory3D(poses_se3=[np.asarray(p, float) for p in poses], timestamps=stamps_ns * 1e-9)
-
-
 def evaluate(results: list[VOResult], gt_stamps_ns: np.ndarray, gt_poses: list[np.ndarray]) -> dict:
-    """ATE / RPE / keyframe figures of a VO run against ground truth (evo)."""
-    import copy
-
-    from evo.core import metrics, sync
-    from evo.core.units import Unit
-
-    est = _trajectory(np.array([r.stamp_ns for r in results], np.int64), [r.pose_base for r in results])
-    ref = _trajectory(gt_stamps_ns, gt_poses)
-    ref, est = sync.associate_trajectories(ref, est, max_diff=0.005)
-    distance = float(ref.path_length)
-
-    def ape_rmse(e) -> float:
-        ape = metrics.APE(metrics.PoseRelation.translation_part)
-        ape.process_data((ref, e))
-        return float(ape.get_statistic(metrics.StatisticsType.rmse))
-
-    ate_unaligned = ape_rmse(est)
-    aligned = copy.deepcopy(est)
-    aligned.align(ref, correct_scale=False)
-    ate_aligned = ape_rmse(aligned)
-    rpe_per_m = float("nan")
-    if distance > 1.0:
-        rpe = metrics.RPE(
-            metrics.PoseRelation.translation_part, delta=1.0, delta_unit=Unit.meters, all_pairs=True
-        )
-        rpe.process_data((ref, est))
-        rpe_per_m = float(rpe.get_statistic(metrics.StatisticsType.rmse))
-    yaw_err = _final_yaw_error_deg(ref.poses_se3[-1], est.poses_se3[-1])
+    """ATE / RPE (``osiris_ros.eval.trajectory``), tracking and keyframe figures of a VO run."""
+    figures = trajectory_errors(np.array([r.stamp_ns for r in results], np.int64),
+                                [r.pose_base for r in results], gt_stamps_ns, gt_poses)
     kf = [r for r in results if r.is_keyframe]
     kf_pos = np.array([r.pose_base[:3, 3] for r in kf]) if kf else np.zeros((0, 3))
     spacing = np.linalg.norm(np.diff(kf_pos, axis=0), axis=1) if len(kf_pos) > 1 else np.zeros(0)
     statuses = [r.status for r in results]
     return {
         "frames": len(results),
-        "matched_frames": int(est.num_poses),
-        "distance_m": distance,
-        "ate_rmse_m": ate_aligned,
-        "ate_rmse_unaligned_m": ate_unaligned,
-        "ate_pct_distance": 100.0 * ate_aligned / distance if distance > 0 else float("nan"),
-        "ate_unaligned_pct_distance": 100.0 * ate_unaligned / distance if distance > 0 else float("nan"),
-        "rpe_trans_rmse_per_m": rpe_per_m,
-        "final_yaw_error_deg": yaw_err,
+        **figures,
         "tracking_losses": statuses.count("lost"),
         "recoveries": statuses.count("recovered"),
         "keyframes": len(kf),
@@ -158,8 +120,3 @@ def evaluate(results: list[VOResult], gt_stamps_ns: np.ndarray, gt_poses: list[n
             k: sum(r.keyframe_reason == k for r in kf) for k in sorted({r.keyframe_reason for r in kf})
         },
     }
-
-
-def _final_yaw_error_deg(T_ref: np.ndarray, T_est: np.ndarray) -> float:
-    d = T_ref[:3, :3].T @ T_est[:3, :3]
-    return float(np.degrees(np.arctan2(d[1, 0], d[0, 0])))
