@@ -18,6 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import cv2
 import numpy as np
 
+from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig
 from osiris_ros.sim.camera import StereoCamera
 from osiris_ros.sim.dataset import make_farm_bag
 from osiris_ros.sim.farm import generate_farm
@@ -31,17 +32,7 @@ def image_quality(renderer: StereoRenderer, poses: list) -> None:
     """ORB features on JPEG-decoded left images and SGBM depth vs ground truth (valid pixels < 10 m)."""
     cam = renderer.camera
     orb = cv2.ORB_create(nfeatures=2000)
-    sgbm = cv2.StereoSGBM_create(
-        minDisparity=0,
-        numDisparities=64,
-        blockSize=5,
-        P1=8 * 3 * 25,
-        P2=32 * 3 * 25,
-        uniquenessRatio=10,
-        speckleWindowSize=100,
-        speckleRange=2,
-        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
-    )
+    stereo = StereoDepth(cam.fx, cam.baseline, StereoDepthConfig(max_depth=10.0))
     for T in poses:
         f = renderer.render(T)
         jpg = cv2.imdecode(
@@ -53,8 +44,7 @@ def image_quality(renderer: StereoRenderer, poses: list) -> None:
         np.add.at(
             cells, ((pts[:, 1] * 4 / cam.height).astype(int), (pts[:, 0] * 4 / cam.width).astype(int)), 1
         )
-        disp = sgbm.compute(f.left, f.right).astype(np.float32) / 16.0
-        depth = cam.fx * cam.baseline / np.where(disp > 0.5, disp, np.nan)
+        depth = stereo.depth(f.left, f.right)
         valid = np.isfinite(depth) & np.isfinite(f.depth) & (f.depth < 10.0)
         valid[:, :64] = False
         rel = np.abs(depth[valid] - f.depth[valid]) / f.depth[valid]

@@ -13,6 +13,7 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from sim_fixtures import DEMO_PROFILE, SMALL_FARM_SECONDS, small_farm  # noqa: F401 (fixture)
 
+from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig
 from osiris_ros.semantics import PRODUCE_IDS, TRAVERSABLE_IDS
 from osiris_ros.sim.bag_writer import COMPRESSED_FORMAT
 from osiris_ros.sim.camera import HD720_INTRINSICS, StereoCamera, read_hd720_intrinsics
@@ -82,21 +83,10 @@ def test_orb_finds_many_well_spread_features(small_farm):  # noqa: F811
 def test_sgbm_disparity_matches_ground_truth_depth(renderer):
     r, traj = renderer
     cam = r.camera
-    sgbm = cv2.StereoSGBM_create(
-        minDisparity=0,
-        numDisparities=64,
-        blockSize=5,
-        P1=8 * 3 * 25,
-        P2=32 * 3 * 25,
-        uniquenessRatio=10,
-        speckleWindowSize=100,
-        speckleRange=2,
-        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
-    )
+    stereo = StereoDepth(cam.fx, cam.baseline, StereoDepthConfig(max_depth=10.0))
     for k in (0, len(traj.times) // 2):
         f = r.render(traj.T[k] @ r.farm.T_base_camera)
-        disp = sgbm.compute(f.left, f.right).astype(np.float32) / 16.0
-        depth = cam.fx * cam.baseline / np.where(disp > 0.5, disp, np.nan)
+        depth = stereo.depth(f.left, f.right)
         valid = np.isfinite(depth) & np.isfinite(f.depth) & (f.depth < 10.0)
         valid[:, :64] = False
         assert valid.mean() > 0.4
