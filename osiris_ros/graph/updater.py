@@ -203,13 +203,13 @@ class SceneGraphUpdater:
         st = self.reasoner.reason(positions, names, crops)
         line_nodes = self._sync_layer(
             Layer.LINES,
-            {ln.id: (st.line_position[ln.id], _line_attrs(ln, st.line_crop[ln.id])) for ln in st.lines},
+            {ln.id: (st.line_position[ln.id], line_attrs(ln, st.line_crop[ln.id])) for ln in st.lines},
         )
         for p in plants:
             line_id = st.plant_to_line.get(int(p.name))
             g.set_parents(p.id, Layer.LINES, [] if line_id is None else [line_nodes[line_id]])
         row_nodes = self._sync_layer(
-            Layer.ROWS, {r.id: (st.row_position[r.id], _row_attrs(r, st.line_crop)) for r in st.rows}
+            Layer.ROWS, {r.id: (st.row_position[r.id], row_attrs(r, st.line_crop)) for r in st.rows}
         )
         rows_of_line: dict[int, list[int]] = {node: [] for node in line_nodes.values()}
         for r in st.rows:  # a line may be in two rows (III-F)
@@ -218,7 +218,7 @@ class SceneGraphUpdater:
         for line_node, parents in rows_of_line.items():
             g.set_parents(line_node, Layer.ROWS, parents)
         section_nodes = self._sync_layer(
-            Layer.SECTIONS, {s.id: (st.section_position[s.id], _section_attrs(s)) for s in st.sections}
+            Layer.SECTIONS, {s.id: (st.section_position[s.id], section_attrs(s)) for s in st.sections}
         )
         section_of_row = {row_nodes[r]: section_nodes[s.id] for s in st.sections for r in s.rows}
         for row_node in row_nodes.values():
@@ -339,21 +339,21 @@ def _unit(v: np.ndarray) -> tuple[float, float]:
     return float(v[0]), float(v[1])
 
 
-def _line_attrs(line: PlantingLine, crop: str | None) -> LineAttrs:
+def line_attrs(line: PlantingLine, crop: str | None) -> LineAttrs:
     """The line through its midpoint, with the extent of its plants along its direction."""
     mid, d = np.asarray(line.midpoint, dtype=np.float64), _unit(line.direction)
     ends = sorted(float(np.dot(np.asarray(e) - mid, d)) for e in (line.start, line.end))
     return LineAttrs(tuple(mid), d, tuple(ends), len(line.plants), crop or "")
 
 
-def _row_attrs(row: Row, line_crop: dict[int, str | None]) -> RowAttrs:
+def row_attrs(row: Row, line_crop: dict[int, str | None]) -> RowAttrs:
     start, end = np.asarray(row.centerline, dtype=np.float64)
     crops = {line_crop.get(i) for i in row.lines}
     crop = crops.pop() if len(crops) == 1 else None
     return RowAttrs(row.width, _unit(end - start), tuple(start), tuple(end), crop or "")
 
 
-def _section_attrs(section: Section) -> SectionAttrs:
+def section_attrs(section: Section) -> SectionAttrs:
     return SectionAttrs(section.crop or "", tuple(map(tuple, np.asarray(section.polygon, dtype=np.float64))))
 
 

@@ -166,7 +166,7 @@ def build_graph(plants: SurveyPlants, config=None):
 
     Returns ``(SceneGraph, SceneStructure)``."""
     from osiris_ros.graph.scene_graph import Layer, PlantAttrs, SceneGraph
-    from osiris_ros.graph.updater import _line_attrs, _row_attrs, _section_attrs
+    from osiris_ros.graph.updater import line_attrs, row_attrs, section_attrs
 
     from .scene import reason
 
@@ -180,19 +180,19 @@ def build_graph(plants: SurveyPlants, config=None):
     line_nodes = {}
     for ln in st.lines:
         node = g.upsert_node(Layer.LINES, None, tuple(st.line_position[ln.id]),
-                             _line_attrs(ln, st.line_crop[ln.id]), name=ln.id)
+                             line_attrs(ln, st.line_crop[ln.id]), name=ln.id)
         line_nodes[ln.id] = node
         for i in ln.plants:
             g.add_edge(node, plant_nodes[i])
     row_nodes = {}
     for r in st.rows:
-        node = g.upsert_node(Layer.ROWS, None, tuple(st.row_position[r.id]), _row_attrs(r, st.line_crop),
+        node = g.upsert_node(Layer.ROWS, None, tuple(st.row_position[r.id]), row_attrs(r, st.line_crop),
                              name=r.id)
         row_nodes[r.id] = node
         for line_id in r.lines:
             g.add_edge(node, line_nodes[line_id])
     for s in st.sections:
-        node = g.upsert_node(Layer.SECTIONS, None, tuple(st.section_position[s.id]), _section_attrs(s),
+        node = g.upsert_node(Layer.SECTIONS, None, tuple(st.section_position[s.id]), section_attrs(s),
                              name=s.id)
         for rid in s.rows:
             g.add_edge(node, row_nodes[rid])
