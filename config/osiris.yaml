@@ -24,6 +24,8 @@
     max_depth_baselines: 50.0
     odom_frame: odom
     odometry_source: vo
+    odometry_tolerance_ms: 50.0
+    odometry_topic: /zed/zed_node/odom
     orb_fast_threshold: 12
     orb_features: 1200
     output_prefix: /osiris

@@ -108,12 +108,12 @@ class KeyframeNode(OsirisNode):
         for side in (0, 1):
             self.create_subscription(img_type, self.image_topics[side], self._image_cb(side), sqos)
             self.create_subscription(CameraInfo, info_topics[side], self._info_cb(side), sqos)
+        odom_topic = str(p("odometry_topic", f"{ZED}/odom", "ego-motion source when odometry_source = topic"))
+        tol = int(float(p("odometry_tolerance_ms", 50.0, "stamp tolerance of that odometry")) * 1e6)
         if self.source == "topic":
             self.external = ExternalOdometry(self.mount, self.kf_cfg)
-            tol = int(float(p("odometry_tolerance_ms", 50.0)) * 1e6)
             self.odom_buffer = PoseBuffer(tol)
             self.waiting: deque = deque(maxlen=30)
-            odom_topic = str(p("odometry_topic", f"{ZED}/odom"))
             self.create_subscription(Odometry, odom_topic, self._odom_cb, sqos)
         prefix = str(p("output_prefix", "/osiris")).rstrip("/")
         self.pub_odom = self.create_publisher(Odometry, f"{prefix}/odometry", out)
