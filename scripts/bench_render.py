@@ -4,7 +4,7 @@
 Prints wall-clock frames/s (what a bag generation sees on this machine, including other load) and
 CPU seconds per stereo frame (independent of other processes). The demo bag size is read from a
 complete run in --demo-run (generate one with scripts/make_farm_bag.py, or pass --make-demo).
-Example: scripts/bench_render.py --frames 10 --demo-run /tmp/osiris_demo
+Example: scripts/bench_render.py --frames 10 --demo-run data/demo
 """
 
 import argparse
@@ -58,7 +58,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--profile", default=str(ROOT / "config/farms/demo.yaml"))
     ap.add_argument("--frames", type=int, default=10, help="stereo frames rendered per resolution")
-    ap.add_argument("--demo-run", default="/tmp/osiris_demo", help="run directory of the demo bag")
+    ap.add_argument("--demo-run", default=str(ROOT / "data" / "demo"), help="run directory of the demo bag")
     ap.add_argument("--make-demo", action="store_true", help="generate the demo run if it is missing")
     ap.add_argument("--long", action="store_true", help="also time the long (14 x 250 m) farm model")
     a = ap.parse_args()

@@ -23,7 +23,6 @@ from osiris_ros.sim.profile import SectionProfile, load_profile, profile_from_di
 from osiris_ros.sim.renderer import StereoRenderer, render_ground_truth
 
 TS = get_typestore(Stores.ROS2_JAZZY)
-CALIB = "/work/shared/data/terrasentia_zed2_calib/sensor_parameters.txt"
 ZED = "/zed/zed_node"
 
 
@@ -50,8 +49,9 @@ def _left_images(bag_dir, every=10):
                 yield cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
 
 
-def test_camera_intrinsics_from_calibration():
-    fx, fy, cx, cy = read_hd720_intrinsics(CALIB)
+def test_camera_intrinsics_from_calibration(shared_data):
+    calib = shared_data / "terrasentia_zed2_calib" / "sensor_parameters.txt"
+    fx, fy, cx, cy = read_hd720_intrinsics(calib)
     assert (fx, fy, cx, cy) == pytest.approx(HD720_INTRINSICS)  # the built-in ZED factory values
     hd = StereoCamera.zed2i("hd720", (fx, fy, cx, cy))
     assert (hd.width, hd.height, hd.fx, hd.cx) == (
