@@ -24,7 +24,6 @@ The ``/osiris/places`` JSON document this module reads (written by the mapping s
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,7 +40,7 @@ from osiris_ros.graph.scene_graph import (
     SceneGraph,
     SectionAttrs,
 )
-from osiris_ros.objects.messages import ObjectsMessage, parse_point, parse_stamp
+from osiris_ros.objects.messages import ObjectsMessage, parse_document, parse_int, parse_point, parse_stamp
 from osiris_ros.reasoning.lines import PlantingLine
 from osiris_ros.reasoning.rows import Row
 from osiris_ros.reasoning.scene import SceneConfig, SceneReasoner
@@ -75,22 +74,9 @@ class PlacesMessage:
     removed: tuple[int, ...] = ()
 
 
-def _int(value: Any, what: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ValueError(f"{what}: expected an integer, got {value!r}")
-    return value
-
-
 def places_from_json(text: str) -> PlacesMessage:
     """Parse and validate an ``/osiris/places`` document; ValueError says what is wrong."""
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"/osiris/places: not valid JSON ({exc})") from None
-    if not isinstance(doc, dict):
-        raise ValueError(f"/osiris/places: expected a JSON object, got {type(doc).__name__}")
-    if doc.get("schema") != PLACES_SCHEMA:
-        raise ValueError(f"/osiris/places: expected schema {PLACES_SCHEMA!r}, got {doc.get('schema')!r}")
+    doc = parse_document(text, "/osiris/places", PLACES_SCHEMA)
     stamp_ns = parse_stamp(doc, "/osiris/places")
     nodes_doc, edges_doc = doc.get("nodes", []), doc.get("edges", [])
     if not isinstance(nodes_doc, list) or not isinstance(edges_doc, list):
@@ -105,19 +91,19 @@ def places_from_json(text: str) -> PlacesMessage:
             if not isinstance(link, dict) or not {"id", "position"} <= link.keys():
                 raise ValueError(f"{where}.mesh_vertex: expected {{'id', 'position', 'label'}}, got {link!r}")
             link = MeshLink(
-                _int(link["id"], f"{where}.mesh_vertex.id"),
+                parse_int(link["id"], f"{where}.mesh_vertex.id"),
                 parse_point(link["position"], f"{where}.mesh_vertex.position"),
-                _int(link.get("label", 0), f"{where}.mesh_vertex.label"),
+                parse_int(link.get("label", 0), f"{where}.mesh_vertex.label"),
             )
         distance = n.get("distance", 0.0)
         if isinstance(distance, bool) or not isinstance(distance, int | float) or not distance >= 0:
             raise ValueError(f"{where}.distance: expected a number >= 0, got {distance!r}")
         nodes.append(
             PlaceRecord(
-                _int(n["id"], f"{where}.id"),
+                parse_int(n["id"], f"{where}.id"),
                 parse_point(n["position"], f"{where}.position"),
                 float(distance),
-                _int(n.get("num_basis_points", 0), f"{where}.num_basis_points"),
+                parse_int(n.get("num_basis_points", 0), f"{where}.num_basis_points"),
                 link,
             )
         )
@@ -125,7 +111,8 @@ def places_from_json(text: str) -> PlacesMessage:
     for k, e in enumerate(edges_doc):
         if not (isinstance(e, list) and len(e) == 2):
             raise ValueError(f"/osiris/places edges[{k}]: expected [id, id], got {e!r}")
-        edges.append((_int(e[0], f"/osiris/places edges[{k}]"), _int(e[1], f"/osiris/places edges[{k}]")))
+        where = f"/osiris/places edges[{k}]"
+        edges.append((parse_int(e[0], where), parse_int(e[1], where)))
     removed = doc.get("removed", [])
     if not isinstance(removed, list):
         raise ValueError("/osiris/places: 'removed' must be a list of ids")
@@ -134,7 +121,7 @@ def places_from_json(text: str) -> PlacesMessage:
         str(doc.get("frame_id", "odom")),
         tuple(nodes),
         tuple(edges),
-        tuple(_int(r, "/osiris/places removed") for r in removed),
+        tuple(parse_int(r, "/osiris/places removed") for r in removed),
     )
 
 

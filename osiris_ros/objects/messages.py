@@ -136,7 +136,8 @@ def parse_point(value: Any, what: str) -> tuple[float, float, float]:
     return out
 
 
-def _int(value: Any, what: str) -> int:
+def parse_int(value: Any, what: str) -> int:
+    """An integer field (bools rejected); ValueError names ``what``."""
     if isinstance(value, bool) or not isinstance(value, int):
         raise ValueError(f"{what}: expected an integer, got {value!r}")
     return value
@@ -145,19 +146,25 @@ def _int(value: Any, what: str) -> int:
 def _int_list(value: Any, what: str) -> tuple[int, ...]:
     if not isinstance(value, list):
         raise ValueError(f"{what}: expected a list of integers, got {type(value).__name__}")
-    return tuple(_int(v, what) for v in value)
+    return tuple(parse_int(v, what) for v in value)
+
+
+def parse_document(text: str, what: str, schema: str) -> dict[str, Any]:
+    """Decode a pipeline JSON document and check its ``schema``; ValueError names ``what``."""
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{what}: not valid JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"{what}: expected a JSON object, got {type(doc).__name__}")
+    if doc.get("schema") != schema:
+        raise ValueError(f"{what}: expected schema {schema!r}, got {doc.get('schema')!r}")
+    return doc
 
 
 def from_json(text: str) -> ObjectsMessage:
     """Parse and validate an ``/osiris/objects`` document; ValueError says what is wrong."""
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"/osiris/objects: not valid JSON ({exc})") from None
-    if not isinstance(doc, dict):
-        raise ValueError(f"/osiris/objects: expected a JSON object, got {type(doc).__name__}")
-    if doc.get("schema") != SCHEMA:
-        raise ValueError(f"/osiris/objects: expected schema {SCHEMA!r}, got {doc.get('schema')!r}")
+    doc = parse_document(text, "/osiris/objects", SCHEMA)
     stamp_ns = parse_stamp(doc, "/osiris/objects")
     objects_doc = doc.get("objects", [])
     if not isinstance(objects_doc, list):
@@ -179,17 +186,17 @@ def from_json(text: str) -> ObjectsMessage:
             raise ValueError(f"{where}: bbox_min {list(bbox_min)} exceeds bbox_max {list(bbox_max)}")
         records.append(
             ObjectRecord(
-                id=_int(o["id"], f"{where}.id"),
-                label=_int(o["label"], f"{where}.label"),
+                id=parse_int(o["id"], f"{where}.id"),
+                label=parse_int(o["label"], f"{where}.label"),
                 position=parse_point(o["position"], f"{where}.position"),
                 centroid=parse_point(o["centroid"], f"{where}.centroid"),
                 bbox_min=bbox_min,
                 bbox_max=bbox_max,
                 vertex_ids=_int_list(o["vertex_ids"], f"{where}.vertex_ids"),
-                anchor_id=_int(anchor["id"], f"{where}.anchor_vertex.id"),
+                anchor_id=parse_int(anchor["id"], f"{where}.anchor_vertex.id"),
                 anchor_position=parse_point(anchor["position"], f"{where}.anchor_vertex.position"),
-                first_seen_ns=_int(o.get("first_seen_ns", 0), f"{where}.first_seen_ns"),
-                last_seen_ns=_int(o.get("last_seen_ns", 0), f"{where}.last_seen_ns"),
+                first_seen_ns=parse_int(o.get("first_seen_ns", 0), f"{where}.first_seen_ns"),
+                last_seen_ns=parse_int(o.get("last_seen_ns", 0), f"{where}.last_seen_ns"),
             )
         )
     merged_doc = doc.get("merged", [])
@@ -198,7 +205,8 @@ def from_json(text: str) -> ObjectsMessage:
     ):
         raise ValueError("/osiris/objects: 'merged' must be a list of {'from': id, 'into': id}")
     merged = {
-        _int(m["from"], "/osiris/objects merged.from"): _int(m["into"], "/osiris/objects merged.into")
+        parse_int(m["from"], "/osiris/objects merged.from"):
+            parse_int(m["into"], "/osiris/objects merged.into")
         for m in merged_doc
     }
     removed = _int_list(doc.get("removed", []), "/osiris/objects removed")
