@@ -68,6 +68,16 @@ def _apply_colors(msg: Any, colors: Color, count: int) -> None:
     msg.colors = _color_msgs(rgba)
 
 
+def _list_marker(marker_type: int, points: np.ndarray, scale: tuple[float, float, float], colors: Color,
+                 stamp: Any, frame_id: str, ns: str, marker_id: int) -> Any:
+    """A marker drawn from a list of points (SPHERE_LIST, LINE_LIST), one colour or one per point."""
+    msg = _marker(marker_type, stamp, frame_id, ns, marker_id)
+    msg.scale.x, msg.scale.y, msg.scale.z = scale
+    msg.points = _points(points)
+    _apply_colors(msg, colors, len(msg.points))
+    return msg
+
+
 def mesh_marker(
     vertices: np.ndarray,
     triangles: np.ndarray,
@@ -113,11 +123,8 @@ def sphere_list_marker(
     """SPHERE_LIST of equal spheres (graph nodes, plant centroids)."""
     from visualization_msgs.msg import Marker
 
-    msg = _marker(Marker.SPHERE_LIST, stamp, frame_id, ns, marker_id)
-    msg.scale.x = msg.scale.y = msg.scale.z = float(diameter)
-    msg.points = _points(centers)
-    _apply_colors(msg, colors, len(msg.points))
-    return msg
+    d = float(diameter)
+    return _list_marker(Marker.SPHERE_LIST, centers, (d, d, d), colors, stamp, frame_id, ns, marker_id)
 
 
 def line_list_marker(
@@ -132,11 +139,9 @@ def line_list_marker(
     """LINE_LIST from ``segments`` (M x 2 x 3 endpoints; graph edges); colours per endpoint or one."""
     from visualization_msgs.msg import Marker
 
-    msg = _marker(Marker.LINE_LIST, stamp, frame_id, ns, marker_id)
-    msg.scale.x = float(width)
-    msg.points = _points(np.asarray(segments).reshape(-1, 2, 3))
-    _apply_colors(msg, colors, len(msg.points))
-    return msg
+    endpoints = np.asarray(segments).reshape(-1, 2, 3)
+    return _list_marker(Marker.LINE_LIST, endpoints, (float(width), 1.0, 1.0), colors, stamp, frame_id, ns,
+                        marker_id)
 
 
 def text_marker(
