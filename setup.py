@@ -37,5 +37,6 @@ setup(
     description="Six-layer 3D scene graphs of row-crop farms from stereo (Osiris, Mukuddem & Amayo)",
     license="Apache-2.0",
     tests_require=["pytest"],
+    extras_require={"train": ["torch>=2.9", "onnx", "onnxscript"]},
     entry_points={"console_scripts": [f"{exe} = {target}" for exe, target in NODES.items()]},
 )

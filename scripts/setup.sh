@@ -31,6 +31,15 @@ if [ "$(cat "$STAMP" 2>/dev/null || true)" != "$WANT" ]; then
   "$VENV/bin/python" -m pip install --quiet -r "$ROOT/requirements.txt"
   echo "$WANT" > "$STAMP"
 fi
+if [ "${OSIRIS_TRAIN:-0}" = 1 ]; then
+  TRAIN_STAMP="$VENV/.osiris-requirements-train"
+  TRAIN_WANT="$(sha256sum "$ROOT/requirements-train.txt" | cut -d' ' -f1)"
+  if [ "$(cat "$TRAIN_STAMP" 2>/dev/null || true)" != "$TRAIN_WANT" ]; then
+    echo "setup: installing the optional training stack (requirements-train.txt: CPU torch, onnx)"
+    "$VENV/bin/python" -m pip install --quiet -r "$ROOT/requirements-train.txt"
+    echo "$TRAIN_WANT" > "$TRAIN_STAMP"
+  fi
+fi
 "$VENV/bin/python" -c "import rclpy, open3d, cv2, cvxpy, rosbags" \
   || { echo "setup: the venv does not import the core stack; see the errors above" >&2; exit 1; }
 

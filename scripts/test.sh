@@ -5,6 +5,8 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
+# The training scripts are tested for a few steps, so the test set-up includes the [train] extra.
+export OSIRIS_TRAIN=1
 # shellcheck source=scripts/setup.sh
 . "$ROOT/scripts/setup.sh"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST

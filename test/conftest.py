@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = ROOT.parent / "shared" / "data"
+TEST_DATA = ROOT / "test" / "data"
 
 os.environ["ROS_DOMAIN_ID"] = str(random.Random(os.getpid()).randint(1, 200))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -29,11 +29,11 @@ os.environ["PYTHONPATH"] = os.pathsep.join(
 
 
 @pytest.fixture(scope="session")
-def shared_data() -> Path:
-    """The read-only real data of ``../shared/data``."""
-    if not SHARED_DATA.is_dir():
-        pytest.fail(f"real test data not found at {SHARED_DATA}")
-    return SHARED_DATA
+def real_data() -> Path:
+    """The small real data the tests read: ``test/data/<source>/`` (each with SOURCE.txt, licence)."""
+    if not TEST_DATA.is_dir():
+        pytest.fail(f"real test data not found at {TEST_DATA}")
+    return TEST_DATA
 
 
 @pytest.fixture

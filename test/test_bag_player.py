@@ -31,9 +31,9 @@ LEFT, RIGHT = "/zed/zed_node/left/image_rect_color", "/zed/zed_node/right/image_
 FRAME_NS = 66_666_667  # 15 Hz
 
 
-def write_stereo_bag(shared_data: Path, path: Path, frames: int) -> list[int]:
+def write_stereo_bag(real_data: Path, path: Path, frames: int) -> list[int]:
     """A ROS 2 bag of ``frames`` left/right bgra8 pairs cut from the real Spot colour image; stamps."""
-    with AnyReader([shared_data.joinpath(*SPOT_RAW)]) as reader:
+    with AnyReader([real_data.joinpath(*SPOT_RAW)]) as reader:
         conn = next(c for c in reader.connections if c.topic == "/spot/camera/hand_color/image")
         _, _, raw = next(reader.messages(connections=[conn]))
         rgb = image_to_numpy(reader.deserialize(raw, conn.msgtype))
@@ -88,8 +88,8 @@ def test_lockstep_gate_state_machine():
     assert not gate.on_ack(11)  # a late ack after the timeout changes nothing
 
 
-def test_player_window_remap_loop_and_rate(shared_data):
-    with BagSource(shared_data / "rosbag2_tests" / "mcap_talker") as source:
+def test_player_window_remap_loop_and_rate(real_data):
+    with BagSource(real_data / "rosbag2_tests" / "mcap_talker") as source:
         sent: list[tuple[str, str, bytes]] = []
         clock: list[int] = []
         config = PlaybackConfig(rate=0.0, start_offset_s=1.0, duration_s=2.0, remap={"/topic": "/chatter"})
@@ -110,8 +110,8 @@ def test_player_window_remap_loop_and_rate(shared_data):
         assert time.monotonic() - began >= (source.end_ns - source.start_ns) / 1e9 / 20.0
 
 
-def test_player_lockstep_in_process(shared_data, tmp_path):
-    stamps = write_stereo_bag(shared_data, tmp_path / "stereo", frames=12)
+def test_player_lockstep_in_process(real_data, tmp_path):
+    stamps = write_stereo_bag(real_data, tmp_path / "stereo", frames=12)
     with BagSource(tmp_path / "stereo") as source:
         config = PlaybackConfig(rate=0.0, lockstep_trigger_topic=LEFT, lockstep_timeout_s=5.0)
         published: list[tuple[str, int]] = []
@@ -132,8 +132,8 @@ def test_player_lockstep_in_process(shared_data, tmp_path):
     assert stats.lockstep_timeouts == [] and player.gate.acknowledged == 12 and acked == stamps
 
 
-def test_player_lockstep_times_out_without_pipeline(shared_data, tmp_path):
-    stamps = write_stereo_bag(shared_data, tmp_path / "stereo", frames=3)
+def test_player_lockstep_times_out_without_pipeline(real_data, tmp_path):
+    stamps = write_stereo_bag(real_data, tmp_path / "stereo", frames=3)
     timeouts: list[int] = []
     with BagSource(tmp_path / "stereo") as source:
         config = PlaybackConfig(rate=0.0, lockstep_trigger_topic=LEFT, lockstep_timeout_s=0.05)
@@ -197,13 +197,13 @@ def subscribe_done(node, got: list) -> None:
     node.create_subscription(Empty, "/bag_player/done", lambda m: got.append(m), LATCHED_QOS)
 
 
-def test_plays_ros1_spot_images_exactly(shared_data, ros_context, spawn_node):
+def test_plays_ros1_spot_images_exactly(real_data, ros_context, spawn_node):
     import rclpy
     from sensor_msgs.msg import Image
 
     from osiris_ros.nodes.qos import sensor_qos
 
-    bag = shared_data.joinpath(*SPOT_RAW)
+    bag = real_data.joinpath(*SPOT_RAW)
     with AnyReader([bag]) as reader:
         expected = {
             c.topic: image_to_numpy(reader.deserialize(raw, c.msgtype)) for c, _, raw in reader.messages()
@@ -230,7 +230,7 @@ def test_plays_ros1_spot_images_exactly(shared_data, ros_context, spawn_node):
 
 
 @pytest.mark.parametrize("name", ["sqlite3_talker", "mcap_talker"])
-def test_plays_rosbag2_talker_with_remap(shared_data, ros_context, spawn_node, name):
+def test_plays_rosbag2_talker_with_remap(real_data, ros_context, spawn_node, name):
     import rclpy
     from rcl_interfaces.msg import Log
     from rosgraph_msgs.msg import Clock
@@ -245,14 +245,14 @@ def test_plays_rosbag2_talker_with_remap(shared_data, ros_context, spawn_node, n
     node.create_subscription(Log, "/played/rosout", logs.append, reliable_qos())
     clock: list[int] = []
     node.create_subscription(Clock, "/clock", lambda m: clock.append(stamp_to_ns(m.clock)), reliable_qos(50))
-    with BagSource(shared_data / "rosbag2_tests" / name) as source:
+    with BagSource(real_data / "rosbag2_tests" / name) as source:
         log_times = [m.log_time_ns for m in source.messages()]
     done: list = []
     subscribe_done(node, done)
     proc = spawn_node(
         "osiris_ros.nodes.bag_player",
         player_args(
-            shared_data / "rosbag2_tests" / name,
+            real_data / "rosbag2_tests" / name,
             "rate:=10.0",
             "remap:=['/rosout:=/played/rosout']",
             "publish_clock:=true",
@@ -303,13 +303,13 @@ class LockstepPipeline:
             self._pub.publish(odom)
 
 
-def test_lockstep_over_dds(shared_data, tmp_path, ros_context, spawn_node):
+def test_lockstep_over_dds(real_data, tmp_path, ros_context, spawn_node):
     import rclpy
     from sensor_msgs.msg import Image
 
     from osiris_ros.nodes.qos import sensor_qos
 
-    stamps = write_stereo_bag(shared_data, tmp_path / "stereo", frames=20)
+    stamps = write_stereo_bag(real_data, tmp_path / "stereo", frames=20)
     with BagSource(tmp_path / "stereo") as source:
         expected = {
             (m.topic, header_stamp_ns(m.cdr)): image_to_numpy(source.deserialize(m.cdr, m.msgtype))

@@ -32,8 +32,8 @@ def metadata_version(bag: Path) -> int:
 
 
 @pytest.mark.parametrize("name", ["sqlite3_talker", "mcap_talker"])
-def test_talker_bags(shared_data, name):
-    bag = shared_data / ROSBAG2 / name
+def test_talker_bags(real_data, name):
+    bag = real_data / ROSBAG2 / name
     assert metadata_version(bag) == 4
     # rosbags alone yields nothing: metadata.yaml QoS differ from the storage's (upstream test data)
     with AnyReader([bag]) as reader:
@@ -53,8 +53,8 @@ def test_talker_bags(shared_data, name):
 
 
 @pytest.mark.parametrize("name", ["sqlite3_cdr_test", "mcap_cdr_test"])
-def test_cdr_test_bags_with_embedded_test_msgs_definitions(shared_data, name):
-    bag = shared_data / ROSBAG2 / name
+def test_cdr_test_bags_with_embedded_test_msgs_definitions(real_data, name):
+    bag = real_data / ROSBAG2 / name
     assert metadata_version(bag) == 7
     with BagSource(bag) as source:
         assert source.topics() == CDR_TEST_TOPICS and not source.warnings
@@ -68,8 +68,8 @@ def test_cdr_test_bags_with_embedded_test_msgs_definitions(shared_data, name):
     assert len(window) == 2  # the first BasicTypes is at start_ns exactly
 
 
-def test_ros1_bag_converted_to_cdr_for_rclpy(shared_data):
-    bag = shared_data / "ros1_spot_multi_image_ctu" / "raw.bag"
+def test_ros1_bag_converted_to_cdr_for_rclpy(real_data):
+    bag = real_data / "ros1_spot_multi_image_ctu" / "raw.bag"
     with AnyReader([bag]) as reader:
         expected = {
             c.topic: image_to_numpy(reader.deserialize(raw, c.msgtype)) for c, _, raw in reader.messages()
@@ -91,8 +91,8 @@ def test_ros1_bag_converted_to_cdr_for_rclpy(shared_data):
 
 
 @pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
-def test_converted_ros2_bag_yields_the_same_cdr(shared_data, tmp_path, storage):
-    src = shared_data / "ros1_spot_multi_image_ctu" / "raw.bag"
+def test_converted_ros2_bag_yields_the_same_cdr(real_data, tmp_path, storage):
+    src = real_data / "ros1_spot_multi_image_ctu" / "raw.bag"
     dst = tmp_path / "raw_ros2"
     convert([src], dst, storage, 9, None, "file", None, None, [], [], [], [])
     with BagSource(src) as ros1, BagSource(dst) as ros2:
@@ -114,10 +114,10 @@ def test_missing_or_broken_bag_raises_clear_error(tmp_path):
         BagSource(broken).open()
 
 
-def test_corrupt_ros1_message_is_skipped_with_a_warning(shared_data, tmp_path):
+def test_corrupt_ros1_message_is_skipped_with_a_warning(real_data, tmp_path):
     from rosbags.rosbag1 import Writer
 
-    src = shared_data / "ros1_spot_multi_image_ctu" / "raw.bag"
+    src = real_data / "ros1_spot_multi_image_ctu" / "raw.bag"
     with AnyReader([src]) as reader:
         conn = next(c for c in reader.connections if c.topic == "/spot/camera/hand_mono/image")
         _, log_time, raw = next(reader.messages(connections=[conn]))

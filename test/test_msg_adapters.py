@@ -66,8 +66,8 @@ def read_bag(path: Path) -> dict[str, object]:
 
 
 @pytest.fixture(scope="module")
-def raw(shared_data: Path) -> dict[str, object]:
-    return read_bag(shared_data / SPOT / "raw.bag")
+def raw(real_data: Path) -> dict[str, object]:
+    return read_bag(real_data / SPOT / "raw.bag")
 
 
 @pytest.fixture(scope="module")
@@ -108,8 +108,8 @@ def test_depth_as_metres_marks_invalid_pixels_nan(raw_arrays):
 
 
 # -- sensor_msgs/CompressedImage --------------------------------------------------------------
-def test_compressed_bag_decodes_like_raw(shared_data, raw_arrays):
-    msgs = read_bag(shared_data / SPOT / "compressed.bag")
+def test_compressed_bag_decodes_like_raw(real_data, raw_arrays):
+    msgs = read_bag(real_data / SPOT / "compressed.bag")
     formats = {t.removesuffix("/compressed"): m.format for t, m in msgs.items()}
     assert formats == {
         DEPTH: "16UC1; png compressed ",
@@ -134,16 +134,16 @@ def _correlation(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(a.ravel().astype(float), b.ravel().astype(float))[0, 1])
 
 
-def test_compressed_depth_bag_matches_raw_depth(shared_data, raw_arrays):
-    ((topic, msg),) = read_bag(shared_data / SPOT / "compressedDepth.bag").items()
+def test_compressed_depth_bag_matches_raw_depth(real_data, raw_arrays):
+    ((topic, msg),) = read_bag(real_data / SPOT / "compressedDepth.bag").items()
     assert msg.format == "16UC1; compressedDepth"
     depth = compressed_to_numpy(msg, topic)
     assert depth.shape == raw_arrays[DEPTH].shape and depth.dtype == np.uint16
     np.testing.assert_array_equal(depth, raw_arrays[DEPTH])
 
 
-def test_unknown_codec_raises_clear_error(shared_data):
-    ((topic, msg),) = read_bag(shared_data / SPOT / "compressed_qoi.bag").items()
+def test_unknown_codec_raises_clear_error(real_data):
+    ((topic, msg),) = read_bag(real_data / SPOT / "compressed_qoi.bag").items()
     with pytest.raises(UnsupportedCompressionError) as info:
         compressed_to_numpy(msg, topic)
     text = str(info.value)
@@ -153,18 +153,18 @@ def test_unknown_codec_raises_clear_error(shared_data):
 
 # -- the same images from ROS 2 bags (converted with rosbags) -----------------------------------
 @pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
-def test_raw_bag_converted_to_ros2_decodes_identically(shared_data, tmp_path, raw_arrays, storage):
+def test_raw_bag_converted_to_ros2_decodes_identically(real_data, tmp_path, raw_arrays, storage):
     dst = tmp_path / f"raw_{storage}"
-    convert([shared_data / SPOT / "raw.bag"], dst, storage, 9, None, "file", None, None, [], [], [], [])
+    convert([real_data / SPOT / "raw.bag"], dst, storage, 9, None, "file", None, None, [], [], [], [])
     suffix = ".db3" if storage == "sqlite3" else ".mcap"
     assert any(p.suffix == suffix for p in dst.iterdir())
     msgs = read_bag(dst)
     assert set(msgs) == set(raw_arrays)
     for topic, msg in msgs.items():
         np.testing.assert_array_equal(image_to_numpy(msg), raw_arrays[topic])
-    ros1_compressed = read_bag(shared_data / SPOT / "compressed.bag")
+    ros1_compressed = read_bag(real_data / SPOT / "compressed.bag")
     convert(
-        [shared_data / SPOT / "compressed.bag"],
+        [real_data / SPOT / "compressed.bag"],
         tmp_path / "c",
         storage,
         9,
@@ -297,19 +297,19 @@ def test_compressed_depth_32fc1_inverse_depth_quantisation():
 
 
 # -- CameraInfo ---------------------------------------------------------------------------------
-def _zed2_calibration(shared_data: Path) -> tuple[list[float], int, int, float]:
-    text = (shared_data / "terrasentia_zed2_calib" / "sensor_parameters.txt").read_text()
+def _zed2_calibration(real_data: Path) -> tuple[list[float], int, int, float]:
+    text = (real_data / "terrasentia_zed2_calib" / "sensor_parameters.txt").read_text()
     fx, fy, cx, cy = (float(v) for v in re.search(r"intrinsics: \[([^\]]+)\]", text).group(1).split(","))
     width, height = (int(v) for v in re.search(r"resolution: \[([^\]]+)\]", text).group(1).split(","))
     baseline = float(re.search(r"Tlr = \[\[\s*\S+\s+\S+\s+\S+\s+(\S+)\]", text).group(1))
     return [fx, fy, cx, cy], width, height, baseline
 
 
-def test_camera_info_round_trip_and_stereo_baseline(shared_data):
+def test_camera_info_round_trip_and_stereo_baseline(real_data):
     from sensor_msgs.msg import CameraInfo
     from std_msgs.msg import Header
 
-    (fx, fy, cx, cy), width, height, baseline = _zed2_calibration(shared_data)
+    (fx, fy, cx, cy), width, height, baseline = _zed2_calibration(real_data)
     K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]])
     P = np.hstack([K, [[-fx * baseline], [0], [0]]])
     right = CameraModel(width, height, K, P, np.zeros(5), "plumb_bob", "zed_right_camera_optical_frame")

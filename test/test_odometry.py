@@ -37,8 +37,8 @@ def zed_like_camera(width: int = 672, height: int = 376, f: float = 263.4, basel
 
 
 @pytest.fixture(scope="module")
-def middlebury(shared_data: Path):
-    root = shared_data / "middlebury_motorcycle_skimage"
+def middlebury(real_data: Path):
+    root = real_data / "middlebury_motorcycle_skimage"
     left = cv2.imread(str(root / "motorcycle_left.png"), cv2.IMREAD_GRAYSCALE)
     right = cv2.imread(str(root / "motorcycle_right.png"), cv2.IMREAD_GRAYSCALE)
     gt = np.load(root / "motorcycle_disp.npz")["arr_0"]

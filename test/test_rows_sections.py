@@ -58,8 +58,8 @@ def demo_truth():
 
 
 @pytest.fixture(scope="module")
-def riseholme_doc(shared_data):
-    plants = read_survey(shared_data / RISEHOLME / "riseholme_vineyard_easting_northing_vines.csv")
+def riseholme_doc(real_data):
+    plants = read_survey(real_data / RISEHOLME / "riseholme_vineyard_easting_northing_vines.csv")
     return riseholme_truth(plants.names, plants.positions)
 
 

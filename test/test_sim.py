@@ -49,8 +49,8 @@ def _left_images(bag_dir, every=10):
                 yield cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
 
 
-def test_camera_intrinsics_from_calibration(shared_data):
-    calib = shared_data / "terrasentia_zed2_calib" / "sensor_parameters.txt"
+def test_camera_intrinsics_from_calibration(real_data):
+    calib = real_data / "terrasentia_zed2_calib" / "sensor_parameters.txt"
     fx, fy, cx, cy = read_hd720_intrinsics(calib)
     assert (fx, fy, cx, cy) == pytest.approx(HD720_INTRINSICS)  # the built-in ZED factory values
     hd = StereoCamera.zed2i("hd720", (fx, fy, cx, cy))

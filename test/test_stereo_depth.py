@@ -12,8 +12,8 @@ from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig
 F, BASELINE, DOFFS = 994.978, 0.193001, 31.086
 
 
-def test_sgbm_depth_matches_structured_light_truth(shared_data) -> None:
-    d = shared_data / "middlebury_motorcycle_skimage"
+def test_sgbm_depth_matches_structured_light_truth(real_data) -> None:
+    d = real_data / "middlebury_motorcycle_skimage"
     left, right = cv2.imread(str(d / "motorcycle_left.png")), cv2.imread(str(d / "motorcycle_right.png"))
     disp_gt = np.load(d / "motorcycle_disp.npz")["arr_0"]
     known = np.isfinite(disp_gt)

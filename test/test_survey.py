@@ -44,8 +44,8 @@ def riseholme_truth(names: list[str], positions: np.ndarray) -> dict:
 
 
 @pytest.fixture(scope="module")
-def riseholme(shared_data):
-    return shared_data / RISEHOLME
+def riseholme(real_data):
+    return real_data / RISEHOLME
 
 
 def test_latlon_conversion_matches_the_surveyed_grid(riseholme):

@@ -1,7 +1,7 @@
 """ZED 2i stereo camera model for the simulator (rectified pinhole pair).
 
 The intrinsics are the ZED factory values of the real ZED 2 in the TerraSentia dataset
-(`../shared/data/terrasentia_zed2_calib/sensor_parameters.txt`, 1280x720 rectified SVO images:
+(`test/data/terrasentia_zed2_calib/sensor_parameters.txt`, 1280x720 rectified SVO images:
 fx = fy = 527.21, cx = 627.53, cy = 341.21) scaled to the requested resolution; the baseline is the
 ZED 2i's 0.12 m. Rectified images carry no distortion, so CameraInfo D is all zeros and the right
 camera's projection has P[0, 3] = -fx * baseline (ROS convention).
