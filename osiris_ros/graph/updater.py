@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from osiris_ros.graph.path_links import places_in_rows
 from osiris_ros.graph.scene_graph import (
     Delta,
     Layer,
@@ -286,26 +287,13 @@ class SceneGraphUpdater:
         return {sid: g.upsert_node(layer, None, pos, attrs, name=sid) for sid, (pos, attrs) in wanted.items()}
 
     def _link_paths_to_rows(self) -> None:
-        """path->row for every place inside a row's lane: between its ends along the centreline and
-        within half its width across it (bird's-eye view)."""
+        """path->row for every place inside a row's lane (``graph/path_links.py``)."""
         g = self.graph
         places = g.nodes(Layer.PATHS)
         rows = g.nodes(Layer.ROWS)
         if not places:
             return
-        xy = np.array([p.position[:2] for p in places], dtype=np.float64)
-        inside = np.zeros((len(places), len(rows)), dtype=bool)
-        for j, r in enumerate(rows):
-            a, d = np.asarray(r.attrs.start), np.asarray(r.attrs.direction)
-            length = float(np.dot(np.asarray(r.attrs.end) - a, d))
-            rel = xy - a
-            along = rel @ d
-            across = rel @ np.array([-d[1], d[0]])
-            inside[:, j] = (
-                (along >= min(0.0, length))
-                & (along <= max(0.0, length))
-                & (np.abs(across) <= r.attrs.width / 2)
-            )
+        inside = places_in_rows(np.array([p.position[:2] for p in places]), [r.attrs for r in rows])
         for i, p in enumerate(places):
             g.set_parents(p.id, Layer.ROWS, [rows[j].id for j in np.flatnonzero(inside[i])])
 

@@ -1,0 +1,455 @@
+"""Sparse path graph (layer 2) from the GVD, with place ids kept across keyframes (paper III-B).
+
+Sparsification of one window, as voxblox_skeleton (Oleynikova et al. 2018, "Sparse 3D topological
+graphs for micro-aerial vehicle planning") and Hydra's GVD graph extractor do it, on the 2D slab of
+``esdf.py``:
+
+1. the GVD is thinned to a one-cell skeleton (Zhang-Suen style thinning, scikit-image), pieces
+   shorter than ``min_component_length`` dropped;
+   dead-end branches shorter than ``min_branch_length`` that end on a junction pruned;
+2. **vertices**: skeleton cells with >= ``vertex_min_basis`` basis points (3 in a 2D slab, 4 in 3D)
+   or matching the skeleton templates (an end point: one skeleton neighbour; a junction: three or
+   more branches around the 8-ring), one per connected group (the one of largest clearance), plus
+   the cells where the skeleton crosses a world-fixed lattice of pitch ``node_spacing`` -- so that a
+   long straight lane gets places at the same spots every keyframe;
+3. **edges**: the skeleton is labelled from the vertices (multi-source shortest paths along it) and
+   vertices whose labels touch are joined;
+4. a straight edge is **split** at the skeleton cell of its path farthest from it where that is more
+   than ``split_deviation`` away, or where the straight edge comes closer than
+   ``edge_min_clearance`` to an obstacle; 3-4 are iterated (``max_split_iterations``);
+5. vertices without an edge are removed.
+
+Across keyframes (:class:`PathGraph`): the window's rim (``border_margin``) is where the ESDF is
+truncated, so only the interior is extracted; places of the interior are matched to the new vertices
+(within ``match_radius``: same place, same id, position refreshed) or removed; places outside the
+interior are frozen (kept with their edges, as Hydra archives places leaving the active window), and
+a skeleton end cut by the rim is stitched onto the frozen place within ``stitch_radius`` so the chain
+along a lane stays connected.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+from skimage.morphology import skeletonize
+
+from osiris_ros.mapping.esdf import Esdf
+from osiris_ros.mapping.gvd import Gvd, GvdConfig, count_basis
+
+_EIGHT = np.ones((3, 3), dtype=bool)
+# the 8-ring in cyclic order (for the crossing number of the junction template)
+_CYCLE = np.array([(-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1)], dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class PathGraphConfig:
+    """Sparsification (lengths in metres) and id-keeping parameters; see the module docstring.
+    ``gvd`` is the GVD's configuration (its basis-point test is reused on skeleton cells)."""
+
+    vertex_min_basis: int = 3
+    node_spacing: float = 1.5
+    split_deviation: float = 0.25
+    edge_min_clearance: float = 0.3
+    max_split_iterations: int = 8
+    min_component_length: float = 1.0
+    min_branch_length: float = 1.0
+    border_margin: float = 1.0
+    match_radius: float = 0.5
+    stitch_radius: float = 2.5
+    gvd: GvdConfig = field(default_factory=GvdConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("node_spacing", "split_deviation", "match_radius", "stitch_radius"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"PathGraphConfig.{name}: expected > 0 m, got {getattr(self, name)}")
+        if self.vertex_min_basis < 2:
+            raise ValueError(f"PathGraphConfig.vertex_min_basis: expected >= 2, got {self.vertex_min_basis}")
+
+
+@dataclass(frozen=True)
+class SparseGraph:
+    """One window's sparse graph: vertex ``cells`` (M, 2), ``positions`` (M, 3), ``clearance`` (M,),
+    ``basis`` (M,), ``cut`` (M,) bool (skeleton ends cut by the window's rim), ``edges`` (E, 2) rows
+    of vertex indices; ``skeleton`` bool (nx, ny)."""
+
+    cells: np.ndarray
+    positions: np.ndarray
+    clearance: np.ndarray
+    basis: np.ndarray
+    cut: np.ndarray
+    edges: np.ndarray
+    skeleton: np.ndarray
+
+
+@dataclass(frozen=True)
+class PathNode:
+    id: int
+    position: tuple[float, float, float]
+    clearance: float
+    basis_count: int
+
+
+@dataclass(frozen=True)
+class PathGraphUpdate:
+    """What one keyframe changed: ``nodes`` added or updated, ``edges`` (id pairs, min first) of
+    every node in ``nodes``, ``removed`` node ids, ``removed_edges`` between nodes that remain."""
+
+    nodes: tuple[PathNode, ...] = ()
+    edges: tuple[tuple[int, int], ...] = ()
+    removed: tuple[int, ...] = ()
+    removed_edges: tuple[tuple[int, int], ...] = ()
+
+
+# ----------------------------------------------------------------------------- one window
+def _skeleton(gvd: Gvd, esdf: Esdf, region: np.ndarray, config: PathGraphConfig) -> np.ndarray:
+    """One-cell skeleton of the GVD inside ``region``; short pieces dropped."""
+    grown = ndimage.binary_dilation(gvd.mask, _EIGHT) & gvd.candidates & region
+    skel = skeletonize(grown)
+    lab, n = ndimage.label(skel, _EIGHT)
+    if n == 0:
+        return skel
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    keep = sizes * esdf.voxel_size >= config.min_component_length
+    keep[0] = False
+    return _prune_spurs(keep[lab], int(math.ceil(config.min_branch_length / esdf.voxel_size)))
+
+
+def _prune_spurs(skel: np.ndarray, max_cells: int) -> np.ndarray:
+    """Remove dead-end branches of at most ``max_cells`` cells that end on a junction (skeleton
+    pruning): the GVD's short spurs towards the gaps between the bushes of a line."""
+    skel = skel.copy()
+    padded = np.pad(skel, 1)
+    offsets = _CYCLE
+    ends = [tuple(c) for c in np.argwhere(_template_vertices(skel) & (_degree(skel) == 1))]
+    for start in ends:
+        trace = [start]
+        prev = None
+        cur = start
+        while len(trace) <= max_cells:
+            nbs = [(cur[0] + di, cur[1] + dj) for di, dj in offsets
+                   if padded[cur[0] + di + 1, cur[1] + dj + 1] and (cur[0] + di, cur[1] + dj) != prev
+                   and (cur[0] + di, cur[1] + dj) not in trace]
+            if len(nbs) != 1:
+                break
+            prev, cur = cur, nbs[0]
+            if _degree_at(padded, cur) > 2:  # reached a junction: the trace is a spur
+                for c in trace:
+                    skel[c] = False
+                    padded[c[0] + 1, c[1] + 1] = False
+                break
+            trace.append(cur)
+    return skel
+
+
+def _degree(skel: np.ndarray) -> np.ndarray:
+    padded = np.pad(skel, 1)
+    nx, ny = skel.shape
+    return sum(padded[1 + di: 1 + di + nx, 1 + dj: 1 + dj + ny].astype(np.int64) for di, dj in _CYCLE)
+
+
+def _degree_at(padded: np.ndarray, c: tuple[int, int]) -> int:
+    return int(padded[c[0]: c[0] + 3, c[1]: c[1] + 3].sum()) - int(padded[c[0] + 1, c[1] + 1])
+
+
+def _neighbour_pairs(cells: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Skeleton-cell index pairs (u, v) that are 8-neighbours (each pair once) and their step length."""
+    padded = np.pad(index, 1, constant_values=-1)
+    us, vs, ws = [], [], []
+    for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):
+        nb = padded[cells[:, 0] + 1 + di, cells[:, 1] + 1 + dj]
+        has = nb >= 0
+        us.append(np.flatnonzero(has))
+        vs.append(nb[has])
+        ws.append(np.full(int(has.sum()), math.hypot(di, dj)))
+    return np.concatenate(us), np.concatenate(vs), np.concatenate(ws)
+
+
+def _template_vertices(skel: np.ndarray) -> np.ndarray:
+    """End points (one skeleton neighbour) and junctions (>= 3 branches: 0->1 transitions around the
+    cyclic 8-ring), as a bool mask."""
+    padded = np.pad(skel, 1)
+    nx, ny = skel.shape
+    ring = np.stack([padded[1 + di: 1 + di + nx, 1 + dj: 1 + dj + ny] for di, dj in _CYCLE])
+    degree = ring.sum(axis=0)
+    crossings = (ring & ~np.roll(ring, 1, axis=0)).sum(axis=0)
+    return skel & ((degree == 1) | (crossings >= 3))
+
+
+def _group_best(mask: np.ndarray, score: np.ndarray) -> np.ndarray:
+    """One cell per 8-connected group of ``mask``: the one of highest ``score``; (K, 2)."""
+    lab, n = ndimage.label(mask, _EIGHT)
+    if n == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    best = ndimage.maximum_position(np.where(mask, score, -np.inf), lab, np.arange(1, n + 1))
+    return np.asarray(best, dtype=np.int64).reshape(-1, 2)
+
+
+def _lattice_vertices(skel: np.ndarray, esdf: Esdf, pitch: float) -> np.ndarray:
+    """Skeleton cells where the world lattice index floor(x / pitch), floor(y / pitch) changes."""
+    nx, ny = skel.shape
+    xy0 = esdf.origin[:2]
+    lx = np.floor((xy0[0] + np.arange(nx) * esdf.voxel_size) / pitch).astype(np.int64)
+    ly = np.floor((xy0[1] + np.arange(ny) * esdf.voxel_size) / pitch).astype(np.int64)
+    mark = np.zeros_like(skel)
+    # a skeleton cell just past a lattice line (in +x or +y) with a skeleton neighbour before it
+    step_x = lx[1:] != lx[:-1]
+    step_y = ly[1:] != ly[:-1]
+    padded = np.pad(skel, 1)
+    before_x = padded[0:nx, 0:ny] | padded[0:nx, 1:ny + 1] | padded[0:nx, 2:ny + 2]  # row i-1
+    before_y = padded[0:nx, 0:ny] | padded[1:nx + 1, 0:ny] | padded[2:nx + 2, 0:ny]  # column j-1
+    mark[1:, :] |= skel[1:, :] & step_x[:, None] & before_x[1:, :]
+    mark[:, 1:] |= skel[:, 1:] & step_y[None, :] & before_y[:, 1:]
+    return mark
+
+
+def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    t = np.clip(((p - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+
+
+def segment_clearance(esdf: Esdf, a: np.ndarray, b: np.ndarray) -> float:
+    """Least ESDF distance [m] along the straight segment a-b (world xy), sampled every half voxel;
+    the part outside the window is not checked (inf if all of it is outside)."""
+    a, b = np.asarray(a, dtype=np.float64)[:2], np.asarray(b, dtype=np.float64)[:2]
+    n = max(2, int(math.ceil(np.linalg.norm(b - a) / (0.5 * esdf.voxel_size))) + 1)
+    d = esdf.distance_at(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
+    d = d[np.isfinite(d)] if np.isnan(d).any() else d
+    return float(d.min()) if len(d) else math.inf
+
+
+def sparsify(gvd: Gvd, esdf: Esdf, config: PathGraphConfig | None = None,
+             region: np.ndarray | None = None) -> SparseGraph:
+    """The sparse graph of the GVD inside ``region`` (bool (nx, ny); default: the whole window)."""
+    config = config or PathGraphConfig()
+    nx, ny = esdf.shape
+    vs = esdf.voxel_size
+    region = np.ones((nx, ny), dtype=bool) if region is None else region
+    skel = _skeleton(gvd, esdf, region, config)
+    cells = np.argwhere(skel)
+    index = np.full((nx, ny), -1, dtype=np.int64)
+    index[cells[:, 0], cells[:, 1]] = np.arange(len(cells))
+    empty = SparseGraph(np.zeros((0, 2), np.int64), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64),
+                        np.zeros(0, bool), np.zeros((0, 2), np.int64), skel)
+    if len(cells) == 0:
+        return empty
+    basis = np.zeros((nx, ny), dtype=np.int64)
+    basis[cells[:, 0], cells[:, 1]] = count_basis(esdf, cells, config.gvd)
+    clearance = np.where(skel, esdf.distance, -np.inf)
+    # vertices: basis points, templates (one per group), lattice crossings away from them
+    major = _group_best(skel & ((basis >= config.vertex_min_basis) | _template_vertices(skel)), clearance)
+    lattice = _group_best(_lattice_vertices(skel, esdf, config.node_spacing), clearance)
+    if len(major) and len(lattice):
+        gap = np.linalg.norm(lattice[:, None, :] - major[None, :, :], axis=2).min(axis=1) * vs
+        lattice = lattice[gap >= config.node_spacing / 3]
+    vertex_cells = np.concatenate([major, lattice])
+    u, v, w = _neighbour_pairs(cells, index)
+    n = len(cells)
+    graph = coo_matrix((np.r_[w, w], (np.r_[u, v], np.r_[v, u])), shape=(n, n)).tocsr()
+    # every skeleton component needs a vertex to be labelled (a closed loop has no template cell)
+    comp_lab, ncomp = ndimage.label(skel, _EIGHT)
+    has_vertex = np.zeros(ncomp + 1, dtype=bool)
+    has_vertex[comp_lab[vertex_cells[:, 0], vertex_cells[:, 1]]] = True
+    missing = np.flatnonzero(~has_vertex[1:]) + 1
+    if len(missing):
+        extra = ndimage.maximum_position(clearance, comp_lab, missing)
+        vertex_cells = np.concatenate([vertex_cells, np.asarray(extra, dtype=np.int64).reshape(-1, 2)])
+    vertex_ids = list(dict.fromkeys(index[vertex_cells[:, 0], vertex_cells[:, 1]].tolist()))
+    xy = esdf.cell_xy(cells)
+    edges: list[tuple[int, int]] = []
+    for _ in range(max(1, config.max_split_iterations)):
+        edges, splits, lonely = _label_and_join(graph, vertex_ids, u, v, w, xy, esdf, config)
+        new = [s for s in splits + lonely if s not in vertex_ids]
+        if not new:
+            break
+        vertex_ids.extend(dict.fromkeys(new))
+    vid = np.asarray(vertex_ids, dtype=np.int64)
+    local = {c: k for k, c in enumerate(vertex_ids)}
+    e = np.array([(local[a], local[b]) for a, b in edges], dtype=np.int64).reshape(-1, 2)
+    degree = np.bincount(e.ravel(), minlength=len(vid))
+    keep = degree > 0
+    remap = np.cumsum(keep) - 1
+    vid, e = vid[keep], remap[e]
+    vc = cells[vid]
+    rim = ndimage.binary_dilation(~region, _EIGHT, iterations=2)
+    ndeg = np.bincount(e.ravel(), minlength=len(vid))
+    return SparseGraph(
+        vc,
+        esdf.cell_position(vc),
+        esdf.distance[vc[:, 0], vc[:, 1]].astype(np.float64),
+        np.maximum(basis[vc[:, 0], vc[:, 1]], 2),
+        rim[vc[:, 0], vc[:, 1]] & (ndeg == 1),
+        e,
+        skel,
+    )
+
+
+def _label_and_join(graph, vertex_ids: list[int], u: np.ndarray, v: np.ndarray, w: np.ndarray,
+                    xy: np.ndarray, esdf: Esdf, config: PathGraphConfig):
+    """Label the skeleton from the vertices, join touching labels; returns (edges as skeleton-cell
+    pairs, skeleton cells where an edge must be split, far cells of vertices without any edge)."""
+    dist, pred, src = dijkstra(graph, directed=False, indices=vertex_ids, return_predecessors=True,
+                               min_only=True)
+    lu, lv = src[u], src[v]
+    ok = (lu >= 0) & (lv >= 0) & (lu != lv)
+    a, b = np.minimum(lu[ok], lv[ok]), np.maximum(lu[ok], lv[ok])
+    pu, pv = np.where(lu[ok] == a, u[ok], v[ok]), np.where(lu[ok] == a, v[ok], u[ok])
+    cost = dist[pu] + dist[pv] + w[ok]
+    order = np.lexsort((cost, b, a))
+    a, b, pu, pv = a[order], b[order], pu[order], pv[order]
+    first = np.r_[True, (a[1:] != a[:-1]) | (b[1:] != b[:-1])]
+    edges, splits = [], []
+    for ea, eb, ca, cb in zip(a[first], b[first], pu[first], pv[first], strict=True):
+        path = _chain(pred, ca)[::-1] + _chain(pred, cb)
+        pa, pb = xy[ea], xy[eb]
+        inner = np.asarray(path[1:-1], dtype=np.int64)
+        dev = _point_segment_distance(xy[inner], pa, pb) if len(inner) else np.zeros(0)
+        bad = segment_clearance(esdf, pa, pb) < config.edge_min_clearance
+        if len(inner) and (dev.max() > config.split_deviation or bad):
+            splits.append(int(inner[np.argmax(dev)]))
+        elif not bad:
+            edges.append((int(ea), int(eb)))
+    joined = set(a[first].tolist()) | set(b[first].tolist())
+    lonely = []
+    for s in vertex_ids:
+        if s in joined:
+            continue
+        mine = np.flatnonzero((src == s) & np.isfinite(dist))
+        if len(mine) and dist[mine].max() * esdf.voxel_size > config.node_spacing:
+            lonely.append(int(mine[np.argmax(dist[mine])]))
+    return edges, splits, lonely
+
+
+def _chain(pred: np.ndarray, cell: int) -> list[int]:
+    """Skeleton cells from ``cell`` back to its labelling vertex (inclusive)."""
+    out = [int(cell)]
+    while pred[out[-1]] >= 0:
+        out.append(int(pred[out[-1]]))
+    return out
+
+
+# ----------------------------------------------------------------------------- across keyframes
+class PathGraph:
+    """The persistent path graph: places with stable ids, updated from each keyframe's window."""
+
+    def __init__(self, config: PathGraphConfig | None = None) -> None:
+        self.config = config or PathGraphConfig()
+        self._next_id = 0
+        self.positions: dict[int, np.ndarray] = {}
+        self.clearance: dict[int, float] = {}
+        self.basis: dict[int, int] = {}
+        self.edges: set[tuple[int, int]] = set()
+        self.last: SparseGraph | None = None
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+    def nodes(self) -> list[PathNode]:
+        return [self._node(i) for i in sorted(self.positions)]
+
+    def _node(self, i: int) -> PathNode:
+        return PathNode(i, tuple(map(float, self.positions[i])), float(self.clearance[i]), int(self.basis[i]))
+
+    def interior(self, esdf: Esdf) -> np.ndarray:
+        """Cells of the window farther than ``border_margin`` from its rim (bool (nx, ny))."""
+        m = int(math.ceil(self.config.border_margin / esdf.voxel_size))
+        out = np.zeros(esdf.shape, dtype=bool)
+        out[m: esdf.shape[0] - m, m: esdf.shape[1] - m] = True
+        return out
+
+    def update(self, gvd: Gvd, esdf: Esdf) -> PathGraphUpdate:
+        """Sparsify this window's GVD and fold it into the graph; returns what changed."""
+        c = self.config
+        region = self.interior(esdf)
+        sg = sparsify(gvd, esdf, c, region)
+        self.last = sg
+        old_ids = np.array(sorted(self.positions), dtype=np.int64)
+        old_pos = np.array([self.positions[i] for i in old_ids]).reshape(-1, 3)
+        old_cells = esdf.cells_of(old_pos)
+        m = int(math.ceil(c.border_margin / esdf.voxel_size))
+        active = esdf.inside(old_cells, m) if len(old_ids) else np.zeros(0, dtype=bool)
+        match = self._match(sg, esdf, old_ids, old_pos, active)
+        removed = {int(i) for i, a in zip(old_ids, active, strict=True) if a} - set(match.values())
+        ids = []
+        updated: set[int] = set()
+        for k in range(len(sg.cells)):
+            if k in match:
+                i = match[k]
+                if not active[np.searchsorted(old_ids, i)]:
+                    ids.append(i)  # a frozen place keeps its attributes
+                    continue
+            else:
+                i = self._next_id
+                self._next_id += 1
+            self.positions[i] = sg.positions[k].copy()
+            self.clearance[i] = float(sg.clearance[k])
+            self.basis[i] = int(sg.basis[k])
+            ids.append(i)
+            updated.add(i)
+        active_ids = {int(i) for i, a in zip(old_ids, active, strict=True) if a}
+        before = set(self.edges)
+        self.edges = {e for e in self.edges if not (e[0] in active_ids and e[1] in active_ids)
+                      and not (e[0] in removed or e[1] in removed)}
+        for a, b in sg.edges:
+            ia, ib = ids[a], ids[b]
+            if ia != ib:
+                self.edges.add((min(ia, ib), max(ia, ib)))
+        for i in removed:
+            self._drop(i)
+        degree: dict[int, int] = {}
+        for a, b in self.edges:
+            degree[a] = degree.get(a, 0) + 1
+            degree[b] = degree.get(b, 0) + 1
+        for i in [i for i in self.positions if i not in degree]:  # disconnected places
+            removed.add(i)
+            self._drop(i)
+        updated -= removed
+        touched = updated | {i for i in ids if i in self.positions}
+        return PathGraphUpdate(
+            tuple(self._node(i) for i in sorted(touched)),
+            tuple(sorted(e for e in self.edges if e[0] in touched or e[1] in touched)),
+            tuple(sorted(removed)),
+            tuple(sorted(e for e in before - self.edges if self.positions.keys() >= set(e))),
+        )
+
+    def _drop(self, i: int) -> None:
+        self.positions.pop(i, None)
+        self.clearance.pop(i, None)
+        self.basis.pop(i, None)
+
+    def _match(self, sg: SparseGraph, esdf: Esdf, old_ids: np.ndarray, old_pos: np.ndarray,
+               active: np.ndarray) -> dict[int, int]:
+        """New vertex index -> existing place id: nearest first, one to one; within ``match_radius``,
+        or, for a skeleton end cut by the rim, a frozen place within ``stitch_radius`` that its
+        neighbours see with clearance."""
+        c = self.config
+        if not len(old_ids) or not len(sg.cells):
+            return {}
+        d = np.linalg.norm(sg.positions[:, None, :2] - old_pos[None, :, :2], axis=2)
+        ok = d <= c.match_radius
+        stitch = sg.cut[:, None] & ~active[None, :] & (d <= c.stitch_radius)
+        cand = np.argwhere(ok | stitch)
+        cand = cand[np.argsort(d[cand[:, 0], cand[:, 1]], kind="stable")]
+        neighbours: dict[int, list[int]] = {}
+        for a, b in sg.edges:
+            neighbours.setdefault(int(a), []).append(int(b))
+            neighbours.setdefault(int(b), []).append(int(a))
+        out: dict[int, int] = {}
+        taken: set[int] = set()
+        for k, j in cand:
+            k, j = int(k), int(j)
+            if k in out or j in taken:
+                continue
+            if not ok[k, j] and any(
+                segment_clearance(esdf, old_pos[j], sg.positions[nb]) < c.edge_min_clearance
+                for nb in neighbours.get(k, [])
+            ):
+                continue
+            out[k] = int(old_ids[j])
+            taken.add(j)
+        return out

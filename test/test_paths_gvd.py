@@ -1,0 +1,103 @@
+"""ESDF, GVD and sparse path graph (layer 2) on synthetic row-crop occupancy (osiris_ros/sim/occupancy.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from osiris_ros.eval.paths import path_metrics
+from osiris_ros.mapping.esdf import EsdfConfig, OccupancyWindow, compute_esdf
+from osiris_ros.mapping.gvd import GvdConfig, extract_gvd
+from osiris_ros.mapping.path_graph import PathGraph
+from osiris_ros.sim.occupancy import PATH, PLANT, RowBlock, make_world, truth, window
+
+
+@pytest.fixture(scope="module")
+def world():
+    return make_world(RowBlock(lines=3, line_length=12.0))
+
+
+def _flat_window(nx=60, ny=40, nz=20, vs=0.1):
+    occ = np.zeros((nx, ny, nz), bool)
+    lab = np.zeros((nx, ny, nz), np.uint8)
+    occ[:, :, 5] = True  # ground at z = 0.5 m (k = 5)
+    lab[:, :, 5] = PATH
+    return occ, lab, OccupancyWindow
+
+
+def test_esdf_band_and_ground_separation():
+    occ, lab, _ = _flat_window()
+    vs = 0.1
+    # a bush column (plant, 0.3-0.9 m above ground), an unlabelled pebble below step height,
+    # a canopy above the robot, and a raised ground-labelled bump: only the bush is an obstacle
+    occ[10, 10, 8:14] = True
+    lab[10, 10, 8:14] = PLANT
+    occ[30, 20, 6] = True  # 0.1 m above ground, unlabelled
+    occ[45, 30, 17:19] = True  # 1.2-1.3 m above ground
+    lab[45, 30, 17:19] = PLANT
+    occ[50, 5, 8] = True
+    lab[50, 5, 8] = PATH
+    w = OccupancyWindow(np.zeros(3), vs, occ, np.ones_like(occ), lab, np.array([2.0, 2.0, 1.2]))
+    e = compute_esdf(w, EsdfConfig())
+    assert np.argwhere(e.obstacle).tolist() == [[10, 10]]
+    assert np.allclose(e.ground_z, 0.5, atol=1e-5)
+    ii, jj = np.meshgrid(np.arange(60), np.arange(40), indexing="ij")
+    exact = np.hypot(ii - 10, jj - 10) * vs
+    assert np.allclose(e.distance, exact, atol=1e-5)
+    assert (e.nearest == [10, 10]).all()
+
+
+def test_esdf_without_labels_uses_lowest_surface():
+    occ, lab, _ = _flat_window()
+    lab[:] = 0
+    occ[20, 20, 9:12] = True  # 0.4-0.6 m above the (unlabelled) ground: an obstacle
+    w = OccupancyWindow(np.zeros(3), 0.1, occ, np.ones_like(occ), lab, np.zeros(3))
+    e = compute_esdf(w)
+    assert np.argwhere(e.obstacle).tolist() == [[20, 20]]
+
+
+def test_bad_window_is_named():
+    occ, lab, _ = _flat_window()
+    with pytest.raises(ValueError, match="labels"):
+        OccupancyWindow(np.zeros(3), 0.1, occ, np.ones_like(occ), lab[:, :, :3], np.zeros(3))
+
+
+def test_gvd_ridge_between_two_walls():
+    """Two straight walls 3 m apart: the GVD is the centre line, 2 basis points, clearance 1.5 m."""
+    nx, ny, nz = 80, 41, 15
+    occ = np.zeros((nx, ny, nz), bool)
+    lab = np.zeros((nx, ny, nz), np.uint8)
+    occ[:, :, 2] = True
+    lab[:, :, 2] = PATH
+    for j in (5, 35):
+        occ[:, j, 5:10] = True
+        lab[:, j, 5:10] = PLANT
+    w = OccupancyWindow(np.zeros(3), 0.1, occ, np.ones_like(occ), lab, np.zeros(3))
+    e = compute_esdf(w)
+    g = extract_gvd(e, GvdConfig(min_clearance=0.4))
+    cells = np.argwhere(g.mask)
+    assert len(cells) >= nx - 2
+    assert set(cells[:, 1].tolist()) <= {20}
+    assert (g.basis[g.mask] == 2).all()
+    assert np.allclose(e.distance[g.mask], 1.5)
+
+
+def test_path_graph_single_window(world):
+    seen = np.ones(world.occupied.shape[:2], bool)
+    e = compute_esdf(window(world, (6.0, 3.0), 30.0, seen))
+    g = extract_gvd(e)
+    pg = PathGraph()
+    up = pg.update(g, e)
+    assert len(up.nodes) == len(pg) > 10 and up.edges and not up.removed
+    pos = {n.id: np.array(n.position) for n in pg.nodes()}
+    clr = {n.id: n.clearance for n in pg.nodes()}
+    m = path_metrics(pos, clr, pg.edges, truth(world.block), GvdConfig().min_clearance)
+    assert m.clearance_ok == 1.0
+    assert m.crossing_edges == 0
+    assert m.in_lanes >= 0.95
+    # same window again: same places, same ids, nothing removed
+    up2 = pg.update(g, e)
+    assert not up2.removed and {n.id for n in up2.nodes} == set(pos)
+    tree = cKDTree(np.array(list(pos.values()))[:, :2])
+    assert tree.query(np.array([n.position[:2] for n in up2.nodes]))[0].max() < 1e-9
