@@ -1,130 +1,176 @@
-# Parameters of every Osiris node (ROS 2 params-file layout), generated from the nodes' own
-# declarations and then commented; `<node> --help` describes each one.
+# Parameters of every Osiris node (ROS 2 params-file layout), GENERATED from the nodes' declarations
+# (the stages' config dataclasses): regenerate with `python -m osiris_ros.nodes.params_file >
+# config/osiris.yaml` instead of editing by hand. `<node> --help` describes each node.
 #   ros2 run osiris_ros <node> --ros-args --params-file config/osiris.yaml
-# `/**/<node>:` keys match the node under any namespace.
-# Frames and mounting (DESIGN.md): world `odom`, z up; `base_link` on the ground below the camera;
-# the left optical frame is camera_height above base_link, pitched down by camera_pitch_deg.
+# `/**/<node>:` keys match the node under any namespace; topic names are relative (`-r __ns:=/husky1`
+# moves the whole pipeline), and a stream has the same `topics.<stream>` name in every node.
+# Frames and mounting: world `odom`, z up; `base_link` on the ground below the camera; the left
+# optical frame is mount.camera_height above base_link, pitched down by mount.camera_pitch_deg.
 # The farm profile (row spacing bounds, parallel tolerance, CORAL lambda/beta/neighbours, ...) is
 # scene_graph_node's `farm` block; the plant cluster tolerance is clustering_node's.
 
 /**/keyframe_node:
   ros__parameters:
-    base_frame: base_link
-    camera_height: 0.7
-    camera_pitch_deg: 10.0
-    camera_roll_deg: 0.0
-    compressed: false
-    estimate_ground: false
-    keyframe_rotation_deg: 12.0
-    keyframe_tracked_ratio: 0.5
-    keyframe_translation_m: 0.4
-    left_info_topic: /zed/zed_node/left/camera_info
-    left_topic: /zed/zed_node/left/image_rect_color
-    local_map_keyframes: 5
-    max_depth_baselines: 50.0
-    odom_frame: odom
-    odometry_source: vo
-    odometry_tolerance_ms: 50.0
-    odometry_topic: /zed/zed_node/odom
-    orb_fast_threshold: 12
-    orb_features: 1200
-    output_prefix: /osiris
-    reliable_sensors: false
-    right_info_topic: /zed/zed_node/right/camera_info
-    right_topic: /zed/zed_node/right/image_rect_color
-    sync_tolerance_ms: 5.0
+    compressed: false  # subscribe to CompressedImage <topic>/compressed
+    reliable_sensors: false  # RELIABLE sensor QoS (lock-step bag replay)
+    odometry_source: vo  # ego-motion: our stereo VO, or an odometry topic (one of ['vo', 'topic'])
+    odom_frame: odom  # world frame of the odometry
+    base_frame: base_link  # robot frame of the odometry
+    sync_tolerance_ms: 5.0  # ms; left and right image stamps paired within it (a number >= 0)
+    odometry_tolerance_ms: 50.0  # ms; stamp tolerance of the external odometry (a number >= 0)
+    topics:
+      left_image: zed/zed_node/left/image_rect_color  # topic: left rectified image (+ /compressed when compressed)
+      right_image: zed/zed_node/right/image_rect_color  # topic: right rectified image (+ /compressed when compressed)
+      left_camera_info: zed/zed_node/left/camera_info  # topic: left CameraInfo
+      right_camera_info: zed/zed_node/right/camera_info  # topic: right CameraInfo (baseline from its P)
+      external_odometry: zed/zed_node/odom  # topic: ego-motion source when odometry_source = topic
+      odometry: osiris/odometry  # topic: output: odometry of base_link in odom, every frame
+      keyframe_left_image: osiris/keyframe/left/image_rect  # topic: output: left keyframe image
+      keyframe_right_image: osiris/keyframe/right/image_rect  # topic: output: right keyframe image
+      keyframe_left_camera_info: osiris/keyframe/left/camera_info  # topic: output: left keyframe CameraInfo
+      keyframe_right_camera_info: osiris/keyframe/right/camera_info  # topic: output: right keyframe CameraInfo
+      keyframe_pose: osiris/keyframe/pose  # topic: output: keyframe pose (left optical frame in odom)
+    features:
+      n_features: 1200  # ORB keypoints kept per image after bucketing (an integer >= 1)
+      scale_factor: 1.2  # pyramid scale between ORB levels (a number > 1 and <= 2)
+      n_levels: 4  # ORB pyramid levels (an integer >= 1 and <= 16)
+      fast_threshold: 12  # FAST intensity threshold, grey levels (an integer >= 1 and <= 255)
+      grid_cols: 14  # bucketing cells across the image width (square cells) (an integer >= 1)
+      oversample: 2.0  # detected / kept keypoints before bucketing (a number >= 1)
+    stereo:
+      row_band_px: 1.5  # px; epipolar band half-width at octave 0 (a number >= 0)
+      max_hamming: 60  # ORB descriptor distance accepted (of 256 bits) (an integer >= 0 and <= 256)
+      ratio: 0.85  # Lowe ratio best / second best in the band (a number > 0 and <= 1)
+      min_depth: 0.3  # m; nearest stereo point (a number > 0)
+      max_depth_baselines: 50.0  # farthest stereo point, in baselines (a number > 0)
+      patch_half: 5  # px; SAD patch half size at level 0 (an integer >= 1)
+      search_half: 3  # px; sub-pixel search half range around the ORB match (an integer >= 0)
+      max_patch_mad: 14.0  # grey levels; mean absolute zero-mean patch difference (a number >= 0)
+    tracking:
+      search_radius_px: 20.0  # px; projection-guided search radius (a number > 0)
+      refine_radius_px: 5.0  # px; search radius of the pass with the estimated pose (a number >= 0)
+      max_candidates: 8  # nearest keypoints examined per projected map point (an integer >= 1)
+      max_hamming: 64  # ORB descriptor distance accepted (of 256 bits) (an integer >= 0 and <= 256)
+      ratio: 0.9  # Lowe ratio between the two best candidates (a number > 0 and <= 1)
+      reproj_px: 2.0  # px; inlier reprojection error at octave 0 (a number > 0)
+      ransac_iterations: 100  # PnP RANSAC iterations (an integer >= 1)
+      min_inliers: 25  # fewer PnP inliers = tracking lost (an integer >= 3)
+      min_matches_guided: 40  # below it the guided search falls back to global matching (an integer >= 0)
+    keyframes:
+      min_translation_m: 0.4  # m; camera travel since the last keyframe that makes one (a number >= 0)
+      min_rotation_deg: 12.0  # deg; camera rotation since the last keyframe (a number >= 0 and <= 180)
+      min_tracked_ratio: 0.5  # tracked now / tracked just after the last keyframe, below it a keyframe (a number >= 0 and <= 1)
+    mount:
+      camera_height: 0.7  # m; left camera above the ground (a number > 0 and <= 10)
+      camera_pitch_deg: 10.0  # deg; positive = looking down (a number >= -90 and <= 90)
+      camera_roll_deg: 0.0  # deg about the forward axis (a number >= -90 and <= 90)
+      estimate_ground: false  # replace height/pitch/roll by a ground-plane fit at start
+      ground_ransac_threshold: 0.03  # m; ground-plane inlier distance (a number > 0)
+      ground_max_tilt_deg: 30.0  # deg; plane normal within this of the nominal up (a number >= 0 and <= 90)
+    local_map_keyframes: 5  # keyframes whose points form the local map (an integer >= 1)
+    min_stereo_points: 50  # a keyframe needs this many triangulated points (an integer >= 1)
+    constant_velocity: true  # predict with the last inter-frame motion
 /**/depth_node:
   ros__parameters:
-    backend: sgbm
-    block_size: 5
-    max_depth: 10.0
-    max_pending_keyframes: 10
-    min_depth: 0.5
-    topic_left: /osiris/keyframe/left/image_rect
-    topic_left_camera_info: /osiris/keyframe/left/camera_info
-    topic_out: /osiris/keyframe/depth
-    topic_right: /osiris/keyframe/right/image_rect
-    topic_right_camera_info: /osiris/keyframe/right/camera_info
-    uniqueness: 10
+    backend: sgbm  # depth backend (one of ['sgbm', 'ground_truth'])
+    farm_dir: ''  # simulated farm directory (farm model), ground_truth backend
+    keyframes:
+      max_pending: 10  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
+    topics:
+      keyframe_left_image: osiris/keyframe/left/image_rect  # topic: left keyframe image (sgbm)
+      keyframe_right_image: osiris/keyframe/right/image_rect  # topic: right keyframe image (sgbm)
+      keyframe_left_camera_info: osiris/keyframe/left/camera_info  # topic: left keyframe CameraInfo
+      keyframe_right_camera_info: osiris/keyframe/right/camera_info  # topic: right keyframe CameraInfo (sgbm)
+      keyframe_pose: osiris/keyframe/pose  # topic: keyframe pose (ground_truth)
+      keyframe_depth: osiris/keyframe/depth  # topic: output: depth image, 32FC1 metres
+    min_depth: 0.5  # m; nearest depth, sets the disparity search range (a number > 0)
+    max_depth: 10.0  # m; farther depth is unknown (NaN) (a number > 0)
+    block_size: 5  # px; SGBM matching window (odd) (an integer >= 1 and <= 51)
+    uniqueness: 10  # %; SGBM uniqueness ratio (an integer >= 0 and <= 100)
+    speckle_window: 100  # px; disparity blobs smaller than this are removed (0 = off) (an integer >= 0)
+    speckle_range: 2  # px; disparity variation within one speckle blob (an integer >= 0)
+    min_disparity_px: 1.0  # px; smaller disparities are unknown (a number >= 0)
 /**/segmentation_node:
   ros__parameters:
-    backend: ground_truth
-    farm_dir: ''  # the simulated run's farm model (OUT/farm), ground_truth backend
-    max_pending_keyframes: 10
-    topic_left_camera_info: /osiris/keyframe/left/camera_info
-    topic_out: /osiris/keyframe/semantics
-    topic_pose: /osiris/keyframe/pose
+    backend: ground_truth  # segmentation backend (the prompt-guided one needs Grounding DINO + SAM weights, not shipped yet) (one of ['ground_truth'])
+    farm_dir: ''  # simulated farm directory (farm model), ground_truth backend
+    keyframes:
+      max_pending: 10  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
+    topics:
+      keyframe_pose: osiris/keyframe/pose  # topic: keyframe pose
+      keyframe_left_camera_info: osiris/keyframe/left/camera_info  # topic: left keyframe CameraInfo
+      keyframe_semantics: osiris/keyframe/semantics  # topic: output: class ids, mono8
 /**/mapping_node:
   ros__parameters:
-    frame_id: odom
-    max_depth: 10.0
-    max_pending_keyframes: 10
-    stride: 2
-    topic_depth: /osiris/keyframe/depth
-    topic_left_camera_info: /osiris/keyframe/left/camera_info
-    topic_places: /osiris/places
-    topic_pose: /osiris/keyframe/pose
-    topic_semantics: /osiris/keyframe/semantics
-    topic_vertices: /osiris/mesh/updated_vertices
-    voxel_size: 0.05
+    frame_id: odom  # world frame of the published vertices and places
+    keyframes:
+      max_pending: 10  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
+    topics:
+      keyframe_depth: osiris/keyframe/depth  # topic: keyframe depth image
+      keyframe_semantics: osiris/keyframe/semantics  # topic: keyframe class-id image
+      keyframe_pose: osiris/keyframe/pose  # topic: keyframe pose
+      keyframe_left_camera_info: osiris/keyframe/left/camera_info  # topic: left keyframe CameraInfo
+      mesh_vertices: osiris/mesh/updated_vertices  # topic: output: mesh vertices updated by each keyframe
+      places: osiris/places  # topic: output: places (osiris_places/1 JSON)
+    voxel_size: 0.05  # m; one vertex per voxel (a number > 0)
+    max_depth: 10.0  # m; farther depth is not integrated (a number > 0)
+    stride: 2  # px between back-projected pixels (an integer >= 1)
 /**/clustering_node:
   ros__parameters:
-    cluster_tolerance: 0.22
-    ground_cell: 0.5
-    ground_labels:
-    - 1
-    - 2
-    - 7
-    ground_search_radius: 5.0
-    height_map_resolution: 0.1
-    input_topic: /osiris/mesh/updated_vertices
-    max_cluster_size: 1000000
-    min_cluster_size: 40
-    output_topic: /osiris/objects
-    plant_separation: 0.35
-    produce_labels:
-    - 3
-    - 4
+    topics:
+      mesh_vertices: osiris/mesh/updated_vertices  # topic: mesh vertices updated by each keyframe
+      objects: osiris/objects  # topic: output: plant objects (osiris_objects/1 JSON)
+    cluster_tolerance: 0.22  # m; closer vertices join one object (a number > 0)
+    min_cluster_size: 40  # vertices of a reported object (an integer >= 1)
+    max_cluster_size: 1000000  # vertices; larger clusters are dropped (an integer >= 1)
+    produce_labels: [3, 4]  # class ids clustered into plants (a list, each an integer >= 0 and <= 255)
+    plant_separation: 0.35  # m; least distance between plant tops (0 = no split) (a number >= 0)
+    height_map_resolution: 0.1  # m; canopy height model cell (a number > 0)
+    ground_labels: [1, 2, 7]  # class ids of the ground (a list, each an integer >= 0 and <= 255)
+    ground_cell: 0.5  # m; ground height cell (a number > 0)
+    ground_search_radius: 5.0  # m; 0 = boxes not ground-anchored (a number >= 0)
 /**/scene_graph_node:
   ros__parameters:
-    frame_id: odom
-    graph_topic: /osiris/scene_graph
-    join_timeout: 1.0
-    markers_topic: /osiris/scene_graph/markers
-    objects_topic: /osiris/objects
-    places_topic: /osiris/places
-    reason_every: 1
-    save_path: ''
+    frame_id: odom  # world frame of the graph
+    save_path: ''  # file the graph is saved to on shutdown and on ~/save ('' = none)
+    join_timeout: 1.0  # s a places/objects half waits for its partner (0 = never) (a number >= 0)
+    topics:
+      places: osiris/places  # topic: places of each keyframe (osiris_places/1 JSON)
+      objects: osiris/objects  # topic: plant objects of each keyframe (osiris_objects/1 JSON)
+      scene_graph: osiris/scene_graph  # topic: output, latched: the whole graph (osiris_scene_graph/1 JSON)
+      scene_graph_markers: osiris/scene_graph/markers  # topic: output, latched: RViz markers of the graph
     farm:
-      coral_beta: 1.0
-      coral_lambda: 0.2
-      coral_neighbours: 6
-      line_gap: 5.0
-      line_tolerance: 0.3
-      min_line_plants: 4
-      min_row_overlap: 0.3
-      parallel_tolerance_deg: 5.0
-      row_spacing_max: 4.0
-      row_spacing_min: 0.5
-      section_plant_spacing_change: 0.5
-      section_spacing_change: 0.25
-      seed: 0
+      row_spacing_min: 0.5  # Smallest distance between the two planting lines of a robot row. (a number > 0)
+      row_spacing_max: 4.0  # Largest distance between the two planting lines of a robot row. (a number > 0)
+      parallel_tolerance_deg: 5.0  # Largest angle between two planting lines of one row (t_parallel of III-F). (a number >= 0 and <= 90)
+      line_tolerance: 0.3  # Largest distance of a plant from its planting line's axis (the CORAL outlier cost). (a number > 0)
+      line_gap: 5.0  # Largest gap between consecutive plants of one planting line (a wider gap is a headland). (a number > 0)
+      min_line_plants: 4  # Fewest plants of a planting line. (an integer >= 2)
+      coral_lambda: 0.2  # CORAL smoothness weight lambda (Eq. 1). (a number >= 0)
+      coral_beta: 1.0  # CORAL label cost beta (Eq. 1), in metres of summed plant-to-line residual. (a number >= 0)
+      coral_neighbours: 6  # k of the k-nearest-neighbour graph of the smoothness term. (an integer >= 1)
+      min_row_overlap: 0.3  # Overlap of the two lines of a row, as a fraction of the shorter one. (a number >= 0 and <= 1)
+      section_spacing_change: 0.25  # Relative change of row width that starts a new section. (a number > 0)
+      section_plant_spacing_change: 0.5  # Relative change of plant spacing along the lines that starts a new section. (a number > 0)
+      seed: 0  # Seed of the random choices of the line search (repeatable runs). (an integer >= 0)
+    reason_every: 1  # keyframes between two runs of the scene-level reasoning (an integer >= 1)
 /**/bag_player:
   ros__parameters:
-    bag: ''                    # path of the bag (directory, .db3, .mcap or ROS 1 .bag)
-    rate: 1.0                  # 0 = as fast as possible
-    start_offset: 0.0          # s
-    duration: 0.0              # s, 0 = whole bag
-    loop: false
-    remap: []                  # ["from:=to", ...]
-    publish_clock: false
-    lockstep: false
-    lockstep_topic: /osiris/odometry
-    lockstep_type: nav_msgs/msg/Odometry
-    lockstep_trigger_topic: '' # '' = first image topic by name (left)
-    lockstep_timeout: 10.0     # s
-    reliable: true
-    queue_depth: 10
-    wait_for_subscribers: 0.0  # s
-    wait_topics: []            # [] = the bag's camera topics (+ /clock, + ack publisher in lock-step)
-    exit_on_end: true
+    bag: ''  # path of the bag: directory, .db3, .mcap or ROS 1 .bag
+    rate: 1.0  # playback speed factor; 0 = as fast as possible (a number >= 0)
+    start_offset: 0.0  # s; skip the first seconds of the bag (a number >= 0)
+    duration: 0.0  # s; play only this long (0 = to the end) (a number >= 0)
+    loop: false  # restart at the end (never signals done)
+    remap: []  # "from:=to" topic renames (from = as recorded)
+    publish_clock: false  # publish /clock with the bag time (for use_sim_time)
+    lockstep: false  # wait for the pipeline's acknowledgement of each trigger message
+    lockstep_topic: osiris/odometry  # acknowledgement topic
+    lockstep_type: nav_msgs/msg/Odometry  # its type (first field must be std_msgs/Header)
+    lockstep_trigger_topic: ''  # trigger topic as recorded; '' = first image topic by name
+    lockstep_timeout: 10.0  # s; release an unacknowledged trigger after this long (a number >= 0)
+    reliable: true  # RELIABLE QoS on sensor topics (lock-step needs it); else BEST_EFFORT
+    queue_depth: 10  # publisher history depth (an integer >= 1)
+    wait_for_subscribers: 0.0  # s; before playing, wait up to this long until every topic of wait_topics has a subscriber (and, in lock-step, lockstep_topic a publisher) (a number >= 0)
+    wait_topics: []  # topics (as published) to wait for; [] = the bag's camera topics, else all played; + /clock
+    exit_on_end: true  # exit after the done signal
+    done_topic: bag_player/done  # output, latched: std_msgs/Empty at the end of the bag

@@ -169,9 +169,9 @@ def test_scene_graph_node_serves_late_joiners_saves_and_survives_bad_json(ros_co
     assert len(shared) == 1 and abs(shared[0].position[1] - 3.0) < 0.1
     assert sorted(len(graph.children(n.id, Layer.PLANTS)) for n in graph.nodes(Layer.LINES)) == [6, 6, 6]
     log = proc.log()
-    assert "skipping message: /osiris/objects: not valid JSON" in log
+    assert "osiris/objects: skipped (ValueError" in log and "not valid JSON" in log
     assert "objects[0]: missing fields" in log
-    assert "/osiris/places: skipping message: /osiris/places: expected schema 'osiris_places/1'" in log
+    assert "osiris/places: skipped (ValueError: /osiris/places: expected schema 'osiris_places/1'" in log
     markers = []
     node.create_subscription(MarkerArray, "/osiris/scene_graph/markers", markers.append, LATCHED_QOS)
     spin_until(ex, lambda: markers, 30, "the latched markers")

@@ -188,7 +188,7 @@ def test_keyframe_node_takes_ego_motion_from_an_odometry_topic(small_farm, spawn
         "-p",
         "odometry_source:=topic",
         "-p",
-        "odometry_topic:=/test/odom",
+        "topics.external_odometry:=/test/odom",
     ]
     proc = spawn_node("osiris_ros.nodes.keyframe_node", ["--ros-args", *args])
     h = harness

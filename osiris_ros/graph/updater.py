@@ -46,6 +46,7 @@ from osiris_ros.reasoning.lines import PlantingLine
 from osiris_ros.reasoning.rows import Row
 from osiris_ros.reasoning.scene import SceneConfig, SceneReasoner
 from osiris_ros.reasoning.sections import Section
+from osiris_ros.settings import setting
 
 PLACES_SCHEMA = "osiris_places/1"
 
@@ -133,7 +134,7 @@ class UpdaterConfig:
     keyframe, as in the paper)."""
 
     farm: SceneConfig = field(default_factory=SceneConfig)
-    reason_every: int = 1
+    reason_every: int = setting(1, "keyframes between two runs of the scene-level reasoning", lo=1)
 
 
 @dataclass

@@ -16,15 +16,16 @@ from typing import Any
 import numpy as np
 
 from osiris_ros.perception.ground_truth import backproject, voxel_downsample
+from osiris_ros.settings import setting
 
 
 @dataclass(frozen=True)
 class VoxelVerticesConfig:
     """``voxel_size`` [m]; ``max_depth`` [m] beyond which depth is not integrated; ``stride`` [px]."""
 
-    voxel_size: float = 0.05
-    max_depth: float = 10.0
-    stride: int = 2
+    voxel_size: float = setting(0.05, "m; one vertex per voxel", lo=0, lo_open=True)
+    max_depth: float = setting(10.0, "m; farther depth is not integrated", lo=0, lo_open=True)
+    stride: int = setting(2, "px between back-projected pixels", lo=1)
 
 
 @dataclass(frozen=True)

@@ -8,30 +8,13 @@ Lock-step (``lockstep: true``): the next message of ``lockstep_trigger_topic`` i
 when the previous one was acknowledged by a message on ``lockstep_topic`` carrying its header
 stamp (e.g. ``/osiris/odometry`` from keyframe_node), or after ``lockstep_timeout`` seconds.
 
-Published: every bag topic; ``/clock`` (rosgraph_msgs/Clock, if ``publish_clock``);
-``/bag_player/done`` (std_msgs/Empty, latched) at the end of the bag.
+Every recorded topic is published relative to the node's namespace (``/zed/zed_node/left/...`` as
+``zed/zed_node/left/...``), so ``-r __ns:=/husky1`` replays into ``/husky1``; a remap target is used
+as written. Published: every bag topic; ``/clock`` (rosgraph_msgs/Clock, if ``publish_clock``);
+``bag_player/done`` (std_msgs/Empty, latched) at the end of the bag.
 Subscribed: ``lockstep_topic`` (``lockstep_type``, header-stamped) in lock-step mode.
 
-Parameters:
-  bag (str)                     path to a bag directory, .db3, .mcap or .bag file
-  rate (float, 1.0)             playback speed factor; 0 = as fast as possible
-  start_offset (float s, 0.0)   skip the first seconds of the bag
-  duration (float s, 0.0)       play only this long (0 = to the end)
-  loop (bool, false)            restart at the end (never signals done)
-  remap (str[], [])             "from:=to" topic renames
-  publish_clock (bool, false)   publish /clock with the bag time (for use_sim_time)
-  lockstep (bool, false)        wait for the pipeline's acknowledgement of each trigger message
-  lockstep_topic (str, /osiris/odometry)   acknowledgement topic
-  lockstep_type (str, nav_msgs/msg/Odometry)  its type (first field must be std_msgs/Header)
-  lockstep_trigger_topic (str, "")  trigger topic as recorded; "" = first image topic by name
-  lockstep_timeout (float s, 10.0)  release an unacknowledged trigger after this long
-  reliable (bool, true)         RELIABLE QoS on sensor topics (lock-step needs it); else BEST_EFFORT
-  queue_depth (int, 10)         publisher history depth
-  wait_for_subscribers (float s, 0.0)  before playing, wait up to this long until every topic of
-                                wait_topics has a subscriber (and, in lock-step, lockstep_topic a publisher)
-  wait_topics (str[], [])       topics (as published) to wait for; [] = the bag's camera topics (Image,
-                                CompressedImage, CameraInfo), or every played topic if it has none; + /clock
-  exit_on_end (bool, true)      exit after the done signal
+Parameters: :class:`BagPlayerConfig` (``bag_player --help`` and config/osiris.yaml describe each).
 """
 
 from __future__ import annotations
@@ -39,6 +22,7 @@ from __future__ import annotations
 import importlib
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any
 
 from rclpy.duration import Duration
@@ -48,8 +32,10 @@ from std_msgs.msg import Empty
 from msg_adapters.stamps import ns_to_stamp
 from osiris_ros.nodes.base import OsirisNode, run_node
 from osiris_ros.nodes.qos import LATCHED_QOS, reliable_qos, sensor_qos
+from osiris_ros.nodes.topics import DEFAULTS
 from osiris_ros.playback.bag_source import BagSource, TopicInfo
 from osiris_ros.playback.scheduler import NS_PER_S, PlaybackConfig, Player, header_stamp_ns, parse_remaps
+from osiris_ros.settings import setting
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 CAMERA_TYPES = (*IMAGE_TYPES, "sensor_msgs/msg/CameraInfo")
@@ -78,17 +64,48 @@ def default_wait_topics(played: list[TopicInfo], remap: dict[str, str]) -> list[
     return [remap.get(t.topic, t.topic) for t in camera or played]
 
 
+@dataclass(frozen=True)
+class BagPlayerConfig:
+    bag: str = setting("", "path of the bag: directory, .db3, .mcap or ROS 1 .bag")
+    rate: float = setting(1.0, "playback speed factor; 0 = as fast as possible", lo=0)
+    start_offset: float = setting(0.0, "s; skip the first seconds of the bag", lo=0)
+    duration: float = setting(0.0, "s; play only this long (0 = to the end)", lo=0)
+    loop: bool = setting(False, "restart at the end (never signals done)")
+    remap: tuple[str, ...] = setting((), '"from:=to" topic renames (from = as recorded)')
+    publish_clock: bool = setting(False, "publish /clock with the bag time (for use_sim_time)")
+    lockstep: bool = setting(False, "wait for the pipeline's acknowledgement of each trigger message")
+    lockstep_topic: str = setting(DEFAULTS["odometry"], "acknowledgement topic")
+    lockstep_type: str = setting("nav_msgs/msg/Odometry", "its type (first field must be std_msgs/Header)")
+    lockstep_trigger_topic: str = setting("", "trigger topic as recorded; '' = first image topic by name")
+    lockstep_timeout: float = setting(10.0, "s; release an unacknowledged trigger after this long", lo=0)
+    reliable: bool = setting(True, "RELIABLE QoS on sensor topics (lock-step needs it); else BEST_EFFORT")
+    queue_depth: int = setting(10, "publisher history depth", lo=1)
+    wait_for_subscribers: float = setting(
+        0.0, "s; before playing, wait up to this long until every topic of wait_topics has a subscriber "
+        "(and, in lock-step, lockstep_topic a publisher)", lo=0)
+    wait_topics: tuple[str, ...] = setting(
+        (), "topics (as published) to wait for; [] = the bag's camera topics, else all played; + /clock")
+    exit_on_end: bool = setting(True, "exit after the done signal")
+    done_topic: str = setting(DEFAULTS["bag_done"], "output, latched: std_msgs/Empty at the end of the bag")
+
+
+def published_name(recorded: str, remap: dict[str, str]) -> str:
+    """The name a recorded topic is published under: its remap target, else relative to the node."""
+    return remap[recorded] if recorded in remap else recorded.lstrip("/")
+
+
 class BagPlayerNode(OsirisNode):
     """Thin wiring of :class:`~osiris_ros.playback.scheduler.Player` to rclpy publishers."""
 
+    CONFIGS = ((BagPlayerConfig, ""),)
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("bag_player", **kwargs)
-        bag = self.param("bag", "", "bag directory, .db3, .mcap or .bag file")
-        lockstep = self.param("lockstep", False)
-        self.exit_on_end = self.param("exit_on_end", True)
-        self.wait_for_subscribers = float(self.param("wait_for_subscribers", 0.0))
-        reliable = self.param("reliable", True)
-        depth = int(self.param("queue_depth", 10))
+        cfg = self.declare_config(BagPlayerConfig)
+        bag, lockstep = cfg.bag, cfg.lockstep
+        self.exit_on_end = cfg.exit_on_end
+        self.wait_for_subscribers = cfg.wait_for_subscribers
+        reliable, depth = cfg.reliable, cfg.queue_depth
         if not bag:
             raise ValueError("bag_player: parameter 'bag' (path of the bag to play) is required")
         self.source = BagSource(bag)
@@ -97,15 +114,17 @@ class BagPlayerNode(OsirisNode):
             self.get_logger().warning(warning)
         self._reported_warnings = len(self.source.warnings)
         topics = self.source.topics()
-        trigger = self.param("lockstep_trigger_topic", "") or default_trigger_topic(topics)
+        trigger = cfg.lockstep_trigger_topic or default_trigger_topic(topics)
+        remap = parse_remaps(list(cfg.remap))
+        remap = {t.topic: published_name(t.topic, remap) for t in topics}
         config = PlaybackConfig(
-            rate=float(self.param("rate", 1.0)),
-            start_offset_s=float(self.param("start_offset", 0.0)),
-            duration_s=float(self.param("duration", 0.0)),
-            loop=self.param("loop", False),
-            remap=parse_remaps(self.param("remap", [])),
+            rate=cfg.rate,
+            start_offset_s=cfg.start_offset,
+            duration_s=cfg.duration,
+            loop=cfg.loop,
+            remap=remap,
             lockstep_trigger_topic=trigger if lockstep else "",
-            lockstep_timeout_s=float(self.param("lockstep_timeout", 10.0)),
+            lockstep_timeout_s=cfg.lockstep_timeout,
         )
         self.publishers_by_topic: dict[str, Any] = {}
         for info in topics:
@@ -120,18 +139,16 @@ class BagPlayerNode(OsirisNode):
             qos = LATCHED_QOS if info.latched else sensor_qos(reliable=reliable, depth=depth)
             self.publishers_by_topic[out] = self.create_publisher(msg_cls, out, qos)
         played = [t for t in topics if config.remap.get(t.topic, t.topic) in self.publishers_by_topic]
-        wait_topics = self.param("wait_topics", []) or default_wait_topics(played, config.remap)
-        self._awaited = [
-            (topic, self.publishers_by_topic[topic])
-            for topic in wait_topics
-            if topic in self.publishers_by_topic
-        ]
+        wait_topics = list(cfg.wait_topics) or default_wait_topics(played, config.remap)
+        by_resolved = {self.resolve_topic_name(t): (t, pub) for t, pub in self.publishers_by_topic.items()}
+        resolved = map(self.resolve_topic_name, wait_topics)
+        self._awaited = [by_resolved[r] for r in resolved if r in by_resolved]
         self.clock_pub = None
-        if self.param("publish_clock", False):  # bag time on /clock for use_sim_time nodes
+        if cfg.publish_clock:  # bag time on /clock for use_sim_time nodes
             self.clock_pub = self.create_publisher(Clock, "/clock", reliable_qos(depth=depth))
             self._awaited.append(("/clock", self.clock_pub))
         self._ack_topic = ""
-        self.done_pub = self.create_publisher(Empty, "/bag_player/done", LATCHED_QOS)
+        self.done_pub = self.create_publisher(Empty, cfg.done_topic, LATCHED_QOS)
         self.player = Player(
             self.source,
             config,
@@ -145,8 +162,8 @@ class BagPlayerNode(OsirisNode):
                 raise ValueError(
                     f"bag_player: lockstep needs an image topic or lockstep_trigger_topic in {bag}"
                 )
-            self._ack_topic = self.param("lockstep_topic", "/osiris/odometry")
-            ack_type = import_msg_type(self.param("lockstep_type", "nav_msgs/msg/Odometry"))
+            self._ack_topic = cfg.lockstep_topic
+            ack_type = import_msg_type(cfg.lockstep_type)
             self.create_subscription(ack_type, self._ack_topic, self._on_ack, reliable_qos(), raw=True)
             self.get_logger().info(f"lock-step: trigger {trigger!r}, acknowledgement on {self._ack_topic!r}")
         self.get_logger().info(

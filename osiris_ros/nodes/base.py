@@ -1,7 +1,16 @@
-"""What every Osiris node shares: parameter declaration, a stop request, a shutdown hook, main().
+"""What every Osiris node shares: parameter declaration, one input guard, a stop request, main().
 
-Nodes stay thin (DESIGN.md): they subclass :class:`OsirisNode`, declare their parameters with
-:meth:`OsirisNode.param`, convert messages with ``msg_adapters`` and call a ROS-free stage object.
+Nodes stay thin: they subclass :class:`OsirisNode`, declare their parameters from the stages'
+config dataclasses with :meth:`OsirisNode.declare_config` (meaning and limits come from
+``osiris_ros/settings.py`` metadata), convert messages with ``msg_adapters`` and call a ROS-free
+stage object. A parameter of the wrong type or out of range stops the node at start with one line
+naming it and what was expected (exit status 2).
+
+Every subscription, timer and service callback runs under one guard (:meth:`OsirisNode.guarded`):
+an exception while handling a message is logged once per kind (topic, what was wrong, what was
+expected), the message is skipped and the node keeps running; later ones of the same kind are
+counted (:attr:`OsirisNode.skipped`). While the process shuts down (a signal invalidated the
+context), a failed publish is not an error.
 :func:`run_node` is the body of every node's ``main()``: it spins the node until SIGINT/SIGTERM
 (rclpy's own signal handlers, installed by ``rclpy.init``), the end of the node's work
 (:meth:`OsirisNode.request_stop`) or an error, then calls :meth:`OsirisNode.on_shutdown` exactly once
@@ -10,24 +19,110 @@ so that a node can save what it has built (e.g. the scene graph) before the proc
 
 from __future__ import annotations
 
+import array
+import re
 import sys
-from collections.abc import Sequence
-from typing import Any
+import traceback
+from collections import Counter
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from osiris_ros import settings
+from osiris_ros.settings import SettingError
+
+C = TypeVar("C")
+INT_MAX = 2**63 - 1
+ROS_TYPES = {
+    "bool": Parameter.Type.BOOL,
+    "int": Parameter.Type.INTEGER,
+    "float": Parameter.Type.DOUBLE,
+    "str": Parameter.Type.STRING,
+    "bool[]": Parameter.Type.BOOL_ARRAY,
+    "int[]": Parameter.Type.INTEGER_ARRAY,
+    "float[]": Parameter.Type.DOUBLE_ARRAY,
+    "str[]": Parameter.Type.STRING_ARRAY,
+}
+
+
+class StartupError(ValueError):
+    """A node cannot start (bad parameter, missing input file): one line, exit status 2."""
+
+
+def descriptor_of(p: settings.Parameter) -> ParameterDescriptor:
+    """The ROS ParameterDescriptor of one config parameter: description, range, read_only."""
+    spec = p.setting
+    d = ParameterDescriptor(
+        name=p.name,
+        type=ROS_TYPES[p.kind].value,
+        description=spec.description,
+        additional_constraints=f"expected {spec.expected(p.kind)}",
+        read_only=spec.read_only,
+    )
+    if p.kind == "int" and (spec.lo is not None or spec.hi is not None):
+        lo = -INT_MAX - 1 if spec.lo is None else int(spec.lo) + int(spec.lo_open)
+        hi = INT_MAX if spec.hi is None else int(spec.hi) - int(spec.hi_open)
+        d.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=1)]
+    elif p.kind == "float" and (spec.lo is not None or spec.hi is not None):
+        lo = -float("inf") if spec.lo is None else float(spec.lo)
+        hi = float("inf") if spec.hi is None else float(spec.hi)
+        d.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+    return d
+
 
 class OsirisNode(Node):
-    """An rclpy node with Osiris conventions (parameters from ``config/osiris.yaml``)."""
+    """An rclpy node with Osiris conventions (parameters from ``config/osiris.yaml``).
+
+    ``CONFIGS``: the ``(config dataclass, prefix)`` pairs the node passes to :meth:`declare_config`,
+    from which ``config/osiris.yaml`` is generated (``osiris_ros/nodes/params_file.py``).
+    """
+
+    CONFIGS: tuple[tuple[type, str], ...] = ()
 
     def __init__(self, name: str, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
         self._stop_requested = False
         self.exit_code = 0
+        self.skipped: Counter[tuple[str, str, str]] = Counter()  # (where, exception, what) -> skipped
+
+    # ---------------------------------------------------------------- parameters
+    def declare_config(self, config_cls: type[C], prefix: str = "") -> C:
+        """Declare every field of the config dataclass as a parameter ``<prefix><field>``; return it.
+
+        Each parameter gets a ParameterDescriptor from its :func:`osiris_ros.settings.setting`
+        (description, IntegerRange/FloatingPointRange, read_only), its value from the params file
+        or ``-p`` (else the dataclass default), and is type-checked and range-checked; a bad one
+        raises :class:`StartupError` naming the parameter and what was expected.
+        """
+        values: dict[str, Any] = {}
+        for p in settings.parameters(config_cls, prefix):
+            override = self._parameter_overrides.get(p.name)
+            raw = p.default if override is None else override.value
+            if isinstance(raw, array.array | tuple):
+                raw = list(raw)
+            try:
+                value = settings.convert(p.name, raw, p.kind, p.hint, p.setting)
+            except SettingError as exc:
+                raise StartupError(f"{self.get_name()}: {exc}") from None
+            plain = settings.to_plain(value, p.kind)
+            descriptor = descriptor_of(p)
+            if p.kind.endswith("[]") and not plain:  # rclpy cannot infer an empty list's type
+                writable = ParameterDescriptor(description=descriptor.description, read_only=False)
+                self.declare_parameter(p.name, ROS_TYPES[p.kind], writable, ignore_override=True)
+                self.set_parameters([Parameter(p.name, ROS_TYPES[p.kind], [])])
+                self.set_descriptor(p.name, descriptor)
+            else:
+                self.declare_parameter(p.name, plain, descriptor, ignore_override=True)
+            values[p.name] = value
+        try:
+            return settings.build(config_cls, values, prefix)
+        except SettingError as exc:
+            raise StartupError(f"{self.get_name()}: {exc}") from None
 
     def param(self, name: str, default: Any, description: str = "") -> Any:
         """Declare ``name`` with ``default`` and return its value (params file or ``-p`` override).
@@ -40,6 +135,57 @@ class OsirisNode(Node):
             return list(declared.value) if declared.type_ != Parameter.Type.NOT_SET else []
         value = self.declare_parameter(name, default, descriptor).value
         return list(value) if isinstance(value, list | tuple) else value
+
+    # ---------------------------------------------------------------- the input guard
+    def guarded(
+        self, where: str, callback: Callable, expected: str, fallback: Callable | None = None
+    ) -> Callable:
+        """``callback`` under the guard: an exception is logged once per kind and the input skipped.
+
+        ``fallback(*args)`` gives the return value of a skipped call (a service's response).
+        """
+
+        def run(*args: Any) -> Any:
+            try:
+                return callback(*args)
+            except ExternalShutdownException:
+                raise
+            except Exception as exc:  # noqa: BLE001 - the guard: one bad input never stops the node
+                self.report_skipped(where, exc, expected)
+                return fallback(*args) if fallback is not None else None
+
+        return run
+
+    def report_skipped(self, where: str, exc: BaseException, expected: str) -> None:
+        """Count one skipped input; log it the first time this kind of failure happens here."""
+        if not self.context.ok():
+            return  # shutting down on a signal: publishers are gone, nothing was wrong with the input
+        kind = (where, type(exc).__name__, re.sub(r"\d+", "#", str(exc))[:120])  # numbers differ, kind not
+        self.skipped[kind] += 1
+        if self.skipped[kind] == 1:
+            self.get_logger().error(
+                f"{where}: skipped ({type(exc).__name__}: {exc}); expected {expected}. "
+                "Later errors of this kind here are counted, not logged"
+            )
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):  # noqa: ANN001, ANN201
+        """``Node.create_subscription`` with ``callback`` under the input guard."""
+        expected = f"a valid {getattr(msg_type, '__name__', msg_type)} message"
+        return super().create_subscription(
+            msg_type, topic, self.guarded(topic, callback, expected), qos_profile, **kwargs
+        )
+
+    def create_timer(self, timer_period_sec, callback, *args, **kwargs):  # noqa: ANN001, ANN201
+        """``Node.create_timer`` with ``callback`` under the guard."""
+        name = getattr(callback, "__name__", "timer")
+        return super().create_timer(
+            timer_period_sec, self.guarded(f"timer {name}", callback, "no error"), *args, **kwargs
+        )
+
+    def create_service(self, srv_type, srv_name, callback, **kwargs):  # noqa: ANN001, ANN201
+        """``Node.create_service`` with ``callback`` under the guard (a failed call answers empty)."""
+        guarded = self.guarded(f"service {srv_name}", callback, "no error", fallback=lambda _req, resp: resp)
+        return super().create_service(srv_type, srv_name, guarded, **kwargs)
 
     def request_stop(self, exit_code: int = 0) -> None:
         """Ask :func:`run_node` to leave its spin loop (e.g. at the end of a bag)."""
@@ -87,16 +233,24 @@ def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | No
     exit_code = 0
     try:
         for cls in node_classes:
-            nodes.append(cls())
+            try:
+                nodes.append(cls())
+            except (ValueError, OSError) as exc:  # a bad parameter or input file: say which, no traceback
+                name = cls.__module__.rpartition(".")[2]
+                text = str(exc) if isinstance(exc, StartupError) else f"{name}: cannot start: {exc}"
+                print(text, file=sys.stderr, flush=True)
+                exit_code = 2
+                break
             executor.add_node(nodes[-1])
             nodes[-1].get_logger().info("ready")
-        while rclpy.ok() and not any(n.stop_requested for n in nodes):
+        while not exit_code and rclpy.ok() and not any(n.stop_requested for n in nodes):
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:  # a bad parameter or input file at start: say which, no traceback
-        print(f"cannot start: {exc}", file=sys.stderr)
-        exit_code = 2
+    except Exception:  # a run-time error outside every guard (a bug): say so, with its traceback
+        names = [n.get_name() for n in nodes]
+        print(f"run-time error in {names}:\n{traceback.format_exc()}", file=sys.stderr)
+        exit_code = 1
     finally:
         for node in nodes:
             _shutdown(node, executor)
@@ -114,6 +268,9 @@ def _shutdown(node: OsirisNode, executor: SingleThreadedExecutor) -> None:
         print(f"[{node.get_name()}] shutting down on signal", file=sys.stderr)
     try:
         node.on_shutdown()
+    except Exception:  # noqa: BLE001 - one node's failed save must not keep the others from theirs
+        print(f"[{node.get_name()}] shutdown failed:\n{traceback.format_exc()}", file=sys.stderr)
+        node.exit_code = max(node.exit_code, 1)
     finally:
         executor.remove_node(node)
         node.destroy_node()

@@ -1,13 +1,13 @@
 """clustering_node: plant objects (layer 3, paper III-C) from the mesh vertices of each keyframe.
 
 Subscribes
-  ``/osiris/mesh/updated_vertices`` (sensor_msgs/PointCloud2, fields x, y, z, label, id): the mesh
+  ``osiris/mesh/updated_vertices`` (sensor_msgs/PointCloud2, fields x, y, z, label, id): the mesh
   vertices updated by one keyframe, in the world frame, header stamp = keyframe stamp.
 Publishes
-  ``/osiris/objects`` (std_msgs/String): JSON of the plant objects this update created or changed,
+  ``osiris/objects`` (std_msgs/String): JSON of the plant objects this update created or changed,
   removed and merged ids (format: ``osiris_ros/objects/messages.py``), same stamp.
-Parameters
-  ``input_topic``, ``output_topic``; ``cluster_tolerance`` [m] (0.22); ``min_cluster_size`` (40),
+Parameters (``topics.*`` and the stage's ``ClusteringConfig``)
+  ``topics.mesh_vertices``, ``topics.objects``; ``cluster_tolerance`` [m] (0.22); ``min_cluster_size`` (40),
   ``max_cluster_size`` [vertices]; ``produce_labels`` (class ids clustered, default plant, fruit);
   ``plant_separation`` [m] (0.35), ``height_map_resolution`` [m] (0.1): splitting touching canopies;
   ``ground_labels`` (soil, path, grass), ``ground_cell`` [m] (0.5), ``ground_search_radius`` [m] (5):
@@ -17,6 +17,7 @@ Parameters
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from sensor_msgs.msg import PointCloud2
@@ -26,66 +27,40 @@ from msg_adapters.clouds import pointcloud2_to_array
 from msg_adapters.stamps import stamp_to_ns
 from osiris_ros.nodes.base import OsirisNode, run_node
 from osiris_ros.nodes.qos import reliable_qos
+from osiris_ros.nodes.topics import topic
 from osiris_ros.objects import messages
 from osiris_ros.objects.clustering import ClusteringConfig, ObjectSegmenter
-from osiris_ros.semantics import PRODUCE_IDS
 
 REQUIRED_FIELDS = ("x", "y", "z", "label", "id")
 
 
+@dataclass(frozen=True)
+class ClusteringTopics:
+    mesh_vertices: str = topic("mesh_vertices", "mesh vertices updated by each keyframe")
+    objects: str = topic("objects", "output: plant objects (osiris_objects/1 JSON)")
+
+
 class ClusteringNode(OsirisNode):
+    CONFIGS = ((ClusteringTopics, "topics."), (ClusteringConfig, ""))
+
     def __init__(self, **kwargs) -> None:
         super().__init__("clustering_node", **kwargs)
-        d = ClusteringConfig()
-        config = ClusteringConfig(
-            cluster_tolerance=float(
-                self.param("cluster_tolerance", d.cluster_tolerance, "m; closer vertices join")
-            ),
-            min_cluster_size=int(
-                self.param("min_cluster_size", d.min_cluster_size, "vertices of a reported object")
-            ),
-            max_cluster_size=int(
-                self.param("max_cluster_size", d.max_cluster_size, "vertices; larger dropped")
-            ),
-            produce_labels=frozenset(
-                int(v) for v in self.param("produce_labels", sorted(PRODUCE_IDS), "class ids to cluster")
-            ),
-            plant_separation=float(
-                self.param("plant_separation", d.plant_separation, "m; least distance between plant tops")
-            ),
-            height_map_resolution=float(
-                self.param("height_map_resolution", d.height_map_resolution, "m; canopy height model cell")
-            ),
-            ground_labels=frozenset(
-                int(v)
-                for v in self.param("ground_labels", sorted(d.ground_labels), "class ids of the ground")
-            ),
-            ground_cell=float(self.param("ground_cell", d.ground_cell, "m; ground height cell")),
-            ground_search_radius=float(
-                self.param("ground_search_radius", d.ground_search_radius, "m; 0 = boxes not ground-anchored")
-            ),
-        )
-        self.segmenter = ObjectSegmenter(config)
-        self.input_topic = self.param("input_topic", "/osiris/mesh/updated_vertices")
-        self.pub = self.create_publisher(
-            String, self.param("output_topic", "/osiris/objects"), reliable_qos()
-        )
+        topics = self.declare_config(ClusteringTopics, "topics.")
+        self.segmenter = ObjectSegmenter(self.declare_config(ClusteringConfig))
+        self.input_topic = topics.mesh_vertices
+        self.pub = self.create_publisher(String, topics.objects, reliable_qos())
         self.create_subscription(PointCloud2, self.input_topic, self.on_vertices, reliable_qos())
 
     def on_vertices(self, msg: PointCloud2) -> None:
-        try:
-            cloud = pointcloud2_to_array(msg)
-            missing = [f for f in REQUIRED_FIELDS if f not in (cloud.dtype.names or ())]
-            if missing:
-                raise ValueError(f"PointCloud2 lacks fields {missing} (expected {list(REQUIRED_FIELDS)})")
-            points = np.stack([cloud["x"], cloud["y"], cloud["z"]], axis=1).astype(np.float64)
-            stamp_ns = stamp_to_ns(msg.header.stamp)
-            t0 = time.perf_counter()
-            update = self.segmenter.process(points, cloud["label"], cloud["id"], stamp_ns)
-            dt = (time.perf_counter() - t0) * 1e3
-        except ValueError as exc:
-            self.get_logger().error(f"{self.input_topic}: skipping update: {exc}")
-            return
+        cloud = pointcloud2_to_array(msg)
+        missing = [f for f in REQUIRED_FIELDS if f not in (cloud.dtype.names or ())]
+        if missing:
+            raise ValueError(f"PointCloud2 lacks fields {missing} (expected {list(REQUIRED_FIELDS)})")
+        points = np.stack([cloud["x"], cloud["y"], cloud["z"]], axis=1).astype(np.float64)
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        t0 = time.perf_counter()
+        update = self.segmenter.process(points, cloud["label"], cloud["id"], stamp_ns)
+        dt = (time.perf_counter() - t0) * 1e3
         out = messages.from_update(update, stamp_ns, msg.header.frame_id or "odom")
         self.pub.publish(String(data=messages.to_json(out)))
         self.get_logger().debug(

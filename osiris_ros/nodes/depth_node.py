@@ -1,51 +1,68 @@
 """depth_node: metric depth of every keyframe (paper III-A).
 
 Subscribes
-  ``/osiris/keyframe/{left,right}/image_rect`` (Image) and ``.../camera_info`` (backend ``sgbm``), or
-  ``/osiris/keyframe/pose`` (PoseStamped) and the left CameraInfo (backend ``ground_truth``).
+  ``osiris/keyframe/{left,right}/image_rect`` (Image) and ``.../camera_info`` (backend ``sgbm``), or
+  ``osiris/keyframe/pose`` (PoseStamped) and the left CameraInfo (backend ``ground_truth``).
 Publishes
-  ``/osiris/keyframe/depth`` (Image 32FC1, z-depth in metres, NaN = unknown), keyframe stamp.
-Parameters
+  ``osiris/keyframe/depth`` (Image 32FC1, z-depth in metres, NaN = unknown), keyframe stamp.
+Parameters (:class:`DepthNodeConfig` and ``StereoDepthConfig``; ``--help`` lists no more)
   ``backend``: ``sgbm`` (semi-global stereo matching, any rectified stereo camera) or
   ``ground_truth`` (exact depth rendered from a simulated farm, ``farm_dir``); ``min_depth``,
-  ``max_depth`` [m], ``block_size`` [px], ``uniqueness`` [%] of SGBM; ``topic_*`` to remap inputs.
+  ``max_depth`` [m], ``block_size`` [px], ``uniqueness`` [%] of SGBM; ``topics.*``.
   The paper's learned depth network is not available: no weights can be shipped yet.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 from sensor_msgs.msg import Image
 
 from msg_adapters.images import numpy_to_image
 from osiris_ros.nodes.base import run_node
-from osiris_ros.nodes.keyframe_inputs import Keyframe, KeyframeConsumer
+from osiris_ros.nodes.keyframe_inputs import Keyframe, KeyframeConsumer, KeyframeInputConfig
 from osiris_ros.nodes.qos import reliable_qos
+from osiris_ros.nodes.topics import topic
 from osiris_ros.perception.sim_truth import SimulatorTruth
 from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig
+from osiris_ros.settings import setting
 
 BACKENDS = ("sgbm", "ground_truth")
 
 
+@dataclass(frozen=True)
+class DepthTopics:
+    keyframe_left_image: str = topic("keyframe_left_image", "left keyframe image (sgbm)")
+    keyframe_right_image: str = topic("keyframe_right_image", "right keyframe image (sgbm)")
+    keyframe_left_camera_info: str = topic("keyframe_left_camera_info", "left keyframe CameraInfo")
+    keyframe_right_camera_info: str = topic("keyframe_right_camera_info", "right keyframe CameraInfo (sgbm)")
+    keyframe_pose: str = topic("keyframe_pose", "keyframe pose (ground_truth)")
+    keyframe_depth: str = topic("keyframe_depth", "output: depth image, 32FC1 metres")
+
+
+@dataclass(frozen=True)
+class DepthNodeConfig:
+    backend: str = setting("sgbm", "depth backend", choices=BACKENDS)
+    farm_dir: str = setting("", "simulated farm directory (farm model), ground_truth backend")
+    keyframes: KeyframeInputConfig = field(default_factory=KeyframeInputConfig)
+    topics: DepthTopics = field(default_factory=DepthTopics)
+
+
 class DepthNode(KeyframeConsumer):
+    CONFIGS = ((DepthNodeConfig, ""), (StereoDepthConfig, ""))
+
     def __init__(self, **kwargs) -> None:
         super().__init__("depth_node", **kwargs)
-        self.backend = self.param("backend", "sgbm", f"one of {BACKENDS}")
-        self.config = StereoDepthConfig(
-            min_depth=float(self.param("min_depth", 0.5, "m; sets the disparity search range")),
-            max_depth=float(self.param("max_depth", 10.0, "m; farther depth is unknown (NaN)")),
-            block_size=int(self.param("block_size", 5, "px; SGBM matching window")),
-            uniqueness=int(self.param("uniqueness", 10, "%; SGBM uniqueness ratio")),
-        )
-        topic = self.param("topic_out", "/osiris/keyframe/depth")
-        self.pub = self.create_publisher(Image, topic, reliable_qos())
+        node = self.declare_config(DepthNodeConfig)
+        self.backend = node.backend
+        self.config = self.declare_config(StereoDepthConfig)
+        self.pub = self.create_publisher(Image, node.topics.keyframe_depth, reliable_qos())
         self._stereo: StereoDepth | None = None
         if self.backend == "sgbm":
-            self.subscribe_keyframes(("left", "right"), need_right_camera=True)
-        elif self.backend == "ground_truth":
-            self.truth = SimulatorTruth(self.param("farm_dir", "", "simulated farm directory (farm model)"))
-            self.subscribe_keyframes(("pose",))
+            self.subscribe_keyframes(("left", "right"), node.topics, node.keyframes, need_right_camera=True)
         else:
-            raise ValueError(f"depth_node: parameter backend={self.backend!r}: expected one of {BACKENDS}")
+            self.truth = SimulatorTruth(node.farm_dir)
+            self.subscribe_keyframes(("pose",), node.topics, node.keyframes)
         self.get_logger().info(f"depth backend: {self.backend}")
 
     def on_keyframe(self, keyframe: Keyframe) -> None:

@@ -1,16 +1,17 @@
 """keyframe_node: stereo ORB visual odometry and keyframe selection (paper III-A).
 
-Subscribes
-  <left_topic>, <right_topic>        sensor_msgs/Image (or CompressedImage on <topic>/compressed
+Subscribes (topics.*; defaults relative, zed/zed_node/...)
+  topics.left_image, .right_image    sensor_msgs/Image (or CompressedImage on <topic>/compressed
                                      when `compressed` is true), rectified, mono8/bgr8/bgra8/rgb8
-  <left_info_topic>, <right_info_topic>  sensor_msgs/CameraInfo (baseline from the right P)
-  <odometry_topic>                   nav_msgs/Odometry, only when odometry_source = "topic"
+  topics.{left,right}_camera_info    sensor_msgs/CameraInfo (baseline from the right P)
+  topics.external_odometry           nav_msgs/Odometry, only when odometry_source = "topic"
 Publishes (every message carries the original left image stamp)
-  /osiris/odometry                   nav_msgs/Odometry of base_link in odom, every frame (twist in
+  osiris/odometry                    nav_msgs/Odometry of base_link in odom, every frame (twist in
                                      base_link from the motion since the previous frame)
-  /osiris/keyframe/{left,right}/image_rect, /osiris/keyframe/{left,right}/camera_info
-  /osiris/keyframe/pose              geometry_msgs/PoseStamped of the left optical frame in odom
-Parameters: see config/osiris.yaml (keyframe_node section) and declare calls below.
+  osiris/keyframe/{left,right}/image_rect, osiris/keyframe/{left,right}/camera_info
+  osiris/keyframe/pose               geometry_msgs/PoseStamped of the left optical frame in odom
+Parameters: :class:`KeyframeNodeConfig` and the stage's ``VOConfig`` (features.*, stereo.*,
+tracking.*, keyframes.*, mount.*); config/osiris.yaml lists them with their meaning.
 Left/right images are paired by stamp within `sync_tolerance_ms`. Until both CameraInfo
 arrived, one warning is logged and pairs wait (only the latest one is kept, and processed
 when the CameraInfo arrives). Bad input is logged and skipped; the node keeps running.
@@ -19,6 +20,7 @@ when the CameraInfo arrives). Bad input is logged and skipped; the node keeps ru
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass, field
 from typing import Any
 
 from geometry_msgs.msg import PoseStamped
@@ -32,61 +34,59 @@ from msg_adapters.poses import matrix_to_odometry, matrix_to_pose_stamped, odome
 from msg_adapters.stamps import stamp_to_ns
 from osiris_ros.nodes.base import OsirisNode, run_node
 from osiris_ros.nodes.qos import reliable_qos, sensor_qos
+from osiris_ros.nodes.topics import topic
 from osiris_ros.odometry.external import ExternalOdometry, PoseBuffer
-from osiris_ros.odometry.features import FeatureConfig, to_gray
-from osiris_ros.odometry.keyframes import KeyframeConfig, body_twist
-from osiris_ros.odometry.stereo import StereoCamera, StereoConfig
+from osiris_ros.odometry.features import to_gray
+from osiris_ros.odometry.keyframes import body_twist
+from osiris_ros.odometry.stereo import StereoCamera
 from osiris_ros.odometry.sync import StampPairer
 from osiris_ros.odometry.vo import StereoVO, VOConfig, VOResult
-from osiris_ros.odometry.world import MountConfig
+from osiris_ros.settings import setting
 
-ZED = "/zed/zed_node"
+
+@dataclass(frozen=True)
+class KeyframeTopics:
+    left_image: str = topic("left_image", "left rectified image (+ /compressed when compressed)")
+    right_image: str = topic("right_image", "right rectified image (+ /compressed when compressed)")
+    left_camera_info: str = topic("left_camera_info", "left CameraInfo")
+    right_camera_info: str = topic("right_camera_info", "right CameraInfo (baseline from its P)")
+    external_odometry: str = topic("external_odometry", "ego-motion source when odometry_source = topic")
+    odometry: str = topic("odometry", "output: odometry of base_link in odom, every frame")
+    keyframe_left_image: str = topic("keyframe_left_image", "output: left keyframe image")
+    keyframe_right_image: str = topic("keyframe_right_image", "output: right keyframe image")
+    keyframe_left_camera_info: str = topic("keyframe_left_camera_info", "output: left keyframe CameraInfo")
+    keyframe_right_camera_info: str = topic("keyframe_right_camera_info", "output: right keyframe CameraInfo")
+    keyframe_pose: str = topic("keyframe_pose", "output: keyframe pose (left optical frame in odom)")
+
+
+@dataclass(frozen=True)
+class KeyframeNodeConfig:
+    compressed: bool = setting(False, "subscribe to CompressedImage <topic>/compressed")
+    reliable_sensors: bool = setting(False, "RELIABLE sensor QoS (lock-step bag replay)")
+    odometry_source: str = setting(
+        "vo", "ego-motion: our stereo VO, or an odometry topic", choices=("vo", "topic")
+    )
+    odom_frame: str = setting("odom", "world frame of the odometry")
+    base_frame: str = setting("base_link", "robot frame of the odometry")
+    sync_tolerance_ms: float = setting(5.0, "ms; left and right image stamps paired within it", lo=0)
+    odometry_tolerance_ms: float = setting(50.0, "ms; stamp tolerance of the external odometry", lo=0)
+    topics: KeyframeTopics = field(default_factory=KeyframeTopics)
 
 
 class KeyframeNode(OsirisNode):
     """Pairs stereo frames, runs StereoVO (or external odometry), publishes odometry and keyframes."""
 
+    CONFIGS = ((KeyframeNodeConfig, ""), (VOConfig, ""))
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("keyframe_node", **kwargs)
-        p = self.param
-        self.compressed = bool(p("compressed", False, "subscribe to CompressedImage <topic>/compressed"))
-        reliable = bool(p("reliable_sensors", False, "RELIABLE sensor QoS (lock-step bag replay)"))
-        self.source = str(p("odometry_source", "vo", "vo | topic"))
-        if self.source not in ("vo", "topic"):
-            raise ValueError(f"odometry_source must be 'vo' or 'topic', got {self.source!r}")
-        self.odom_frame = str(p("odom_frame", "odom"))
-        self.base_frame = str(p("base_frame", "base_link"))
-        m, k, f, st, vo = MountConfig(), KeyframeConfig(), FeatureConfig(), StereoConfig(), VOConfig()
-        self.mount = MountConfig(
-            camera_height=float(p("camera_height", m.camera_height, "m, left camera above the ground")),
-            camera_pitch_deg=float(p("camera_pitch_deg", m.camera_pitch_deg, "deg, positive looking down")),
-            camera_roll_deg=float(p("camera_roll_deg", m.camera_roll_deg, "deg about the forward axis")),
-            estimate_ground=bool(p("estimate_ground", m.estimate_ground, "fit the ground plane at start")),
-        )
-        self.kf_cfg = KeyframeConfig(
-            min_translation_m=float(p("keyframe_translation_m", k.min_translation_m, "m of camera travel")),
-            min_rotation_deg=float(p("keyframe_rotation_deg", k.min_rotation_deg, "deg of camera rotation")),
-            min_tracked_ratio=float(
-                p("keyframe_tracked_ratio", k.min_tracked_ratio, "tracked / tracked just after the keyframe")
-            ),
-        )
-        self.vo_cfg = VOConfig(
-            features=FeatureConfig(
-                n_features=int(p("orb_features", f.n_features, "ORB keypoints per image")),
-                fast_threshold=int(p("orb_fast_threshold", f.fast_threshold, "FAST threshold, grey levels")),
-            ),
-            stereo=StereoConfig(
-                max_depth_baselines=float(
-                    p("max_depth_baselines", st.max_depth_baselines, "farthest stereo point, in baselines")
-                )
-            ),
-            keyframes=self.kf_cfg,
-            mount=self.mount,
-            local_map_keyframes=int(
-                p("local_map_keyframes", vo.local_map_keyframes, "keyframes whose points are tracked")
-            ),
-        )
-        self.pairer = StampPairer(int(float(p("sync_tolerance_ms", 5.0)) * 1e6))
+        cfg = self.declare_config(KeyframeNodeConfig)
+        self.compressed = cfg.compressed
+        self.source = cfg.odometry_source
+        self.odom_frame, self.base_frame = cfg.odom_frame, cfg.base_frame
+        self.vo_cfg = self.declare_config(VOConfig)
+        self.mount, self.kf_cfg = self.vo_cfg.mount, self.vo_cfg.keyframes
+        self.pairer = StampPairer(int(cfg.sync_tolerance_ms * 1e6))
         self.infos: list[Any] = [None, None]
         self.vo: StereoVO | None = None
         self.external: ExternalOdometry | None = None
@@ -94,37 +94,30 @@ class KeyframeNode(OsirisNode):
         self._held: tuple | None = None
         self._last_pose: tuple[int, Any] | None = None  # (stamp ns, pose) of the last odometry, for twist
 
-        sqos, out = sensor_qos(reliable), reliable_qos()
-        topics = (
-            str(p("left_topic", f"{ZED}/left/image_rect_color")),
-            str(p("right_topic", f"{ZED}/right/image_rect_color")),
-        )
-        info_topics = (
-            str(p("left_info_topic", f"{ZED}/left/camera_info")),
-            str(p("right_info_topic", f"{ZED}/right/camera_info")),
-        )
+        t = cfg.topics
+        sqos, out = sensor_qos(cfg.reliable_sensors), reliable_qos()
+        topics = (t.left_image, t.right_image)
+        info_topics = (t.left_camera_info, t.right_camera_info)
         self.image_topics = tuple(t + "/compressed" if self.compressed else t for t in topics)
         img_type = CompressedImage if self.compressed else Image
         for side in (0, 1):
             self.create_subscription(img_type, self.image_topics[side], self._image_cb(side), sqos)
             self.create_subscription(CameraInfo, info_topics[side], self._info_cb(side), sqos)
-        odom_topic = str(p("odometry_topic", f"{ZED}/odom", "ego-motion source when odometry_source = topic"))
-        tol = int(float(p("odometry_tolerance_ms", 50.0, "stamp tolerance of that odometry")) * 1e6)
         if self.source == "topic":
             self.external = ExternalOdometry(self.mount, self.kf_cfg)
-            self.odom_buffer = PoseBuffer(tol)
+            self.odom_buffer = PoseBuffer(int(cfg.odometry_tolerance_ms * 1e6))
             self.waiting: deque = deque(maxlen=30)
-            self.create_subscription(Odometry, odom_topic, self._odom_cb, sqos)
-        prefix = str(p("output_prefix", "/osiris")).rstrip("/")
-        self.pub_odom = self.create_publisher(Odometry, f"{prefix}/odometry", out)
+            self.create_subscription(Odometry, t.external_odometry, self._odom_cb, sqos)
+        self.pub_odom = self.create_publisher(Odometry, t.odometry, out)
         self.pub_img = [
-            self.create_publisher(Image, f"{prefix}/keyframe/{s}/image_rect", out) for s in ("left", "right")
+            self.create_publisher(Image, name, out)
+            for name in (t.keyframe_left_image, t.keyframe_right_image)
         ]
         self.pub_info = [
-            self.create_publisher(CameraInfo, f"{prefix}/keyframe/{s}/camera_info", out)
-            for s in ("left", "right")
+            self.create_publisher(CameraInfo, name, out)
+            for name in (t.keyframe_left_camera_info, t.keyframe_right_camera_info)
         ]
-        self.pub_pose = self.create_publisher(PoseStamped, f"{prefix}/keyframe/pose", out)
+        self.pub_pose = self.create_publisher(PoseStamped, t.keyframe_pose, out)
 
     # -- callbacks ----------------------------------------------------------------------------
     def _info_cb(self, side: int):

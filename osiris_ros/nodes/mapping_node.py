@@ -1,13 +1,14 @@
 """mapping_node: the mesh vertices each keyframe updates (paper III-A), in a reduced form.
 
 Subscribes
-  ``/osiris/keyframe/depth`` (Image 32FC1 m), ``/osiris/keyframe/semantics`` (Image mono8),
-  ``/osiris/keyframe/pose`` (PoseStamped, left optical frame in odom), left CameraInfo.
+  ``osiris/keyframe/depth`` (Image 32FC1 m), ``osiris/keyframe/semantics`` (Image mono8),
+  ``osiris/keyframe/pose`` (PoseStamped, left optical frame in odom), left CameraInfo.
 Publishes
-  ``/osiris/mesh/updated_vertices`` (PointCloud2: x, y, z float32, label uint8, id uint32) and
-  ``/osiris/places`` (String, ``osiris_places/1`` JSON), both with the keyframe stamp.
+  ``osiris/mesh/updated_vertices`` (PointCloud2: x, y, z float32, label uint8, id uint32) and
+  ``osiris/places`` (String, ``osiris_places/1`` JSON), both with the keyframe stamp.
 Parameters
-  ``voxel_size`` [m], ``max_depth`` [m], ``stride`` [px], ``frame_id`` (odom).
+  ``voxel_size`` [m], ``max_depth`` [m], ``stride`` [px] (``VoxelVerticesConfig``), ``frame_id``
+  (odom), ``topics.*`` (:class:`MappingNodeConfig`).
 
 Today this node integrates labelled voxel vertices with stable ids (``mapping/voxel_vertices.py``):
 the semantic TSDF, marching-cubes mesh, ESDF and GVD path graph are not implemented yet, so the
@@ -17,6 +18,7 @@ places it publishes are empty and no mesh marker is published. It says so when i
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass, field
 
 import numpy as np
 from sensor_msgs.msg import PointCloud2
@@ -26,27 +28,44 @@ from msg_adapters.clouds import array_to_pointcloud2
 from msg_adapters.stamps import make_header, ns_to_stamp
 from osiris_ros.mapping.voxel_vertices import VoxelVertexMap, VoxelVerticesConfig
 from osiris_ros.nodes.base import run_node
-from osiris_ros.nodes.keyframe_inputs import Keyframe, KeyframeConsumer
+from osiris_ros.nodes.keyframe_inputs import Keyframe, KeyframeConsumer, KeyframeInputConfig
 from osiris_ros.nodes.qos import reliable_qos
+from osiris_ros.nodes.topics import topic
+from osiris_ros.settings import setting
 
 VERTEX_DTYPE = np.dtype([("x", np.float32), ("y", np.float32), ("z", np.float32),
                          ("label", np.uint8), ("id", np.uint32)])
 
 
+@dataclass(frozen=True)
+class MappingTopics:
+    keyframe_depth: str = topic("keyframe_depth", "keyframe depth image")
+    keyframe_semantics: str = topic("keyframe_semantics", "keyframe class-id image")
+    keyframe_pose: str = topic("keyframe_pose", "keyframe pose")
+    keyframe_left_camera_info: str = topic("keyframe_left_camera_info", "left keyframe CameraInfo")
+    mesh_vertices: str = topic("mesh_vertices", "output: mesh vertices updated by each keyframe")
+    places: str = topic("places", "output: places (osiris_places/1 JSON)")
+
+
+@dataclass(frozen=True)
+class MappingNodeConfig:
+    frame_id: str = setting("odom", "world frame of the published vertices and places")
+    keyframes: KeyframeInputConfig = field(default_factory=KeyframeInputConfig)
+    topics: MappingTopics = field(default_factory=MappingTopics)
+
+
 class MappingNode(KeyframeConsumer):
+    CONFIGS = ((MappingNodeConfig, ""), (VoxelVerticesConfig, ""))
+
     def __init__(self, **kwargs) -> None:
         super().__init__("mapping_node", **kwargs)
-        self.vertex_map = VoxelVertexMap(VoxelVerticesConfig(
-            voxel_size=float(self.param("voxel_size", 0.05, "m; one vertex per voxel")),
-            max_depth=float(self.param("max_depth", 10.0, "m; farther depth is not integrated")),
-            stride=int(self.param("stride", 2, "px between back-projected pixels")),
-        ))
-        self.frame_id = self.param("frame_id", "odom")
+        node = self.declare_config(MappingNodeConfig)
+        self.vertex_map = VoxelVertexMap(self.declare_config(VoxelVerticesConfig))
+        self.frame_id = node.frame_id
         qos = reliable_qos()
-        self.vertices_pub = self.create_publisher(
-            PointCloud2, self.param("topic_vertices", "/osiris/mesh/updated_vertices"), qos)
-        self.places_pub = self.create_publisher(String, self.param("topic_places", "/osiris/places"), qos)
-        self.subscribe_keyframes(("depth", "semantics", "pose"))
+        self.vertices_pub = self.create_publisher(PointCloud2, node.topics.mesh_vertices, qos)
+        self.places_pub = self.create_publisher(String, node.topics.places, qos)
+        self.subscribe_keyframes(("depth", "semantics", "pose"), node.topics, node.keyframes)
         self.get_logger().warning(
             "reduced mapping: labelled voxel vertices only; semantic TSDF, mesh, ESDF and GVD places "
             "are not implemented yet (places are published empty)"

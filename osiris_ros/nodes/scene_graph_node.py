@@ -1,17 +1,18 @@
 """scene_graph_node: the scene-graph updater (paper III-D) and scene-level reasoning (III-E ... III-G).
 
 Subscribes
-  ``/osiris/places`` (std_msgs/String, ``osiris_places/1`` JSON, see ``osiris_ros/graph/updater.py``)
-  ``/osiris/objects`` (std_msgs/String, ``osiris_objects/1`` JSON, see ``osiris_ros/objects/messages.py``)
+  ``osiris/places`` (std_msgs/String, ``osiris_places/1`` JSON, see ``osiris_ros/graph/updater.py``)
+  ``osiris/objects`` (std_msgs/String, ``osiris_objects/1`` JSON, see ``osiris_ros/objects/messages.py``)
   joined by keyframe stamp (exact time; a half waits ``join_timeout`` s for its partner).
 Publishes
-  ``/osiris/scene_graph`` (std_msgs/String, latched: RELIABLE + TRANSIENT_LOCAL, depth 1): the whole
+  ``osiris/scene_graph`` (std_msgs/String, latched: RELIABLE + TRANSIENT_LOCAL, depth 1): the whole
   graph as ``osiris_scene_graph/1`` JSON (``osiris_ros/graph/json_io.py``) after every keyframe;
-  ``/osiris/scene_graph/markers`` (visualization_msgs/MarkerArray) for RViz.
+  ``osiris/scene_graph/markers`` (visualization_msgs/MarkerArray) for RViz.
 Services
   ``~/save`` (std_srvs/Trigger): write the graph to ``save_path`` now.
-Parameters
-  ``places_topic``, ``objects_topic``, ``graph_topic``, ``markers_topic``, ``frame_id`` (odom);
+Parameters (:class:`SceneGraphNodeConfig`, the updater's ``UpdaterConfig``)
+  ``topics.places``, ``topics.objects``, ``topics.scene_graph``, ``topics.scene_graph_markers``,
+  ``frame_id`` (odom);
   ``join_timeout`` [s] (1.0; 0 = never wait); ``save_path`` ('' = none; also saved on shutdown);
   ``reason_every`` [keyframes] (1); ``farm.*``: the farm profile of the reasoning
   (``osiris_ros.reasoning.scene.SceneConfig``: row_spacing_min/max, parallel_tolerance_deg,
@@ -21,7 +22,7 @@ Parameters
 from __future__ import annotations
 
 import time
-from dataclasses import fields
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 from std_msgs.msg import String
@@ -32,10 +33,12 @@ from msg_adapters import markers as mk
 from osiris_ros.graph import json_io
 from osiris_ros.graph.scene_graph import Layer, SceneGraph
 from osiris_ros.graph.updater import SceneGraphUpdater, StampJoiner, UpdaterConfig, places_from_json
-from osiris_ros.nodes.base import OsirisNode, run_node
+from osiris_ros.nodes.base import OsirisNode, StartupError, run_node
 from osiris_ros.nodes.qos import LATCHED_QOS, reliable_qos
+from osiris_ros.nodes.topics import topic
 from osiris_ros.objects import messages
 from osiris_ros.reasoning.scene import SceneConfig
+from osiris_ros.settings import setting
 
 LAYER_COLORS = {
     Layer.PATHS: (0.2, 0.5, 1.0),
@@ -46,29 +49,40 @@ LAYER_COLORS = {
 }
 
 
+@dataclass(frozen=True)
+class SceneGraphTopics:
+    places: str = topic("places", "places of each keyframe (osiris_places/1 JSON)")
+    objects: str = topic("objects", "plant objects of each keyframe (osiris_objects/1 JSON)")
+    scene_graph: str = topic("scene_graph", "output, latched: the whole graph (osiris_scene_graph/1 JSON)")
+    scene_graph_markers: str = topic("scene_graph_markers", "output, latched: RViz markers of the graph")
+
+
+@dataclass(frozen=True)
+class SceneGraphNodeConfig:
+    frame_id: str = setting("odom", "world frame of the graph")
+    save_path: str = setting("", "file the graph is saved to on shutdown and on ~/save ('' = none)")
+    join_timeout: float = setting(1.0, "s a places/objects half waits for its partner (0 = never)", lo=0)
+    topics: SceneGraphTopics = field(default_factory=SceneGraphTopics)
+
+
 class SceneGraphNode(OsirisNode):
+    CONFIGS = ((SceneGraphNodeConfig, ""), (UpdaterConfig, ""))
+
     def __init__(self, **kwargs) -> None:
         super().__init__("scene_graph_node", **kwargs)
-        self.frame_id = self.param("frame_id", "odom")
-        self.save_path = self.param("save_path", "", "file the graph is saved to on shutdown / ~/save")
-        timeout = float(self.param("join_timeout", 1.0, "s a places/objects half waits for its partner"))
-        farm = SceneConfig.from_mapping(
-            {
-                f.name: self.param(f"farm.{f.name}", getattr(SceneConfig(), f.name))
-                for f in fields(SceneConfig)
-            }
-        )
-        self.updater = SceneGraphUpdater(UpdaterConfig(farm, reason_every=int(self.param("reason_every", 1))))
-        self.joiner = StampJoiner(int(timeout * 1e9))
+        cfg = self.declare_config(SceneGraphNodeConfig)
+        updater_cfg = self.declare_config(UpdaterConfig)
+        try:  # the farm profile's own cross-checks (row spacing bounds)
+            SceneConfig.from_mapping(asdict(updater_cfg.farm))
+        except ValueError as exc:
+            raise StartupError(f"scene_graph_node: {exc}") from None
+        self.frame_id, self.save_path = cfg.frame_id, cfg.save_path
+        self.updater = SceneGraphUpdater(updater_cfg)
+        self.joiner = StampJoiner(int(cfg.join_timeout * 1e9))
         self.writer = json_io.DocumentWriter(self.updater.graph)
-        self.places_topic = self.param("places_topic", "/osiris/places")
-        self.objects_topic = self.param("objects_topic", "/osiris/objects")
-        self.graph_pub = self.create_publisher(
-            String, self.param("graph_topic", "/osiris/scene_graph"), LATCHED_QOS
-        )
-        self.marker_pub = self.create_publisher(
-            MarkerArray, self.param("markers_topic", "/osiris/scene_graph/markers"), LATCHED_QOS
-        )
+        self.places_topic, self.objects_topic = cfg.topics.places, cfg.topics.objects
+        self.graph_pub = self.create_publisher(String, cfg.topics.scene_graph, LATCHED_QOS)
+        self.marker_pub = self.create_publisher(MarkerArray, cfg.topics.scene_graph_markers, LATCHED_QOS)
         self.create_subscription(String, self.places_topic, self.on_places, reliable_qos())
         self.create_subscription(String, self.objects_topic, self.on_objects, reliable_qos())
         self.create_service(Trigger, "~/save", self.on_save)
@@ -85,12 +99,7 @@ class SceneGraphNode(OsirisNode):
         self._receive(msg, self.objects_topic, messages.from_json)
 
     def _receive(self, msg: String, topic: str, parse) -> None:
-        try:
-            doc = parse(msg.data)
-        except ValueError as exc:
-            self.get_logger().error(f"{topic}: skipping message: {exc}")
-            return
-        self.joiner.add(doc, self._now_ns())
+        self.joiner.add(parse(msg.data), self._now_ns())
         self.flush()
 
     # ---------------------------------------------------------------- update + output
@@ -99,8 +108,8 @@ class SceneGraphNode(OsirisNode):
             t0 = time.perf_counter()
             try:
                 delta = self.updater.update(stamp_ns, places, objects)
-            except (ValueError, KeyError) as exc:
-                self.get_logger().error(f"keyframe {stamp_ns}: skipping update: {exc}")
+            except Exception as exc:  # noqa: BLE001 - the guard's report; the graph is then rebuilt
+                self.report_skipped("graph update", exc, "places and objects in range")
                 self.writer.rebuild()  # the failed update may have applied part of its changes
                 continue
             self.writer.apply(delta)

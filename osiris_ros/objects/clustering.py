@@ -26,7 +26,7 @@ vertices), and its node position is the centre of that box, as Hydra's object no
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import ndimage
@@ -37,6 +37,7 @@ from skimage.segmentation import watershed
 
 from osiris_ros.objects.objects import GroundHeights, ObjectMap, ObjectUpdate, PlantObject, VertexSet
 from osiris_ros.semantics import PRODUCE_IDS
+from osiris_ros.settings import setting
 
 
 @dataclass(frozen=True)
@@ -55,15 +56,15 @@ class ClusteringConfig:
     per ``ground_cell``; a plant's box reaches down to the ground found within
     ``ground_search_radius`` of it (0 disables)."""
 
-    cluster_tolerance: float = 0.22
-    min_cluster_size: int = 40
-    max_cluster_size: int = 1_000_000
-    produce_labels: frozenset[int] = field(default=PRODUCE_IDS)
-    plant_separation: float = 0.35
-    height_map_resolution: float = 0.1
-    ground_labels: frozenset[int] = field(default=frozenset({1, 2, 7}))
-    ground_cell: float = 0.5
-    ground_search_radius: float = 5.0
+    cluster_tolerance: float = setting(0.22, "m; closer vertices join one object", lo=0, lo_open=True)
+    min_cluster_size: int = setting(40, "vertices of a reported object", lo=1)
+    max_cluster_size: int = setting(1_000_000, "vertices; larger clusters are dropped", lo=1)
+    produce_labels: frozenset[int] = setting(PRODUCE_IDS, "class ids clustered into plants", lo=0, hi=255)
+    plant_separation: float = setting(0.35, "m; least distance between plant tops (0 = no split)", lo=0)
+    height_map_resolution: float = setting(0.1, "m; canopy height model cell", lo=0, lo_open=True)
+    ground_labels: frozenset[int] = setting(frozenset({1, 2, 7}), "class ids of the ground", lo=0, hi=255)
+    ground_cell: float = setting(0.5, "m; ground height cell", lo=0, lo_open=True)
+    ground_search_radius: float = setting(5.0, "m; 0 = boxes not ground-anchored", lo=0)
 
     def __post_init__(self) -> None:
         if not self.cluster_tolerance > 0:

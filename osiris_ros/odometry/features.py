@@ -13,17 +13,19 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from osiris_ros.settings import setting
+
 
 @dataclass
 class FeatureConfig:
     """ORB and bucketing parameters (pixels refer to the full-resolution image)."""
 
-    n_features: int = 1200  # keypoints kept per image after bucketing
-    scale_factor: float = 1.2  # pyramid scale between ORB levels
-    n_levels: int = 4  # ORB pyramid levels
-    fast_threshold: int = 12  # FAST intensity threshold (grey levels)
-    grid_cols: int = 14  # bucketing cells across the image width (square cells)
-    oversample: float = 2.0  # detected / kept ratio before bucketing
+    n_features: int = setting(1200, "ORB keypoints kept per image after bucketing", lo=1)
+    scale_factor: float = setting(1.2, "pyramid scale between ORB levels", lo=1, lo_open=True, hi=2)
+    n_levels: int = setting(4, "ORB pyramid levels", lo=1, hi=16)
+    fast_threshold: int = setting(12, "FAST intensity threshold, grey levels", lo=1, hi=255)
+    grid_cols: int = setting(14, "bucketing cells across the image width (square cells)", lo=1)
+    oversample: float = setting(2.0, "detected / kept keypoints before bucketing", lo=1)
 
 
 @dataclass

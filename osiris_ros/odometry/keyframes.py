@@ -13,12 +13,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from osiris_ros.settings import setting
+
 
 @dataclass
 class KeyframeConfig:
-    min_translation_m: float = 0.4  # camera displacement since the last keyframe
-    min_rotation_deg: float = 12.0  # camera rotation since the last keyframe
-    min_tracked_ratio: float = 0.5  # tracked now / tracked in the first frame after the last keyframe
+    min_translation_m: float = setting(0.4, "m; camera travel since the last keyframe that makes one", lo=0)
+    min_rotation_deg: float = setting(12.0, "deg; camera rotation since the last keyframe", lo=0, hi=180)
+    min_tracked_ratio: float = setting(
+        0.5, "tracked now / tracked just after the last keyframe, below it a keyframe", lo=0, hi=1
+    )
 
 
 def relative_motion(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from osiris_ros.settings import setting
+
 from .features import Features
 
 
@@ -77,17 +79,17 @@ class StereoCamera:
 
 @dataclass
 class StereoConfig:
-    row_band_px: float = 1.5  # epipolar band half-width at octave 0 (scaled by the octave's scale)
-    max_hamming: int = 60  # ORB descriptor distance accepted (of 256 bits)
-    ratio: float = 0.85  # Lowe ratio best / second best in the band
-    min_depth: float = 0.3  # m
+    row_band_px: float = setting(1.5, "px; epipolar band half-width at octave 0", lo=0)
+    max_hamming: int = setting(60, "ORB descriptor distance accepted (of 256 bits)", lo=0, hi=256)
+    ratio: float = setting(0.85, "Lowe ratio best / second best in the band", lo=0, lo_open=True, hi=1)
+    min_depth: float = setting(0.3, "m; nearest stereo point", lo=0, lo_open=True)
     # Farthest point kept, in baselines (6 m for the ZED's 0.12 m): depth error grows with Z^2
     # and far points only constrain rotation, so frame-to-map tracking without bundle adjustment
     # uses close points, as ORB-SLAM2 does for single-frame stereo points (40 baselines).
-    max_depth_baselines: float = 50.0
-    patch_half: int = 5  # SAD patch half size (px, level 0)
-    search_half: int = 3  # sub-pixel search half range around the ORB match (px)
-    max_patch_mad: float = 14.0  # mean absolute (zero-mean) patch difference accepted, grey levels
+    max_depth_baselines: float = setting(50.0, "farthest stereo point, in baselines", lo=0, lo_open=True)
+    patch_half: int = setting(5, "px; SAD patch half size at level 0", lo=1)
+    search_half: int = setting(3, "px; sub-pixel search half range around the ORB match", lo=0)
+    max_patch_mad: float = setting(14.0, "grey levels; mean absolute zero-mean patch difference", lo=0)
 
 
 @dataclass

@@ -17,21 +17,23 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from osiris_ros.settings import setting
+
 from .features import Features
 from .stereo import StereoCamera, best_two, hamming
 
 
 @dataclass
 class TrackingConfig:
-    search_radius_px: float = 20.0  # projection-guided search radius with the motion prediction
-    refine_radius_px: float = 5.0  # search radius of the second pass with the estimated pose
-    max_candidates: int = 8  # nearest keypoints examined per projected map point
-    max_hamming: int = 64  # ORB descriptor distance accepted
-    ratio: float = 0.9  # Lowe ratio between the two best candidate keypoints
-    reproj_px: float = 2.0  # inlier reprojection error (px, at octave 0; scaled by octave)
-    ransac_iterations: int = 100
-    min_inliers: int = 25  # fewer inliers = tracking lost
-    min_matches_guided: int = 40  # below this the guided search falls back to global matching
+    search_radius_px: float = setting(20.0, "px; projection-guided search radius", lo=0, lo_open=True)
+    refine_radius_px: float = setting(5.0, "px; search radius of the pass with the estimated pose", lo=0)
+    max_candidates: int = setting(8, "nearest keypoints examined per projected map point", lo=1)
+    max_hamming: int = setting(64, "ORB descriptor distance accepted (of 256 bits)", lo=0, hi=256)
+    ratio: float = setting(0.9, "Lowe ratio between the two best candidates", lo=0, lo_open=True, hi=1)
+    reproj_px: float = setting(2.0, "px; inlier reprojection error at octave 0", lo=0, lo_open=True)
+    ransac_iterations: int = setting(100, "PnP RANSAC iterations", lo=1)
+    min_inliers: int = setting(25, "fewer PnP inliers = tracking lost", lo=3)
+    min_matches_guided: int = setting(40, "below it the guided search falls back to global matching", lo=0)
 
 
 def se3_to_rt(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

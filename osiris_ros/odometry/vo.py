@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from osiris_ros.settings import setting
+
 from .features import FeatureConfig, Features, OrbExtractor
 from .keyframes import KeyframeConfig, KeyframeSelector
 from .stereo import StereoCamera, StereoConfig, StereoMatcher
@@ -31,9 +33,9 @@ class VOConfig:
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     mount: MountConfig = field(default_factory=MountConfig)
-    local_map_keyframes: int = 5  # keyframes whose points form the local map
-    min_stereo_points: int = 50  # a keyframe needs this many triangulated points
-    constant_velocity: bool = True  # predict with the last inter-frame motion
+    local_map_keyframes: int = setting(5, "keyframes whose points form the local map", lo=1)
+    min_stereo_points: int = setting(50, "a keyframe needs this many triangulated points", lo=1)
+    constant_velocity: bool = setting(True, "predict with the last inter-frame motion")
 
 
 @dataclass

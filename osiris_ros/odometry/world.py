@@ -14,18 +14,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from osiris_ros.settings import setting
+
 # Columns: optical x (right), y (down), z (forward) expressed in base_link (x fwd, y left, z up).
 R_BASE_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
 @dataclass
 class MountConfig:
-    camera_height: float = 0.7  # m above the ground
-    camera_pitch_deg: float = 10.0  # positive = looking down
-    camera_roll_deg: float = 0.0
-    estimate_ground: bool = False  # replace height/pitch/roll by a ground-plane fit of the first frame
-    ground_ransac_threshold: float = 0.03  # m, plane inlier distance
-    ground_max_tilt_deg: float = 30.0  # plane normal must be within this of the nominal up
+    camera_height: float = setting(0.7, "m; left camera above the ground", lo=0, lo_open=True, hi=10)
+    camera_pitch_deg: float = setting(10.0, "deg; positive = looking down", lo=-90, hi=90)
+    camera_roll_deg: float = setting(0.0, "deg about the forward axis", lo=-90, hi=90)
+    estimate_ground: bool = setting(False, "replace height/pitch/roll by a ground-plane fit at start")
+    ground_ransac_threshold: float = setting(0.03, "m; ground-plane inlier distance", lo=0, lo_open=True)
+    ground_max_tilt_deg: float = setting(30.0, "deg; plane normal within this of the nominal up", lo=0, hi=90)
 
 
 def rot_x(a: float) -> np.ndarray:

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from osiris_ros.settings import setting
+
 
 @dataclass(frozen=True)
 class StereoDepthConfig:
@@ -21,13 +23,13 @@ class StereoDepthConfig:
     ``min_depth`` [m] sets the disparity search range; ``block_size`` [px] is the matching window;
     ``uniqueness`` [%] rejects ambiguous matches; ``speckle_*`` removes small disparity blobs."""
 
-    min_depth: float = 0.5
-    max_depth: float = 10.0
-    block_size: int = 5
-    uniqueness: int = 10
-    speckle_window: int = 100
-    speckle_range: int = 2
-    min_disparity_px: float = 1.0
+    min_depth: float = setting(0.5, "m; nearest depth, sets the disparity search range", lo=0, lo_open=True)
+    max_depth: float = setting(10.0, "m; farther depth is unknown (NaN)", lo=0, lo_open=True)
+    block_size: int = setting(5, "px; SGBM matching window (odd)", lo=1, hi=51)
+    uniqueness: int = setting(10, "%; SGBM uniqueness ratio", lo=0, hi=100)
+    speckle_window: int = setting(100, "px; disparity blobs smaller than this are removed (0 = off)", lo=0)
+    speckle_range: int = setting(2, "px; disparity variation within one speckle blob", lo=0)
+    min_disparity_px: float = setting(1.0, "px; smaller disparities are unknown", lo=0)
 
 
 class StereoDepth:
