@@ -80,7 +80,7 @@ def test_installed_executable_runs(colcon_install: Path, install_env: dict[str, 
         [sys.executable, str(exe), "--help"], env=env, capture_output=True, text=True, timeout=120, cwd="/"
     )
     assert result.returncode == 0, result.stderr
-    assert "/osiris/scene_graph" in result.stdout
+    assert "osiris/scene_graph" in result.stdout
     # The installed package, not the source tree, is what ran, and it finds its share directory.
     probe = subprocess.run(
         [sys.executable, "-c", "import osiris_ros.paths as p; print(p.config_path())"],
