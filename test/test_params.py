@@ -121,8 +121,9 @@ def test_shipped_params_file_is_generated_from_the_declarations() -> None:
     ],
 )
 def test_running_node_declares_exactly_the_generated_parameters(node: str, overrides: list[str]) -> None:
+    """Each node started with the shipped params file declares what the generator lists."""
     context = Context()
-    args = [a for p in overrides for a in ("-p", p)]
+    args = ["--params-file", str(ROOT / "config" / "osiris.yaml"), *(a for p in overrides for a in ("-p", p))]
     rclpy.init(args=["probe", "--ros-args", *args], context=context)
     try:
         instance = node_class(node)(context=context)

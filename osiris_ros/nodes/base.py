@@ -102,7 +102,8 @@ class OsirisNode(Node):
         values: dict[str, Any] = {}
         for p in settings.parameters(config_cls, prefix):
             override = self._parameter_overrides.get(p.name)
-            raw = p.default if override is None else override.value
+            unset = override is None or override.type_ == Parameter.Type.NOT_SET  # e.g. `[]` in a params file
+            raw = p.default if unset else override.value
             if isinstance(raw, array.array | tuple):
                 raw = list(raw)
             try:
