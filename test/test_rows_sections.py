@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_survey import RISEHOLME, riseholme_truth
+from test_survey import RISEHOLME
 
 from osiris_ros.eval.ground_truth import from_dict, perturb_plants
 from osiris_ros.eval.metrics import EstimatedStructure, structure_metrics
@@ -17,6 +17,7 @@ from osiris_ros.reasoning.rows import find_rows
 from osiris_ros.reasoning.scene import SceneConfig, SceneReasoner, reason
 from osiris_ros.reasoning.sections import find_sections
 from osiris_ros.reasoning.survey import read_survey
+from osiris_ros.reasoning.testbeds import riseholme_truth
 
 ROOT = Path(__file__).resolve().parents[1]
 SEEDS = (0, 1, 2)

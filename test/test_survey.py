@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -16,31 +15,10 @@ from osiris_ros.eval.metrics import evaluate
 from osiris_ros.graph import json_io
 from osiris_ros.graph.reader import GraphReader
 from osiris_ros.reasoning.survey import build_graph, latlon_to_local, read_survey
+from osiris_ros.reasoning.testbeds import riseholme_truth
 
 ROOT = Path(__file__).resolve().parents[1]
 RISEHOLME = "lcas_riseholme_vineyard_gt"
-
-
-def riseholme_truth(names: list[str], positions: np.ndarray) -> dict:
-    """Ground truth of the Riseholme map from the vine ids ROWrrVINEnn: the file's "row" is a
-    planting line of 12 vines; the robot rows are the 9 lanes between consecutive lines; one section."""
-    lines: dict[int, list[int]] = {}
-    plants = []
-    for k, (name, p) in enumerate(zip(names, positions, strict=True)):
-        m = re.fullmatch(r"ROW(\d+)VINE(\d+)", name)
-        assert m, name
-        ln = int(m.group(1))
-        lines.setdefault(ln, []).append(k)
-        plants.append({"id": k, "position": [float(v) for v in p], "crop": "grape", "line": ln, "section": 0})
-    ids = sorted(lines)
-    return {"schema": "osiris_ground_truth/1", "frame": "local", "farm": "riseholme", "plants": plants,
-            "lines": [{"id": i, "points": [], "crop": "grape", "section": 0, "plants": lines[i]}
-                      for i in ids],
-            "rows": [{"id": r, "lines": [a, b], "centerline": [], "width": 2.47, "section": 0}
-                     for r, (a, b) in enumerate(zip(ids[:-1], ids[1:], strict=True))],
-            "sections": [{"id": 0, "crop": "grape", "rows": list(range(len(ids) - 1)), "lines": ids,
-                          "polygon": []}],
-            "lanes": [], "posts": []}
 
 
 @pytest.fixture(scope="module")

@@ -121,7 +121,7 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     rng = np.random.default_rng(cfg.seed)
     cc = cfg.coral
     if n < max(cfg.min_line_plants, 2):
-        return _result([], np.full(n, -1), keys, previous, 0, 0, 0.0, cfg)
+        return finish_fit([], np.full(n, -1), keys, previous, 0, 0, 0.0, cfg)
     tree = cKDTree(pts)
     spacing = max(float(np.median(tree.query(pts, k=2)[0][:, 1])), 1e-3)
     graph = knn_graph(pts, cc.neighbours)
@@ -185,7 +185,7 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         groups = [idx for _, idx in segments]
         anchors = np.flatnonzero(labels < 0)
     lines, line_labels = lines_from_segments(pts, segments, cfg)
-    res = _result(lines, line_labels, keys, previous, rounds, total_it, energy, cfg)
+    res = finish_fit(lines, line_labels, keys, previous, rounds, total_it, energy, cfg)
     res.state.segments = np.array([ln for ln, _ in segments]).reshape(-1, 3)
     res.state.segment_of_point = labels
     return res
@@ -370,7 +370,8 @@ def match_lines(new: list[PlantingLine], old: list[PlantingLine], angle_tol: flo
     return out
 
 
-def _result(lines, labels, keys, previous, rounds, iterations, energy, cfg) -> LineFitResult:
+def finish_fit(lines, labels, keys, previous, rounds, iterations, energy, cfg) -> LineFitResult:
+    """The result of a line fit: line ids matched to ``previous`` lines (new ids from its next_id)."""
     old = previous.lines if previous is not None else []
     next_id = previous.next_id if previous is not None else 0
     match = match_lines(lines, old, np.radians(cfg.match_angle_deg), cfg.coral.outlier_cost * 2)

@@ -146,12 +146,20 @@ class SceneStructure:
         return next(ln for ln in self.lines if ln.id == line_id)
 
 
+METHODS = ("coral", "ransac", "hough")
+"""Planting-line methods: CORAL (the paper's), and the peers of :mod:`osiris_ros.reasoning.baselines`."""
+
+
 def reason(positions: np.ndarray, ids: np.ndarray | None = None, crops: list | None = None,
-           config: SceneConfig | None = None, previous: SceneState | None = None) -> SceneStructure:
+           config: SceneConfig | None = None, previous: SceneState | None = None,
+           method: str = "coral") -> SceneStructure:
     """One full reasoning pass over all plants.
 
     positions: (N, 3) (or (N, 2)) plant centroids in the world frame; ids: (N,) stable plant ids
-    (default 0..N-1); crops: N crop names or None (unknown)."""
+    (default 0..N-1); crops: N crop names or None (unknown); method: one of :data:`METHODS` (the
+    planting-line search; rows and sections are the same for all)."""
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
     cfg = config or SceneConfig()
     pos = np.asarray(positions, dtype=float)
     if pos.ndim != 2 or pos.shape[1] not in (2, 3):
@@ -167,7 +175,15 @@ def reason(positions: np.ndarray, ids: np.ndarray | None = None, crops: list | N
     if crops is not None and len(crops) != n:
         raise ValueError(f"crops: expected {n} entries, got {len(crops)}")
     t0 = time.perf_counter()
-    fit = fit_lines(pos[:, :2], cfg.line_config(), previous.lines if previous else None, point_keys=ids)
+    if method == "coral":
+        fit = fit_lines(pos[:, :2], cfg.line_config(), previous.lines if previous else None, point_keys=ids)
+    else:
+        from .baselines import hough_lines, sequential_ransac
+        from .lines import finish_fit
+
+        peer = (sequential_ransac if method == "ransac" else hough_lines)(pos[:, :2], cfg.line_config())
+        fit = finish_fit(peer.lines, peer.labels, ids, previous.lines if previous else None, 1, 0, 0.0,
+                         cfg.line_config())
     t1 = time.perf_counter()
     lines = fit.lines
     rows, next_row = find_rows(lines, cfg.row_config(), previous.rows if previous else None,

@@ -1,0 +1,102 @@
+#!/usr/bin/env python3
+"""CORAL against sequential RANSAC and Hough on the same perturbed plant maps (issue 11), one table.
+
+    scripts/compare_line_methods.py [--farms demo vineyard long riseholme blueberry vineyard_alley]
+                                    [--cases clean noisy hard] [--seeds 0 1 2] [--methods coral ransac hough]
+
+Farms: the simulator's profiles ``config/farms/{demo,vineyard,long}.yaml`` (their layout's plants,
+osiris_ros.reasoning.testbeds.profile_truth), the surveyed Riseholme vineyard
+(test/data/lcas_riseholme_vineyard_gt, 120 vines), and two synthetic farms generated per seed: a
+blueberry farm (2 blocks x 5 lines of 133-222 bushes 0.74-1.22 m apart, lines 3.0-3.3 m apart) and a
+vineyard (467 vines, 7 lines 3.0 m apart, 5-7 m gaps inside the lines, a 13 m cross alley -> two
+sections).  Cases (testbeds.CASES): clean; noisy (0.1 m, 10 % dropped, 5 % clutter); hard (0.25 m,
+30 % dropped, 20 % clutter, the rows bent 1 m).  Every figure is the mean over the seeds of the
+paper's Eq. 2 over plant sets (osiris_ros.eval.metrics, radius 0.5 m); "sect" is the share of runs
+with the sections exact; "lines" the mean number of lines found / true.  The last line is JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from osiris_ros.eval.metrics import EstimatedStructure, structure_metrics  # noqa: E402
+from osiris_ros.reasoning.scene import METHODS, SceneConfig, reason  # noqa: E402
+from osiris_ros.reasoning.survey import read_survey  # noqa: E402
+from osiris_ros.reasoning.testbeds import (  # noqa: E402
+    CASES,
+    blueberry_truth,
+    perturbed_case,
+    profile_truth,
+    riseholme_truth,
+    vineyard_truth,
+)
+
+FARMS = ("demo", "vineyard", "long", "riseholme", "blueberry", "vineyard_alley")
+RISEHOLME = (ROOT / "test" / "data" / "lcas_riseholme_vineyard_gt"
+             / "riseholme_vineyard_easting_northing_vines.csv")
+
+
+def farm_truth(name: str, seed: int) -> dict:
+    """Ground-truth document of farm ``name`` (the synthetic farms are drawn with ``seed``)."""
+    if name in ("demo", "vineyard", "long"):
+        return profile_truth(ROOT / "config" / "farms" / f"{name}.yaml")
+    if name == "riseholme":
+        plants = read_survey(RISEHOLME)
+        return riseholme_truth(plants.names, plants.positions)
+    rng = np.random.default_rng(1000 + seed)
+    return blueberry_truth(rng) if name == "blueberry" else vineyard_truth(rng)
+
+
+def score(doc: dict, case: str, seed: int, method: str, cfg: SceneConfig) -> dict:
+    gt, pp = perturbed_case(doc, case, seed)
+    t0 = time.perf_counter()
+    st = reason(pp.positions, pp.ids, None, cfg, method=method)
+    dt = time.perf_counter() - t0
+    m = structure_metrics(EstimatedStructure.from_scene(st, pp.positions, pp.ids), gt)
+    return {"lines_p": m["lines"]["precision"], "lines_r": m["lines"]["recall"],
+            "rows_p": m["rows"]["precision"], "rows_r": m["rows"]["recall"],
+            "sections": float(m["sections"]["exact"]), "n_lines": m["lines"]["n_est"],
+            "n_gt": m["lines"]["n_gt"], "time_s": dt}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--farms", nargs="+", default=list(FARMS), choices=FARMS)
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    a = ap.parse_args(argv)
+    cfg = SceneConfig()
+    out = []
+    head = f"{'farm':15s} {'case':6s} " + " | ".join(
+        f"{m:>6s} lines P/R  rows P/R  sect  lines" for m in a.methods)
+    print(head)
+    for farm in a.farms:
+        fixed = farm in ("demo", "vineyard", "long", "riseholme")
+        docs = {s: farm_truth(farm, 0 if fixed else s) for s in a.seeds}
+        for case in a.cases:
+            cells, row = [], {"farm": farm, "case": case}
+            for method in a.methods:
+                runs = [score(docs[s], case, s, method, cfg) for s in a.seeds]
+                mean = {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
+                row[method] = mean
+                cells.append(f"{method:>6s} {mean['lines_p']:.3f}/{mean['lines_r']:.3f} "
+                             f"{mean['rows_p']:.3f}/{mean['rows_r']:.3f} {mean['sections']:4.2f} "
+                             f"{mean['n_lines']:4.1f}/{mean['n_gt']:.0f}")
+            out.append(row)
+            print(f"{farm:15s} {case:6s} " + " | ".join(cells), flush=True)
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,58 @@
+"""The plant-map test beds of the line comparison (osiris_ros/reasoning/testbeds.py): the synthetic
+farms have the structure issue 11 describes, and the perturbations do what they say."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from osiris_ros.eval.ground_truth import from_dict
+from osiris_ros.reasoning.testbeds import blueberry_truth, perturbed_case, profile_truth, vineyard_truth
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _line_x(gt, lid):
+    return np.sort(gt.positions[np.isin(gt.plant_ids, list(gt.lines[lid])), 0])
+
+
+def test_blueberry_farm_structure():
+    gt = from_dict(blueberry_truth(np.random.default_rng(0)))
+    assert len(gt.lines) == 10 and len(gt.sections) == 2 and len(gt.rows) == 8
+    for lid in gt.lines:
+        x = _line_x(gt, lid)
+        assert 133 <= len(x) <= 222
+        assert 0.74 <= np.diff(x).min() and np.diff(x).max() <= 1.22
+    widths = sorted(r["width"] for r in gt.doc["rows"])
+    assert 3.0 <= widths[0] and widths[-1] <= 3.3
+
+
+def test_vineyard_farm_has_in_row_gaps_and_a_shared_alley():
+    gt = from_dict(vineyard_truth(np.random.default_rng(0)))
+    assert len(gt.plant_ids) == 467 and len(gt.lines) == 14 and len(gt.sections) == 2
+    ends = {}
+    for lid in gt.lines:
+        x = _line_x(gt, lid)
+        steps = np.diff(x)
+        assert np.all((steps < 1.31) | ((steps > 4.9) & (steps < 8.4)))  # vines or a 5-7 m gap
+        y = round(float(gt.positions[np.isin(gt.plant_ids, list(gt.lines[lid])), 1].mean()))
+        ends.setdefault(y, []).append((x.min(), x.max()))
+    assert len(ends) == 7
+    for pieces in ends.values():  # each of the 7 lines: two planting lines across a ~13 m alley
+        (_, a1), (b0, _) = sorted(pieces)
+        assert 12.9 < b0 - a1 < 14.4
+
+
+def test_profile_truth_and_hard_case():
+    doc = profile_truth(ROOT / "config" / "farms" / "demo.yaml")
+    gt = from_dict(doc)
+    assert len(gt.lines) == 9 and len(gt.sections) == 2 and len(gt.rows) == 7
+    bent, pp = perturbed_case(doc, "hard", 0)
+    moved = np.linalg.norm(bent.positions[:, :2] - gt.positions[:, :2], axis=1)
+    assert 0.95 < moved.max() <= 1.0 + 1e-9  # the 1 m bend
+    true = pp.source >= 0
+    assert abs(true.sum() / len(gt.plant_ids) - 0.7) < 0.1  # 30 % dropped
+    assert (~true).sum() == round(0.2 * len(gt.plant_ids))  # 20 % clutter
+    src = bent.positions[np.searchsorted(bent.plant_ids, pp.source[true]), :2]
+    assert 0.2 < np.std(pp.positions[true, :2] - src) < 0.3  # 0.25 m noise
