@@ -42,10 +42,12 @@
       max_hamming: 60  # ORB descriptor distance accepted (of 256 bits) (an integer >= 0 and <= 256)
       ratio: 0.85  # Lowe ratio best / second best in the band (a number > 0 and <= 1)
       min_depth: 0.3  # m; nearest stereo point (a number > 0)
-      max_depth_baselines: 50.0  # farthest stereo point, in baselines (a number > 0)
+      min_disparity_px: 3.0  # px; farthest stereo point, by its disparity (a number >= 0)
+      max_depth_m: 0.0  # m; optional metric cut of far stereo points (0 = none) (a number >= 0)
       patch_half: 5  # px; SAD patch half size at level 0 (an integer >= 1)
       search_half: 3  # px; sub-pixel search half range around the ORB match (an integer >= 0)
-      max_patch_mad: 14.0  # grey levels; mean absolute zero-mean patch difference (a number >= 0)
+      max_patch_residual: 0.6  # stereo patch residual relative to the patch contrast (0 = identical) (a number > 0)
+      min_patch_contrast: 1.5  # grey levels; flatter patches are not matched (a number >= 0)
     tracking:
       search_radius_px: 20.0  # px; projection-guided search radius (a number > 0)
       refine_radius_px: 5.0  # px; search radius of the pass with the estimated pose (a number >= 0)
@@ -67,9 +69,17 @@
       estimate_ground: false  # replace height/pitch/roll by a ground-plane fit at start
       ground_ransac_threshold: 0.03  # m; ground-plane inlier distance (a number > 0)
       ground_max_tilt_deg: 30.0  # deg; plane normal within this of the nominal up (a number >= 0 and <= 90)
+    flow:
+      window_px: 21  # px; Lucas-Kanade window (an integer >= 3)
+      pyramid_levels: 4  # LK pyramid levels (4 follow shifts of ~2^4 half-windows) (an integer >= 0 and <= 8)
+      max_fb_error_px: 1.0  # px; forward-backward flow error accepted (a number > 0)
+      reproj_px: 2.0  # px; PnP RANSAC inlier threshold of the flow pose (a number > 0)
+      min_inliers: 20  # fewer PnP inliers: no flow pose (an integer >= 4)
+      max_points: 400  # previous-frame points followed (evenly subsampled) (an integer >= 1)
     local_map_keyframes: 5  # keyframes whose points form the local map (an integer >= 1)
-    min_stereo_points: 50  # a keyframe needs this many triangulated points (an integer >= 1)
-    constant_velocity: true  # predict with the last inter-frame motion
+    min_stereo_points: 30  # stereo points a keyframe (or a re-initialised map) needs (an integer >= 1)
+    constant_velocity: true  # predict with the last inter-frame motion (without odometry)
+    max_dead_reckoning_s: 1.0  # s; constant-velocity prediction while lost, then the pose holds (a number >= 0)
 /**/depth_node:
   ros__parameters:
     backend: sgbm  # depth backend (one of ['sgbm', 'ground_truth'])

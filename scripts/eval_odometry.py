@@ -2,7 +2,11 @@
 """Evaluate the stereo VO on a bag against /ground_truth/odom (evo ATE/RPE, keyframes).
 
 Usage: scripts/eval_odometry.py --bag DIR [--keyframe-translation M] [--keyframe-rotation DEG]
-Prints a human summary, then the figures as JSON on the last line.
+       [--ground-truth-frames PARENT:CHILD] [--rpe-distance M] [--set section.field=value ...]
+Prints a human summary (ATE aligned/unaligned, RPE per frame and per --rpe-distance metres of the
+reference path, frames lost and the longest loss), then the figures as JSON on the last line.
+The ground truth must be base_link in odom (header.frame_id / child_frame_id); other frames are an
+error unless declared with --ground-truth-frames (then treated as base_link, re-anchored at start).
 """
 
 import argparse
@@ -10,6 +14,7 @@ import json
 import logging
 import sys
 import time
+from dataclasses import fields, is_dataclass
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -21,6 +26,23 @@ from osiris_ros.odometry.world import MountConfig  # noqa: E402
 from osiris_ros.playback.bag_source import BagSource  # noqa: E402
 
 
+def apply_override(cfg: VOConfig, item: str) -> None:
+    """Set one nested VOConfig field from "section.field=value" (or "field=value"), typed by the default."""
+    key, sep, value = item.partition("=")
+    if not sep:
+        raise SystemExit(f"--set {item!r}: expected SECTION.FIELD=VALUE")
+    *path, name = key.split(".")
+    obj = cfg
+    for part in path:
+        obj = getattr(obj, part, None)
+        if obj is None or not is_dataclass(obj):
+            raise SystemExit(f"--set {item!r}: no config section {part!r}")
+    if name not in {f.name for f in fields(obj)}:
+        raise SystemExit(f"--set {item!r}: {type(obj).__name__} has no field {name!r}")
+    old = getattr(obj, name)
+    setattr(obj, name, (value.lower() in ("1", "true", "yes")) if isinstance(old, bool) else type(old)(value))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bag", required=True, help="bag directory or file with ZED stereo + /ground_truth/odom")
@@ -30,6 +52,11 @@ def main() -> int:
     ap.add_argument("--camera-height", type=float, default=MountConfig.camera_height)
     ap.add_argument("--camera-pitch", type=float, default=MountConfig.camera_pitch_deg)
     ap.add_argument("--estimate-ground", action="store_true", help="camera mount from a ground-plane fit")
+    ap.add_argument("--ground-truth-frames", default=None, metavar="PARENT:CHILD",
+                    help="accept ground truth in these frames as base_link in odom (explicit conversion)")
+    ap.add_argument("--rpe-distance", type=float, default=10.0, help="m of reference path per RPE pair")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                    help="override a VOConfig field, e.g. stereo.min_disparity_px=2 (repeatable)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
@@ -43,13 +70,21 @@ def main() -> int:
             estimate_ground=args.estimate_ground,
         ),
     )
+    for item in args.set:
+        apply_override(cfg, item)
+    treat_as = None
+    if args.ground_truth_frames:
+        parent, _, child = args.ground_truth_frames.partition(":")
+        if not parent or not child:
+            ap.error(f"--ground-truth-frames {args.ground_truth_frames!r}: expected PARENT:CHILD")
+        treat_as = (parent, child)
     topics = BagTopics(ground_truth=args.ground_truth_topic)
+    with BagSource(Path(args.bag)) as bag:  # frame ids are checked before the (long) VO run
+        gt_stamps, gt_poses = ground_truth(bag, topics.ground_truth, treat_as=treat_as)
     t0 = time.perf_counter()
     results = run_bag(args.bag, cfg, topics)
     wall = time.perf_counter() - t0
-    with BagSource(Path(args.bag)) as bag:
-        gt_stamps, gt_poses = ground_truth(bag, topics.ground_truth)
-    fig = evaluate(results, gt_stamps, gt_poses)
+    fig = evaluate(results, gt_stamps, gt_poses, rpe_distance_m=args.rpe_distance)
     fig["wall_ms_per_frame"] = 1e3 * wall / max(len(results), 1)
     print(f"bag: {args.bag}")
     print(
@@ -62,10 +97,19 @@ def main() -> int:
         f"{fig['ate_unaligned_pct_distance']:.2f} % of distance"
     )
     print(
-        f"RPE translation per 1 m  {fig['rpe_trans_rmse_per_m']:.4f} m (RMSE); final yaw error "
-        f"{fig['final_yaw_error_deg']:.2f} deg"
+        f"RPE per frame            {fig['rpe_frame_trans_rmse_m']:.4f} m, "
+        f"{fig['rpe_frame_rot_rmse_deg']:.3f} deg "
+        f"(RMSE; largest frame step {fig['max_frame_step_m']:.2f} m)"
     )
-    print(f"tracking losses {fig['tracking_losses']}, global re-matches {fig['recoveries']}")
+    print(
+        f"RPE per {fig['rpe_distance_m']:g} m            {fig['rpe_distance_trans_rmse_m']:.4f} m = "
+        f"{fig['rpe_distance_trans_pct']:.2f} %, {fig['rpe_distance_rot_rmse_deg']:.3f} deg "
+        f"({fig['rpe_distance_pairs']} pairs); final yaw error {fig['final_yaw_error_deg']:.2f} deg"
+    )
+    print(
+        f"frames lost {fig['tracking_losses']}, longest loss {fig['longest_loss_s']:.2f} s "
+        f"({fig['longest_loss_frames']} frames); statuses {fig['status_counts']}"
+    )
     print(
         f"keyframes {fig['keyframes']}: spacing mean {fig['keyframe_spacing_mean_m']:.2f} m "
         f"(min {fig['keyframe_spacing_min_m']:.2f}, max {fig['keyframe_spacing_max_m']:.2f}), "

@@ -1,8 +1,11 @@
-"""Trajectory accuracy with evo (Grupp 2017): ATE and RPE of an estimated base_link trajectory.
+"""Trajectory accuracy: ATE (evo, Grupp 2017) and RPE of an estimated base_link trajectory.
 
 ATE is the RMSE of the translation after SE(3) Umeyama alignment, and also unaligned: Osiris's odom
 frame is fixed at the first frame (DESIGN.md), like the simulator's ground truth, so the unaligned
-figure is what the map sees. RPE is the translation error per metre travelled.
+figure is what the map sees. RPE (Sturm et al., IROS 2012) compares relative motions over pairs of
+frames chosen on the reference, never on the estimate (a stalled estimate must not change the
+pairs): per frame (consecutive matched frames) and per distance (each frame with the first later
+frame at least `rpe_distance_m` further along the reference path; KITTI-style drift in %).
 """
 
 from __future__ import annotations
@@ -24,12 +27,40 @@ def _yaw_error_deg(T_ref: np.ndarray, T_est: np.ndarray) -> float:  # noqa: N803
     return float(np.degrees(np.arctan2(d[1, 0], d[0, 0])))
 
 
+def _relative(T: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """(K, 4, 4) motions inv(T_i) T_j."""
+    return np.linalg.inv(T[i]) @ T[j]
+
+
+def relative_pose_errors(
+    ref: np.ndarray, est: np.ndarray, i: np.ndarray, j: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Translation (m) and rotation (deg) error of the motion i -> j, for pose stacks (N, 4, 4)."""
+    if len(i) == 0:
+        return np.zeros(0), np.zeros(0)
+    E = np.linalg.inv(_relative(ref, i, j)) @ _relative(est, i, j)
+    trans = np.linalg.norm(E[:, :3, 3], axis=1)
+    cos = np.clip((np.trace(E[:, :3, :3], axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    return trans, np.degrees(np.arccos(cos))
+
+
+def distance_pairs(ref_xyz: np.ndarray, delta_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j): j is the first frame >= delta_m further along the reference path than i."""
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(ref_xyz, axis=0), axis=1))]
+    j = np.searchsorted(s, s + delta_m, side="left")
+    i = np.flatnonzero(j < len(s))
+    return i, j[i]
+
+
+def _rmse(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2))) if len(x) else float("nan")
+
+
 def trajectory_errors(est_stamps_ns: np.ndarray, est_poses: list[np.ndarray],
                       ref_stamps_ns: np.ndarray, ref_poses: list[np.ndarray],
-                      max_stamp_diff_s: float = 0.005) -> dict:
-    """ATE (aligned, unaligned), RPE per metre and final yaw error of ``est`` against ``ref``."""
+                      max_stamp_diff_s: float = 0.005, rpe_distance_m: float = 10.0) -> dict:
+    """ATE (aligned, unaligned), RPE per frame and per `rpe_distance_m` of ``est`` against ``ref``."""
     from evo.core import metrics, sync
-    from evo.core.units import Unit
 
     if len(est_poses) < 2:
         raise ValueError(f"trajectory: need at least 2 estimated poses, got {len(est_poses)}")
@@ -46,20 +77,27 @@ def trajectory_errors(est_stamps_ns: np.ndarray, est_poses: list[np.ndarray],
     aligned_traj = copy.deepcopy(est)
     aligned_traj.align(ref, correct_scale=False)
     aligned = ape_rmse(aligned_traj)
-    rpe_per_m = float("nan")
-    if distance > 1.0:
-        rpe = metrics.RPE(metrics.PoseRelation.translation_part, delta=1.0, delta_unit=Unit.meters,
-                          all_pairs=True)
-        rpe.process_data((ref, est))
-        rpe_per_m = float(rpe.get_statistic(metrics.StatisticsType.rmse))
+    R, E = np.array(ref.poses_se3), np.array(est.poses_se3)
+    n = len(R)
+    step_t, step_r = relative_pose_errors(R, E, np.arange(n - 1), np.arange(1, n))
+    di, dj = distance_pairs(R[:, :3, 3], rpe_distance_m)
+    dist_t, dist_r = relative_pose_errors(R, E, di, dj)
+    seg = np.linalg.norm(np.diff(R[:, :3, 3], axis=0), axis=1)
     pct = (lambda e: 100.0 * e / distance) if distance > 0 else (lambda e: float("nan"))
     return {
-        "matched_frames": int(est.num_poses),
+        "matched_frames": int(n),
         "distance_m": distance,
+        "max_frame_step_m": float(seg.max()) if len(seg) else 0.0,
         "ate_rmse_m": aligned,
         "ate_rmse_unaligned_m": unaligned,
         "ate_pct_distance": pct(aligned),
         "ate_unaligned_pct_distance": pct(unaligned),
-        "rpe_trans_rmse_per_m": rpe_per_m,
-        "final_yaw_error_deg": _yaw_error_deg(ref.poses_se3[-1], est.poses_se3[-1]),
+        "rpe_frame_trans_rmse_m": _rmse(step_t),
+        "rpe_frame_rot_rmse_deg": _rmse(step_r),
+        "rpe_distance_m": float(rpe_distance_m),
+        "rpe_distance_pairs": int(len(di)),
+        "rpe_distance_trans_rmse_m": _rmse(dist_t),
+        "rpe_distance_trans_pct": 100.0 * _rmse(dist_t) / rpe_distance_m,
+        "rpe_distance_rot_rmse_deg": _rmse(dist_r),
+        "final_yaw_error_deg": _yaw_error_deg(R[-1], E[-1]),
     }

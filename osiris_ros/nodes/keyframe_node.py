@@ -201,7 +201,7 @@ class KeyframeNode(OsirisNode):
 
     def _publish(self, r: VOResult, left: Any, right: Any, imgs: list) -> None:
         if r.status == "lost":
-            self.get_logger().warning(f"frame {r.stamp_ns}: tracking lost, map re-initialised")
+            self.get_logger().warning(f"frame {r.stamp_ns}: tracking lost (dead reckoning)")
         stamp = left.header.stamp
         odom = matrix_to_odometry(r.pose_base, stamp, self.odom_frame, self.base_frame)
         if self._last_pose is not None:

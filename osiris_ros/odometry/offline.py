@@ -79,15 +79,40 @@ def stereo_frames(bag: BagSource, topics: BagTopics, tolerance_ns: int = 5_000_0
             yield StereoFrame(pair[0], to_gray(pair[1]), to_gray(pair[2]))
 
 
-def ground_truth(bag: BagSource, topic: str) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Stamps (ns) and 4x4 base_link poses of the ground-truth odometry topic."""
-    stamps, poses = [], []
+def ground_truth(
+    bag: BagSource,
+    topic: str,
+    frames: tuple[str, str] = ("odom", "base_link"),
+    treat_as: tuple[str, str] | None = None,
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Stamps (ns) and 4x4 poses of the ground-truth odometry topic, checked to be `frames`.
+
+    The estimate is base_link in odom (`frames` = (header.frame_id, child_frame_id) expected).
+    Ground truth in other frames is an error, unless `treat_as` names them explicitly: their child
+    is then taken as base_link and their world re-anchored at the first pose (odom's definition).
+    """
+    stamps, poses, seen = [], [], None
     for m in bag.messages([topic]):
         msg = bag.deserialize(m.cdr, m.msgtype)
+        ids = (str(msg.header.frame_id).lstrip("/"), str(msg.child_frame_id).lstrip("/"))
+        if seen is None:
+            seen = ids
+            if ids != tuple(frames) and (treat_as is None or ids != tuple(treat_as)):
+                raise ValueError(
+                    f"{bag.path}: ground truth {topic} is {ids[1]!r} in {ids[0]!r}, but the estimate is "
+                    f"{frames[1]!r} in {frames[0]!r}; convert it, or declare it explicitly "
+                    f"(eval_odometry.py --ground-truth-frames {ids[0]}:{ids[1]}) to treat {ids[1]!r} as "
+                    f"{frames[1]!r} with its world re-anchored at the first pose"
+                )
+        elif ids != seen:
+            raise ValueError(f"{bag.path}: ground truth {topic} changes frames from {seen} to {ids}")
         stamps.append(stamp_to_ns(msg.header.stamp))
         poses.append(odometry_to_matrix(msg))
     if not stamps:
         raise ValueError(f"{bag.path}: no ground truth on {topic}")
+    if seen != tuple(frames):
+        anchor = np.linalg.inv(poses[0])
+        poses = [anchor @ T for T in poses]
     return np.array(stamps, np.int64), poses
 
 
@@ -99,18 +124,49 @@ def run_bag(path: str | Path, cfg: VOConfig | None = None, topics: BagTopics | N
         return [vo.process(f.stamp_ns, f.left, f.right) for f in stereo_frames(bag, topics)]
 
 
-def evaluate(results: list[VOResult], gt_stamps_ns: np.ndarray, gt_poses: list[np.ndarray]) -> dict:
-    """ATE / RPE (``osiris_ros.eval.trajectory``), tracking and keyframe figures of a VO run."""
-    figures = trajectory_errors(np.array([r.stamp_ns for r in results], np.int64),
-                                [r.pose_base for r in results], gt_stamps_ns, gt_poses)
+def longest_run(flags: np.ndarray) -> tuple[int, int]:
+    """(start, length) of the longest run of True in a boolean array ((0, 0) when none)."""
+    flags = np.asarray(flags, bool)
+    if not flags.any():
+        return 0, 0
+    edges = np.flatnonzero(np.diff(np.r_[0, flags.astype(np.int8), 0]))
+    starts, ends = edges[::2], edges[1::2]
+    k = int(np.argmax(ends - starts))
+    return int(starts[k]), int(ends[k] - starts[k])
+
+
+def evaluate(
+    results: list[VOResult],
+    gt_stamps_ns: np.ndarray,
+    gt_poses: list[np.ndarray],
+    rpe_distance_m: float = 10.0,
+) -> dict:
+    """ATE / RPE (``osiris_ros.eval.trajectory``), tracking and keyframe figures of a VO run.
+
+    A frame is lost when its pose is dead reckoning (status "lost"); the longest loss is the time
+    from the last tracked frame before the longest run of lost frames to the first one after it.
+    """
+    stamps = np.array([r.stamp_ns for r in results], np.int64)
+    figures = trajectory_errors(
+        stamps, [r.pose_base for r in results], gt_stamps_ns, gt_poses, rpe_distance_m=rpe_distance_m
+    )
     kf = [r for r in results if r.is_keyframe]
     kf_pos = np.array([r.pose_base[:3, 3] for r in kf]) if kf else np.zeros((0, 3))
     spacing = np.linalg.norm(np.diff(kf_pos, axis=0), axis=1) if len(kf_pos) > 1 else np.zeros(0)
     statuses = [r.status for r in results]
+    lost = np.array([s == "lost" for s in statuses], bool)
+    start, length = longest_run(lost)
+    longest_s = 0.0
+    if length:
+        a, b = max(start - 1, 0), min(start + length, len(stamps) - 1)
+        longest_s = (stamps[b] - stamps[a]) * 1e-9
     return {
         "frames": len(results),
         **figures,
-        "tracking_losses": statuses.count("lost"),
+        "tracking_losses": int(lost.sum()),
+        "longest_loss_frames": length,
+        "longest_loss_s": float(longest_s),
+        "status_counts": {k: statuses.count(k) for k in sorted(set(statuses))},
         "recoveries": statuses.count("recovered"),
         "keyframes": len(kf),
         "keyframe_spacing_mean_m": float(spacing.mean()) if len(spacing) else float("nan"),

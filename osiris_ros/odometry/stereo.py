@@ -5,7 +5,9 @@ a narrow band around the same row (band grows with the ORB octave) and inside th
 disparity range allowed by [min_depth, max_depth]; the best Hamming distance must pass
 Lowe's ratio test. The integer match is then refined to sub-pixel disparity by a
 zero-mean SAD patch search along the left keypoint's row of the right image and a
-parabola fit of the cost (the stereo scheme of ORB-SLAM2, Mur-Artal & Tardós 2017).
+parabola fit of the cost (the stereo scheme of ORB-SLAM2, Mur-Artal & Tardós 2017); the
+patches are also normalised by their contrast, so the acceptance threshold is relative
+and holds for any exposure or gain difference between the cameras.
 """
 
 from __future__ import annotations
@@ -79,17 +81,27 @@ class StereoCamera:
 
 @dataclass
 class StereoConfig:
+    """Stereo matching thresholds; all relative (pixels of disparity, patch contrast) or in metres,
+    so that one set of defaults holds for a 0.12 m ZED at VGA and a 0.54 m car rig at 1241 px."""
+
     row_band_px: float = setting(1.5, "px; epipolar band half-width at octave 0", lo=0)
     max_hamming: int = setting(60, "ORB descriptor distance accepted (of 256 bits)", lo=0, hi=256)
     ratio: float = setting(0.85, "Lowe ratio best / second best in the band", lo=0, lo_open=True, hi=1)
     min_depth: float = setting(0.3, "m; nearest stereo point", lo=0, lo_open=True)
-    # Farthest point kept, in baselines (6 m for the ZED's 0.12 m): depth error grows with Z^2
-    # and far points only constrain rotation, so frame-to-map tracking without bundle adjustment
-    # uses close points, as ORB-SLAM2 does for single-frame stereo points (40 baselines).
-    max_depth_baselines: float = setting(50.0, "farthest stereo point, in baselines", lo=0, lo_open=True)
+    # Farthest point, by disparity: the relative depth error is sigma_d / d (sigma_d ~ 0.1-0.2 px
+    # sub-pixel), so 3 px keeps points known to ~5 %: 11 m for a ZED 2i at VGA, 21 m at HD720,
+    # 130 m for a 0.54 m, 718 px car rig. Farther points bias the translation of frame-to-map PnP.
+    min_disparity_px: float = setting(3.0, "px; farthest stereo point, by its disparity", lo=0)
+    max_depth_m: float = setting(0.0, "m; optional metric cut of far stereo points (0 = none)", lo=0)
     patch_half: int = setting(5, "px; SAD patch half size at level 0", lo=1)
     search_half: int = setting(3, "px; sub-pixel search half range around the ORB match", lo=0)
-    max_patch_mad: float = setting(14.0, "grey levels; mean absolute zero-mean patch difference", lo=0)
+    # Accepted patch residual, relative to the patch's own contrast: the mean absolute difference of
+    # the zero-mean, contrast-normalised patches (0 = identical, ~1.1 = unrelated texture). Invariant
+    # to the gain and offset differences between the two cameras (exposure, vignetting).
+    max_patch_residual: float = setting(
+        0.6, "stereo patch residual relative to the patch contrast (0 = identical)", lo=0, lo_open=True
+    )
+    min_patch_contrast: float = setting(1.5, "grey levels; flatter patches are not matched", lo=0)
 
 
 @dataclass
@@ -137,7 +149,9 @@ class StereoMatcher:
         self.cam = cam
         self.cfg = cfg or StereoConfig()
         self.scale_factor = scale_factor
-        self.min_disp = max(0.0, cam.depth_to_disparity(self.cfg.max_depth_baselines * cam.baseline))
+        c = self.cfg
+        far = cam.depth_to_disparity(c.max_depth_m) if c.max_depth_m > 0 else 0.0
+        self.min_disp = max(c.min_disparity_px, far)
         self.max_disp = cam.depth_to_disparity(self.cfg.min_depth)
 
     def match(
@@ -207,7 +221,10 @@ class StereoMatcher:
         win = np.lib.stride_tricks.sliding_window_view(rs, 2 * w + 1, axis=2)  # (n, 2w+1, 2s+1, 2w+1)
         lp0 = lp - lp.mean(axis=(1, 2), keepdims=True)
         win0 = win - win.mean(axis=(1, 3), keepdims=True)
-        cost = np.abs(win0 - lp0[:, :, None, :]).sum(axis=(1, 3))  # (n, 2s+1)
+        contrast = np.abs(lp0).mean(axis=(1, 2))  # (n,) mean absolute deviation of the left patch
+        lp0 /= np.maximum(contrast, 1e-3)[:, None, None]
+        win0 /= np.maximum(np.abs(win0).mean(axis=(1, 3), keepdims=True), 1e-3)
+        cost = np.abs(win0 - lp0[:, :, None, :]).sum(axis=(1, 3))  # (n, 2s+1) normalised SAD
         k = np.argmin(cost, axis=1)
         interior = (k > 0) & (k < 2 * s)
         kc = np.clip(k, 1, 2 * s - 1)
@@ -216,9 +233,9 @@ class StereoMatcher:
         denom = cm - 2 * c0 + cp
         delta = np.where(denom > 0, 0.5 * (cm - cp) / np.where(denom > 0, denom, 1), 0.0)
         delta = np.clip(delta, -1.0, 1.0)
-        mad = cost[rr, k] / (2 * w + 1) ** 2
+        residual = cost[rr, k] / (2 * w + 1) ** 2
         x_right = xr_i + (k - s) + delta
         disp[inside] = xl_i - x_right
         valid = inside.copy()
-        valid[inside] = interior & (mad <= c.max_patch_mad)
+        valid[inside] = interior & (residual <= c.max_patch_residual) & (contrast >= c.min_patch_contrast)
         return disp, valid

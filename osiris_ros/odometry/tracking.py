@@ -11,6 +11,7 @@ second, tighter projection pass with the refined pose (ORB-SLAM's "track local m
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -34,6 +35,21 @@ class TrackingConfig:
     ransac_iterations: int = setting(100, "PnP RANSAC iterations", lo=1)
     min_inliers: int = setting(25, "fewer PnP inliers = tracking lost", lo=3)
     min_matches_guided: int = setting(40, "below it the guided search falls back to global matching", lo=0)
+
+
+def _first_of_groups(keys: np.ndarray, dist: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """Of the `candidates` positions, those holding the smallest `dist` of their key."""
+    order = candidates[np.lexsort((dist[candidates], keys[candidates]))]
+    k = keys[order]
+    first = np.r_[True, k[1:] != k[:-1]] if len(order) else np.zeros(0, bool)
+    return np.sort(order[first])
+
+
+def one_to_one(a: np.ndarray, b: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Positions of the pairs (a[i], b[i]) kept so that every a and every b appears at most once:
+    the closest pair of each b, then, among those, the closest pair of each a."""
+    pos = _first_of_groups(np.asarray(b), np.asarray(dist), np.arange(len(a)))
+    return _first_of_groups(np.asarray(a), np.asarray(dist), pos)
 
 
 def se3_to_rt(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -108,7 +124,19 @@ class Tracker:
         self.K = cam.K
         self._bf = cv2.BFMatcher(cv2.NORM_HAMMING)
 
-    def track(self, feats: Features, local_map: LocalMap, T_wc_pred: np.ndarray) -> TrackResult:
+    def track(
+        self,
+        feats: Features,
+        local_map: LocalMap,
+        T_wc_pred: np.ndarray,
+        fallback_pred: Callable[[], np.ndarray | None] | None = None,
+    ) -> TrackResult:
+        """Pose of the frame against the local map, from the motion prediction `T_wc_pred`.
+
+        When the guided search finds too few matches, `fallback_pred` (e.g. frame-to-frame optical
+        flow, computed only then) gives a second prediction; the appearance-only global matching
+        is the last resort.
+        """
         c = self.cfg
         fail = TrackResult(False, T_wc_pred, np.zeros(0, np.int64), np.zeros(0, np.int64), 0, True)
         if len(feats) < c.min_inliers or len(local_map) < c.min_inliers:
@@ -116,6 +144,13 @@ class Tracker:
         tree = cKDTree(feats.xy)
         mi, fi = self.match_projected(feats, tree, local_map, invert(T_wc_pred), c.search_radius_px)
         guided = len(mi) >= c.min_matches_guided
+        if not guided and fallback_pred is not None:
+            T_alt = fallback_pred()
+            if T_alt is not None:
+                mi2, fi2 = self.match_projected(feats, tree, local_map, invert(T_alt), c.search_radius_px)
+                if len(mi2) > len(mi):
+                    mi, fi, T_wc_pred = mi2, fi2, T_alt
+                    guided = len(mi) >= c.min_matches_guided
         if not guided:
             mi, fi = self.match_global(feats, local_map)
         n_matches = len(mi)
@@ -175,12 +210,10 @@ class Tracker:
 
     @staticmethod
     def _unique(m_idx: np.ndarray, f_idx: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Keep, for each keypoint, only its closest map point."""
-        order = np.lexsort((dist, f_idx))
-        f_sorted = f_idx[order]
-        first = np.r_[True, f_sorted[1:] != f_sorted[:-1]] if len(order) else np.zeros(0, bool)
-        sel = order[first]
-        return m_idx[sel], f_idx[sel]
+        """One-to-one matches: each keypoint keeps its closest map point, then each map point its
+        closest keypoint (a map point claimed by several keypoints is one point, not many matches)."""
+        keep = one_to_one(m_idx, f_idx, dist)
+        return m_idx[keep], f_idx[keep]
 
     def _threshold(self, feats: Features, f_idx: np.ndarray) -> np.ndarray:
         return self.cfg.reproj_px * self.scale_factor ** feats.octave[f_idx].astype(float)

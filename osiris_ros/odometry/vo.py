@@ -1,11 +1,15 @@
 """StereoVO: the ego-motion stage of Osiris (paper III-A; ORB-SLAM-style stereo VO).
 
-Per frame: ORB on the rectified left image, tracking against the local map
-(tracking.py). When the keyframe selector fires, ORB on the right image, row-constrained
-stereo matching and triangulation (stereo.py) add the keyframe's new points to the
-local map. If tracking is lost the pose continues from the last good one with a
-constant-velocity prediction and the local map is re-initialised from this frame's
-stereo points (status "lost"), so the trajectory never jumps.
+Per frame: ORB on the rectified left image, tracking against the local map (tracking.py) from a
+motion prior (wheel odometry when given, else constant velocity); when the guided search fails
+the prior is re-seeded by frame-to-frame optical flow (flow.py), then by global matching. When the
+keyframe selector fires, ORB on the right image, row-constrained stereo matching and triangulation
+(stereo.py) add the keyframe's new points to the local map.
+If the map cannot be tracked, the pose takes the best remaining estimate: optical flow from the
+previous frame ("flow"), else the wheel odometry ("odometry"), else constant-velocity dead
+reckoning for at most `max_dead_reckoning_s`, then the pose holds ("lost": the only status that is
+a loss); the local map is re-initialised from the current frame when it has enough stereo points,
+so the trajectory never jumps and tracking resumes at once.
 """
 
 from __future__ import annotations
@@ -18,12 +22,16 @@ import numpy as np
 from osiris_ros.settings import setting
 
 from .features import FeatureConfig, Features, OrbExtractor
+from .flow import FlowConfig, FlowEstimate, FlowTracker
 from .keyframes import KeyframeConfig, KeyframeSelector
 from .stereo import StereoCamera, StereoConfig, StereoMatcher
 from .tracking import LocalMap, Tracker, TrackingConfig, invert, transform
 from .world import MountConfig, base_T_camera, fit_ground_plane, mount_from_ground_plane
 
 log = logging.getLogger(__name__)
+
+#: statuses whose pose is measured (vision or odometry); "lost" = dead reckoning, "initializing" = no pose
+MEASURED = ("initialized", "ok", "recovered", "flow", "odometry")
 
 
 @dataclass
@@ -33,9 +41,15 @@ class VOConfig:
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     mount: MountConfig = field(default_factory=MountConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
     local_map_keyframes: int = setting(5, "keyframes whose points form the local map", lo=1)
-    min_stereo_points: int = setting(50, "a keyframe needs this many triangulated points", lo=1)
-    constant_velocity: bool = setting(True, "predict with the last inter-frame motion")
+    min_stereo_points: int = setting(
+        30, "stereo points a keyframe (or a re-initialised map) needs", lo=1
+    )
+    constant_velocity: bool = setting(True, "predict with the last inter-frame motion (without odometry)")
+    max_dead_reckoning_s: float = setting(
+        1.0, "s; constant-velocity prediction while lost, then the pose holds", lo=0
+    )
 
 
 @dataclass
@@ -46,7 +60,9 @@ class VOResult:
     is_keyframe: bool
     tracked: int  # map points matched before outlier rejection
     n_inliers: int
-    status: str  # "initialized" | "ok" | "recovered" (global re-matching) | "lost" (map re-initialised)
+    # "initializing" (no stereo start yet) | "initialized" | "ok" | "recovered" (global re-matching)
+    # | "flow" (frame-to-frame flow, map re-initialised) | "odometry" (wheel odometry) | "lost"
+    status: str
     keyframe_reason: str | None = None
 
 
@@ -60,6 +76,7 @@ class StereoVO:
         self.orb = OrbExtractor(c.features)
         self.stereo = StereoMatcher(cam, c.stereo, c.features.scale_factor)
         self.tracker = Tracker(cam, c.tracking, c.features.scale_factor)
+        self.flow = FlowTracker(cam, c.flow)
         self.selector = KeyframeSelector(c.keyframes)
         self.map = LocalMap(c.local_map_keyframes)
         self.T_base_cam = base_T_camera(
@@ -70,24 +87,53 @@ class StereoVO:
         self.velocity = np.eye(4)
         self.kf_id = -1
         self.kf_tracked: int | None = None  # inliers of the first frame tracked after the last keyframe
+        self.last_measured_ns: int | None = None
+        self.prev_odom: np.ndarray | None = None  # previous wheel-odometry base pose
 
-    def process(self, stamp_ns: int, left_gray: np.ndarray, right_gray: np.ndarray) -> VOResult:
-        """Track one rectified stereo pair (8-bit grey, the CameraInfo size)."""
+    def process(
+        self,
+        stamp_ns: int,
+        left_gray: np.ndarray,
+        right_gray: np.ndarray,
+        odom_base: np.ndarray | None = None,
+    ) -> VOResult:
+        """Track one rectified stereo pair (8-bit grey, the CameraInfo size).
+
+        `odom_base`: optional 4x4 base_link pose from wheel odometry at this stamp (any fixed world);
+        its motion since the previous frame is the motion prior and the fallback when vision fails.
+        """
         for name, img in (("left", left_gray), ("right", right_gray)):
             if img.shape != (self.cam.height, self.cam.width) or img.dtype != np.uint8:
                 raise ValueError(
                     f"{name} image must be uint8 {self.cam.height}x{self.cam.width} (from CameraInfo), "
                     f"got {img.dtype} {img.shape}"
                 )
+        odom_motion = self._odom_motion(odom_base)
         feats = self.orb.detect(left_gray)
         if self.T_wc is None:
             return self._initialise(stamp_ns, feats, left_gray, right_gray)
-        T_pred = self.T_wc @ self.velocity if self.cfg.constant_velocity else self.T_wc
-        tr = self.tracker.track(feats, self.map, T_pred)
+        if odom_motion is not None:
+            T_pred = self.T_wc @ odom_motion
+        else:
+            T_pred = self.T_wc @ self.velocity if self.cfg.constant_velocity else self.T_wc
+        flow_cache: list[FlowEstimate | None] = []
+
+        def flow_estimate() -> FlowEstimate | None:
+            if not flow_cache:
+                flow_cache.append(self.flow.estimate(left_gray, T_pred))
+            return flow_cache[0]
+
+        def flow_pose() -> np.ndarray | None:
+            est = flow_estimate()
+            return None if est is None else est.T_wc
+
+        tr = self.tracker.track(feats, self.map, T_pred, flow_pose)
         if not tr.ok:
-            return self._lost(stamp_ns, feats, left_gray, right_gray, T_pred, tr.n_matches)
+            return self._lost(stamp_ns, feats, left_gray, right_gray, T_pred, tr.n_matches,
+                              flow_estimate(), odom_motion is not None)
         self.velocity = invert(self.T_wc) @ tr.T_wc
         self.T_wc = tr.T_wc
+        self.last_measured_ns = stamp_ns
         if self.kf_tracked is None:
             self.kf_tracked = len(tr.map_idx)
         ratio = len(tr.map_idx) / max(self.kf_tracked, 1)
@@ -95,6 +141,8 @@ class StereoVO:
         is_kf = False
         if reason is not None:
             is_kf = self._add_keyframe(feats, left_gray, right_gray, tr.map_idx, tr.feat_idx)
+        else:
+            self.flow.remember(left_gray, feats.xy[tr.feat_idx], self.map.points[tr.map_idx])
         status = "ok" if tr.guided else "recovered"
         return self._result(stamp_ns, is_kf, tr.n_matches, len(tr.map_idx), status, reason if is_kf else None)
 
@@ -105,6 +153,16 @@ class StereoVO:
             stamp_ns, pose_cam @ invert(self.T_base_cam), pose_cam, is_kf, tracked, inliers, status, reason
         )
 
+    def _odom_motion(self, odom_base: np.ndarray | None) -> np.ndarray | None:
+        """Camera motion since the previous frame from wheel odometry (None without odometry)."""
+        if odom_base is None:
+            return None
+        odom_base = np.asarray(odom_base, float)
+        prev, self.prev_odom = self.prev_odom, odom_base
+        if prev is None:
+            return None
+        return invert(self.T_base_cam) @ invert(prev) @ odom_base @ self.T_base_cam
+
     def _initialise(self, stamp_ns, feats, left_gray, right_gray) -> VOResult:
         self.T_wc = np.eye(4)
         right = self.orb.detect(right_gray)
@@ -112,7 +170,7 @@ class StereoVO:
         if self.cfg.mount.estimate_ground:
             self._estimate_mount(feats, sm)
         self.T_odom_c0 = self.T_base_cam.copy()  # after a ground-plane estimate of the mount
-        is_kf = self._seed(feats, sm, np.zeros(0, np.int64), np.zeros(0, np.int64))
+        is_kf = self._seed(feats, sm, np.zeros(0, np.int64), np.zeros(0, np.int64), left_gray)
         if not is_kf:
             log.warning(
                 "VO start: only %d stereo points (need %d); retrying next frame",
@@ -120,8 +178,9 @@ class StereoVO:
                 self.cfg.min_stereo_points,
             )
             self.T_wc = None
-            pose = self.T_base_cam
-            return VOResult(stamp_ns, np.eye(4), pose, False, 0, 0, "lost", None)
+            self.prev_odom = None
+            return VOResult(stamp_ns, np.eye(4), self.T_base_cam.copy(), False, 0, 0, "initializing", None)
+        self.last_measured_ns = stamp_ns
         return self._result(stamp_ns, True, len(sm), len(sm), "initialized", "first")
 
     def _estimate_mount(self, feats: Features, sm) -> None:
@@ -137,13 +196,14 @@ class StereoVO:
     def _add_keyframe(self, feats, left_gray, right_gray, map_idx, feat_idx) -> bool:
         right = self.orb.detect(right_gray)
         sm = self.stereo.match(feats, right, left_gray, right_gray)
-        return self._seed(feats, sm, map_idx, feat_idx)
+        return self._seed(feats, sm, map_idx, feat_idx, left_gray)
 
-    def _seed(self, feats, sm, map_idx, feat_idx) -> bool:
+    def _seed(self, feats, sm, map_idx, feat_idx, left_gray) -> bool:
         """Make the current frame a keyframe: re-observed points stay, new stereo points join."""
         if len(sm) < self.cfg.min_stereo_points and len(map_idx) < self.cfg.min_stereo_points:
             return False
         self.kf_id += 1
+        tracked_w = self.map.points[map_idx]
         self.map.touch(map_idx, self.kf_id)
         new = ~np.isin(sm.left_idx, feat_idx)
         pts_w = transform(self.T_wc, sm.points[new])
@@ -151,14 +211,40 @@ class StereoVO:
         self.map.prune(self.kf_id)
         self.kf_tracked = None
         self.selector.accept(self.T_wc)
+        # flow memory: this frame's keypoints with a world point (tracked ones and the new ones)
+        xy = np.vstack([feats.xy[feat_idx], feats.xy[sm.left_idx[new]]])
+        self.flow.remember(left_gray, xy, np.vstack([tracked_w, pts_w]))
         return True
 
-    def _lost(self, stamp_ns, feats, left_gray, right_gray, T_pred, n_matches) -> VOResult:
-        """Continue from the prediction and rebuild the local map from this frame."""
-        log.warning("tracking lost at %d ns (%d matches); re-initialising the local map", stamp_ns, n_matches)
-        self.T_wc = T_pred
-        self.map.reset()
+    def _lost(self, stamp_ns, feats, left_gray, right_gray, T_pred, n_matches, flow, has_odom) -> VOResult:
+        """The map could not be tracked: best remaining pose, then the map restarts from this frame."""
+        c = self.cfg
+        if flow is not None:
+            status, T_new = "flow", flow.T_wc
+        elif has_odom:
+            status, T_new = "odometry", T_pred
+        else:
+            status = "lost"
+            since = (stamp_ns - (self.last_measured_ns or stamp_ns)) * 1e-9
+            T_new = T_pred if since <= c.max_dead_reckoning_s else self.T_wc
+        if status != "lost":
+            self.velocity = invert(self.T_wc) @ T_new
+            self.last_measured_ns = stamp_ns
+        elif T_new is self.T_wc:
+            self.velocity = np.eye(4)  # dead reckoning exhausted: hold the pose
+        self.T_wc = T_new
         right = self.orb.detect(right_gray)
         sm = self.stereo.match(feats, right, left_gray, right_gray)
-        self._seed(feats, sm, np.zeros(0, np.int64), np.zeros(0, np.int64))
-        return self._result(stamp_ns, False, n_matches, 0, "lost", None)
+        is_kf = False
+        if len(sm) >= c.min_stereo_points:  # else keep the old map: it may be seen again next frame
+            self.map.reset()
+            is_kf = self._seed(feats, sm, np.zeros(0, np.int64), np.zeros(0, np.int64), left_gray)
+        elif flow is not None:
+            self.flow.remember(left_gray, flow.xy, flow.points_w)
+        log.warning(
+            "map tracking failed at %d ns (%d matches): pose from %s, map %s",
+            stamp_ns, n_matches, {"flow": "optical flow", "odometry": "wheel odometry"}.get(
+                status, "dead reckoning"), "re-initialised" if is_kf else "kept",
+        )
+        is_kf = is_kf and status != "lost"
+        return self._result(stamp_ns, is_kf, n_matches, 0, status, "reinitialised" if is_kf else None)

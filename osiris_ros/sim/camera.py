@@ -14,7 +14,7 @@ optical frame is `baseline` metres along the left optical x axis.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +67,32 @@ class StereoCamera:
         s = w / 1280.0
         crop = (720.0 * s - h) / 2.0
         return cls(w, h, fx * s, fy * s, (cx + 0.5) * s - 0.5, (cy + 0.5) * s - 0.5 - crop)
+
+    @classmethod
+    def pinhole(cls, width: int, height: int, hfov_deg: float, baseline: float) -> StereoCamera:
+        """A rectified pair of any size: square pixels, centred principal point, given horizontal FOV."""
+        if width <= 0 or height <= 0 or not 0 < hfov_deg < 180 or baseline <= 0:
+            raise ValueError(
+                f"pinhole stereo camera {width}x{height}, hfov {hfov_deg} deg, baseline {baseline} m: "
+                "expected a positive size, 0 < hfov < 180 and a positive baseline"
+            )
+        f = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
+        return cls(int(width), int(height), f, f, (width - 1) / 2.0, (height - 1) / 2.0, float(baseline))
+
+    @classmethod
+    def from_profile(
+        cls, resolution: str, hfov_deg: float = 0.0, baseline: float = ZED2I_BASELINE_M
+    ) -> StereoCamera:
+        """The camera of a farm profile: a named ZED 2i resolution or "WxH" with `hfov_deg`, any baseline."""
+        m = re.fullmatch(r"(\d+)x(\d+)", resolution)
+        if m is None:
+            cam = cls.zed2i(resolution)
+            if hfov_deg > 0:
+                cam = cls.pinhole(cam.width, cam.height, hfov_deg, baseline)
+            return replace(cam, baseline=float(baseline))
+        if hfov_deg <= 0:
+            raise ValueError(f"camera resolution {resolution!r} needs camera.hfov_deg > 0")
+        return cls.pinhole(int(m.group(1)), int(m.group(2)), hfov_deg, baseline)
 
     @property
     def K(self) -> np.ndarray:
@@ -129,3 +155,28 @@ def T_left_right(baseline: float = ZED2I_BASELINE_M) -> np.ndarray:
     t = np.eye(4)
     t[0, 3] = baseline
     return t
+
+
+def exposure_gains(times: np.ndarray, rms_stops: float, period: float, seed: int) -> np.ndarray:
+    """Per-frame auto-exposure gains: 2**(slow random sinusoids of `rms_stops` rms, ~`period` s)."""
+    times = np.asarray(times, float)
+    if rms_stops <= 0:
+        return np.ones(len(times))
+    rng = np.random.default_rng(seed)
+    f = rng.uniform(0.5, 2.0, 5) / max(period, 1e-3)
+    ph = rng.uniform(0, 2 * np.pi, 5)
+    a = rng.uniform(0.5, 1.0, 5)
+    stops = (a[None, :] * np.sin(2 * np.pi * f[None, :] * times[:, None] + ph[None, :])).sum(axis=1)
+    return np.power(2.0, stops * rms_stops / np.sqrt(0.5 * (a**2).sum()))
+
+
+def blur_motion(T_now: np.ndarray, T_next: np.ndarray, fraction: float) -> np.ndarray:
+    """Pose, in the current camera frame, `fraction` of the way to the next frame's camera pose
+    (screw interpolation of the relative motion): the half-exposure motion for motion blur."""
+    from scipy.spatial.transform import Rotation
+
+    D = np.linalg.inv(T_now) @ T_next
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_rotvec(fraction * Rotation.from_matrix(D[:3, :3]).as_rotvec()).as_matrix()
+    out[:3, 3] = fraction * D[:3, 3]
+    return out

@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from osiris_ros.sim.bag_writer import ZedBagWriter
-from osiris_ros.sim.camera import StereoCamera
+from osiris_ros.sim.camera import StereoCamera, blur_motion, exposure_gains
 from osiris_ros.sim.farm import generate_farm, save_farm
 from osiris_ros.sim.profile import load_profile
 from osiris_ros.sim.renderer import StereoRenderer
@@ -90,7 +90,8 @@ def make_farm_bag(
 
     t0 = time.monotonic()
     profile = replace(profile, camera=replace(profile.camera, resolution=resolution, duration=duration))
-    camera = StereoCamera.zed2i(resolution)
+    cp = profile.camera
+    camera = StereoCamera.from_profile(resolution, cp.hfov_deg, cp.baseline)
     farm, traj = generate_farm(profile, seed, camera)
     t_farm = time.monotonic() - t0
     save_farm(farm, out / "farm", traj)
@@ -102,6 +103,7 @@ def make_farm_bag(
     renderer = StereoRenderer(farm, camera, noise=profile.camera.noise, seed=seed)
     v_body, w_body = traj.velocities()
     T_base_cam = farm.T_base_camera
+    gains = exposure_gains(traj.times, cp.exposure_variation, cp.exposure_period, seed)
     t_start_ns = int(round(profile.camera.start_time * 1e9))
     with ZedBagWriter(
         out / "bag",
@@ -114,7 +116,12 @@ def make_farm_bag(
         bag.write_static_tf(t_start_ns)
         for k in range(n_frames):
             stamp = t_start_ns + int(round(traj.times[k] * 1e9))
-            frame = renderer.render(traj.T[k] @ T_base_cam)
+            nxt = min(k + 1, len(traj.times) - 1)
+            motion = None
+            if cp.motion_blur > 0 and nxt > k:  # half the exposure time, as a fraction of the frame step
+                frac = 0.5 * cp.motion_blur / (traj.times[nxt] - traj.times[k])
+                motion = blur_motion(traj.T[k] @ T_base_cam, traj.T[nxt] @ T_base_cam, frac)
+            frame = renderer.render(traj.T[k] @ T_base_cam, motion, gains[k])
             bag.write_frame(stamp, frame.left, frame.right, traj.T[k], v_body[k], w_body[k])
             if k % 50 == 0:
                 log(f"frame {k}/{n_frames}  {time.monotonic() - t0:.1f} s")

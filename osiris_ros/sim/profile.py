@@ -103,11 +103,17 @@ class TrajectoryProfile:
     vibration_deg: float = 0.25  # rms roll/pitch vibration
     vibration_z: float = 0.003  # m rms vertical bounce
     lateral_wander: float = 0.05  # m rms slow lateral deviation from the lane centre
+    path_smoothing: float = 0.5  # m, Gaussian smoothing of the planned path (rounds the U-turns)
 
 
 @dataclass(frozen=True)
 class CameraProfile:
-    resolution: str = "vga"
+    resolution: str = "vga"  # vga | hd720 | hd1080 (ZED 2i) or "WxH" (then hfov_deg is needed)
+    hfov_deg: float = 0.0  # horizontal field of view of a "WxH" camera (0: the ZED 2i's calibration)
+    baseline: float = 0.12  # m between the left and right optical centres (ZED 2i: 0.12)
+    exposure_variation: float = 0.0  # rms of slow auto-exposure changes, in stops (log2 of the gain)
+    exposure_period: float = 3.0  # s, typical period of those changes
+    motion_blur: float = 0.0  # s of exposure time smeared by the camera motion (0 = none)
     fps: float = 15.0
     duration: float = 30.0  # s of drive rendered into the bag
     noise: float = 1.5  # sensor noise std, 8-bit levels

@@ -15,8 +15,10 @@ Public API (stable; the perception `ground_truth` backend and the plant tests us
 Rendering is one ray cast per pixel (left and right rays in one call; rays have optical z = 1 so the
 hit parameter is the z-depth). Shading: per-face base colour x world-anchored mip-mapped texture
 (two incommensurate scales) x (ambient + Lambert sun term) with sun shadows baked at generation,
-distance haze, a procedural sky with clouds, then sensor effects (slight optical blur, gamma,
-independent per-camera noise).
+distance haze, a procedural sky with clouds, then sensor effects (optional motion blur, slight
+optical blur, exposure gain, gamma, independent per-camera noise). Motion blur averages the image
+sampled along each pixel's flow over the exposure (flow of its 3-D point under the camera motion,
+occlusions ignored; sky at infinity), the usual image-space approximation of a moving shutter.
 """
 
 from __future__ import annotations
@@ -175,9 +177,17 @@ class StereoRenderer:
         )  # shade left and right concurrently (numpy frees the GIL)
         _ = farm.scene  # build the BVH now
 
-    def render(self, T_odom_left: np.ndarray) -> StereoFrame:
-        """Render left and right images (one ray cast) and the left ground truth."""
+    def render(
+        self, T_odom_left: np.ndarray, motion: np.ndarray | None = None, exposure: float | None = None
+    ) -> StereoFrame:
+        """Render left and right images (one ray cast) and the left ground truth.
+
+        `motion`: 4x4 pose of the left camera half an exposure later, in the current left camera
+        frame (motion blur over [-motion, +motion]); `exposure`: gain of this frame (default: the
+        renderer's).
+        """
         cam = self.camera
+        gain = self.exposure if exposure is None else float(exposure)
         n = len(self.dirs)
         T_l = np.asarray(T_odom_left, dtype=np.float64)
         poses = (T_l, T_l @ T_left_right(cam.baseline))
@@ -190,7 +200,10 @@ class StereoRenderer:
             sl = slice(k * n, (k + 1) * n)
             rgb, labels = self._shade(t[sl], prim[sl], poses[k])
             img = cv2.merge([c.reshape(h, w) for c in rgb])
-            return self._sensor(img, (self.seed, self.frames, k)), labels
+            if motion is not None:
+                T_lr = T_left_right(cam.baseline)
+                img = self._motion_blur(img, t[sl], motion if k == 0 else np.linalg.inv(T_lr) @ motion @ T_lr)
+            return self._sensor(img, (self.seed, self.frames, k), gain), labels
 
         (left, labels), (right, _) = self.pool.map(camera_image, (0, 1))
         self.frames += 1
@@ -273,12 +286,35 @@ class StereoRenderer:
             out[c] = base + (CLOUD_RGB[c] - base) * cloud + glow
         return out
 
-    def _sensor(self, img: np.ndarray, noise_key: tuple[int, int, int]) -> np.ndarray:
-        """Optics and sensor: blur, exposure, gamma (LUT), noise (seeded by `noise_key`), 8-bit BGR."""
+    def _motion_blur(
+        self, img: np.ndarray, t: np.ndarray, motion: np.ndarray, max_samples: int = 9
+    ) -> np.ndarray:
+        """Mean of the image sampled along each pixel's flow to the camera pose `motion` and back."""
+        cam = self.camera
+        z = np.where(np.isfinite(t), t, 1e4).astype(np.float32)
+        pts = np.stack([self.xn * z, self.yn * z, z], axis=1)
+        M = np.linalg.inv(np.asarray(motion, float)).astype(np.float32)  # current -> moved camera
+        q = pts @ M[:3, :3].T + M[:3, 3]
+        qz = np.maximum(q[:, 2], 1e-3)
+        fu = (cam.fx * q[:, 0] / qz + cam.cx) - (cam.fx * self.xn + cam.cx)
+        fv = (cam.fy * q[:, 1] / qz + cam.cy) - (cam.fy * self.yn + cam.cy)
+        fu = fu.reshape(cam.height, cam.width).astype(np.float32)
+        fv = fv.reshape(cam.height, cam.width).astype(np.float32)
+        n = int(np.clip(np.ceil(2 * np.sqrt(fu**2 + fv**2).max()), 1, max_samples))
+        if n <= 1:
+            return img
+        u, v = np.meshgrid(np.arange(cam.width, dtype=np.float32), np.arange(cam.height, dtype=np.float32))
+        out = np.zeros_like(img)
+        for a in np.linspace(-1.0, 1.0, n, dtype=np.float32):
+            out += cv2.remap(img, u + a * fu, v + a * fv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return out * np.float32(1.0 / n)
+
+    def _sensor(self, img: np.ndarray, noise_key: tuple[int, int, int], gain: float = 1.0) -> np.ndarray:
+        """Optics and sensor: blur, exposure gain, gamma (LUT), noise (seeded by `noise_key`), 8-bit BGR."""
         if self.blur_sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma)
-        if self.exposure != 1.0:
-            img = img * self.exposure
+        if gain != 1.0:
+            img = img * np.float32(gain)
         lut_idx = np.clip(img * 4095.0, 0, 4095).astype(np.int16)
         srgb = np.take(self.gamma_lut, lut_idx)
         if self.noise > 0:

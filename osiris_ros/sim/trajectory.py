@@ -1,8 +1,8 @@
 """Robot drive through the farm: up and down rows with U-turns in the headland.
 
 The path follows the chosen lane centrelines (alternating direction) joined by semicircular U-turns
-beyond the line ends; it is Gaussian-smoothed so curvature (hence yaw rate) is continuous, gets a
-slow lateral wander, and a speed profile with the profile's row and turn speeds under an
+beyond the line ends; it is Gaussian-smoothed (`path_smoothing` m) so curvature (hence yaw rate)
+is continuous, gets a slow lateral wander, and a speed profile with the profile's row and turn speeds under an
 acceleration limit (smoothed, so velocity and acceleration are continuous). The base_link follows
 the ground (height and tilt from the terrain normal) plus small roll/pitch/bounce vibration
 (sums of random sinusoids at 1.5-6 Hz, continuous in time). All poses are in the farm frame here;
@@ -94,7 +94,7 @@ def build_trajectory(
     step: float = 0.02,
 ) -> Trajectory:
     """Time-parametrise `path_xy` and sample base_link poses at `fps` for the whole drive."""
-    xy = gaussian_filter1d(path_xy, sigma=0.5 / step, axis=0, mode="nearest")
+    xy = gaussian_filter1d(path_xy, sigma=max(cfg.path_smoothing, step) / step, axis=0, mode="nearest")
     seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     d = np.gradient(xy, s, axis=0)

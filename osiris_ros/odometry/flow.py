@@ -1,0 +1,95 @@
+"""Frame-to-frame motion from optical flow: the motion prior at start, after a loss and in fast turns.
+
+The keypoints tracked in the previous frame (with their 3-D map points) are followed into the new
+image by pyramidal Lucas-Kanade optical flow (Bouguet 2000) with a forward-backward consistency
+check (Kalal et al. 2010); the camera pose then follows from PnP RANSAC on those 2-D/3-D pairs.
+Unlike the guided map search it needs no motion prediction (the pyramid handles shifts of tens of
+pixels), so it seeds the local-map tracking when the constant-velocity model is wrong.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from osiris_ros.settings import setting
+
+from .stereo import StereoCamera
+from .tracking import invert, rt_to_se3, se3_to_rt
+
+
+@dataclass
+class FlowConfig:
+    window_px: int = setting(21, "px; Lucas-Kanade window", lo=3)
+    pyramid_levels: int = setting(4, "LK pyramid levels (4 follow shifts of ~2^4 half-windows)", lo=0, hi=8)
+    max_fb_error_px: float = setting(1.0, "px; forward-backward flow error accepted", lo=0, lo_open=True)
+    reproj_px: float = setting(2.0, "px; PnP RANSAC inlier threshold of the flow pose", lo=0, lo_open=True)
+    min_inliers: int = setting(20, "fewer PnP inliers: no flow pose", lo=4)
+    max_points: int = setting(400, "previous-frame points followed (evenly subsampled)", lo=1)
+
+
+@dataclass
+class FlowEstimate:
+    T_wc: np.ndarray  # camera pose in the VO world
+    n_inliers: int
+    xy: np.ndarray  # (K, 2) inlier positions in the new frame
+    points_w: np.ndarray  # (K, 3) their world points
+
+
+class FlowTracker:
+    """Remembers one frame's image and tracked 2-D/3-D points; estimates the next frame's pose."""
+
+    def __init__(self, cam: StereoCamera, cfg: FlowConfig | None = None):
+        self.cam = cam
+        self.cfg = cfg or FlowConfig()
+        self.K = cam.K
+        self.prev_gray: np.ndarray | None = None
+        self.prev_xy = np.zeros((0, 2), np.float32)
+        self.prev_pts = np.zeros((0, 3))
+
+    def remember(self, gray: np.ndarray, xy: np.ndarray, points_w: np.ndarray) -> None:
+        """Keep this frame's image and its keypoints with known world points."""
+        n = len(xy)
+        if n > self.cfg.max_points:
+            keep = np.linspace(0, n - 1, self.cfg.max_points).astype(np.int64)
+            xy, points_w = xy[keep], points_w[keep]
+        self.prev_gray = gray
+        self.prev_xy = np.asarray(xy, np.float32).reshape(-1, 2)
+        self.prev_pts = np.asarray(points_w, float).reshape(-1, 3)
+
+    def forget(self) -> None:
+        self.prev_gray = None
+        self.prev_xy = np.zeros((0, 2), np.float32)
+        self.prev_pts = np.zeros((0, 3))
+
+    def estimate(self, gray: np.ndarray, T_wc_guess: np.ndarray) -> FlowEstimate | None:
+        """Pose of `gray` from the remembered frame, or None (too few points survive)."""
+        c = self.cfg
+        if self.prev_gray is None or len(self.prev_xy) < c.min_inliers:
+            return None
+        lk = dict(winSize=(c.window_px, c.window_px), maxLevel=c.pyramid_levels,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+        p0 = self.prev_xy.reshape(-1, 1, 2)
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, p0, None, **lk)
+        if p1 is None:
+            return None
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev_gray, p1, None, **lk)
+        fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
+        p1 = p1.reshape(-1, 2)
+        ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < c.max_fb_error_px)
+        ok &= (p1[:, 0] >= 0) & (p1[:, 0] < self.cam.width) & (p1[:, 1] >= 0) & (p1[:, 1] < self.cam.height)
+        if ok.sum() < c.min_inliers:
+            return None
+        pts, xy = self.prev_pts[ok], p1[ok].astype(np.float64)
+        rvec, tvec = se3_to_rt(invert(T_wc_guess))
+        found, rvec, tvec, inl = cv2.solvePnPRansac(
+            pts, xy, self.K, None, rvec, tvec, useExtrinsicGuess=True, iterationsCount=200,
+            reprojectionError=c.reproj_px, confidence=0.999, flags=cv2.SOLVEPNP_EPNP,
+        )
+        if not found or inl is None or len(inl) < c.min_inliers:
+            return None
+        inl = inl[:, 0]
+        rvec, tvec = cv2.solvePnPRefineLM(pts[inl], xy[inl], self.K, None, rvec, tvec)
+        return FlowEstimate(invert(rt_to_se3(rvec, tvec)), len(inl), xy[inl], pts[inl])

@@ -1,0 +1,233 @@
+"""Stereo VO robustness (issue 10): one-to-one relocalisation matches, thresholds that travel across
+cameras, motion recovery from optical flow, and the trajectory evaluation (RPE pairs taken on the
+reference, > 1 m frame steps, ground-truth frame ids)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synthetic farm)
+
+from osiris_ros.eval.trajectory import distance_pairs, trajectory_errors
+from osiris_ros.odometry.features import Features
+from osiris_ros.odometry.stereo import StereoCamera, StereoConfig, StereoMatcher
+from osiris_ros.odometry.tracking import LocalMap, Tracker, one_to_one
+
+
+def _camera(width=672, height=376, f=276.8, baseline=0.12) -> StereoCamera:
+    P = np.array([[f, 0, (width - 1) / 2, 0], [0, f, (height - 1) / 2, 0], [0, 0, 1, 0]])
+    Pr = P.copy()
+    Pr[0, 3] = -f * baseline
+    return StereoCamera.from_projections(P, Pr, width, height)
+
+
+def test_one_to_one_keeps_each_side_once_and_the_closest_pairs():
+    a = np.array([0, 0, 1, 2, 2, 3])
+    b = np.array([5, 6, 6, 7, 8, 8])
+    d = np.array([10, 3, 5, 9, 1, 2])
+    keep = one_to_one(a, b, d)
+    pairs = {(int(a[k]), int(b[k])) for k in keep}
+    assert pairs == {(0, 6), (2, 8)}  # the closest pair of each contested side wins
+
+
+def test_global_relocalisation_matches_are_unique_per_map_point():
+    """Many keypoints resembling one map point (repeated texture) must not become many matches."""
+    rng = np.random.default_rng(1)
+    lm = LocalMap(5)
+    desc = rng.integers(0, 256, (300, 32), dtype=np.uint8)
+    lm.add(rng.normal(size=(300, 3)) + [0, 0, 8], desc, 0)
+    true = desc[:120].copy()
+    np.bitwise_xor.at(true, (np.arange(120)[:, None], rng.integers(0, 32, (120, 3))), np.uint8(1))
+    clones = np.repeat(desc[7:8], 80, axis=0)  # 80 keypoints that all look like map point 7
+    np.bitwise_xor.at(clones, (np.arange(80)[:, None], rng.integers(0, 32, (80, 2))), np.uint8(2))
+    fdesc = np.vstack([true, clones])
+    feats = Features(rng.uniform(0, 600, (200, 2)).astype(np.float32), np.zeros(200, np.int32), fdesc)
+    mi, fi = Tracker(_camera()).match_global(feats, lm)
+    assert len(np.unique(mi)) == len(mi) and len(np.unique(fi)) == len(fi)
+    assert (mi == 7).sum() == 1
+    assert len(mi) >= 115  # the 120 true pairs (minus map point 7's contest) survive
+    ok = fi < 120
+    assert np.all(mi[ok] == fi[ok])
+
+
+def test_stereo_depth_cut_is_a_disparity_so_it_travels_across_baselines():
+    """The same min_disparity_px keeps far points of a wide-baseline rig that 50 baselines cut."""
+    zed, car = _camera(), _camera(1241, 376, 718.0, 0.54)
+    cfg = StereoConfig()
+    for cam in (zed, car):
+        m = StereoMatcher(cam, cfg)
+        assert m.min_disp == pytest.approx(cfg.min_disparity_px)
+        far = cam.disparity_to_depth(np.array([m.min_disp]))[0]
+        assert far == pytest.approx(cam.fx * cam.baseline / cfg.min_disparity_px)
+    assert car.fx * car.baseline / cfg.min_disparity_px > 100.0  # 50 baselines would be 27 m
+    assert StereoMatcher(car, StereoConfig(max_depth_m=30.0)).min_disp == pytest.approx(718 * 0.54 / 30)
+
+
+def test_stereo_patch_check_is_invariant_to_camera_gain(real_data: Path):
+    """A right image with 1.6x contrast (another exposure) keeps the same stereo points."""
+    import cv2
+
+    root = real_data / "middlebury_motorcycle_skimage"
+    left = cv2.imread(str(root / "motorcycle_left.png"), cv2.IMREAD_GRAYSCALE)
+    right = cv2.imread(str(root / "motorcycle_right.png"), cv2.IMREAD_GRAYSCALE)
+    bright = np.clip((right.astype(np.float32) - 128) * 1.6 + 140, 0, 255).astype(np.uint8)
+    from osiris_ros.odometry.features import OrbExtractor
+
+    P = np.array([[994.978, 0, 311.193, 0], [0, 994.978, 254.877, 0], [0, 0, 1, 0]])
+    Pr = P.copy()
+    Pr[0, 2] += 31.086
+    Pr[0, 3] = -994.978 * 0.193001
+    cam = StereoCamera.from_projections(P, Pr, left.shape[1], left.shape[0])
+    orb = OrbExtractor()
+    fl = orb.detect(left)
+    m = StereoMatcher(cam)
+    same = m.match(fl, orb.detect(right), left, right)
+    gained = m.match(fl, orb.detect(bright), left, bright)
+    assert len(same) > 150
+    assert len(gained) >= 0.9 * len(same)
+
+
+def _poses_along_arc(n: int, step: float, yaw_step_deg: float) -> np.ndarray:
+    T = np.tile(np.eye(4), (n, 1, 1))
+    yaw = np.radians(yaw_step_deg) * np.arange(n)
+    T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = np.cos(yaw), -np.sin(yaw), np.sin(yaw), np.cos(yaw)
+    heading = np.r_[0.0, yaw[:-1]]
+    T[:, 0, 3] = np.cumsum(step * np.cos(heading)) - step
+    T[:, 1, 3] = np.cumsum(step * np.sin(heading))
+    return T
+
+
+def test_rpe_pairs_come_from_the_reference_with_frame_steps_over_one_metre():
+    ref = _poses_along_arc(60, 1.5, 1.0)  # 1.5 m per frame, like a car at 15 m/s and 10 Hz
+    est = ref.copy()
+    est[:, :3, 3] *= 1.01  # 1 % scale error: every relative translation 1 % too long
+    stamps = 1_000_000_000 + np.arange(60) * 100_000_000
+    fig = trajectory_errors(stamps, list(est), stamps, list(ref))
+    assert fig["matched_frames"] == 60 and fig["max_frame_step_m"] == pytest.approx(1.5, abs=1e-6)
+    assert fig["rpe_frame_trans_rmse_m"] == pytest.approx(0.015, rel=0.02)
+    i, j = distance_pairs(ref[:, :3, 3], 10.0)
+    assert len(i) == fig["rpe_distance_pairs"] > 40 and np.all(j - i == 7)  # 7 x 1.5 m >= 10 m
+    assert fig["rpe_distance_trans_pct"] == pytest.approx(1.0 * 10.5 / 10.0, rel=0.05)
+    # An estimate that stalls for 10 frames: pairs stay those of the reference, errors stay bounded.
+    stalled = ref.copy()
+    stalled[20:30] = ref[20]
+    stalled[30:] = ref[20] @ np.linalg.inv(ref[30]) @ ref[30:]
+    fig = trajectory_errors(stamps, list(stalled), stamps, list(ref))
+    assert fig["rpe_distance_pairs"] == len(i)
+    assert fig["rpe_frame_trans_rmse_m"] == pytest.approx(np.sqrt(10 * 1.5**2 / 59), rel=0.1)
+
+
+def _odometry_bag(path: Path, frame: str, child: str, poses: np.ndarray) -> Path:
+    from rosbags.rosbag2 import Writer
+    from scipy.spatial.transform import Rotation
+
+    from osiris_ros.sim.bag_writer import TYPESTORE
+
+    t = TYPESTORE.types
+    with Writer(path, version=9) as w:
+        conn = w.add_connection("/ground_truth/odom", "nav_msgs/msg/Odometry", typestore=TYPESTORE)
+        for k, T in enumerate(poses):
+            ns = 1_000_000_000 + k * 100_000_000
+            q = Rotation.from_matrix(T[:3, :3]).as_quat()
+            msg = t["nav_msgs/msg/Odometry"](
+                header=t["std_msgs/msg/Header"](
+                    stamp=t["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                    frame_id=frame,
+                ),
+                child_frame_id=child,
+                pose=t["geometry_msgs/msg/PoseWithCovariance"](
+                    pose=t["geometry_msgs/msg/Pose"](
+                        position=t["geometry_msgs/msg/Point"](x=T[0, 3], y=T[1, 3], z=T[2, 3]),
+                        orientation=t["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+                    ),
+                    covariance=np.zeros(36),
+                ),
+                twist=t["geometry_msgs/msg/TwistWithCovariance"](
+                    twist=t["geometry_msgs/msg/Twist"](
+                        linear=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                        angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                    ),
+                    covariance=np.zeros(36),
+                ),
+            )
+            w.write(conn, ns, TYPESTORE.serialize_cdr(msg, "nav_msgs/msg/Odometry"))
+    return path
+
+
+def test_ground_truth_in_another_frame_is_an_error_unless_declared(tmp_path):
+    from osiris_ros.odometry.offline import ground_truth
+    from osiris_ros.playback.bag_source import BagSource
+
+    poses = _poses_along_arc(5, 1.0, 2.0)
+    poses[:, :3, 3] += [10.0, -3.0, 0.5]  # a world that is not odom (not at the first pose)
+    good = _odometry_bag(tmp_path / "good", "odom", "base_link", poses)
+    other = _odometry_bag(tmp_path / "other", "map", "gps_antenna", poses)
+    with BagSource(good) as bag:
+        stamps, got = ground_truth(bag, "/ground_truth/odom")
+    assert len(stamps) == 5 and np.allclose(got[2], poses[2], atol=1e-9)  # as recorded
+    expected = "'gps_antenna' in 'map'.*ground-truth-frames"
+    with BagSource(other) as bag, pytest.raises(ValueError, match=expected):
+        ground_truth(bag, "/ground_truth/odom")
+    with BagSource(other) as bag:
+        _, got = ground_truth(bag, "/ground_truth/odom", treat_as=("map", "gps_antenna"))
+    assert np.allclose(got[0], np.eye(4), atol=1e-9)  # explicit conversion: re-anchored at the start
+    assert np.allclose(got[3], np.linalg.inv(poses[0]) @ poses[3], atol=1e-9)
+
+
+def test_vo_follows_four_times_faster_motion_without_loss(small_farm):  # noqa: F811
+    """Every 4th frame (0.27 m and up to 4x the yaw per frame): the constant-velocity prior is wrong
+    at the start, flow re-seeds it, and no frame is lost."""
+    from osiris_ros.odometry.offline import BagTopics, evaluate, ground_truth, read_camera, stereo_frames
+    from osiris_ros.odometry.vo import StereoVO
+    from osiris_ros.playback.bag_source import BagSource
+
+    with BagSource(small_farm.bag) as bag:
+        cam = read_camera(bag, BagTopics())
+        frames = list(stereo_frames(bag, BagTopics()))[::4]
+        gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
+    vo = StereoVO(cam)
+    results = [vo.process(f.stamp_ns, f.left, f.right) for f in frames]
+    fig = evaluate(results, gt_stamps, gt_poses)
+    assert fig["tracking_losses"] == 0 and results[0].status == "initialized"
+    assert fig["ate_rmse_m"] <= 0.01 * fig["distance_m"] + 0.02
+    assert fig["rpe_frame_trans_rmse_m"] < 0.03
+
+
+def test_vo_start_failure_is_initializing_not_a_loss(small_farm):  # noqa: F811
+    from osiris_ros.odometry.offline import BagTopics, read_camera, stereo_frames
+    from osiris_ros.odometry.vo import StereoVO
+    from osiris_ros.playback.bag_source import BagSource
+
+    with BagSource(small_farm.bag) as bag:
+        cam = read_camera(bag, BagTopics())
+        frames = list(stereo_frames(bag, BagTopics()))[:6]
+    vo = StereoVO(cam)
+    blank = np.full_like(frames[0].left, 90)
+    r0 = vo.process(frames[0].stamp_ns, blank, blank)
+    assert r0.status == "initializing" and not r0.is_keyframe
+    statuses = [vo.process(f.stamp_ns, f.left, f.right).status for f in frames[1:]]
+    assert statuses[0] == "initialized" and set(statuses[1:]) == {"ok"}
+
+
+def test_dead_reckoning_is_bounded_in_time(small_farm):  # noqa: F811
+    """Lens covered for 2 s: constant velocity for max_dead_reckoning_s, then the pose holds."""
+    from osiris_ros.odometry.offline import BagTopics, read_camera, stereo_frames
+    from osiris_ros.odometry.vo import StereoVO, VOConfig
+    from osiris_ros.playback.bag_source import BagSource
+
+    with BagSource(small_farm.bag) as bag:
+        cam = read_camera(bag, BagTopics())
+        frames = list(stereo_frames(bag, BagTopics()))[:10]
+    vo = StereoVO(cam, VOConfig(max_dead_reckoning_s=0.5))
+    for f in frames:
+        vo.process(f.stamp_ns, f.left, f.right)
+    blank = np.full_like(frames[0].left, 128)
+    dt = frames[1].stamp_ns - frames[0].stamp_ns
+    out = [vo.process(frames[-1].stamp_ns + k * dt, blank, blank) for k in range(1, 31)]
+    assert all(r.status == "lost" and not r.is_keyframe for r in out)
+    x = np.array([r.pose_base[0, 3] for r in out])
+    moving = int(0.5e9 // dt)
+    assert np.all(np.diff(x[:moving]) > 0.03)  # ~1 m/s continued for 0.5 s
+    assert np.allclose(x[moving + 1 :], x[moving + 1])  # then held
