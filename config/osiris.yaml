@@ -85,7 +85,8 @@
     backend: sgbm  # depth backend (one of ['sgbm', 'ground_truth'])
     farm_dir: ''  # simulated farm directory (farm model), ground_truth backend
     keyframes:
-      max_pending: 10  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
+      max_pending: 50  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
+      max_wait: 30.0  # s a keyframe waits for its missing parts (and CameraInfo) before it is dropped (a number >= 0)
     topics:
       keyframe_left_image: osiris/keyframe/left/image_rect  # topic: left keyframe image (sgbm)
       keyframe_right_image: osiris/keyframe/right/image_rect  # topic: right keyframe image (sgbm)
@@ -105,7 +106,8 @@
     backend: ground_truth  # segmentation backend (the prompt-guided one needs Grounding DINO + SAM weights, not shipped yet) (one of ['ground_truth'])
     farm_dir: ''  # simulated farm directory (farm model), ground_truth backend
     keyframes:
-      max_pending: 10  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
+      max_pending: 50  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
+      max_wait: 30.0  # s a keyframe waits for its missing parts (and CameraInfo) before it is dropped (a number >= 0)
     topics:
       keyframe_pose: osiris/keyframe/pose  # topic: keyframe pose
       keyframe_left_camera_info: osiris/keyframe/left/camera_info  # topic: left keyframe CameraInfo
@@ -114,7 +116,8 @@
   ros__parameters:
     frame_id: odom  # world frame of the published vertices and places
     keyframes:
-      max_pending: 10  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
+      max_pending: 50  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
+      max_wait: 30.0  # s a keyframe waits for its missing parts (and CameraInfo) before it is dropped (a number >= 0)
     topics:
       keyframe_depth: osiris/keyframe/depth  # topic: keyframe depth image
       keyframe_semantics: osiris/keyframe/semantics  # topic: keyframe class-id image
@@ -142,8 +145,9 @@
 /**/scene_graph_node:
   ros__parameters:
     frame_id: odom  # world frame of the graph
-    save_path: ''  # file the graph is saved to on shutdown and on ~/save ('' = none)
-    join_timeout: 1.0  # s a places/objects half waits for its partner (0 = never) (a number >= 0)
+    save_path: ''  # file the graph is reloaded from at start and saved to ('' = none); its folder must exist
+    save_every: 1  # keyframes between two saves of the graph (0 = only at shutdown) (an integer >= 0)
+    join_timeout: 10.0  # s a places/objects half waits for its partner (0 = never wait) (a number >= 0)
     topics:
       places: osiris/places  # topic: places of each keyframe (osiris_places/1 JSON)
       objects: osiris/objects  # topic: plant objects of each keyframe (osiris_objects/1 JSON)

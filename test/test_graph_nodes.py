@@ -58,13 +58,13 @@ def test_clustering_node_publishes_objects_and_survives_bad_clouds(ros_context, 
 
     from msg_adapters.clouds import array_to_pointcloud2
     from msg_adapters.stamps import make_header
-    from osiris_ros.nodes.qos import reliable_qos
+    from osiris_ros.nodes.qos import history_qos, reliable_qos
 
     proc = spawn_node("osiris_ros.nodes.clustering_node", ["--ros-args", "-p", "cluster_tolerance:=0.22"])
     node = rclpy.create_node("test_clustering_client", context=ros_context)
     ex = make_executor(ros_context, node)
     got: list[str] = []
-    node.create_subscription(String, "/osiris/objects", lambda m: got.append(m.data), reliable_qos())
+    node.create_subscription(String, "/osiris/objects", lambda m: got.append(m.data), history_qos())
     pub = node.create_publisher(PointCloud2, "/osiris/mesh/updated_vertices", reliable_qos())
     spin_until(
         ex,
@@ -126,7 +126,7 @@ def test_scene_graph_node_serves_late_joiners_saves_and_survives_bad_json(ros_co
     from std_srvs.srv import Trigger
     from visualization_msgs.msg import MarkerArray
 
-    from osiris_ros.nodes.qos import LATCHED_QOS, reliable_qos
+    from osiris_ros.nodes.qos import LATCHED_QOS, history_qos
 
     save = tmp_path / "graph.json"
     proc = spawn_node(
@@ -135,8 +135,8 @@ def test_scene_graph_node_serves_late_joiners_saves_and_survives_bad_json(ros_co
     )
     node = rclpy.create_node("test_graph_client", context=ros_context)
     ex = make_executor(ros_context, node)
-    pub = node.create_publisher(String, "/osiris/objects", reliable_qos())
-    places = node.create_publisher(String, "/osiris/places", reliable_qos())
+    pub = node.create_publisher(String, "/osiris/objects", history_qos())
+    places = node.create_publisher(String, "/osiris/places", history_qos())
     spin_until(
         ex,
         lambda: pub.get_subscription_count() > 0 and places.get_subscription_count() > 0,
@@ -169,9 +169,9 @@ def test_scene_graph_node_serves_late_joiners_saves_and_survives_bad_json(ros_co
     assert len(shared) == 1 and abs(shared[0].position[1] - 3.0) < 0.1
     assert sorted(len(graph.children(n.id, Layer.PLANTS)) for n in graph.nodes(Layer.LINES)) == [6, 6, 6]
     log = proc.log()
-    assert "osiris/objects: skipped (ValueError" in log and "not valid JSON" in log
+    assert "osiris/objects: skipped (InputError" in log and "not valid JSON" in log
     assert "objects[0]: missing fields" in log
-    assert "osiris/places: skipped (ValueError: /osiris/places: expected schema 'osiris_places/1'" in log
+    assert "osiris/places: skipped (InputError: /osiris/places: expected schema 'osiris_places/1'" in log
     markers = []
     node.create_subscription(MarkerArray, "/osiris/scene_graph/markers", markers.append, LATCHED_QOS)
     spin_until(ex, lambda: markers, 30, "the latched markers")

@@ -115,18 +115,19 @@ def test_keyframe_node_odometry_every_frame_and_keyframe_bundles(small_farm, spa
     proc = spawn_node("osiris_ros.nodes.keyframe_node", ["--ros-args", "-p", "reliable_sensors:=true"])
     assert harness.wait_connected(), proc.log()
     h = harness
-    # 1. Images before any CameraInfo: one warning, no output; the latest pair waits for the info.
+    # 1. Images before any CameraInfo: one warning, no output; the pairs are held for the info.
     s0, f0 = frames[0]
     h.publish_pair(s0 - 66_666_667, f0["left"][..., :3].copy(), f0["right"][..., :3].copy())
     h.publish_pair(s0, f0["left"][..., :3].copy(), f0["right"][..., :3].copy())
     h.spin_until(lambda: "no CameraInfo yet" in proc.log(), 10.0)
     h.spin_until(lambda: False, 0.5)
     assert proc.log().count("no CameraInfo yet") == 1 and not h.odom
-    # 2. CameraInfo: the held pair is processed; then lock-step frames, odometry with exact stamps.
+    # 2. CameraInfo: both held pairs are processed (none dropped); then lock-step frames, odometry
+    # with exact stamps.
     h.publish_infos(linfo, rinfo, s0)
-    assert h.spin_until(lambda: len(h.odom) == 1, 10.0), proc.log()
+    assert h.spin_until(lambda: len(h.odom) == 2, 10.0), proc.log()
     bad_at = 5
-    sent = [s0]
+    sent = [s0 - 66_666_667, s0]
     for k, (stamp, f) in enumerate(frames[1:], start=1):
         if k == bad_at:  # 3. wrong encoding (float image): logged and skipped, node keeps going
             bad = np.zeros(f["left"].shape[:2], np.float32)

@@ -14,7 +14,6 @@ from osiris_ros.odometry.external import ExternalOdometry, PoseBuffer
 from osiris_ros.odometry.features import Features, OrbExtractor, to_gray
 from osiris_ros.odometry.keyframes import KeyframeConfig, KeyframeSelector, relative_motion
 from osiris_ros.odometry.stereo import StereoCamera, StereoMatcher
-from osiris_ros.odometry.sync import StampPairer
 from osiris_ros.odometry.tracking import LocalMap, Tracker, invert, transform
 from osiris_ros.odometry.world import (
     MountConfig,
@@ -194,17 +193,6 @@ def test_ground_plane_fit_recovers_camera_height_pitch_roll():
     assert h == pytest.approx(0.82, abs=0.01)
     assert pitch == pytest.approx(13.0, abs=0.3)
     assert roll == pytest.approx(2.0, abs=0.3)
-
-
-def test_stamp_pairer_pairs_within_tolerance_and_drops_stale():
-    p = StampPairer(tolerance_ns=2_000_000)
-    assert p.add(0, 100_000_000, "L1") is None
-    assert p.add(0, 166_000_000, "L2") is None
-    assert p.add(1, 166_500_000, "R2") == (166_000_000, "L2", "R2")  # L1 can never pair any more
-    assert p.pending[0] == type(p.pending[0])([]) and p.dropped == 1
-    assert p.add(1, 233_000_000, "R3") is None
-    assert p.add(0, 240_000_000, "L4") is None  # 7 ms apart: not a pair
-    assert p.add(1, 240_000_000, "R4") == (240_000_000, "L4", "R4")
 
 
 def test_pose_buffer_interpolates_and_external_odometry_reanchors():

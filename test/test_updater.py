@@ -12,7 +12,7 @@ from sim_fixtures import small_farm  # noqa: F401 (pytest fixture)
 
 from osiris_ros.graph import json_io
 from osiris_ros.graph.scene_graph import Layer
-from osiris_ros.graph.updater import SceneGraphUpdater, StampJoiner, places_from_json
+from osiris_ros.graph.updater import SceneGraphUpdater, places_from_json
 from osiris_ros.objects import messages
 from osiris_ros.objects.messages import ObjectsMessage
 
@@ -166,23 +166,6 @@ def test_places_json_errors_name_the_field():
         places_from_json(json.dumps({**ok, "nodes": [{"id": 1, "position": [0, 0]}]}))
     with pytest.raises(ValueError, match=r"edges\[0\]"):
         places_from_json(json.dumps({**ok, "edges": [[1]]}))
-
-
-def test_stamp_joiner_pairs_by_stamp_in_order_with_timeout():
-    j = StampJoiner(timeout_ns=100)
-    obj = {s: ObjectsMessage(s) for s in (10, 20, 30)}
-    places = places_from_json(json.dumps({"schema": "osiris_places/1", "stamp": {"sec": 0, "nanosec": 20}}))
-    j.add(obj[10], now_ns=0)
-    j.add(obj[20], now_ns=5)
-    j.add(places, now_ns=6)
-    assert j.ready(now_ns=50) == []  # 20 is complete but waits behind 10
-    assert j.ready(now_ns=100) == [(10, None, obj[10]), (20, places, obj[20])]
-    j.add(obj[30], now_ns=110)
-    assert j.ready(now_ns=150) == [] and len(j) == 1
-    assert j.ready(now_ns=210) == [(30, None, obj[30])]
-    immediate = StampJoiner(timeout_ns=0)
-    immediate.add(obj[10], now_ns=0)
-    assert immediate.ready(now_ns=0) == [(10, None, obj[10])]
 
 
 def test_ground_truth_pipeline_finds_the_plants_of_the_small_farm(small_farm, tmp_path):  # noqa: F811

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 from osiris_ros.graph.scene_graph import (
@@ -247,11 +248,25 @@ def from_json(doc: dict) -> SceneGraph:
 
 
 def save(graph: SceneGraph, path: str | Path, *, stamp_ns: int | None = None, frame: str = "odom") -> None:
-    """Write :func:`to_json` to ``path`` (atomically: a temporary file renamed over it)."""
+    """Write :func:`to_json` to ``path`` (:func:`write_atomic`)."""
+    write_atomic(path, dumps(to_json(graph, stamp_ns=stamp_ns, frame=frame)))
+
+
+def write_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` so that a crash leaves the old file or the new one, never a part:
+    a temporary file beside it, fsync'd, renamed over it, and the folder fsync'd."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(dumps(to_json(graph, stamp_ns=stamp_ns, frame=frame)))
-    tmp.replace(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    folder = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(folder)
+    finally:
+        os.close(folder)
 
 
 def dumps(doc: dict) -> str:
@@ -261,12 +276,21 @@ def dumps(doc: dict) -> str:
 
 def load(path: str | Path) -> SceneGraph:
     """Read a document written by :func:`save` (or re-saved by Spark-DSG)."""
+    return load_with_stamp(path)[0]
+
+
+def load_with_stamp(path: str | Path) -> tuple[SceneGraph, int | None]:
+    """The graph of a saved document and its ``metadata.stamp_ns`` (the last keyframe in it)."""
     path = Path(path)
     try:
         doc = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise ValueError(f"scene graph JSON {path}: not valid JSON ({exc})") from None
-    return from_json(doc)
+    graph = from_json(doc)
+    stamp = (doc.get("metadata") or {}).get("stamp_ns")
+    if stamp is not None and (isinstance(stamp, bool) or not isinstance(stamp, int) or stamp < 0):
+        raise ValueError(f"scene graph JSON {path}: metadata.stamp_ns must be an integer >= 0, got {stamp!r}")
+    return graph, stamp
 
 
 def validate(doc: dict) -> None:

@@ -41,12 +41,22 @@ from osiris_ros.graph.scene_graph import (
     SceneGraph,
     SectionAttrs,
 )
-from osiris_ros.objects.messages import ObjectsMessage, parse_document, parse_int, parse_point, parse_stamp
+from osiris_ros.objects.messages import ObjectsMessage
 from osiris_ros.reasoning.lines import PlantingLine
 from osiris_ros.reasoning.rows import Row
 from osiris_ros.reasoning.scene import SceneConfig, SceneReasoner
 from osiris_ros.reasoning.sections import Section
 from osiris_ros.settings import setting
+from osiris_ros.validation import (
+    MAX_COORDINATE_M,
+    parse_document,
+    parse_id,
+    parse_int,
+    parse_label,
+    parse_number,
+    parse_point,
+    parse_stamp,
+)
 
 PLACES_SCHEMA = "osiris_places/1"
 
@@ -93,19 +103,17 @@ def places_from_json(text: str) -> PlacesMessage:
             if not isinstance(link, dict) or not {"id", "position"} <= link.keys():
                 raise ValueError(f"{where}.mesh_vertex: expected {{'id', 'position', 'label'}}, got {link!r}")
             link = MeshLink(
-                parse_int(link["id"], f"{where}.mesh_vertex.id"),
+                parse_id(link["id"], f"{where}.mesh_vertex.id"),
                 parse_point(link["position"], f"{where}.mesh_vertex.position"),
-                parse_int(link.get("label", 0), f"{where}.mesh_vertex.label"),
+                parse_label(link.get("label", 0), f"{where}.mesh_vertex.label"),
             )
-        distance = n.get("distance", 0.0)
-        if isinstance(distance, bool) or not isinstance(distance, int | float) or not distance >= 0:
-            raise ValueError(f"{where}.distance: expected a number >= 0, got {distance!r}")
+        distance = parse_number(n.get("distance", 0.0), f"{where}.distance", 0.0, MAX_COORDINATE_M)
         nodes.append(
             PlaceRecord(
-                parse_int(n["id"], f"{where}.id"),
+                parse_id(n["id"], f"{where}.id"),
                 parse_point(n["position"], f"{where}.position"),
-                float(distance),
-                parse_int(n.get("num_basis_points", 0), f"{where}.num_basis_points"),
+                distance,
+                parse_int(n.get("num_basis_points", 0), f"{where}.num_basis_points", 0),
                 link,
             )
         )
@@ -114,7 +122,7 @@ def places_from_json(text: str) -> PlacesMessage:
         if not (isinstance(e, list) and len(e) == 2):
             raise ValueError(f"/osiris/places edges[{k}]: expected [id, id], got {e!r}")
         where = f"/osiris/places edges[{k}]"
-        edges.append((parse_int(e[0], where), parse_int(e[1], where)))
+        edges.append((parse_id(e[0], where), parse_id(e[1], where)))
     removed = doc.get("removed", [])
     if not isinstance(removed, list):
         raise ValueError("/osiris/places: 'removed' must be a list of ids")
@@ -123,7 +131,7 @@ def places_from_json(text: str) -> PlacesMessage:
         str(doc.get("frame_id", "odom")),
         tuple(nodes),
         tuple(edges),
-        tuple(parse_int(r, "/osiris/places removed") for r in removed),
+        tuple(parse_id(r, "/osiris/places removed") for r in removed),
     )
 
 
@@ -178,7 +186,8 @@ class SceneGraphUpdater:
                 self.reason()
         finally:
             delta = g.end_update()
-        self.last_stamp_ns = stamp_ns
+        # the graph's stamp never moves backwards (the node refuses older updates; this keeps it so)
+        self.last_stamp_ns = stamp_ns if self.last_stamp_ns is None else max(self.last_stamp_ns, stamp_ns)
         self._count()
         return delta
 
@@ -331,35 +340,3 @@ def row_attrs(row: Row, line_crop: dict[int, str | None]) -> RowAttrs:
 
 def section_attrs(section: Section) -> SectionAttrs:
     return SectionAttrs(section.crop or "", tuple(map(tuple, np.asarray(section.polygon, dtype=np.float64))))
-
-
-class StampJoiner:
-    """Exact-time join of the places and objects of one keyframe by header stamp (DESIGN.md: no
-    message_filters). A stamp is released when both halves are in, or ``timeout_ns`` after its first
-    half arrived with only that half (e.g. no mapping stage running). ``timeout_ns`` 0: every
-    message is released at once. Stamps are released in order (an object update must not overtake
-    an earlier one), so a complete stamp waits behind an incomplete earlier one."""
-
-    def __init__(self, timeout_ns: int) -> None:
-        if timeout_ns < 0:
-            raise ValueError(f"StampJoiner: timeout must be >= 0, got {timeout_ns} ns")
-        self.timeout_ns = timeout_ns
-        self._pending: dict[int, list] = {}  # stamp -> [places, objects, first arrival ns]
-
-    def add(self, msg: PlacesMessage | ObjectsMessage, now_ns: int) -> None:
-        slot = self._pending.setdefault(msg.stamp_ns, [None, None, now_ns])
-        slot[0 if isinstance(msg, PlacesMessage) else 1] = msg
-
-    def ready(self, now_ns: int) -> list[tuple[int, PlacesMessage | None, ObjectsMessage | None]]:
-        """Released (stamp, places, objects), in stamp order."""
-        out = []
-        for stamp in sorted(self._pending):
-            places, objects, first = self._pending[stamp]
-            if not ((places is not None and objects is not None) or now_ns - first >= self.timeout_ns):
-                break
-            out.append((stamp, places, objects))
-            del self._pending[stamp]
-        return out
-
-    def __len__(self) -> int:
-        return len(self._pending)

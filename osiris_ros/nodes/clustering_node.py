@@ -26,7 +26,7 @@ from std_msgs.msg import String
 from msg_adapters.clouds import pointcloud2_to_array
 from msg_adapters.stamps import stamp_to_ns
 from osiris_ros.nodes.base import OsirisNode, run_node
-from osiris_ros.nodes.qos import reliable_qos
+from osiris_ros.nodes.qos import history_qos, reliable_qos
 from osiris_ros.nodes.topics import topic
 from osiris_ros.objects import messages
 from osiris_ros.objects.clustering import ClusteringConfig, ObjectSegmenter
@@ -48,7 +48,7 @@ class ClusteringNode(OsirisNode):
         topics = self.declare_config(ClusteringTopics, "topics.")
         self.segmenter = ObjectSegmenter(self.declare_config(ClusteringConfig))
         self.input_topic = topics.mesh_vertices
-        self.pub = self.create_publisher(String, topics.objects, reliable_qos())
+        self.pub = self.create_publisher(String, topics.objects, history_qos())  # restart catch-up
         self.create_subscription(PointCloud2, self.input_topic, self.on_vertices, reliable_qos())
 
     def on_vertices(self, msg: PointCloud2) -> None:

@@ -2,15 +2,22 @@
 
 depth_node, segmentation_node and mapping_node each consume some streams of one keyframe
 (images, pose, depth, semantics). :class:`KeyframeConsumer` subscribes to the ones a node names,
-converts each message with ``msg_adapters``, joins them by exact header stamp (the keyframe stamp
-is the join key) and calls :meth:`KeyframeConsumer.on_keyframe` once a keyframe is complete. The left and
-right CameraInfo are kept as the latest received (they do not change per keyframe). A message that
+converts and checks each message at the boundary (``osiris_ros/validation.py``: 8-bit images,
+depth 32FC1 metres or 16UC1 millimetres -> metres, class ids mono8/8UC1, a usable size), joins
+them by header stamp with the pipeline's one :class:`~osiris_ros.sync.StampJoiner` and calls
+:meth:`KeyframeConsumer.on_keyframe` once a keyframe is complete and its CameraInfo is known.
+
+A keyframe that arrives before its CameraInfo is held (not dropped) until the CameraInfo comes; a
+keyframe whose parts never all come is dropped after a bounded wait with a warning naming the
+part; the images must match the CameraInfo's size. Stamps repeated or going backwards are refused
+with a warning. The left and right CameraInfo are kept as the latest received. A message that
 cannot be converted or processed is logged with its topic and skipped by the node base's guard;
 the node keeps running. Topics are the node's ``topics.keyframe_*`` parameters.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -20,21 +27,21 @@ from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import CameraInfo, Image
 
 from msg_adapters.camera_info import CameraModel, camera_info_to_model
-from msg_adapters.images import image_to_numpy
 from msg_adapters.poses import pose_stamped_to_matrix
 from msg_adapters.stamps import stamp_to_ns
+from osiris_ros import validation
 from osiris_ros.nodes.base import OsirisNode
 from osiris_ros.nodes.qos import reliable_qos
 from osiris_ros.settings import setting
-from osiris_ros.sync import ExactTimeJoin
+from osiris_ros.sync import NS_PER_S, StampJoiner
 
-# stream -> (its topic parameter, message type, converter to numpy)
-STREAMS: dict[str, tuple[str, type, Callable[[Any], np.ndarray]]] = {
-    "left": ("keyframe_left_image", Image, image_to_numpy),
-    "right": ("keyframe_right_image", Image, image_to_numpy),
-    "pose": ("keyframe_pose", PoseStamped, pose_stamped_to_matrix),
-    "depth": ("keyframe_depth", Image, image_to_numpy),
-    "semantics": ("keyframe_semantics", Image, image_to_numpy),
+# stream -> (its topic parameter, message type, converter to numpy (msg, topic) -> array)
+STREAMS: dict[str, tuple[str, type, Callable[[Any, str], np.ndarray]]] = {
+    "left": ("keyframe_left_image", Image, validation.image_pixels),
+    "right": ("keyframe_right_image", Image, validation.image_pixels),
+    "pose": ("keyframe_pose", PoseStamped, lambda msg, _topic: pose_stamped_to_matrix(msg)),
+    "depth": ("keyframe_depth", Image, validation.depth_metres),
+    "semantics": ("keyframe_semantics", Image, validation.label_image),
 }
 CAMERA_INFO_TOPICS = {"left": "keyframe_left_camera_info", "right": "keyframe_right_camera_info"}
 
@@ -43,7 +50,10 @@ CAMERA_INFO_TOPICS = {"left": "keyframe_left_camera_info", "right": "keyframe_ri
 class KeyframeInputConfig:
     """How a consumer joins the streams of one keyframe."""
 
-    max_pending: int = setting(10, "incomplete keyframes held at most (oldest dropped first)", lo=1)
+    max_pending: int = setting(50, "incomplete keyframes held at most (oldest dropped first)", lo=1)
+    max_wait: float = setting(
+        30.0, "s a keyframe waits for its missing parts (and CameraInfo) before it is dropped", lo=0
+    )
 
 
 @dataclass(frozen=True)
@@ -68,47 +78,78 @@ class KeyframeConsumer(OsirisNode):
         need_right_camera: bool = False,
     ) -> None:
         """Subscribe to ``streams`` (names of :data:`STREAMS`) on the node's ``topics`` config."""
+        cfg = config or KeyframeInputConfig()
         self._streams = tuple(streams)
         self._need_right = need_right_camera
-        self._join = ExactTimeJoin(self._streams, max_pending=(config or KeyframeInputConfig()).max_pending)
+        self._join = StampJoiner(
+            self._streams, timeout_ns=int(cfg.max_wait * NS_PER_S), max_pending=cfg.max_pending
+        )
         self._cameras: dict[str, CameraModel] = {}
-        self._waiting_logged = False
+        self._topics = {name: getattr(topics, STREAMS[name][0]) for name in self._streams}
+        self._info_topics = {
+            side: getattr(topics, CAMERA_INFO_TOPICS[side])
+            for side in (("left", "right") if need_right_camera else ("left",))
+        }
+        self._held_logged = False
         qos = reliable_qos()
         for name in self._streams:
-            field_name, msg_type, convert = STREAMS[name]
-            callback = self._make_callback(name, convert)
-            self.create_subscription(msg_type, getattr(topics, field_name), callback, qos)
-        for side in ("left", "right") if need_right_camera else ("left",):
-            topic = getattr(topics, CAMERA_INFO_TOPICS[side])
+            _, msg_type, convert = STREAMS[name]
+            topic = self._topics[name]
+            self.create_subscription(msg_type, topic, self._make_callback(name, topic, convert), qos)
+        for side, topic in self._info_topics.items():
             self.create_subscription(CameraInfo, topic, self._make_info_callback(side), qos)
+        self.create_timer(0.5, self._release)  # expiry of keyframes whose parts never came
 
     def _make_info_callback(self, side: str) -> Callable[[CameraInfo], None]:
         def callback(msg: CameraInfo) -> None:
             self._cameras[side] = camera_info_to_model(msg)
+            self._release()
 
         return callback
 
-    def _make_callback(self, name: str, convert: Callable[[Any], np.ndarray]) -> Callable:
+    def _make_callback(self, name: str, topic: str, convert: Callable[[Any, str], np.ndarray]) -> Callable:
         def callback(msg: Any) -> None:
-            value = convert(msg)
+            value = convert(msg, topic)
             stamp_ns = stamp_to_ns(msg.header.stamp)
-            joined = self._join.add(name, stamp_ns, (msg.header, value))
-            if joined is not None:
-                self._dispatch(stamp_ns, joined)
+            refused = self._join.add(name, stamp_ns, (msg.header, value), time.monotonic_ns())
+            if refused:
+                raise validation.InputError(f"{topic}: {refused}")
+            self._release()
 
         return callback
 
-    def _dispatch(self, stamp_ns: int, joined: dict[str, tuple[Any, np.ndarray]]) -> None:
-        left = self._cameras.get("left")
-        right = self._cameras.get("right")
-        if left is None or (self._need_right and right is None):
-            if not self._waiting_logged:
-                self.get_logger().warning("keyframe skipped: no CameraInfo received yet (waiting for it)")
-                self._waiting_logged = True
-            return
-        header = joined[self._streams[0]][0]
-        frame = Keyframe(stamp_ns, header, {k: v for k, (_, v) in joined.items()}, left, right)
-        self.on_keyframe(frame)
+    def _missing_cameras(self) -> list[str]:
+        return [self._info_topics[s] for s in self._info_topics if s not in self._cameras]
+
+    def _release(self) -> None:
+        waiting = self._missing_cameras()
+        if waiting and len(self._join) and not self._held_logged:
+            self.get_logger().warning(f"keyframes held: no CameraInfo on {waiting} yet (waiting for it)")
+            self._held_logged = True
+        result = self._join.pop(time.monotonic_ns(), hold=bool(waiting))
+        for dropped in result.expired:
+            parts = [self._topics[p] for p in dropped.missing] or waiting
+            self.report_skipped(
+                "keyframe join", validation.InputError(f"keyframe {dropped.stamp_ns} dropped: "
+                                                       f"nothing came on {parts}"),
+                "every part of a keyframe (and its CameraInfo) within max_wait",
+            )
+        for joined in result.released:
+            self.guarded("keyframe", self._dispatch, "a keyframe this stage can process")(joined)
+
+    def _dispatch(self, joined: Any) -> None:
+        left, right = self._cameras["left"], self._cameras.get("right")
+        for name, (_, value) in joined.items.items():
+            if name in ("pose",):
+                continue
+            if value.shape[:2] != (left.height, left.width):
+                raise validation.InputError(
+                    f"{self._topics[name]}: image {value.shape[1]}x{value.shape[0]} px, expected the "
+                    f"CameraInfo's {left.width}x{left.height}"
+                )
+        header = joined.items[self._streams[0]][0]
+        data = {k: v for k, (_, v) in joined.items.items()}
+        self.on_keyframe(Keyframe(joined.stamp_ns, header, data, left, right))
 
     def on_keyframe(self, keyframe: Keyframe) -> None:
         """Process one complete keyframe (override). An exception skips it with one log line."""

@@ -19,6 +19,7 @@ when the CameraInfo arrives). Bad input is logged and skipped; the node keeps ru
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
@@ -39,9 +40,9 @@ from osiris_ros.odometry.external import ExternalOdometry, PoseBuffer
 from osiris_ros.odometry.features import to_gray
 from osiris_ros.odometry.keyframes import body_twist
 from osiris_ros.odometry.stereo import StereoCamera
-from osiris_ros.odometry.sync import StampPairer
 from osiris_ros.odometry.vo import StereoVO, VOConfig, VOResult
 from osiris_ros.settings import setting
+from osiris_ros.sync import NS_PER_S, StampJoiner
 
 
 @dataclass(frozen=True)
@@ -86,12 +87,15 @@ class KeyframeNode(OsirisNode):
         self.odom_frame, self.base_frame = cfg.odom_frame, cfg.base_frame
         self.vo_cfg = self.declare_config(VOConfig)
         self.mount, self.kf_cfg = self.vo_cfg.mount, self.vo_cfg.keyframes
-        self.pairer = StampPairer(int(cfg.sync_tolerance_ms * 1e6))
+        # left/right paired by stamp; pairs that come before both CameraInfo are held, not dropped
+        self.pairer = StampJoiner(
+            ("left", "right"), tolerance_ns=int(cfg.sync_tolerance_ms * 1e6), timeout_ns=NS_PER_S,
+            max_pending=30,
+        )
         self.infos: list[Any] = [None, None]
         self.vo: StereoVO | None = None
         self.external: ExternalOdometry | None = None
         self._warned_info = False
-        self._held: tuple | None = None
         self._last_pose: tuple[int, Any] | None = None  # (stamp ns, pose) of the last odometry, for twist
 
         t = cfg.topics
@@ -123,19 +127,29 @@ class KeyframeNode(OsirisNode):
     def _info_cb(self, side: int):
         def cb(msg: CameraInfo) -> None:
             self.infos[side] = msg
-            if self._held is not None and None not in self.infos:
-                held, self._held = self._held, None
-                self._on_pair(*held)
+            self._release_pairs()
 
         return cb
 
     def _image_cb(self, side: int):
         def cb(msg: Any) -> None:
-            pair = self.pairer.add(side, stamp_to_ns(msg.header.stamp), msg)
-            if pair is not None:
-                self._on_pair(*pair)
+            stamp_ns = stamp_to_ns(msg.header.stamp)
+            refused = self.pairer.add(("left", "right")[side], stamp_ns, msg, time.monotonic_ns())
+            if refused:
+                raise ValueError(f"{self.image_topics[side]}: image refused: {refused}")
+            self._release_pairs()
 
         return cb
+
+    def _release_pairs(self) -> None:
+        waiting = [s for s, i in zip(("left", "right"), self.infos, strict=True) if i is None]
+        if waiting and len(self.pairer) and not self._warned_info:
+            self.get_logger().warning(f"no CameraInfo yet for the {' and '.join(waiting)} camera; pairs held")
+            self._warned_info = True
+        for pair in self.pairer.pop(time.monotonic_ns(), hold=bool(waiting)).released:
+            self.guarded("stereo pair", self._on_pair, "a stereo pair VO can track")(
+                pair.stamp_ns, pair.items["left"], pair.items["right"]
+            )
 
     def _odom_cb(self, msg: Odometry) -> None:
         self.odom_buffer.add(stamp_to_ns(msg.header.stamp), odometry_to_matrix(msg))
@@ -143,15 +157,6 @@ class KeyframeNode(OsirisNode):
 
     # -- processing ---------------------------------------------------------------------------
     def _on_pair(self, stamp_ns: int, left: Any, right: Any) -> None:
-        if self.infos[0] is None or self.infos[1] is None:
-            if not self._warned_info:
-                missing = [s for s, i in zip(("left", "right"), self.infos, strict=True) if i is None]
-                self.get_logger().warning(
-                    f"no CameraInfo yet for the {' and '.join(missing)} camera; waiting"
-                )
-                self._warned_info = True
-            self._held = (stamp_ns, left, right)  # the latest pair is processed once both arrived
-            return
         try:
             imgs = [self._decode(m, self.image_topics[s]) for s, m in ((0, left), (1, right))]
             if self.source == "topic":

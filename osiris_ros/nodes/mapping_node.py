@@ -29,7 +29,7 @@ from msg_adapters.stamps import make_header, ns_to_stamp
 from osiris_ros.mapping.voxel_vertices import VoxelVertexMap, VoxelVerticesConfig
 from osiris_ros.nodes.base import run_node
 from osiris_ros.nodes.keyframe_inputs import Keyframe, KeyframeConsumer, KeyframeInputConfig
-from osiris_ros.nodes.qos import reliable_qos
+from osiris_ros.nodes.qos import history_qos, reliable_qos
 from osiris_ros.nodes.topics import topic
 from osiris_ros.settings import setting
 
@@ -64,7 +64,7 @@ class MappingNode(KeyframeConsumer):
         self.frame_id = node.frame_id
         qos = reliable_qos()
         self.vertices_pub = self.create_publisher(PointCloud2, node.topics.mesh_vertices, qos)
-        self.places_pub = self.create_publisher(String, node.topics.places, qos)
+        self.places_pub = self.create_publisher(String, node.topics.places, history_qos())  # restart catch-up
         self.subscribe_keyframes(("depth", "semantics", "pose"), node.topics, node.keyframes)
         self.get_logger().warning(
             "reduced mapping: labelled voxel vertices only; semantic TSDF, mesh, ESDF and GVD places "

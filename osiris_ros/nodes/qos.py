@@ -2,7 +2,9 @@
 
 - sensor input (camera images, CameraInfo): BEST_EFFORT by default like the ZED driver, or RELIABLE
   (parameter ``reliable_sensors``), which lock-step bag replay needs so that no frame is dropped;
-- pipeline streams (keyframes, places, objects): RELIABLE, volatile;
+- pipeline streams (keyframes, depth, semantics, vertices): RELIABLE, volatile;
+- places and objects: RELIABLE + TRANSIENT_LOCAL with a history (``history_qos``), so that a
+  restarted scene_graph_node receives the updates it missed while it was down;
 - the scene graph: latched, i.e. RELIABLE + TRANSIENT_LOCAL with depth 1, so a planner that starts
   late still receives the last graph.
 """
@@ -34,6 +36,16 @@ def reliable_qos(depth: int = 10) -> QoSProfile:
         depth=depth,
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def history_qos(depth: int = 200) -> QoSProfile:
+    """QoS of streams a restarted subscriber must catch up on (places, objects): the last ``depth``."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
     )
 
 

@@ -3,17 +3,23 @@
 Subscribes
   ``osiris/places`` (std_msgs/String, ``osiris_places/1`` JSON, see ``osiris_ros/graph/updater.py``)
   ``osiris/objects`` (std_msgs/String, ``osiris_objects/1`` JSON, see ``osiris_ros/objects/messages.py``)
-  joined by keyframe stamp (exact time; a half waits ``join_timeout`` s for its partner).
+  both with RELIABLE + TRANSIENT_LOCAL history (``qos.history_qos``): a restarted node receives the
+  updates it missed. They are joined by keyframe stamp (``osiris_ros/sync.py``): a half waits for
+  its partner until the partner's stream has moved past it or ``join_timeout`` s.
 Publishes
   ``osiris/scene_graph`` (std_msgs/String, latched: RELIABLE + TRANSIENT_LOCAL, depth 1): the whole
   graph as ``osiris_scene_graph/1`` JSON (``osiris_ros/graph/json_io.py``) after every keyframe;
-  ``osiris/scene_graph/markers`` (visualization_msgs/MarkerArray) for RViz.
+  ``osiris/scene_graph/markers`` (visualization_msgs/MarkerArray, ``osiris_ros/graph/markers.py``).
 Services
   ``~/save`` (std_srvs/Trigger): write the graph to ``save_path`` now.
+Persistence
+  With ``save_path`` set (its folder must exist: checked at start), the graph saved there is
+  reloaded at start (ids and all) and the node carries on from its stamp: updates at or before it
+  are already in the graph and are skipped. The graph is written every ``save_every`` keyframes
+  and at shutdown (fsync + rename, never half-written), and an empty graph never replaces a
+  non-empty saved one. Graph stamps never move backwards: an update older than the graph is refused.
 Parameters (:class:`SceneGraphNodeConfig`, the updater's ``UpdaterConfig``)
-  ``topics.places``, ``topics.objects``, ``topics.scene_graph``, ``topics.scene_graph_markers``,
-  ``frame_id`` (odom);
-  ``join_timeout`` [s] (1.0; 0 = never wait); ``save_path`` ('' = none; also saved on shutdown);
+  ``topics.*``, ``frame_id`` (odom); ``join_timeout`` [s]; ``save_path``; ``save_every``;
   ``reason_every`` [keyframes] (1); ``farm.*``: the farm profile of the reasoning
   (``osiris_ros.reasoning.scene.SceneConfig``: row_spacing_min/max, parallel_tolerance_deg,
   line_tolerance, line_gap, coral_lambda, coral_beta, ...).
@@ -23,30 +29,23 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
-import numpy as np
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from msg_adapters import markers as mk
 from osiris_ros.graph import json_io
-from osiris_ros.graph.scene_graph import Layer, SceneGraph
-from osiris_ros.graph.updater import SceneGraphUpdater, StampJoiner, UpdaterConfig, places_from_json
+from osiris_ros.graph.markers import graph_markers
+from osiris_ros.graph.scene_graph import Layer
+from osiris_ros.graph.updater import SceneGraphUpdater, UpdaterConfig, places_from_json
 from osiris_ros.nodes.base import OsirisNode, StartupError, run_node
-from osiris_ros.nodes.qos import LATCHED_QOS, reliable_qos
+from osiris_ros.nodes.qos import LATCHED_QOS, history_qos
 from osiris_ros.nodes.topics import topic
 from osiris_ros.objects import messages
 from osiris_ros.reasoning.scene import SceneConfig
 from osiris_ros.settings import setting
-
-LAYER_COLORS = {
-    Layer.PATHS: (0.2, 0.5, 1.0),
-    Layer.PLANTS: (0.1, 0.8, 0.1),
-    Layer.LINES: (1.0, 0.6, 0.0),
-    Layer.ROWS: (0.9, 0.1, 0.9),
-    Layer.SECTIONS: (1.0, 1.0, 1.0),
-}
+from osiris_ros.sync import NS_PER_S, StampJoiner
 
 
 @dataclass(frozen=True)
@@ -60,8 +59,13 @@ class SceneGraphTopics:
 @dataclass(frozen=True)
 class SceneGraphNodeConfig:
     frame_id: str = setting("odom", "world frame of the graph")
-    save_path: str = setting("", "file the graph is saved to on shutdown and on ~/save ('' = none)")
-    join_timeout: float = setting(1.0, "s a places/objects half waits for its partner (0 = never)", lo=0)
+    save_path: str = setting(
+        "", "file the graph is reloaded from at start and saved to ('' = none); its folder must exist"
+    )
+    save_every: int = setting(1, "keyframes between two saves of the graph (0 = only at shutdown)", lo=0)
+    join_timeout: float = setting(
+        10.0, "s a places/objects half waits for its partner (0 = never wait)", lo=0
+    )
     topics: SceneGraphTopics = field(default_factory=SceneGraphTopics)
 
 
@@ -76,35 +80,93 @@ class SceneGraphNode(OsirisNode):
             SceneConfig.from_mapping(asdict(updater_cfg.farm))
         except ValueError as exc:
             raise StartupError(f"scene_graph_node: {exc}") from None
-        self.frame_id, self.save_path = cfg.frame_id, cfg.save_path
-        self.updater = SceneGraphUpdater(updater_cfg)
-        self.joiner = StampJoiner(int(cfg.join_timeout * 1e9))
+        self.frame_id, self.save_path, self.save_every = cfg.frame_id, cfg.save_path, cfg.save_every
+        self.joiner = StampJoiner(("places", "objects"), timeout_ns=int(cfg.join_timeout * NS_PER_S),
+                                  partial=True)
+        self._reloaded_stamp: int | None = None
+        self.updater = SceneGraphUpdater(updater_cfg, graph=self._reload())
+        self.updater.last_stamp_ns = self.joiner.released_ns = self._reloaded_stamp
         self.writer = json_io.DocumentWriter(self.updater.graph)
-        self.places_topic, self.objects_topic = cfg.topics.places, cfg.topics.objects
+        self._updates = 0
+        self._replayed = 0
+        self.topics = cfg.topics
         self.graph_pub = self.create_publisher(String, cfg.topics.scene_graph, LATCHED_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, cfg.topics.scene_graph_markers, LATCHED_QOS)
-        self.create_subscription(String, self.places_topic, self.on_places, reliable_qos())
-        self.create_subscription(String, self.objects_topic, self.on_objects, reliable_qos())
+        self.create_subscription(String, cfg.topics.places, self.on_places, history_qos())
+        self.create_subscription(String, cfg.topics.objects, self.on_objects, history_qos())
         self.create_service(Trigger, "~/save", self.on_save)
         self.create_timer(0.1, self.flush)
+        if self.updater.graph.num_nodes():
+            self.publish(self.updater.last_stamp_ns)  # a late planner gets the reloaded graph at once
+
+    # ---------------------------------------------------------------- persistence
+    def _reload(self):
+        """The graph saved at ``save_path`` (None if none); a missing folder is a start-up error."""
+        if not self.save_path:
+            return None
+        path = Path(self.save_path)
+        if not path.parent.is_dir():
+            raise StartupError(
+                f"scene_graph_node: parameter save_path={self.save_path!r}: folder {str(path.parent)!r} "
+                "does not exist (expected a file in an existing folder)"
+            )
+        if not path.is_file():
+            return None
+        try:
+            graph, stamp_ns = json_io.load_with_stamp(path)
+        except (OSError, ValueError) as exc:
+            raise StartupError(
+                f"scene_graph_node: cannot reload save_path={self.save_path!r}: {exc} "
+                "(expected a scene graph this node saved; move it away to start empty)"
+            ) from None
+        self._reloaded_stamp = stamp_ns
+        self.get_logger().info(
+            f"reloaded {graph.num_nodes()} nodes ({len(graph.nodes(Layer.PLANTS))} plants) from {path}, "
+            f"stamp {stamp_ns}; carrying on from there"
+        )
+        return graph
+
+    def _saved_is_nonempty(self) -> bool:
+        try:
+            return json_io.load(self.save_path).num_nodes() > 0
+        except (OSError, ValueError):
+            return False
+
+    def save(self, text: str | None = None) -> str:
+        """Write the graph to ``save_path`` (fsync + rename); an empty graph never replaces a saved one."""
+        empty = not self.updater.graph.num_nodes()
+        if empty and Path(self.save_path).is_file() and self._saved_is_nonempty():
+            return f"kept {self.save_path}: the graph is empty and the saved one is not"
+        if text is None:
+            text = self.writer.dumps(stamp_ns=self.updater.last_stamp_ns, frame=self.frame_id)
+        json_io.write_atomic(self.save_path, text)
+        return f"saved scene graph {self.updater.graph!r} to {self.save_path}"
 
     # ---------------------------------------------------------------- input
     def _now_ns(self) -> int:
         return time.monotonic_ns()
 
     def on_places(self, msg: String) -> None:
-        self._receive(msg, self.places_topic, places_from_json)
+        self._receive("places", places_from_json(msg.data))
 
     def on_objects(self, msg: String) -> None:
-        self._receive(msg, self.objects_topic, messages.from_json)
+        self._receive("objects", messages.from_json(msg.data))
 
-    def _receive(self, msg: String, topic: str, parse) -> None:
-        self.joiner.add(parse(msg.data), self._now_ns())
+    def _receive(self, part: str, doc) -> None:
+        refused = self.joiner.add(part, doc.stamp_ns, doc, self._now_ns())
+        if refused:
+            saved = self._reloaded_stamp
+            if saved is not None and doc.stamp_ns <= saved:
+                self._replayed += 1  # history replayed to a restarted node: already in the saved graph
+                return
+            raise ValueError(f"{getattr(self.topics, part)}: update refused: {refused}")
         self.flush()
 
     # ---------------------------------------------------------------- update + output
     def flush(self) -> None:
-        for stamp_ns, places, objects in self.joiner.ready(self._now_ns()):
+        for joined in self.joiner.pop(self._now_ns()).released:
+            stamp_ns, items = joined.stamp_ns, joined.items
+            places, objects = items.get("places"), items.get("objects")
             t0 = time.perf_counter()
             try:
                 delta = self.updater.update(stamp_ns, places, objects)
@@ -115,79 +177,43 @@ class SceneGraphNode(OsirisNode):
             self.writer.apply(delta)
             for why in self.updater.stats.skipped:
                 self.get_logger().warning(f"keyframe {stamp_ns}: {why}")
-            self.publish(stamp_ns)
+            text = self.publish(stamp_ns)
+            self._updates += 1
+            if self.save_path and self.save_every and self._updates % self.save_every == 0:
+                self.save(text)
             s = self.updater.stats
             self.get_logger().info(
                 f"keyframe {stamp_ns}: {s.plants} plants, {s.lines} lines, {s.rows} rows, {s.sections} "
                 f"sections, {s.places} places ({(time.perf_counter() - t0) * 1e3:.0f} ms)"
             )
 
-    def publish(self, stamp_ns: int) -> None:
-        graph = self.updater.graph
-        self.graph_pub.publish(String(data=self.writer.dumps(stamp_ns=stamp_ns, frame=self.frame_id)))
-        self.marker_pub.publish(graph_markers(graph, stamp_ns, self.frame_id))
+    def publish(self, stamp_ns: int | None) -> str:
+        text = self.writer.dumps(stamp_ns=stamp_ns, frame=self.frame_id)
+        self.graph_pub.publish(String(data=text))
+        self.marker_pub.publish(graph_markers(self.updater.graph, stamp_ns or 0, self.frame_id))
+        return text
 
     def on_save(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         if not self.save_path:
             response.success, response.message = False, "parameter save_path is empty"
             return response
         try:
-            self._save()
+            response.message = self.save()
         except OSError as exc:
             response.success, response.message = False, f"cannot write {self.save_path}: {exc}"
             return response
-        response.success, response.message = True, f"saved {self.updater.graph!r} to {self.save_path}"
+        response.success = True
         return response
 
-    def _save(self) -> None:
-        json_io.save(
-            self.updater.graph, self.save_path, stamp_ns=self.updater.last_stamp_ns, frame=self.frame_id
-        )
-
     def on_shutdown(self) -> None:
+        if self._replayed:
+            print(f"[scene_graph_node] skipped {self._replayed} replayed updates (in the reloaded graph)",
+                  flush=True)
         if self.save_path:
             try:
-                self._save()
-                print(f"[scene_graph_node] saved scene graph to {self.save_path}", flush=True)
+                print(f"[scene_graph_node] {self.save()}", flush=True)
             except OSError as exc:
                 print(f"[scene_graph_node] cannot save scene graph to {self.save_path}: {exc}", flush=True)
-
-
-def graph_markers(graph: SceneGraph, stamp_ns: int, frame_id: str) -> MarkerArray:
-    """RViz markers: nodes as spheres per layer, lines and rows as segments, edges between layers."""
-    out = [mk.delete_all_marker(stamp_ns, frame_id)]
-    for layer, diameter in ((Layer.PATHS, 0.15), (Layer.PLANTS, 0.3), (Layer.SECTIONS, 1.0)):
-        nodes = graph.nodes(layer)
-        if nodes:
-            centers = np.array([n.position for n in nodes])
-            out.append(
-                mk.sphere_list_marker(
-                    centers, diameter, LAYER_COLORS[layer], stamp_ns, frame_id, ns=layer.name.lower()
-                )
-            )
-    segments = {
-        Layer.LINES: [[(*p, n.position[2]) for p in n.attrs.endpoints()] for n in graph.nodes(Layer.LINES)],
-        Layer.ROWS: [
-            [(*n.attrs.start, n.position[2]), (*n.attrs.end, n.position[2])] for n in graph.nodes(Layer.ROWS)
-        ],
-    }
-    for layer, segs in segments.items():
-        if segs:
-            out.append(
-                mk.line_list_marker(
-                    np.array(segs), 0.1, LAYER_COLORS[layer], stamp_ns, frame_id, ns=layer.name.lower()
-                )
-            )
-    edges = [
-        (graph.node(a).position, graph.node(b).position)
-        for a, b in graph.edges()
-        if graph.node(a).layer != Layer.MESH and graph.node(b).layer != Layer.MESH
-    ]
-    if edges:
-        out.append(
-            mk.line_list_marker(np.array(edges), 0.02, (0.7, 0.7, 0.7, 0.6), stamp_ns, frame_id, ns="edges")
-        )
-    return mk.marker_array(out)
 
 
 def main(args=None) -> None:

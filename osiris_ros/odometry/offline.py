@@ -22,10 +22,10 @@ from msg_adapters.poses import odometry_to_matrix
 from msg_adapters.stamps import stamp_to_ns
 from osiris_ros.eval.trajectory import trajectory_errors
 from osiris_ros.playback.bag_source import BagSource
+from osiris_ros.sync import StampJoiner
 
 from .features import to_gray
 from .stereo import StereoCamera
-from .sync import StampPairer
 from .vo import StereoVO, VOConfig, VOResult
 
 ZED = "/zed/zed_node"
@@ -69,14 +69,14 @@ def stereo_frames(bag: BagSource, topics: BagTopics, tolerance_ns: int = 5_000_0
             names.append(t + "/compressed")
         else:
             raise ValueError(f"{bag.path}: no image topic {t} (or {t}/compressed); topics: {sorted(present)}")
-    pairer = StampPairer(tolerance_ns)
+    pairer = StampJoiner(("left", "right"), tolerance_ns=tolerance_ns, max_pending=30)
     for m in bag.messages(names):
         msg = bag.deserialize(m.cdr, m.msgtype)
-        side = names.index(m.topic)
+        side = ("left", "right")[names.index(m.topic)]
         img = compressed_to_numpy(msg, m.topic) if m.topic.endswith("/compressed") else image_to_numpy(msg)
-        pair = pairer.add(side, stamp_to_ns(msg.header.stamp), img)
-        if pair is not None:
-            yield StereoFrame(pair[0], to_gray(pair[1]), to_gray(pair[2]))
+        pairer.add(side, stamp_to_ns(msg.header.stamp), img, now_ns=0)
+        for pair in pairer.pop(now_ns=0).released:
+            yield StereoFrame(pair.stamp_ns, to_gray(pair.items["left"]), to_gray(pair.items["right"]))
 
 
 def ground_truth(
