@@ -19,39 +19,28 @@ from rclpy.qos import (
 )
 
 
-def sensor_qos(reliable: bool = False, depth: int = 5) -> QoSProfile:
-    """QoS for camera streams; best-effort unless ``reliable``."""
+def _keep_last(depth: int, reliable: bool, durable: bool) -> QoSProfile:
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.VOLATILE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if durable else DurabilityPolicy.VOLATILE,
     )
+
+
+def sensor_qos(reliable: bool = False, depth: int = 5) -> QoSProfile:
+    """QoS for camera streams; best-effort unless ``reliable``."""
+    return _keep_last(depth, reliable, durable=False)
 
 
 def reliable_qos(depth: int = 10) -> QoSProfile:
     """QoS for pipeline streams between Osiris nodes."""
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.VOLATILE,
-    )
+    return _keep_last(depth, reliable=True, durable=False)
 
 
 def history_qos(depth: int = 200) -> QoSProfile:
     """QoS of streams a restarted subscriber must catch up on (places, objects): the last ``depth``."""
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    )
+    return _keep_last(depth, reliable=True, durable=True)
 
 
-LATCHED_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+LATCHED_QOS = _keep_last(1, reliable=True, durable=True)
