@@ -25,16 +25,20 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-networkx</exec_depend>
   <exec_depend>python3-jsonschema</exec_depend>
+  <exec_depend>python3-skimage</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- open3d's wheel links the system libusb -->
+  <exec_depend>libusb-1.0</exec_depend>
   <!-- pip-only dependencies (rosdep "-pip" keys; `pip install -r requirements.txt` pins them) -->
   <exec_depend>python3-open3d-pip</exec_depend>
-  <exec_depend>python3-onnxruntime-pip</exec_depend>
-  <exec_depend>python3-cvxpy-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
-  <exec_depend>python3-rerun-sdk-pip</exec_depend>
-  <exec_depend>python3-evo-pip</exec_depend>
+  <!-- Not rosdep keys, so not declared here: rerun-sdk (recordings), evo (trajectory metrics) and,
+       for tests, spark-dsg. They come from PyPI: `pip install -r requirements.txt`. -->
 
   <test_depend>python3-pytest</test_depend>
-  <test_depend>python3-spark-dsg-pip</test_depend>
+  <test_depend>python3-psutil</test_depend>
+  <!-- cvxpy: the reference solver the CORAL tests compare against (rosdep key of PyPI's cvxpy) -->
+  <test_depend>python3-cvxpy-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

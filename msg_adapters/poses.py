@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from msg_adapters.stamps import make_header
 
@@ -16,38 +17,17 @@ _RIGID_TOL = 1e-5
 
 
 def quaternion_to_rotation(x: float, y: float, z: float, w: float) -> np.ndarray:
-    """Unit quaternion (normalised here) -> 3x3 rotation matrix."""
+    """Unit quaternion (normalised here) -> 3x3 rotation matrix (scipy ``Rotation``)."""
     q = np.array([x, y, z, w], dtype=np.float64)
     n = np.linalg.norm(q)
     if not np.isfinite(n) or n < 1e-12:
         raise ValueError(f"quaternion {q.tolist()} has zero or non-finite norm")
-    x, y, z, w = q / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return Rotation.from_quat(q / n).as_matrix()
 
 
 def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """3x3 rotation -> unit quaternion (x, y, z, w) with w >= 0 (Shepperd's method)."""
-    m = np.asarray(R, dtype=np.float64)
-    trace = np.trace(m)
-    if trace > 0:
-        s = 2.0 * np.sqrt(trace + 1.0)
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-    else:
-        i = int(np.argmax(np.diag(m)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
-        q = [0.0, 0.0, 0.0, (m[k, j] - m[j, k]) / s]
-        q[i] = 0.25 * s
-        q[j] = (m[j, i] + m[i, j]) / s
-        q[k] = (m[k, i] + m[i, k]) / s
-    quat = np.array(q) / np.linalg.norm(q)
-    return -quat if quat[3] < 0 else quat
+    """3x3 rotation -> unit quaternion (x, y, z, w) with w >= 0 (scipy ``Rotation``)."""
+    return Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_quat(canonical=True)
 
 
 def _check_rigid(T: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ def share_dir() -> Path:
         return Path(__file__).resolve().parents[1]
     try:
         return Path(get_package_share_directory(PACKAGE))
-    except PackageNotFoundError:
+    except (PackageNotFoundError, OSError):  # OSError: no AMENT_PREFIX_PATH (no ROS environment)
         return Path(__file__).resolve().parents[1]
 
 

@@ -150,6 +150,11 @@ class GraphReader:
         """The path nodes lying inside ``row``."""
         return self._linked(self._children, row, "rows", "paths")
 
+    def path_edges(self) -> list[tuple[int, int]]:
+        """The edges of the paths layer (traversable links between path nodes), each once (a < b)."""
+        paths = set(self.ids("paths"))
+        return sorted((a, b) for a in paths for b in self._neighbors[a] if a < b and b in paths)
+
     # ------------------------------------------------------------------ navigation
     def nearest_path_node(self, position: Sequence[float], candidates: Iterable[int] | None = None) -> int:
         """The path node closest to a robot ``position``: (x, y) compares in the ground plane,

@@ -1,0 +1,301 @@
+"""The Osiris pipeline as data: which executables run, with which parameters, on which topics.
+
+One description feeds both ways of starting the pipeline, so they cannot drift apart:
+``scripts/launch.py`` (our launcher, no ROS ``launch`` package needed) and ``launch/osiris.launch.py``
+(``ros2 launch`` on a full Jazzy install). ``test/test_launch_file.py`` checks the launch file
+against this module.
+
+The pipeline (docs/architecture.md)::
+
+    bag_player -> keyframe_node -> depth_node + segmentation_node -> mapping_node
+               -> clustering_node -> scene_graph_node
+
+Parameters come from ``config/osiris.yaml`` plus a small overrides document made here from the run's
+options (:func:`overrides`): the backends, the bag, lock-step or rate, the output files. It is written
+as a second params file (:func:`write_overrides`) whose ``/**/<node>:`` keys target one node each, so
+the same file serves separate processes and one composed process.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from osiris_ros import paths
+
+PACKAGE = paths.PACKAGE
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the pipeline: its name (= executable, = module ``osiris_ros.nodes.<name>``)."""
+
+    name: str
+    role: str
+
+    @property
+    def executable(self) -> str:
+        return self.name
+
+    @property
+    def module(self) -> str:
+        return f"{PACKAGE}.nodes.{self.name}"
+
+
+# In data-flow order; started in reverse so that every subscriber exists before its publisher talks.
+PIPELINE = (
+    NodeSpec("keyframe_node", "stereo visual odometry, keyframes"),
+    NodeSpec("depth_node", "depth of each keyframe"),
+    NodeSpec("segmentation_node", "semantic classes of each keyframe"),
+    NodeSpec("mapping_node", "mesh vertices, places"),
+    NodeSpec("clustering_node", "plant objects"),
+    NodeSpec("scene_graph_node", "scene graph: lines, rows, sections"),
+)
+PLAYER = NodeSpec("bag_player", "plays the bag")
+COMPOSED_EXECUTABLE = "composed"
+
+# Backends of the perception nodes. The first of each is the product's own perception (what a user
+# runs on a real ZED bag); ``ground_truth`` renders the simulator's exact answer (synthetic runs only).
+DEPTH_BACKENDS = ("sgbm", "ground_truth")
+SEMANTICS_BACKENDS = ("ground_truth",)
+DEFAULT_DEPTH = "sgbm"
+# The product's segmentation backend has not landed yet: until it does, the simulator's truth is the
+# only segmentation, and a real bag needs semantics from elsewhere.
+DEFAULT_SEMANTICS = "ground_truth"
+
+# Launch arguments shared by scripts/launch.py (as --options) and launch/osiris.launch.py.
+LAUNCH_ARGUMENTS = {
+    "bag": "bag directory or file to play",
+    "out": "output directory (scene_graph.json, mesh, logs)",
+    "params": "params file (default: the package's config/osiris.yaml)",
+    "rate": "playback rate (ignored in lock-step)",
+    "lockstep": "true: each frame waits for the pipeline's odometry (no frame lost)",
+    "depth": f"depth backend, one of {DEPTH_BACKENDS}",
+    "semantics": f"segmentation backend, one of {SEMANTICS_BACKENDS}",
+    "farm_dir": "simulated farm model for the ground_truth backends (default: <bag>/../farm)",
+    "compressed": "true: the bag has CompressedImage camera topics (auto in scripts/launch.py)",
+    "composed": "true: every node in one process (one executor)",
+}
+# Their defaults, as launch-argument strings.
+LAUNCH_DEFAULTS = {
+    "bag": "", "out": "osiris_out", "params": "", "rate": "1.0", "lockstep": "false",
+    "depth": DEFAULT_DEPTH, "semantics": DEFAULT_SEMANTICS, "farm_dir": "", "compressed": "false",
+    "composed": "false",
+}
+
+# Topics the pipeline publishes (resolved names without a namespace) and their types; the launcher's
+# monitor records and counts them. The stage that publishes each is in STAGE_OUTPUTS.
+TOPICS = {
+    "/osiris/odometry": "nav_msgs/msg/Odometry",
+    "/osiris/keyframe/left/image_rect": "sensor_msgs/msg/Image",
+    "/osiris/keyframe/right/image_rect": "sensor_msgs/msg/Image",
+    "/osiris/keyframe/left/camera_info": "sensor_msgs/msg/CameraInfo",
+    "/osiris/keyframe/right/camera_info": "sensor_msgs/msg/CameraInfo",
+    "/osiris/keyframe/pose": "geometry_msgs/msg/PoseStamped",
+    "/osiris/keyframe/depth": "sensor_msgs/msg/Image",
+    "/osiris/keyframe/semantics": "sensor_msgs/msg/Image",
+    "/osiris/mesh/updated_vertices": "sensor_msgs/msg/PointCloud2",
+    "/osiris/places": "std_msgs/msg/String",
+    "/osiris/objects": "std_msgs/msg/String",
+    "/osiris/scene_graph": "std_msgs/msg/String",
+    "/osiris/scene_graph/markers": "visualization_msgs/msg/MarkerArray",
+}
+LATCHED_TOPICS = ("/osiris/scene_graph", "/osiris/scene_graph/markers")
+
+# Per keyframe: what each stage needs (topics whose stamps must all have arrived) and what it makes.
+# "frames" is the camera input (every frame of the bag), the rest are keyframe stamps.
+STAGE_INPUTS = {
+    "keyframe_node": ("frames",),
+    "depth_node": ("/osiris/keyframe/pose",),
+    "segmentation_node": ("/osiris/keyframe/pose",),
+    "mapping_node": ("/osiris/keyframe/depth", "/osiris/keyframe/semantics"),
+    "clustering_node": ("/osiris/mesh/updated_vertices",),
+    "scene_graph_node": ("/osiris/objects", "/osiris/places"),
+}
+STAGE_OUTPUTS = {
+    "keyframe_node": "/osiris/keyframe/pose",
+    "depth_node": "/osiris/keyframe/depth",
+    "segmentation_node": "/osiris/keyframe/semantics",
+    "mapping_node": "/osiris/mesh/updated_vertices",
+    "clustering_node": "/osiris/objects",
+    "scene_graph_node": "/osiris/scene_graph",
+}
+
+
+@dataclass
+class RunOptions:
+    """What a run of the pipeline is asked to do (the launcher's command line / launch arguments)."""
+
+    bag: str
+    out: str
+    lockstep: bool = False
+    rate: float = 1.0
+    depth: str = DEFAULT_DEPTH
+    semantics: str = DEFAULT_SEMANTICS
+    farm_dir: str = ""
+    compressed: bool = False
+    composed: bool = False
+    extra: dict[str, dict[str, Any]] = field(default_factory=dict)  # more per-node parameters
+
+    def __post_init__(self) -> None:
+        if self.depth not in DEPTH_BACKENDS:
+            raise ValueError(f"depth backend {self.depth!r}: expected one of {DEPTH_BACKENDS}")
+        if self.semantics not in SEMANTICS_BACKENDS:
+            raise ValueError(f"semantics backend {self.semantics!r}: expected one of {SEMANTICS_BACKENDS}")
+        if not self.lockstep and not self.rate > 0:
+            raise ValueError(f"rate {self.rate}: expected a playback rate > 0 (or lock-step)")
+
+    @property
+    def uses_ground_truth(self) -> bool:
+        return "ground_truth" in (self.depth, self.semantics)
+
+
+def _flag(text: str, name: str) -> bool:
+    value = str(text).strip().lower()
+    if value not in ("true", "false", "1", "0"):
+        raise ValueError(f"launch argument {name}:={text!r}: expected true or false")
+    return value in ("true", "1")
+
+
+def options_from_arguments(arguments: dict[str, str]) -> RunOptions:
+    """Launch arguments (strings, as ``ros2 launch`` gives them) -> RunOptions."""
+    unknown = set(arguments) - set(LAUNCH_ARGUMENTS)
+    if unknown:
+        raise ValueError(f"unknown launch arguments {sorted(unknown)}; expected {sorted(LAUNCH_ARGUMENTS)}")
+    a = {**LAUNCH_DEFAULTS, **arguments}
+    if not a["bag"]:
+        raise ValueError("launch argument bag:=PATH (the bag to play) is required")
+    try:
+        rate = float(a["rate"])
+    except ValueError:
+        raise ValueError(f"launch argument rate:={a['rate']!r}: expected a number") from None
+    return RunOptions(bag=a["bag"], out=a["out"], lockstep=_flag(a["lockstep"], "lockstep"), rate=rate,
+                      depth=a["depth"], semantics=a["semantics"], farm_dir=a["farm_dir"],
+                      compressed=_flag(a["compressed"], "compressed"),
+                      composed=_flag(a["composed"], "composed"))
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One process to start: executable (``ros2 run osiris_ros <executable>``), module (``python -m``),
+    its own arguments (the node names of a composed process) and its node name (None if composed)."""
+
+    executable: str
+    module: str
+    arguments: tuple[str, ...] = ()
+    name: str | None = None
+
+    @property
+    def label(self) -> str:
+        return self.name or self.executable
+
+
+def processes(composed: bool, with_player: bool = True) -> list[ProcessSpec]:
+    """The processes of a run, in start order: downstream nodes first (or the six composed in one
+    process), the bag player last in its own process (it stands for the camera driver); no player
+    for a live camera."""
+    nodes = list(reversed(PIPELINE))
+    if composed:
+        specs = [ProcessSpec(COMPOSED_EXECUTABLE, f"{PACKAGE}.nodes.{COMPOSED_EXECUTABLE}",
+                             tuple(n.name for n in nodes))]
+    else:
+        specs = [ProcessSpec(n.executable, n.module, (), n.name) for n in nodes]
+    if with_player:
+        specs.append(ProcessSpec(PLAYER.executable, PLAYER.module, (), PLAYER.name))
+    return specs
+
+
+def params_files(opts: RunOptions, params: str | Path | None = None) -> list[Path]:
+    """The params files of every process: the main one, then this run's overrides (OUT/launch_params.yaml)."""
+    main = Path(params) if params else default_params_file()
+    if not main.is_file():
+        raise ValueError(f"params file {main} does not exist")
+    return [main, write_overrides(opts, Path(opts.out) / "launch_params.yaml")]
+
+
+def default_farm_dir(bag: str | Path) -> str:
+    """A synthetic run keeps its farm model beside its bag (``RUN/bag``, ``RUN/farm``)."""
+    candidate = Path(bag).resolve().parent / "farm"
+    return str(candidate) if candidate.is_dir() else ""
+
+
+def scene_graph_path(out: str | Path) -> Path:
+    return Path(out) / "scene_graph.json"
+
+
+def overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
+    """Per-node parameters of this run, on top of the params file (node name -> {param: value})."""
+    farm = opts.farm_dir or default_farm_dir(opts.bag)
+    if opts.uses_ground_truth and not farm:
+        raise ValueError(
+            f"the ground_truth backends need the simulated farm model (farm_dir); none beside {opts.bag}"
+        )
+    params: dict[str, dict[str, Any]] = {
+        "keyframe_node": {"compressed": bool(opts.compressed), "reliable_sensors": bool(opts.lockstep)},
+        "depth_node": {"backend": opts.depth},
+        "segmentation_node": {"backend": opts.semantics},
+        "mapping_node": {},
+        "clustering_node": {},
+        "scene_graph_node": {"save_path": str(scene_graph_path(opts.out).resolve())},
+        "bag_player": {
+            "bag": str(Path(opts.bag).resolve()),
+            "lockstep": bool(opts.lockstep),
+            "rate": float(opts.rate),
+            # lock-step needs every frame delivered; real time plays like the ZED driver (best effort)
+            "reliable": bool(opts.lockstep),
+            "wait_for_subscribers": 30.0,
+        },
+    }
+    if opts.depth == "ground_truth":
+        params["depth_node"]["farm_dir"] = farm
+    if opts.semantics == "ground_truth":
+        params["segmentation_node"]["farm_dir"] = farm
+    for node, extra in opts.extra.items():
+        if node not in params:
+            raise ValueError(f"parameters for unknown node {node!r}: expected one of {sorted(params)}")
+        params[node].update(extra)
+    return params
+
+
+def params_document(opts: RunOptions) -> dict[str, Any]:
+    """The overrides as a ROS params-file document (``/**/<node>: ros__parameters: ...``)."""
+    return {f"/**/{node}": {"ros__parameters": p} for node, p in overrides(opts).items() if p}
+
+
+def write_overrides(opts: RunOptions, path: str | Path) -> Path:
+    """Write :func:`params_document` to ``path`` (a params file for ``--params-file``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("# made by osiris_ros.pipeline for this run; overrides the main params file\n"
+                    + yaml.safe_dump(params_document(opts), sort_keys=True))
+    return path
+
+
+def default_params_file() -> Path:
+    """``config/osiris.yaml`` of the installed package (``share/osiris_ros``) or of this checkout."""
+    return paths.config_path("osiris.yaml")
+
+
+def environment() -> dict[str, str]:
+    """Environment defaults of a run on one machine: our package importable, our Fast DDS profile
+    (shared memory + loopback UDP), discovery on this host only. The caller's values win."""
+    root = Path(__file__).resolve().parents[1]
+    profile = paths.config_path("fastdds_localhost.xml")
+    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "PYTHONUNBUFFERED": "1"}
+    if profile.is_file():
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile)
+    if (root / PACKAGE).is_dir():
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH", "")]))
+    return env
+
+
+def ros_args(params_files: list[str | Path]) -> list[str]:
+    """``--ros-args --params-file A --params-file B`` (later files override earlier ones)."""
+    out = ["--ros-args"]
+    for f in params_files:
+        out += ["--params-file", str(f)]
+    return out
