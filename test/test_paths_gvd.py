@@ -10,7 +10,7 @@ from osiris_ros.eval.paths import path_metrics
 from osiris_ros.mapping.esdf import EsdfConfig, OccupancyWindow, compute_esdf
 from osiris_ros.mapping.gvd import GvdConfig, extract_gvd
 from osiris_ros.mapping.path_graph import PathGraph
-from osiris_ros.sim.occupancy import PATH, PLANT, RowBlock, make_world, truth, window
+from osiris_ros.sim.occupancy import PATH, PLANT, RowBlock, make_world, observe, truth, window
 
 
 @pytest.fixture(scope="module")
@@ -96,8 +96,62 @@ def test_path_graph_single_window(world):
     assert m.clearance_ok == 1.0
     assert m.crossing_edges == 0
     assert m.in_lanes >= 0.95
-    # same window again: same places, same ids, nothing removed
+    # same window again: nothing changed, so the same places keep their ids; a fresh graph
+    # extracts the same places
     up2 = pg.update(g, e)
-    assert not up2.removed and {n.id for n in up2.nodes} == set(pos)
+    assert not up2.removed and not up2.nodes and {n.id: n.position for n in pg.nodes()} == {
+        i: tuple(p) for i, p in pos.items()}
+    fresh = PathGraph()
+    fresh.update(g, e)
     tree = cKDTree(np.array(list(pos.values()))[:, :2])
-    assert tree.query(np.array([n.position[:2] for n in up2.nodes]))[0].max() < 1e-9
+    assert tree.query(np.array([n.position[:2] for n in fresh.nodes()]))[0].max() < 1e-9
+
+
+def _drive(world, pg: PathGraph, poses, radius=6.0):
+    seen = np.zeros(world.occupied.shape[:2], bool)
+    snapshots = []
+    for (x, y), heading in poses:
+        observe(world, seen, (x, y), heading)
+        e = compute_esdf(window(world, (x, y), radius, seen))
+        pg.update(extract_gvd(e), e)
+        snapshots.append({n.id: n.position for n in pg.nodes()})
+    return snapshots
+
+
+def test_path_graph_over_a_drive(world):
+    """Up lane 0, a U-turn past the line ends, back down lane 1, windows of 12 m: the path graph keeps
+    its clearance, stays in the lanes, never crosses a line, covers each lane with one chain, and the
+    places seen early keep their ids to the end."""
+    b = world.block
+    y0, y1 = b.lane_spacing / 2, 1.5 * b.lane_spacing
+    poses = [((x, y0), 0.0) for x in np.arange(-4.5, b.line_length + 0.5, 0.5)]
+    poses += [((b.line_length + 0.5, y), np.pi / 2) for y in np.arange(y0 + 0.5, y1, 0.5)]
+    poses += [((x, y1), np.pi) for x in np.arange(b.line_length + 0.5, -4.5, -0.5)]
+    pg = PathGraph()
+    snaps = _drive(world, pg, poses)
+    pos = {n.id: np.array(n.position) for n in pg.nodes()}
+    clr = {n.id: n.clearance for n in pg.nodes()}
+    traj = np.array([p for p, _ in poses])
+    m = path_metrics(pos, clr, pg.edges, truth(b), GvdConfig().min_clearance, traj)
+    assert m.clearance_ok == 1.0
+    assert m.in_lanes >= 0.95
+    assert m.crossing_edges == 0
+    assert [lane.id for lane in m.lanes] == [0, 1]
+    for lane in m.lanes:
+        assert lane.components == 1 and lane.coverage >= 0.85, lane
+    # lane 0's places once the robot has left it are still there, with the same ids and positions
+    left = snaps[len(poses) // 2]
+    lane0 = {i: p for i, p in left.items() if abs(p[1] - y0) < 0.8 and 0 < p[0] < b.line_length - 2}
+    assert len(lane0) >= 5
+    assert all(i in pos and np.allclose(pos[i], p) for i, p in lane0.items())
+
+
+def test_path_links_to_rows():
+    from osiris_ros.graph.path_links import places_in_rows
+    from osiris_ros.graph.scene_graph import RowAttrs
+
+    rows = [RowAttrs(3.0, (1.0, 0.0), (0.0, y), (12.0, y)) for y in (1.5, 4.5)]
+    xy = np.array([[6.0, 1.5], [6.0, 4.4], [6.0, 3.0], [13.0, 1.5], [-0.5, 4.5]])
+    inside = places_in_rows(xy, rows)
+    # a place on the line between the two rows is in both lanes' half-widths (a shared line)
+    assert inside.tolist() == [[True, False], [False, True], [True, True], [False, False], [False, False]]

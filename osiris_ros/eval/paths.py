@@ -7,7 +7,7 @@ centreline + width, ``lines`` polylines).
 * ``crossing_edges``: path edges that cross a planting line (segment-polyline intersection);
 * per driven lane (the trajectory runs along at least ``min_driven`` metres of it): the part of its
   driven length covered by one connected chain of path nodes inside the lane (``coverage``, best
-  component), the number of components, and the largest along-lane gap between that chain's nodes.
+  component), the number of components, and the longest stretch that chain leaves uncovered.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ class LaneCoverage:
     driven: tuple[float, float]  # along-centreline interval the robot drove [m]
     coverage: float  # fraction of the driven interval spanned by the best connected chain
     components: int  # connected components of path nodes inside the lane
-    max_gap: float  # largest along-lane gap between consecutive nodes of the best chain [m]
+    max_gap: float  # longest stretch of the driven interval the best chain leaves uncovered [m]
     nodes: int
 
 
@@ -120,32 +120,45 @@ def _components(ids: list[int], edges: list[tuple[int, int]]) -> list[list[int]]
 
 def lane_coverage(positions: dict[int, np.ndarray], edges, lane: dict,
                   driven: tuple[float, float]) -> LaneCoverage:
-    """How much of the driven interval of ``lane`` one connected chain of in-lane path nodes spans."""
+    """How much of the driven interval of ``lane`` one connected chain of path nodes spans: the chain
+    is a connected component of the nodes inside the lane, with the edges that leave the lane
+    counted up to the lane's end (a lane's chain runs on into the headland)."""
     centre = np.asarray(lane["centerline"], dtype=np.float64)
+    half = float(lane["width"]) / 2
     ids = sorted(positions)
     if ids:
         xy = np.array([positions[i][:2] for i in ids], dtype=np.float64)
         d, s, between = project(xy, centre)
-        inside = between & (d <= float(lane["width"]) / 2)
+        inside = between & (d <= half)
     else:
         inside, s = np.zeros(0, bool), np.zeros(0)
+    along = {i: float(si) for i, si in zip(ids, s, strict=True)}
     lane_ids = [i for i, k in zip(ids, inside, strict=True) if k]
-    along = {i: float(si) for i, si, k in zip(ids, s, inside, strict=True) if k}
-    lane_edges = [(a, b) for a, b in edges if a in along and b in along]
-    comps = _components(lane_ids, lane_edges)
+    in_lane = set(lane_ids)
+    lane_edges = [(a, b) for a, b in edges if a in in_lane or b in in_lane]
+    comps = _components(lane_ids + sorted({i for e in lane_edges for i in e} - in_lane), lane_edges)
     lo, hi = driven
     best_cov, best_gap = 0.0, hi - lo
     for comp in comps:
-        ss = np.sort([along[i] for i in comp])
-        span = max(0.0, min(hi, ss[-1]) - max(lo, ss[0]))
-        cov = span / max(hi - lo, 1e-9)
-        inner = ss[(ss >= lo) & (ss <= hi)]
-        pts = np.r_[max(lo, ss[0]), inner, min(hi, ss[-1])]
-        gap = float(np.max(np.diff(pts))) if len(pts) > 1 else hi - lo
+        members = set(comp)
+        if not members & in_lane:
+            continue
+        spans = [sorted((along[a], along[b])) for a, b in lane_edges if a in members]
+        spans += [(along[i], along[i]) for i in members & in_lane]
+        ivs = sorted((max(lo, a), min(hi, b)) for a, b in spans if b >= lo and a <= hi)
+        covered, gap, reach = 0.0, 0.0, lo
+        for a, b in ivs:
+            gap = max(gap, a - reach)
+            if b > reach:
+                covered += b - max(a, reach)
+                reach = b
+        gap = max(gap, hi - reach)
+        cov = covered / max(hi - lo, 1e-9)
         if cov > best_cov:
             best_cov, best_gap = cov, gap
     return LaneCoverage(int(lane["id"]), str(lane.get("kind", "row")), (float(lo), float(hi)),
-                        float(best_cov), len(comps), float(best_gap), len(lane_ids))
+                        float(best_cov), sum(1 for c in comps if set(c) & in_lane), float(best_gap),
+                        len(lane_ids))
 
 
 def driven_intervals(trajectory_xy: np.ndarray, lanes: list[dict], min_driven: float = 2.0

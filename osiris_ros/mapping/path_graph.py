@@ -5,8 +5,8 @@ graphs for micro-aerial vehicle planning") and Hydra's GVD graph extractor do it
 ``esdf.py``:
 
 1. the GVD is thinned to a one-cell skeleton (Zhang-Suen style thinning, scikit-image), pieces
-   shorter than ``min_component_length`` dropped;
-   dead-end branches shorter than ``min_branch_length`` that end on a junction pruned;
+   shorter than ``min_component_length`` dropped and dead-end branches shorter than
+   ``min_branch_length`` that end on a junction pruned (the spurs towards the gaps of a line);
 2. **vertices**: skeleton cells with >= ``vertex_min_basis`` basis points (3 in a 2D slab, 4 in 3D)
    or matching the skeleton templates (an end point: one skeleton neighbour; a junction: three or
    more branches around the 8-ring), one per connected group (the one of largest clearance), plus
@@ -17,14 +17,20 @@ graphs for micro-aerial vehicle planning") and Hydra's GVD graph extractor do it
 4. a straight edge is **split** at the skeleton cell of its path farthest from it where that is more
    than ``split_deviation`` away, or where the straight edge comes closer than
    ``edge_min_clearance`` to an obstacle; 3-4 are iterated (``max_split_iterations``);
-5. vertices without an edge are removed.
+5. vertices without an edge are removed (and, in the persistent graph, leaves hanging off a junction
+   by less than ``min_branch_length``).
 
-Across keyframes (:class:`PathGraph`): the window's rim (``border_margin``) is where the ESDF is
-truncated, so only the interior is extracted; places of the interior are matched to the new vertices
-(within ``match_radius``: same place, same id, position refreshed) or removed; places outside the
-interior are frozen (kept with their edges, as Hydra archives places leaving the active window), and
-a skeleton end cut by the rim is stitched onto the frozen place within ``stitch_radius`` so the chain
-along a lane stays connected.
+Across keyframes (:class:`PathGraph`): near the window's rim the ESDF is truncated (an obstacle
+just outside could be a basis point), so only the interior -- cells farther from the rim than from
+their nearest obstacle, by ``border_margin`` -- is extracted; places there are matched to the new
+vertices (within ``match_radius``: same place, same id, position refreshed) or removed;
+places outside it are frozen (kept with their edges, as Hydra archives places leaving the active
+window). Within the interior only what changed since the previous window (ESDF, ground, reliability;
+grown by ``stitch_radius``) is re-extracted, as Hydra updates places only where the ESDF changed,
+and only places farther than ``node_spacing`` inside that region are replaced; vertices nearer its
+boundary, where the skeleton is cut, are stitched onto a frozen place within ``stitch_radius``
+(with clearance), and frozen places that lose their link into the window are re-linked to the
+nearest new place, so the chain along a lane stays connected.
 """
 
 from __future__ import annotations
@@ -56,7 +62,7 @@ class PathGraphConfig:
     split_deviation: float = 0.25
     edge_min_clearance: float = 0.3
     max_split_iterations: int = 8
-    min_component_length: float = 1.0
+    min_component_length: float = 2.0
     min_branch_length: float = 1.0
     border_margin: float = 1.0
     match_radius: float = 0.5
@@ -74,8 +80,9 @@ class PathGraphConfig:
 @dataclass(frozen=True)
 class SparseGraph:
     """One window's sparse graph: vertex ``cells`` (M, 2), ``positions`` (M, 3), ``clearance`` (M,),
-    ``basis`` (M,), ``cut`` (M,) bool (skeleton ends cut by the window's rim), ``edges`` (E, 2) rows
-    of vertex indices; ``skeleton`` bool (nx, ny)."""
+    ``basis`` (M,), ``cut`` (M,) bool (vertices near the boundary of the extracted region, where the
+    skeleton may be cut: they may stitch onto frozen places), ``edges`` (E, 2) rows of vertex
+    indices; ``skeleton`` bool (nx, ny)."""
 
     cells: np.ndarray
     positions: np.ndarray
@@ -213,14 +220,25 @@ def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.n
     return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
 
 
-def segment_clearance(esdf: Esdf, a: np.ndarray, b: np.ndarray) -> float:
-    """Least ESDF distance [m] along the straight segment a-b (world xy), sampled every half voxel;
-    the part outside the window is not checked (inf if all of it is outside)."""
+def segment_clear(esdf: Esdf, a: np.ndarray, b: np.ndarray, min_clearance: float) -> bool:
+    """Whether the straight segment a-b (world xy) keeps ``min_clearance`` from every obstacle and
+    stays off non-traversable ground, sampled every half voxel; its part outside the window is not
+    checked (the graph keeps what earlier windows saw there)."""
     a, b = np.asarray(a, dtype=np.float64)[:2], np.asarray(b, dtype=np.float64)[:2]
     n = max(2, int(math.ceil(np.linalg.norm(b - a) / (0.5 * esdf.voxel_size))) + 1)
-    d = esdf.distance_at(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
-    d = d[np.isfinite(d)] if np.isnan(d).any() else d
-    return float(d.min()) if len(d) else math.inf
+    cells = esdf.cells_of(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
+    cells = cells[esdf.inside(cells)]
+    if not len(cells):
+        return True
+    i, j = cells[:, 0], cells[:, 1]
+    return bool((esdf.distance[i, j] >= min_clearance).all() and esdf.traversable[i, j].all())
+
+
+def core_of(region: np.ndarray, esdf: Esdf, config: PathGraphConfig) -> np.ndarray:
+    """The part of ``region`` farther than ``node_spacing`` from its boundary: where a window's
+    extraction is complete enough to replace the places it had before."""
+    grow = int(math.ceil(config.node_spacing / esdf.voxel_size))
+    return ndimage.binary_erosion(region, _EIGHT, iterations=grow, border_value=0)
 
 
 def sparsify(gvd: Gvd, esdf: Esdf, config: PathGraphConfig | None = None,
@@ -276,14 +294,13 @@ def sparsify(gvd: Gvd, esdf: Esdf, config: PathGraphConfig | None = None,
     remap = np.cumsum(keep) - 1
     vid, e = vid[keep], remap[e]
     vc = cells[vid]
-    rim = ndimage.binary_dilation(~region, _EIGHT, iterations=2)
-    ndeg = np.bincount(e.ravel(), minlength=len(vid))
+    band = ~core_of(region, esdf, config)
     return SparseGraph(
         vc,
         esdf.cell_position(vc),
         esdf.distance[vc[:, 0], vc[:, 1]].astype(np.float64),
         np.maximum(basis[vc[:, 0], vc[:, 1]], 2),
-        rim[vc[:, 0], vc[:, 1]] & (ndeg == 1),
+        band[vc[:, 0], vc[:, 1]],
         e,
         skel,
     )
@@ -302,14 +319,14 @@ def _label_and_join(graph, vertex_ids: list[int], u: np.ndarray, v: np.ndarray, 
     cost = dist[pu] + dist[pv] + w[ok]
     order = np.lexsort((cost, b, a))
     a, b, pu, pv = a[order], b[order], pu[order], pv[order]
-    first = np.r_[True, (a[1:] != a[:-1]) | (b[1:] != b[:-1])]
+    first = np.r_[True, (a[1:] != a[:-1]) | (b[1:] != b[:-1])][: len(a)]
     edges, splits = [], []
     for ea, eb, ca, cb in zip(a[first], b[first], pu[first], pv[first], strict=True):
         path = _chain(pred, ca)[::-1] + _chain(pred, cb)
         pa, pb = xy[ea], xy[eb]
         inner = np.asarray(path[1:-1], dtype=np.int64)
         dev = _point_segment_distance(xy[inner], pa, pb) if len(inner) else np.zeros(0)
-        bad = segment_clearance(esdf, pa, pb) < config.edge_min_clearance
+        bad = not segment_clear(esdf, pa, pb, config.edge_min_clearance)
         if len(inner) and (dev.max() > config.split_deviation or bad):
             splits.append(int(inner[np.argmax(dev)]))
         elif not bad:
@@ -345,9 +362,15 @@ class PathGraph:
         self.basis: dict[int, int] = {}
         self.edges: set[tuple[int, int]] = set()
         self.last: SparseGraph | None = None
+        self._prev: tuple[Esdf, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self.positions)
+
+    @property
+    def ids_created(self) -> int:
+        """Place ids handed out so far (ids are never reused)."""
+        return self._next_id
 
     def nodes(self) -> list[PathNode]:
         return [self._node(i) for i in sorted(self.positions)]
@@ -356,23 +379,29 @@ class PathGraph:
         return PathNode(i, tuple(map(float, self.positions[i])), float(self.clearance[i]), int(self.basis[i]))
 
     def interior(self, esdf: Esdf) -> np.ndarray:
-        """Cells of the window farther than ``border_margin`` from its rim (bool (nx, ny))."""
-        m = int(math.ceil(self.config.border_margin / esdf.voxel_size))
-        out = np.zeros(esdf.shape, dtype=bool)
-        out[m: esdf.shape[0] - m, m: esdf.shape[1] - m] = True
-        return out
+        """Cells whose GVD status the window decides (bool (nx, ny)): their distance to the window's
+        rim exceeds their distance to the nearest obstacle by ``border_margin``, so no obstacle outside
+        the window could be one of their basis points."""
+        nx, ny = esdf.shape
+        i, j = np.arange(nx), np.arange(ny)
+        rim = np.minimum.outer(np.minimum(i, nx - 1 - i), np.minimum(j, ny - 1 - j)) * esdf.voxel_size
+        return rim > esdf.distance + self.config.border_margin
 
     def update(self, gvd: Gvd, esdf: Esdf) -> PathGraphUpdate:
         """Sparsify this window's GVD and fold it into the graph; returns what changed."""
         c = self.config
-        region = self.interior(esdf)
+        reliable = self.interior(esdf)
+        region = reliable & self._changed(esdf, reliable)
+        self._prev = (esdf, reliable)
         sg = sparsify(gvd, esdf, c, region)
         self.last = sg
         old_ids = np.array(sorted(self.positions), dtype=np.int64)
         old_pos = np.array([self.positions[i] for i in old_ids]).reshape(-1, 3)
         old_cells = esdf.cells_of(old_pos)
-        m = int(math.ceil(c.border_margin / esdf.voxel_size))
-        active = esdf.inside(old_cells, m) if len(old_ids) else np.zeros(0, dtype=bool)
+        active = np.zeros(len(old_ids), dtype=bool)
+        inside = esdf.inside(old_cells)
+        core = core_of(region, esdf, c)
+        active[inside] = core[old_cells[inside, 0], old_cells[inside, 1]]
         match = self._match(sg, esdf, old_ids, old_pos, active)
         removed = {int(i) for i, a in zip(old_ids, active, strict=True) if a} - set(match.values())
         ids = []
@@ -399,8 +428,16 @@ class PathGraph:
             ia, ib = ids[a], ids[b]
             if ia != ib:
                 self.edges.add((min(ia, ib), max(ia, ib)))
+        # frozen places that lose their link into the window are stitched to the nearest new place
+        orphaned = {f for e in before for f in e
+                    if (e[0] in removed) != (e[1] in removed) and f not in removed and f not in active_ids}
         for i in removed:
             self._drop(i)
+        self._restitch(orphaned, [i for i in dict.fromkeys(ids) if i not in orphaned], esdf)
+        for i in self._spurs():
+            removed.add(i)
+            self._drop(i)
+        self.edges = {e for e in self.edges if e[0] in self.positions and e[1] in self.positions}
         degree: dict[int, int] = {}
         for a, b in self.edges:
             degree[a] = degree.get(a, 0) + 1
@@ -416,6 +453,68 @@ class PathGraph:
             tuple(sorted(removed)),
             tuple(sorted(e for e in before - self.edges if self.positions.keys() >= set(e))),
         )
+
+    def _changed(self, esdf: Esdf, reliable: np.ndarray) -> np.ndarray:
+        """Cells near which this window tells something the previous one did not (their distance,
+        ground or reliability changed, or they are new), grown by ``stitch_radius``: the GVD is
+        re-extracted only there, as Hydra updates places only where the ESDF changed."""
+        if self._prev is None or self._prev[0].voxel_size != esdf.voxel_size:
+            return np.ones(esdf.shape, dtype=bool)
+        prev, prev_reliable = self._prev
+        off = np.rint((esdf.origin[:2] - prev.origin[:2]) / esdf.voxel_size).astype(np.int64)
+        nx, ny = esdf.shape
+        px, py = prev.shape
+        changed = np.ones((nx, ny), dtype=bool)
+        # overlap of the two windows in current cell indices
+        lo = np.maximum(0, -off)
+        hi = np.minimum([nx, ny], np.array([px, py]) - off)
+        if np.any(hi <= lo):
+            return changed
+        cur = (slice(lo[0], hi[0]), slice(lo[1], hi[1]))
+        old = (slice(lo[0] + off[0], hi[0] + off[0]), slice(lo[1] + off[1], hi[1] + off[1]))
+        d_now, d_old = esdf.distance[cur], prev.distance[old]
+        same_d = (np.abs(d_now - d_old) <= 0.5 * esdf.voxel_size) | (np.isinf(d_now) & np.isinf(d_old))
+        changed[cur] = ~(same_d & (esdf.traversable[cur] == prev.traversable[old])
+                         & (esdf.observed[cur] == prev.observed[old])
+                         & (reliable[cur] == prev_reliable[old]))
+        grow = int(math.ceil(self.config.stitch_radius / esdf.voxel_size))
+        if not changed.any():
+            return changed
+        return ndimage.distance_transform_edt(~changed) <= grow
+
+    def _restitch(self, frozen: set[int], window_ids: list[int], esdf: Esdf) -> None:
+        """Join each frozen place without an edge to ``window_ids`` to the nearest of them within
+        ``stitch_radius`` that it sees with ``edge_min_clearance``."""
+        if not frozen or not window_ids:
+            return
+        c = self.config
+        targets = np.array([self.positions[i] for i in window_ids])
+        for f in sorted(frozen):
+            if f not in self.positions or any((min(f, i), max(f, i)) in self.edges for i in window_ids):
+                continue
+            d = np.linalg.norm(targets[:, :2] - self.positions[f][:2], axis=1)
+            for k in np.argsort(d):
+                if d[k] > c.stitch_radius:
+                    break
+                if segment_clear(esdf, self.positions[f], targets[k], c.edge_min_clearance):
+                    i = window_ids[int(k)]
+                    self.edges.add((min(f, i), max(f, i)))
+                    break
+
+    def _spurs(self) -> list[int]:
+        """Leaf places hanging off a junction by an edge shorter than ``min_branch_length`` (what
+        skeleton pruning removes within a window, left over where windows meet)."""
+        nbrs: dict[int, list[int]] = {}
+        for a, b in self.edges:
+            nbrs.setdefault(a, []).append(b)
+            nbrs.setdefault(b, []).append(a)
+        out = []
+        for i, nb in nbrs.items():
+            if len(nb) == 1 and len(nbrs[nb[0]]) >= 3:
+                length = float(np.linalg.norm(self.positions[i][:2] - self.positions[nb[0]][:2]))
+                if length < self.config.min_branch_length:
+                    out.append(i)
+        return out
 
     def _drop(self, i: int) -> None:
         self.positions.pop(i, None)
@@ -446,7 +545,7 @@ class PathGraph:
             if k in out or j in taken:
                 continue
             if not ok[k, j] and any(
-                segment_clearance(esdf, old_pos[j], sg.positions[nb]) < c.edge_min_clearance
+                not segment_clear(esdf, old_pos[j], sg.positions[nb], c.edge_min_clearance)
                 for nb in neighbours.get(k, [])
             ):
                 continue

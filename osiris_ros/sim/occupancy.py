@@ -166,4 +166,7 @@ def truth(block: RowBlock) -> dict:
     lanes.append({"id": len(lanes), "kind": "headland", "row": None,
                   "centerline": [[-block.headland / 2, y_lo], [-block.headland / 2, y_hi]],
                   "width": block.headland})
+    far = (block.line_length + block.extent[1]) / 2
+    lanes.append({"id": len(lanes), "kind": "headland", "row": None,
+                  "centerline": [[far, y_lo], [far, y_hi]], "width": block.extent[1] - block.line_length})
     return {"lines": lines, "lanes": lanes}

@@ -1,0 +1,137 @@
+#!/usr/bin/env python3
+"""Layer 2 on a simulated run with a perfect layer 1: ESDF, GVD and path graph from the exact surface.
+
+For a farm run directory (``scripts/make_farm_bag.py`` output: ``farm/`` with its trajectory,
+``ground_truth.json``), without DDS: keyframes every ``--keyframe-distance`` m along the true
+trajectory; at each, the simulator's exact depth and semantics are back-projected into labelled
+occupancy (``mapping/oracle_occupancy.py``), the robot-centred window (``--radius``) goes through
+``compute_esdf`` -> ``extract_gvd`` -> ``PathGraph.update`` (what the mapping stage runs on its TSDF),
+and the final path graph is scored against the ground truth (``osiris_ros/eval/paths.py``): node
+clearance, nodes inside lanes, edges crossing planting lines, coverage of each driven row lane by one
+connected chain. Per-keyframe times of the three steps are printed too (a loaded 2-core machine
+makes them noisy). The last line is a JSON summary.
+
+    .venv/bin/python scripts/eval_paths.py data/demo [--voxel-size 0.1] [--radius 8] [--plot out.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from osiris_ros.eval.paths import path_metrics  # noqa: E402
+from osiris_ros.mapping.esdf import EsdfConfig, compute_esdf  # noqa: E402
+from osiris_ros.mapping.gvd import GvdConfig, extract_gvd  # noqa: E402
+from osiris_ros.mapping.oracle_occupancy import OracleOccupancy  # noqa: E402
+from osiris_ros.mapping.path_graph import PathGraph, PathGraphConfig  # noqa: E402
+from osiris_ros.perception.sim_truth import SimulatorTruth  # noqa: E402
+from osiris_ros.sim.farm import load_trajectory  # noqa: E402
+
+
+def keyframe_poses(T_odom_base: np.ndarray, distance: float) -> list[int]:  # noqa: N803
+    """Indices of the trajectory samples every ``distance`` metres travelled."""
+    p = T_odom_base[:, :3, 3]
+    out, travelled = [0], 0.0
+    for k in range(1, len(p)):
+        travelled += float(np.linalg.norm(p[k] - p[k - 1]))
+        if travelled >= distance:
+            out.append(k)
+            travelled = 0.0
+    return out
+
+
+def plot(path: Path, graph: PathGraph, truth: dict, traj_xy: np.ndarray) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(12, 12))
+    for ln in truth.get("lines", []):
+        q = np.asarray(ln["points"])
+        ax.plot(q[:, 0], q[:, 1], "g-", lw=3, alpha=0.5)
+    for lane in truth.get("lanes", []):
+        q = np.asarray(lane["centerline"])
+        ax.plot(q[:, 0], q[:, 1], ":", color="0.6", lw=0.8)
+    pos = {n.id: n.position for n in graph.nodes()}
+    for a, b in graph.edges:
+        ax.plot([pos[a][0], pos[b][0]], [pos[a][1], pos[b][1]], "b-", lw=1)
+    xy = np.array(list(pos.values())).reshape(-1, 3)
+    ax.plot(xy[:, 0], xy[:, 1], "ro", ms=3)
+    ax.plot(traj_xy[:, 0], traj_xy[:, 1], "c--", lw=0.8)
+    ax.set_aspect("equal")
+    fig.savefig(path, dpi=90)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run", type=Path, help="farm run directory (farm/, ground_truth.json)")
+    ap.add_argument("--voxel-size", type=float, default=0.1, help="m")
+    ap.add_argument("--radius", type=float, default=8.0, help="m, half-size of the active window")
+    ap.add_argument("--keyframe-distance", type=float, default=0.5, help="m between keyframes")
+    ap.add_argument("--min-clearance", type=float, default=GvdConfig.min_clearance, help="m")
+    ap.add_argument("--plot", type=Path, help="PNG of the path graph over the ground truth")
+    a = ap.parse_args()
+
+    sim = SimulatorTruth(a.run / "farm")
+    farm = sim.farm
+    traj = load_trajectory(a.run / "farm")
+    truth = json.loads((a.run / "ground_truth.json").read_text())
+    occupancy = OracleOccupancy(a.voxel_size)
+    esdf_config = EsdfConfig()
+    gvd_config = GvdConfig(min_clearance=a.min_clearance)
+    graph = PathGraph(PathGraphConfig(gvd=gvd_config))
+    times = {"esdf": [], "gvd": [], "sparsify": []}
+    churn = 0
+    keyframes = keyframe_poses(traj.T, a.keyframe_distance)
+    for k in keyframes:
+        T_odom_cam = traj.T[k] @ farm.T_base_camera  # noqa: N806
+        depth, labels = sim.render(T_odom_cam, farm.camera)
+        occupancy.integrate(depth, labels, farm.camera, T_odom_cam)
+        window = occupancy.window(T_odom_cam[:3, 3], a.radius)
+        t0 = time.perf_counter()
+        esdf = compute_esdf(window, esdf_config)
+        t1 = time.perf_counter()
+        gvd = extract_gvd(esdf, gvd_config)
+        t2 = time.perf_counter()
+        update = graph.update(gvd, esdf)
+        t3 = time.perf_counter()
+        churn += len(update.removed)
+        for name, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2), strict=True):
+            times[name].append(dt * 1e3)
+    positions = {n.id: np.asarray(n.position) for n in graph.nodes()}
+    clearance = {n.id: n.clearance for n in graph.nodes()}
+    traj_xy = traj.T[:, :2, 3]
+    m = path_metrics(positions, clearance, graph.edges, truth, a.min_clearance, traj_xy)
+    if a.plot:
+        plot(a.plot, graph, truth, traj_xy)
+    summary = {
+        "keyframes": len(keyframes),
+        "voxel_size": a.voxel_size,
+        "window": [int(s) for s in window.shape],
+        "metrics": m.as_dict(),
+        "removed_over_run": churn,
+        "ids_created": graph.ids_created,
+        "ms_mean": {k: round(float(np.mean(v)), 1) for k, v in times.items()},
+        "ms_max": {k: round(float(np.max(v)), 1) for k, v in times.items()},
+    }
+    print(f"path nodes {m.nodes}, edges {m.edges}; clearance >= {a.min_clearance} m: {m.clearance_ok:.1%}; "
+          f"in lanes: {m.in_lanes:.1%}; edges crossing lines: {m.crossing_edges}")
+    for lane in m.lanes:
+        print(f"  lane {lane.id} ({lane.kind}): driven {lane.driven[1] - lane.driven[0]:.1f} m, "
+              f"one chain covers {lane.coverage:.1%} (components {lane.components}, "
+              f"longest uncovered {lane.max_gap:.2f} m)")
+    print("ms per keyframe (mean / max): " + ", ".join(
+        f"{k} {summary['ms_mean'][k]} / {summary['ms_max'][k]}" for k in times))
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
