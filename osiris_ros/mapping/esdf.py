@@ -153,7 +153,15 @@ class Esdf:
         return out
 
 
-def local_ground(window: OccupancyWindow, config: EsdfConfig) -> tuple[np.ndarray, np.ndarray]:
+def _class_lut(ids) -> np.ndarray:
+    """bool lookup table over uint8 class ids (faster than np.isin on a voxel grid)."""
+    lut = np.zeros(256, dtype=bool)
+    lut[np.asarray(ids, dtype=np.int64)] = True
+    return lut
+
+
+def local_ground(window: OccupancyWindow, config: EsdfConfig,
+                 ground_voxels: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(ground height [m] of each column (nx, ny), class of the top ground voxel of each column or 0).
 
     Ground-labelled surface voxels give each column a height (its top one); a ``ground_cell`` grid
@@ -164,7 +172,7 @@ def local_ground(window: OccupancyWindow, config: EsdfConfig) -> tuple[np.ndarra
     labels = np.asarray(window.labels)
     nx, ny, nz = occ.shape
     vs = window.voxel_size
-    ground = occ & np.isin(labels, np.asarray(config.ground_classes, dtype=labels.dtype))
+    ground = ground_voxels if ground_voxels is not None else occ & _class_lut(config.ground_classes)[labels]
     has_ground = ground.any(axis=2)
     top_k = nz - 1 - np.argmax(ground[:, :, ::-1], axis=2)  # top ground voxel of each column
     column_class = np.where(has_ground, np.take_along_axis(labels, top_k[:, :, None], 2)[:, :, 0], 0)
@@ -207,18 +215,23 @@ def compute_esdf(window: OccupancyWindow, config: EsdfConfig | None = None) -> E
     nx, ny, nz = occ.shape
     vs = float(window.voxel_size)
     origin = np.asarray(window.origin, dtype=np.float64)
-    ground_z, column_class = local_ground(window, config)
-    # voxel index range of the band in each column (heights of voxel centres above the ground)
+    is_ground = _class_lut(config.ground_classes)[labels]
+    ground_z, column_class = local_ground(window, config, occ & is_ground)
+    # voxel index range of the band in each column (heights of voxel centres above the ground);
+    # only the slab of z the band can reach in this window is looked at
     k_lo = np.ceil((ground_z + config.step_height - origin[2]) / vs).astype(np.int64)
     k_hi = np.floor((ground_z + config.robot_height - origin[2]) / vs).astype(np.int64)
-    kk = np.arange(nz)
-    in_band = (kk >= k_lo[:, :, None]) & (kk <= k_hi[:, :, None])
-    not_ground = ~np.isin(labels, np.asarray(config.ground_classes, dtype=labels.dtype))
-    obstacle = (occ & not_ground & in_band).any(axis=2)
-    observed = np.asarray(window.observed).any(axis=2) | occ.any(axis=2)
-    ground_ids = np.asarray(config.ground_classes)
-    trav_ids = np.asarray(config.traversable_classes)
-    traversable = ~(np.isin(column_class, ground_ids) & ~np.isin(column_class, trav_ids))
+    z0, z1 = max(0, int(k_lo.min())), min(nz, int(k_hi.max()) + 1)
+    if z1 > z0:
+        kk = np.arange(z0, z1)
+        in_band = (kk >= k_lo[:, :, None]) & (kk <= k_hi[:, :, None])
+        obstacle = (occ[:, :, z0:z1] & ~is_ground[:, :, z0:z1] & in_band).any(axis=2)
+    else:
+        obstacle = np.zeros((nx, ny), dtype=bool)
+    observed = np.asarray(window.observed).any(axis=2)
+    observed |= occ.any(axis=2)
+    blocked = _class_lut(config.ground_classes) & ~_class_lut(config.traversable_classes)
+    traversable = ~blocked[column_class]
     if obstacle.any():
         dist, idx = ndimage.distance_transform_edt(~obstacle, return_indices=True)
         distance = (dist * vs).astype(np.float32)
