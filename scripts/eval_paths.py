@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -27,10 +26,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from osiris_ros.eval.paths import path_metrics  # noqa: E402
-from osiris_ros.mapping.esdf import EsdfConfig, compute_esdf  # noqa: E402
-from osiris_ros.mapping.gvd import GvdConfig, extract_gvd  # noqa: E402
+from osiris_ros.mapping.gvd import GvdConfig  # noqa: E402
 from osiris_ros.mapping.oracle_occupancy import OracleOccupancy  # noqa: E402
-from osiris_ros.mapping.path_graph import PathGraph, PathGraphConfig  # noqa: E402
+from osiris_ros.mapping.path_graph import PathGraph  # noqa: E402
+from osiris_ros.mapping.places import PlacesConfig, PlacesPipeline  # noqa: E402
 from osiris_ros.perception.sim_truth import SimulatorTruth  # noqa: E402
 from osiris_ros.sim.farm import load_trajectory  # noqa: E402
 
@@ -85,9 +84,8 @@ def main() -> None:
     traj = load_trajectory(a.run / "farm")
     truth = json.loads((a.run / "ground_truth.json").read_text())
     occupancy = OracleOccupancy(a.voxel_size)
-    esdf_config = EsdfConfig()
-    gvd_config = GvdConfig(min_clearance=a.min_clearance)
-    graph = PathGraph(PathGraphConfig(gvd=gvd_config))
+    places = PlacesPipeline(PlacesConfig(gvd=GvdConfig(min_clearance=a.min_clearance)))
+    graph = places.graph
     times = {"esdf": [], "gvd": [], "sparsify": []}
     churn = 0
     keyframes = keyframe_poses(traj.T, a.keyframe_distance)
@@ -96,16 +94,11 @@ def main() -> None:
         depth, labels = sim.render(T_odom_cam, farm.camera)
         occupancy.integrate(depth, labels, farm.camera, T_odom_cam)
         window = occupancy.window(T_odom_cam[:3, 3], a.radius)
-        t0 = time.perf_counter()
-        esdf = compute_esdf(window, esdf_config)
-        t1 = time.perf_counter()
-        gvd = extract_gvd(esdf, gvd_config)
-        t2 = time.perf_counter()
-        update = graph.update(gvd, esdf)
-        t3 = time.perf_counter()
+        update = places.update(window)
         churn += len(update.removed)
-        for name, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2), strict=True):
-            times[name].append(dt * 1e3)
+        t = places.timings
+        for name, dt in zip(times, (t.esdf_ms, t.gvd_ms, t.sparsify_ms), strict=True):
+            times[name].append(dt)
     positions = {n.id: np.asarray(n.position) for n in graph.nodes()}
     clearance = {n.id: n.clearance for n in graph.nodes()}
     traj_xy = traj.T[:, :2, 3]

@@ -30,6 +30,7 @@ import numpy as np
 from scipy import ndimage
 
 from osiris_ros.semantics import CLASS_BY_NAME, TRAVERSABLE_IDS
+from osiris_ros.settings import setting
 
 GROUND_CLASS_NAMES = ("soil", "path", "grass")
 
@@ -82,12 +83,16 @@ class EsdfConfig:
     resolution of the local ground estimate; ``no_label_ground_quantile``: the quantile of the
     columns' lowest surfaces taken as ground where no voxel carries a ground class."""
 
-    step_height: float = 0.15
-    robot_height: float = 1.0
-    ground_classes: tuple[int, ...] = tuple(CLASS_BY_NAME[n].id for n in GROUND_CLASS_NAMES)
-    traversable_classes: tuple[int, ...] = tuple(sorted(TRAVERSABLE_IDS))
-    ground_cell: float = 1.0
-    no_label_ground_quantile: float = 0.1
+    step_height: float = setting(0.15, "m above the local ground: lower surface is driven over", lo=0)
+    robot_height: float = setting(1.0, "m above the local ground: higher surface passes over the robot",
+                                  lo=0, lo_open=True)
+    ground_classes: tuple[int, ...] = setting(tuple(CLASS_BY_NAME[n].id for n in GROUND_CLASS_NAMES),
+                                              "class ids of terrain (never obstacles)", lo=0, hi=255)
+    traversable_classes: tuple[int, ...] = setting(tuple(sorted(TRAVERSABLE_IDS)),
+                                                   "ground class ids a robot may drive on", lo=0, hi=255)
+    ground_cell: float = setting(1.0, "m; cell of the local ground estimate", lo=0, lo_open=True)
+    no_label_ground_quantile: float = setting(0.1, "quantile of the lowest surfaces taken as ground "
+                                              "where no voxel has a ground class", lo=0, hi=1)
 
     def __post_init__(self) -> None:
         if not 0 <= self.step_height < self.robot_height:

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from osiris_ros.mapping.esdf import Esdf
+from osiris_ros.settings import setting
 
 _RING = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)], dtype=np.int64)
 
@@ -33,9 +34,10 @@ class GvdConfig:
     Husky A200 is 0.67 m wide, plus a margin); ``parent_l1_separation`` [cells] and
     ``min_separation_angle_deg``: when two nearest obstacles count as distinct."""
 
-    min_clearance: float = 0.4
-    parent_l1_separation: int = 2
-    min_separation_angle_deg: float = 45.0
+    min_clearance: float = setting(0.4, "m; least distance of a GVD cell to an obstacle", lo=0)
+    parent_l1_separation: int = setting(2, "cells; nearest obstacles closer (L1) are one basis point", lo=0)
+    min_separation_angle_deg: float = setting(45.0, "deg; nearest obstacles seen under a smaller angle are "
+                                              "one basis point", lo=0, hi=180)
 
     def __post_init__(self) -> None:
         if self.min_clearance < 0:
@@ -49,11 +51,12 @@ class GvdConfig:
 class Gvd:
     """``mask`` bool (nx, ny): GVD cells; ``basis`` uint8 (nx, ny): their number of basis points (0
     off the GVD); ``candidates`` bool (nx, ny): cells the GVD may occupy (free, observed, traversable,
-    clearance >= min_clearance)."""
+    clearance >= min_clearance); ``config`` the configuration it was extracted with."""
 
     mask: np.ndarray
     basis: np.ndarray
     candidates: np.ndarray
+    config: GvdConfig = GvdConfig()
 
     @property
     def num_cells(self) -> int:
@@ -87,7 +90,7 @@ def extract_gvd(esdf: Esdf, config: GvdConfig | None = None) -> Gvd:
     voronoi = np.zeros((nx, ny), dtype=bool)
     basis = np.zeros((nx, ny), dtype=np.uint8)
     if not cand.any() or esdf.nearest[..., 0].max() < 0:
-        return Gvd(voronoi, basis, cand)
+        return Gvd(voronoi, basis, cand, config)
     par = esdf.nearest.astype(np.int64)
     for off in ((1, 0), (0, 1)):
         a = cand[: nx - off[0], : ny - off[1]] & cand[off[0]:, off[1]:]
@@ -107,7 +110,7 @@ def extract_gvd(esdf: Esdf, config: GvdConfig | None = None) -> Gvd:
     basis[cells[:, 0], cells[:, 1]] = count_basis(esdf, cells, config)
     mask = voronoi & (basis >= 2)
     basis[~mask] = 0
-    return Gvd(mask, basis, cand)
+    return Gvd(mask, basis, cand, config)
 
 
 def count_basis(esdf: Esdf, cells: np.ndarray, config: GvdConfig) -> np.ndarray:

@@ -36,7 +36,7 @@ nearest new place, so the chain along a lane stays connected.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
@@ -45,7 +45,8 @@ from scipy.sparse.csgraph import dijkstra
 from skimage.morphology import skeletonize
 
 from osiris_ros.mapping.esdf import Esdf
-from osiris_ros.mapping.gvd import Gvd, GvdConfig, count_basis
+from osiris_ros.mapping.gvd import Gvd, count_basis
+from osiris_ros.settings import setting
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 # the 8-ring in cyclic order (for the crossing number of the junction template)
@@ -54,20 +55,21 @@ _CYCLE = np.array([(-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), 
 
 @dataclass(frozen=True)
 class PathGraphConfig:
-    """Sparsification (lengths in metres) and id-keeping parameters; see the module docstring.
-    ``gvd`` is the GVD's configuration (its basis-point test is reused on skeleton cells)."""
+    """Sparsification (lengths in metres) and id-keeping parameters; see the module docstring."""
 
-    vertex_min_basis: int = 3
-    node_spacing: float = 1.5
-    split_deviation: float = 0.25
-    edge_min_clearance: float = 0.3
-    max_split_iterations: int = 8
-    min_component_length: float = 2.0
-    min_branch_length: float = 1.0
-    border_margin: float = 1.0
-    match_radius: float = 0.5
-    stitch_radius: float = 2.5
-    gvd: GvdConfig = field(default_factory=GvdConfig)
+    vertex_min_basis: int = setting(3, "basis points of a vertex (3 in the 2D slab)", lo=2)
+    node_spacing: float = setting(1.5, "m; pitch of the world lattice where long edges get places", lo=0,
+                                  lo_open=True)
+    split_deviation: float = setting(0.25, "m; an edge is split where the GVD strays farther", lo=0,
+                                     lo_open=True)
+    edge_min_clearance: float = setting(0.3, "m; straight edges keep this from obstacles", lo=0)
+    max_split_iterations: int = setting(8, "label/join/split rounds per window", lo=1)
+    min_component_length: float = setting(2.0, "m; shorter GVD skeleton pieces are dropped", lo=0)
+    min_branch_length: float = setting(1.0, "m; shorter dead ends off a junction are pruned", lo=0)
+    border_margin: float = setting(1.0, "m; the window decides a cell's GVD if its rim is farther than "
+                                   "its obstacle by this", lo=0)
+    match_radius: float = setting(0.5, "m; a new vertex this near a place is that place", lo=0, lo_open=True)
+    stitch_radius: float = setting(2.5, "m; a cut end joins a frozen place this near", lo=0, lo_open=True)
 
     def __post_init__(self) -> None:
         for name in ("node_spacing", "split_deviation", "match_radius", "stitch_radius"):
@@ -129,38 +131,31 @@ def _skeleton(gvd: Gvd, esdf: Esdf, region: np.ndarray, config: PathGraphConfig)
 def _prune_spurs(skel: np.ndarray, max_cells: int) -> np.ndarray:
     """Remove dead-end branches of at most ``max_cells`` cells that end on a junction (skeleton
     pruning): the GVD's short spurs towards the gaps between the bushes of a line."""
-    skel = skel.copy()
-    padded = np.pad(skel, 1)
-    offsets = _CYCLE
-    ends = [tuple(c) for c in np.argwhere(_template_vertices(skel) & (_degree(skel) == 1))]
+    on = {(int(i), int(j)) for i, j in np.argwhere(skel)}
+    ring = [(int(di), int(dj)) for di, dj in _CYCLE]
+
+    def neighbours(c: tuple[int, int]) -> list[tuple[int, int]]:
+        return [n for n in ((c[0] + di, c[1] + dj) for di, dj in ring) if n in on]
+
+    ends = [c for c in sorted(on) if len(neighbours(c)) == 1]
     for start in ends:
-        trace = [start]
-        prev = None
-        cur = start
+        if start not in on:
+            continue
+        trace, prev, cur = [start], None, start
         while len(trace) <= max_cells:
-            nbs = [(cur[0] + di, cur[1] + dj) for di, dj in offsets
-                   if padded[cur[0] + di + 1, cur[1] + dj + 1] and (cur[0] + di, cur[1] + dj) != prev
-                   and (cur[0] + di, cur[1] + dj) not in trace]
+            nbs = [n for n in neighbours(cur) if n != prev and n not in trace]
             if len(nbs) != 1:
                 break
             prev, cur = cur, nbs[0]
-            if _degree_at(padded, cur) > 2:  # reached a junction: the trace is a spur
-                for c in trace:
-                    skel[c] = False
-                    padded[c[0] + 1, c[1] + 1] = False
+            if len(neighbours(cur)) > 2:  # reached a junction: the trace is a spur
+                on.difference_update(trace)
                 break
             trace.append(cur)
-    return skel
-
-
-def _degree(skel: np.ndarray) -> np.ndarray:
-    padded = np.pad(skel, 1)
-    nx, ny = skel.shape
-    return sum(padded[1 + di: 1 + di + nx, 1 + dj: 1 + dj + ny].astype(np.int64) for di, dj in _CYCLE)
-
-
-def _degree_at(padded: np.ndarray, c: tuple[int, int]) -> int:
-    return int(padded[c[0]: c[0] + 3, c[1]: c[1] + 3].sum()) - int(padded[c[0] + 1, c[1] + 1])
+    out = np.zeros_like(skel)
+    if on:
+        idx = np.array(sorted(on))
+        out[idx[:, 0], idx[:, 1]] = True
+    return out
 
 
 def _neighbour_pairs(cells: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -226,8 +221,10 @@ def segment_clear(esdf: Esdf, a: np.ndarray, b: np.ndarray, min_clearance: float
     checked (the graph keeps what earlier windows saw there)."""
     a, b = np.asarray(a, dtype=np.float64)[:2], np.asarray(b, dtype=np.float64)[:2]
     n = max(2, int(math.ceil(np.linalg.norm(b - a) / (0.5 * esdf.voxel_size))) + 1)
-    cells = esdf.cells_of(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
-    cells = cells[esdf.inside(cells)]
+    pts = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+    cells = np.rint((pts - esdf.origin[:2]) / esdf.voxel_size).astype(np.int64)
+    nx, ny = esdf.shape
+    cells = cells[(cells[:, 0] >= 0) & (cells[:, 0] < nx) & (cells[:, 1] >= 0) & (cells[:, 1] < ny)]
     if not len(cells):
         return True
     i, j = cells[:, 0], cells[:, 1]
@@ -257,7 +254,7 @@ def sparsify(gvd: Gvd, esdf: Esdf, config: PathGraphConfig | None = None,
     if len(cells) == 0:
         return empty
     basis = np.zeros((nx, ny), dtype=np.int64)
-    basis[cells[:, 0], cells[:, 1]] = count_basis(esdf, cells, config.gvd)
+    basis[cells[:, 0], cells[:, 1]] = count_basis(esdf, cells, gvd.config)
     clearance = np.where(skel, esdf.distance, -np.inf)
     # vertices: basis points, templates (one per group), lattice crossings away from them
     major = _group_best(skel & ((basis >= config.vertex_min_basis) | _template_vertices(skel)), clearance)
