@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 from osiris_ros.eval.paths import path_metrics  # noqa: E402
 from osiris_ros.mapping.gvd import GvdConfig  # noqa: E402
 from osiris_ros.mapping.oracle_occupancy import OracleOccupancy  # noqa: E402
-from osiris_ros.mapping.path_graph import PathGraph  # noqa: E402
+from osiris_ros.mapping.path_graph import PathGraph, PathGraphConfig  # noqa: E402
 from osiris_ros.mapping.places import PlacesConfig, PlacesPipeline  # noqa: E402
 from osiris_ros.perception.sim_truth import SimulatorTruth  # noqa: E402
 from osiris_ros.sim.farm import load_trajectory  # noqa: E402
@@ -84,7 +84,7 @@ def main() -> None:
     traj = load_trajectory(a.run / "farm")
     truth = json.loads((a.run / "ground_truth.json").read_text())
     occupancy = OracleOccupancy(a.voxel_size)
-    places = PlacesPipeline(PlacesConfig(gvd=GvdConfig(min_clearance=a.min_clearance)))
+    places = PlacesPipeline(PlacesConfig(paths=PathGraphConfig(gvd=GvdConfig(min_clearance=a.min_clearance))))
     graph = places.graph
     times = {"esdf": [], "gvd": [], "sparsify": []}
     churn = 0

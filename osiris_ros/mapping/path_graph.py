@@ -45,7 +45,7 @@ from scipy.sparse.csgraph import dijkstra
 from skimage.morphology import skeletonize
 
 from osiris_ros.mapping.esdf import Esdf
-from osiris_ros.mapping.gvd import Gvd, count_basis
+from osiris_ros.mapping.gvd import Gvd, GvdConfig, count_basis
 from osiris_ros.settings import setting
 
 _EIGHT = np.ones((3, 3), dtype=bool)
@@ -55,7 +55,8 @@ _CYCLE = np.array([(-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), 
 
 @dataclass(frozen=True)
 class PathGraphConfig:
-    """Sparsification (lengths in metres) and id-keeping parameters; see the module docstring."""
+    """Sparsification (lengths in metres) and id-keeping parameters; see the module docstring.
+    ``gvd``: the configuration to extract the GVD with (``extract_gvd(esdf, config.gvd)``)."""
 
     vertex_min_basis: int = setting(3, "basis points of a vertex (3 in the 2D slab)", lo=2)
     node_spacing: float = setting(1.5, "m; pitch of the world lattice where long edges get places", lo=0,
@@ -70,6 +71,7 @@ class PathGraphConfig:
                                    "its obstacle by this", lo=0)
     match_radius: float = setting(0.5, "m; a new vertex this near a place is that place", lo=0, lo_open=True)
     stitch_radius: float = setting(2.5, "m; a cut end joins a frozen place this near", lo=0, lo_open=True)
+    gvd: GvdConfig = setting(default_factory=GvdConfig, description="the GVD that is sparsified")
 
     def __post_init__(self) -> None:
         for name in ("node_spacing", "split_deviation", "match_radius", "stitch_radius"):

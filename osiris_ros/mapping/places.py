@@ -13,18 +13,17 @@ import time
 from dataclasses import dataclass
 
 from osiris_ros.mapping.esdf import Esdf, EsdfConfig, OccupancyWindow, compute_esdf
-from osiris_ros.mapping.gvd import Gvd, GvdConfig, extract_gvd
+from osiris_ros.mapping.gvd import Gvd, extract_gvd
 from osiris_ros.mapping.path_graph import PathGraph, PathGraphConfig, PathGraphUpdate
 from osiris_ros.settings import setting
 
 
 @dataclass(frozen=True)
 class PlacesConfig:
-    """The three steps' configurations (ROS parameters ``esdf.*``, ``gvd.*``, ``paths.*``)."""
+    """The steps' configurations (ROS parameters ``esdf.*``, ``paths.*``, ``paths.gvd.*``)."""
 
     esdf: EsdfConfig = setting(default_factory=EsdfConfig, description="ESDF height band and ground")
-    gvd: GvdConfig = setting(default_factory=GvdConfig, description="GVD clearance and basis points")
-    paths: PathGraphConfig = setting(default_factory=PathGraphConfig, description="sparse path graph")
+    paths: PathGraphConfig = setting(default_factory=PathGraphConfig, description="GVD and sparse path graph")
 
 
 @dataclass(frozen=True)
@@ -52,7 +51,7 @@ class PlacesPipeline:
         t0 = time.perf_counter()
         self.esdf = compute_esdf(window, self.config.esdf)
         t1 = time.perf_counter()
-        self.gvd = extract_gvd(self.esdf, self.config.gvd)
+        self.gvd = extract_gvd(self.esdf, self.config.paths.gvd)
         t2 = time.perf_counter()
         update = self.graph.update(self.gvd, self.esdf)
         t3 = time.perf_counter()
