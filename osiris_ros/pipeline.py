@@ -26,6 +26,7 @@ from typing import Any
 import yaml
 
 from osiris_ros import paths
+from osiris_ros.nodes.topics import DEFAULTS as STREAMS
 
 PACKAGE = paths.PACKAGE
 
@@ -87,23 +88,24 @@ LAUNCH_DEFAULTS = {
     "composed": "false",
 }
 
-# Topics the pipeline publishes (resolved names without a namespace) and their types; the launcher's
-# monitor records and counts them. The stage that publishes each is in STAGE_OUTPUTS.
-TOPICS = {
-    "/osiris/odometry": "nav_msgs/msg/Odometry",
-    "/osiris/keyframe/left/image_rect": "sensor_msgs/msg/Image",
-    "/osiris/keyframe/right/image_rect": "sensor_msgs/msg/Image",
-    "/osiris/keyframe/left/camera_info": "sensor_msgs/msg/CameraInfo",
-    "/osiris/keyframe/right/camera_info": "sensor_msgs/msg/CameraInfo",
-    "/osiris/keyframe/pose": "geometry_msgs/msg/PoseStamped",
-    "/osiris/keyframe/depth": "sensor_msgs/msg/Image",
-    "/osiris/keyframe/semantics": "sensor_msgs/msg/Image",
-    "/osiris/mesh/updated_vertices": "sensor_msgs/msg/PointCloud2",
-    "/osiris/places": "std_msgs/msg/String",
-    "/osiris/objects": "std_msgs/msg/String",
-    "/osiris/scene_graph": "std_msgs/msg/String",
-    "/osiris/scene_graph/markers": "visualization_msgs/msg/MarkerArray",
+# Topics the pipeline publishes, by stream (osiris_ros/nodes/topics.py), with their types; the
+# launcher's monitor records and counts them under their resolved names (no namespace).
+STREAM_TYPES = {
+    "odometry": "nav_msgs/msg/Odometry",
+    "keyframe_left_image": "sensor_msgs/msg/Image",
+    "keyframe_right_image": "sensor_msgs/msg/Image",
+    "keyframe_left_camera_info": "sensor_msgs/msg/CameraInfo",
+    "keyframe_right_camera_info": "sensor_msgs/msg/CameraInfo",
+    "keyframe_pose": "geometry_msgs/msg/PoseStamped",
+    "keyframe_depth": "sensor_msgs/msg/Image",
+    "keyframe_semantics": "sensor_msgs/msg/Image",
+    "mesh_vertices": "sensor_msgs/msg/PointCloud2",
+    "places": "std_msgs/msg/String",
+    "objects": "std_msgs/msg/String",
+    "scene_graph": "std_msgs/msg/String",
+    "scene_graph_markers": "visualization_msgs/msg/MarkerArray",
 }
+TOPICS = {f"/{STREAMS[stream]}": msgtype for stream, msgtype in STREAM_TYPES.items()}
 LATCHED_TOPICS = ("/osiris/scene_graph", "/osiris/scene_graph/markers")
 
 # Per keyframe: what each stage needs (topics whose stamps must all have arrived) and what it makes.

@@ -9,9 +9,10 @@
    simulator's truth instead, to see what perfect inputs give).
 3. Scores the graph and the odometry against the ground truth and writes what a person looks at.
 
-Leaves in OUT (default ``out/``): ``scene_graph.json``, ``results_bag/`` (every /osiris/* message,
-MCAP: Foxglove, ``ros2 bag play``), ``logs/``, ``run.json`` (launcher summary) and ``summary.json``
-(evaluation; also the last line printed).
+Leaves in OUT (default ``out/``): ``scene_graph.json``, ``mesh.ply`` (where the mapping stage saves
+one), ``birdseye.png``, ``osiris.rrd`` (rerun), ``results_bag/`` (every /osiris/* message, MCAP:
+Foxglove, ``ros2 bag play``), ``osiris.rviz``, ``logs/``, ``run.json`` (launcher summary) and
+``summary.json`` (evaluation; also the last line printed).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from osiris_ros.launching import PipelineError  # noqa: E402
 from osiris_ros.odometry.offline import ground_truth as ground_truth_trajectory  # noqa: E402
 from osiris_ros.playback.bag_source import BagSource  # noqa: E402
 from osiris_ros.semantics import PRODUCE_IDS  # noqa: E402
+from osiris_ros.viz.run_outputs import make_outputs  # noqa: E402
 
 RADIUS_M = 0.5  # the paper's match radius for plants
 MIN_OBJECT_VERTICES = 40  # clustering_node's min_cluster_size: a plant seen by fewer cannot be found
@@ -59,6 +61,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--data", default=str(ROOT / "data" / "demo"), help="demo run directory (made if missing)")
     p.add_argument("--exact", action="store_true",
                    help="depth and semantics from the simulator's truth (perfect inputs), not the product's")
+    p.add_argument("--no-rrd", action="store_true", help="skip the rerun recording (the slowest output)")
     launch.add_arguments(p, out_default=str(ROOT / "out"))
     p.set_defaults(rate=None, semantics=pipeline.DEFAULT_SEMANTICS)
     args = p.parse_args(argv)
@@ -104,7 +107,14 @@ def main(argv: list[str] | None = None) -> int:
                            "evaluation": round(time.monotonic() - t_eval, 1),
                            "total": round(time.monotonic() - t0, 1)}
     summary["stages"] = [s.as_dict() for s in result.stages]
+    t_viz = time.monotonic()
+    title = f"Osiris demo: {args.depth} depth, {args.semantics} semantics ({summary['mode']})"
+    truth = json.loads((data / "ground_truth.json").read_text())
+    make_outputs(out, title, rrd=not args.no_rrd, truth_lines=[ln["points"] for ln in truth["lines"]])
+    summary["timing_s"]["pictures"] = round(time.monotonic() - t_viz, 1)
+    summary["timing_s"]["total"] = round(time.monotonic() - t0, 1)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(outputs_text(out))
     print(evaluation_text(summary))
     print(json.dumps(summary))
     return 0
@@ -126,6 +136,30 @@ def results_from_bag(bag_path: Path) -> tuple[list[tuple[int, np.ndarray]], np.n
     return odometry, (np.concatenate(produce) if produce else np.zeros((0, 3)))
 
 
+def outputs_text(out: Path) -> str:
+    """What the run left in OUT, one line each."""
+    items = {
+        "scene_graph.json": "the scene graph (osiris_scene_graph/1; Spark-DSG loads it)",
+        "mesh.ply": "the mesh (PLY)",
+        "birdseye.png": "bird's-eye picture: sections, rows, lines, plants by line, path graph",
+        "osiris.rrd": "rerun recording over time: `rerun osiris.rrd`",
+        "results_bag": "every /osiris/* message (MCAP): Foxglove, or `ros2 bag play` + RViz",
+        "osiris.rviz": "RViz set-up: `rviz2 -d osiris.rviz`",
+        "run.json": "the launcher's per-stage summary",
+        "summary.json": "this evaluation",
+        "logs": "every node's log",
+    }
+    lines = [f"outputs in {out}/:"]
+    for name, what in items.items():
+        path = out / name
+        if path.exists():
+            size = sum(f.stat().st_size for f in path.rglob("*")) if path.is_dir() else path.stat().st_size
+            lines.append(f"  {name:<17} {size / 1e6:8.1f} MB  {what}")
+        else:
+            lines.append(f"  {name:<17} {'missing':>11}  {what}")
+    return "\n".join(lines)
+
+
 def evaluation_text(summary: dict) -> str:
     """The evaluation as a few lines a person reads."""
     lines = [f"evaluation ({summary['depth_backend']} depth, {summary['semantics_backend']} semantics, "
@@ -144,7 +178,8 @@ def evaluation_text(summary: dict) -> str:
                  f"{odo['ate_rmse_unaligned_m']:.3f} m unaligned")
     t = summary["timing_s"]
     lines.append(f"timing: demo data {t['demo_data']} s, pipeline {t['pipeline']} s (bag played in "
-                 f"{t['bag_played']} s), evaluation {t['evaluation']} s, total {t['total']} s")
+                 f"{t['bag_played']} s), evaluation {t['evaluation']} s, pictures and recording "
+                 f"{t.get('pictures', 0)} s, total {t['total']} s")
     return "\n".join(lines)
 
 

@@ -30,8 +30,9 @@ def _row_band(attrs: dict) -> np.ndarray:
 
 
 def render_birdseye(reader: GraphReader, out_png: str | Path, trajectory: np.ndarray | None = None,
-                    title: str = "", dpi: int = 130) -> Path:
-    """Draw the graph from above (x right, y up, metres, frame of the document) into ``out_png``."""
+                    title: str = "", dpi: int = 130, truth_lines: list | None = None) -> Path:
+    """Draw the graph from above (x right, y up, metres, frame of the document) into ``out_png``;
+    ``truth_lines`` (polylines of (x, y)), if given, are drawn thin and dashed underneath."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -61,6 +62,10 @@ def render_birdseye(reader: GraphReader, out_png: str | Path, trajectory: np.nda
         mid = (a + b) / 2
         ax.text(mid[0], mid[1], f"row {k + 1}", ha="center", va="center", fontsize=8, color="0.2",
                 bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "0.6", "alpha": 0.8}, zorder=6)
+    for k, polyline in enumerate(truth_lines or []):
+        pts = np.asarray(polyline, float).reshape(-1, 2)
+        ax.plot(pts[:, 0], pts[:, 1], color="0.3", linewidth=0.8, linestyle=(0, (4, 3)), zorder=2,
+                label="true planting lines" if k == 0 else None)
     line_colors = plt.get_cmap("tab10")
     color_of_line = {}
     for k, lid in enumerate(sorted(reader.ids("lines"))):

@@ -90,7 +90,7 @@ def export_rrd(results_bag: str | Path, out_rrd: str | Path, map_every: int = 5,
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     rec.log("world/camera/image", rr.AnnotationContext(
         [(c.id, c.name, CLASS_COLORS.get(c.id, (255, 255, 255))) for c in CLASSES]), static=True)
-    vertices: dict[int, tuple[float, float, float, int]] = {}
+    vertices: list[np.ndarray] = []  # per update: id, x, y, z, label
     trajectory: list[tuple[float, float, float]] = []
     t0: int | None = None
     keyframes = 0
@@ -128,9 +128,7 @@ def export_rrd(results_bag: str | Path, out_rrd: str | Path, map_every: int = 5,
                 rec.log("world/camera/image/semantics", rr.SegmentationImage(image_to_numpy(msg)))
             elif m.topic == "/osiris/mesh/updated_vertices":
                 cloud = pointcloud2_to_array(msg)
-                columns = (cloud["x"], cloud["y"], cloud["z"], cloud["label"])
-                for vid, *row in zip(cloud["id"].tolist(), *(c.tolist() for c in columns), strict=True):
-                    vertices[vid] = tuple(row)
+                vertices.append(np.stack([cloud[k] for k in ("id", "x", "y", "z", "label")], axis=1))
                 keyframes += 1
                 if keyframes % map_every == 1:
                     _log_vertices(rr, rec, vertices)
@@ -151,10 +149,14 @@ def _log_trajectory(rr, rec, trajectory: list) -> None:
     rec.log("world/trajectory", rr.LineStrips3D([trajectory], colors=(20, 20, 20), radii=0.03))
 
 
-def _log_vertices(rr, rec, vertices: dict) -> None:
-    arr = np.array(list(vertices.values()))
-    colors = np.array([CLASS_COLORS.get(int(c), (255, 255, 255)) for c in arr[:, 3]], np.uint8)
-    rec.log("world/map/vertices", rr.Points3D(arr[:, :3], colors=colors, radii=0.025))
+def _log_vertices(rr, rec, updates: list[np.ndarray]) -> None:
+    """The map so far: the latest position and label of every vertex id."""
+    arr = np.concatenate(updates)[::-1]
+    _, last = np.unique(arr[:, 0], return_index=True)
+    arr = arr[last]
+    palette = np.array([CLASS_COLORS.get(i, (255, 255, 255)) for i in range(256)], np.uint8)
+    colors = palette[arr[:, 4].astype(np.uint8)]
+    rec.log("world/map/vertices", rr.Points3D(arr[:, 1:4], colors=colors, radii=0.025))
 
 
 def _log_mesh_marker(rr, rec, marker) -> None:
