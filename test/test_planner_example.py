@@ -66,7 +66,12 @@ def test_planner_node_answers_over_dds(farm_doc, ros_context, spawn_node):
     odom = Odometry()
     odom.pose.pose.position.x, odom.pose.pose.position.y = -3.0, 0.5
     end = time.monotonic() + 60
-    while time.monotonic() < end and not (routes and answers and answers[-1].get("length_m") == 16.5):
+
+    def answered() -> bool:  # the answer from "here", and the route published with it
+        return bool(answers and routes) and answers[-1].get("length_m") == 16.5 \
+            and len(routes[-1].poses) == len(answers[-1]["route"]) + 1
+
+    while time.monotonic() < end and not answered():
         odom_pub.publish(odom)
         executor.spin_once(timeout_sec=0.2)
         assert proc.poll() is None, proc.log()
