@@ -18,7 +18,9 @@ graphs for micro-aerial vehicle planning") and Hydra's GVD graph extractor do it
    than ``split_deviation`` away, or where the straight edge comes closer than
    ``edge_min_clearance`` to an obstacle; 3-4 are iterated (``max_split_iterations``);
 5. vertices without an edge are removed (and, in the persistent graph, leaves hanging off a junction
-   by less than ``min_branch_length``).
+   by less than ``min_branch_length``); separate components inside the window are joined by their
+   nearest pair of places within ``freespace_radius`` that see each other with the GVD's minimum
+   clearance over traversable ground (Hydra's free-space edges: an open headland has no GVD ridge).
 
 Across keyframes (:class:`PathGraph`): near the window's rim the ESDF is truncated (an obstacle
 just outside could be a basis point), so only the interior -- cells farther from the rim than from
@@ -71,6 +73,8 @@ class PathGraphConfig:
                                    "its obstacle by this", lo=0)
     match_radius: float = setting(0.5, "m; a new vertex this near a place is that place", lo=0, lo_open=True)
     stitch_radius: float = setting(2.5, "m; a cut end joins a frozen place this near", lo=0, lo_open=True)
+    freespace_radius: float = setting(5.0, "m; separate components are joined by a clear straight edge "
+                                      "this long at most (0: never)", lo=0)
     gvd: GvdConfig = setting(default_factory=GvdConfig, description="the GVD that is sparsified")
 
     def __post_init__(self) -> None:
@@ -445,13 +449,60 @@ class PathGraph:
             removed.add(i)
             self._drop(i)
         updated -= removed
-        touched = updated | {i for i in ids if i in self.positions}
+        touched = updated | {i for i in ids if i in self.positions} | self._freespace_edges(esdf)
         return PathGraphUpdate(
             tuple(self._node(i) for i in sorted(touched)),
             tuple(sorted(e for e in self.edges if e[0] in touched or e[1] in touched)),
             tuple(sorted(removed)),
             tuple(sorted(e for e in before - self.edges if self.positions.keys() >= set(e))),
         )
+
+    def _freespace_edges(self, esdf: Esdf) -> set[int]:
+        """Join separate components of the graph inside the window by their nearest pair of places
+        within ``freespace_radius`` whose straight segment keeps the GVD's minimum clearance and stays
+        on traversable ground (Hydra's free-space edges): the GVD has no ridge across an open
+        headland, so the lanes' chains end at their mouths. Returns the places that got an edge."""
+        c = self.config
+        if c.freespace_radius <= 0 or len(self.positions) < 2:
+            return set()
+        ids = np.array(sorted(self.positions), dtype=np.int64)
+        pos = np.array([self.positions[i] for i in ids])
+        m = int(math.ceil(c.border_margin / esdf.voxel_size))
+        sel = esdf.inside(esdf.cells_of(pos), m)
+        if sel.sum() < 2:
+            return set()
+        index = {int(i): k for k, i in enumerate(ids)}
+        parent = list(range(len(ids)))
+
+        def find(k: int) -> int:
+            while parent[k] != k:
+                parent[k] = parent[parent[k]]
+                k = parent[k]
+            return k
+
+        for a, b in self.edges:
+            parent[find(index[a])] = find(index[b])
+        local = np.flatnonzero(sel)
+        xy = pos[local, :2]
+        d = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2)
+        iu, ju = np.triu_indices(len(local), 1)
+        keep = d[iu, ju] <= c.freespace_radius
+        iu, ju = iu[keep], ju[keep]
+        order = np.argsort(d[iu, ju], kind="stable")
+        added: set[int] = set()
+        tried: set[tuple[int, int]] = set()
+        for k in order:
+            a, b = int(local[iu[k]]), int(local[ju[k]])
+            ra, rb = find(a), find(b)
+            if ra == rb or (min(ra, rb), max(ra, rb)) in tried:
+                continue
+            tried.add((min(ra, rb), max(ra, rb)))
+            if segment_clear(esdf, pos[a], pos[b], c.gvd.min_clearance):
+                ia, ib = int(ids[a]), int(ids[b])
+                self.edges.add((min(ia, ib), max(ia, ib)))
+                parent[ra] = rb
+                added |= {ia, ib}
+        return added
 
     def _changed(self, esdf: Esdf, reliable: np.ndarray) -> np.ndarray:
         """Cells near which this window tells something the previous one did not (their distance,
