@@ -27,23 +27,9 @@ import numpy as np  # noqa: E402
 
 from osiris_ros.eval.paths import path_metrics  # noqa: E402
 from osiris_ros.mapping.gvd import GvdConfig  # noqa: E402
-from osiris_ros.mapping.oracle_occupancy import OracleOccupancy  # noqa: E402
+from osiris_ros.mapping.oracle_occupancy import run_on_truth  # noqa: E402
 from osiris_ros.mapping.path_graph import PathGraph, PathGraphConfig  # noqa: E402
-from osiris_ros.mapping.places import PlacesConfig, PlacesPipeline  # noqa: E402
-from osiris_ros.perception.sim_truth import SimulatorTruth  # noqa: E402
-from osiris_ros.sim.farm import load_trajectory  # noqa: E402
-
-
-def keyframe_poses(T_odom_base: np.ndarray, distance: float) -> list[int]:  # noqa: N803
-    """Indices of the trajectory samples every ``distance`` metres travelled."""
-    p = T_odom_base[:, :3, 3]
-    out, travelled = [0], 0.0
-    for k in range(1, len(p)):
-        travelled += float(np.linalg.norm(p[k] - p[k - 1]))
-        if travelled >= distance:
-            out.append(k)
-            travelled = 0.0
-    return out
+from osiris_ros.mapping.places import PlacesConfig  # noqa: E402
 
 
 def plot(path: Path, graph: PathGraph, truth: dict, traj_xy: np.ndarray) -> None:
@@ -76,41 +62,27 @@ def main() -> None:
     ap.add_argument("--radius", type=float, default=8.0, help="m, half-size of the active window")
     ap.add_argument("--keyframe-distance", type=float, default=0.5, help="m between keyframes")
     ap.add_argument("--min-clearance", type=float, default=GvdConfig.min_clearance, help="m")
+    ap.add_argument("--duration", type=float, help="s of the drive to map (default: the whole planned drive "
+                    "of the farm, farm/trajectory.npz; the bag may hold only its start)")
     ap.add_argument("--plot", type=Path, help="PNG of the path graph over the ground truth")
     a = ap.parse_args()
 
-    sim = SimulatorTruth(a.run / "farm")
-    farm = sim.farm
-    traj = load_trajectory(a.run / "farm")
     truth = json.loads((a.run / "ground_truth.json").read_text())
-    occupancy = OracleOccupancy(a.voxel_size)
-    places = PlacesPipeline(PlacesConfig(paths=PathGraphConfig(gvd=GvdConfig(min_clearance=a.min_clearance))))
-    graph = places.graph
-    times = {"esdf": [], "gvd": [], "sparsify": []}
-    churn = 0
-    keyframes = keyframe_poses(traj.T, a.keyframe_distance)
-    for k in keyframes:
-        T_odom_cam = traj.T[k] @ farm.T_base_camera  # noqa: N806
-        depth, labels = sim.render(T_odom_cam, farm.camera)
-        occupancy.integrate(depth, labels, farm.camera, T_odom_cam)
-        window = occupancy.window(T_odom_cam[:3, 3], a.radius)
-        update = places.update(window)
-        churn += len(update.removed)
-        t = places.timings
-        for name, dt in zip(times, (t.esdf_ms, t.gvd_ms, t.sparsify_ms), strict=True):
-            times[name].append(dt)
+    config = PlacesConfig(paths=PathGraphConfig(gvd=GvdConfig(min_clearance=a.min_clearance)))
+    run = run_on_truth(a.run / "farm", a.duration, a.keyframe_distance, a.voxel_size, a.radius, config)
+    graph = run.places.graph
     positions = {n.id: np.asarray(n.position) for n in graph.nodes()}
     clearance = {n.id: n.clearance for n in graph.nodes()}
-    traj_xy = traj.T[:, :2, 3]
-    m = path_metrics(positions, clearance, graph.edges, truth, a.min_clearance, traj_xy)
+    m = path_metrics(positions, clearance, graph.edges, truth, a.min_clearance, run.trajectory_xy)
+    times = run.times
     if a.plot:
-        plot(a.plot, graph, truth, traj_xy)
+        plot(a.plot, graph, truth, run.trajectory_xy)
     summary = {
-        "keyframes": len(keyframes),
+        "keyframes": run.keyframes,
         "voxel_size": a.voxel_size,
-        "window": [int(s) for s in window.shape],
+        "window": [int(s) for s in run.window_shape],
         "metrics": m.as_dict(),
-        "removed_over_run": churn,
+        "removed_over_run": run.removed,
         "ids_created": graph.ids_created,
         "ms_mean": {k: round(float(np.mean(v)), 1) for k, v in times.items()},
         "ms_max": {k: round(float(np.max(v)), 1) for k, v in times.items()},

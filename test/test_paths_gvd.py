@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
+from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synthetic farm)
 
 from osiris_ros.eval.paths import path_metrics
 from osiris_ros.mapping.esdf import EsdfConfig, OccupancyWindow, compute_esdf
 from osiris_ros.mapping.gvd import GvdConfig, extract_gvd
+from osiris_ros.mapping.oracle_occupancy import run_on_truth
 from osiris_ros.mapping.path_graph import PathGraph
 from osiris_ros.sim.occupancy import PATH, PLANT, RowBlock, make_world, observe, truth, window
 
@@ -155,3 +157,25 @@ def test_path_links_to_rows():
     inside = places_in_rows(xy, rows)
     # a place on the line between the two rows is in both lanes' half-widths (a shared line)
     assert inside.tolist() == [[True, False], [False, True], [True, True], [False, False], [False, False]]
+
+
+def test_path_graph_on_the_demo_farm(small_farm):  # noqa: F811
+    """Layer 2 on the demo farm's exact surface (oracle occupancy from the simulator's depth and
+    semantics) over the drive up berry lane 1 into the headland: every place keeps the clearance,
+    >= 95 % lie in true lanes, no edge crosses a planting line, lane 1 is one chain along its length."""
+    import json
+
+    truth = json.loads(small_farm.ground_truth.read_text())
+    run = run_on_truth(small_farm.farm_dir, duration=21.0, keyframe_distance=1.0)
+    g = run.places.graph
+    pos = {n.id: np.array(n.position) for n in g.nodes()}
+    clr = {n.id: n.clearance for n in g.nodes()}
+    m = path_metrics(pos, clr, g.edges, truth, GvdConfig().min_clearance, run.trajectory_xy)
+    assert m.nodes >= 10
+    assert m.clearance_ok == 1.0
+    assert m.in_lanes >= 0.95
+    assert m.crossing_edges == 0
+    driven = [lane for lane in m.lanes if lane.driven[1] - lane.driven[0] > 15.0]
+    assert driven, m.lanes
+    for lane in driven:
+        assert lane.components == 1 and lane.coverage >= 0.9, lane

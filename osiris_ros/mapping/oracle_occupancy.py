@@ -9,11 +9,14 @@ a column counts as observed where any of its voxels was hit (the ground of a lan
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from osiris_ros.mapping.esdf import OccupancyWindow
+from osiris_ros.mapping.places import PlacesConfig, PlacesPipeline
 from osiris_ros.perception.ground_truth import backproject, voxel_keys
 
 _BITS = 21  # voxel_keys packs the three cell indices (offset by 2^20) in 21 bits each
@@ -69,3 +72,58 @@ class OracleOccupancy:
             lab[idx[:, 0], idx[:, 1], idx[:, 2]] = np.argmax(self.votes[sel], axis=1).astype(np.uint8)
         observed = np.broadcast_to(occ.any(axis=2, keepdims=True), shape)
         return OccupancyWindow((lo + 0.5) * vs, vs, occ, np.ascontiguousarray(observed), lab, p)
+
+
+def keyframe_indices(T_odom_base: np.ndarray, distance: float) -> list[int]:  # noqa: N803
+    """Indices of the trajectory samples every ``distance`` metres travelled."""
+    p = np.asarray(T_odom_base)[:, :3, 3]
+    out, travelled = [0], 0.0
+    for k in range(1, len(p)):
+        travelled += float(np.linalg.norm(p[k] - p[k - 1]))
+        if travelled >= distance:
+            out.append(k)
+            travelled = 0.0
+    return out
+
+
+@dataclass
+class OracleRun:
+    """Layer 2 mapped along a simulated drive: the pipeline (its ``graph``), the trajectory's (x, y)
+    up to the last keyframe, per-keyframe timings [ms] and places removed over the run."""
+
+    places: PlacesPipeline
+    trajectory_xy: np.ndarray
+    keyframes: int
+    times: dict[str, list[float]] = field(default_factory=dict)
+    removed: int = 0
+    window_shape: tuple[int, int, int] = (0, 0, 0)
+
+
+def run_on_truth(farm_dir: str | Path, duration: float | None = None, keyframe_distance: float = 0.5,
+                 voxel_size: float = 0.1, radius: float = 8.0,
+                 config: PlacesConfig | None = None) -> OracleRun:
+    """Render the farm's exact depth + semantics at keyframes along its planned drive (the first
+    ``duration`` seconds), accumulate them into oracle occupancy and run layer 2 on each keyframe's
+    window (what the mapping stage does on its TSDF)."""
+    from osiris_ros.perception.sim_truth import SimulatorTruth
+    from osiris_ros.sim.farm import load_trajectory
+
+    sim = SimulatorTruth(farm_dir)
+    farm = sim.farm
+    traj = load_trajectory(farm_dir)
+    n = len(traj.T) if duration is None else int(np.searchsorted(traj.times, duration, side="right"))
+    occupancy = OracleOccupancy(voxel_size)
+    places = PlacesPipeline(config)
+    run = OracleRun(places, traj.T[:n, :2, 3], 0, {"esdf": [], "gvd": [], "sparsify": []})
+    for k in keyframe_indices(traj.T[:n], keyframe_distance):
+        T_odom_cam = traj.T[k] @ farm.T_base_camera  # noqa: N806
+        depth, labels = sim.render(T_odom_cam, farm.camera)
+        occupancy.integrate(depth, labels, farm.camera, T_odom_cam)
+        window = occupancy.window(T_odom_cam[:3, 3], radius)
+        run.window_shape = window.shape
+        run.removed += len(places.update(window).removed)
+        t = places.timings
+        for name, v in zip(run.times, (t.esdf_ms, t.gvd_ms, t.sparsify_ms), strict=True):
+            run.times[name].append(v)
+        run.keyframes += 1
+    return run

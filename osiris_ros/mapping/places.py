@@ -28,9 +28,13 @@ class PlacesConfig:
 
 @dataclass(frozen=True)
 class PlacesTimings:
+    """Wall time [ms] of each step of the last update, and the process CPU time [ms] of all three
+    (less sensitive than wall time to other processes on a shared machine)."""
+
     esdf_ms: float = 0.0
     gvd_ms: float = 0.0
     sparsify_ms: float = 0.0
+    cpu_ms: float = 0.0
 
     @property
     def total_ms(self) -> float:
@@ -48,6 +52,7 @@ class PlacesPipeline:
         self.gvd: Gvd | None = None
 
     def update(self, window: OccupancyWindow) -> PathGraphUpdate:
+        c0 = time.process_time()
         t0 = time.perf_counter()
         self.esdf = compute_esdf(window, self.config.esdf)
         t1 = time.perf_counter()
@@ -55,5 +60,6 @@ class PlacesPipeline:
         t2 = time.perf_counter()
         update = self.graph.update(self.gvd, self.esdf)
         t3 = time.perf_counter()
-        self.timings = PlacesTimings((t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3)
+        cpu = (time.process_time() - c0) * 1e3
+        self.timings = PlacesTimings((t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3, cpu)
         return update
