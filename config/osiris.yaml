@@ -13,7 +13,7 @@
   ros__parameters:
     compressed: false  # subscribe to CompressedImage <topic>/compressed
     reliable_sensors: false  # RELIABLE sensor QoS (lock-step bag replay)
-    odometry_source: vo  # ego-motion: our stereo VO, or an odometry topic (one of ['vo', 'topic'])
+    odometry_source: vo  # ego-motion: our stereo VO, an odometry topic, or VO with that topic (wheel odometry) as its motion prior and fallback while vision fails (one of ['vo', 'topic', 'vo+topic'])
     odom_frame: odom  # world frame of the odometry
     base_frame: base_link  # robot frame of the odometry
     sync_tolerance_ms: 5.0  # ms; left and right image stamps paired within it (a number >= 0)
@@ -37,6 +37,8 @@
       fast_threshold: 12  # FAST intensity threshold, grey levels (an integer >= 1 and <= 255)
       grid_cols: 14  # bucketing cells across the image width (square cells) (an integer >= 1)
       oversample: 2.0  # detected / kept keypoints before bucketing (a number >= 1)
+      min_fast_threshold: 5  # FAST threshold of the low-texture refill pass, grey levels (an integer >= 1 and <= 255)
+      refill_fraction: 0.25  # cells with fewer keypoints than this share of theirs are refilled (0 = never) (a number >= 0 and <= 1)
     stereo:
       row_band_px: 1.5  # px; epipolar band half-width at octave 0 (a number >= 0)
       max_hamming: 60  # ORB descriptor distance accepted (of 256 bits) (an integer >= 0 and <= 256)
@@ -76,6 +78,14 @@
       reproj_px: 2.0  # px; PnP RANSAC inlier threshold of the flow pose (a number > 0)
       min_inliers: 20  # fewer PnP inliers: no flow pose (an integer >= 4)
       max_points: 400  # previous-frame points followed (evenly subsampled) (an integer >= 1)
+    ba:
+      enabled: true  # run the local bundle adjustment at each keyframe
+      window_keyframes: 5  # keyframes of the sliding window (the oldest is fixed) (an integer >= 2)
+      max_evaluations: 5  # Levenberg-Marquardt iterations per run (an integer >= 1)
+      huber_px: 2.0  # px; Huber threshold of the reprojection error (a number > 0)
+      planar_prior: false  # ground robot: keep the base's roll, pitch and height (weak prior)
+      planar_sigma_deg: 2.0  # deg; roll/pitch tolerance of that prior (a number > 0)
+      planar_sigma_m: 0.05  # m; height tolerance of the planar prior (a number > 0)
     local_map_keyframes: 5  # keyframes whose points form the local map (an integer >= 1)
     min_stereo_points: 30  # stereo points a keyframe (or a re-initialised map) needs (an integer >= 1)
     constant_velocity: true  # predict with the last inter-frame motion (without odometry)

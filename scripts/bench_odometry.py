@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Benchmark the stereo VO per frame at VGA (672x376) and HD720 (1280x720), single-threaded.
 
-Frames come from synthetic demo-farm runs (generated once into --cache, or given with
+The local bundle adjustment's CPU time is printed (per run and per frame; --no-ba-too also runs
+without it). Frames come from synthetic demo-farm runs (generated once into --cache, or given with
 --vga-bag / --hd720-bag). Prints ms per frame for tracking-only frames and for frames that
 create a keyframe, plus the cost of the parts (ORB on one image, stereo matching).
 The machine may be shared: figures are CPU time of the (only) thread, which is what one
@@ -20,7 +21,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from osiris_ros.odometry.offline import BagTopics, read_camera, stereo_frames  # noqa: E402
-from osiris_ros.odometry.vo import StereoVO  # noqa: E402
+from osiris_ros.odometry.vo import StereoVO, VOConfig  # noqa: E402
 from osiris_ros.playback.bag_source import BagSource  # noqa: E402
 from osiris_ros.sim.dataset import make_farm_bag  # noqa: E402
 
@@ -38,9 +39,11 @@ def load(bag_path: Path, max_frames: int):
     return cam, frames
 
 
-def bench(name: str, bag_path: Path, max_frames: int) -> None:
+def bench(name: str, bag_path: Path, max_frames: int, ba: bool = True) -> None:
     cam, frames = load(bag_path, max_frames)
-    vo = StereoVO(cam)
+    cfg = VOConfig()
+    cfg.ba.enabled = ba
+    vo = StereoVO(cam, cfg)
     track_ms, kf_ms, wall_ms = [], [], []
     for f in frames:
         t, w = time.thread_time(), time.perf_counter()
@@ -74,6 +77,13 @@ def bench(name: str, bag_path: Path, max_frames: int) -> None:
         f"  parts: ORB one image {np.mean(orb_ms):.1f} ms, "
         f"stereo matching + sub-pixel {np.mean(stereo_ms):.1f} ms"
     )
+    if vo.ba.runs:
+        print(
+            f"  local BA        {1e3 * vo.ba.cpu_seconds / vo.ba.runs:6.1f} ms per run ({vo.ba.runs} runs), "
+            f"{1e3 * vo.ba.cpu_seconds / len(frames):.1f} ms per frame on average"
+        )
+    elif not ba:
+        print("  local BA        off")
     print(f"  wall clock {np.mean(wall_ms):.1f} ms mean (load average {os.getloadavg()[0]:.1f})")
 
 
@@ -84,9 +94,14 @@ def main() -> int:
     ap.add_argument("--cache", type=Path, default=Path("/tmp/osiris_bench_odometry"))
     ap.add_argument("--seconds", type=float, default=4.0, help="length of generated runs")
     ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--resolutions", default="vga,hd720", help="comma-separated: vga, hd720")
+    ap.add_argument("--no-ba-too", action="store_true", help="also run without the local BA")
     args = ap.parse_args()
     cv2.setNumThreads(1)
+    wanted = {r.strip().lower() for r in args.resolutions.split(",")}
     for name, bag in (("VGA", args.vga_bag), ("HD720", args.hd720_bag)):
+        if name.lower() not in wanted:
+            continue
         if bag is None:
             run = make_farm_bag(
                 PROFILE,
@@ -98,6 +113,8 @@ def main() -> int:
             )
             bag = run.bag
         bench(name, bag, args.frames)
+        if args.no_ba_too:
+            bench(name, bag, args.frames, ba=False)
     return 0
 
 

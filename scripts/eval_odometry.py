@@ -20,7 +20,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from osiris_ros.odometry.keyframes import KeyframeConfig  # noqa: E402
-from osiris_ros.odometry.offline import BagTopics, evaluate, ground_truth, run_bag  # noqa: E402
+from osiris_ros.odometry.offline import BagTopics, evaluate, ground_truth, mount_from_tf, run_bag  # noqa: E402
 from osiris_ros.odometry.vo import VOConfig  # noqa: E402
 from osiris_ros.odometry.world import MountConfig  # noqa: E402
 from osiris_ros.playback.bag_source import BagSource  # noqa: E402
@@ -49,8 +49,11 @@ def main() -> int:
     ap.add_argument("--ground-truth-topic", default=BagTopics.ground_truth)
     ap.add_argument("--keyframe-translation", type=float, default=KeyframeConfig.min_translation_m)
     ap.add_argument("--keyframe-rotation", type=float, default=KeyframeConfig.min_rotation_deg)
-    ap.add_argument("--camera-height", type=float, default=MountConfig.camera_height)
-    ap.add_argument("--camera-pitch", type=float, default=MountConfig.camera_pitch_deg)
+    ap.add_argument("--camera-height", type=float, default=None,
+                    help="m (default: the bag's /tf_static base_link -> left camera, "
+                    f"else {MountConfig.camera_height})")
+    ap.add_argument("--camera-pitch", type=float, default=None,
+                    help=f"deg down (default: from /tf_static, else {MountConfig.camera_pitch_deg})")
     ap.add_argument("--estimate-ground", action="store_true", help="camera mount from a ground-plane fit")
     ap.add_argument("--ground-truth-frames", default=None, metavar="PARENT:CHILD",
                     help="accept ground truth in these frames as base_link in odom (explicit conversion)")
@@ -64,11 +67,15 @@ def main() -> int:
         keyframes=KeyframeConfig(
             min_translation_m=args.keyframe_translation, min_rotation_deg=args.keyframe_rotation
         ),
-        mount=MountConfig(
-            camera_height=args.camera_height,
-            camera_pitch_deg=args.camera_pitch,
-            estimate_ground=args.estimate_ground,
-        ),
+    )
+    topics = BagTopics(ground_truth=args.ground_truth_topic)
+    with BagSource(Path(args.bag)) as bag:
+        mount = mount_from_tf(bag, topics) or MountConfig()
+    cfg.mount = MountConfig(
+        camera_height=mount.camera_height if args.camera_height is None else args.camera_height,
+        camera_pitch_deg=mount.camera_pitch_deg if args.camera_pitch is None else args.camera_pitch,
+        camera_roll_deg=mount.camera_roll_deg,
+        estimate_ground=args.estimate_ground,
     )
     for item in args.set:
         apply_override(cfg, item)
@@ -78,7 +85,6 @@ def main() -> int:
         if not parent or not child:
             ap.error(f"--ground-truth-frames {args.ground_truth_frames!r}: expected PARENT:CHILD")
         treat_as = (parent, child)
-    topics = BagTopics(ground_truth=args.ground_truth_topic)
     with BagSource(Path(args.bag)) as bag:  # frame ids are checked before the (long) VO run
         gt_stamps, gt_poses = ground_truth(bag, topics.ground_truth, treat_as=treat_as)
     t0 = time.perf_counter()
@@ -86,7 +92,9 @@ def main() -> int:
     wall = time.perf_counter() - t0
     fig = evaluate(results, gt_stamps, gt_poses, rpe_distance_m=args.rpe_distance)
     fig["wall_ms_per_frame"] = 1e3 * wall / max(len(results), 1)
-    print(f"bag: {args.bag}")
+    m = cfg.mount
+    print(f"bag: {args.bag}  (camera mount: {m.camera_height:.3f} m, pitch {m.camera_pitch_deg:.2f} deg, "
+          f"roll {m.camera_roll_deg:.2f} deg{', ground-plane fit' if m.estimate_ground else ''})")
     print(
         f"frames {fig['frames']} (matched to ground truth {fig['matched_frames']}), "
         f"distance {fig['distance_m']:.2f} m, {fig['wall_ms_per_frame']:.1f} ms/frame incl. decoding"

@@ -4,7 +4,9 @@ Subscribes (topics.*; defaults relative, zed/zed_node/...)
   topics.left_image, .right_image    sensor_msgs/Image (or CompressedImage on <topic>/compressed
                                      when `compressed` is true), rectified, mono8/bgr8/bgra8/rgb8
   topics.{left,right}_camera_info    sensor_msgs/CameraInfo (baseline from the right P)
-  topics.external_odometry           nav_msgs/Odometry, only when odometry_source = "topic"
+  topics.external_odometry           nav_msgs/Odometry, only when odometry_source = "topic" (the
+                                     ego-motion) or "vo+topic" (wheel odometry: VO motion prior and
+                                     fallback; a frame waits at most 3 frames for it)
 Publishes (every message carries the original left image stamp)
   osiris/odometry                    nav_msgs/Odometry of base_link in odom, every frame (twist in
                                      base_link from the motion since the previous frame)
@@ -65,7 +67,10 @@ class KeyframeNodeConfig:
     compressed: bool = setting(False, "subscribe to CompressedImage <topic>/compressed")
     reliable_sensors: bool = setting(False, "RELIABLE sensor QoS (lock-step bag replay)")
     odometry_source: str = setting(
-        "vo", "ego-motion: our stereo VO, or an odometry topic", choices=("vo", "topic")
+        "vo",
+        "ego-motion: our stereo VO, an odometry topic, or VO with that topic (wheel odometry) as its "
+        "motion prior and fallback while vision fails",
+        choices=("vo", "topic", "vo+topic"),
     )
     odom_frame: str = setting("odom", "world frame of the odometry")
     base_frame: str = setting("base_link", "robot frame of the odometry")
@@ -107,8 +112,9 @@ class KeyframeNode(OsirisNode):
         for side in (0, 1):
             self.create_subscription(img_type, self.image_topics[side], self._image_cb(side), sqos)
             self.create_subscription(CameraInfo, info_topics[side], self._info_cb(side), sqos)
-        if self.source == "topic":
-            self.external = ExternalOdometry(self.mount, self.kf_cfg)
+        if self.source in ("topic", "vo+topic"):
+            if self.source == "topic":
+                self.external = ExternalOdometry(self.mount, self.kf_cfg)
             self.odom_buffer = PoseBuffer(int(cfg.odometry_tolerance_ms * 1e6))
             self.waiting: deque = deque(maxlen=30)
             self.create_subscription(Odometry, t.external_odometry, self._odom_cb, sqos)
@@ -159,18 +165,29 @@ class KeyframeNode(OsirisNode):
     def _on_pair(self, stamp_ns: int, left: Any, right: Any) -> None:
         try:
             imgs = [self._decode(m, self.image_topics[s]) for s, m in ((0, left), (1, right))]
-            if self.source == "topic":
+            if self.source != "vo":
                 self.waiting.append((stamp_ns, left, right, imgs))
                 self._resolve_external()
                 return
+        except ValueError as exc:  # adapters raise ValueError subclasses naming the input
+            self._skip(stamp_ns, left, exc)
+            return
+        self._run_vo(stamp_ns, left, right, imgs, None)
+
+    def _skip(self, stamp_ns: int, left: Any, exc: Exception) -> None:
+        fmt = getattr(left, "format", None) or getattr(left, "encoding", "?")
+        self.get_logger().error(
+            f"skipping stereo pair at {stamp_ns} ns on {self.image_topics[0]} ({fmt}): {exc}"
+        )
+
+    def _run_vo(self, stamp_ns: int, left: Any, right: Any, imgs: list, odom_base: Any) -> None:
+        """StereoVO on one pair (with the wheel-odometry base pose at its stamp, when fused)."""
+        try:
             if self.vo is None:
                 self.vo = self._make_vo()
-            result = self.vo.process(stamp_ns, to_gray(imgs[0]), to_gray(imgs[1]))
-        except ValueError as exc:  # adapters and VO raise ValueError subclasses naming the input
-            fmt = getattr(left, "format", None) or getattr(left, "encoding", "?")
-            self.get_logger().error(
-                f"skipping stereo pair at {stamp_ns} ns on {self.image_topics[0]} ({fmt}): {exc}"
-            )
+            result = self.vo.process(stamp_ns, to_gray(imgs[0]), to_gray(imgs[1]), odom_base)
+        except ValueError as exc:  # the VO raises ValueError naming the input
+            self._skip(stamp_ns, left, exc)
             return
         self._publish(result, left, right, imgs)
 
@@ -196,9 +213,13 @@ class KeyframeNode(OsirisNode):
         while self.waiting:
             stamp_ns, left, right, imgs = self.waiting[0]
             T = self.odom_buffer.lookup(stamp_ns)
-            if T is None and (newest is None or newest < stamp_ns):
+            late = self.source == "vo+topic" and len(self.waiting) > 3  # VO does not wait for ever
+            if T is None and (newest is None or newest < stamp_ns) and not late:
                 return  # odometry for this frame not there yet
             self.waiting.popleft()
+            if self.source == "vo+topic":
+                self._run_vo(stamp_ns, left, right, imgs, T)  # without a prior when T is None
+                continue
             if T is None:
                 self.get_logger().warning(f"no odometry within tolerance for frame {stamp_ns} ns; skipped")
                 continue

@@ -26,6 +26,14 @@ class FeatureConfig:
     fast_threshold: int = setting(12, "FAST intensity threshold, grey levels", lo=1, hi=255)
     grid_cols: int = setting(14, "bucketing cells across the image width (square cells)", lo=1)
     oversample: float = setting(2.0, "detected / kept keypoints before bucketing", lo=1)
+    # Low texture (grass, sky, blur): cells left with fewer than refill_fraction of their share are
+    # detected again with min_fast_threshold (ORB-SLAM's per-cell FAST fallback, 20 -> 7).
+    min_fast_threshold: int = setting(
+        5, "FAST threshold of the low-texture refill pass, grey levels", lo=1, hi=255
+    )
+    refill_fraction: float = setting(
+        0.25, "cells with fewer keypoints than this share of theirs are refilled (0 = never)", lo=0, hi=1
+    )
 
 
 @dataclass
@@ -54,6 +62,7 @@ class OrbExtractor:
             patchSize=19,
             fastThreshold=c.fast_threshold,
         )
+        self._orb_low: cv2.ORB | None = None  # low-threshold detector of the refill pass, made on demand
 
     def scale(self, octave: np.ndarray) -> np.ndarray:
         """Pixel scale of each keypoint's pyramid level."""
@@ -63,14 +72,44 @@ class OrbExtractor:
         """Detect, bucket and describe ORB keypoints on an 8-bit grey image."""
         if gray.ndim != 2 or gray.dtype != np.uint8:
             raise ValueError(f"ORB needs a 2-D uint8 grey image, got shape {gray.shape} dtype {gray.dtype}")
-        kps = self._orb.detect(gray, None)
-        kps = self._bucket(kps, gray.shape)
+        kps = self._bucket(self._orb.detect(gray, None), gray.shape)
+        if self.cfg.refill_fraction > 0 and len(kps) < self.cfg.n_features:
+            kps = self._refill(gray, kps)
         kps, desc = self._orb.compute(gray, kps)
         if desc is None or not kps:
             return Features(np.zeros((0, 2), np.float32), np.zeros(0, np.int32), np.zeros((0, 32), np.uint8))
         xy = np.array([k.pt for k in kps], np.float32)
         octave = np.array([k.octave for k in kps], np.int32)
         return Features(self._level0_coordinates(xy, octave, gray.shape), octave, desc)
+
+    def _cells(self, shape: tuple[int, int]) -> tuple[float, int, int]:
+        """Bucketing cell size (px) and the number of cell columns and rows."""
+        h, w = shape
+        size = w / max(1, self.cfg.grid_cols)
+        return size, max(1, int(np.ceil(w / size))), max(1, int(np.ceil(h / size)))
+
+    def _refill(self, gray: np.ndarray, kps: list) -> list:
+        """Detect again with the low FAST threshold inside under-filled cells, then re-bucket."""
+        c = self.cfg
+        size, ncols, nrows = self._cells(gray.shape)
+        xy = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
+        cell = (xy[:, 1] // size).astype(np.int64) * ncols + (xy[:, 0] // size).astype(np.int64)
+        counts = np.bincount(cell, minlength=ncols * nrows)
+        share = c.n_features / (ncols * nrows)
+        poor = np.flatnonzero(counts < c.refill_fraction * share)
+        if len(poor) == 0:
+            return kps
+        mask = np.zeros(gray.shape, np.uint8)
+        for k in poor:
+            r, q = divmod(int(k), ncols)
+            mask[int(r * size) : int((r + 1) * size), int(q * size) : int((q + 1) * size)] = 255
+        if self._orb_low is None:
+            self._orb_low = cv2.ORB_create(
+                nfeatures=int(c.n_features * c.oversample), scaleFactor=c.scale_factor, nlevels=c.n_levels,
+                edgeThreshold=19, patchSize=19, fastThreshold=c.min_fast_threshold,
+            )
+        extra = self._orb_low.detect(gray, mask)
+        return self._bucket(tuple(kps) + tuple(extra), gray.shape) if extra else kps
 
     def _level0_coordinates(self, xy: np.ndarray, octave: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """Exact level-0 pixel coordinates of ORB keypoints.
@@ -94,10 +133,7 @@ class OrbExtractor:
         if not kps:
             return []
         c = self.cfg
-        h, w = shape
-        size = w / max(1, c.grid_cols)
-        ncols = max(1, int(np.ceil(w / size)))
-        nrows = max(1, int(np.ceil(h / size)))
+        size, ncols, nrows = self._cells(shape)
         xy = np.array([k.pt for k in kps], np.float32)
         resp = np.array([k.response for k in kps], np.float32)
         cell = (xy[:, 1] // size).astype(np.int64) * ncols + (xy[:, 0] // size).astype(np.int64)

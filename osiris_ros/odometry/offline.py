@@ -9,6 +9,7 @@ the tracking and keyframe statistics.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +19,7 @@ import numpy as np
 from msg_adapters.camera_info import camera_info_to_model
 from msg_adapters.compressed import compressed_to_numpy
 from msg_adapters.images import image_to_numpy
-from msg_adapters.poses import odometry_to_matrix
+from msg_adapters.poses import odometry_to_matrix, transform_stamped_to_matrix
 from msg_adapters.stamps import stamp_to_ns
 from osiris_ros.eval.trajectory import trajectory_errors
 from osiris_ros.playback.bag_source import BagSource
@@ -27,6 +28,9 @@ from osiris_ros.sync import StampJoiner
 from .features import to_gray
 from .stereo import StereoCamera
 from .vo import StereoVO, VOConfig, VOResult
+from .world import R_BASE_OPTICAL, MountConfig
+
+log = logging.getLogger(__name__)
 
 ZED = "/zed/zed_node"
 
@@ -56,6 +60,43 @@ def read_camera(bag: BagSource, topics: BagTopics) -> StereoCamera:
             left, right = models[topics.left_info], models[topics.right_info]
             return StereoCamera.from_projections(left.P, right.P, left.width, left.height)
     raise ValueError(f"{bag.path}: needs CameraInfo on {topics.left_info} and {topics.right_info}")
+
+
+def mount_from_tf(bag: BagSource, topics: BagTopics, base_frame: str = "base_link") -> MountConfig | None:
+    """Camera mount (height, pitch, roll) from the bag's /tf_static chain base_link -> left camera.
+
+    The left camera frame is the left CameraInfo's header.frame_id. None when the bag has no such
+    chain. Only height, pitch and roll enter the VO's world frame (DESIGN.md); a lateral or forward
+    offset or a yaw of the camera is reported and ignored.
+    """
+    present = {t.topic for t in bag.topics()}
+    if "/tf_static" not in present:
+        return None
+    cam_frame = None
+    for m in bag.messages([topics.left_info]):
+        cam_frame = str(bag.deserialize(m.cdr, m.msgtype).header.frame_id).lstrip("/")
+        break
+    parent_of: dict[str, tuple[str, np.ndarray]] = {}
+    for m in bag.messages(["/tf_static"]):
+        for tf in bag.deserialize(m.cdr, m.msgtype).transforms:
+            child = str(tf.child_frame_id).lstrip("/")
+            parent_of[child] = (str(tf.header.frame_id).lstrip("/"), transform_stamped_to_matrix(tf))
+    T, frame = np.eye(4), cam_frame
+    while frame is not None and frame != base_frame:
+        if frame not in parent_of or len(parent_of) > 1000:
+            return None
+        parent, T_pc = parent_of[frame]
+        T, frame = T_pc @ T, parent
+    if frame is None:
+        return None
+    M = T[:3, :3] @ R_BASE_OPTICAL.T  # = rot_y(pitch) @ rot_x(roll) for a camera without yaw
+    pitch = float(np.degrees(np.arctan2(-M[2, 0], M[0, 0])))
+    roll = float(np.degrees(np.arctan2(-M[1, 2], M[1, 1])))
+    yaw = float(np.degrees(np.arctan2(M[1, 0], M[0, 0])))
+    if abs(yaw) > 1.0 or np.linalg.norm(T[:2, 3]) > 0.05:
+        log.warning("camera %s has yaw %.1f deg / offset %s m in %s: ignored (only height, pitch, roll)",
+                    cam_frame, yaw, np.round(T[:2, 3], 3), base_frame)
+    return MountConfig(camera_height=float(T[2, 3]), camera_pitch_deg=pitch, camera_roll_deg=roll)
 
 
 def stereo_frames(bag: BagSource, topics: BagTopics, tolerance_ns: int = 5_000_000) -> Iterator[StereoFrame]:

@@ -76,24 +76,39 @@ def invert(T: np.ndarray) -> np.ndarray:
 
 
 class LocalMap:
-    """Map points (world frame) with descriptors and the id of the last keyframe that saw them."""
+    """Map points (world frame) with descriptors, persistent ids (increasing, never reused) and the
+    id of the last keyframe that saw them."""
 
     def __init__(self, max_keyframes: int):
         self.max_keyframes = max_keyframes
-        self.points = np.zeros((0, 3))
-        self.desc = np.zeros((0, 32), np.uint8)
-        self.last_kf = np.zeros(0, np.int64)
+        self.next_id = 0
+        self.reset()
 
     def __len__(self) -> int:
         return len(self.points)
 
     def reset(self) -> None:
-        self.__init__(self.max_keyframes)
+        self.points = np.zeros((0, 3))
+        self.desc = np.zeros((0, 32), np.uint8)
+        self.last_kf = np.zeros(0, np.int64)
+        self.ids = np.zeros(0, np.int64)
 
-    def add(self, points: np.ndarray, desc: np.ndarray, kf_id: int) -> None:
+    def add(self, points: np.ndarray, desc: np.ndarray, kf_id: int) -> np.ndarray:
+        """Append points; returns their ids."""
+        new_ids = np.arange(self.next_id, self.next_id + len(points), dtype=np.int64)
+        self.next_id += len(points)
         self.points = np.vstack([self.points, points])
         self.desc = np.vstack([self.desc, desc])
         self.last_kf = np.r_[self.last_kf, np.full(len(points), kf_id, np.int64)]
+        self.ids = np.r_[self.ids, new_ids]
+        return new_ids
+
+    def index_of(self, ids: np.ndarray) -> np.ndarray:
+        """Current indices of point ids (-1 for pruned ones); ids stay sorted, so a binary search."""
+        pos = np.searchsorted(self.ids, ids)
+        pos = np.minimum(pos, max(len(self.ids) - 1, 0))
+        found = (len(self.ids) > 0) & (self.ids[pos] == ids) if len(self.ids) else np.zeros(len(ids), bool)
+        return np.where(found, pos, -1)
 
     def touch(self, idx: np.ndarray, kf_id: int) -> None:
         """Points re-observed by keyframe kf_id stay in the local map."""
@@ -102,6 +117,7 @@ class LocalMap:
     def prune(self, kf_id: int) -> None:
         keep = self.last_kf > kf_id - self.max_keyframes
         self.points, self.desc, self.last_kf = self.points[keep], self.desc[keep], self.last_kf[keep]
+        self.ids = self.ids[keep]
 
 
 @dataclass

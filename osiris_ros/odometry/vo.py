@@ -24,6 +24,7 @@ from osiris_ros.settings import setting
 from .features import FeatureConfig, Features, OrbExtractor
 from .flow import FlowConfig, FlowEstimate, FlowTracker
 from .keyframes import KeyframeConfig, KeyframeSelector
+from .local_ba import BAConfig, KeyframeObservations, LocalBundleAdjuster
 from .stereo import StereoCamera, StereoConfig, StereoMatcher
 from .tracking import LocalMap, Tracker, TrackingConfig, invert, transform
 from .world import MountConfig, base_T_camera, fit_ground_plane, mount_from_ground_plane
@@ -42,6 +43,7 @@ class VOConfig:
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     mount: MountConfig = field(default_factory=MountConfig)
     flow: FlowConfig = field(default_factory=FlowConfig)
+    ba: BAConfig = field(default_factory=BAConfig)
     local_map_keyframes: int = setting(5, "keyframes whose points form the local map", lo=1)
     min_stereo_points: int = setting(
         30, "stereo points a keyframe (or a re-initialised map) needs", lo=1
@@ -79,6 +81,7 @@ class StereoVO:
         self.flow = FlowTracker(cam, c.flow)
         self.selector = KeyframeSelector(c.keyframes)
         self.map = LocalMap(c.local_map_keyframes)
+        self.ba = LocalBundleAdjuster(cam, c.ba)
         self.T_base_cam = base_T_camera(
             c.mount.camera_height, c.mount.camera_pitch_deg, c.mount.camera_roll_deg
         )
@@ -204,17 +207,34 @@ class StereoVO:
             return False
         self.kf_id += 1
         tracked_w = self.map.points[map_idx]
+        tracked_ids = self.map.ids[map_idx]
         self.map.touch(map_idx, self.kf_id)
         new = ~np.isin(sm.left_idx, feat_idx)
         pts_w = transform(self.T_wc, sm.points[new])
-        self.map.add(pts_w, feats.desc[sm.left_idx[new]], self.kf_id)
+        new_ids = self.map.add(pts_w, feats.desc[sm.left_idx[new]], self.kf_id)
         self.map.prune(self.kf_id)
+        if self.cfg.ba.enabled:
+            self._bundle_adjust(feats, sm, feat_idx, tracked_ids, new, new_ids)
+            tracked_w = self.map.points[self.map.index_of(tracked_ids)]
+            pts_w = self.map.points[self.map.index_of(new_ids)]
         self.kf_tracked = None
         self.selector.accept(self.T_wc)
         # flow memory: this frame's keypoints with a world point (tracked ones and the new ones)
         xy = np.vstack([feats.xy[feat_idx], feats.xy[sm.left_idx[new]]])
         self.flow.remember(left_gray, xy, np.vstack([tracked_w, pts_w]))
         return True
+
+    def _bundle_adjust(self, feats, sm, feat_idx, tracked_ids, new, new_ids) -> None:
+        """Add this keyframe's observations to the BA window and refine the window (local_ba.py)."""
+        u_right = np.full(len(feats), np.nan)
+        u_right[sm.left_idx] = feats.xy[sm.left_idx, 0] - sm.disparity
+        f_all = np.r_[feat_idx, sm.left_idx[new]].astype(np.int64)
+        self.ba.add(KeyframeObservations(
+            self.kf_id, invert(self.T_wc), np.r_[tracked_ids, new_ids], feats.xy[f_all].astype(float),
+            self.orb.scale(feats.octave[f_all]).astype(float), u_right[f_all],
+        ))
+        if self.ba.optimise(self.map, self.T_base_cam):
+            self.T_wc = invert(self.ba.window[-1].T_cw)
 
     def _lost(self, stamp_ns, feats, left_gray, right_gray, T_pred, n_matches, flow, has_odom) -> VOResult:
         """The map could not be tracked: best remaining pose, then the map restarts from this frame."""
@@ -238,6 +258,7 @@ class StereoVO:
         is_kf = False
         if len(sm) >= c.min_stereo_points:  # else keep the old map: it may be seen again next frame
             self.map.reset()
+            self.ba.reset()
             is_kf = self._seed(feats, sm, np.zeros(0, np.int64), np.zeros(0, np.int64), left_gray)
         elif flow is not None:
             self.flow.remember(left_gray, flow.xy, flow.points_w)

@@ -1,0 +1,233 @@
+"""Sliding-window local bundle adjustment over the last keyframes (ORB-SLAM2's local BA, Mur-Artal &
+Tardós 2017; Triggs et al. 2000) against the slow drift of frame-to-map tracking.
+
+The window holds the last `window_keyframes` keyframes with their observations (map point id,
+left pixel, octave scale and, for stereo-matched keypoints, the right image column). The oldest
+keyframe is fixed (the gauge); the other poses and every map point seen by at least two keyframes
+of the window are refined by minimising the robust (Huber) reprojection error, left (u, v) and
+right (u_r) for stereo observations, each divided by its octave's pixel scale, by Levenberg-
+Marquardt with iteratively reweighted Huber weights on the sparse normal equations: each residual
+depends on one pose and one point, so the points are eliminated by the Schur complement (3x3 blocks)
+and only the 6(K-1) pose unknowns are solved densely (Triggs et al., section 6). (scipy's
+least_squares with a sparse Jacobian and LSMR steps converged ~10x slower on these problems.)
+Optional planar-motion prior for ground robots: the base's roll, pitch and height stay those of
+the window's fixed keyframe within `planar_sigma_deg` / `planar_sigma_m`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from osiris_ros.settings import setting
+
+from .stereo import StereoCamera
+from .tracking import LocalMap
+
+
+@dataclass
+class BAConfig:
+    enabled: bool = setting(True, "run the local bundle adjustment at each keyframe")
+    window_keyframes: int = setting(5, "keyframes of the sliding window (the oldest is fixed)", lo=2)
+    max_evaluations: int = setting(5, "Levenberg-Marquardt iterations per run", lo=1)
+    huber_px: float = setting(2.0, "px; Huber threshold of the reprojection error", lo=0, lo_open=True)
+    planar_prior: bool = setting(False, "ground robot: keep the base's roll, pitch and height (weak prior)")
+    planar_sigma_deg: float = setting(2.0, "deg; roll/pitch tolerance of that prior", lo=0, lo_open=True)
+    planar_sigma_m: float = setting(0.05, "m; height tolerance of the planar prior", lo=0, lo_open=True)
+
+
+@dataclass
+class KeyframeObservations:
+    kf_id: int
+    T_cw: np.ndarray  # world -> camera
+    ids: np.ndarray  # (N,) map point ids
+    xy: np.ndarray  # (N, 2) left pixels
+    sigma: np.ndarray  # (N,) px, octave scale
+    u_right: np.ndarray  # (N,) right image column, NaN without a stereo match
+
+
+def _skew(q: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) cross-product matrices [q]x."""
+    S = np.zeros((len(q), 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -q[:, 2], q[:, 1], -q[:, 0]
+    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = q[:, 2], -q[:, 1], q[:, 0]
+    return S
+
+
+def _exp_se3(d: np.ndarray) -> np.ndarray:
+    """(K, 4, 4) transforms of increments d = (rotation vector, translation), applied on the left."""
+    out = np.tile(np.eye(4), (len(d), 1, 1))
+    out[:, :3, :3] = Rotation.from_rotvec(d[:, :3]).as_matrix()
+    out[:, :3, 3] = d[:, 3:]
+    return out
+
+
+def T_cb_inv_base(T_cw0: np.ndarray, T_cb: np.ndarray) -> np.ndarray:  # noqa: N802
+    """Inverse of the fixed keyframe's base pose in the VO world (the planar prior's reference)."""
+    return np.linalg.inv(np.linalg.inv(T_cw0) @ T_cb)
+
+
+def planar_residual(T_cw: np.ndarray, T_cb: np.ndarray, B0_inv: np.ndarray, c: BAConfig) -> np.ndarray:  # noqa: N803
+    """Roll/pitch (base z axis off the reference vertical) and height of a keyframe's base, over sigma."""
+    B = B0_inv @ np.linalg.inv(T_cw) @ T_cb
+    return np.r_[B[:2, 2] / np.radians(c.planar_sigma_deg), B[2, 3] / c.planar_sigma_m]
+
+
+def planar_jacobians(T: np.ndarray, T_cb: np.ndarray, B0_inv: np.ndarray, c: BAConfig) -> list:  # noqa: N803
+    """(residual, 3x6 numeric Jacobian wrt the left pose increment) of keyframes 1.. of the window."""
+    out = []
+    for k in range(1, len(T)):
+        r0 = planar_residual(T[k], T_cb, B0_inv, c)
+        J = np.zeros((3, 6))
+        for j in range(6):
+            d = np.zeros((1, 6))
+            d[0, j] = 1e-6
+            J[:, j] = (planar_residual(_exp_se3(d)[0] @ T[k], T_cb, B0_inv, c) - r0) / 1e-6
+        out.append((r0, J))
+    return out
+
+
+class LocalBundleAdjuster:
+    """Keeps the window of keyframe observations and refines it in place (poses and map points)."""
+
+    def __init__(self, cam: StereoCamera, cfg: BAConfig | None = None):
+        self.cam = cam
+        self.cfg = cfg or BAConfig()
+        self.window: deque[KeyframeObservations] = deque(maxlen=self.cfg.window_keyframes)
+        self.last_cost: tuple[float, float] | None = None  # (initial, final) squared error of the last run
+        self.runs = 0
+        self.cpu_seconds = 0.0  # thread CPU time spent in optimise (for benchmarks)
+
+    def reset(self) -> None:
+        self.window.clear()
+
+    def add(self, obs: KeyframeObservations) -> None:
+        self.window.append(obs)
+
+    def optimise(self, local_map: LocalMap, T_base_cam: np.ndarray | None = None) -> bool:
+        """Refine the window's free poses and its multiply-seen map points (updated in place)."""
+        t0 = time.thread_time()
+        try:
+            return self._optimise(local_map, T_base_cam)
+        finally:
+            self.cpu_seconds += time.thread_time() - t0
+
+    def _optimise(self, local_map: LocalMap, T_base_cam: np.ndarray | None) -> bool:
+        c, cam = self.cfg, self.cam
+        kfs = list(self.window)
+        if not c.enabled or len(kfs) < 3:
+            return False
+        kf = np.concatenate([np.full(len(o.ids), k) for k, o in enumerate(kfs)])
+        ids = np.concatenate([o.ids for o in kfs])
+        xy = np.concatenate([o.xy for o in kfs])
+        sigma = np.concatenate([o.sigma for o in kfs])
+        ur = np.concatenate([o.u_right for o in kfs])
+        midx = local_map.index_of(ids)
+        uniq, inv = np.unique(ids, return_inverse=True)
+        n_kf = np.zeros(len(uniq), np.int64)
+        np.add.at(n_kf, inv, 1)
+        use = (midx >= 0) & (n_kf[inv] >= 2)
+        if use.sum() < 30:
+            return False
+        kf, ids, xy, sigma, ur, midx = kf[use], ids[use], xy[use], sigma[use], ur[use], midx[use]
+        pts_idx, pt = np.unique(midx, return_inverse=True)
+        X = local_map.points[pts_idx].copy()
+        K, P, n = len(kfs), len(pts_idx), len(kf)
+        T = np.stack([o.T_cw for o in kfs])
+        stereo = np.isfinite(ur)
+        obs = np.column_stack([xy, np.where(stereo, ur, 0.0)])
+        isg = 1.0 / sigma
+        free = kf > 0
+        bf = cam.fx * cam.baseline
+        T_cb = np.linalg.inv(T_base_cam) if c.planar_prior and T_base_cam is not None else None
+        B0_inv = None if T_cb is None else T_cb_inv_base(T[0], T_cb)
+
+        def project(T, X):
+            pc = np.einsum("nij,nj->ni", T[kf, :3, :3], X[pt]) + T[kf, :3, 3]
+            z = np.maximum(pc[:, 2], 1e-3)
+            u = cam.fx * pc[:, 0] / z + cam.cx
+            v = cam.fy * pc[:, 1] / z + cam.cy
+            r = np.column_stack([u, v, u - bf / z + cam.doffs]) - obs
+            r[~stereo, 2] = 0.0
+            return pc, z, r * isg[:, None]
+
+        def robust_cost(r, priors):
+            e = np.linalg.norm(r, axis=1)
+            h = c.huber_px
+            return float(np.sum(np.where(e <= h, e**2, 2 * h * e - h**2))) + sum(float(p @ p) for p in priors)
+
+        def prior_terms(T):
+            if B0_inv is None:
+                return []
+            return [planar_residual(T[k], T_cb, B0_inv, c) for k in range(1, K)]
+
+        pc, z, r = project(T, X)
+        cost0 = cost = robust_cost(r, prior_terms(T))
+        lam = 1e-3
+        for _ in range(c.max_evaluations):
+            # Jacobians at the current state: left-multiplied pose increment (rotation, translation).
+            iz = 1.0 / z
+            A = np.zeros((n, 3, 3))  # d(u, v, u_r)/d(camera point), over sigma
+            A[:, 0, 0] = cam.fx * iz
+            A[:, 0, 2] = -cam.fx * pc[:, 0] * iz**2
+            A[:, 1, 1] = cam.fy * iz
+            A[:, 1, 2] = -cam.fy * pc[:, 1] * iz**2
+            A[:, 2] = A[:, 0]
+            A[:, 2, 2] += bf * iz**2
+            A[~stereo, 2] = 0.0
+            A *= isg[:, None, None]
+            Jx = np.einsum("nbi,nij->nbj", A, T[kf, :3, :3])
+            Jp = np.concatenate([-np.einsum("nbi,nij->nbj", A, _skew(pc)), A], axis=2)
+            e = np.linalg.norm(r, axis=1)
+            w = np.where(e <= c.huber_px, 1.0, c.huber_px / np.maximum(e, 1e-12))  # IRLS Huber weights
+            # Normal equations, points eliminated by the Schur complement (block 3x3 per point).
+            Hxx = np.zeros((P, 3, 3))
+            np.add.at(Hxx, pt, w[:, None, None] * np.einsum("nbi,nbj->nij", Jx, Jx))
+            gx = np.zeros((P, 3))
+            np.add.at(gx, pt, w[:, None] * np.einsum("nbi,nb->ni", Jx, r))
+            Hpp = np.zeros((K, 6, 6))
+            np.add.at(Hpp, kf, w[:, None, None] * np.einsum("nbi,nbj->nij", Jp, Jp))
+            gp = np.zeros((K, 6))
+            np.add.at(gp, kf, w[:, None] * np.einsum("nbi,nb->ni", Jp, r))
+            planar = planar_jacobians(T, T_cb, B0_inv, c) if B0_inv is not None else []
+            for k, (rp, Jk) in enumerate(planar, 1):
+                Hpp[k] += Jk.T @ Jk
+                gp[k] += Jk.T @ rp
+            Bf = np.zeros((P, K, 6, 3))
+            Bf[pt[free], kf[free]] = w[free, None, None] * np.einsum("nbi,nbj->nij", Jp[free], Jx[free])
+            Bf, Hpp, gp = Bf[:, 1:], Hpp[1:], gp[1:]  # the oldest keyframe is fixed (gauge)
+            Hxx_d = Hxx + lam * (np.einsum("pii->pi", Hxx)[:, :, None] * np.eye(3) + 1e-9 * np.eye(3))
+            Hinv = np.linalg.inv(Hxx_d)
+            BH = np.einsum("pkab,pbc->pkac", Bf, Hinv)
+            S = -np.einsum("pkac,pldc->kald", BH, Bf).reshape(6 * (K - 1), 6 * (K - 1))
+            Hpp_d = Hpp + lam * np.einsum("kii->ki", Hpp)[:, :, None] * np.eye(6)
+            for k in range(K - 1):
+                S[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] += Hpp_d[k]
+            bs = gp - np.einsum("pkac,pc->ka", BH, gx)
+            try:
+                dp = np.linalg.solve(S + 1e-9 * np.eye(len(S)), -bs.ravel()).reshape(K - 1, 6)
+            except np.linalg.LinAlgError:
+                break
+            dx = -np.einsum("pab,pb->pa", Hinv, gx + np.einsum("pkab,ka->pb", Bf, dp))
+            T_new = T.copy()
+            T_new[1:] = np.einsum("kij,kjl->kil", _exp_se3(dp), T[1:])
+            X_new = X + dx
+            pc_n, z_n, r_n = project(T_new, X_new)
+            cost_n = robust_cost(r_n, prior_terms(T_new))
+            if cost_n < cost:
+                T, X, pc, z, r, cost = T_new, X_new, pc_n, z_n, r_n, cost_n
+                lam = max(lam / 3.0, 1e-7)
+                if np.abs(dp).max() < 1e-7:
+                    break
+            else:
+                lam *= 5.0
+        self.last_cost = (cost0, cost)
+        for k, o in enumerate(kfs):
+            o.T_cw = T[k].copy()
+        local_map.points[pts_idx] = X
+        self.runs += 1
+        return True
