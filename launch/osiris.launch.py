@@ -32,7 +32,7 @@ def _actions(context):
         arguments["bag"] = "live"
     opts = pipeline.options_from_arguments(arguments)
     files = [str(f) for f in pipeline.params_files(opts, arguments["params"] or None)]
-    specs = pipeline.processes(opts.composed, with_player=not live)
+    specs = pipeline.processes(opts.composed, with_player=not live, remote=opts.remote)
     actions = []
     for spec in specs:
         node = Node(package=pipeline.PACKAGE, executable=spec.executable, name=spec.name,

@@ -211,7 +211,7 @@ def run_pipeline(opts, params_file: str | Path | None = None, composed: bool = F
     t_play = None
     try:
         with NodeGroup(out / "logs") as group:
-            *nodes, player = pipeline.processes(composed)
+            *nodes, player = pipeline.processes(composed, remote=opts.remote)
             for spec in nodes:
                 group.start(spec.module, [*spec.arguments, *pipeline.ros_args(files)], spec.label)
             # the bag plays once every node publishes and the monitor hears every output topic

@@ -80,12 +80,13 @@ LAUNCH_ARGUMENTS = {
     "farm_dir": "simulated farm model for the ground_truth backends (default: <bag>/../farm)",
     "compressed": "true: the bag has CompressedImage camera topics (auto in scripts/launch.py)",
     "composed": "true: every node in one process (one executor)",
+    "remote": "nodes that run on another host, comma-separated (e.g. depth_node,segmentation_node)",
 }
 # Their defaults, as launch-argument strings.
 LAUNCH_DEFAULTS = {
     "bag": "", "out": "osiris_out", "params": "", "rate": "1.0", "lockstep": "false",
     "depth": DEFAULT_DEPTH, "semantics": DEFAULT_SEMANTICS, "farm_dir": "", "compressed": "false",
-    "composed": "false",
+    "composed": "false", "remote": "",
 }
 
 # Topics the pipeline publishes, by stream (osiris_ros/nodes/topics.py), with their types; the
@@ -141,6 +142,7 @@ class RunOptions:
     farm_dir: str = ""
     compressed: bool = False
     composed: bool = False
+    remote: tuple[str, ...] = ()  # pipeline nodes started elsewhere (another host), not by this run
     extra: dict[str, dict[str, Any]] = field(default_factory=dict)  # more per-node parameters
 
     def __post_init__(self) -> None:
@@ -148,6 +150,11 @@ class RunOptions:
             raise ValueError(f"depth backend {self.depth!r}: expected one of {DEPTH_BACKENDS}")
         if self.semantics not in SEMANTICS_BACKENDS:
             raise ValueError(f"semantics backend {self.semantics!r}: expected one of {SEMANTICS_BACKENDS}")
+        unknown = set(self.remote) - {n.name for n in PIPELINE}
+        if unknown:
+            names = [n.name for n in PIPELINE]
+            raise ValueError(f"remote nodes {sorted(unknown)}: expected pipeline nodes of {names}")
+        self.remote = tuple(self.remote)
         if not self.lockstep and not self.rate > 0:
             raise ValueError(f"rate {self.rate}: expected a playback rate > 0 (or lock-step)")
 
@@ -178,7 +185,8 @@ def options_from_arguments(arguments: dict[str, str]) -> RunOptions:
     return RunOptions(bag=a["bag"], out=a["out"], lockstep=_flag(a["lockstep"], "lockstep"), rate=rate,
                       depth=a["depth"], semantics=a["semantics"], farm_dir=a["farm_dir"],
                       compressed=_flag(a["compressed"], "compressed"),
-                      composed=_flag(a["composed"], "composed"))
+                      composed=_flag(a["composed"], "composed"),
+                      remote=tuple(n.strip() for n in a["remote"].split(",") if n.strip()))
 
 
 @dataclass(frozen=True)
@@ -196,11 +204,11 @@ class ProcessSpec:
         return self.name or self.executable
 
 
-def processes(composed: bool, with_player: bool = True) -> list[ProcessSpec]:
+def processes(composed: bool, with_player: bool = True, remote: tuple[str, ...] = ()) -> list[ProcessSpec]:
     """The processes of a run, in start order: downstream nodes first (or the six composed in one
     process), the bag player last in its own process (it stands for the camera driver); no player
-    for a live camera."""
-    nodes = list(reversed(PIPELINE))
+    for a live camera; none for the ``remote`` nodes (they run on another host)."""
+    nodes = [n for n in reversed(PIPELINE) if n.name not in remote]
     if composed:
         specs = [ProcessSpec(COMPOSED_EXECUTABLE, f"{PACKAGE}.nodes.{COMPOSED_EXECUTABLE}",
                              tuple(n.name for n in nodes))]

@@ -50,6 +50,8 @@ def add_arguments(p: argparse.ArgumentParser, out_default: str | None = None) ->
     p.add_argument("--semantics", choices=pipeline.SEMANTICS_BACKENDS, default=pipeline.DEFAULT_SEMANTICS,
                    help=f"segmentation backend (default {pipeline.DEFAULT_SEMANTICS})")
     p.add_argument("--farm", default="", help=pipeline.LAUNCH_ARGUMENTS["farm_dir"])
+    p.add_argument("--remote", default="", metavar="NODE,NODE",
+                   help="pipeline nodes another host runs (not started here; their outputs are awaited)")
     p.add_argument("-p", "--param", action="append", default=[], metavar="NODE:NAME:=VALUE",
                    help="one more parameter of one node, e.g. -p clustering_node:cluster_tolerance:=0.3")
     p.add_argument("--no-record", action="store_true", help="do not write OUT/results_bag")
@@ -74,7 +76,8 @@ def options_from(args: argparse.Namespace, bag: str) -> pipeline.RunOptions:
         node, name, value = parse_param(text)
         extra.setdefault(node, {})[name] = value
     return pipeline.RunOptions(bag=bag, out=args.out, lockstep=args.lockstep, rate=args.rate,
-                               depth=args.depth, semantics=args.semantics, farm_dir=args.farm, extra=extra)
+                               depth=args.depth, semantics=args.semantics, farm_dir=args.farm, extra=extra,
+                               remote=tuple(n.strip() for n in args.remote.split(",") if n.strip()))
 
 
 def launch(args: argparse.Namespace, bag: str) -> RunResult:

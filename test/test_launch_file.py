@@ -45,7 +45,7 @@ def test_launch_file_builds_its_nodes_from_the_pipeline_description():
     loops = [n for n in ast.walk(tree) if isinstance(n, ast.For) and nodes[0] in ast.walk(n)]
     assert loops and _source(loops[0].iter) == "specs"
     assigns = {_source(a.targets[0]): _source(a.value) for a in ast.walk(tree) if isinstance(a, ast.Assign)}
-    assert assigns["specs"] == "pipeline.processes(opts.composed, with_player=not live)"
+    assert assigns["specs"] == "pipeline.processes(opts.composed, with_player=not live, remote=opts.remote)"
     assert assigns["opts"] == "pipeline.options_from_arguments(arguments)"
     assert assigns["files"].startswith("[str(f) for f in pipeline.params_files(opts,")
     declared = _calls(tree, "DeclareLaunchArgument")
@@ -94,6 +94,7 @@ def test_launcher_command_line_and_launch_arguments_give_the_same_run(tmp_path):
     cases = [
         (["--lock-step"], {"lockstep": "true"}),
         (["--rate", "2", "--composed"], {"rate": "2", "composed": "true"}),
+        (["--remote", "depth_node,segmentation_node"], {"remote": "depth_node, segmentation_node"}),
         (["--depth", "ground_truth", "--farm", str(tmp_path / "farm")],
          {"depth": "ground_truth", "farm_dir": str(tmp_path / "farm")}),
     ]
