@@ -26,6 +26,7 @@ from typing import Any
 import yaml
 
 from osiris_ros import paths
+from osiris_ros.nodes import depth_node, segmentation_node
 from osiris_ros.nodes.topics import DEFAULTS as STREAMS
 
 PACKAGE = paths.PACKAGE
@@ -59,14 +60,16 @@ PIPELINE = (
 PLAYER = NodeSpec("bag_player", "plays the bag")
 COMPOSED_EXECUTABLE = "composed"
 
-# Backends of the perception nodes. The first of each is the product's own perception (what a user
-# runs on a real ZED bag); ``ground_truth`` renders the simulator's exact answer (synthetic runs only).
-DEPTH_BACKENDS = ("sgbm", "ground_truth")
-SEMANTICS_BACKENDS = ("ground_truth",)
-DEFAULT_DEPTH = "sgbm"
-# The product's segmentation backend has not landed yet: until it does, the simulator's truth is the
-# only segmentation, and a real bag needs semantics from elsewhere.
-DEFAULT_SEMANTICS = "ground_truth"
+# Backends of the perception nodes, as the nodes declare them. The product's own perception (what a
+# user runs on a real ZED bag) is the first of each preference list the node offers; ``ground_truth``
+# renders the simulator's exact answer (synthetic runs only) and is the fallback where the product's
+# backend is not there yet (semantics, until a learned segmenter ships).
+DEPTH_BACKENDS = tuple(depth_node.BACKENDS)
+SEMANTICS_BACKENDS = tuple(segmentation_node.BACKENDS)
+PRODUCT_DEPTH = ("onnx", "sgbm")
+PRODUCT_SEMANTICS = ("learned", "prompted")
+DEFAULT_DEPTH = next((b for b in PRODUCT_DEPTH if b in DEPTH_BACKENDS), DEPTH_BACKENDS[0])
+DEFAULT_SEMANTICS = next((b for b in PRODUCT_SEMANTICS if b in SEMANTICS_BACKENDS), SEMANTICS_BACKENDS[0])
 
 # Launch arguments shared by scripts/launch.py (as --options) and launch/osiris.launch.py.
 LAUNCH_ARGUMENTS = {
