@@ -248,10 +248,14 @@ def run_pipeline(opts, params_file: str | Path | None = None, composed: bool = F
                   allow_exit=(pipeline.PLAYER.name,), fail=False)
             bar.update(monitor.arrivals.counts.get(run_report.ODOMETRY, 0), status(), force=True)
             bar.finish()
-            ok, message = monitor.call_trigger("/scene_graph_node/save")
-            if not ok:
-                print(f"launch: scene_graph_node did not save on request ({message}); it saves on shutdown",
-                      file=sys.stderr)
+            saves = [("/scene_graph_node/save", "scene_graph_node")]
+            if pipeline.saves_mesh() and "mapping_node" not in opts.remote:
+                saves.append(("/mapping_node/save_mesh", "mapping_node"))
+            for service, node in saves:
+                ok, message = monitor.call_trigger(service, timeout=60.0)
+                if not ok:
+                    print(f"launch: {node} did not save on request ({message}); it saves on shutdown",
+                          file=sys.stderr)
     finally:
         monitor.close()
         context.try_shutdown()

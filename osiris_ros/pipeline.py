@@ -240,6 +240,22 @@ def scene_graph_path(out: str | Path) -> Path:
     return Path(out) / "scene_graph.json"
 
 
+def mesh_path(out: str | Path) -> Path:
+    return Path(out) / "mesh.ply"
+
+
+def declared(node: str) -> set[str]:
+    """The parameters ``node`` declares (from its config dataclasses, as config/osiris.yaml is made)."""
+    from osiris_ros.nodes.params_file import node_parameters
+
+    return {p.name for p in node_parameters(node)}
+
+
+def saves_mesh() -> bool:
+    """Whether mapping_node can save the run's mesh (its ``mesh_save_path`` and ``~/save_mesh``)."""
+    return "mesh_save_path" in declared("mapping_node")
+
+
 def overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
     """Per-node parameters of this run, on top of the params file (node name -> {param: value})."""
     farm = opts.farm_dir or default_farm_dir(opts.bag)
@@ -263,6 +279,8 @@ def overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
             "wait_for_subscribers": 30.0,
         },
     }
+    if saves_mesh():
+        params["mapping_node"]["mesh_save_path"] = str(mesh_path(opts.out).resolve())
     if opts.depth == "ground_truth":
         params["depth_node"]["farm_dir"] = farm
     if opts.semantics == "ground_truth":

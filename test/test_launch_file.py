@@ -72,8 +72,8 @@ def test_every_process_is_an_installed_executable_and_a_node_module():
 
 
 def test_every_parameter_the_pipeline_sets_is_declared_by_its_node(tmp_path):
-    declared = {k.split("/")[-1]: set(v["ros__parameters"])
-                for k, v in yaml.safe_load((ROOT / "config" / "osiris.yaml").read_text()).items()}
+    shipped = {k.split("/")[-1]: set(v["ros__parameters"])
+               for k, v in yaml.safe_load((ROOT / "config" / "osiris.yaml").read_text()).items()}
     farm = tmp_path / "farm"
     farm.mkdir()
     for depth in pipeline.DEPTH_BACKENDS:
@@ -81,8 +81,8 @@ def test_every_parameter_the_pipeline_sets_is_declared_by_its_node(tmp_path):
             opts = pipeline.RunOptions(bag=str(tmp_path / "bag"), out=str(tmp_path / "out"), depth=depth,
                                        semantics=semantics, lockstep=True)
             for node, params in pipeline.overrides(opts).items():
-                # farm_dir is declared only by the ground_truth backends, so it is not in the file
-                assert set(params) - {"farm_dir"} <= declared[node], node
+                assert set(params) <= pipeline.declared(node), node
+                assert set(params) <= shipped[node], f"{node}: config/osiris.yaml is not regenerated"
 
 
 def test_launcher_command_line_and_launch_arguments_give_the_same_run(tmp_path):
