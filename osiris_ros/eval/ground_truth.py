@@ -1,4 +1,4 @@
-"""Load an ``osiris_ground_truth/1`` document (COMMON.md / README) into arrays and id sets."""
+"""Load an ``osiris_ground_truth/1`` document (README, "Ground truth format") into arrays and id sets."""
 
 from __future__ import annotations
 

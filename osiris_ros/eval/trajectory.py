@@ -1,7 +1,7 @@
 """Trajectory accuracy: ATE (evo, Grupp 2017) and RPE of an estimated base_link trajectory.
 
 ATE is the RMSE of the translation after SE(3) Umeyama alignment, and also unaligned: Osiris's odom
-frame is fixed at the first frame (DESIGN.md), like the simulator's ground truth, so the unaligned
+frame is fixed at the first frame (docs/architecture.md), like the simulator's ground truth, so the unaligned
 figure is what the map sees. RPE (Sturm et al., IROS 2012) compares relative motions over pairs of
 frames chosen on the reference, never on the estimate (a stalled estimate must not change the
 pairs): per frame (consecutive matched frames) and per distance (each frame with the first later

@@ -1,4 +1,4 @@
-"""JSON document of the Osiris scene graph, in Spark-DSG's layout (DESIGN.md "Scene graph JSON").
+"""JSON document of the Osiris scene graph, in Spark-DSG's layout (docs/architecture.md, "JSON documents").
 
 The document has the layout ``spark_dsg.DynamicSceneGraph.save()`` writes (Spark-DSG 1.1, Hydra's
 scene-graph library; attribute fields we leave out take Spark-DSG's defaults), so

@@ -1,4 +1,4 @@
-"""Path <-> row links (DESIGN.md: "paths lying inside a row link to that row too"): a path place
+"""Path <-> row links (docs/architecture.md: "path→row for the places that lie inside a row"): a path place
 belongs to every row whose lane contains it in bird's-eye view -- between the row's ends along its
 centreline and within half its width across it. Pure numpy; the scene-graph updater applies it
 after each reasoning pass (rows move as plants are added)."""

@@ -1,4 +1,4 @@
-"""Six-layer agricultural 3D scene graph O = (V, E) of Osiris (paper Sec. III, DESIGN.md).
+"""Six-layer agricultural 3D scene graph O = (V, E) of Osiris (paper Sec. III, docs/architecture.md).
 
 The node set is partitioned into six layers, bottom to top (:class:`Layer`):
 

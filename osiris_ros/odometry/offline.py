@@ -66,7 +66,7 @@ def mount_from_tf(bag: BagSource, topics: BagTopics, base_frame: str = "base_lin
     """Camera mount (height, pitch, roll) from the bag's /tf_static chain base_link -> left camera.
 
     The left camera frame is the left CameraInfo's header.frame_id. None when the bag has no such
-    chain. Only height, pitch and roll enter the VO's world frame (DESIGN.md); a lateral or forward
+    chain. Only height, pitch and roll enter the VO's world frame (docs/architecture.md); a lateral or forward
     offset or a yaw of the camera is reported and ignored.
     """
     present = {t.topic for t in bag.topics()}

@@ -1,4 +1,4 @@
-"""Camera mount and world frame (DESIGN.md conventions).
+"""Camera mount and world frame (docs/architecture.md, "Frames").
 
 World `odom`: z up, origin on the ground below the camera at the first frame.
 `base_link`: on the ground below the camera, x forward, y left, z up. The left optical

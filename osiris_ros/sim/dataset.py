@@ -2,7 +2,7 @@
 
 Output directory layout (`make_farm_bag(..., out=OUT)`):
   OUT/bag/                rosbag2 directory (metadata.yaml + .mcap or .db3), topics in bag_writer.py
-  OUT/ground_truth.json   osiris_ground_truth/1 document (COMMON.md / README), odom frame
+  OUT/ground_truth.json   osiris_ground_truth/1 document (README, "Ground truth format"), odom frame
   OUT/farm/               farm model (farm.json, farm.npz, trajectory.npz), reload with farm.load_farm
   OUT/manifest.json       the generation arguments + figures; written last, so its presence with the same
                           arguments means the run is complete and is not generated again

@@ -1,4 +1,4 @@
-"""The farm's ground truth as an `osiris_ground_truth/1` document (COMMON.md), in the odom frame.
+"""The farm's ground truth as an `osiris_ground_truth/1` document (README), in the odom frame.
 
 {"schema", "frame": "odom", "farm", "profile" (the generating profile, for spacing bounds),
  "plants": [{id, position (bbox centre), bbox_min, bbox_max, crop, line, rows (extra: the rows of its
@@ -36,7 +36,7 @@ def ground_truth_json(
     obj_f: np.ndarray,
     plant_faces: list[tuple[int, int]],
 ) -> dict:
-    """The `osiris_ground_truth/1` document (COMMON.md) in the odom frame."""
+    """The `osiris_ground_truth/1` document (README) in the odom frame."""
     T = T_odom_farm
     rows, lanes, sections = [], [], []
     line_rows: dict[int, list[int]] = {}
