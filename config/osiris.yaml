@@ -97,6 +97,7 @@
     keyframes:
       max_pending: 50  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
       max_wait: 30.0  # s a keyframe waits for its missing parts (and CameraInfo) before it is dropped (a number >= 0)
+      starve_after: 10  # keyframes without a message on an input before one 'starved' warning (0 = off) (an integer >= 0)
     topics:
       keyframe_left_image: osiris/keyframe/left/image_rect  # topic: left keyframe image (sgbm)
       keyframe_right_image: osiris/keyframe/right/image_rect  # topic: right keyframe image (sgbm)
@@ -118,6 +119,7 @@
     keyframes:
       max_pending: 50  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
       max_wait: 30.0  # s a keyframe waits for its missing parts (and CameraInfo) before it is dropped (a number >= 0)
+      starve_after: 10  # keyframes without a message on an input before one 'starved' warning (0 = off) (an integer >= 0)
     topics:
       keyframe_pose: osiris/keyframe/pose  # topic: keyframe pose
       keyframe_left_camera_info: osiris/keyframe/left/camera_info  # topic: left keyframe CameraInfo
@@ -128,6 +130,7 @@
     keyframes:
       max_pending: 50  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
       max_wait: 30.0  # s a keyframe waits for its missing parts (and CameraInfo) before it is dropped (a number >= 0)
+      starve_after: 10  # keyframes without a message on an input before one 'starved' warning (0 = off) (an integer >= 0)
     topics:
       keyframe_depth: osiris/keyframe/depth  # topic: keyframe depth image
       keyframe_semantics: osiris/keyframe/semantics  # topic: keyframe class-id image
@@ -140,8 +143,10 @@
     stride: 2  # px between back-projected pixels (an integer >= 1)
 /**/clustering_node:
   ros__parameters:
+    starve_after: 10  # keyframes without mesh vertices before one 'starved' warning (0 = off) (an integer >= 0)
     topics:
       mesh_vertices: osiris/mesh/updated_vertices  # topic: mesh vertices updated by each keyframe
+      keyframe_pose: osiris/keyframe/pose  # topic: keyframes, counted to say when mesh_vertices starve
       objects: osiris/objects  # topic: output: plant objects (osiris_objects/1 JSON)
     cluster_tolerance: 0.22  # m; closer vertices join one object (a number > 0)
     min_cluster_size: 40  # vertices of a reported object (an integer >= 1)
@@ -158,11 +163,14 @@
     save_path: ''  # file the graph is reloaded from at start and saved to ('' = none); its folder must exist
     save_every: 1  # keyframes between two saves of the graph (0 = only at shutdown) (an integer >= 0)
     join_timeout: 10.0  # s a places/objects half waits for its partner (0 = never wait) (a number >= 0)
+    starve_after: 10  # keyframes without places or objects before one 'starved' warning (0 = off) (an integer >= 0)
     topics:
       places: osiris/places  # topic: places of each keyframe (osiris_places/1 JSON)
       objects: osiris/objects  # topic: plant objects of each keyframe (osiris_objects/1 JSON)
+      keyframe_pose: osiris/keyframe/pose  # topic: keyframes, counted to say when places/objects starve
       scene_graph: osiris/scene_graph  # topic: output, latched: the whole graph (osiris_scene_graph/1 JSON)
       scene_graph_markers: osiris/scene_graph/markers  # topic: output, latched: RViz markers of the graph
+      scene_graph_updated: osiris/scene_graph/updated  # topic: output: std_msgs/Header with the stamp of each keyframe folded in (lock-step)
     farm:
       row_spacing_min: 0.5  # Smallest distance between the two planting lines of a robot row. (a number > 0)
       row_spacing_max: 4.0  # Largest distance between the two planting lines of a robot row. (a number > 0)
@@ -191,10 +199,13 @@
     lockstep_topic: osiris/odometry  # acknowledgement topic
     lockstep_type: nav_msgs/msg/Odometry  # its type (first field must be std_msgs/Header)
     lockstep_trigger_topic: ''  # trigger topic as recorded; '' = first image topic by name
-    lockstep_timeout: 10.0  # s; release an unacknowledged trigger after this long (a number >= 0)
+    lockstep_timeout: 30.0  # s; release an unacknowledged trigger after this long (a number >= 0)
+    lockstep_keyframe_topic: osiris/keyframe/pose  # keyframes (header-stamped): their trigger also waits for the pipeline
+    lockstep_pipeline_topic: osiris/scene_graph/updated  # std_msgs/Header with the stamp of each keyframe the whole pipeline has finished ('' = acknowledge keyframes like other frames)
     reliable: true  # RELIABLE QoS on sensor topics (lock-step needs it); else BEST_EFFORT
     queue_depth: 10  # publisher history depth (an integer >= 1)
     wait_for_subscribers: 0.0  # s; before playing, wait up to this long until every topic of wait_topics has a subscriber (and, in lock-step, lockstep_topic a publisher) (a number >= 0)
     wait_topics: []  # topics (as published) to wait for; [] = the bag's camera topics, else all played; + /clock
+    wait_for_nodes: [keyframe_node, depth_node, segmentation_node, mapping_node, clustering_node, scene_graph_node]  # with wait_for_subscribers > 0: also wait until these nodes announced themselves ready on osiris/ready (stage loaded, inputs connected)
     exit_on_end: true  # exit after the done signal
     done_topic: bag_player/done  # output, latched: std_msgs/Empty at the end of the bag

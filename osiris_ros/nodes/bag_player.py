@@ -25,9 +25,10 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from geometry_msgs.msg import PoseStamped
 from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Empty
+from std_msgs.msg import Empty, Header, String
 
 from msg_adapters.stamps import ns_to_stamp
 from osiris_ros.nodes.base import OsirisNode, run_node
@@ -37,6 +38,9 @@ from osiris_ros.playback.bag_source import BagSource, TopicInfo
 from osiris_ros.playback.scheduler import NS_PER_S, PlaybackConfig, Player, header_stamp_ns, parse_remaps
 from osiris_ros.settings import setting
 
+PIPELINE_NODES = (
+    "keyframe_node", "depth_node", "segmentation_node", "mapping_node", "clustering_node", "scene_graph_node"
+)
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 CAMERA_TYPES = (*IMAGE_TYPES, "sensor_msgs/msg/CameraInfo")
 ACK_TIMEOUT = Duration(seconds=5.0)  # how long the end of the bag waits for reliable delivery
@@ -77,7 +81,12 @@ class BagPlayerConfig:
     lockstep_topic: str = setting(DEFAULTS["odometry"], "acknowledgement topic")
     lockstep_type: str = setting("nav_msgs/msg/Odometry", "its type (first field must be std_msgs/Header)")
     lockstep_trigger_topic: str = setting("", "trigger topic as recorded; '' = first image topic by name")
-    lockstep_timeout: float = setting(10.0, "s; release an unacknowledged trigger after this long", lo=0)
+    lockstep_timeout: float = setting(30.0, "s; release an unacknowledged trigger after this long", lo=0)
+    lockstep_keyframe_topic: str = setting(
+        DEFAULTS["keyframe_pose"], "keyframes (header-stamped): their trigger also waits for the pipeline")
+    lockstep_pipeline_topic: str = setting(
+        DEFAULTS["scene_graph_updated"], "std_msgs/Header with the stamp of each keyframe the whole pipeline "
+        "has finished ('' = acknowledge keyframes like other frames)")
     reliable: bool = setting(True, "RELIABLE QoS on sensor topics (lock-step needs it); else BEST_EFFORT")
     queue_depth: int = setting(10, "publisher history depth", lo=1)
     wait_for_subscribers: float = setting(
@@ -85,6 +94,9 @@ class BagPlayerConfig:
         "(and, in lock-step, lockstep_topic a publisher)", lo=0)
     wait_topics: tuple[str, ...] = setting(
         (), "topics (as published) to wait for; [] = the bag's camera topics, else all played; + /clock")
+    wait_for_nodes: tuple[str, ...] = setting(
+        PIPELINE_NODES, "with wait_for_subscribers > 0: also wait until these nodes announced themselves "
+        "ready on osiris/ready (stage loaded, inputs connected)")
     exit_on_end: bool = setting(True, "exit after the done signal")
     done_topic: str = setting(DEFAULTS["bag_done"], "output, latched: std_msgs/Empty at the end of the bag")
 
@@ -98,6 +110,7 @@ class BagPlayerNode(OsirisNode):
     """Thin wiring of :class:`~osiris_ros.playback.scheduler.Player` to rclpy publishers."""
 
     CONFIGS = ((BagPlayerConfig, ""),)
+    ANNOUNCE_READY = False  # it waits for the others
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("bag_player", **kwargs)
@@ -148,6 +161,13 @@ class BagPlayerNode(OsirisNode):
             self.clock_pub = self.create_publisher(Clock, "/clock", reliable_qos(depth=depth))
             self._awaited.append(("/clock", self.clock_pub))
         self._ack_topic = ""
+        self._keyframes: set[int] = set()  # keyframe stamps seen (lock-step waits for the pipeline)
+        self._pipeline_done: set[int] = set()
+        self._deferred: set[int] = set()  # odometry-acknowledged keyframes the pipeline has not finished
+        self._wait_for_nodes = set(cfg.wait_for_nodes) if cfg.wait_for_subscribers > 0 else set()
+        self.ready_nodes: set[str] = set()
+        if self._wait_for_nodes:
+            self.create_subscription(String, DEFAULTS["ready"], self._on_ready, LATCHED_QOS)
         self.done_pub = self.create_publisher(Empty, cfg.done_topic, LATCHED_QOS)
         self.player = Player(
             self.source,
@@ -164,6 +184,13 @@ class BagPlayerNode(OsirisNode):
                 )
             self._ack_topic = cfg.lockstep_topic
             ack_type = import_msg_type(cfg.lockstep_type)
+            if cfg.lockstep_pipeline_topic:  # created first: a keyframe is seen before its odometry ack
+                self.create_subscription(
+                    PoseStamped, cfg.lockstep_keyframe_topic, self._on_keyframe, reliable_qos(100), raw=True
+                )
+                self.create_subscription(
+                    Header, cfg.lockstep_pipeline_topic, self._on_pipeline_done, reliable_qos(100), raw=True
+                )
             self.create_subscription(ack_type, self._ack_topic, self._on_ack, reliable_qos(), raw=True)
             self.get_logger().info(f"lock-step: trigger {trigger!r}, acknowledgement on {self._ack_topic!r}")
         self.get_logger().info(
@@ -184,16 +211,36 @@ class BagPlayerNode(OsirisNode):
         self.clock_pub.publish(Clock(clock=ns_to_stamp(ns)))
 
     def _on_ack(self, cdr: bytes) -> None:
+        """The frame's odometry: acknowledged now, or (a keyframe) once the pipeline finished it."""
         try:
-            self.player.acknowledge(header_stamp_ns(cdr))
+            stamp = header_stamp_ns(cdr)
         except ValueError as err:
             self.get_logger().warning(f"ignoring malformed acknowledgement: {err}")
+            return
+        if stamp in self._keyframes and stamp not in self._pipeline_done:
+            self._deferred.add(stamp)
+            return
+        self.player.acknowledge(stamp)
+
+    def _on_keyframe(self, cdr: bytes) -> None:
+        self._keyframes.add(header_stamp_ns(cdr))
+
+    def _on_pipeline_done(self, cdr: bytes) -> None:
+        done = header_stamp_ns(cdr)
+        self._pipeline_done.add(done)
+        for stamp in sorted(s for s in self._deferred if s <= done):  # an earlier one the graph skipped
+            self._deferred.discard(stamp)
+            self.player.acknowledge(stamp)
 
     def _on_timeout(self, stamp_ns: int) -> None:
         self.get_logger().warning(f"lock-step: no acknowledgement of stamp {stamp_ns} in time; going on")
 
+    def _on_ready(self, msg: String) -> None:
+        self.ready_nodes.add(msg.data)
+
     def _await_subscribers(self) -> None:
-        """Wait (at most wait_for_subscribers s) until the pipeline listens, so no frame is lost."""
+        """Wait (at most wait_for_subscribers s) until the pipeline listens, so no frame is lost:
+        every awaited topic has a subscriber and every node of wait_for_nodes announced itself ready."""
         if self.wait_for_subscribers <= 0:
             return
         began = time.monotonic()
@@ -202,6 +249,7 @@ class BagPlayerNode(OsirisNode):
             missing = [topic for topic, pub in self._awaited if pub.get_subscription_count() == 0]
             if self._ack_topic and self.count_publishers(self._ack_topic) == 0:
                 missing.append(f"{self._ack_topic} (publisher)")
+            missing += [f"{name} (not ready)" for name in sorted(self._wait_for_nodes - self.ready_nodes)]
             if not missing:
                 break
             time.sleep(0.02)
@@ -209,13 +257,16 @@ class BagPlayerNode(OsirisNode):
         if missing:
             self.get_logger().warning(f"nobody on {missing} after {waited:.1f} s; playing anyway")
         else:
-            self.get_logger().info(f"pipeline listening after {waited:.2f} s; playing")
+            ready = f", {sorted(self.ready_nodes)} ready" if self._wait_for_nodes else ""
+            self.get_logger().info(f"pipeline listening after {waited:.2f} s{ready}; playing")
 
     def _play(self) -> None:
         try:
             self._await_subscribers()
             stats = self.player.run()
         except Exception as err:  # a broken bag must end the node with a clear message
+            if not self.context.ok():
+                return  # SIGINT while publishing: the context went away, not the bag
             self.get_logger().error(f"playback failed: {err}")
             self.request_stop(1)
             return

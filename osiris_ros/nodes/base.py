@@ -32,8 +32,11 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from std_msgs.msg import String
 
 from osiris_ros import settings
+from osiris_ros.nodes.qos import LATCHED_QOS
+from osiris_ros.nodes.topics import DEFAULTS
 from osiris_ros.settings import SettingError
 
 C = TypeVar("C")
@@ -83,12 +86,16 @@ class OsirisNode(Node):
     """
 
     CONFIGS: tuple[tuple[type, str], ...] = ()
+    ANNOUNCE_READY = True  # publish the node's name on osiris/ready once loaded and connected
 
     def __init__(self, name: str, **kwargs: Any) -> None:
-        super().__init__(name, **kwargs)
         self._stop_requested = False
         self.exit_code = 0
         self.skipped: Counter[tuple[str, str, str]] = Counter()  # (where, exception, what) -> skipped
+        self._starving: dict[str, int] = {}  # watched input topic -> keyframes since its last message
+        self._starved: set[str] = set()
+        self._starve_after = 0
+        super().__init__(name, **kwargs)  # (rclpy may create subscriptions already, e.g. /clock)
 
     # ---------------------------------------------------------------- parameters
     def declare_config(self, config_cls: type[C], prefix: str = "") -> C:
@@ -170,11 +177,46 @@ class OsirisNode(Node):
             )
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):  # noqa: ANN001, ANN201
-        """``Node.create_subscription`` with ``callback`` under the input guard."""
+        """``Node.create_subscription`` with ``callback`` under the input guard (and input watch)."""
         expected = f"a valid {getattr(msg_type, '__name__', msg_type)} message"
-        return super().create_subscription(
-            msg_type, topic, self.guarded(topic, callback, expected), qos_profile, **kwargs
-        )
+        guarded = self.guarded(topic, callback, expected)
+        resolved = self.resolve_topic_name(topic)
+
+        def on_message(msg: Any) -> None:
+            if resolved in self._starving:
+                self._starving[resolved] = 0
+            guarded(msg)
+
+        return super().create_subscription(msg_type, topic, on_message, qos_profile, **kwargs)
+
+    # ---------------------------------------------------------------- starving stages
+    def watch_inputs(self, inputs: Sequence[str], keyframe_topic: str, after: int) -> None:
+        """Warn once per input topic that stays silent while ``after`` keyframes go by.
+
+        Keyframes are counted on ``keyframe_topic`` (keyframe_node's keyframe pose), so a run with
+        no semantics at all says which stage starved instead of ending silently with an empty graph.
+        The warning starts with ``starved:``.
+        """
+        if after <= 0:
+            return
+        self._starve_after = after
+        for topic in inputs:
+            self._starving[self.resolve_topic_name(topic)] = 0
+        from geometry_msgs.msg import PoseStamped
+
+        from osiris_ros.nodes.qos import reliable_qos
+
+        super().create_subscription(PoseStamped, keyframe_topic, self._on_keyframe_heartbeat, reliable_qos())
+
+    def _on_keyframe_heartbeat(self, _msg: Any) -> None:
+        for topic in self._starving:
+            self._starving[topic] += 1
+            if self._starving[topic] == self._starve_after and topic not in self._starved:
+                self._starved.add(topic)
+                self.get_logger().warning(
+                    f"starved: no message on {topic} for {self._starve_after} keyframes "
+                    "(is the stage that publishes it running, and are its own inputs arriving?)"
+                )
 
     def create_timer(self, timer_period_sec, callback, *args, **kwargs):  # noqa: ANN001, ANN201
         """``Node.create_timer`` with ``callback`` under the guard."""
@@ -187,6 +229,37 @@ class OsirisNode(Node):
         """``Node.create_service`` with ``callback`` under the guard (a failed call answers empty)."""
         guarded = self.guarded(f"service {srv_name}", callback, "no error", fallback=lambda _req, resp: resp)
         return super().create_service(srv_type, srv_name, guarded, **kwargs)
+
+    # ---------------------------------------------------------------- readiness handshake
+    def start_ready_announcement(self) -> None:
+        """Publish this node's name on the latched ``osiris/ready`` once every input is connected.
+
+        Called by :func:`run_nodes` after the node is constructed (its stage loaded); the name is
+        published when each of its subscriptions has matched a publisher, so that a lock-step
+        bag player waiting for it (``wait_for_nodes``) knows the node will receive the first frame.
+        """
+        self._ready_pub = self.create_publisher(String, DEFAULTS["ready"], LATCHED_QOS)
+        self._ready_since = self.get_clock().now()
+        self._ready_timer = self.create_timer(0.05, self._announce_when_connected)
+        self._ready_waiting_logged = False
+
+    def unconnected_inputs(self) -> list[str]:
+        """Topics this node subscribes to that no publisher serves yet."""
+        ignore = {"/clock", "/parameter_events"}
+        subs = [s for s in self.subscriptions if s.topic_name not in ignore]
+        return sorted({s.topic_name for s in subs if not s.get_publisher_count()})
+
+    def _announce_when_connected(self) -> None:
+        missing = self.unconnected_inputs()
+        if missing:
+            waited = (self.get_clock().now() - self._ready_since).nanoseconds * 1e-9
+            if waited > 5.0 and not self._ready_waiting_logged:
+                self.get_logger().info(f"not ready yet: no publisher on {missing}")
+                self._ready_waiting_logged = True
+            return
+        self._ready_timer.cancel()
+        self._ready_pub.publish(String(data=self.get_name()))
+        self.get_logger().info("ready: stage loaded, every input connected (announced on osiris/ready)")
 
     def request_stop(self, exit_code: int = 0) -> None:
         """Ask :func:`run_node` to leave its spin loop (e.g. at the end of a bag)."""
@@ -244,14 +317,19 @@ def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | No
                 break
             executor.add_node(nodes[-1])
             nodes[-1].get_logger().info("ready")
+            if nodes[-1].ANNOUNCE_READY:
+                nodes[-1].start_ready_announcement()
         while not exit_code and rclpy.ok() and not any(n.stop_requested for n in nodes):
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:  # a run-time error outside every guard (a bug): say so, with its traceback
-        names = [n.get_name() for n in nodes]
-        print(f"run-time error in {names}:\n{traceback.format_exc()}", file=sys.stderr)
-        exit_code = 1
+        if not rclpy.ok():  # a signal shut the context down mid-spin (e.g. "wait set: context not valid")
+            pass
+        else:
+            names = [n.get_name() for n in nodes]
+            print(f"run-time error in {names}:\n{traceback.format_exc()}", file=sys.stderr)
+            exit_code = 1
     finally:
         for node in nodes:
             _shutdown(node, executor)

@@ -17,7 +17,7 @@ Parameters (``topics.*`` and the stage's ``ClusteringConfig``)
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from sensor_msgs.msg import PointCloud2
@@ -30,6 +30,7 @@ from osiris_ros.nodes.qos import history_qos, reliable_qos
 from osiris_ros.nodes.topics import topic
 from osiris_ros.objects import messages
 from osiris_ros.objects.clustering import ClusteringConfig, ObjectSegmenter
+from osiris_ros.settings import setting
 
 REQUIRED_FIELDS = ("x", "y", "z", "label", "id")
 
@@ -37,19 +38,30 @@ REQUIRED_FIELDS = ("x", "y", "z", "label", "id")
 @dataclass(frozen=True)
 class ClusteringTopics:
     mesh_vertices: str = topic("mesh_vertices", "mesh vertices updated by each keyframe")
+    keyframe_pose: str = topic("keyframe_pose", "keyframes, counted to say when mesh_vertices starve")
     objects: str = topic("objects", "output: plant objects (osiris_objects/1 JSON)")
 
 
+@dataclass(frozen=True)
+class ClusteringNodeConfig:
+    starve_after: int = setting(
+        10, "keyframes without mesh vertices before one 'starved' warning (0 = off)", lo=0
+    )
+    topics: ClusteringTopics = field(default_factory=ClusteringTopics)
+
+
 class ClusteringNode(OsirisNode):
-    CONFIGS = ((ClusteringTopics, "topics."), (ClusteringConfig, ""))
+    CONFIGS = ((ClusteringNodeConfig, ""), (ClusteringConfig, ""))
 
     def __init__(self, **kwargs) -> None:
         super().__init__("clustering_node", **kwargs)
-        topics = self.declare_config(ClusteringTopics, "topics.")
+        node = self.declare_config(ClusteringNodeConfig)
+        topics = node.topics
         self.segmenter = ObjectSegmenter(self.declare_config(ClusteringConfig))
         self.input_topic = topics.mesh_vertices
         self.pub = self.create_publisher(String, topics.objects, history_qos())  # restart catch-up
         self.create_subscription(PointCloud2, self.input_topic, self.on_vertices, reliable_qos())
+        self.watch_inputs([self.input_topic], topics.keyframe_pose, node.starve_after)
 
     def on_vertices(self, msg: PointCloud2) -> None:
         cloud = pointcloud2_to_array(msg)

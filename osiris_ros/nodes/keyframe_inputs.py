@@ -54,6 +54,9 @@ class KeyframeInputConfig:
     max_wait: float = setting(
         30.0, "s a keyframe waits for its missing parts (and CameraInfo) before it is dropped", lo=0
     )
+    starve_after: int = setting(
+        10, "keyframes without a message on an input before one 'starved' warning (0 = off)", lo=0
+    )
 
 
 @dataclass(frozen=True)
@@ -99,6 +102,8 @@ class KeyframeConsumer(OsirisNode):
         for side, topic in self._info_topics.items():
             self.create_subscription(CameraInfo, topic, self._make_info_callback(side), qos)
         self.create_timer(0.5, self._release)  # expiry of keyframes whose parts never came
+        inputs = [*self._topics.values(), *self._info_topics.values()]
+        self.watch_inputs(inputs, topics.keyframe_pose, cfg.starve_after)
 
     def _make_info_callback(self, side: str) -> Callable[[CameraInfo], None]:
         def callback(msg: CameraInfo) -> None:

@@ -236,9 +236,12 @@ class KeyframeNode(OsirisNode):
             lin.x, lin.y, lin.z = (float(x) for x in v)
             ang.x, ang.y, ang.z = (float(x) for x in w)
         self._last_pose = (r.stamp_ns, r.pose_base)
+        if r.is_keyframe:
+            self._publish_keyframe(r, left, right, imgs, stamp)
+        # odometry last: it is the lock-step acknowledgement, so the keyframe (if any) is out first
         self.pub_odom.publish(odom)
-        if not r.is_keyframe:
-            return
+
+    def _publish_keyframe(self, r: VOResult, left: Any, right: Any, imgs: list, stamp: Any) -> None:
         for side, msg in ((0, left), (1, right)):
             if self.compressed:
                 img = imgs[side]

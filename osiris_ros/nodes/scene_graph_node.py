@@ -31,16 +31,17 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from std_msgs.msg import String
+from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from msg_adapters.stamps import ns_to_stamp
 from osiris_ros.graph import json_io
 from osiris_ros.graph.markers import graph_markers
 from osiris_ros.graph.scene_graph import Layer
 from osiris_ros.graph.updater import SceneGraphUpdater, UpdaterConfig, places_from_json
 from osiris_ros.nodes.base import OsirisNode, StartupError, run_node
-from osiris_ros.nodes.qos import LATCHED_QOS, history_qos
+from osiris_ros.nodes.qos import LATCHED_QOS, history_qos, reliable_qos
 from osiris_ros.nodes.topics import topic
 from osiris_ros.objects import messages
 from osiris_ros.reasoning.scene import SceneConfig
@@ -52,8 +53,12 @@ from osiris_ros.sync import NS_PER_S, StampJoiner
 class SceneGraphTopics:
     places: str = topic("places", "places of each keyframe (osiris_places/1 JSON)")
     objects: str = topic("objects", "plant objects of each keyframe (osiris_objects/1 JSON)")
+    keyframe_pose: str = topic("keyframe_pose", "keyframes, counted to say when places/objects starve")
     scene_graph: str = topic("scene_graph", "output, latched: the whole graph (osiris_scene_graph/1 JSON)")
     scene_graph_markers: str = topic("scene_graph_markers", "output, latched: RViz markers of the graph")
+    scene_graph_updated: str = topic(
+        "scene_graph_updated", "output: std_msgs/Header with the stamp of each keyframe folded in (lock-step)"
+    )
 
 
 @dataclass(frozen=True)
@@ -65,6 +70,9 @@ class SceneGraphNodeConfig:
     save_every: int = setting(1, "keyframes between two saves of the graph (0 = only at shutdown)", lo=0)
     join_timeout: float = setting(
         10.0, "s a places/objects half waits for its partner (0 = never wait)", lo=0
+    )
+    starve_after: int = setting(
+        10, "keyframes without places or objects before one 'starved' warning (0 = off)", lo=0
     )
     topics: SceneGraphTopics = field(default_factory=SceneGraphTopics)
 
@@ -92,8 +100,10 @@ class SceneGraphNode(OsirisNode):
         self.topics = cfg.topics
         self.graph_pub = self.create_publisher(String, cfg.topics.scene_graph, LATCHED_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, cfg.topics.scene_graph_markers, LATCHED_QOS)
+        self.updated_pub = self.create_publisher(Header, cfg.topics.scene_graph_updated, reliable_qos(100))
         self.create_subscription(String, cfg.topics.places, self.on_places, history_qos())
         self.create_subscription(String, cfg.topics.objects, self.on_objects, history_qos())
+        self.watch_inputs([cfg.topics.places, cfg.topics.objects], cfg.topics.keyframe_pose, cfg.starve_after)
         self.create_service(Trigger, "~/save", self.on_save)
         self.create_timer(0.1, self.flush)
         if self.updater.graph.num_nodes():
@@ -173,6 +183,7 @@ class SceneGraphNode(OsirisNode):
             except Exception as exc:  # noqa: BLE001 - the guard's report; the graph is then rebuilt
                 self.report_skipped("graph update", exc, "places and objects in range")
                 self.writer.rebuild()  # the failed update may have applied part of its changes
+                self.updated_pub.publish(Header(stamp=ns_to_stamp(stamp_ns), frame_id=self.frame_id))
                 continue
             self.writer.apply(delta)
             for why in self.updater.stats.skipped:
@@ -181,6 +192,7 @@ class SceneGraphNode(OsirisNode):
             self._updates += 1
             if self.save_path and self.save_every and self._updates % self.save_every == 0:
                 self.save(text)
+            self.updated_pub.publish(Header(stamp=ns_to_stamp(stamp_ns), frame_id=self.frame_id))
             s = self.updater.stats
             self.get_logger().info(
                 f"keyframe {stamp_ns}: {s.plants} plants, {s.lines} lines, {s.rows} rows, {s.sections} "

@@ -38,6 +38,7 @@ DEFAULTS = {
     "objects": "osiris/objects",
     "scene_graph": "osiris/scene_graph",
     "scene_graph_markers": "osiris/scene_graph/markers",
+    "scene_graph_updated": "osiris/scene_graph/updated",
     # coordination
     "ready": "osiris/ready",
     "bag_done": "bag_player/done",
