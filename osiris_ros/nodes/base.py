@@ -168,7 +168,7 @@ class OsirisNode(Node):
         """Count one skipped input; log it the first time this kind of failure happens here."""
         if not self.context.ok():
             return  # shutting down on a signal: publishers are gone, nothing was wrong with the input
-        kind = (where, type(exc).__name__, re.sub(r"\d+", "#", str(exc))[:120])  # numbers differ, kind not
+        kind = (where, type(exc).__name__, re.sub(r"\d{4,}", "#", str(exc))[:120])  # stamps, ids differ
         self.skipped[kind] += 1
         if self.skipped[kind] == 1:
             self.get_logger().error(

@@ -25,6 +25,7 @@ from std_msgs.msg import String
 
 from msg_adapters.clouds import pointcloud2_to_array
 from msg_adapters.stamps import stamp_to_ns
+from osiris_ros import validation
 from osiris_ros.nodes.base import OsirisNode, run_node
 from osiris_ros.nodes.qos import history_qos, reliable_qos
 from osiris_ros.nodes.topics import topic
@@ -68,10 +69,13 @@ class ClusteringNode(OsirisNode):
         missing = [f for f in REQUIRED_FIELDS if f not in (cloud.dtype.names or ())]
         if missing:
             raise ValueError(f"PointCloud2 lacks fields {missing} (expected {list(REQUIRED_FIELDS)})")
-        points = np.stack([cloud["x"], cloud["y"], cloud["z"]], axis=1).astype(np.float64)
+        what = self.input_topic
+        points = validation.check_points(np.stack([cloud["x"], cloud["y"], cloud["z"]], axis=1), what)
+        labels = validation.check_labels(cloud["label"], f"{what} label")
+        ids = validation.check_ids(cloud["id"], f"{what} id")
         stamp_ns = stamp_to_ns(msg.header.stamp)
         t0 = time.perf_counter()
-        update = self.segmenter.process(points, cloud["label"], cloud["id"], stamp_ns)
+        update = self.segmenter.process(points, labels, ids, stamp_ns)
         dt = (time.perf_counter() - t0) * 1e3
         out = messages.from_update(update, stamp_ns, msg.header.frame_id or "odom")
         self.pub.publish(String(data=messages.to_json(out)))
