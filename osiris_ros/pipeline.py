@@ -276,7 +276,9 @@ def overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
             "rate": float(opts.rate),
             # lock-step needs every frame delivered; real time plays like the ZED driver (best effort)
             "reliable": bool(opts.lockstep),
-            "wait_for_subscribers": 30.0,
+            # lock-step waits (bounded) until every node announced itself ready (osiris/ready): loading
+            # and DDS discovery take long on a loaded machine
+            "wait_for_subscribers": 180.0 if opts.lockstep else 30.0,
         },
     }
     if saves_mesh():
