@@ -6,9 +6,9 @@ lane of a synthetic block of bush rows (``osiris_ros/sim/occupancy.py``: 6 plant
 30 m long, a headland and a hedge), one keyframe every 0.5 m, the camera's field of view marking
 what is observed, and times ``PlacesPipeline.update`` (``osiris_ros/mapping/places.py``: what the
 mapping stage runs per keyframe). ``--repeats`` runs the drive several times; the figures are the
-median and the 90th percentile over all keyframes, in milliseconds of wall time per step, and of
-the process CPU time of the whole update (``total_cpu``: what the update costs when the machine is
-shared; wall times on a loaded machine are upper bounds). The last line is JSON.
+median and the 90th percentile over all keyframes, in milliseconds of wall time and of process CPU
+time (``*_cpu``: what a step costs when other processes wait for the same cores; wall times on a
+loaded machine are upper bounds). The last line is JSON.
 
     .venv/bin/python scripts/bench_paths.py [--voxel-size 0.1] [--radius 8] [--repeats 3]
 """
@@ -39,7 +39,8 @@ def main() -> None:
 
     block = RowBlock(lines=6, line_length=30.0, voxel_size=a.voxel_size, z_range=(-1.5, a.height - 1.5))
     world = make_world(block)
-    times: dict[str, list[float]] = {"esdf": [], "gvd": [], "sparsify": [], "total": [], "total_cpu": []}
+    names = ("esdf", "gvd", "sparsify", "total", "esdf_cpu", "gvd_cpu", "sparsify_cpu", "total_cpu")
+    times: dict[str, list[float]] = {k: [] for k in names}
     nodes = 0
     shape = None
     for _ in range(a.repeats):
@@ -52,7 +53,8 @@ def main() -> None:
             shape = win.shape
             places.update(win)
             t = places.timings
-            values = (t.esdf_ms, t.gvd_ms, t.sparsify_ms, t.total_ms, t.cpu_ms)
+            values = (t.esdf_ms, t.gvd_ms, t.sparsify_ms, t.total_ms, t.esdf_cpu_ms, t.gvd_cpu_ms,
+                      t.sparsify_cpu_ms, t.cpu_ms)
             for name, v in zip(times, values, strict=True):
                 times[name].append(v)
         nodes = len(places.graph)

@@ -28,13 +28,19 @@ class PlacesConfig:
 
 @dataclass(frozen=True)
 class PlacesTimings:
-    """Wall time [ms] of each step of the last update, and the process CPU time [ms] of all three
-    (less sensitive than wall time to other processes on a shared machine)."""
+    """Wall time [ms] of each step of the last update, and their process CPU time [ms] (``*_cpu_ms``:
+    what the step costs, insensitive to other processes waiting for the same cores)."""
 
     esdf_ms: float = 0.0
     gvd_ms: float = 0.0
     sparsify_ms: float = 0.0
-    cpu_ms: float = 0.0
+    esdf_cpu_ms: float = 0.0
+    gvd_cpu_ms: float = 0.0
+    sparsify_cpu_ms: float = 0.0
+
+    @property
+    def cpu_ms(self) -> float:
+        return self.esdf_cpu_ms + self.gvd_cpu_ms + self.sparsify_cpu_ms
 
     @property
     def total_ms(self) -> float:
@@ -52,14 +58,13 @@ class PlacesPipeline:
         self.gvd: Gvd | None = None
 
     def update(self, window: OccupancyWindow) -> PathGraphUpdate:
-        c0 = time.process_time()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         self.esdf = compute_esdf(window, self.config.esdf)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         self.gvd = extract_gvd(self.esdf, self.config.paths.gvd)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         update = self.graph.update(self.gvd, self.esdf)
-        t3 = time.perf_counter()
-        cpu = (time.process_time() - c0) * 1e3
-        self.timings = PlacesTimings((t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3, cpu)
+        t3, c3 = time.perf_counter(), time.process_time()
+        steps = (t1 - t0, t2 - t1, t3 - t2, c1 - c0, c2 - c1, c3 - c2)
+        self.timings = PlacesTimings(*(1e3 * d for d in steps))
         return update
