@@ -8,8 +8,8 @@ occupancy (``mapping/oracle_occupancy.py``), the robot-centred window (``--radiu
 ``compute_esdf`` -> ``extract_gvd`` -> ``PathGraph.update`` (what the mapping stage runs on its TSDF),
 and the final path graph is scored against the ground truth (``osiris_ros/eval/paths.py``): node
 clearance, nodes inside lanes, edges crossing planting lines, coverage of each driven row lane by one
-connected chain. Per-keyframe times of the three steps are printed too (a loaded 2-core machine
-makes them noisy). The last line is a JSON summary.
+connected chain. Per-keyframe wall and CPU times of the three steps are printed too (wall times on a
+loaded 2-core machine are upper bounds). The last line is a JSON summary.
 
     .venv/bin/python scripts/eval_paths.py data/demo [--voxel-size 0.1] [--radius 8] [--plot out.png]
 """
@@ -93,8 +93,9 @@ def main() -> None:
         print(f"  lane {lane.id} ({lane.kind}): driven {lane.driven[1] - lane.driven[0]:.1f} m, "
               f"one chain covers {lane.coverage:.1%} (components {lane.components}, "
               f"longest uncovered {lane.max_gap:.2f} m)")
-    print("ms per keyframe (mean / max): " + ", ".join(
-        f"{k} {summary['ms_mean'][k]} / {summary['ms_max'][k]}" for k in times))
+    print("ms per keyframe, wall (CPU) mean / max: " + ", ".join(
+        f"{k} {summary['ms_mean'][k]} ({summary['ms_mean'][k + '_cpu']}) / {summary['ms_max'][k]}"
+        for k in ("esdf", "gvd", "sparsify")))
     print(json.dumps(summary))
 
 

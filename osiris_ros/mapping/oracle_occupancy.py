@@ -89,7 +89,7 @@ def keyframe_indices(T_odom_base: np.ndarray, distance: float) -> list[int]:  # 
 @dataclass
 class OracleRun:
     """Layer 2 mapped along a simulated drive: the pipeline (its ``graph``), the trajectory's (x, y)
-    up to the last keyframe, per-keyframe timings [ms] and places removed over the run."""
+    up to the last keyframe, per-keyframe wall and CPU timings [ms] and places removed over the run."""
 
     places: PlacesPipeline
     trajectory_xy: np.ndarray
@@ -114,7 +114,8 @@ def run_on_truth(farm_dir: str | Path, duration: float | None = None, keyframe_d
     n = len(traj.T) if duration is None else int(np.searchsorted(traj.times, duration, side="right"))
     occupancy = OracleOccupancy(voxel_size)
     places = PlacesPipeline(config)
-    run = OracleRun(places, traj.T[:n, :2, 3], 0, {"esdf": [], "gvd": [], "sparsify": []})
+    names = ("esdf", "gvd", "sparsify", "esdf_cpu", "gvd_cpu", "sparsify_cpu")
+    run = OracleRun(places, traj.T[:n, :2, 3], 0, {k: [] for k in names})
     for k in keyframe_indices(traj.T[:n], keyframe_distance):
         T_odom_cam = traj.T[k] @ farm.T_base_camera  # noqa: N806
         depth, labels = sim.render(T_odom_cam, farm.camera)
@@ -123,7 +124,8 @@ def run_on_truth(farm_dir: str | Path, duration: float | None = None, keyframe_d
         run.window_shape = window.shape
         run.removed += len(places.update(window).removed)
         t = places.timings
-        for name, v in zip(run.times, (t.esdf_ms, t.gvd_ms, t.sparsify_ms), strict=True):
+        values = (t.esdf_ms, t.gvd_ms, t.sparsify_ms, t.esdf_cpu_ms, t.gvd_cpu_ms, t.sparsify_cpu_ms)
+        for name, v in zip(run.times, values, strict=True):
             run.times[name].append(v)
         run.keyframes += 1
     return run

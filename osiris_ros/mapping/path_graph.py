@@ -398,9 +398,13 @@ class PathGraph:
         self._prev = (esdf, reliable)
         sg = sparsify(gvd, esdf, c, region)
         self.last = sg
-        old_ids = np.array(sorted(self.positions), dtype=np.int64)
-        old_pos = np.array([self.positions[i] for i in old_ids]).reshape(-1, 3)
-        old_cells = esdf.cells_of(old_pos)
+        # places the window can touch: inside it or within stitch_radius of it
+        all_ids = np.array(sorted(self.positions), dtype=np.int64)
+        all_pos = np.array([self.positions[i] for i in all_ids]).reshape(-1, 3)
+        reach = int(math.ceil(c.stitch_radius / esdf.voxel_size))
+        cells = esdf.cells_of(all_pos)
+        near = ((cells >= -reach) & (cells < np.array(esdf.shape) + reach)).all(axis=1)
+        old_ids, old_pos, old_cells = all_ids[near], all_pos[near], cells[near]
         active = np.zeros(len(old_ids), dtype=bool)
         inside = esdf.inside(old_cells)
         core = core_of(region, esdf, c)
