@@ -114,14 +114,30 @@
     min_disparity_px: 1.0  # px; smaller disparities are unknown (a number >= 0)
 /**/segmentation_node:
   ros__parameters:
-    backend: ground_truth  # segmentation backend (the prompt-guided one needs Grounding DINO + SAM weights, not shipped yet) (one of ['ground_truth'])
-    farm_dir: ''  # simulated farm directory (farm model), ground_truth backend
+    backend: learned  # segmentation backend (one of ['learned', 'vegetation', 'grounded', 'ground_truth'])
+    prompts: [blueberry bush, grapevine, ripe berries, dirt track, trellis post, bare soil, grass, sky]  # the user's words for the classes to label; each must match a class
+    produce: [blueberry bush, grapevine, ripe berries]  # prompts whose class is produce (plant objects)
+    traversable: [dirt track, grass]  # prompts whose class is drivable ground
+    threads: 1  # onnxruntime intra-op threads (an integer >= 1)
+    model: ''  # learned: ONNX U-Net with its model card ('' = models/segmentation_unet.onnx)
+    farm_dir: ''  # ground_truth: the simulated run's farm model (OUT/farm)
+    grounding_model: ''  # grounded: Grounding DINO ONNX export
+    sam_encoder: ''  # grounded: SAM image encoder ONNX
+    sam_decoder: ''  # grounded: SAM mask decoder ONNX
+    grounding_vocab: ''  # grounded: BERT vocab.txt of the text tower ('' = the shipped one)
+    box_threshold: 0.35  # grounded: minimum box score (a number >= 0 and <= 1)
+    text_threshold: 0.25  # grounded: minimum token score of a box's phrase (a number >= 0 and <= 1)
+    ground_tolerance: 0.15  # vegetation: m above the RANSAC ground plane still ground (a number > 0)
+    min_exg: 0.03  # vegetation: floor of the Otsu excess-green threshold (a number >= -1 and <= 2)
+    max_range: 20.0  # vegetation: m; farther depth is not used (a number > 0)
     keyframes:
       max_pending: 50  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
       max_wait: 30.0  # s a keyframe waits for its missing parts (and CameraInfo) before it is dropped (a number >= 0)
       starve_after: 10  # keyframes without a message on an input before one 'starved' warning (0 = off) (an integer >= 0)
     topics:
-      keyframe_pose: osiris/keyframe/pose  # topic: keyframe pose
+      keyframe_left_image: osiris/keyframe/left/image_rect  # topic: left keyframe image (learned, grounded, vegetation)
+      keyframe_depth: osiris/keyframe/depth  # topic: keyframe depth (vegetation)
+      keyframe_pose: osiris/keyframe/pose  # topic: keyframe pose (ground_truth)
       keyframe_left_camera_info: osiris/keyframe/left/camera_info  # topic: left keyframe CameraInfo
       keyframe_semantics: osiris/keyframe/semantics  # topic: output: class ids, mono8
 /**/mapping_node:

@@ -1,9 +1,11 @@
 """The semantic class table shared by the segmentation backends, the TSDF and the clustering.
 
-Class ids are what `/osiris/keyframe/semantics` (mono8) carries. The prompts are the
-Grounding-DINO-style keywords of the paper (III-A) that map onto each class; `produce` marks the
-classes whose mesh vertices become plant objects (III-C). The table is overridable from
-`config/osiris.yaml` (`classes` parameter of the segmentation and clustering nodes).
+Class ids are what `/osiris/keyframe/semantics` (mono8) carries. `descriptions` are the phrases
+the segmentation backends embed (all-MiniLM-L6-v2, `perception/segmentation/prompts.py`) so that a
+user's own prompt ("blueberry bush", "dirt track") is matched to a class; `prompts` are the
+Grounding-DINO-style keywords of the paper (III-A). `produce` marks the classes whose mesh vertices
+become plant objects (III-C), `traversable` the ground a robot may drive on; segmentation_node's
+`prompts`, `produce` and `traversable` parameters (`config/osiris.yaml`) choose them per farm.
 """
 
 from __future__ import annotations
@@ -18,19 +20,47 @@ class SemanticClass:
     prompts: tuple[str, ...]
     produce: bool = False
     traversable: bool = False
+    descriptions: tuple[str, ...] = ()
 
 
 CLASSES: tuple[SemanticClass, ...] = (
-    SemanticClass(0, "unknown", ()),
-    SemanticClass(1, "soil", ("soil", "ground")),
-    SemanticClass(2, "path", ("paths",), traversable=True),
-    SemanticClass(3, "plant", ("plants", "bushes"), produce=True),
-    SemanticClass(4, "fruit", ("fruits",), produce=True),
-    SemanticClass(5, "post", ("posts", "trellis")),
-    SemanticClass(6, "sky", ("sky",)),
-    SemanticClass(7, "grass", ("grass",), traversable=True),
+    SemanticClass(0, "unknown", ()),  # everything else (windbreak trees, buildings): never prompted
+    SemanticClass(
+        1, "soil", ("soil", "ground"),
+        descriptions=("soil", "bare soil", "earth", "bare ground", "tilled soil", "mud", "planting bed"),
+    ),
+    SemanticClass(
+        2, "path", ("paths",), traversable=True,
+        descriptions=("path", "dirt track", "track", "road", "trail", "lane", "tractor track", "gravel path"),
+    ),
+    SemanticClass(
+        3, "plant", ("plants", "bushes"), produce=True,
+        descriptions=(
+            "plant", "crop plant", "bush", "shrub", "berry bush", "fruit bush", "vine", "grapevine",
+            "grape vine", "fruit tree", "foliage", "leaves", "canopy", "hedge", "crop",
+        ),
+    ),
+    SemanticClass(
+        4, "fruit", ("fruits",), produce=True,
+        descriptions=("fruit", "berries", "ripe berries", "berry", "grapes", "bunch of grapes", "produce"),
+    ),
+    SemanticClass(
+        5, "post", ("posts", "trellis"),
+        descriptions=("post", "trellis post", "pole", "stake", "fence post", "trellis", "wooden post"),
+    ),
+    SemanticClass(6, "sky", ("sky",), descriptions=("sky", "clouds", "blue sky")),
+    SemanticClass(
+        7, "grass", ("grass",), traversable=True,
+        descriptions=("grass", "lawn", "weeds", "turf", "cover crop"),
+    ),
 )
 
 CLASS_BY_NAME: dict[str, SemanticClass] = {c.name: c for c in CLASSES}
 PRODUCE_IDS: frozenset[int] = frozenset(c.id for c in CLASSES if c.produce)
 TRAVERSABLE_IDS: frozenset[int] = frozenset(c.id for c in CLASSES if c.traversable)
+
+#: display colour (BGR) of each class id, for overlays (scripts/segment_images.py)
+CLASS_COLOURS_BGR: dict[int, tuple[int, int, int]] = {
+    0: (0, 0, 0), 1: (40, 80, 140), 2: (150, 190, 220), 3: (40, 200, 40),
+    4: (200, 40, 200), 5: (0, 200, 255), 6: (235, 180, 90), 7: (80, 140, 0),
+}

@@ -1,13 +1,19 @@
-"""segmentation_node: per-pixel semantic class of every keyframe (paper III-A).
+"""segmentation_node: per-pixel semantic class of every keyframe, driven by prompts (paper III-A).
 
 Subscribes
-  ``osiris/keyframe/pose`` (PoseStamped) and ``osiris/keyframe/left/camera_info``.
+  ``osiris/keyframe/left/image_rect`` (learned, grounded, vegetation), ``osiris/keyframe/depth``
+  (vegetation), ``osiris/keyframe/pose`` (ground_truth), ``osiris/keyframe/left/camera_info``.
 Publishes
   ``osiris/keyframe/semantics`` (Image mono8 class ids of ``osiris_ros/semantics.py``), keyframe stamp.
-Parameters
-  ``backend``: ``ground_truth`` (exact classes rendered from a simulated farm, ``farm_dir``).
-  The paper's prompt-guided backend (Grounding DINO boxes + Segment Anything masks) needs model
-  weights that are not shipped yet; asking for it fails at start with that message.
+Parameters (``perception/segmentation/base.py``: SegmentationConfig; ``topics.*``)
+  ``backend``: ``learned`` (default: our U-Net, ONNX, ``models/segmentation_unet.onnx``), ``grounded``
+  (Grounding DINO + SAM ONNX exports: ``grounding_model``, ``sam_encoder``, ``sam_decoder``),
+  ``vegetation`` (no model: excess green + Otsu + RANSAC ground plane from the depth), ``ground_truth``
+  (the simulator's classes, ``farm_dir``).
+  ``prompts``: the user's words for what to label ("blueberry bush", "dirt track", ...); each is matched
+  to a class by sentence embeddings, one that matches none stops the node at start (exit 2).
+  ``produce`` / ``traversable``: which prompts are produce (clustered into plants) / drivable ground.
+  ``threads``: onnxruntime intra-op threads (1).
 """
 
 from __future__ import annotations
@@ -22,41 +28,46 @@ from osiris_ros.nodes.base import run_node
 from osiris_ros.nodes.keyframe_inputs import Keyframe, KeyframeConsumer, KeyframeInputConfig
 from osiris_ros.nodes.qos import reliable_qos
 from osiris_ros.nodes.topics import topic
-from osiris_ros.perception.sim_truth import SimulatorTruth
-from osiris_ros.settings import setting
-
-BACKENDS = ("ground_truth",)
+from osiris_ros.perception.segmentation import SegmentationConfig, SegmentationInput, make_segmenter
 
 
 @dataclass(frozen=True)
 class SegmentationTopics:
-    keyframe_pose: str = topic("keyframe_pose", "keyframe pose")
+    keyframe_left_image: str = topic("keyframe_left_image", "left keyframe image (learned, grounded, vegetation)")
+    keyframe_depth: str = topic("keyframe_depth", "keyframe depth (vegetation)")
+    keyframe_pose: str = topic("keyframe_pose", "keyframe pose (ground_truth)")
     keyframe_left_camera_info: str = topic("keyframe_left_camera_info", "left keyframe CameraInfo")
     keyframe_semantics: str = topic("keyframe_semantics", "output: class ids, mono8")
 
 
 @dataclass(frozen=True)
 class SegmentationNodeConfig:
-    backend: str = setting("ground_truth", "segmentation backend (the prompt-guided one needs Grounding "
-                           "DINO + SAM weights, not shipped yet)", choices=BACKENDS)
-    farm_dir: str = setting("", "simulated farm directory (farm model), ground_truth backend")
     keyframes: KeyframeInputConfig = field(default_factory=KeyframeInputConfig)
     topics: SegmentationTopics = field(default_factory=SegmentationTopics)
 
 
 class SegmentationNode(KeyframeConsumer):
-    CONFIGS = ((SegmentationNodeConfig, ""),)
+    CONFIGS = ((SegmentationConfig, ""), (SegmentationNodeConfig, ""))
 
     def __init__(self, **kwargs) -> None:
         super().__init__("segmentation_node", **kwargs)
+        config = self.declare_config(SegmentationConfig)
         node = self.declare_config(SegmentationNodeConfig)
-        self.truth = SimulatorTruth(node.farm_dir)
+        self.segmenter, table = make_segmenter(config)
+        produce = table.ids_of(config.produce, "parameter produce")
+        traversable = table.ids_of(config.traversable, "parameter traversable")
+        self.get_logger().info(
+            f"backend {config.backend}; prompts {table.describe()}; produce class ids {sorted(produce)}, "
+            f"traversable {sorted(traversable)}"
+        )
         self.pub = self.create_publisher(Image, node.topics.keyframe_semantics, reliable_qos())
-        self.subscribe_keyframes(("pose",), node.topics, node.keyframes)
+        self.subscribe_keyframes(self.segmenter.streams, node.topics, node.keyframes)
 
     def on_keyframe(self, keyframe: Keyframe) -> None:
-        _, labels = self.truth.render(keyframe.data["pose"], keyframe.left_camera)
-        self.pub.publish(numpy_to_image(labels.astype(np.uint8), "mono8", keyframe.header))
+        d = keyframe.data
+        frame = SegmentationInput(keyframe.left_camera, d.get("left"), d.get("depth"), d.get("pose"))
+        labels = self.segmenter.segment(frame)
+        self.pub.publish(numpy_to_image(np.ascontiguousarray(labels, np.uint8), "mono8", keyframe.header))
 
 
 def main(args=None) -> None:

@@ -24,6 +24,26 @@ GROUND = 255  # face material of the ground mesh: the ground class raster decide
 TILE = 512
 
 
+@dataclass(frozen=True)
+class TextureVariant:
+    """Shape parameters of the procedural tiles (1.0 = the default look of every profile).
+
+    The segmentation training data draws these per farm (domain randomisation of textures, issue 8);
+    a held-out style uses values outside the training ranges. ``None`` in :func:`build_atlas` is the
+    default look, so farms rendered without a variant are unchanged.
+    """
+
+    leaf_size: float = 1.0  # scale of the leaf ellipses
+    leaf_count: float = 1.0  # scale of the number of leaves per tile
+    leaf_elongation: float = 1.0  # length / width of a leaf relative to the default (~2)
+    blade_length: float = 1.0  # grass blade length scale
+    grain_size: float = 1.0  # soil / track clod and pebble size scale
+    grain_count: float = 1.0  # soil / track clod and pebble count scale
+
+
+DEFAULT_VARIANT = TextureVariant()
+
+
 @dataclass
 class TextureAtlas:
     """Mip pyramids of all material tiles in one flat buffer (one gather per lookup)."""
@@ -102,13 +122,17 @@ def _wrap_draw(img: np.ndarray, draw) -> np.ndarray:
     return out
 
 
-def _leaf_tile(rng: np.random.Generator) -> np.ndarray:
+def _leaf_tile(rng: np.random.Generator, var: TextureVariant = DEFAULT_VARIANT) -> np.ndarray:
     img = (0.55 + 0.15 * fractal_noise(rng, TILE, 2.0)).astype(np.float32)
+    size, el = var.leaf_size, np.sqrt(var.leaf_elongation)
 
     def draw(big: np.ndarray, s: int) -> None:
-        for _ in range(2600):
+        for _ in range(int(2600 * var.leaf_count)):
             c = (int(rng.uniform(s, 2 * s)), int(rng.uniform(s, 2 * s)))
-            axes = (int(rng.uniform(5, 12)), int(rng.uniform(2.5, 6)))
+            axes = (
+                max(int(rng.uniform(5, 12) * size * el), 1),
+                max(int(rng.uniform(2.5, 6) * size / el), 1),
+            )
             shade = float(rng.uniform(0.35, 1.45))
             cv2.ellipse(big, c, axes, float(rng.uniform(0, 180)), 0, 360, shade, -1, cv2.LINE_AA)
             if rng.random() < 0.5:  # midrib
@@ -118,7 +142,7 @@ def _leaf_tile(rng: np.random.Generator) -> np.ndarray:
     return img + 0.08 * fractal_noise(rng, TILE, 0.5)
 
 
-def _grass_tile(rng: np.random.Generator) -> np.ndarray:
+def _grass_tile(rng: np.random.Generator, var: TextureVariant = DEFAULT_VARIANT) -> np.ndarray:
     """Dense blades (bright, 2-3 texels wide) over dark gaps, with clump-scale variation."""
     img = (0.3 + 0.08 * fractal_noise(rng, TILE, 1.2)).astype(np.float32)
 
@@ -126,7 +150,7 @@ def _grass_tile(rng: np.random.Generator) -> np.ndarray:
         for _ in range(14000):
             x, y = rng.uniform(s, 2 * s, 2)
             ang = rng.uniform(0, np.pi)
-            ln = rng.uniform(8, 26)
+            ln = rng.uniform(8, 26) * var.blade_length
             p2 = (int(x + ln * np.cos(ang)), int(y + ln * np.sin(ang)))
             cv2.line(
                 big, (int(x), int(y)), p2, float(rng.uniform(0.5, 1.9)), int(rng.integers(1, 4)), cv2.LINE_AA
@@ -170,27 +194,33 @@ def _clods(rng: np.random.Generator, img: np.ndarray, n: int, rmin: float, rmax:
     return _wrap_draw(img, draw)
 
 
-def _soil_tile(rng: np.random.Generator) -> np.ndarray:
+def _grains(rng: np.random.Generator, img: np.ndarray, var: TextureVariant, clods: tuple, pebbles: int):
+    """Clods (count, rmin, rmax) then pebbles, scaled by the variant's grain size and count."""
+    n, rmin, rmax = clods
+    g, c = var.grain_size, var.grain_count
+    img = _clods(rng, img.astype(np.float32), int(n * c), rmin * g, rmax * g)
+    return _pebbles(rng, img, int(pebbles * c), max(3 * g, 1.5))
+
+
+def _soil_tile(rng: np.random.Generator, var: TextureVariant = DEFAULT_VARIANT) -> np.ndarray:
     img = 0.9 + 0.3 * fractal_noise(rng, TILE, 1.6) + 0.12 * fractal_noise(rng, TILE, 0.6)
-    img = _clods(rng, img.astype(np.float32), 900, 2, 9)
-    return _pebbles(rng, img, 1500, 3)
+    return _grains(rng, img, var, (900, 2, 9), 1500)
 
 
-def _path_tile(rng: np.random.Generator) -> np.ndarray:
+def _path_tile(rng: np.random.Generator, var: TextureVariant = DEFAULT_VARIANT) -> np.ndarray:
     img = 1.0 + 0.22 * fractal_noise(rng, TILE, 1.6) + 0.1 * fractal_noise(rng, TILE, 0.6)
-    img = _clods(rng, img.astype(np.float32), 1400, 1.5, 6)
-    return _pebbles(rng, img, 2500, 3)
+    return _grains(rng, img, var, (1400, 1.5, 6), 2500)
 
 
-def _wood_tile(rng: np.random.Generator) -> np.ndarray:
+def _wood_tile(rng: np.random.Generator, var: TextureVariant = DEFAULT_VARIANT) -> np.ndarray:
     return 1.0 + 0.25 * fractal_noise(rng, TILE, 2.0, aniso=8.0) + 0.1 * fractal_noise(rng, TILE, 1.0)
 
 
-def _fruit_tile(rng: np.random.Generator) -> np.ndarray:
+def _fruit_tile(rng: np.random.Generator, var: TextureVariant = DEFAULT_VARIANT) -> np.ndarray:
     return 1.0 + 0.12 * fractal_noise(rng, TILE, 1.5)
 
 
-def _cloud_tile(rng: np.random.Generator) -> np.ndarray:
+def _cloud_tile(rng: np.random.Generator, var: TextureVariant = DEFAULT_VARIANT) -> np.ndarray:
     """Cloud cover in [0, 1] (0 = clear sky); not mean-normalised (see build_atlas)."""
     n = fractal_noise(rng, TILE, 3.2) + 0.35 * fractal_noise(rng, TILE, 1.8)
     return np.clip((n - 0.4) / 1.6, 0.0, 1.0)
@@ -202,13 +232,14 @@ _MAKERS = (_soil_tile, _path_tile, _grass_tile, _leaf_tile, _fruit_tile, _wood_t
 
 
 @lru_cache(maxsize=4)
-def build_atlas(seed: int, levels: int = 7) -> TextureAtlas:
-    """All material tiles with `levels` mip levels each, deterministic for `seed`."""
+def build_atlas(seed: int, levels: int = 7, variant: TextureVariant | None = None) -> TextureAtlas:
+    """All material tiles with `levels` mip levels each, deterministic for `seed` (and `variant`)."""
     rng = np.random.default_rng(seed)
+    var = variant or DEFAULT_VARIANT
     sizes = np.array([TILE >> k for k in range(levels)], dtype=np.int64)
     chunks, offsets, pos = [], np.zeros((len(_MAKERS), levels), dtype=np.int64), 0
     for m, make in enumerate(_MAKERS):
-        tile = make(rng).astype(np.float32)
+        tile = make(rng, var).astype(np.float32)
         if m != CLOUD:
             tile = np.clip(tile, 0.05, None)
             tile /= tile.mean()
