@@ -135,7 +135,7 @@
       max_wait: 30.0  # s a keyframe waits for its missing parts (and CameraInfo) before it is dropped (a number >= 0)
       starve_after: 10  # keyframes without a message on an input before one 'starved' warning (0 = off) (an integer >= 0)
     topics:
-      keyframe_left_image: osiris/keyframe/left/image_rect  # topic: left keyframe image (learned, grounded, vegetation)
+      keyframe_left_image: osiris/keyframe/left/image_rect  # topic: left keyframe image (all but ground_truth)
       keyframe_depth: osiris/keyframe/depth  # topic: keyframe depth (vegetation)
       keyframe_pose: osiris/keyframe/pose  # topic: keyframe pose (ground_truth)
       keyframe_left_camera_info: osiris/keyframe/left/camera_info  # topic: left keyframe CameraInfo

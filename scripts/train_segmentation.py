@@ -6,7 +6,7 @@
 Renders ``--farms`` random farms (``perception/segmentation/training_data.py``: random crops, shapes,
 colours, sun, textures, cameras) at the network's input size, ``--views`` images each (cached in
 ``--data``), trains with class-weighted cross-entropy (Adam, cosine learning rate, horizontal flips,
-random 1-2x windows of --crop size, photometric augmentation per batch: exposure, white balance,
+random 1-1.5x windows of --crop size, photometric augmentation per batch: exposure, white balance,
 per-class colour, blur, noise, JPEG),
 validates on ``--val-farms`` held-out random farms, exports ONNX (opset 17, input ``image``
 (1,3,H,W) RGB [0,1], output ``logits`` (1,C,H,W)) and writes the model card
@@ -72,13 +72,13 @@ def class_weights(labels: np.ndarray, n: int) -> np.ndarray:
 def random_crop(
     rng: np.random.Generator, image: np.ndarray, labels: np.ndarray, size: tuple[int, int]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """A random window (1x to 2x ``size``) resized to ``size``, flipped left-right half the time.
+    """A random window (1x to 1.5x ``size``) resized to ``size``, flipped left-right half the time.
 
-    Training on small windows is 4x cheaper than on whole images and varies scale and context."""
+    Training on windows is cheaper than on whole images and varies scale and context."""
     import cv2
 
     h, w = labels.shape
-    s = rng.uniform(1.0, min(2.0, h / size[1], w / size[0]))
+    s = rng.uniform(1.0, min(1.5, h / size[1], w / size[0]))
     cw, ch = int(size[0] * s), int(size[1] * s)
     x0, y0 = int(rng.integers(0, w - cw + 1)), int(rng.integers(0, h - ch + 1))
     im = cv2.resize(image[y0 : y0 + ch, x0 : x0 + cw], size, interpolation=cv2.INTER_AREA)
@@ -134,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         "--minutes", type=float, default=12.0, help="training time budget (the schedule follows it)"
     )
     ap.add_argument("--batch", type=int, default=12)
-    ap.add_argument("--crop", type=int, nargs=2, default=(128, 72), help="training crop (width height)")
+    ap.add_argument("--crop", type=int, nargs=2, default=(160, 96), help="training crop (w h), multiples of 16")
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--width", type=int, default=16, help="channels of the first U-Net level")
     ap.add_argument("--seed", type=int, default=1000, help="seed of the first training farm")
@@ -208,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         "schema": "osiris_model_card/1",
         "model": args.out.name,
         "task": "semantic segmentation of row-crop farm images (osiris_ros.semantics class ids)",
-        "architecture": f"U-Net, 4 levels, width {args.width}, {count_parameters(model)} parameters",
+        "architecture": f"U-Net, stride-2 stem + 4 levels, width {args.width}, {count_parameters(model)} parameters",
         "input": {
             "name": "image",
             "shape": [1, 3, INPUT_SIZE[1], INPUT_SIZE[0]],
@@ -230,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
             "randomised": "crop shapes/sizes, leaf and fruit colours, posts, path width, slope, sun "
             "azimuth/elevation/ambient (shadows), texture shapes, camera height/pitch/roll/yaw/focal; "
             "per batch: exposure, white balance, tone curve, saturation, per-class colour, blur, noise, "
-            "JPEG, horizontal flips, random 1-2x windows",
+            "JPEG, horizontal flips, random 1-1.5x windows",
         },
         "training": {
             "steps": step,

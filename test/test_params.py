@@ -161,8 +161,8 @@ def test_bad_parameter_stops_a_node_with_exit_2_and_one_line(node: str, param: s
 
 def test_wrong_farm_dir_is_a_startup_error(tmp_path: Path) -> None:
     result = subprocess.run(
-        [sys.executable, "-m", "osiris_ros.nodes.segmentation_node", "--ros-args", "-p",
-         f"farm_dir:={tmp_path / 'nowhere'}"],
+        [sys.executable, "-m", "osiris_ros.nodes.segmentation_node", "--ros-args",
+         "-p", "backend:=ground_truth", "-p", f"farm_dir:={tmp_path / 'nowhere'}"],
         capture_output=True, text=True, cwd=ROOT, timeout=120,
     )
     assert result.returncode == 2 and "Traceback" not in result.stderr

@@ -40,7 +40,8 @@ def frames(small_farm):  # noqa: F811
         out.append((f.left, depth, f.labels))
     renderer.pool.shutdown()
     cam = farm.camera
-    model = CameraModel(cam.width, cam.height, cam.K, np.zeros(5), cam.P(), "zed_left_camera_optical_frame")
+    frame = "zed_left_camera_optical_frame"
+    model = CameraModel(cam.width, cam.height, cam.K, cam.P(), np.zeros(5), frame_id=frame)
     return out, model
 
 
@@ -139,4 +140,4 @@ def test_bad_parameters_exit_2_with_one_line(args, message):
     )
     assert result.returncode == 2, result.stderr
     assert message in result.stderr and "Traceback" not in result.stderr, result.stderr
-    assert len([ln for ln in result.stderr.splitlines() if ln.startswith("cannot start")]) == 1
+    assert sum(message in ln for ln in result.stderr.splitlines()) == 1

@@ -33,7 +33,7 @@ from osiris_ros.perception.segmentation import SegmentationConfig, SegmentationI
 
 @dataclass(frozen=True)
 class SegmentationTopics:
-    keyframe_left_image: str = topic("keyframe_left_image", "left keyframe image (learned, grounded, vegetation)")
+    keyframe_left_image: str = topic("keyframe_left_image", "left keyframe image (all but ground_truth)")
     keyframe_depth: str = topic("keyframe_depth", "keyframe depth (vegetation)")
     keyframe_pose: str = topic("keyframe_pose", "keyframe pose (ground_truth)")
     keyframe_left_camera_info: str = topic("keyframe_left_camera_info", "left keyframe CameraInfo")

@@ -1,9 +1,11 @@
 """The learned segmenter's network: a small U-Net (Ronneberger et al., MICCAI 2015), ~0.5 M parameters.
 
 Training only (torch, the ``[train]`` extra); the product runs its ONNX export with onnxruntime
-(``learned.py``). Input: (N, 3, H, W) float32 RGB in [0, 1] with H, W multiples of 8; output:
-(N, C, H, W) class logits. Three 2x downsamplings (16-32-64-128 channels), two 3x3 conv + BN + ReLU
-per level, bilinear upsampling and skip concatenation in the decoder.
+(``learned.py``). Input: (N, 3, H, W) float32 RGB in [0, 1] with H, W multiples of 16; output:
+(N, C, H, W) class logits. A stride-2 stem convolution, then four levels (16-32-64-128 channels,
+three 2x downsamplings), two 3x3 conv + BN + ReLU per level, bilinear upsampling and skip
+concatenation in the decoder, the logits upsampled 2x to the input: the levels run on a quarter of
+the pixels, which makes training and inference 4x cheaper on a CPU at the same parameter count.
 """
 
 from __future__ import annotations
@@ -27,8 +29,11 @@ class UNet(nn.Module):
     def __init__(self, classes: int, width: int = 16) -> None:
         super().__init__()
         c = [width, 2 * width, 4 * width, 8 * width]
+        self.stem = nn.Sequential(
+            nn.Conv2d(3, c[0], 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(c[0]), nn.ReLU(inplace=True)
+        )
         self.enc = nn.ModuleList(
-            [_block(3, c[0]), _block(c[0], c[1]), _block(c[1], c[2]), _block(c[2], c[3])]
+            [_block(c[0], c[0]), _block(c[0], c[1]), _block(c[1], c[2]), _block(c[2], c[3])]
         )
         self.dec = nn.ModuleList(
             [_block(c[3] + c[2], c[2]), _block(c[2] + c[1], c[1]), _block(c[1] + c[0], c[0])]
@@ -39,12 +44,13 @@ class UNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         skips = []
+        x = self.stem(x)
         for i, enc in enumerate(self.enc):
             x = enc(x if i == 0 else self.pool(x))
             skips.append(x)
         for dec, skip in zip(self.dec, reversed(skips[:-1]), strict=True):
             x = dec(torch.cat([self.up(x), skip], dim=1))
-        return self.head(x)
+        return self.up(self.head(x))
 
 
 def count_parameters(model: nn.Module) -> int:
