@@ -104,22 +104,14 @@ def predict(torch, model, images: np.ndarray, batch: int = 32) -> np.ndarray:
 
 
 def export_onnx(torch, model, path: Path) -> None:
+    """ONNX with dynamic height and width (any multiple of 16; the card's size is the nominal one)."""
     model.eval()
     dummy = torch.zeros(1, 3, INPUT_SIZE[1], INPUT_SIZE[0])
-    try:
-        torch.onnx.export(
-            model,
-            dummy,
-            str(path),
-            input_names=["image"],
-            output_names=["logits"],
-            opset_version=17,
-            dynamo=False,
-        )
-    except TypeError:  # an exporter without the dynamo switch
-        torch.onnx.export(
-            model, dummy, str(path), input_names=["image"], output_names=["logits"], opset_version=17
-        )
+    axes = {"image": {2: "height", 3: "width"}, "logits": {2: "height", 3: "width"}}
+    torch.onnx.export(
+        model, dummy, str(path), input_names=["image"], output_names=["logits"], opset_version=17,
+        dynamic_axes=axes, dynamo=False,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -134,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         "--minutes", type=float, default=12.0, help="training time budget (the schedule follows it)"
     )
     ap.add_argument("--batch", type=int, default=12)
-    ap.add_argument("--crop", type=int, nargs=2, default=(160, 96), help="training crop (w h), multiples of 16")
+    ap.add_argument("--crop", type=int, nargs=2, default=(160, 96), help="training crop (w h), x16")
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--width", type=int, default=16, help="channels of the first U-Net level")
     ap.add_argument("--seed", type=int, default=1000, help="seed of the first training farm")
@@ -208,7 +200,8 @@ def main(argv: list[str] | None = None) -> int:
         "schema": "osiris_model_card/1",
         "model": args.out.name,
         "task": "semantic segmentation of row-crop farm images (osiris_ros.semantics class ids)",
-        "architecture": f"U-Net, stride-2 stem + 4 levels, width {args.width}, {count_parameters(model)} parameters",
+        "architecture": f"U-Net, stride-2 stem + 4 levels, width {args.width}, "
+        f"{count_parameters(model)} parameters",
         "input": {
             "name": "image",
             "shape": [1, 3, INPUT_SIZE[1], INPUT_SIZE[0]],

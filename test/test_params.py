@@ -114,6 +114,7 @@ def test_shipped_params_file_is_generated_from_the_declarations() -> None:
     [
         ("keyframe_node", []),
         ("depth_node", []),
+        ("segmentation_node", []),
         ("mapping_node", []),
         ("clustering_node", []),
         ("scene_graph_node", []),

@@ -154,3 +154,20 @@ def segmentation_benchmarks(
             SegmentationInput(camera, image, depth)
         )
     return out
+
+
+def add_arguments(parser) -> None:
+    """The segmentation options of ``scripts/eval_perception.py``."""
+    parser.add_argument("--segmentation", nargs="*", default=None, choices=("learned", "vegetation"),
+                        help="segmentation backends to score on rendered styles (none given: both)")
+    parser.add_argument("--styles", nargs="+", default=list(STYLES), choices=list(STYLES),
+                        help="farm styles: demo (the generator's default look), unseen_style (held out)")
+    parser.add_argument("--style-frames", type=int, default=8, help="VGA views per style")
+
+
+def run(args, root: Path, log=print) -> dict | None:
+    """``summary["segmentation"]`` of ``scripts/eval_perception.py`` (None if not asked for)."""
+    if args.segmentation is None:
+        return None
+    backends = args.segmentation or ["learned", "vegetation"]
+    return eval_styles(root, backends, args.style_frames, args.styles, log)

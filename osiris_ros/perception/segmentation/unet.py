@@ -30,7 +30,9 @@ class UNet(nn.Module):
         super().__init__()
         c = [width, 2 * width, 4 * width, 8 * width]
         self.stem = nn.Sequential(
-            nn.Conv2d(3, c[0], 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(c[0]), nn.ReLU(inplace=True)
+            nn.Conv2d(3, c[0], 3, stride=2, padding=1, bias=False),
+            nn.BatchNorm2d(c[0]),
+            nn.ReLU(inplace=True),
         )
         self.enc = nn.ModuleList(
             [_block(c[0], c[0]), _block(c[0], c[1]), _block(c[1], c[2]), _block(c[2], c[3])]
