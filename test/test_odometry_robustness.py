@@ -231,3 +231,124 @@ def test_dead_reckoning_is_bounded_in_time(small_farm):  # noqa: F811
     moving = int(0.5e9 // dt)
     assert np.all(np.diff(x[:moving]) > 0.03)  # ~1 m/s continued for 0.5 s
     assert np.allclose(x[moving + 1 :], x[moving + 1])  # then held
+
+
+def _window_errors(ba, truth) -> list[float]:
+    from osiris_ros.odometry.tracking import invert
+
+    pairs = zip(ba.window, truth, strict=True)
+    return [float(np.linalg.norm(invert(o.T_cw)[:3, 3] - T[:3, 3])) for o, T in pairs]
+
+
+def test_local_bundle_adjustment_removes_pose_drift_on_synthetic_geometry():
+    """Five keyframes with 2-3 cm pose errors and exact stereo/mono observations (0.3 px noise):
+    the window's free poses come back to within a few millimetres, the fixed one does not move."""
+    from osiris_ros.odometry.local_ba import BAConfig, KeyframeObservations, LocalBundleAdjuster
+    from osiris_ros.odometry.tracking import invert, transform
+    from osiris_ros.odometry.world import base_T_camera, rot_y
+
+    rng = np.random.default_rng(0)
+    cam = _camera()
+    X = np.column_stack([rng.uniform(-3, 3, 300), rng.uniform(-1, 1, 300), rng.uniform(2, 10, 300)])
+    for planar in (False, True):
+        lm = LocalMap(10)
+        ids = lm.add(X + rng.normal(0, 0.03, X.shape), np.zeros((300, 32), np.uint8), 0)
+        ba = LocalBundleAdjuster(cam, BAConfig(planar_prior=planar, max_evaluations=5))
+        truth = []
+        for k in range(5):
+            T = np.eye(4)
+            T[:3, :3] = rot_y(np.radians(2 * k))
+            T[:3, 3] = [0.05 * k, 0, 0.3 * k]
+            truth.append(T)
+            noisy = T.copy()
+            if k:
+                noisy[:3, 3] += rng.normal(0, 0.02, 3)
+            pc = transform(invert(T), X)
+            uv = cam.project(pc) + rng.normal(0, 0.3, (300, 2))
+            ur = np.where(np.arange(300) % 2 == 0, uv[:, 0] - cam.fx * cam.baseline / pc[:, 2], np.nan)
+            ba.add(KeyframeObservations(k, invert(noisy), ids, uv, np.ones(300), ur))
+        before = _window_errors(ba, truth)
+        assert ba.optimise(lm, base_T_camera(0.7, 0.0))
+        after = _window_errors(ba, truth)
+        assert after[0] == pytest.approx(0.0, abs=1e-12)  # the gauge keyframe is fixed
+        assert max(before[1:]) > 0.015 and max(after[1:]) < 0.005
+        assert ba.last_cost[1] < 0.05 * ba.last_cost[0]
+
+
+def test_low_texture_refill_finds_corners_where_the_fast_threshold_finds_none():
+    """A faint texture (contrast ~6 grey levels, like grass in shade): the low-threshold refill of
+    under-filled cells gives many more, well spread keypoints."""
+    import cv2
+
+    from osiris_ros.odometry.features import FeatureConfig, OrbExtractor
+
+    rng = np.random.default_rng(2)
+    img = rng.normal(0, 1, (376, 672)).astype(np.float32)
+    img = cv2.GaussianBlur(img, (0, 0), 2.0)
+    img = np.clip(110 + 6 * img / img.std(), 0, 255).astype(np.uint8)
+    plain = OrbExtractor(FeatureConfig(refill_fraction=0.0)).detect(img)
+    refilled = OrbExtractor(FeatureConfig()).detect(img)
+
+    def cells(f):
+        return len(np.unique((f.xy[:, 1] // 48).astype(int) * 14 + (f.xy[:, 0] // 48).astype(int)))
+
+    assert len(refilled) >= 2 * max(len(plain), 50)
+    assert cells(refilled) >= 0.8 * 14 * 8 > cells(plain)
+
+
+def test_wheel_odometry_carries_the_pose_through_blind_frames(small_farm):  # noqa: F811
+    """With wheel odometry (here the ground truth) as the prior, 1.3 s of covered lens are
+    bridged by it (status 'odometry', not 'lost'), and vision takes over again afterwards."""
+    from osiris_ros.odometry.offline import BagTopics, ground_truth, read_camera, stereo_frames
+    from osiris_ros.odometry.vo import StereoVO
+    from osiris_ros.playback.bag_source import BagSource
+
+    with BagSource(small_farm.bag) as bag:
+        cam = read_camera(bag, BagTopics())
+        frames = list(stereo_frames(bag, BagTopics()))
+        gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
+    gt = dict(zip(gt_stamps.tolist(), gt_poses, strict=True))
+    vo = StereoVO(cam)
+    blank = np.full_like(frames[0].left, 128)
+    out = []
+    for k, f in enumerate(frames):
+        blind = 10 <= k < 30
+        left, right = (blank, blank) if blind else (f.left, f.right)
+        out.append(vo.process(f.stamp_ns, left, right, gt[f.stamp_ns]))
+    statuses = [r.status for r in out]
+    assert set(statuses[10:30]) == {"odometry"} and "lost" not in statuses
+    assert set(statuses[31:]) <= {"ok", "recovered"}
+    err = [np.linalg.norm(r.pose_base[:3, 3] - gt[r.stamp_ns][:3, 3]) for r in out]
+    assert max(err) < 0.05
+
+
+def test_car_like_wide_baseline_fast_run_is_tracked_within_one_percent(tmp_path_factory):
+    """The vo_car stress profile (0.54 m baseline, 10 Hz, 1.2 m per frame), rendered small: no loss,
+    aligned ATE <= 1 % of the distance, and the evaluation copes with > 1 m frame steps."""
+    from osiris_ros.odometry.offline import (
+        BagTopics,
+        evaluate,
+        ground_truth,
+        mount_from_tf,
+        read_camera,
+        stereo_frames,
+    )
+    from osiris_ros.odometry.vo import StereoVO, VOConfig
+    from osiris_ros.playback.bag_source import BagSource
+    from osiris_ros.sim.dataset import make_farm_bag
+
+    profile = Path(__file__).resolve().parents[1] / "config" / "farms" / "vo_car.yaml"
+    out = tmp_path_factory.mktemp("vo_car")
+    run = make_farm_bag(profile, out, resolution="620x188", duration=2.5, log=lambda *_: None)
+    with BagSource(run.bag) as bag:
+        cfg = VOConfig(mount=mount_from_tf(bag, BagTopics()))
+        cam = read_camera(bag, BagTopics())
+        frames = list(stereo_frames(bag, BagTopics()))
+        gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
+    assert cam.baseline == pytest.approx(0.54) and cfg.mount.camera_height == pytest.approx(1.65)
+    vo = StereoVO(cam, cfg)
+    fig = evaluate([vo.process(f.stamp_ns, f.left, f.right) for f in frames], gt_stamps, gt_poses)
+    assert fig["max_frame_step_m"] > 1.0 and fig["distance_m"] > 25.0
+    assert fig["tracking_losses"] == 0
+    assert fig["ate_rmse_m"] <= 0.01 * fig["distance_m"]
+    assert fig["rpe_frame_trans_rmse_m"] < 0.05
