@@ -221,3 +221,43 @@ def test_keyframe_node_takes_ego_motion_from_an_odometry_topic(small_farm, spawn
     assert stamp_to_ns(h.kf_pose[0].header.stamp) == stamps[0]
     steps = [np.linalg.norm(b[:3, 3] - a[:3, 3]) for a, b in zip(kf, kf[1:], strict=False)]
     assert steps and all(0.4 <= s < 0.4 + 0.1 for s in steps)
+
+
+def test_keyframe_node_fuses_wheel_odometry_as_prior_and_fallback(small_farm, spawn_node, harness):  # noqa: F811
+    """odometry_source vo+topic: the VO runs with the topic as its motion prior; while the images are
+    blank (lens covered) the pose follows that odometry, and every frame gets an odometry message."""
+    from nav_msgs.msg import Odometry
+
+    from msg_adapters.poses import matrix_to_odometry
+    from osiris_ros.nodes.qos import reliable_qos
+    from osiris_ros.odometry.offline import ground_truth
+
+    frames, linfo, rinfo = read_frames(small_farm.bag, N_FRAMES)
+    with BagSource(small_farm.bag) as bag:
+        gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
+    gt = dict(zip(gt_stamps.tolist(), gt_poses, strict=True))
+    args = ["-p", "reliable_sensors:=true", "-p", "odometry_source:=vo+topic",
+            "-p", "topics.external_odometry:=/test/wheel_odom"]
+    proc = spawn_node("osiris_ros.nodes.keyframe_node", ["--ros-args", *args])
+    h = harness
+    pub_odom = h.node.create_publisher(Odometry, "/test/wheel_odom", reliable_qos())
+    assert h.wait_connected() and h.spin_until(lambda: pub_odom.get_subscription_count() > 0, 10.0), (
+        proc.log()
+    )
+    h.publish_infos(linfo, rinfo, frames[0][0])
+    h.spin_until(lambda: False, 0.5)
+    for k, (stamp, f) in enumerate(frames):
+        pub_odom.publish(matrix_to_odometry(gt[stamp], stamp, "odom", "base_link"))
+        left, right = f["left"][..., :3].copy(), f["right"][..., :3].copy()
+        if 5 <= k < 9:
+            left, right = np.full_like(left, 128), np.full_like(right, 128)
+        h.publish_pair(stamp, left, right)
+        n = k + 1
+        assert h.spin_until(lambda: len(h.odom) >= n, 15.0), proc.log()  # noqa: B023
+    stamps = [stamp_to_ns(o.header.stamp) for o in h.odom]
+    assert stamps == [s for s, _ in frames]
+    T0_inv = np.linalg.inv(gt[stamps[0]])
+    pairs = zip(h.odom, stamps, strict=True)
+    err = [np.linalg.norm(odometry_to_matrix(o)[:3, 3] - (T0_inv @ gt[s])[:3, 3]) for o, s in pairs]
+    assert max(err) < 0.03, err
+    assert "tracking lost" not in proc.log()
