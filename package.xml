@@ -32,6 +32,7 @@
   <!-- pip-only dependencies (rosdep "-pip" keys; `pip install -r requirements.txt` pins them) -->
   <exec_depend>python3-open3d-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-onnxruntime-pip</exec_depend>
   <!-- Not rosdep keys, so not declared here: rerun-sdk (recordings), evo (trajectory metrics) and,
        for tests, spark-dsg. They come from PyPI: `pip install -r requirements.txt`. -->
 

@@ -26,7 +26,6 @@ from typing import Any
 import yaml
 
 from osiris_ros import paths
-from osiris_ros.nodes import depth_node, segmentation_node
 from osiris_ros.nodes.topics import DEFAULTS as STREAMS
 
 PACKAGE = paths.PACKAGE
@@ -62,12 +61,21 @@ COMPOSED_EXECUTABLE = "composed"
 
 # Backends of the perception nodes, as the nodes declare them. The product's own perception (what a
 # user runs on a real ZED bag) is the first of each preference list the node offers; ``ground_truth``
-# renders the simulator's exact answer (synthetic runs only) and is the fallback where the product's
-# backend is not there yet (semantics, until a learned segmenter ships).
-DEPTH_BACKENDS = tuple(depth_node.BACKENDS)
-SEMANTICS_BACKENDS = tuple(segmentation_node.BACKENDS)
+# renders the simulator's exact answer (synthetic runs only: the exact-input reference).
 PRODUCT_DEPTH = ("onnx", "sgbm")
-PRODUCT_SEMANTICS = ("learned", "prompted")
+PRODUCT_SEMANTICS = ("learned", "grounded", "vegetation")
+
+
+def backends(node: str) -> tuple[str, ...]:
+    """The choices of ``node``'s ``backend`` parameter, as the node declares it."""
+    from osiris_ros.nodes.params_file import node_parameters
+
+    param = next(p for p in node_parameters(node) if p.name == "backend")
+    return tuple(param.setting.choices or (param.default,))
+
+
+DEPTH_BACKENDS = backends("depth_node")
+SEMANTICS_BACKENDS = backends("segmentation_node")
 DEFAULT_DEPTH = next((b for b in PRODUCT_DEPTH if b in DEPTH_BACKENDS), DEPTH_BACKENDS[0])
 DEFAULT_SEMANTICS = next((b for b in PRODUCT_SEMANTICS if b in SEMANTICS_BACKENDS), SEMANTICS_BACKENDS[0])
 

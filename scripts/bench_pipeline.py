@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import threading
 import time
@@ -113,6 +114,7 @@ def main() -> int:
     p.add_argument("--no-lockstep", action="store_true", help="skip the lock-step reference run")
     p.add_argument("--two-hosts", action="store_true", help="also perception on another 'host' (root)")
     args = p.parse_args()
+    os.environ.setdefault("ROS_DOMAIN_ID", str(201 + os.getpid() % 31))  # a domain of its own; tests: 1-200
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rates = sorted(float(r) for r in args.rates.split(","))

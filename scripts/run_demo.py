@@ -83,7 +83,7 @@ def make_demo_data(profile: str, data: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     # A demo talks to nobody else: a DDS domain of its own unless one is set (shared machines).
-    os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+    os.environ.setdefault("ROS_DOMAIN_ID", str(201 + os.getpid() % 31))  # the tests use 1-200
     data, out = Path(args.data), Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()

@@ -15,12 +15,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import psutil
 from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synthetic farm)
 
 from osiris_ros.launching import run_pipeline
 from osiris_ros.pipeline import PIPELINE, RunOptions
 from osiris_ros.playback.bag_source import BagSource
+from osiris_ros.viz.run_outputs import make_outputs
 
 ROOT = Path(__file__).resolve().parents[1]
 N_FRAMES = 45
@@ -65,6 +67,28 @@ def test_launcher_runs_every_node_and_every_keyframe_reaches_the_saved_graph(sma
     for topic in ("/osiris/keyframe/pose", "/osiris/keyframe/depth", "/osiris/keyframe/semantics",
                   "/osiris/mesh/updated_vertices", "/osiris/objects", "/osiris/places"):
         assert counts[topic] == keyframes, topic
+    _check_pictures(tmp_path / "out", result)
+
+
+def _check_pictures(out: Path, result) -> None:
+    """The bird's-eye PNG, the rerun recording (it verifies, every layer is in it), the RViz set-up."""
+    import cv2
+
+    made = make_outputs(out, "test")
+    png = cv2.imread(str(made["birdseye"]))
+    assert png is not None and png.shape[0] > 500 and png.shape[1] > 500
+    assert len(np.unique(png.reshape(-1, 3), axis=0)) > 50  # a picture, not a blank page
+    rerun = Path(sys.executable).parent / "rerun"
+    assert subprocess.run([str(rerun), "rrd", "verify", str(made["rerun"])], capture_output=True,
+                          timeout=120).returncode == 0
+    printed = subprocess.run([str(rerun), "rrd", "print", str(made["rerun"])], capture_output=True,
+                             text=True, timeout=120).stdout
+    for entity in ("/world/camera/image/rgb", "/world/camera/image/depth", "/world/camera/image/semantics",
+                   "/world/map/vertices", "/world/graph/plants", "/world/graph/lines", "/world/trajectory"):
+        assert entity in printed, entity
+    if result.layers.get("rows"):
+        assert "/world/graph/rows" in printed
+    assert made["rviz"].read_text().count("/osiris/") >= 6
 
 
 def _stamps(bag_path: Path, topic: str) -> list[int]:
