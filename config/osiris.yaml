@@ -222,6 +222,6 @@
     queue_depth: 10  # publisher history depth (an integer >= 1)
     wait_for_subscribers: 0.0  # s; before playing, wait up to this long until every topic of wait_topics has a subscriber (and, in lock-step, lockstep_topic a publisher) (a number >= 0)
     wait_topics: []  # topics (as published) to wait for; [] = the bag's camera topics, else all played; + /clock
-    wait_for_nodes: [keyframe_node, depth_node, segmentation_node, mapping_node, clustering_node, scene_graph_node]  # with wait_for_subscribers > 0: also wait until these nodes announced themselves ready on osiris/ready (stage loaded, inputs connected)
+    wait_for_nodes: []  # with wait_for_subscribers > 0: also wait until these nodes announced themselves ready on osiris/ready (stage loaded, inputs connected); [''] = none
     exit_on_end: true  # exit after the done signal
     done_topic: bag_player/done  # output, latched: std_msgs/Empty at the end of the bag

@@ -287,6 +287,7 @@ def overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
             # lock-step waits (bounded) until every node announced itself ready (osiris/ready): loading
             # and DDS discovery take long on a loaded machine
             "wait_for_subscribers": 180.0 if opts.lockstep else 30.0,
+            "wait_for_nodes": [n.name for n in PIPELINE] if opts.lockstep else [""],
         },
     }
     if saves_mesh():

@@ -38,9 +38,6 @@ from osiris_ros.playback.bag_source import BagSource, TopicInfo
 from osiris_ros.playback.scheduler import NS_PER_S, PlaybackConfig, Player, header_stamp_ns, parse_remaps
 from osiris_ros.settings import setting
 
-PIPELINE_NODES = (
-    "keyframe_node", "depth_node", "segmentation_node", "mapping_node", "clustering_node", "scene_graph_node"
-)
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 CAMERA_TYPES = (*IMAGE_TYPES, "sensor_msgs/msg/CameraInfo")
 ACK_TIMEOUT = Duration(seconds=5.0)  # how long the end of the bag waits for reliable delivery
@@ -95,8 +92,8 @@ class BagPlayerConfig:
     wait_topics: tuple[str, ...] = setting(
         (), "topics (as published) to wait for; [] = the bag's camera topics, else all played; + /clock")
     wait_for_nodes: tuple[str, ...] = setting(
-        PIPELINE_NODES, "with wait_for_subscribers > 0: also wait until these nodes announced themselves "
-        "ready on osiris/ready (stage loaded, inputs connected)")
+        (), "with wait_for_subscribers > 0: also wait until these nodes announced themselves "
+        "ready on osiris/ready (stage loaded, inputs connected); [''] = none")
     exit_on_end: bool = setting(True, "exit after the done signal")
     done_topic: str = setting(DEFAULTS["bag_done"], "output, latched: std_msgs/Empty at the end of the bag")
 
@@ -164,7 +161,8 @@ class BagPlayerNode(OsirisNode):
         self._keyframes: set[int] = set()  # keyframe stamps seen (lock-step waits for the pipeline)
         self._pipeline_done: set[int] = set()
         self._deferred: set[int] = set()  # odometry-acknowledged keyframes the pipeline has not finished
-        self._wait_for_nodes = set(cfg.wait_for_nodes) if cfg.wait_for_subscribers > 0 else set()
+        # [''] (a params file or -p cannot give an empty list) waits for no node
+        self._wait_for_nodes = {n for n in cfg.wait_for_nodes if n} if cfg.wait_for_subscribers > 0 else set()
         self.ready_nodes: set[str] = set()
         if self._wait_for_nodes:
             self.create_subscription(String, DEFAULTS["ready"], self._on_ready, LATCHED_QOS)

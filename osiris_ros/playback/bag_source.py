@@ -9,11 +9,17 @@ definitions and else from the ROS 2 Jazzy type store.
 One real-world quirk is handled: rosbag2 directories whose ``metadata.yaml`` QoS profiles differ
 from the ones stored in the database (upstream rosbag2 test bags) make rosbags match no
 connection and yield nothing; such bags are read from their storage files instead, with a warning.
+
+Damaged files: a corrupted chunk in the middle of an MCAP file is skipped with a warning naming its
+byte offset (the other chunks play); a truncated file is refused at open with a message saying
+"truncated" (its summary and footer are missing).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Collection, Iterator
+import heapq
+import types
+from collections.abc import Callable, Collection, Generator, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -22,6 +28,7 @@ from rosbags.convert.converter import STATIC_MSGTYPE_RENAMES, generate_message_c
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import ConnectionExtRosbag1, ConnectionExtRosbag2, QosDurability
 from rosbags.rosbag2.reader import DirectoryReader
+from rosbags.rosbag2.storage_mcap import McapReader, msgsrc
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
@@ -99,7 +106,9 @@ class BagSource:
         except BagError:
             raise
         except Exception as err:  # rosbags raises several unrelated exception types
-            raise BagError(f"cannot open bag {str(self.path)!r}: {err}") from err
+            raise BagError(f"cannot open bag {str(self.path)!r}: {_describe(err)}") from err
+        for storage in _mcap_storages(reader):
+            storage.messages = types.MethodType(_chunk_skipping_messages(self.warnings), storage)
         self._reader = reader
         self._prepare_topics(reader)
 
@@ -221,3 +230,65 @@ def _rosbag2_storage_paths_if_qos_mismatch(reader: AnyReader) -> list[Path]:
             )
         paths.extend(Path(s.path) for s in directory.storages)
     return paths
+
+
+def _describe(err: Exception) -> str:
+    text = str(err)
+    if "truncat" in text.lower() or "magic" in text.lower() or "footer" in text.lower():
+        return f"the file is truncated or its end is damaged ({text})"
+    return text
+
+
+def _mcap_storages(reader: AnyReader) -> list[McapReader]:
+    """The MCAP storage readers under ``reader`` (rosbag2 directories or bare ``.mcap`` files)."""
+    out = []
+    for sub in getattr(reader, "readers", []):
+        storage = getattr(sub, "storage", None)
+        out.extend(s for s in [storage, *getattr(storage, "storages", [])] if isinstance(s, McapReader))
+    return out
+
+
+def _chunk_skipping_messages(warnings: list[str]) -> Callable:
+    """``McapReader.messages`` that skips a chunk it cannot read, with a warning naming its offset.
+
+    The same merge of per-chunk message streams as rosbags' (``storage_mcap.msgsrc``), each stream
+    guarded: a corrupt chunk ends its own stream, not the playback.
+    """
+
+    def guarded(chunk, source: Generator, path: str) -> Generator:
+        try:
+            yield from source
+        except Exception as err:  # noqa: BLE001 - any decoding error of this chunk's bytes
+            warnings.append(
+                f"bag {path}: skipped a corrupted chunk at byte offset {chunk.chunk_start_offset} "
+                f"({chunk.chunk_length} bytes, log times {chunk.message_start_time}.."
+                f"{chunk.message_end_time} ns): {type(err).__name__}: {err}"
+            )
+
+    def messages(self: McapReader, connections, start=None, stop=None):
+        if not self.chunks:  # unindexed file: rosbags' sequential scan
+            yield from McapReader.messages(self, connections, start, stop)
+            return
+        channel_map = {conn.id: conn for conn in connections}
+        sources = [
+            guarded(
+                x,
+                msgsrc(
+                    x,
+                    channel_map,
+                    x.message_start_time if start is None else start,
+                    x.message_end_time + 1 if stop is None else stop,
+                    self.bio,
+                ),
+                str(self.path),
+            )
+            for x in self.chunks
+            if (start is None or start < x.message_end_time + 1)
+            and (stop is None or x.message_start_time < stop)
+            and any(x.channel_count.get(cid, 0) for cid in channel_map)
+        ]
+        for timestamp, offset, connection, data in heapq.merge(*sources):
+            if offset:
+                yield connection, timestamp, data
+
+    return messages
