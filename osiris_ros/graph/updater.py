@@ -12,14 +12,8 @@ Per keyframe (one :meth:`SceneGraphUpdater.update` call, one :class:`Delta`):
    edges plant->line, line->row (a line may be in two rows), row->section, and path->row for places
    lying inside a row's lane.
 
-The ``/osiris/places`` JSON document this module reads (written by the mapping stage)::
-
-    {"schema": "osiris_places/1", "stamp": {"sec": int, "nanosec": int}, "frame_id": "odom",
-     "nodes": [{"id": int, "position": [x, y, z],           # id: stable place id of the mapper
-                "distance": float, "num_basis_points": int,  # optional (GVD clearance, basis points)
-                "mesh_vertex": {"id": int, "position": [x, y, z], "label": int}}],   # optional
-     "edges": [[id, id], ...],                               # traversability edges between places
-     "removed": [id, ...]}                                   # places that no longer exist
+The ``/osiris/places`` document it reads is parsed by ``osiris_ros/mapping/places_msg.py`` (the one
+places codec, shared with the mapping stage that writes it).
 """
 
 from __future__ import annotations
@@ -41,98 +35,19 @@ from osiris_ros.graph.scene_graph import (
     SceneGraph,
     SectionAttrs,
 )
+from osiris_ros.mapping.places_msg import (  # noqa: F401 (re-exported: the places codec lives there)
+    PLACES_SCHEMA,
+    MeshLink,
+    PlaceRecord,
+    PlacesMessage,
+    places_from_json,
+)
 from osiris_ros.objects.messages import ObjectsMessage
 from osiris_ros.reasoning.lines import PlantingLine
 from osiris_ros.reasoning.rows import Row
 from osiris_ros.reasoning.scene import SceneConfig, SceneReasoner
 from osiris_ros.reasoning.sections import Section
 from osiris_ros.settings import setting
-from osiris_ros.validation import (
-    MAX_COORDINATE_M,
-    parse_document,
-    parse_id,
-    parse_int,
-    parse_label,
-    parse_number,
-    parse_point,
-    parse_stamp,
-)
-
-PLACES_SCHEMA = "osiris_places/1"
-
-
-@dataclass(frozen=True)
-class MeshLink:
-    vertex_id: int
-    position: tuple[float, float, float]
-    label: int = 0
-
-
-@dataclass(frozen=True)
-class PlaceRecord:
-    id: int
-    position: tuple[float, float, float]
-    distance: float = 0.0
-    num_basis_points: int = 0
-    mesh_vertex: MeshLink | None = None
-
-
-@dataclass(frozen=True)
-class PlacesMessage:
-    stamp_ns: int
-    frame_id: str = "odom"
-    nodes: tuple[PlaceRecord, ...] = ()
-    edges: tuple[tuple[int, int], ...] = ()
-    removed: tuple[int, ...] = ()
-
-
-def places_from_json(text: str) -> PlacesMessage:
-    """Parse and validate an ``/osiris/places`` document; ValueError says what is wrong."""
-    doc = parse_document(text, "/osiris/places", PLACES_SCHEMA)
-    stamp_ns = parse_stamp(doc, "/osiris/places")
-    nodes_doc, edges_doc = doc.get("nodes", []), doc.get("edges", [])
-    if not isinstance(nodes_doc, list) or not isinstance(edges_doc, list):
-        raise ValueError("/osiris/places: 'nodes' and 'edges' must be lists")
-    nodes = []
-    for k, n in enumerate(nodes_doc):
-        where = f"/osiris/places nodes[{k}]"
-        if not isinstance(n, dict) or not {"id", "position"} <= n.keys():
-            raise ValueError(f"{where}: expected {{'id', 'position', ...}}, got {n!r}")
-        link = n.get("mesh_vertex")
-        if link is not None:
-            if not isinstance(link, dict) or not {"id", "position"} <= link.keys():
-                raise ValueError(f"{where}.mesh_vertex: expected {{'id', 'position', 'label'}}, got {link!r}")
-            link = MeshLink(
-                parse_id(link["id"], f"{where}.mesh_vertex.id"),
-                parse_point(link["position"], f"{where}.mesh_vertex.position"),
-                parse_label(link.get("label", 0), f"{where}.mesh_vertex.label"),
-            )
-        distance = parse_number(n.get("distance", 0.0), f"{where}.distance", 0.0, MAX_COORDINATE_M)
-        nodes.append(
-            PlaceRecord(
-                parse_id(n["id"], f"{where}.id"),
-                parse_point(n["position"], f"{where}.position"),
-                distance,
-                parse_int(n.get("num_basis_points", 0), f"{where}.num_basis_points", 0),
-                link,
-            )
-        )
-    edges = []
-    for k, e in enumerate(edges_doc):
-        if not (isinstance(e, list) and len(e) == 2):
-            raise ValueError(f"/osiris/places edges[{k}]: expected [id, id], got {e!r}")
-        where = f"/osiris/places edges[{k}]"
-        edges.append((parse_id(e[0], where), parse_id(e[1], where)))
-    removed = doc.get("removed", [])
-    if not isinstance(removed, list):
-        raise ValueError("/osiris/places: 'removed' must be a list of ids")
-    return PlacesMessage(
-        stamp_ns,
-        str(doc.get("frame_id", "odom")),
-        tuple(nodes),
-        tuple(edges),
-        tuple(parse_id(r, "/osiris/places removed") for r in removed),
-    )
 
 
 @dataclass
@@ -258,6 +173,10 @@ class SceneGraphUpdater:
                 for m in old - {mesh}:
                     g.remove_edge(node, m)
                 self._drop_orphan_mesh(old - {mesh})
+        for a, b in msg.removed_edges:
+            na, nb = g.find(Layer.PATHS, a), g.find(Layer.PATHS, b)
+            if na is not None and nb is not None:
+                g.remove_edge(na, nb)
         for a, b in msg.edges:
             na, nb = g.find(Layer.PATHS, a), g.find(Layer.PATHS, b)
             if na is None or nb is None or na == nb:

@@ -1,0 +1,259 @@
+"""The mapping stage (paper III-A, III-B): layers 1-2 from each keyframe, without ROS.
+
+Per keyframe, :meth:`Mapper.process`:
+
+1. fuses the keyframe's depth and class images into the semantic TSDF (``mapping/tsdf.py``);
+2. extracts the mesh of the active blocks (marching cubes), labels its vertices by class votes and
+   gives them stable ids (``mapping/mesh.py``); blocks beyond the active radius have their mesh
+   archived and leave the TSDF;
+3. builds the robot-centred occupancy window of the surface (``OccupancyWindow``), its ESDF, GVD and
+   sparse path graph (``mapping/esdf.py``, ``gvd.py``, ``path_graph.py``), and links every path node
+   to its nearest mesh vertex (layer 1 <-> 2, a k-d tree over the active mesh);
+4. returns a :class:`MapperUpdate`: the mesh vertices this keyframe created or changed (what the plant
+   clustering consumes), the ids of vertices that vanished from the surface (republished with the
+   class ``unknown`` so that consumers drop them), the active mesh, the places message, timings.
+
+The same object runs in mapping_node, offline (``scripts/eval_mapping.py``) and in benchmarks.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from osiris_ros.mapping.mesh import (
+    Mesh,
+    MeshArchive,
+    SerialIds,
+    edge_keys,
+    edge_of_vertices,
+    merge_meshes,
+    save_ply,
+)
+from osiris_ros.mapping.places_msg import MeshLink, PlaceRecord, PlacesMessage
+from osiris_ros.mapping.tsdf import SemanticTsdf, TsdfConfig
+
+UNKNOWN_LABEL = 0
+
+
+@dataclass(frozen=True)
+class MapperConfig:
+    """``tsdf``: the semantic TSDF. ``window_radius`` [m]: horizontal radius of the occupancy window
+    handed to the ESDF (at most the TSDF's active radius). ``vertex_move_threshold`` [m]: a vertex
+    that moved less than this and kept its label is not republished. ``paths``: build layer 2
+    (ESDF, GVD, path graph); ``esdf``/``gvd``/``path_graph``: their configs (None = defaults)."""
+
+    tsdf: TsdfConfig = field(default_factory=TsdfConfig)
+    window_radius: float = 8.0
+    vertex_move_threshold: float = 0.01
+    paths: bool = False
+    esdf: Any = None
+    gvd: Any = None
+    path_graph: Any = None
+
+    def __post_init__(self) -> None:
+        if not 0 < self.window_radius:
+            raise ValueError(f"MapperConfig: window_radius must be > 0 m, got {self.window_radius}")
+        if self.vertex_move_threshold < 0:
+            raise ValueError(
+                f"MapperConfig: vertex_move_threshold must be >= 0 m, got {self.vertex_move_threshold}")
+
+
+@dataclass(frozen=True)
+class VertexBatch:
+    """Mesh vertices: positions (N,3) float32, labels (N,) uint8, ids (N,) uint32."""
+
+    points: np.ndarray
+    labels: np.ndarray
+    ids: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+@dataclass
+class MapperUpdate:
+    stamp_ns: int
+    vertices: VertexBatch  # created or changed this keyframe, plus vanished ones labelled unknown
+    mesh: Mesh  # the active mesh
+    places: PlacesMessage
+    timings_ms: dict[str, float]
+    archived_blocks: int = 0
+    window: Any = None  # the OccupancyWindow handed to layer 2 (None when it is off)
+
+
+class Mapper:
+    """Layers 1-2 of one robot's map; feed it keyframes in time order."""
+
+    def __init__(self, config: MapperConfig | None = None) -> None:
+        self.config = config or MapperConfig()
+        self.tsdf = SemanticTsdf(self.config.tsdf)
+        self.archive = MeshArchive()
+        self.ids = SerialIds()
+        self._prev_ids = np.zeros(0, np.uint32)  # sorted ids of the last active mesh
+        self._prev_points = np.zeros((0, 3), np.float32)
+        self._prev_labels = np.zeros(0, np.uint8)
+        self.mesh = Mesh.empty()
+        self.keyframes = 0
+        self._layer2 = None
+        if self.config.paths:
+            self._layer2 = _Layer2(self.config)
+
+    # ------------------------------------------------------------------ per keyframe
+    def process(self, depth: np.ndarray, labels: np.ndarray, K: np.ndarray, T_odom_cam: np.ndarray,  # noqa: N803
+                stamp_ns: int, frame_id: str = "odom") -> MapperUpdate:
+        """Integrate one keyframe (z-depth [m], class ids, 3x3 ``K``, left optical frame pose in odom)."""
+        t = {}
+        t0 = time.perf_counter()
+        self.tsdf.integrate(depth, labels, K, T_odom_cam)
+        t1 = time.perf_counter()
+        mesh = self._extract()
+        position = np.asarray(T_odom_cam, dtype=np.float64)[:3, 3]
+        far = self.tsdf.blocks_beyond(position)
+        archived_ids = np.zeros(0, np.uint32)
+        if len(far):
+            self.archive.add(mesh, far)
+            self.tsdf.erase_blocks(far)
+            gone = np.isin(mesh.blocks.view(np.dtype((np.void, 12))).ravel(),
+                           np.ascontiguousarray(far, dtype=np.int32).view(np.dtype((np.void, 12))).ravel())
+            tri_gone = gone[mesh.triangles].any(axis=1) if len(mesh.triangles) else np.zeros(0, bool)
+            archived_ids = mesh.ids[gone]
+            mesh = mesh.select_triangles(~tri_gone)
+        self.mesh = mesh
+        vertices = self._changed_vertices(mesh, archived_ids)
+        t2 = time.perf_counter()
+        t["tsdf_integration"] = 1e3 * (t1 - t0)
+        t["meshing"] = 1e3 * (t2 - t1)
+        places = PlacesMessage(int(stamp_ns), frame_id)
+        window = None
+        if self._layer2 is not None:
+            window = self.occupancy_window(position)
+            places, layer2_t = self._layer2.update(window, int(stamp_ns), frame_id)
+            t.update(layer2_t)
+            t3 = time.perf_counter()
+            places = self._link_places(places)
+            t["place_mesh_links"] = 1e3 * (time.perf_counter() - t3)
+        self.keyframes += 1
+        return MapperUpdate(int(stamp_ns), vertices, mesh, places, t, len(far), window)
+
+    def _extract(self) -> Mesh:
+        """Marching cubes of the active TSDF with labels, stable ids and each vertex's block."""
+        verts, tris = self.tsdf.extract_mesh()
+        if not len(verts):
+            return Mesh.empty()
+        vs = self.config.tsdf.voxel_size
+        lower, axis, frac = edge_of_vertices(verts, vs)
+        upper = lower.copy()
+        upper[np.arange(len(lower)), axis] += 1
+        _, _, votes_a, _ = self.tsdf.voxel_values(lower)
+        _, _, votes_b, _ = self.tsdf.voxel_values(upper)
+        votes = votes_a * (1.0 - frac)[:, None] + votes_b * frac[:, None]
+        labels = np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), UNKNOWN_LABEL).astype(np.uint8)
+        ids = self.ids.ids_of(edge_keys(lower, axis))
+        blocks = np.floor_divide(lower, self.config.tsdf.block_resolution).astype(np.int32)
+        # open3d may emit one vertex twice on a block seam: keep one per id
+        uniq, first, inv = np.unique(ids, return_index=True, return_inverse=True)
+        if len(uniq) < len(ids):
+            tris = inv.reshape(-1)[tris]
+            verts, labels, blocks, ids = verts[first], labels[first], blocks[first], uniq
+        return Mesh(verts, tris, labels, ids, blocks)
+
+    def _changed_vertices(self, mesh: Mesh, archived_ids: np.ndarray) -> VertexBatch:
+        """Vertices new, moved or relabelled since the last keyframe, plus vanished ones as unknown."""
+        order = np.argsort(mesh.ids)
+        ids, pts, lab = mesh.ids[order], mesh.vertices[order].astype(np.float32), mesh.labels[order]
+        pos = np.searchsorted(self._prev_ids, ids)
+        pos_c = np.minimum(pos, max(len(self._prev_ids) - 1, 0))
+        known = (self._prev_ids[pos_c] == ids) if len(self._prev_ids) else np.zeros(len(ids), bool)
+        changed = ~known
+        if known.any():
+            k = np.flatnonzero(known)
+            step = np.linalg.norm(pts[k] - self._prev_points[pos_c[k]], axis=1)
+            moved = step > self.config.vertex_move_threshold
+            relabelled = lab[k] != self._prev_labels[pos_c[k]]
+            changed[k] = moved | relabelled
+        vanished = ~np.isin(self._prev_ids, ids, assume_unique=True)
+        vanished &= ~np.isin(self._prev_ids, archived_ids)
+        out = VertexBatch(
+            np.concatenate([pts[changed], self._prev_points[vanished]]),
+            np.concatenate([lab[changed], np.full(int(vanished.sum()), UNKNOWN_LABEL, np.uint8)]),
+            np.concatenate([ids[changed], self._prev_ids[vanished]]),
+        )
+        self._prev_ids, self._prev_points, self._prev_labels = ids, pts, lab
+        return out
+
+    def _link_places(self, places: PlacesMessage) -> PlacesMessage:
+        """Each path node -> its nearest active mesh vertex (layer 1 <-> 2 edge)."""
+        if not places.nodes or not len(self.mesh):
+            return places
+        tree = cKDTree(self.mesh.vertices)
+        _, nearest = tree.query(np.array([n.position for n in places.nodes]), k=1)
+        nodes = []
+        for n, k in zip(places.nodes, nearest.tolist(), strict=True):
+            link = MeshLink(int(self.mesh.ids[k]), tuple(float(v) for v in self.mesh.vertices[k]),
+                            int(self.mesh.labels[k]))
+            nodes.append(PlaceRecord(n.id, n.position, n.distance, n.num_basis_points, link))
+        return replace(places, nodes=tuple(nodes))
+
+    # ------------------------------------------------------------------ layer 2 input
+    def occupancy_window(self, position: np.ndarray) -> Any:
+        """The ``OccupancyWindow`` (mapping/esdf.py) of the active TSDF around ``position``."""
+        from osiris_ros.mapping.esdf import OccupancyWindow
+
+        c = self.config.tsdf
+        origin_idx, tsdf, weight, labels, _ = self.tsdf.dense_window(position, self.config.window_radius)
+        observed = weight > 0
+        occupied = observed & (weight >= c.min_weight) & (np.abs(tsdf) * c.truncation < 0.5 * c.voxel_size)
+        return OccupancyWindow(
+            origin=origin_idx.astype(np.float64) * c.voxel_size,
+            voxel_size=float(c.voxel_size),
+            occupied=occupied,
+            observed=observed,
+            labels=np.where(occupied, labels, 0).astype(np.uint8),
+            robot_position=np.asarray(position, dtype=np.float64).copy(),
+        )
+
+    # ------------------------------------------------------------------ whole run
+    def full_mesh(self) -> Mesh:
+        """The whole run's mesh: the archive and the active mesh, joined by vertex id."""
+        return merge_meshes([self.archive.mesh(), self.mesh])
+
+    def save_mesh(self, path: str | Path) -> Path:
+        return save_ply(self.full_mesh(), path)
+
+
+class _Layer2:
+    """ESDF -> GVD -> sparse path graph of the occupancy window (mapping/esdf.py, gvd.py, path_graph.py)."""
+
+    def __init__(self, config: MapperConfig) -> None:
+        from osiris_ros.mapping import esdf, gvd, path_graph
+
+        self._esdf, self._gvd = esdf, gvd
+        self.esdf_config = config.esdf if config.esdf is not None else esdf.EsdfConfig()
+        self.gvd_config = config.gvd if config.gvd is not None else gvd.GvdConfig()
+        pg_config = config.path_graph
+        self.graph = path_graph.PathGraph() if pg_config is None else path_graph.PathGraph(pg_config)
+
+    def update(self, window: Any, stamp_ns: int, frame_id: str) -> tuple[PlacesMessage, dict[str, float]]:
+        t0 = time.perf_counter()
+        field_ = self._esdf.compute_esdf(window, self.esdf_config)
+        t1 = time.perf_counter()
+        diagram = self._gvd.extract_gvd(field_, self.gvd_config)
+        t2 = time.perf_counter()
+        up = self.graph.update(diagram, field_)
+        t3 = time.perf_counter()
+        nodes = tuple(
+            PlaceRecord(int(n.id), tuple(float(v) for v in n.position), float(n.clearance),
+                        int(n.basis_count))
+            for n in up.nodes
+        )
+        edges = tuple((int(a), int(b)) for a, b in up.edges)
+        removed_edges = tuple((int(a), int(b)) for a, b in up.removed_edges)
+        removed = tuple(int(r) for r in up.removed)
+        msg = PlacesMessage(stamp_ns, frame_id, nodes, edges, removed, removed_edges)
+        return msg, {"esdf": 1e3 * (t1 - t0), "gvd": 1e3 * (t2 - t1), "sparsification": 1e3 * (t3 - t2)}

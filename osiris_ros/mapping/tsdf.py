@@ -1,0 +1,374 @@
+"""Semantic TSDF (paper III-A, layer 1): depth + class images fused over keyframes.
+
+Storage is open3d's ``VoxelBlockGrid`` (a hash map of 8^3-voxel blocks) with three attributes per
+voxel: ``tsdf`` (truncated signed distance / truncation, in [-1, 1]), ``weight`` (accumulated
+observation weight) and ``votes`` (one channel per semantic class: accumulated, weighted class votes;
+the label of a voxel is its argmax, never the last class written).
+
+Integration is projective (Curless & Levoy, SIGGRAPH 1996; KinectFusion, Newcombe et al. 2011):
+every voxel of an allocated block in the camera's view is projected into the depth image, its signed
+distance along the optical axis ``sdf = depth(u, v) - z_voxel`` updates the running weighted mean
+``D' = (W D + w d) / (W + w)``, ``W' = min(W + w, max_weight)``. Voxels in front of the surface are
+updated too (free space), so a surface made by a bad keyframe is carved away by later ones.
+
+Weights, so that one bad keyframe does not make surface:
+
+* per observation ``w = min(1, (full_weight_depth / z)^2)``: stereo depth error grows with z^2
+  (voxblox's quadratic weighting, Oleynikova et al. IROS 2017);
+* a voxel is surface only once its weight reaches ``min_weight`` (more than one full observation by
+  default), see :meth:`SemanticTsdf.extract_mesh`;
+* class votes are weighted by the observation weight, by a tent ``1 - |sdf| / truncation`` (a voxel
+  votes for the class of the surface it is on, not of one behind it) and by ``edge_vote_weight``
+  within ``edge_margin_px`` of a depth discontinuity or a class boundary of the image, where stereo
+  matching fattens foreground onto background and the two images disagree.
+
+Only blocks within ``active_radius`` (horizontal) of the camera stay in the grid: :meth:`blocks_beyond`
+lists the others, the mapper archives their mesh and :meth:`erase_blocks` drops them, so memory is
+bounded by the active region however long the run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import open3d as o3d
+import open3d.core as o3c
+
+BLOCK_KEY_BITS = 20  # per axis, signed: +-2^19 blocks (+-419 km at 0.1 m voxels, 8^3 blocks)
+
+
+@dataclass(frozen=True)
+class TsdfConfig:
+    """Lengths in metres. ``truncation_voxels``: truncation distance in voxels; ``max_weight`` caps the
+    weight so the map can still change; ``min_depth``/``max_depth`` bound the depth integrated."""
+
+    voxel_size: float = 0.1
+    block_resolution: int = 8
+    truncation_voxels: float = 3.0
+    min_depth: float = 0.3
+    max_depth: float = 8.0
+    full_weight_depth: float = 3.0
+    min_weight: float = 1.5
+    max_weight: float = 50.0
+    edge_margin_px: int = 3
+    edge_vote_weight: float = 0.1
+    depth_edge_ratio: float = 0.08
+    active_radius: float = 12.0
+    num_classes: int = 8
+    initial_blocks: int = 4096
+
+    def __post_init__(self) -> None:
+        checks = {
+            "voxel_size": self.voxel_size > 0,
+            "block_resolution": self.block_resolution >= 2,
+            "truncation_voxels": self.truncation_voxels >= 1,
+            "min_depth": 0 <= self.min_depth < self.max_depth,
+            "full_weight_depth": self.full_weight_depth > 0,
+            "min_weight": self.min_weight >= 0,
+            "max_weight": self.max_weight >= max(self.min_weight, 1.0),
+            "edge_margin_px": self.edge_margin_px >= 0,
+            "edge_vote_weight": 0 <= self.edge_vote_weight <= 1,
+            "depth_edge_ratio": self.depth_edge_ratio > 0,
+            "active_radius": self.active_radius > 0,
+            "num_classes": 1 <= self.num_classes <= 255,
+            "initial_blocks": self.initial_blocks >= 1,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"TsdfConfig: invalid {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)}")
+
+    @property
+    def truncation(self) -> float:
+        return self.truncation_voxels * self.voxel_size
+
+    @property
+    def block_size(self) -> float:
+        return self.voxel_size * self.block_resolution
+
+
+def pack_block_keys(blocks: np.ndarray) -> np.ndarray:
+    """(N,3) integer block coordinates -> int64 keys (20 signed bits per axis)."""
+    b = np.asarray(blocks, dtype=np.int64).reshape(-1, 3) + (1 << (BLOCK_KEY_BITS - 1))
+    return (b[:, 0] << (2 * BLOCK_KEY_BITS)) | (b[:, 1] << BLOCK_KEY_BITS) | b[:, 2]
+
+
+@dataclass(frozen=True)
+class IntegrationStats:
+    """What one keyframe changed: ``blocks`` (N,3) int32 coordinates of the blocks it updated."""
+
+    blocks: np.ndarray
+    voxels_updated: int
+    pixels_used: int
+
+
+def observation_weights(depth: np.ndarray, labels: np.ndarray,
+                        config: TsdfConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel (fusion weight, class-vote weight), both 0 where the depth is not usable."""
+    c = config
+    z = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
+    valid = (z >= max(c.min_depth, 1e-6)) & (z <= c.max_depth)
+    quadratic = np.minimum(1.0, (c.full_weight_depth / np.maximum(z, 1e-6)) ** 2)
+    w = np.where(valid, quadratic, 0.0).astype(np.float32)
+    vote = w.copy()
+    if c.edge_margin_px > 0 and c.edge_vote_weight < 1:
+        k = 2 * c.edge_margin_px + 1
+        kernel = np.ones((k, k), np.uint8)
+        # depth discontinuity: the local depth range exceeds depth_edge_ratio of the depth
+        far = np.where(valid, z, 0).astype(np.float32)
+        near = np.where(valid, z, np.float32(1e9)).astype(np.float32)
+        zmax = cv2.dilate(far, kernel)
+        zmin = cv2.erode(near, kernel)
+        depth_edge = (zmax - zmin) > c.depth_edge_ratio * np.maximum(z, c.min_depth)
+        lab = np.asarray(labels, np.uint8)
+        class_edge = cv2.dilate(lab, kernel) != cv2.erode(lab, kernel)
+        vote[(depth_edge | class_edge) & valid] *= np.float32(c.edge_vote_weight)
+    return w, vote
+
+
+class SemanticTsdf:
+    """A robot-centred semantic TSDF on an open3d ``VoxelBlockGrid`` (CPU)."""
+
+    def __init__(self, config: TsdfConfig | None = None) -> None:
+        self.config = c = config or TsdfConfig()
+        self.device = o3c.Device("CPU:0")
+        self.grid = o3d.t.geometry.VoxelBlockGrid(
+            attr_names=("tsdf", "weight", "votes"),
+            attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
+            attr_channels=((1), (1), (c.num_classes)),
+            voxel_size=c.voxel_size,
+            block_resolution=c.block_resolution,
+            block_count=c.initial_blocks,
+            device=self.device,
+        )
+        r = c.block_resolution
+        lz, ly, lx = np.meshgrid(np.arange(r), np.arange(r), np.arange(r), indexing="ij")
+        # voxel offsets inside a block in the grid's memory order (z, y, x): (r^3, 3) as (x, y, z)
+        self._local = np.stack([lx.ravel(), ly.ravel(), lz.ravel()], axis=1).astype(np.int32)
+
+    # ------------------------------------------------------------------ state
+    def __len__(self) -> int:
+        """Number of active blocks."""
+        return int(self.grid.hashmap().size())
+
+    def active_blocks(self) -> tuple[np.ndarray, np.ndarray]:
+        """(block coordinates (N,3) int32, buffer indices (N,) int64) of the active blocks."""
+        hm = self.grid.hashmap()
+        buf = hm.active_buf_indices().to(o3c.int64)
+        keys = hm.key_tensor()[buf].numpy().reshape(-1, 3)
+        return keys.astype(np.int32), buf.numpy().astype(np.int64)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Views of (tsdf (B,r,r,r), weight (B,r,r,r), votes (B,r,r,r,C)) indexed by buffer, z, y, x."""
+        g = self.grid
+        return (g.attribute("tsdf").numpy()[..., 0], g.attribute("weight").numpy()[..., 0],
+                g.attribute("votes").numpy())
+
+    def find(self, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Buffer indices (N,) and found mask (N,) of block coordinates (N,3)."""
+        if not len(blocks):
+            return np.zeros(0, np.int64), np.zeros(0, bool)
+        buf, found = self.grid.hashmap().find(o3c.Tensor(np.ascontiguousarray(blocks, dtype=np.int32)))
+        return buf.numpy().astype(np.int64), found.numpy().astype(bool)
+
+    def voxel_values(self, voxels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(tsdf, weight, votes (N,C), found) at global voxel indices (N,3); 0 where not allocated."""
+        r = self.config.block_resolution
+        voxels = np.asarray(voxels, dtype=np.int64).reshape(-1, 3)
+        blocks = np.floor_divide(voxels, r)
+        local = voxels - blocks * r
+        _, first, inv = np.unique(pack_block_keys(blocks), return_index=True, return_inverse=True)
+        buf_u, found_u = self.find(blocks[first].astype(np.int32))
+        inv = inv.reshape(-1)
+        buf, found = buf_u[inv], found_u[inv]
+        tsdf, weight, votes = self.arrays()
+        n = len(voxels)
+        t = np.zeros(n, np.float32)
+        w = np.zeros(n, np.float32)
+        v = np.zeros((n, self.config.num_classes), np.float32)
+        b, lx, ly, lz = buf[found], local[found, 0], local[found, 1], local[found, 2]
+        t[found], w[found], v[found] = tsdf[b, lz, ly, lx], weight[b, lz, ly, lx], votes[b, lz, ly, lx]
+        return t, w, v, found
+
+    # ------------------------------------------------------------------ integration
+    def integrate(self, depth: np.ndarray, labels: np.ndarray, K: np.ndarray,  # noqa: N803
+                  T_odom_cam: np.ndarray) -> IntegrationStats:  # noqa: N803
+        """Fuse one keyframe: z-depth [m] (H,W) NaN = unknown, class ids (H,W), 3x3 ``K``, 4x4 pose."""
+        c = self.config
+        depth = np.asarray(depth)
+        labels = np.asarray(labels)
+        if depth.ndim != 2 or labels.shape != depth.shape:
+            raise ValueError(f"SemanticTsdf.integrate: depth must be (H, W) and semantics the same size, "
+                             f"got {depth.shape} and {labels.shape}")
+        T = np.asarray(T_odom_cam, dtype=np.float64)  # noqa: N806
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError(f"SemanticTsdf.integrate: pose must be a finite 4x4 matrix, got {T.shape}")
+        K = np.asarray(K, dtype=np.float64).reshape(3, 3)  # noqa: N806
+        if labels.size and int(labels.max()) >= c.num_classes:
+            raise ValueError(f"SemanticTsdf.integrate: class id {int(labels.max())} >= num_classes "
+                             f"{c.num_classes}")
+        w_pix, vote_pix = observation_weights(depth, labels, c)
+        z_img = np.where(w_pix > 0, depth, 0.0).astype(np.float32)
+        pixels = int(np.count_nonzero(w_pix))
+        if pixels == 0:
+            return IntegrationStats(np.zeros((0, 3), np.int32), 0, 0)
+        extrinsic = np.linalg.inv(T)
+        new_blocks = self.grid.compute_unique_block_coordinates(
+            o3d.t.geometry.Image(o3c.Tensor(z_img)), o3c.Tensor(K), o3c.Tensor(extrinsic),
+            depth_scale=1.0, depth_max=float(c.max_depth), trunc_voxel_multiplier=float(c.truncation_voxels))
+        self._activate(new_blocks)
+        blocks, buf = self.active_blocks()
+        blocks, buf = self._in_view(blocks, buf, K, extrinsic, depth.shape)
+        if not len(buf):
+            return IntegrationStats(np.zeros((0, 3), np.int32), 0, pixels)
+        updated = self._update_voxels(blocks, buf, z_img, w_pix, vote_pix, labels, K, extrinsic)
+        return IntegrationStats(blocks[updated], int(updated.sum()), pixels)
+
+    def _activate(self, blocks: o3c.Tensor) -> None:
+        """Allocate ``blocks``; new ones start empty (a buffer freed by ``erase_blocks`` keeps old data)."""
+        buf, fresh = self.grid.hashmap().activate(blocks)
+        fresh_buf = buf.numpy().astype(np.int64)[fresh.numpy().astype(bool)]
+        if len(fresh_buf):
+            tsdf, weight, votes = self.arrays()
+            tsdf[fresh_buf] = 1.0
+            weight[fresh_buf] = 0.0
+            votes[fresh_buf] = 0.0
+
+    def _in_view(self, blocks: np.ndarray, buf: np.ndarray, K: np.ndarray, extrinsic: np.ndarray,  # noqa: N803
+                 shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """Blocks whose bounding sphere meets the view frustum up to max_depth + truncation."""
+        c = self.config
+        half = 0.5 * c.block_size
+        centres = (blocks.astype(np.float64) * c.block_size + half - 0.5 * c.voxel_size)
+        pc = centres @ extrinsic[:3, :3].T + extrinsic[:3, 3]
+        radius = half * np.sqrt(3.0) + c.truncation
+        z = pc[:, 2]
+        zc = np.maximum(z, 1e-3)
+        u = K[0, 0] * pc[:, 0] / zc + K[0, 2]
+        v = K[1, 1] * pc[:, 1] / zc + K[1, 2]
+        margin_u = K[0, 0] * radius / zc
+        margin_v = K[1, 1] * radius / zc
+        h, w = shape
+        keep = ((z > -radius) & (z < c.max_depth + radius) & (u > -margin_u) & (u < w + margin_u)
+                & (v > -margin_v) & (v < h + margin_v))
+        keep |= np.linalg.norm(pc, axis=1) < radius  # the block around the camera
+        return blocks[keep], buf[keep]
+
+    def _update_voxels(self, blocks: np.ndarray, buf: np.ndarray, z_img: np.ndarray, w_pix: np.ndarray,
+                       vote_pix: np.ndarray, labels: np.ndarray, K: np.ndarray,  # noqa: N803
+                       extrinsic: np.ndarray) -> np.ndarray:
+        """The projective update of every voxel of ``buf``; returns which blocks changed."""
+        c = self.config
+        r3 = c.block_resolution**3
+        h, w = z_img.shape
+        # voxel world positions (block-major, z, y, x order inside a block, as the grid stores them)
+        vox = (blocks.astype(np.int64)[:, None, :] * c.block_resolution + self._local[None]).reshape(-1, 3)
+        p = vox.astype(np.float32) * np.float32(c.voxel_size)
+        R = extrinsic[:3, :3].astype(np.float32)  # noqa: N806
+        pc = p @ R.T + extrinsic[:3, 3].astype(np.float32)
+        z = pc[:, 2]
+        in_front = z > 1e-3
+        zs = np.where(in_front, z, 1.0)
+        u = np.rint(K[0, 0] * pc[:, 0] / zs + K[0, 2]).astype(np.int64)
+        v = np.rint(K[1, 1] * pc[:, 1] / zs + K[1, 2]).astype(np.int64)
+        ok = in_front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        idx = np.flatnonzero(ok)
+        pix = v[idx] * w + u[idx]
+        d = z_img.reshape(-1)[pix]
+        sdf = d - z[idx]
+        trunc = np.float32(c.truncation)
+        use = (d > 0) & (sdf >= -trunc)
+        idx, pix, sdf = idx[use], pix[use], sdf[use]
+        obs_w = w_pix.reshape(-1)[pix]
+        tsdf_obs = np.minimum(np.float32(1.0), sdf / trunc)
+        tsdf, weight, votes = self.arrays()
+        flat_t = tsdf.reshape(-1)
+        flat_w = weight.reshape(-1)
+        flat_v = votes.reshape(-1, c.num_classes)
+        # memory index of each voxel: buffer * r^3 + position inside the block
+        mem = (buf[:, None] * r3 + np.arange(r3)[None]).reshape(-1)[idx]
+        w_old = flat_w[mem]
+        w_new = w_old + obs_w
+        flat_t[mem] = (flat_t[mem] * w_old + tsdf_obs * obs_w) / np.maximum(w_new, 1e-12)
+        flat_w[mem] = np.minimum(w_new, np.float32(c.max_weight))
+        tent = np.maximum(np.float32(0.0), 1.0 - np.abs(sdf) / trunc)
+        vote = vote_pix.reshape(-1)[pix] * tent
+        near = vote > 0
+        if near.any():
+            lab = np.asarray(labels).reshape(-1)[pix[near]].astype(np.int64)
+            np.add.at(flat_v, (mem[near], lab), vote[near])
+        # a vote total that keeps growing would freeze the label: scale votes down with the weight cap
+        capped = mem[w_new > c.max_weight]
+        if len(capped):
+            total = flat_v[capped].sum(axis=1, keepdims=True)
+            scale = np.minimum(1.0, 2.0 * c.max_weight / np.maximum(total, 1e-12))
+            flat_v[capped] *= scale
+        changed = np.zeros(len(buf), bool)
+        changed[np.unique(idx // r3)] = True
+        return changed
+
+    # ------------------------------------------------------------------ meshing and window
+    def extract_mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        """Marching cubes of the active blocks: (vertices (V,3) float64, triangles (T,3) int64).
+
+        Only voxels with weight >= ``min_weight`` take part (open3d's ``weight_threshold``)."""
+        _, buf = self.active_blocks()
+        # open3d fails on a grid without any surface voxel (it cannot set empty vertex colours)
+        if not len(buf) or not (self.arrays()[1][buf] >= self.config.min_weight).any():
+            return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+        mesh = self.grid.extract_triangle_mesh(weight_threshold=float(self.config.min_weight))
+        if "positions" not in mesh.vertex or mesh.vertex.positions.shape[0] == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+        verts = mesh.vertex.positions.numpy().astype(np.float64)
+        tris = mesh.triangle.indices.numpy().astype(np.int64)
+        return verts, tris
+
+    def blocks_beyond(self, position: np.ndarray, radius: float | None = None) -> np.ndarray:
+        """Active block coordinates (N,3) whose centre lies farther than ``radius`` (xy) from ``position``."""
+        blocks, _ = self.active_blocks()
+        c = self.config
+        r = c.active_radius if radius is None else radius
+        centres = blocks[:, :2].astype(np.float64) * c.block_size + 0.5 * c.block_size
+        far = np.linalg.norm(centres - np.asarray(position, dtype=np.float64)[:2], axis=1) > r
+        return blocks[far]
+
+    def erase_blocks(self, blocks: np.ndarray) -> None:
+        """Drop blocks from the grid (after their mesh was archived)."""
+        if len(blocks):
+            self.grid.hashmap().erase(o3c.Tensor(np.ascontiguousarray(blocks, dtype=np.int32)))
+
+    def dense_window(self, position: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                          np.ndarray, np.ndarray]:
+        """Dense copies of the active blocks within ``radius`` (xy) of ``position``.
+
+        Returns (origin voxel index (3,), tsdf, weight, votes argmax label (uint8), vote total), arrays
+        (nx, ny, nz) in x, y, z order; unallocated voxels have weight 0."""
+        c = self.config
+        r = c.block_resolution
+        blocks, buf = self.active_blocks()
+        if len(blocks):
+            centres = blocks[:, :2].astype(np.float64) * c.block_size + 0.5 * c.block_size
+            near = np.linalg.norm(centres - np.asarray(position, dtype=np.float64)[:2], axis=1) <= radius
+            blocks, buf = blocks[near], buf[near]
+        if not len(blocks):
+            z = np.zeros((0, 0, 0), np.float32)
+            return np.zeros(3, np.int64), z, z, z.astype(np.uint8), z
+        lo = blocks.min(axis=0).astype(np.int64)
+        n = (blocks.max(axis=0).astype(np.int64) - lo + 1) * r
+        tsdf, weight, votes = self.arrays()
+        out_t = np.ones(tuple(n), np.float32)
+        out_w = np.zeros(tuple(n), np.float32)
+        out_l = np.zeros(tuple(n), np.uint8)
+        out_v = np.zeros(tuple(n), np.float32)
+        # (B, z, y, x) -> (B, x, y, z)
+        bt = np.transpose(tsdf[buf], (0, 3, 2, 1))
+        bw = np.transpose(weight[buf], (0, 3, 2, 1))
+        bv = np.transpose(votes[buf], (0, 3, 2, 1, 4))
+        bl = bv.argmax(axis=-1).astype(np.uint8)
+        bs = bv.sum(axis=-1)
+        off = (blocks.astype(np.int64) - lo) * r
+        for k in range(len(blocks)):  # one slice copy per block (a few thousand at most)
+            sl = tuple(slice(o, o + r) for o in off[k])
+            out_t[sl], out_w[sl], out_l[sl], out_v[sl] = bt[k], bw[k], bl[k], bs[k]
+        return lo * r, out_t, out_w, out_l, out_v

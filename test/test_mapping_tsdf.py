@@ -1,0 +1,192 @@
+"""Layer 1: semantic TSDF, labelled mesh with stable vertex ids, archive, PLY, places codec.
+
+A small analytic scene (ground plane + a plant sphere) is rendered exactly, so every figure is
+checked against the true surface."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from osiris_ros.mapping.mapper import Mapper, MapperConfig
+from osiris_ros.mapping.mesh import SerialIds, edge_keys, edge_of_vertices
+from osiris_ros.mapping.places_msg import (
+    MeshLink,
+    PlaceRecord,
+    PlacesMessage,
+    places_from_json,
+    places_to_json,
+)
+from osiris_ros.mapping.tsdf import TsdfConfig
+
+SOIL, PLANT = 1, 3
+W, H = 160, 120
+K = np.array([[80.0, 0.0, 79.5], [0.0, 80.0, 59.5], [0.0, 0.0, 1.0]])
+CENTRE, RADIUS = np.array([3.0, 0.0, 0.5]), 0.5
+VOXEL = 0.1
+
+
+def camera_pose(x: float, y: float = 0.0, height: float = 0.7) -> np.ndarray:
+    """Left optical frame looking along +x (z forward, x right, y down), pitched 10 deg down."""
+    pitch = np.deg2rad(10.0)
+    fwd = np.array([np.cos(pitch), 0.0, -np.sin(pitch)])
+    right = np.array([0.0, -1.0, 0.0])
+    down = np.cross(fwd, right)
+    T = np.eye(4)  # noqa: N806
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = right, down, fwd, (x, y, height)
+    return T
+
+
+def render(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: N803
+    """Exact z-depth and classes of the ground plane z = 0 and the sphere."""
+    v, u = np.mgrid[0:H, 0:W]
+    rays_c = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, float)], -1)
+    d = rays_c.reshape(-1, 3) @ T[:3, :3].T
+    o = T[:3, 3]
+    t_ground = np.where(d[:, 2] < -1e-9, -o[2] / np.minimum(d[:, 2], -1e-9), np.inf)
+    oc = o - CENTRE
+    a = (d * d).sum(1)
+    b = 2 * d @ oc
+    c = oc @ oc - RADIUS**2
+    disc = b * b - 4 * a * c
+    t_sphere = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.inf)
+    t_sphere[t_sphere <= 0] = np.inf
+    t = np.minimum(t_ground, t_sphere)
+    depth = np.where(np.isfinite(t), t, np.nan).reshape(H, W).astype(np.float32)  # z-depth: rays have z=1
+    labels = np.where(t_sphere < t_ground, PLANT, SOIL).reshape(H, W).astype(np.uint8)
+    return depth, labels
+
+
+def true_distance(p: np.ndarray) -> np.ndarray:
+    return np.minimum(np.abs(p[:, 2]), np.abs(np.linalg.norm(p - CENTRE, axis=1) - RADIUS))
+
+
+def drive(mapper: Mapper, xs, stamp0: int = 0, y: float = 0.0):
+    updates = []
+    for k, x in enumerate(xs):
+        depth, labels = render(camera_pose(x, y))
+        updates.append(mapper.process(depth, labels, K, camera_pose(x, y), stamp0 + k))
+    return updates
+
+
+@pytest.fixture(scope="module")
+def mapped() -> tuple[Mapper, list]:
+    mapper = Mapper(MapperConfig(tsdf=TsdfConfig(voxel_size=VOXEL, max_depth=6.0)))
+    return mapper, drive(mapper, np.linspace(0.0, 1.2, 5))
+
+
+def test_mesh_lies_on_the_true_surfaces_and_is_labelled(mapped) -> None:
+    mapper, _ = mapped
+    mesh = mapper.mesh
+    assert len(mesh) > 500 and len(mesh.triangles) > 500
+    dist = true_distance(mesh.vertices)
+    assert np.median(dist) < 0.25 * VOXEL and np.percentile(dist, 95) < VOXEL
+    on_sphere = np.abs(np.linalg.norm(mesh.vertices - CENTRE, axis=1) - RADIUS) < 0.5 * VOXEL
+    on_ground = (np.abs(mesh.vertices[:, 2]) < 0.5 * VOXEL) & ~on_sphere
+    assert np.mean(mesh.labels[on_sphere] == PLANT) > 0.9
+    assert np.mean(mesh.labels[on_ground] == SOIL) > 0.95
+    # the visible half of the sphere is covered: every true visible point has a plant vertex near it
+    plant = mesh.vertices[mesh.labels == PLANT]
+    rng = np.random.default_rng(0)
+    s = rng.normal(size=(2000, 3))
+    s = CENTRE + RADIUS * s / np.linalg.norm(s, axis=1, keepdims=True)
+    seen = (s[:, 0] < CENTRE[0] - 0.1) & (s[:, 2] > 0.15)  # the face towards the camera, above ground
+    d = np.min(np.linalg.norm(s[seen, None] - plant[None], axis=2), axis=1)
+    assert np.mean(d < 1.5 * VOXEL) > 0.9
+
+
+def test_vertex_ids_are_stable_and_updates_hold_only_changes(mapped) -> None:
+    mapper, updates = mapped
+    mesh = mapper.mesh
+    assert len(np.unique(mesh.ids)) == len(mesh.ids) and mesh.ids.dtype == np.uint32
+    # the same place keeps its id: re-deriving ids from the positions gives the same ids
+    lower, axis, _ = edge_of_vertices(mesh.vertices, VOXEL)
+    np.testing.assert_array_equal(mapper.ids.ids_of(edge_keys(lower, axis)), mesh.ids)
+    # a keyframe that sees nothing new changes little (far surfaces may still reach min_weight)
+    depth, labels = render(camera_pose(1.2))
+    before = mapper.process(depth, labels, K, camera_pose(1.2), 98).mesh.ids
+    again = mapper.process(depth, labels, K, camera_pose(1.2), 99)
+    assert np.isin(again.vertices.ids, before).sum() < 0.2 * len(before)
+    published = np.concatenate([u.vertices.ids for u in updates])
+    assert set(mesh.ids.tolist()) <= set(published.tolist())
+
+
+def test_serial_ids_survive_table_merges() -> None:
+    ids = SerialIds(merge_every=5)
+    a = ids.ids_of(np.array([10, 3, 7, 3]))
+    assert a[1] == a[3] and len(set(a.tolist())) == 3
+    b = ids.ids_of(np.arange(100, 120))
+    c = ids.ids_of(np.array([7, 10, 3, 105]))
+    np.testing.assert_array_equal(c, [a[2], a[0], a[1], b[5]])
+    assert len(ids) == 23
+
+
+def test_one_bad_keyframe_makes_no_surface() -> None:
+    mapper = Mapper(MapperConfig(tsdf=TsdfConfig(voxel_size=VOXEL, max_depth=6.0)))
+    drive(mapper, [0.0, 0.2, 0.4])
+    before = len(mapper.mesh)
+    depth, labels = render(camera_pose(0.4))
+    bad = depth.copy()
+    bad[40:80, 60:100] = 1.5  # a phantom wall 1.5 m ahead, in one keyframe only
+    mapper.process(bad, labels, K, camera_pose(0.4), 10)
+    assert np.sum(true_distance(mapper.mesh.vertices) > 2 * VOXEL) == 0, "the phantom made surface"
+    # and the next good keyframes keep the map as it was
+    drive(mapper, [0.4, 0.6], stamp0=20)
+    assert len(mapper.mesh) >= before
+    assert np.percentile(true_distance(mapper.mesh.vertices), 95) < VOXEL
+
+
+def test_class_votes_are_weighted_not_last_write(tmp_path) -> None:
+    mapper = Mapper(MapperConfig(tsdf=TsdfConfig(voxel_size=VOXEL, max_depth=6.0)))
+    drive(mapper, [0.0, 0.2, 0.4, 0.6, 0.8])
+    depth, labels = render(camera_pose(0.8))
+    wrong = np.full_like(labels, SOIL)  # a segmenter that misses the plant once
+    mapper.process(depth, wrong, K, camera_pose(0.8), 50)
+    v = mapper.mesh.vertices
+    on_sphere = (np.abs(np.linalg.norm(v - CENTRE, axis=1) - RADIUS) < 0.5 * VOXEL) & (v[:, 2] > 1.5 * VOXEL)
+    assert np.mean(mapper.mesh.labels[on_sphere] == PLANT) > 0.95
+
+
+def test_far_blocks_are_archived_and_the_whole_mesh_saved(tmp_path) -> None:
+    config = MapperConfig(tsdf=TsdfConfig(voxel_size=VOXEL, max_depth=6.0, active_radius=3.0))
+    mapper = Mapper(config)
+    updates = drive(mapper, np.linspace(0.0, 6.0, 13), y=-1.5)  # past the plant
+    assert sum(u.archived_blocks for u in updates) > 0 and len(mapper.archive) > 0
+    blocks, _ = mapper.tsdf.active_blocks()
+    centres = blocks[:, :2] * config.tsdf.block_size + 0.5 * config.tsdf.block_size
+    assert np.all(np.linalg.norm(centres - camera_pose(6.0, -1.5)[:2, 3], axis=1) <= 3.0)
+    full = mapper.full_mesh()
+    assert len(full) > len(mapper.mesh) and len(np.unique(full.ids)) == len(full.ids)
+    assert np.percentile(true_distance(full.vertices), 95) < VOXEL
+    path = mapper.save_mesh(tmp_path / "mesh.ply")
+    ply = o3d.io.read_triangle_mesh(str(path))
+    assert len(ply.vertices) == len(full) and len(ply.triangles) == len(full.triangles)
+
+
+def test_bad_inputs_are_named() -> None:
+    mapper = Mapper()
+    depth, labels = render(camera_pose(0.0))
+    with pytest.raises(ValueError, match="same size"):
+        mapper.process(depth, labels[:, :-1], K, camera_pose(0.0), 0)
+    with pytest.raises(ValueError, match="4x4"):
+        mapper.process(depth, labels, K, np.eye(3), 0)
+    with pytest.raises(ValueError, match="num_classes"):
+        mapper.process(depth, np.full_like(labels, 200), K, camera_pose(0.0), 0)
+    with pytest.raises(ValueError, match="voxel_size"):
+        TsdfConfig(voxel_size=0.0)
+
+
+def test_places_codec_round_trip() -> None:
+    msg = PlacesMessage(
+        1_500_000_007, "odom",
+        (PlaceRecord(4, (1.0, 2.0, 0.5), 0.8, 3, MeshLink(17, (1.0, 2.5, 0.4), PLANT)),
+         PlaceRecord(9, (2.0, 2.0, 0.5), 1.1, 4)),
+        ((4, 9),), (2,), ((4, 5),))
+    text = places_to_json(msg)
+    assert json.loads(text)["stamp"] == {"sec": 1, "nanosec": 500_000_007}
+    assert places_from_json(text) == msg
+    with pytest.raises(ValueError, match="removed_edges"):
+        places_from_json(json.dumps({**json.loads(text), "removed_edges": [[1]]}))
