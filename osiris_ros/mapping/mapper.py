@@ -26,15 +26,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from osiris_ros.mapping.mesh import (
-    Mesh,
-    MeshArchive,
-    SerialIds,
-    edge_keys,
-    edge_of_vertices,
-    merge_meshes,
-    save_ply,
-)
+from osiris_ros.mapping.mesh import BlockMesher, Mesh, MeshArchive, SerialIds, merge_meshes, save_ply
 from osiris_ros.mapping.places_msg import MeshLink, PlaceRecord, PlacesMessage
 from osiris_ros.mapping.tsdf import SemanticTsdf, TsdfConfig
 
@@ -95,6 +87,7 @@ class Mapper:
         self.tsdf = SemanticTsdf(self.config.tsdf)
         self.archive = MeshArchive()
         self.ids = SerialIds()
+        self.mesher = BlockMesher(self.tsdf, self.ids)
         self._prev_ids = np.zeros(0, np.uint32)  # sorted ids of the last active mesh
         self._prev_points = np.zeros((0, 3), np.float32)
         self._prev_labels = np.zeros(0, np.uint8)
@@ -110,20 +103,18 @@ class Mapper:
         """Integrate one keyframe (z-depth [m], class ids, 3x3 ``K``, left optical frame pose in odom)."""
         t = {}
         t0 = time.perf_counter()
-        self.tsdf.integrate(depth, labels, K, T_odom_cam)
+        stats = self.tsdf.integrate(depth, labels, K, T_odom_cam)
         t1 = time.perf_counter()
-        mesh = self._extract()
+        self.mesher.update(stats.blocks)
         position = np.asarray(T_odom_cam, dtype=np.float64)[:3, 3]
         far = self.tsdf.blocks_beyond(position)
         archived_ids = np.zeros(0, np.uint32)
         if len(far):
-            self.archive.add(mesh, far)
+            piece = self.mesher.pop(far)
+            self.archive.add(piece)
             self.tsdf.erase_blocks(far)
-            gone = np.isin(mesh.blocks.view(np.dtype((np.void, 12))).ravel(),
-                           np.ascontiguousarray(far, dtype=np.int32).view(np.dtype((np.void, 12))).ravel())
-            tri_gone = gone[mesh.triangles].any(axis=1) if len(mesh.triangles) else np.zeros(0, bool)
-            archived_ids = mesh.ids[gone]
-            mesh = mesh.select_triangles(~tri_gone)
+            archived_ids = piece.ids
+        mesh = self.mesher.mesh()
         self.mesh = mesh
         vertices = self._changed_vertices(mesh, archived_ids)
         t2 = time.perf_counter()
@@ -140,28 +131,6 @@ class Mapper:
             t["place_mesh_links"] = 1e3 * (time.perf_counter() - t3)
         self.keyframes += 1
         return MapperUpdate(int(stamp_ns), vertices, mesh, places, t, len(far), window)
-
-    def _extract(self) -> Mesh:
-        """Marching cubes of the active TSDF with labels, stable ids and each vertex's block."""
-        verts, tris = self.tsdf.extract_mesh()
-        if not len(verts):
-            return Mesh.empty()
-        vs = self.config.tsdf.voxel_size
-        lower, axis, frac = edge_of_vertices(verts, vs)
-        upper = lower.copy()
-        upper[np.arange(len(lower)), axis] += 1
-        _, _, votes_a, _ = self.tsdf.voxel_values(lower)
-        _, _, votes_b, _ = self.tsdf.voxel_values(upper)
-        votes = votes_a * (1.0 - frac)[:, None] + votes_b * frac[:, None]
-        labels = np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), UNKNOWN_LABEL).astype(np.uint8)
-        ids = self.ids.ids_of(edge_keys(lower, axis))
-        blocks = np.floor_divide(lower, self.config.tsdf.block_resolution).astype(np.int32)
-        # open3d may emit one vertex twice on a block seam: keep one per id
-        uniq, first, inv = np.unique(ids, return_index=True, return_inverse=True)
-        if len(uniq) < len(ids):
-            tris = inv.reshape(-1)[tris]
-            verts, labels, blocks, ids = verts[first], labels[first], blocks[first], uniq
-        return Mesh(verts, tris, labels, ids, blocks)
 
     def _changed_vertices(self, mesh: Mesh, archived_ids: np.ndarray) -> VertexBatch:
         """Vertices new, moved or relabelled since the last keyframe, plus vanished ones as unknown."""
@@ -206,15 +175,18 @@ class Mapper:
         from osiris_ros.mapping.esdf import OccupancyWindow
 
         c = self.config.tsdf
-        origin_idx, tsdf, weight, labels, _ = self.tsdf.dense_window(position, self.config.window_radius)
+        origin_idx, tsdf, weight = self.tsdf.dense_window(position, self.config.window_radius)
         observed = weight > 0
         occupied = observed & (weight >= c.min_weight) & (np.abs(tsdf) * c.truncation < 0.5 * c.voxel_size)
+        labels = np.zeros(occupied.shape, np.uint8)
+        cells = np.argwhere(occupied)
+        labels[tuple(cells.T)] = self.tsdf.labels_at(cells + origin_idx)
         return OccupancyWindow(
             origin=origin_idx.astype(np.float64) * c.voxel_size,
             voxel_size=float(c.voxel_size),
             occupied=occupied,
             observed=observed,
-            labels=np.where(occupied, labels, 0).astype(np.uint8),
+            labels=labels,
             robot_position=np.asarray(position, dtype=np.float64).copy(),
         )
 

@@ -21,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 import open3d as o3d
+from skimage.measure import marching_cubes
 
-from osiris_ros.mapping.tsdf import pack_block_keys
+from osiris_ros.mapping.tsdf import SemanticTsdf, pack_block_keys, unpack_block_keys
 
 EDGE_KEY_BITS = 20  # per axis, signed voxel index: +-52 km at 0.1 m
 
@@ -165,40 +166,145 @@ def merge_meshes(meshes: list[Mesh]) -> Mesh:
 
 
 class MeshArchive:
-    """Mesh pieces of blocks that left the active window, by block (memory grows with the mesh only)."""
+    """The mesh of blocks that left the active window (memory grows with the mesh only). Pieces are
+    joined by vertex id when the whole mesh is asked for; a place archived twice (the robot came
+    back) keeps one copy of each triangle."""
 
-    def __init__(self) -> None:
-        self._pieces: dict[int, Mesh] = {}
+    def __init__(self, merge_every: int = 50) -> None:
+        self._pieces: list[Mesh] = []
+        self._merge_every = merge_every
 
     def __len__(self) -> int:
-        return len(self._pieces)
+        return sum(len(p.triangles) for p in self._pieces)
 
-    def add(self, mesh: Mesh, blocks: np.ndarray) -> None:
-        """Archive the triangles of ``mesh`` whose first vertex lies in one of ``blocks`` (N,3); a block
-        archived again (the robot came back) merges its new piece with the old one."""
-        if not len(blocks) or not len(mesh.triangles):
-            return
-        owner = pack_block_keys(mesh.blocks[mesh.triangles[:, 0]])
-        wanted = np.isin(owner, pack_block_keys(blocks))
-        if not wanted.any():
-            return
-        tri_idx = np.flatnonzero(wanted)
-        keys, inv = np.unique(owner[tri_idx], return_inverse=True)
-        order = np.argsort(inv.reshape(-1), kind="stable")
-        bounds = np.searchsorted(inv.reshape(-1)[order], np.arange(len(keys) + 1))
-        for k, key in enumerate(keys.tolist()):
-            keep = np.zeros(len(mesh.triangles), bool)
-            keep[tri_idx[order[bounds[k]:bounds[k + 1]]]] = True
-            piece = mesh.select_triangles(keep)
-            old = self._pieces.get(key)
-            self._pieces[key] = piece if old is None else merge_meshes([old, piece])
+    def add(self, piece: Mesh) -> None:
+        if len(piece.triangles):
+            self._pieces.append(piece)
+        if len(self._pieces) > self._merge_every:
+            self._pieces = [merge_meshes(self._pieces)]
 
     def mesh(self) -> Mesh:
-        return merge_meshes(list(self._pieces.values()))
+        return merge_meshes(self._pieces)
 
-    @property
-    def num_triangles(self) -> int:
-        return sum(len(p.triangles) for p in self._pieces.values())
+
+_NEIGHBOURS_BELOW = np.array([[-i, -j, -k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], np.int64)
+
+
+class BlockMesher:
+    """Incremental marching cubes of a :class:`~osiris_ros.mapping.tsdf.SemanticTsdf`, by block.
+
+    As voxblox's mesh integrator, only the blocks a keyframe updated are re-meshed: a block owns the
+    cubes whose lower corner lies in it; its cubes are re-extracted (scikit-image's marching cubes,
+    classic Lorensen tables, so every vertex lies on a grid edge) where all eight corners have
+    ``min_weight``, and its triangles are replaced. Vertex ids come from the grid edges.
+
+    The active mesh is kept flat: triangles as vertex-id triples with their owner block, and a
+    vertex table sorted by id (positions, labels, blocks) holding the vertices triangles use."""
+
+    def __init__(self, tsdf: SemanticTsdf, ids: SerialIds | None = None) -> None:
+        self.tsdf = tsdf
+        self.ids = ids if ids is not None else SerialIds()
+        self.tri_ids = np.zeros((0, 3), np.uint32)
+        self.tri_owner = np.zeros(0, np.int64)  # packed block key of each triangle's cube
+        self.v_ids = np.zeros(0, np.uint32)
+        self.v_pos = np.zeros((0, 3), np.float64)
+        self.v_lab = np.zeros(0, np.uint8)
+        self.v_blk = np.zeros((0, 3), np.int32)
+
+    def update(self, blocks: np.ndarray) -> None:
+        """Re-mesh the cubes touched by the updated ``blocks`` (N,3)."""
+        if not len(blocks):
+            return
+        # the cubes of a block's lower neighbours use its voxels too
+        cand = (np.asarray(blocks, np.int64)[:, None, :] + _NEIGHBOURS_BELOW[None]).reshape(-1, 3)
+        active, _ = self.tsdf.active_blocks()
+        keys = np.unique(pack_block_keys(cand))
+        cand = unpack_block_keys(keys[np.isin(keys, pack_block_keys(active))])
+        if not len(cand):
+            return
+        tri_ids, owner, ids, pos, lab, blk = self._march(cand)
+        keep = ~np.isin(self.tri_owner, pack_block_keys(cand))
+        self.tri_ids = np.concatenate([self.tri_ids[keep], tri_ids])
+        self.tri_owner = np.concatenate([self.tri_owner[keep], owner])
+        self._set_vertices(ids, pos, lab, blk)
+
+    def _set_vertices(self, ids, pos, lab, blk) -> None:
+        """Insert or overwrite vertex records, then keep only the vertices triangles use."""
+        all_ids = np.concatenate([ids, self.v_ids])  # new records first: np.unique keeps the first
+        uniq, first = np.unique(all_ids, return_index=True)
+        pos = np.concatenate([pos, self.v_pos])[first]
+        lab = np.concatenate([lab, self.v_lab])[first]
+        blk = np.concatenate([blk, self.v_blk])[first]
+        used = np.isin(uniq, self.tri_ids.reshape(-1))
+        self.v_ids, self.v_pos, self.v_lab, self.v_blk = uniq[used], pos[used], lab[used], blk[used]
+
+    def _march(self, blocks: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Triangles (id triples, owner keys) and vertex records of the cubes ``blocks`` own."""
+        c = self.tsdf.config
+        r = c.block_resolution
+        empty = (np.zeros((0, 3), np.uint32), np.zeros(0, np.int64), np.zeros(0, np.uint32),
+                 np.zeros((0, 3)), np.zeros(0, np.uint8), np.zeros((0, 3), np.int32))
+        origin, tsdf, weight = self.tsdf.dense_region(blocks.min(axis=0), blocks.max(axis=0) + 1)
+        valid = weight >= c.min_weight
+        if not valid.any() or not (tsdf[valid].min() < 0 < tsdf[valid].max()):
+            return empty
+        try:
+            verts, faces, _, _ = marching_cubes(tsdf, 0.0, mask=valid, method="lorensen",
+                                                gradient_direction="ascent", allow_degenerate=False)
+        except (ValueError, RuntimeError):  # no surface crossing inside the mask
+            return empty
+        if not len(faces):
+            return empty
+        faces = faces.astype(np.int64)
+        cube = np.floor(verts[faces].mean(axis=1)).astype(np.int64)
+        # a cube is meshed only when all eight corners are observed enough (scikit-image's mask
+        # is not that test)
+        ok = np.ones(tuple(np.array(valid.shape) - 1), bool)
+        for dx in (0, 1):
+            for dy in (0, 1):
+                for dz in (0, 1):
+                    ok &= valid[dx:dx + ok.shape[0], dy:dy + ok.shape[1], dz:dz + ok.shape[2]]
+        cube = np.minimum(cube, np.array(ok.shape) - 1)
+        cube_ok = ok[tuple(cube.T)]
+        owner = pack_block_keys(np.floor_divide(cube + origin, r))
+        keep = cube_ok & np.isin(owner, pack_block_keys(blocks))
+        faces, owner = faces[keep], owner[keep]
+        if not len(faces):
+            return empty
+        used, faces = np.unique(faces, return_inverse=True)
+        faces = faces.reshape(-1, 3)
+        world = (verts[used].astype(np.float64) + origin) * c.voxel_size
+        lower, axis, t = edge_of_vertices(world, c.voxel_size)
+        upper = lower.copy()
+        upper[np.arange(len(lower)), axis] += 1
+        # label: the class votes of the edge's two voxels, each weighted by its nearness
+        _, _, votes_a, _ = self.tsdf.voxel_values(lower)
+        _, _, votes_b, _ = self.tsdf.voxel_values(upper)
+        votes = votes_a * (1.0 - t)[:, None] + votes_b * t[:, None]
+        labels = np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), 0).astype(np.uint8)
+        ids = self.ids.ids_of(edge_keys(lower, axis))
+        return ids[faces], owner, ids, world, labels, np.floor_divide(lower, r).astype(np.int32)
+
+    def pop(self, blocks: np.ndarray) -> Mesh:
+        """Remove the triangles ``blocks`` (N,3) own and return them as a mesh (for the archive)."""
+        gone = np.isin(self.tri_owner, pack_block_keys(blocks))
+        out = self._as_mesh(self.tri_ids[gone])
+        self.tri_ids, self.tri_owner = self.tri_ids[~gone], self.tri_owner[~gone]
+        used = np.isin(self.v_ids, self.tri_ids.reshape(-1))
+        self.v_ids, self.v_pos, self.v_lab, self.v_blk = (
+            self.v_ids[used], self.v_pos[used], self.v_lab[used], self.v_blk[used])
+        return out
+
+    def _as_mesh(self, tri_ids: np.ndarray) -> Mesh:
+        used, tris = np.unique(tri_ids, return_inverse=True)
+        k = np.searchsorted(self.v_ids, used)
+        tris = tris.reshape(-1, 3).astype(np.int64)
+        return Mesh(self.v_pos[k], tris, self.v_lab[k], used.astype(np.uint32), self.v_blk[k])
+
+    def mesh(self) -> Mesh:
+        """The active mesh (vertices sorted by id)."""
+        tris = np.searchsorted(self.v_ids, self.tri_ids).astype(np.int64)
+        return Mesh(self.v_pos, tris.reshape(-1, 3), self.v_lab, self.v_ids, self.v_blk)
 
 
 def save_ply(mesh: Mesh, path: str | Path) -> Path:

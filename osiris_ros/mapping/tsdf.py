@@ -13,8 +13,8 @@ updated too (free space), so a surface made by a bad keyframe is carved away by 
 
 Weights, so that one bad keyframe does not make surface:
 
-* per observation ``w = min(1, (full_weight_depth / z)^2)``: stereo depth error grows with z^2
-  (voxblox's quadratic weighting, Oleynikova et al. IROS 2017);
+* per observation ``w = min(1, (full_weight_depth / z)^weight_exponent)``: stereo depth error grows
+  with z^2 (voxblox's quadratic weighting, Oleynikova et al. IROS 2017, is exponent 2);
 * a voxel is surface only once its weight reaches ``min_weight`` (more than one full observation by
   default), see :meth:`SemanticTsdf.extract_mesh`;
 * class votes are weighted by the observation weight, by a tent ``1 - |sdf| / truncation`` (a voxel
@@ -45,12 +45,13 @@ class TsdfConfig:
     weight so the map can still change; ``min_depth``/``max_depth`` bound the depth integrated."""
 
     voxel_size: float = 0.1
-    block_resolution: int = 8
+    block_resolution: int = 4
     truncation_voxels: float = 3.0
     min_depth: float = 0.3
     max_depth: float = 8.0
     full_weight_depth: float = 3.0
-    min_weight: float = 1.5
+    weight_exponent: float = 1.0
+    min_weight: float = 1.2
     max_weight: float = 50.0
     edge_margin_px: int = 3
     edge_vote_weight: float = 0.1
@@ -66,6 +67,7 @@ class TsdfConfig:
             "truncation_voxels": self.truncation_voxels >= 1,
             "min_depth": 0 <= self.min_depth < self.max_depth,
             "full_weight_depth": self.full_weight_depth > 0,
+            "weight_exponent": self.weight_exponent >= 0,
             "min_weight": self.min_weight >= 0,
             "max_weight": self.max_weight >= max(self.min_weight, 1.0),
             "edge_margin_px": self.edge_margin_px >= 0,
@@ -94,6 +96,14 @@ def pack_block_keys(blocks: np.ndarray) -> np.ndarray:
     return (b[:, 0] << (2 * BLOCK_KEY_BITS)) | (b[:, 1] << BLOCK_KEY_BITS) | b[:, 2]
 
 
+def unpack_block_keys(keys: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`pack_block_keys`: (N,) int64 -> (N,3) int64 block coordinates."""
+    k = np.asarray(keys, dtype=np.int64).reshape(-1)
+    mask = (1 << BLOCK_KEY_BITS) - 1
+    b = np.stack([(k >> (2 * BLOCK_KEY_BITS)) & mask, (k >> BLOCK_KEY_BITS) & mask, k & mask], axis=1)
+    return b - (1 << (BLOCK_KEY_BITS - 1))
+
+
 @dataclass(frozen=True)
 class IntegrationStats:
     """What one keyframe changed: ``blocks`` (N,3) int32 coordinates of the blocks it updated."""
@@ -109,8 +119,8 @@ def observation_weights(depth: np.ndarray, labels: np.ndarray,
     c = config
     z = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
     valid = (z >= max(c.min_depth, 1e-6)) & (z <= c.max_depth)
-    quadratic = np.minimum(1.0, (c.full_weight_depth / np.maximum(z, 1e-6)) ** 2)
-    w = np.where(valid, quadratic, 0.0).astype(np.float32)
+    falloff = np.minimum(1.0, (c.full_weight_depth / np.maximum(z, 1e-6)) ** c.weight_exponent)
+    w = np.where(valid, falloff, 0.0).astype(np.float32)
     vote = w.copy()
     if c.edge_margin_px > 0 and c.edge_vote_weight < 1:
         k = 2 * c.edge_margin_px + 1
@@ -338,37 +348,43 @@ class SemanticTsdf:
         if len(blocks):
             self.grid.hashmap().erase(o3c.Tensor(np.ascontiguousarray(blocks, dtype=np.int32)))
 
-    def dense_window(self, position: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                                          np.ndarray, np.ndarray]:
-        """Dense copies of the active blocks within ``radius`` (xy) of ``position``.
+    def dense_region(self, lo_block: np.ndarray, hi_block: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Dense copies of the active blocks with coordinates in [lo_block, hi_block] (inclusive).
 
-        Returns (origin voxel index (3,), tsdf, weight, votes argmax label (uint8), vote total), arrays
-        (nx, ny, nz) in x, y, z order; unallocated voxels have weight 0."""
-        c = self.config
-        r = c.block_resolution
+        Returns (origin voxel index (3,) int64, tsdf (float32, 1 where unallocated), weight (0 where
+        unallocated)), arrays (nx, ny, nz) in x, y, z order."""
+        r = self.config.block_resolution
+        lo = np.asarray(lo_block, np.int64)
+        nb = tuple(int(v) for v in np.asarray(hi_block, np.int64) - lo + 1)
+        d_t = np.ones(nb + (r, r, r), np.float32)  # (bx, by, bz, z, y, x): the grid's block layout
+        d_w = np.zeros(nb + (r, r, r), np.float32)
         blocks, buf = self.active_blocks()
+        inside = np.all((blocks >= lo) & (blocks <= np.asarray(hi_block)), axis=1)
+        if inside.any():
+            b = tuple((blocks[inside].astype(np.int64) - lo).T)
+            tsdf, weight, _ = self.arrays()
+            d_t[b] = tsdf[buf[inside]]
+            d_w[b] = weight[buf[inside]]
+        n = (nb[0] * r, nb[1] * r, nb[2] * r)
+        # (bx, by, bz, z, y, x) -> (bx, x, by, y, bz, z) -> (nx, ny, nz)
+        out_t = d_t.transpose(0, 5, 1, 4, 2, 3).reshape(n)
+        out_w = d_w.transpose(0, 5, 1, 4, 2, 3).reshape(n)
+        return lo * r, out_t, out_w
+
+    def labels_at(self, voxels: np.ndarray) -> np.ndarray:
+        """Majority class (uint8, 0 without votes) of global voxel indices (N,3)."""
+        _, _, votes, _ = self.voxel_values(voxels)
+        return np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), 0).astype(np.uint8)
+
+    def dense_window(self, position: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:
+        """:meth:`dense_region` of the active blocks within ``radius`` (xy) of ``position``."""
+        c = self.config
+        blocks, _ = self.active_blocks()
         if len(blocks):
             centres = blocks[:, :2].astype(np.float64) * c.block_size + 0.5 * c.block_size
-            near = np.linalg.norm(centres - np.asarray(position, dtype=np.float64)[:2], axis=1) <= radius
-            blocks, buf = blocks[near], buf[near]
+            xy = np.asarray(position, dtype=np.float64)[:2]
+            blocks = blocks[np.linalg.norm(centres - xy, axis=1) <= radius]
         if not len(blocks):
             z = np.zeros((0, 0, 0), np.float32)
-            return np.zeros(3, np.int64), z, z, z.astype(np.uint8), z
-        lo = blocks.min(axis=0).astype(np.int64)
-        n = (blocks.max(axis=0).astype(np.int64) - lo + 1) * r
-        tsdf, weight, votes = self.arrays()
-        out_t = np.ones(tuple(n), np.float32)
-        out_w = np.zeros(tuple(n), np.float32)
-        out_l = np.zeros(tuple(n), np.uint8)
-        out_v = np.zeros(tuple(n), np.float32)
-        # (B, z, y, x) -> (B, x, y, z)
-        bt = np.transpose(tsdf[buf], (0, 3, 2, 1))
-        bw = np.transpose(weight[buf], (0, 3, 2, 1))
-        bv = np.transpose(votes[buf], (0, 3, 2, 1, 4))
-        bl = bv.argmax(axis=-1).astype(np.uint8)
-        bs = bv.sum(axis=-1)
-        off = (blocks.astype(np.int64) - lo) * r
-        for k in range(len(blocks)):  # one slice copy per block (a few thousand at most)
-            sl = tuple(slice(o, o + r) for o in off[k])
-            out_t[sl], out_w[sl], out_l[sl], out_v[sl] = bt[k], bw[k], bl[k], bs[k]
-        return lo * r, out_t, out_w, out_l, out_v
+            return np.zeros(3, np.int64), z, z
+        return self.dense_region(blocks.min(axis=0), blocks.max(axis=0))

@@ -1,0 +1,153 @@
+#!/usr/bin/env python3
+"""Accuracy of the mapping stage (layers 1-2) on a simulated farm run, offline (no DDS).
+
+Replays the run's keyframes (ground-truth poses selected with keyframe_node's thresholds) with
+exact or SGBM depth and the simulator's semantics through the mapping stage object
+(``osiris_ros.mapping.mapper.Mapper``, what mapping_node runs), then scores:
+
+* the whole run's mesh against the farm model: vertex distance to the true surfaces (median, in
+  voxels too), label accuracy against the class of the nearest true face, produce-label precision
+  and recall, and how much of the produce surface the keyframes saw is covered by produce vertices
+  (per visible plant: covered when half of its seen surface has a produce vertex within 1.5 voxels);
+* with ``--scene`` (default on), the layers above as the pipeline builds them from the mapper's
+  vertex updates: plant clustering (``objects/clustering.py``) and the scene-graph updater with
+  planting lines and rows, with the paper's metrics over the observed part of the farm, as
+  ``scripts/run_demo.py`` reports them;
+* path nodes (when layer 2 runs): count, clearance.
+
+    scripts/eval_mapping.py --bag data/demo [--depth sgbm] [--semantics ground_truth]
+
+The last line printed is the JSON summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from osiris_ros.eval import metrics  # noqa: E402
+from osiris_ros.eval.mapping import DEPTH_SOURCES, VisiblePlants, keyframes, mesh_accuracy  # noqa: E402
+from osiris_ros.eval.observed import observed_truth  # noqa: E402
+from osiris_ros.graph import json_io  # noqa: E402
+from osiris_ros.graph.updater import SceneGraphUpdater  # noqa: E402
+from osiris_ros.mapping.mapper import Mapper, MapperConfig  # noqa: E402
+from osiris_ros.mapping.tsdf import TsdfConfig  # noqa: E402
+from osiris_ros.objects import messages  # noqa: E402
+from osiris_ros.objects.clustering import ObjectSegmenter  # noqa: E402
+from osiris_ros.perception.sim_truth import SimulatorTruth  # noqa: E402
+from osiris_ros.semantics import CLASSES, PRODUCE_IDS  # noqa: E402
+
+RADIUS_M = 0.5  # the paper's match radius for plants
+
+
+def parse_args() -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--bag", type=Path, required=True,
+                   help="farm run directory (bag/, farm/, ground_truth.json) or its bag/")
+    p.add_argument("--depth", choices=DEPTH_SOURCES, default="ground_truth")
+    p.add_argument("--semantics", choices=("ground_truth",), default="ground_truth",
+                   help="class images (only the simulator's truth for now)")
+    p.add_argument("--keyframe-distance", type=float, default=0.4, help="m (keyframe_node's threshold)")
+    p.add_argument("--keyframe-rotation", type=float, default=12.0, help="deg (keyframe_node's threshold)")
+    p.add_argument("--limit", type=int, help="first N keyframes only")
+    p.add_argument("--voxel-size", type=float, default=TsdfConfig.voxel_size)
+    p.add_argument("--paths", action="store_true", help="run layer 2 (ESDF, GVD, path graph) too")
+    p.add_argument("--no-scene", action="store_true", help="skip clustering and the scene graph")
+    p.add_argument("--mesh-out", type=Path, help="write the whole run's mesh as PLY here")
+    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="TsdfConfig overrides, e.g. min_weight=2 edge_margin_px=4")
+    return p.parse_args()
+
+
+def tsdf_config(args: argparse.Namespace) -> TsdfConfig:
+    fields = {"voxel_size": args.voxel_size, "num_classes": len(CLASSES)}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        if key not in TsdfConfig.__dataclass_fields__:
+            raise SystemExit(f"--set {item}: TsdfConfig has no field {key!r}")
+        fields[key] = type(getattr(TsdfConfig(), key))(value)
+    return TsdfConfig(**fields)
+
+
+def main() -> int:
+    args = parse_args()
+    run = args.bag if (args.bag / "bag").is_dir() else args.bag.parent
+    if not (run / "farm").is_dir() or not (run / "ground_truth.json").is_file():
+        raise SystemExit(f"--bag {args.bag}: expected a farm run directory (bag/, farm/, ground_truth.json)")
+    config = MapperConfig(tsdf=tsdf_config(args), paths=args.paths)
+    mapper = Mapper(config)
+    farm = SimulatorTruth(run / "farm").farm
+    truth_doc = json.loads((run / "ground_truth.json").read_text())
+    visible = VisiblePlants(config.tsdf.voxel_size, config.tsdf.max_depth)
+    segmenter = ObjectSegmenter() if not args.no_scene else None
+    updater = SceneGraphUpdater() if not args.no_scene else None
+    produce_seen: dict[int, np.ndarray] = {}
+    times: dict[str, list[float]] = {}
+    places = []
+    scene_errors: list[str] = []
+    n = 0
+    t0 = time.monotonic()
+    last_stamp = 0
+    for kf in keyframes(run, args.depth, args.keyframe_distance, args.keyframe_rotation, args.limit):
+        update = mapper.process(kf.depth, kf.labels, farm.camera.K, kf.T_odom_cam, kf.stamp_ns)
+        visible.add(kf, farm.camera)
+        for k, v in update.timings_ms.items():
+            times.setdefault(k, []).append(v)
+        places.extend(update.places.nodes)
+        v = update.vertices
+        if segmenter is not None:
+            obj = segmenter.process(v.points.astype(np.float64), v.labels, v.ids, kf.stamp_ns)
+            try:
+                updater.update(kf.stamp_ns, update.places, messages.from_update(obj, kf.stamp_ns))
+            except (IndexError, ValueError) as exc:  # a failure of the reasoning is reported, not fatal
+                scene_errors.append(f"keyframe {kf.stamp_ns}: {type(exc).__name__}: {exc}")
+        prod = np.isin(v.labels, list(PRODUCE_IDS))
+        produce_seen.update(zip(v.ids[prod].tolist(), v.points[prod], strict=True))
+        last_stamp = kf.stamp_ns
+        n += 1
+    mesh = mapper.full_mesh()
+    summary = {
+        "run": str(run), "depth": args.depth, "semantics": args.semantics, "keyframes": n,
+        "voxel_size": config.tsdf.voxel_size, "seconds": round(time.monotonic() - t0, 1),
+        "mesh": mesh_accuracy(farm, truth_doc, mesh.vertices, mesh.labels, visible.points(),
+                              config.tsdf.voxel_size),
+        "ms_per_keyframe_mean": {k: round(float(np.mean(v)), 1) for k, v in times.items()},
+    }
+    if places:
+        clearance = np.array([p.distance for p in places])
+        summary["paths"] = {"node_updates": len(places), "min_clearance_m": round(float(clearance.min()), 3)}
+    if updater is not None:
+        graph_doc = json_io.to_json(updater.graph, stamp_ns=last_stamp)
+        seen = np.array(list(produce_seen.values()), dtype=np.float64).reshape(-1, 3)
+        observed = observed_truth(truth_doc, seen, segmenter.config.min_cluster_size,
+                                  updater.config.farm.min_line_plants)
+        scores = metrics.evaluate(graph_doc, observed, RADIUS_M)
+        summary["scene_observed"] = {k: scores[k] for k in ("objects", "lines", "rows")}
+        summary["observed_plants"] = len(observed["plants"])
+        summary["scene_errors"] = {"count": len(scene_errors), "first": scene_errors[:1]}
+    if args.mesh_out:
+        summary["mesh_ply"] = str(mapper.save_mesh(args.mesh_out))
+    m = summary["mesh"]
+    print(f"{n} keyframes, {m['vertices']} mesh vertices: median distance {m['distance_m']['median']} m "
+          f"({m['distance_voxels_median']} voxels), labels {m['label_accuracy']}, produce precision "
+          f"{m['produce_precision']} recall {m['produce_recall']}, visible plants covered "
+          f"{m.get('visible_plants_covered')} of {m.get('visible_plants')}")
+    if "scene_observed" in summary:
+        o = summary["scene_observed"]
+        print(f"plants found {o['objects']['found']:.1f} % correct {o['objects']['correct']:.1f} % "
+              f"({o['objects']['n_est']} estimated, {o['objects']['n_gt']} observed); lines {o['lines']}; "
+              f"rows {o['rows']}")
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
