@@ -142,7 +142,9 @@
       keyframe_semantics: osiris/keyframe/semantics  # topic: output: class ids, mono8
 /**/mapping_node:
   ros__parameters:
-    frame_id: odom  # world frame of the published vertices and places
+    frame_id: odom  # world frame of the published vertices, mesh and places
+    publish_mesh: true  # publish the active mesh as a Marker each keyframe
+    mesh_save_path: ''  # PLY of the whole run's mesh, written on ~/save_mesh and at shutdown ('' = none)
     keyframes:
       max_pending: 50  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
       max_wait: 30.0  # s a keyframe waits for its missing parts (and CameraInfo) before it is dropped (a number >= 0)
@@ -153,10 +155,27 @@
       keyframe_pose: osiris/keyframe/pose  # topic: keyframe pose
       keyframe_left_camera_info: osiris/keyframe/left/camera_info  # topic: left keyframe CameraInfo
       mesh_vertices: osiris/mesh/updated_vertices  # topic: output: mesh vertices updated by each keyframe
+      mesh: osiris/mesh  # topic: output: the active mesh (Marker TRIANGLE_LIST)
       places: osiris/places  # topic: output: places (osiris_places/1 JSON)
-    voxel_size: 0.05  # m; one vertex per voxel (a number > 0)
-    max_depth: 10.0  # m; farther depth is not integrated (a number > 0)
-    stride: 2  # px between back-projected pixels (an integer >= 1)
+    tsdf:
+      voxel_size: 0.1  # m; TSDF voxel (a number > 0)
+      block_resolution: 4  # voxels per block side (allocation unit) (an integer >= 2 and <= 16)
+      truncation_voxels: 3.0  # voxels; truncation distance of the signed distance (a number >= 1)
+      min_depth: 0.3  # m; nearer depth is not integrated (a number >= 0)
+      max_depth: 8.0  # m; farther depth is not integrated (a number > 0)
+      full_weight_depth: 3.0  # m; observations nearer than this get full weight (a number > 0)
+      weight_exponent: 1.0  # weight falls as (full_weight_depth / z)^exponent beyond (a number >= 0)
+      min_weight: 1.2  # accumulated weight a voxel needs to be surface (> 1: never one keyframe) (a number >= 0)
+      max_weight: 50.0  # cap of the accumulated weight (the map can still change) (a number >= 1)
+      edge_margin_px: 3  # px; class votes near depth/class edges are down-weighted (an integer >= 0)
+      edge_vote_weight: 0.1  # vote weight near those edges (a number >= 0 and <= 1)
+      depth_edge_ratio: 0.08  # local depth range / depth that marks a discontinuity (a number > 0)
+      active_radius: 12.0  # m; blocks farther (horizontally) are archived (a number > 0)
+      num_classes: 8  # class-vote channels (the class table's size) (an integer >= 1 and <= 255)
+      initial_blocks: 4096  # blocks allocated at start (the grid grows as needed) (an integer >= 1)
+    window_radius: 8.0  # m; radius of the ESDF window around the robot (a number > 0)
+    vertex_move_threshold: 0.01  # m; smaller vertex moves are not republished (a number >= 0)
+    paths: true  # build layer 2 (ESDF, GVD, path graph)
 /**/clustering_node:
   ros__parameters:
     starve_after: 10  # keyframes without mesh vertices before one 'starved' warning (0 = off) (an integer >= 0)

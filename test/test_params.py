@@ -141,9 +141,11 @@ def test_running_node_declares_exactly_the_generated_parameters(node: str, overr
 @pytest.mark.parametrize(
     ("node", "param", "message"),
     [
-        ("mapping_node", "voxel_size:=abc", "parameter voxel_size='abc': expected a number > 0"),
-        ("mapping_node", "voxel_size:=0.0", "mapping_node: parameter voxel_size=0.0: expected a number > 0"),
-        ("mapping_node", "stride:=0", "mapping_node: parameter stride=0: expected an integer >= 1"),
+        ("mapping_node", "tsdf.voxel_size:=abc", "parameter tsdf.voxel_size='abc': expected a number > 0"),
+        ("mapping_node", "tsdf.voxel_size:=0.0",
+         "mapping_node: parameter tsdf.voxel_size=0.0: expected a number > 0"),
+        ("mapping_node", "tsdf.block_resolution:=1",
+         "mapping_node: parameter tsdf.block_resolution=1: expected an integer >= 2 and <= 16"),
         ("keyframe_node", "mount.camera_height:=true", "mount.camera_height=True: expected a number"),
         ("keyframe_node", "sync_tolerance_ms:=-1.0", "sync_tolerance_ms=-1.0: expected a number >= 0"),
         ("depth_node", "backend:=pydnet", "backend='pydnet': expected one of ['sgbm', 'ground_truth']"),

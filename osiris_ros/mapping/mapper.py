@@ -21,14 +21,17 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from osiris_ros.mapping.esdf import EsdfConfig, OccupancyWindow, compute_esdf
+from osiris_ros.mapping.gvd import extract_gvd
 from osiris_ros.mapping.mesh import BlockMesher, Mesh, MeshArchive, SerialIds, merge_meshes, save_ply
+from osiris_ros.mapping.path_graph import PathGraph, PathGraphConfig
 from osiris_ros.mapping.places_msg import MeshLink, PlaceRecord, PlacesMessage
 from osiris_ros.mapping.tsdf import SemanticTsdf, TsdfConfig
+from osiris_ros.settings import setting, validate
 
 UNKNOWN_LABEL = 0
 
@@ -38,22 +41,15 @@ class MapperConfig:
     """``tsdf``: the semantic TSDF. ``window_radius`` [m]: horizontal radius of the occupancy window
     handed to the ESDF (at most the TSDF's active radius). ``vertex_move_threshold`` [m]: a vertex
     that moved less than this and kept its label is not republished. ``paths``: build layer 2
-    (ESDF, GVD, path graph); ``esdf``/``gvd``/``path_graph``: their configs (None = defaults)."""
+    (its configs are :class:`Mapper`'s ``esdf`` and ``path_graph`` arguments)."""
 
     tsdf: TsdfConfig = field(default_factory=TsdfConfig)
-    window_radius: float = 8.0
-    vertex_move_threshold: float = 0.01
-    paths: bool = False
-    esdf: Any = None
-    gvd: Any = None
-    path_graph: Any = None
+    window_radius: float = setting(8.0, "m; radius of the ESDF window around the robot", lo=0, lo_open=True)
+    vertex_move_threshold: float = setting(0.01, "m; smaller vertex moves are not republished", lo=0)
+    paths: bool = setting(True, "build layer 2 (ESDF, GVD, path graph)")
 
     def __post_init__(self) -> None:
-        if not 0 < self.window_radius:
-            raise ValueError(f"MapperConfig: window_radius must be > 0 m, got {self.window_radius}")
-        if self.vertex_move_threshold < 0:
-            raise ValueError(
-                f"MapperConfig: vertex_move_threshold must be >= 0 m, got {self.vertex_move_threshold}")
+        validate(self)
 
 
 @dataclass(frozen=True)
@@ -76,13 +72,14 @@ class MapperUpdate:
     places: PlacesMessage
     timings_ms: dict[str, float]
     archived_blocks: int = 0
-    window: Any = None  # the OccupancyWindow handed to layer 2 (None when it is off)
+    window: OccupancyWindow | None = None  # what layer 2 got (None when it is off)
 
 
 class Mapper:
     """Layers 1-2 of one robot's map; feed it keyframes in time order."""
 
-    def __init__(self, config: MapperConfig | None = None) -> None:
+    def __init__(self, config: MapperConfig | None = None, esdf: EsdfConfig | None = None,
+                 path_graph: PathGraphConfig | None = None) -> None:
         self.config = config or MapperConfig()
         self.tsdf = SemanticTsdf(self.config.tsdf)
         self.archive = MeshArchive()
@@ -95,7 +92,7 @@ class Mapper:
         self.keyframes = 0
         self._layer2 = None
         if self.config.paths:
-            self._layer2 = _Layer2(self.config)
+            self._layer2 = _Layer2(esdf or EsdfConfig(), path_graph or PathGraphConfig())
 
     # ------------------------------------------------------------------ per keyframe
     def process(self, depth: np.ndarray, labels: np.ndarray, K: np.ndarray, T_odom_cam: np.ndarray,  # noqa: N803
@@ -170,10 +167,8 @@ class Mapper:
         return replace(places, nodes=tuple(nodes))
 
     # ------------------------------------------------------------------ layer 2 input
-    def occupancy_window(self, position: np.ndarray) -> Any:
+    def occupancy_window(self, position: np.ndarray) -> OccupancyWindow:
         """The ``OccupancyWindow`` (mapping/esdf.py) of the active TSDF around ``position``."""
-        from osiris_ros.mapping.esdf import OccupancyWindow
-
         c = self.config.tsdf
         origin_idx, tsdf, weight = self.tsdf.dense_window(position, self.config.window_radius)
         observed = weight > 0
@@ -202,20 +197,16 @@ class Mapper:
 class _Layer2:
     """ESDF -> GVD -> sparse path graph of the occupancy window (mapping/esdf.py, gvd.py, path_graph.py)."""
 
-    def __init__(self, config: MapperConfig) -> None:
-        from osiris_ros.mapping import esdf, gvd, path_graph
+    def __init__(self, esdf: EsdfConfig, path_graph: PathGraphConfig) -> None:
+        self.esdf_config = esdf
+        self.gvd_config = path_graph.gvd
+        self.graph = PathGraph(path_graph)
 
-        self._esdf, self._gvd = esdf, gvd
-        self.esdf_config = config.esdf if config.esdf is not None else esdf.EsdfConfig()
-        self.gvd_config = config.gvd if config.gvd is not None else gvd.GvdConfig()
-        pg_config = config.path_graph
-        self.graph = path_graph.PathGraph() if pg_config is None else path_graph.PathGraph(pg_config)
-
-    def update(self, window: Any, stamp_ns: int, frame_id: str) -> tuple[PlacesMessage, dict[str, float]]:
+    def update(self, window: OccupancyWindow, stamp_ns: int, frame_id: str) -> tuple[PlacesMessage, dict]:
         t0 = time.perf_counter()
-        field_ = self._esdf.compute_esdf(window, self.esdf_config)
+        field_ = compute_esdf(window, self.esdf_config)
         t1 = time.perf_counter()
-        diagram = self._gvd.extract_gvd(field_, self.gvd_config)
+        diagram = extract_gvd(field_, self.gvd_config)
         t2 = time.perf_counter()
         up = self.graph.update(diagram, field_)
         t3 = time.perf_counter()

@@ -36,50 +36,43 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
+from osiris_ros.semantics import CLASSES
+from osiris_ros.settings import setting, validate
+
 BLOCK_KEY_BITS = 20  # per axis, signed: +-2^19 blocks (+-419 km at 0.1 m voxels, 8^3 blocks)
 
 
 @dataclass(frozen=True)
 class TsdfConfig:
-    """Lengths in metres. ``truncation_voxels``: truncation distance in voxels; ``max_weight`` caps the
-    weight so the map can still change; ``min_depth``/``max_depth`` bound the depth integrated."""
+    """The semantic TSDF's parameters (lengths in metres; see the module docstring)."""
 
-    voxel_size: float = 0.1
-    block_resolution: int = 4
-    truncation_voxels: float = 3.0
-    min_depth: float = 0.3
-    max_depth: float = 8.0
-    full_weight_depth: float = 3.0
-    weight_exponent: float = 1.0
-    min_weight: float = 1.2
-    max_weight: float = 50.0
-    edge_margin_px: int = 3
-    edge_vote_weight: float = 0.1
-    depth_edge_ratio: float = 0.08
-    active_radius: float = 12.0
-    num_classes: int = 8
-    initial_blocks: int = 4096
+    voxel_size: float = setting(0.1, "m; TSDF voxel", lo=0, lo_open=True)
+    block_resolution: int = setting(4, "voxels per block side (allocation unit)", lo=2, hi=16)
+    truncation_voxels: float = setting(3.0, "voxels; truncation distance of the signed distance", lo=1)
+    min_depth: float = setting(0.3, "m; nearer depth is not integrated", lo=0)
+    max_depth: float = setting(8.0, "m; farther depth is not integrated", lo=0, lo_open=True)
+    full_weight_depth: float = setting(3.0, "m; observations nearer than this get full weight", lo=0,
+                                       lo_open=True)
+    weight_exponent: float = setting(1.0, "weight falls as (full_weight_depth / z)^exponent beyond", lo=0)
+    min_weight: float = setting(1.2, "accumulated weight a voxel needs to be surface (> 1: never one "
+                                     "keyframe)", lo=0)
+    max_weight: float = setting(50.0, "cap of the accumulated weight (the map can still change)", lo=1)
+    edge_margin_px: int = setting(3, "px; class votes near depth/class edges are down-weighted", lo=0)
+    edge_vote_weight: float = setting(0.1, "vote weight near those edges", lo=0, hi=1)
+    depth_edge_ratio: float = setting(0.08, "local depth range / depth that marks a discontinuity", lo=0,
+                                      lo_open=True)
+    active_radius: float = setting(12.0, "m; blocks farther (horizontally) are archived", lo=0, lo_open=True)
+    num_classes: int = setting(len(CLASSES), "class-vote channels (the class table's size)", lo=1, hi=255)
+    initial_blocks: int = setting(4096, "blocks allocated at start (the grid grows as needed)", lo=1)
 
     def __post_init__(self) -> None:
-        checks = {
-            "voxel_size": self.voxel_size > 0,
-            "block_resolution": self.block_resolution >= 2,
-            "truncation_voxels": self.truncation_voxels >= 1,
-            "min_depth": 0 <= self.min_depth < self.max_depth,
-            "full_weight_depth": self.full_weight_depth > 0,
-            "weight_exponent": self.weight_exponent >= 0,
-            "min_weight": self.min_weight >= 0,
-            "max_weight": self.max_weight >= max(self.min_weight, 1.0),
-            "edge_margin_px": self.edge_margin_px >= 0,
-            "edge_vote_weight": 0 <= self.edge_vote_weight <= 1,
-            "depth_edge_ratio": self.depth_edge_ratio > 0,
-            "active_radius": self.active_radius > 0,
-            "num_classes": 1 <= self.num_classes <= 255,
-            "initial_blocks": self.initial_blocks >= 1,
-        }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise ValueError(f"TsdfConfig: invalid {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)}")
+        validate(self)
+        if not self.min_depth < self.max_depth:
+            raise ValueError(f"TsdfConfig: expected min_depth < max_depth, got {self.min_depth}, "
+                             f"{self.max_depth}")
+        if self.max_weight < self.min_weight:
+            raise ValueError(f"TsdfConfig: expected max_weight >= min_weight, got {self.max_weight}, "
+                             f"{self.min_weight}")
 
     @property
     def truncation(self) -> float:

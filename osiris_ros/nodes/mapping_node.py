@@ -13,17 +13,17 @@ Services
   ``~/save_mesh`` (std_srvs/Trigger): writes the whole run's mesh (archived parts too) to
   ``mesh_save_path`` as PLY; it is also written at shutdown when ``mesh_save_path`` is set.
 Parameters
-  ``voxel_size`` [m] (0.1), ``truncation_voxels``, ``min_depth``/``max_depth`` [m], ``full_weight_depth``
-  [m], ``min_weight``, ``max_weight``, ``edge_margin_px``, ``edge_vote_weight``, ``depth_edge_ratio``,
-  ``active_radius`` [m], ``window_radius`` [m], ``vertex_move_threshold`` [m], ``paths`` (build layer
-  2), ``publish_mesh``, ``mesh_save_path``, ``frame_id`` (odom). See ``mapping/tsdf.py`` and
-  ``mapping/mapper.py`` for what each means.
+  ``tsdf.*`` (voxel size, truncation, depth range, weights, class-vote edges, active radius:
+  ``mapping/tsdf.py``), ``window_radius``, ``vertex_move_threshold``, ``paths``, ``esdf.*``,
+  ``path_graph.*`` (``mapping/mapper.py`` and layer 2), ``frame_id``, ``publish_mesh``,
+  ``mesh_save_path``, ``topics.*`` (:class:`MappingNodeConfig`).
 
 The node only converts messages; the stage is ``osiris_ros.mapping.mapper.Mapper``.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -38,14 +38,35 @@ from msg_adapters.stamps import make_header
 from osiris_ros.mapping.mapper import Mapper, MapperConfig, VertexBatch
 from osiris_ros.mapping.mesh import class_colors
 from osiris_ros.mapping.places_msg import places_to_json
-from osiris_ros.mapping.tsdf import TsdfConfig
 from osiris_ros.nodes.base import run_node
-from osiris_ros.nodes.keyframe_inputs import Keyframe, KeyframeConsumer
+from osiris_ros.nodes.keyframe_inputs import Keyframe, KeyframeConsumer, KeyframeInputConfig
 from osiris_ros.nodes.qos import reliable_qos
-from osiris_ros.semantics import CLASSES
+from osiris_ros.nodes.topics import topic
+from osiris_ros.settings import setting
 
 VERTEX_DTYPE = np.dtype([("x", np.float32), ("y", np.float32), ("z", np.float32),
                          ("label", np.uint8), ("id", np.uint32)])
+
+
+@dataclass(frozen=True)
+class MappingTopics:
+    keyframe_depth: str = topic("keyframe_depth", "keyframe depth image")
+    keyframe_semantics: str = topic("keyframe_semantics", "keyframe class-id image")
+    keyframe_pose: str = topic("keyframe_pose", "keyframe pose")
+    keyframe_left_camera_info: str = topic("keyframe_left_camera_info", "left keyframe CameraInfo")
+    mesh_vertices: str = topic("mesh_vertices", "output: mesh vertices updated by each keyframe")
+    mesh: str = topic("mesh", "output: the active mesh (Marker TRIANGLE_LIST)")
+    places: str = topic("places", "output: places (osiris_places/1 JSON)")
+
+
+@dataclass(frozen=True)
+class MappingNodeConfig:
+    frame_id: str = setting("odom", "world frame of the published vertices, mesh and places")
+    publish_mesh: bool = setting(True, "publish the active mesh as a Marker each keyframe")
+    mesh_save_path: str = setting("", "PLY of the whole run's mesh, written on ~/save_mesh and at shutdown "
+                                      "('' = none)")
+    keyframes: KeyframeInputConfig = field(default_factory=KeyframeInputConfig)
+    topics: MappingTopics = field(default_factory=MappingTopics)
 
 
 def vertex_cloud(batch: VertexBatch) -> np.ndarray:
@@ -58,45 +79,21 @@ def vertex_cloud(batch: VertexBatch) -> np.ndarray:
 
 
 class MappingNode(KeyframeConsumer):
+    CONFIGS = ((MappingNodeConfig, ""), (MapperConfig, ""))
+
     def __init__(self, **kwargs) -> None:
         super().__init__("mapping_node", **kwargs)
-        d, m = TsdfConfig(), MapperConfig()
-        p = self.param
-        tsdf = TsdfConfig(
-            voxel_size=float(p("voxel_size", d.voxel_size, "m; TSDF voxel")),
-            truncation_voxels=float(p("truncation_voxels", d.truncation_voxels, "voxels; TSDF truncation")),
-            min_depth=float(p("min_depth", d.min_depth, "m; nearer depth is not integrated")),
-            max_depth=float(p("max_depth", d.max_depth, "m; farther depth is not integrated")),
-            full_weight_depth=float(p("full_weight_depth", d.full_weight_depth,
-                                      "m; observation weight falls as (this/z)^2 beyond")),
-            min_weight=float(p("min_weight", d.min_weight, "accumulated weight a surface voxel needs")),
-            max_weight=float(p("max_weight", d.max_weight, "cap of the accumulated weight")),
-            edge_margin_px=int(p("edge_margin_px", d.edge_margin_px,
-                                 "px; class votes near depth/class edges are down-weighted")),
-            edge_vote_weight=float(p("edge_vote_weight", d.edge_vote_weight, "vote weight near edges")),
-            depth_edge_ratio=float(p("depth_edge_ratio", d.depth_edge_ratio,
-                                     "relative depth jump that is a discontinuity")),
-            active_radius=float(p("active_radius", d.active_radius, "m; TSDF blocks kept around the robot")),
-            num_classes=len(CLASSES),
-        )
-        config = MapperConfig(
-            tsdf=tsdf,
-            window_radius=float(p("window_radius", m.window_radius, "m; ESDF window around the robot")),
-            vertex_move_threshold=float(p("vertex_move_threshold", m.vertex_move_threshold,
-                                          "m; smaller moves are not republished")),
-            paths=bool(p("paths", m.paths, "build layer 2 (ESDF, GVD, path graph)")),
-        )
-        self.mapper = Mapper(config)
-        self.frame_id = str(p("frame_id", "odom"))
-        self.publish_mesh = bool(p("publish_mesh", True, "publish the active mesh as a Marker"))
-        self.mesh_save_path = str(p("mesh_save_path", "", "PLY written on ~/save_mesh and at shutdown"))
+        node = self.declare_config(MappingNodeConfig)
+        self.mapper = Mapper(self.declare_config(MapperConfig))
+        self.frame_id = node.frame_id
+        self.publish_mesh = node.publish_mesh
+        self.mesh_save_path = node.mesh_save_path
         qos = reliable_qos()
-        self.vertices_pub = self.create_publisher(
-            PointCloud2, p("topic_vertices", "osiris/mesh/updated_vertices"), qos)
-        self.mesh_pub = self.create_publisher(Marker, p("topic_mesh", "osiris/mesh"), qos)
-        self.places_pub = self.create_publisher(String, p("topic_places", "osiris/places"), qos)
+        self.vertices_pub = self.create_publisher(PointCloud2, node.topics.mesh_vertices, qos)
+        self.mesh_pub = self.create_publisher(Marker, node.topics.mesh, qos)
+        self.places_pub = self.create_publisher(String, node.topics.places, qos)
         self.create_service(Trigger, "~/save_mesh", self._on_save)
-        self.subscribe_keyframes(("depth", "semantics", "pose"))
+        self.subscribe_keyframes(("depth", "semantics", "pose"), node.topics, node.keyframes)
 
     def on_keyframe(self, keyframe: Keyframe) -> None:
         depth, labels = keyframe.data["depth"], keyframe.data["semantics"]

@@ -34,6 +34,7 @@ DEFAULTS = {
     "keyframe_semantics": "osiris/keyframe/semantics",
     # mapping, objects, graph
     "mesh_vertices": "osiris/mesh/updated_vertices",
+    "mesh": "osiris/mesh",
     "places": "osiris/places",
     "objects": "osiris/objects",
     "scene_graph": "osiris/scene_graph",
