@@ -83,7 +83,7 @@ def test_mapping_node_maps_keyframes_and_saves_the_mesh(ros_context, spawn_node,
 
     # a bad keyframe (semantics of another size) is logged and skipped; the node goes on
     send(9, 1.3, bad=True)
-    wait_for_log(proc, "differ in size", 30)
+    wait_for_log(proc, "expected the CameraInfo", 30)
     send(10, 1.4)
     spin_until(ex, lambda: len(places) == 5, 60, "the keyframe after the bad one")
 

@@ -40,7 +40,7 @@ from osiris_ros.mapping.mesh import class_colors
 from osiris_ros.mapping.places_msg import places_to_json
 from osiris_ros.nodes.base import run_node
 from osiris_ros.nodes.keyframe_inputs import Keyframe, KeyframeConsumer, KeyframeInputConfig
-from osiris_ros.nodes.qos import reliable_qos
+from osiris_ros.nodes.qos import history_qos, reliable_qos
 from osiris_ros.nodes.topics import topic
 from osiris_ros.settings import setting
 
@@ -91,7 +91,7 @@ class MappingNode(KeyframeConsumer):
         qos = reliable_qos()
         self.vertices_pub = self.create_publisher(PointCloud2, node.topics.mesh_vertices, qos)
         self.mesh_pub = self.create_publisher(Marker, node.topics.mesh, qos)
-        self.places_pub = self.create_publisher(String, node.topics.places, qos)
+        self.places_pub = self.create_publisher(String, node.topics.places, history_qos())  # restart catch-up
         self.create_service(Trigger, "~/save_mesh", self._on_save)
         self.subscribe_keyframes(("depth", "semantics", "pose"), node.topics, node.keyframes)
 
