@@ -15,7 +15,7 @@ Services
 Parameters
   ``tsdf.*`` (voxel size, truncation, depth range, weights, class-vote edges, active radius:
   ``mapping/tsdf.py``), ``window_radius``, ``vertex_move_threshold``, ``paths``, ``esdf.*``,
-  ``path_graph.*`` (``mapping/mapper.py`` and layer 2), ``frame_id``, ``publish_mesh``,
+  ``path_graph.*`` (``mapping/mapper.py`` and layer 2), ``frame_id``, ``mesh_every``,
   ``mesh_save_path``, ``topics.*`` (:class:`MappingNodeConfig`).
 
 The node only converts messages; the stage is ``osiris_ros.mapping.mapper.Mapper``.
@@ -62,7 +62,8 @@ class MappingTopics:
 @dataclass(frozen=True)
 class MappingNodeConfig:
     frame_id: str = setting("odom", "world frame of the published vertices, mesh and places")
-    publish_mesh: bool = setting(True, "publish the active mesh as a Marker each keyframe")
+    mesh_every: int = setting(5, "publish the active mesh Marker every n-th keyframe, when subscribed "
+                                 "(0 = never; a Marker of 10^5 corners costs ~0.1 s to build)", lo=0)
     mesh_save_path: str = setting("", "PLY of the whole run's mesh, written on ~/save_mesh and at shutdown "
                                       "('' = none)")
     keyframes: KeyframeInputConfig = field(default_factory=KeyframeInputConfig)
@@ -86,7 +87,7 @@ class MappingNode(KeyframeConsumer):
         node = self.declare_config(MappingNodeConfig)
         self.mapper = Mapper(self.declare_config(MapperConfig))
         self.frame_id = node.frame_id
-        self.publish_mesh = node.publish_mesh
+        self.mesh_every = node.mesh_every
         self.mesh_save_path = node.mesh_save_path
         qos = reliable_qos()
         self.vertices_pub = self.create_publisher(PointCloud2, node.topics.mesh_vertices, qos)
@@ -106,7 +107,8 @@ class MappingNode(KeyframeConsumer):
         header = make_header(keyframe.header.stamp, self.frame_id)
         self.vertices_pub.publish(array_to_pointcloud2(vertex_cloud(update.vertices), header))
         self.places_pub.publish(String(data=places_to_json(update.places)))
-        if self.publish_mesh and len(update.mesh.triangles):
+        due = self.mesh_every > 0 and (self.mapper.keyframes - 1) % self.mesh_every == 0
+        if due and len(update.mesh.triangles) and self.mesh_pub.get_subscription_count() > 0:
             mesh = update.mesh
             self.mesh_pub.publish(mesh_marker(mesh.vertices, mesh.triangles, class_colors(mesh.labels),
                                               keyframe.header.stamp, self.frame_id, "mesh"))
