@@ -34,7 +34,8 @@ def test_mapping_node_maps_keyframes_and_saves_the_mesh(ros_context, spawn_node,
 
     ply = tmp_path / "mesh.ply"
     proc = spawn_node("osiris_ros.nodes.mapping_node",
-                      ["--ros-args", "-p", f"mesh_save_path:={ply}", "-p", "tsdf.max_depth:=6.0", "-p", "mesh_every:=1"])
+                      ["--ros-args", "-p", f"mesh_save_path:={ply}", "-p", "tsdf.max_depth:=6.0",
+                       "-p", "mesh_every:=1"])
     node = rclpy.create_node("test_mapping_client", context=ros_context)
     ex = make_executor(ros_context, node)
     q = reliable_qos()
