@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,7 @@ from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
 from osiris_ros.nodes.base import OsirisNode
 from osiris_ros.nodes.qos import LATCHED_QOS, reliable_qos, sensor_qos
+from osiris_ros.settings import setting
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,13 +34,22 @@ def params_context(tmp_path: Path):
     context.try_shutdown()
 
 
+@dataclass(frozen=True)
+class ProbeConfig:
+    cluster_tolerance: float = setting(0.22, "m", lo=0, lo_open=True)
+    classes: tuple[str, ...] = setting((), "class names")
+    unset_list: tuple[str, ...] = setting((), "left at its default")
+    unset_float: float = setting(1.5, "left at its default")
+
+
 def test_params_file_reaches_a_namespaced_node(params_context: Context) -> None:
     node = OsirisNode("probe_node", namespace="/husky1", context=params_context)
     try:
-        assert node.param("cluster_tolerance", 0.22) == pytest.approx(0.3)
-        assert node.param("classes", []) == ["plant", "fruit"]
-        assert node.param("unset_list", []) == []
-        assert node.param("unset_float", 1.5) == pytest.approx(1.5)
+        cfg = node.declare_config(ProbeConfig)
+        assert cfg.cluster_tolerance == pytest.approx(0.3)
+        assert cfg.classes == ("plant", "fruit")
+        assert cfg.unset_list == ()
+        assert cfg.unset_float == pytest.approx(1.5)
         assert not node.stop_requested
         node.request_stop(3)
         assert node.stop_requested and node.exit_code == 3

@@ -132,18 +132,6 @@ class OsirisNode(Node):
         except SettingError as exc:
             raise StartupError(f"{self.get_name()}: {exc}") from None
 
-    def param(self, name: str, default: Any, description: str = "") -> Any:
-        """Declare ``name`` with ``default`` and return its value (params file or ``-p`` override).
-
-        An empty list cannot tell rclpy its element type, so it is declared as a string array.
-        """
-        descriptor = ParameterDescriptor(description=description)
-        if isinstance(default, list | tuple) and not default:
-            declared = self.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor)
-            return list(declared.value) if declared.type_ != Parameter.Type.NOT_SET else []
-        value = self.declare_parameter(name, default, descriptor).value
-        return list(value) if isinstance(value, list | tuple) else value
-
     # ---------------------------------------------------------------- the input guard
     def guarded(
         self, where: str, callback: Callable, expected: str, fallback: Callable | None = None
