@@ -50,6 +50,10 @@
       search_half: 3  # px; sub-pixel search half range around the ORB match (an integer >= 0)
       max_patch_residual: 0.6  # stereo patch residual relative to the patch contrast (0 = identical) (a number > 0)
       min_patch_contrast: 1.5  # grey levels; flatter patches are not matched (a number >= 0)
+      direct_search_below: 150  # stereo points under which the row search runs (0: never) (an integer >= 0)
+      direct_max_disparity_px: 128.0  # px; widest disparity of the row search (a number >= 1)
+      direct_min_ncc: 0.9  # least normalised correlation of a row-search match (a number >= 0 and <= 1)
+      direct_ncc_margin: 0.05  # a second peak this close to the best: ambiguous (a number >= 0 and <= 1)
     tracking:
       search_radius_px: 20.0  # px; projection-guided search radius (a number > 0)
       refine_radius_px: 5.0  # px; search radius of the pass with the estimated pose (a number >= 0)

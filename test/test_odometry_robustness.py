@@ -352,3 +352,34 @@ def test_car_like_wide_baseline_fast_run_is_tracked_within_one_percent(tmp_path_
     assert fig["tracking_losses"] == 0
     assert fig["ate_rmse_m"] <= 0.01 * fig["distance_m"]
     assert fig["rpe_frame_trans_rmse_m"] < 0.05
+
+
+def test_row_search_adds_correct_stereo_points_where_orb_finds_few(real_data: Path):
+    """Low texture: left keypoints without an ORB match in the right image are found by the row
+    search, with sub-pixel disparities as good as the ORB matches' (Middlebury ground truth)."""
+    import cv2
+
+    from osiris_ros.odometry.features import OrbExtractor
+
+    root = real_data / "middlebury_motorcycle_skimage"
+    left = cv2.imread(str(root / "motorcycle_left.png"), cv2.IMREAD_GRAYSCALE)
+    right = cv2.imread(str(root / "motorcycle_right.png"), cv2.IMREAD_GRAYSCALE)
+    gt = np.load(root / "motorcycle_disp.npz")["arr_0"]
+    P = np.array([[994.978, 0, 311.193, 0], [0, 994.978, 254.877, 0], [0, 0, 1, 0]])
+    Pr = P.copy()
+    Pr[0, 2] += 31.086
+    Pr[0, 3] = -994.978 * 0.193001
+    cam = StereoCamera.from_projections(P, Pr, left.shape[1], left.shape[0])
+    orb = OrbExtractor()
+    fl = orb.detect(left)
+    fr = orb.detect(right)
+    few = Features(fr.xy[::8], fr.octave[::8], fr.desc[::8])  # a right image where ORB found little
+    cfg = StereoConfig(direct_max_disparity_px=256.0)
+    orb_only = StereoMatcher(cam, StereoConfig(direct_search_below=0)).match(fl, few, left, right)
+    searched = StereoMatcher(cam, cfg).match(fl, few, left, right)
+    assert len(orb_only) < cfg.direct_search_below and len(searched) >= 3 * len(orb_only)
+    xy = np.rint(fl.xy[searched.left_idx]).astype(int)
+    err = searched.disparity - gt[xy[:, 1], xy[:, 0]]
+    known = np.isfinite(err)
+    assert known.sum() > 100
+    assert np.median(np.abs(err[known])) < 0.3 and np.mean(np.abs(err[known]) < 1.0) >= 0.85

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from osiris_ros.settings import setting
@@ -102,6 +103,12 @@ class StereoConfig:
         0.6, "stereo patch residual relative to the patch contrast (0 = identical)", lo=0, lo_open=True
     )
     min_patch_contrast: float = setting(1.5, "grey levels; flatter patches are not matched", lo=0)
+    # Low texture: with fewer ORB stereo matches than this, the unmatched left keypoints are
+    # searched directly along their row (normalised cross-correlation, then the sub-pixel fit).
+    direct_search_below: int = setting(150, "stereo points under which the row search runs (0: never)", lo=0)
+    direct_max_disparity_px: float = setting(128.0, "px; widest disparity of the row search", lo=1)
+    direct_min_ncc: float = setting(0.9, "least normalised correlation of a row-search match", lo=0, hi=1)
+    direct_ncc_margin: float = setting(0.05, "a second peak this close to the best: ambiguous", lo=0, hi=1)
 
 
 @dataclass
@@ -191,11 +198,57 @@ class StereoMatcher:
         _, inv, cnt = np.unique(ridx[valid], return_inverse=True, return_counts=True)
         uniq = cnt[inv] == 1
         lidx, disp = lidx[uniq], disp[uniq]
+        if len(lidx) < c.direct_search_below:  # low texture: search the rows of the unmatched ones
+            rest = np.setdiff1d(np.arange(len(left)), lidx)
+            d_idx, d_disp = self._direct(left.xy[rest], left_img, right_img)
+            lidx, disp = np.r_[lidx, rest[d_idx]], np.r_[disp, d_disp]
         if len(lidx) == 0:
             return empty
         depth = self.cam.disparity_to_depth(disp)
         pts = self.cam.backproject(left.xy[lidx].astype(float), depth)
         return StereoMatches(lidx, disp, pts)
+
+    def _direct(
+        self, xy_l: np.ndarray, left_img: np.ndarray, right_img: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Row search of the right image for left keypoints without an ORB match (low texture).
+
+        Zero-mean normalised cross-correlation of the level-0 patch along the row over the
+        disparity range (capped at direct_max_disparity_px); a match needs a high, unique peak
+        (no other peak within direct_ncc_margin outside +-2 px), then the same sub-pixel
+        refinement and patch check as the ORB matches. Returns (positions in xy_l, disparities).
+        """
+        c = self.cfg
+        w, h, width = c.patch_half, left_img.shape[0], left_img.shape[1]
+        d_lo = int(np.floor(self.min_disp))
+        d_hi = int(np.ceil(min(self.max_disp, c.direct_max_disparity_px)))
+        keep, found = [], []
+        for i, (x, y) in enumerate(np.rint(xy_l).astype(np.int64)):
+            if y - w < 0 or y + w >= h or x - w < 0 or x + w >= width:
+                continue
+            x0 = max(x - d_hi - w, 0)
+            x1 = min(x - d_lo + w + 1, width)
+            if x1 - x0 < 2 * w + 1 + 4:
+                continue
+            tpl = left_img[y - w : y + w + 1, x - w : x + w + 1]
+            if tpl.std() < c.min_patch_contrast:
+                continue
+            score = cv2.matchTemplate(right_img[y - w : y + w + 1, x0:x1], tpl, cv2.TM_CCOEFF_NORMED)[0]
+            k = int(np.argmax(score))
+            if score[k] < c.direct_min_ncc:
+                continue
+            others = np.r_[score[: max(k - 2, 0)], score[k + 3 :]]
+            if len(others) and others.max() > score[k] - c.direct_ncc_margin:
+                continue  # repetitive texture along the row: ambiguous
+            keep.append(i)
+            found.append(x0 + w + k)
+        if not keep:
+            return np.zeros(0, np.int64), np.zeros(0)
+        keep = np.array(keep, np.int64)
+        xr = np.column_stack([np.array(found, float), xy_l[keep, 1]])
+        disp, valid = self._subpixel(xy_l[keep], xr, left_img, right_img)
+        valid &= (disp >= self.min_disp) & (disp <= self.max_disp)
+        return keep[valid], disp[valid]
 
     def _subpixel(
         self, xy_l: np.ndarray, xy_r: np.ndarray, left_img: np.ndarray, right_img: np.ndarray
