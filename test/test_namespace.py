@@ -73,3 +73,24 @@ def test_namespaced_clustering_node_over_dds(ros_context, spawn_node) -> None:
     assert len(json.loads(got["/husky1/osiris/objects"][0])["objects"]) == 1
     assert node.count_publishers("/osiris/objects") == 0 and not got["/osiris/objects"]
     node.destroy_node()
+
+
+@pytest.mark.parametrize(
+    ("node", "topic"), [("mapping_node", "/osiris/places"), ("clustering_node", "/osiris/objects")]
+)
+def test_places_and_objects_keep_a_history_for_a_restarted_scene_graph(node: str, topic: str) -> None:
+    """scene_graph_node subscribes TRANSIENT_LOCAL: a volatile publisher would never reach it."""
+    from rclpy.qos import DurabilityPolicy
+
+    context = Context()
+    rclpy.init(args=["probe"], context=context)
+    try:
+        instance = node_class(node)(context=context)
+        try:
+            pub = next(p for p in instance.publishers if p.topic_name == topic)
+            assert pub.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+            assert pub.qos_profile.depth >= 100
+        finally:
+            instance.destroy_node()
+    finally:
+        context.try_shutdown()
