@@ -32,7 +32,7 @@ from std_msgs.msg import Empty, Header, String
 
 from msg_adapters.stamps import ns_to_stamp
 from osiris_ros.nodes.base import OsirisNode, run_node
-from osiris_ros.nodes.qos import LATCHED_QOS, reliable_qos, sensor_qos
+from osiris_ros.nodes.qos import LATCHED_QOS, history_qos, reliable_qos, sensor_qos
 from osiris_ros.nodes.topics import DEFAULTS
 from osiris_ros.playback.bag_source import BagSource, TopicInfo
 from osiris_ros.playback.scheduler import NS_PER_S, PlaybackConfig, Player, header_stamp_ns, parse_remaps
@@ -165,7 +165,8 @@ class BagPlayerNode(OsirisNode):
         self._wait_for_nodes = {n for n in cfg.wait_for_nodes if n} if cfg.wait_for_subscribers > 0 else set()
         self.ready_nodes: set[str] = set()
         if self._wait_for_nodes:
-            self.create_subscription(String, DEFAULTS["ready"], self._on_ready, LATCHED_QOS)
+            # one latched sample per node: a deep reader history, or the announcements overwrite each other
+            self.create_subscription(String, DEFAULTS["ready"], self._on_ready, history_qos(100))
         self.done_pub = self.create_publisher(Empty, cfg.done_topic, LATCHED_QOS)
         self.player = Player(
             self.source,
