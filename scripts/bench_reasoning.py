@@ -69,13 +69,15 @@ def main(argv: list[str] | None = None) -> int:
             stats = st.stats
         row = {"plants": len(pts), "cold_s": round(cold, 3), "warm_s": round(float(np.median(warm_t)), 3),
                "lines": stats["lines"], "rows": stats["rows"], "sections": stats["sections"],
-               "warm_rounds": stats["rounds"], "warm_coral_iterations": stats["coral_iterations"]}
+               "warm_rounds": stats["rounds"], "warm_coral_iterations": stats["coral_iterations"],
+               "line_tolerance_m": round(st.state.lines.scale.tolerance, 3)}
         if len(pts) <= a.reference_max:
             # The relaxation of the warm pass: its lines as hypotheses (+ the outlier label).
             lines = np.array([ln.line for ln in st.lines])
-            prob = coral.build_problem(pts, lines, cfg.line_config().coral)
+            cc = cfg.line_config().scaled_coral(st.state.lines.scale.tolerance)  # the measured scale
+            prob = coral.build_problem(pts, lines, cc)
             t0 = time.perf_counter()
-            pd = coral.solve(prob, cfg.line_config().coral)
+            pd = coral.solve(prob, cc)
             t_pd = time.perf_counter() - t0
             t0 = time.perf_counter()
             ref = solve_reference(prob)

@@ -81,7 +81,7 @@ def test_fit_lines_recovers_planting_lines_and_warm_start_keeps_ids():
         truth = lab[ln.plants]
         major = np.bincount(truth[truth >= 0]).argmax()
         assert np.mean(truth == major) >= 0.97
-        assert np.sum(lab == major) - np.sum(truth == major) <= 1
+        assert np.sum(lab == major) - np.sum(truth == major) <= 2  # the 3-sigma gate leaves ~0.3 % out
     # next keyframe: the same plants re-estimated (2 cm) plus a few new ones
     pts2 = np.vstack([pts + rng.normal(0, 0.02, pts.shape), pts[:5] + [0.3, 0.0]])
     keys2 = np.r_[np.arange(len(pts)), 10_000 + np.arange(5)]

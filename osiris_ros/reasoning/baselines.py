@@ -7,43 +7,47 @@
   (rho, theta) visited by votes, near-duplicate peaks suppressed, each peak takes the still
   unassigned plants within the tolerance.
 
-Both share CORAL's post-processing (TLS refit, inlier gate, split at gaps wider than ``line_gap``,
-minimum plants per line, chaining of pieces of one bending line) so that the comparison is about
-the model search alone.
+Both share CORAL's scale (the line tolerance measured from the data, osiris_ros.reasoning.scale)
+and post-processing (TLS refit, inlier gate, split at gaps, minimum plants per line, chaining of the
+pieces of one line across bends and in-row gaps, alleys) so that the comparison is about the model
+search alone.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from .geometry import as_points2d, line_through, tls_fit
-from .lines import LineFitConfig, PlantingLine, lines_from_segments, segments_from_labels
+from .lines import (
+    LineFitConfig,
+    LineFitResult,
+    LineFitState,
+    call_scale,
+    finish_fit,
+    lines_from_segments,
+    segments_from_labels,
+)
+from .scale import LineScale
 
 
-@dataclass
-class BaselineResult:
-    lines: list[PlantingLine]
-    labels: np.ndarray
-    """(N,) index into ``lines``, -1 = on no line."""
+def _finish(pts: np.ndarray, labels: np.ndarray, n_labels: int, cfg: LineFitConfig, scale: LineScale,
+            previous: LineFitState | None, keys: np.ndarray | None) -> LineFitResult:
+    lines, out = lines_from_segments(pts, segments_from_labels(pts, labels, n_labels, cfg, scale), cfg, scale)
+    return finish_fit(lines, out, np.arange(len(pts)) if keys is None else np.asarray(keys), previous, 1, 0,
+                      0.0, cfg, scale)
 
 
-def _finish(pts: np.ndarray, labels: np.ndarray, n_labels: int, cfg: LineFitConfig) -> BaselineResult:
-    lines, out = lines_from_segments(pts, segments_from_labels(pts, labels, n_labels, cfg), cfg)
-    for k, ln in enumerate(lines):
-        ln.id = k
-    return BaselineResult(lines=lines, labels=out)
-
-
-def sequential_ransac(points: np.ndarray, config: LineFitConfig | None = None, iterations: int = 500,
-                      seed: int = 0) -> BaselineResult:
-    """Sequential RANSAC with uniform two-point samples, ``iterations`` samples per extracted line."""
+def sequential_ransac(points: np.ndarray, config: LineFitConfig | None = None,
+                      previous: LineFitState | None = None, point_keys: np.ndarray | None = None,
+                      iterations: int = 500, seed: int = 0) -> LineFitResult:
+    """Sequential RANSAC with uniform two-point samples, ``iterations`` samples per extracted line
+    (``previous`` / ``point_keys`` only keep line ids stable, as in :func:`fit_lines`)."""
     cfg = config or LineFitConfig()
     pts = as_points2d(points)
-    tol = cfg.coral.outlier_cost
     rng = np.random.default_rng(seed)
+    scale = call_scale(pts, cfg, None, rng)
+    tol = scale.tolerance
     labels = np.full(len(pts), -1, dtype=np.int64)
     free = np.arange(len(pts))
     n_lines = 0
@@ -66,15 +70,17 @@ def sequential_ransac(points: np.ndarray, config: LineFitConfig | None = None, i
         labels[free[inl]] = n_lines
         n_lines += 1
         free = free[~inl]
-    return _finish(pts, labels, n_lines, cfg)
+    return _finish(pts, labels, n_lines, cfg, scale, previous, point_keys)
 
 
-def hough_lines(points: np.ndarray, config: LineFitConfig | None = None, theta_step_deg: float = 0.25,
-                max_peaks: int = 2000) -> BaselineResult:
+def hough_lines(points: np.ndarray, config: LineFitConfig | None = None, previous: LineFitState | None = None,
+                point_keys: np.ndarray | None = None, theta_step_deg: float = 0.25,
+                max_peaks: int = 2000) -> LineFitResult:
     """Hough transform of the plant set (rho step = the line tolerance)."""
     cfg = config or LineFitConfig()
     pts = as_points2d(points)
-    tol = cfg.coral.outlier_cost
+    scale = call_scale(pts, cfg, None, np.random.default_rng(cfg.seed))
+    tol = scale.tolerance
     centre = pts.mean(axis=0)
     q = pts - centre
     r_max = float(np.max(np.linalg.norm(q, axis=1))) + tol
@@ -82,7 +88,7 @@ def hough_lines(points: np.ndarray, config: LineFitConfig | None = None, theta_s
                                    -r_max, r_max, tol, 0.0, np.pi, np.radians(theta_step_deg))
     labels = np.full(len(pts), -1, dtype=np.int64)
     if found is None:
-        return _finish(pts, labels, 0, cfg)
+        return _finish(pts, labels, 0, cfg, scale, previous, point_keys)
     found = found.reshape(-1, 3)
     n_lines = 0
     taken: list[tuple[float, float]] = []
@@ -95,4 +101,4 @@ def hough_lines(points: np.ndarray, config: LineFitConfig | None = None, theta_s
         if inl.sum() >= cfg.min_line_plants:
             labels[inl] = n_lines
             n_lines += 1
-    return _finish(pts, labels, n_lines, cfg)
+    return _finish(pts, labels, n_lines, cfg, scale, previous, point_keys)

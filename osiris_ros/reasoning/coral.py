@@ -275,12 +275,16 @@ def _project_ball(problem: CoralProblem, p: np.ndarray) -> np.ndarray:
 
 
 def build_problem(points: np.ndarray, lines: np.ndarray, config: CoralConfig,
-                  graph: NeighbourGraph | None = None) -> CoralProblem:
+                  graph: NeighbourGraph | None = None, extents: np.ndarray | None = None,
+                  margin: float = 0.0) -> CoralProblem:
     """Relaxation instance for 2D ``points`` and normal-form ``lines`` (L, 3).
 
     rho is the orthogonal point-to-line distance; each point keeps its ``config.candidates``
-    nearest hypotheses closer than ``config.gate * config.outlier_cost`` plus the outlier label."""
-    from .geometry import distances
+    nearest hypotheses closer than ``config.gate * config.outlier_cost`` plus the outlier label.
+    With ``extents`` ((L, 2) supports along the lines) a hypothesis is a segment: points farther
+    than ``margin`` beyond its ends are not among its candidates (a straight piece of a bending row
+    does not claim the plants where the row has bent away)."""
+    from .geometry import local_distances
 
     n = len(points)
     n_lines = len(lines)
@@ -289,7 +293,7 @@ def build_problem(points: np.ndarray, lines: np.ndarray, config: CoralConfig,
     slot_label = np.full((n, s), -1, dtype=np.int64)
     costs = np.zeros((n, s))
     if k:
-        d = distances(points, lines)
+        d = local_distances(points, lines, extents, margin)
         if k < n_lines:
             near = np.argpartition(d, k - 1, axis=1)[:, :k]
         else:
@@ -298,7 +302,7 @@ def build_problem(points: np.ndarray, lines: np.ndarray, config: CoralConfig,
         order = np.argsort(dn, axis=1)
         near = np.take_along_axis(near, order, axis=1)
         dn = np.take_along_axis(dn, order, axis=1)
-        ok = dn <= config.gate * config.outlier_cost
+        ok = np.isfinite(dn) & (dn <= config.gate * config.outlier_cost)
         slot_label[:, :k] = np.where(ok, near, -1)
         costs[:, :k] = np.where(ok, dn, 0.0)
     slot_label[:, -1] = n_lines

@@ -46,6 +46,30 @@ def distances(points: np.ndarray, lines: np.ndarray) -> np.ndarray:
     return np.abs(points @ lines[:, :2].T - lines[:, 2])
 
 
+def local_distances(points: np.ndarray, lines: np.ndarray, extents: np.ndarray | None,
+                    margin: float = 0.0) -> np.ndarray:
+    """Point-to-line distances (N, L) of lines with a support: ``extents[l] = (t_lo, t_hi)`` along
+    ``direction(lines[l])``; a point beyond the support by more than ``margin`` is at infinity."""
+    d = distances(points, lines)
+    if extents is None or len(lines) == 0:
+        return d
+    t = points @ direction(lines).T
+    out = (t < extents[:, 0] - margin) | (t > extents[:, 1] + margin)
+    d[out] = np.inf
+    return d
+
+
+def support_extents(points: np.ndarray, lines: np.ndarray, members: list[np.ndarray]) -> np.ndarray:
+    """(L, 2) extent along each line's direction of its member points ``members[l]``."""
+    d = direction(lines)
+    out = np.zeros((len(lines), 2))
+    for k, idx in enumerate(members):
+        if len(idx):
+            t = points[idx] @ d[k]
+            out[k] = (t.min(), t.max())
+    return out
+
+
 def direction(lines: np.ndarray) -> np.ndarray:
     """Unit directions (L, 2) of normal-form lines."""
     return np.column_stack([-lines[:, 1], lines[:, 0]])

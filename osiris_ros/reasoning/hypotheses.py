@@ -11,7 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .geometry import canonical, line_through
+from .geometry import canonical, direction, line_through, local_distances
 
 
 def sample_nearby_pairs(points: np.ndarray, anchors: np.ndarray, rng: np.random.Generator,
@@ -54,15 +54,17 @@ def sample_within_groups(points: np.ndarray, groups: list[np.ndarray], per_group
 
 
 def suppress_duplicates(points: np.ndarray, lines: np.ndarray, score: np.ndarray, band: float,
-                        max_shared: float = 0.5) -> np.ndarray:
+                        max_shared: float = 0.5, extents: np.ndarray | None = None,
+                        margin: float = 0.0) -> np.ndarray:
     """Greedy non-maximum suppression of hypotheses by shared support (as in J-linkage).
 
     Hypotheses are visited by decreasing ``score``; one is dropped when more than ``max_shared`` of
-    its inliers (plants within ``band``) are inliers of an already kept hypothesis, or when it has no
-    inliers.  Returns the indices kept (in score order)."""
+    its inliers (plants within ``band``, and within ``margin`` of its support if ``extents`` are
+    given) are inliers of an already kept hypothesis, or when it has no inliers.  Returns the
+    indices kept (in score order)."""
     if len(lines) == 0:
         return np.zeros(0, dtype=np.int64)
-    inl = sp.csc_matrix(np.abs(points @ lines[:, :2].T - lines[:, 2]) < band, dtype=np.float32)
+    inl = sp.csc_matrix(local_distances(points, lines, extents, margin) < band, dtype=np.float32)
     shared = (inl.T @ inl).tocsr()
     support = np.asarray(inl.sum(axis=0)).ravel()
     kept: list[int] = []
@@ -78,16 +80,21 @@ def suppress_duplicates(points: np.ndarray, lines: np.ndarray, score: np.ndarray
 
 def refine_by_consensus(points: np.ndarray, lines: np.ndarray, anchors: np.ndarray, band: float,
                         window: float, iterations: int = 5, min_inliers: int = 3,
-                        chunk: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                        chunk: int = 256, coarse_band: float = 0.0,
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Local optimisation of sampled hypotheses (as in LO-RANSAC) with a growing window: refit each
     line by total least squares on the plants within ``band`` of it and within a radius of its
     ``anchor`` that starts at ``window`` and doubles every iteration, so a
     two-plant sample grows into the planting line it lies on instead of drifting across lines.
 
-    Returns ``(lines, centroids of their inliers, inlier counts)``; hypotheses that keep fewer than
-    ``min_inliers`` inliers are dropped."""
+    The first refits use the wider ``coarse_band`` (when larger than ``band``), narrowing to ``band``
+    from the third on: a two-plant sample's direction is rough.
+
+    Returns ``(lines, centroids of their inliers, inlier counts, extents)`` (extents: (L, 2) span of
+    the last inliers along each line's direction); hypotheses that keep fewer than ``min_inliers``
+    inliers are dropped."""
     if len(lines) == 0:
-        return lines, np.zeros((0, 2)), np.zeros(0)
+        return lines, np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2))
     pts = np.asarray(points, float)
     centre = pts.mean(axis=0)
     q = (pts - centre).astype(np.float32)
@@ -99,12 +106,14 @@ def refine_by_consensus(points: np.ndarray, lines: np.ndarray, anchors: np.ndarr
     out_mid = np.zeros((len(cur), 2))
     out_cnt = np.zeros(len(cur))
     q2 = np.sum(q * q, axis=1)[:, None]
+    out_ext = np.zeros((len(cur), 2))
     for a in range(0, len(cur), chunk):
         h = cur[a:a + chunk].astype(np.float32)
         an = anc[a:a + chunk]
         d2 = q2 - 2.0 * q @ an.T + np.sum(an * an, axis=1)[None, :]
         for it in range(iterations):
-            m = (np.abs(q @ h[:, :2].T - h[:, 2]) < band) & (d2 < (window * 2.0 ** it) ** 2)
+            b_it = max(band, coarse_band * max(0.0, 1.0 - 0.5 * it))
+            m = (np.abs(q @ h[:, :2].T - h[:, 2]) < b_it) & (d2 < (window * 2.0 ** it) ** 2)
             s = feats.T @ m.astype(np.float32)  # (6, L): count, sums, second moments
             cnt = np.maximum(s[0], 1.0)
             mx, my = s[1] / cnt, s[2] / cnt
@@ -115,6 +124,13 @@ def refine_by_consensus(points: np.ndarray, lines: np.ndarray, anchors: np.ndarr
         out_mid[a:a + chunk] = np.column_stack([mx, my]) + centre
         out_cnt[a:a + chunk] = s[0]
         cur[a:a + chunk] = h
+        # support of the last inliers along the (canonical) direction of each refined line
+        dirs = direction(canonical(h.astype(float))).astype(np.float32)
+        t = q @ dirs.T
+        out_ext[a:a + chunk, 0] = np.where(m, t, np.inf).min(axis=0)
+        out_ext[a:a + chunk, 1] = np.where(m, t, -np.inf).max(axis=0)
     cur[:, 2] += cur[:, :2] @ centre
     keep = out_cnt >= min_inliers
-    return canonical(cur[keep]), out_mid[keep], out_cnt[keep]
+    lines_out = canonical(cur[keep])
+    shift = (direction(lines_out) @ centre)[:, None]
+    return lines_out, out_mid[keep], out_cnt[keep], out_ext[keep] + shift

@@ -11,27 +11,59 @@ matching the new lines to the previous ones (direction, offset, overlap).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from .coral import CoralConfig, build_problem, knn_graph, solve
-from .geometry import angle_between, as_points2d, direction, distances, tls_fit
+from .geometry import (
+    angle_between,
+    as_points2d,
+    direction,
+    distances,
+    local_distances,
+    support_extents,
+    tls_fit,
+)
 from .hypotheses import refine_by_consensus, sample_nearby_pairs, sample_within_groups, suppress_duplicates
+from .scale import LineScale, bounded_tolerance, estimate_scale, neighbour_line_spacing, truncated_sigma
 
 
 @dataclass
 class LineFitConfig:
-    """Parameters of the line-fitting loop (lengths in metres, angles in degrees)."""
+    """Parameters of the line-fitting loop (lengths in metres, angles in degrees).
+
+    The scale is measured from the data (:mod:`osiris_ros.reasoning.scale`): the line tolerance is
+    ``tolerance_sigmas`` times the plants' scatter about their lines, and CORAL's outlier cost,
+    lambda and beta are set from it (``lam`` and ``beta`` are in units of that tolerance: a line pays
+    for itself when it explains ``beta`` plants that would otherwise be clutter)."""
 
     coral: CoralConfig = field(default_factory=CoralConfig)
+    """Solver settings (neighbours, candidates, gate, iterations); its lam, beta and outlier_cost are
+    set per call from ``lam``, ``beta`` and the measured tolerance."""
+    lam: float = 0.4
+    """CORAL smoothness weight lambda, in units of the line tolerance."""
+    beta: float = 3.3
+    """CORAL label cost beta, in units of the line tolerance."""
+    tolerance: float = 0.0
+    """Fixed line tolerance (m); 0 = measured from the data."""
+    tolerance_sigmas: float = 3.0
+    """Line tolerance in standard deviations of the measured scatter."""
+    tolerance_min: float = 0.1
+    """Smallest line tolerance (m), for near-perfect maps."""
+    row_spacing_min: float = 0.5
+    """Smallest distance between neighbouring planting lines (bounds the tolerance)."""
+    row_spacing_max: float = 4.0
+    """Largest distance between the two lines of a row (neighbours beyond it do not share gaps)."""
     hypotheses_per_plant: float = 0.3
     """Cold start: number of sampled hypotheses per plant."""
     explore_fraction: float = 0.005
     """Warm start: fraction of plants used as anchors of fresh hypotheses anyway."""
     pair_neighbours: int = 3
     """A hypothesis joins a plant to one of its ``pair_neighbours`` nearest plants."""
+    resample_fraction: float = 0.1
+    """Later rounds: at most this fraction of the plants (the unexplained ones) anchor fresh hypotheses."""
     resample_per_line: int = 2
     """Wide-baseline hypotheses re-sampled inside each current line per round."""
     refine_iterations: int = 6
@@ -41,14 +73,24 @@ class LineFitConfig:
     max_rounds: int = 6
     converged_fraction: float = 0.002
     """The loop stops when fewer than this fraction of the plants change line between rounds."""
+    gap_spacings: float = 5.0
+    """A gap longer than this many in-row spacings ends a straight piece; gaps between pieces of one
+    line are bridged unless the neighbouring lines share the gap (an alley across the rows)."""
     line_gap: float = 5.0
-    """Largest gap between consecutive plants inside one planting line."""
+    """Largest gap bridged inside a planting line that has no neighbouring lines to compare with."""
+    line_gap_max: float = 30.0
+    """Largest gap ever bridged inside one planting line."""
     min_line_plants: int = 4
     duplicate_shared: float = 0.5
     """A hypothesis sharing more than this fraction of its inliers with a better one is dropped."""
     match_angle_deg: float = 5.0
-    """Line-id matching across calls: largest direction change of one line."""
+    """Parallel tolerance: line-id matching across calls and the least angle tolerance of chaining."""
     seed: int = 0
+
+    def scaled_coral(self, tolerance: float) -> CoralConfig:
+        """The relaxation's parameters in metres for line tolerance ``tolerance``."""
+        return replace(self.coral, outlier_cost=tolerance, lam=self.lam * tolerance,
+                       beta=self.beta * tolerance)
 
 
 @dataclass
@@ -94,6 +136,8 @@ class LineFitState:
     """(S, 3) straight pieces of the last solution (the CORAL labels), warm-start hypotheses."""
     segment_of_point: np.ndarray
     """Segment index per key, ``-1`` for plants left unexplained."""
+    scale: LineScale | None = None
+    """Scale measured on the last solution (the next call starts from it)."""
 
 
 @dataclass
@@ -119,13 +163,20 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     if keys.shape != (n,):
         raise ValueError(f"point_keys: expected {n} keys, got shape {keys.shape}")
     rng = np.random.default_rng(cfg.seed)
-    cc = cfg.coral
     if n < max(cfg.min_line_plants, 2):
         return finish_fit([], np.full(n, -1), keys, previous, 0, 0, 0.0, cfg)
     tree = cKDTree(pts)
+    scale = call_scale(pts, cfg, previous, rng, tree)
+    cc = cfg.scaled_coral(scale.tolerance)
     spacing = max(float(np.median(tree.query(pts, k=2)[0][:, 1])), 1e-3)
     graph = knn_graph(pts, cc.neighbours)
 
+    # Hypotheses are straight segments: their support (the span of their plants) grows by at most
+    # ``margin`` per round, so that a straight piece of a bending row claims only where it fits.
+    margin = cfg.gap_spacings * spacing
+    # first consensus refits: twice the tolerance, but never a third of the way to the next line
+    coarse = min(2.0 * cc.outlier_cost,
+                 0.3 * (scale.line_spacing if scale.line_spacing > 0 else cfg.row_spacing_min * 2.0))
     # Round-0 hypotheses and initial labels.
     warm = previous is not None and len(previous.segments) > 0
     labels = np.full(n, -1, dtype=np.int64)
@@ -137,7 +188,8 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         labels = np.where(found, previous.segment_of_point[order[pos]] if len(order) else -1, -1)
         # Fresh hypotheses only where plants are new and no current line explains them (plants
         # already judged clutter in the previous call are not re-sampled), plus a few explorers.
-        d_prev = distances(pts, seg_lines).min(axis=1)
+        groups = [np.flatnonzero(labels == i) for i in range(len(seg_lines))]
+        d_prev = local_distances(pts, seg_lines, support_extents(pts, seg_lines, groups), margin).min(axis=1)
         unexplained = np.flatnonzero(~found & (d_prev > cc.outlier_cost))
         explore = rng.choice(n, size=int(np.ceil(cfg.explore_fraction * n)), replace=False)
         anchors = np.union1d(unexplained, explore)
@@ -146,6 +198,8 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         n_h = max(int(np.ceil(cfg.hypotheses_per_plant * n)), 1)
         anchors = rng.choice(n, size=min(n_h, n), replace=False)
     groups = [np.flatnonzero(labels == i) for i in range(len(seg_lines))]
+    seg_ext = support_extents(pts, seg_lines, groups)
+    sticky = labels >= 0  # plants on a line in the previous call keep it within a wider gate
 
     total_it, energy, rounds = 0, 0.0, 0
     segments: list[tuple[np.ndarray, np.ndarray]] = []
@@ -155,23 +209,28 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         # after a round that changed the solution.
         per_line = 0 if warm and rounds == 1 else cfg.resample_per_line
         r_lines, r_mid = sample_within_groups(pts, groups, per_line, rng)
-        new_lines, _, new_cnt = refine_by_consensus(
+        new_lines, _, new_cnt, new_ext = refine_by_consensus(
             pts, np.vstack([r_lines, h_lines]), np.vstack([r_mid, h_mid]), cc.outlier_cost,
-            cfg.refine_window * spacing, cfg.refine_iterations, cfg.min_line_plants)
+            cfg.refine_window * spacing, cfg.refine_iterations, cfg.min_line_plants, coarse_band=coarse)
         hyp = np.vstack([seg_lines, new_lines])
-        score = np.r_[np.full(len(seg_lines), n + 1.0), new_cnt]
-        keep = suppress_duplicates(pts, hyp, score, cc.outlier_cost, cfg.duplicate_shared)
+        ext = np.vstack([seg_ext, new_ext])
+        if warm and rounds == 1:  # the previous call's lines are kept (warm start, stable ids)
+            seg_score = np.full(len(seg_lines), n + 1.0)
+        else:  # a longer hypothesis through a current piece and its unexplained plants may replace it
+            seg_score = np.sum(local_distances(pts, seg_lines, seg_ext, 0.0) < cc.outlier_cost, axis=0) + 0.5
+        score = np.r_[seg_score, new_cnt]
+        keep = suppress_duplicates(pts, hyp, score, cc.outlier_cost, cfg.duplicate_shared, ext, 0.0)
         # Current lines first, so their labels survive as the warm start.
         keep = np.sort(keep)
         remap = np.full(len(hyp), -1, dtype=np.int64)
         remap[keep] = np.arange(len(keep))
-        hyp = hyp[keep]
-        problem = build_problem(pts, hyp, cc, graph)
+        hyp, ext = hyp[keep], ext[keep]
+        problem = build_problem(pts, hyp, cc, graph, ext, margin)
         u0 = _initial_primal(problem, np.where(labels >= 0, remap[np.maximum(labels, 0)], -1))
         sol = solve(problem, cc, u0=u0)
         total_it += sol.iterations
         energy = sol.energy
-        new_segments = segments_from_labels(pts, sol.labels, len(hyp), cfg)
+        new_segments = segments_from_labels(pts, sol.labels, len(hyp), cfg, scale)
         new_labels = np.full(n, -1, dtype=np.int64)
         for s, (_, idx) in enumerate(new_segments):
             new_labels[idx] = s
@@ -183,54 +242,255 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
             break
         seg_lines = np.array([ln for ln, _ in segments]).reshape(-1, 3)
         groups = [idx for _, idx in segments]
+        seg_ext = support_extents(pts, seg_lines, groups)
         anchors = np.flatnonzero(labels < 0)
-    lines, line_labels = lines_from_segments(pts, segments, cfg)
-    res = finish_fit(lines, line_labels, keys, previous, rounds, total_it, energy, cfg)
+        cap = max(int(np.ceil(cfg.resample_fraction * n)), 20)
+        if len(anchors) > cap:  # unexplained plants are mostly clutter once the lines are found
+            anchors = rng.choice(anchors, size=cap, replace=False)
+    lines, line_labels = lines_from_segments(pts, segments, cfg, scale, sticky)
+    res = finish_fit(lines, line_labels, keys, previous, rounds, total_it, energy, cfg, scale)
     res.state.segments = np.array([ln for ln, _ in segments]).reshape(-1, 3)
     res.state.segment_of_point = labels
+    if cfg.tolerance <= 0:
+        res.state.scale = measure_scale(pts, segments, scale, cfg)
     return res
 
 
-def lines_from_segments(points: np.ndarray, segments,
-                        cfg: LineFitConfig) -> tuple[list[PlantingLine], np.ndarray]:
-    """Planting lines (ids unset) from straight pieces ``[(line, plant indices)]`` joined by
-    :func:`chain_segments`, and the (N,) index of its line per plant (-1 = none)."""
-    chains = chain_segments(points, segments, cfg)
+def call_scale(points: np.ndarray, cfg: LineFitConfig, previous: LineFitState | None,
+               rng: np.random.Generator, tree: cKDTree | None = None) -> LineScale:
+    """The scale of this call: the one measured on the previous solution (warm start), else
+    estimated from the plants (:func:`osiris_ros.reasoning.scale.estimate_scale`); a fixed
+    ``cfg.tolerance`` overrides the measured tolerance."""
+    if previous is not None and previous.scale is not None and len(previous.lines):
+        scale = replace(previous.scale)
+    else:
+        scale = estimate_scale(points, rng, cfg.tolerance_sigmas, cfg.tolerance_min, cfg.row_spacing_max,
+                               cfg.min_line_plants, tree=tree)
+    if cfg.tolerance > 0:
+        scale = replace(scale, tolerance=cfg.tolerance, sigma=cfg.tolerance / cfg.tolerance_sigmas)
+    return scale
+
+
+def measure_scale(points: np.ndarray, segments, scale: LineScale, cfg: LineFitConfig) -> LineScale:
+    """The scale re-measured on fitted pieces: scatter of all plants within 1.6 x the tolerance of
+    their nearest piece (a band wider than the one that selected them), distance between
+    neighbouring pieces.  Falls back to ``scale`` with too few plants."""
+    if not segments:
+        return scale
+    lines = np.array([ln for ln, _ in segments])
+    band = 1.6 * scale.tolerance
+    d = distances(points, lines).min(axis=1)
+    if int(np.sum(d < band)) < 10:
+        return scale
+    sigma = truncated_sigma(d, band)
+    ls = neighbour_line_spacing(points, lines, [i for _, i in segments], 4.0 * max(sigma, 0.02),
+                                np.radians(cfg.match_angle_deg))
+    ls = ls if ls > 0 else scale.line_spacing
+    tol = bounded_tolerance(sigma, cfg.tolerance_sigmas, cfg.tolerance_min, ls, cfg.row_spacing_max)
+    return LineScale(sigma=sigma, tolerance=tol, spacing=scale.spacing, line_spacing=ls,
+                     residuals=int(np.sum(d < band)))
+
+
+def lines_from_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: LineScale,
+                        sticky: np.ndarray | None = None) -> tuple[list[PlantingLine], np.ndarray]:
+    """Planting lines (ids unset) from straight pieces ``[(line, plant indices)]`` grown over free
+    plants (:func:`grow_segments`; ``sticky`` plants, on a line in the previous call, within 1.5 x
+    the tolerance), joined by :func:`chain_segments`, short stray lines dropped, and the (N,) index
+    of its line per plant (-1 = none)."""
+    segments = grow_segments(points, segments, cfg, scale, sticky)
+    chains = chain_segments(points, segments, cfg, scale)
+    released = _stray_pieces(points, segments, chains, cfg, scale)
+    if released:
+        kept = [sg for k, sg in enumerate(segments) if k not in released]
+        segments = grow_segments(points, kept, cfg, scale, sticky)
+        chains = chain_segments(points, segments, cfg, scale)
+    lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
+    lines = _drop_stray_lines(points, lines, cfg, scale)
     labels = np.full(len(points), -1, dtype=np.int64)
-    for k, chain in enumerate(chains):
-        for sidx in chain:
-            labels[segments[sidx][1]] = k
-    return [_chain_line(points, [segments[i] for i in chain]) for chain in chains], labels
+    for k, ln in enumerate(lines):
+        labels[ln.plants] = k
+    return lines, labels
 
 
-def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig) -> list[list[int]]:
-    """Join straight pieces that continue one planting line (a long line that bends gently, or one
-    line split between two labels): within ``match_angle_deg`` of each other, the next piece
-    starting at most ``line_gap`` after the previous ends (or overlapping it), and their ends at
-    most the line tolerance apart sideways (parallel neighbours are a row spacing apart).
-    Returns groups of segment indices."""
+def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
+                      scale: LineScale) -> list[PlantingLine]:
+    """Short lines (fewer than 3 x ``min_line_plants`` plants) beside long ones are kept only when they
+    run parallel to the nearest long line (planting lines of a block are parallel) and are not a
+    stretch of it: across the rows they are a chance alignment of clutter and plants of several
+    lines; on a long line's axis (within twice the tolerance, near its extent) they are a piece of
+    it.  The plants of a dropped line within the tolerance of the long line join it."""
+    if len(lines) < 2:
+        return lines
+    sizes = np.array([len(ln.plants) for ln in lines])
+    long_ = np.flatnonzero(sizes >= 3 * cfg.min_line_plants)
+    if not len(long_):
+        return lines
+    tol = scale.tolerance
+    reach = 1.5 * cfg.row_spacing_max
+    reach_along = cfg.gap_spacings * scale.spacing
+    keep = np.ones(len(lines), dtype=bool)
+    extra: dict[int, list[np.ndarray]] = {}
+    for k in np.flatnonzero(sizes < 3 * cfg.min_line_plants):
+        ln = lines[k]
+        dist = np.array([_segment_distance(ln.midpoint, lines[j].start, lines[j].end) for j in long_])
+        if dist.min() > reach:
+            continue
+        j = int(long_[np.argmin(dist)])
+        pk = points[ln.plants]
+        on = np.abs(pk @ lines[j].line[:2] - lines[j].line[2])
+        t = pk @ lines[j].direction
+        dj = lines[j].direction
+        lo, hi = sorted((float(lines[j].start @ dj), float(lines[j].end @ dj)))
+        inside = (t >= lo - reach_along) & (t <= hi + reach_along)
+        across = angle_between(ln.line, lines[j].line) > np.radians(cfg.match_angle_deg)
+        if across or np.mean((on <= 2.0 * tol) & inside) >= 0.5:
+            keep[k] = False
+            extra.setdefault(j, []).append(ln.plants[(on <= tol) & inside])
+    out = []
+    for k, ln in enumerate(lines):
+        if not keep[k]:
+            continue
+        if k in extra:
+            verts = ln.vertices
+            ln = _chain_line(points, [(ln.line, np.concatenate([ln.plants, *extra[k]]))])
+            ln.vertices = verts
+        out.append(ln)
+    return out
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    ab = b - a
+    t = float(np.clip((p - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + t * ab)))
+
+
+def _stray_pieces(points: np.ndarray, segments, chains: list[list[int]], cfg: LineFitConfig,
+                  scale: LineScale) -> set[int]:
+    """Short pieces left on their own (chains of one piece, fewer than 2 x ``min_line_plants`` plants)
+    whose plants lie mostly on a longer piece's line, within its reach: a hypothesis across the rows
+    that took a few plants of each; they are released to the longer pieces."""
+    sizes = np.array([len(i) for _, i in segments])
+    small = [c[0] for c in chains if len(c) == 1 and sizes[c[0]] < 2 * cfg.min_line_plants]
+    if not small or len(segments) < 2:
+        return set()
+    lines = np.array([ln for ln, _ in segments])
+    ext = support_extents(points, lines, [i for _, i in segments])
+    reach = cfg.gap_spacings * scale.spacing
+    out = set()
+    for k in small:
+        idx = segments[k][1]
+        d = local_distances(points[idx], lines, ext, reach)
+        d[:, sizes <= sizes[k]] = np.inf
+        if np.mean(d.min(axis=1) <= scale.tolerance) >= 0.5:
+            out.add(int(k))
+    return out
+
+
+def grow_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: LineScale,
+                  sticky: np.ndarray | None = None, passes: int = 8) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Extend straight pieces along their axis over the plants no piece holds: a free plant within
+    the line tolerance of a piece's line and at most ``gap_spacings`` in-row spacings beyond its
+    ends joins the nearest such piece (repeated, so a piece walks over a stretch the relaxation left
+    unexplained but that lies on its line)."""
+    if not segments:
+        return segments
+    lines = np.array([ln for ln, _ in segments])
+    members = [np.asarray(i) for _, i in segments]
+    taken = np.zeros(len(points), dtype=bool)
+    for i in members:
+        taken[i] = True
+    reach = cfg.gap_spacings * scale.spacing
+    for _ in range(passes):
+        free = np.flatnonzero(~taken)
+        if free.size == 0:
+            break
+        ext = support_extents(points, lines, members)
+        d = local_distances(points[free], lines, ext, reach)
+        near = np.argmin(d, axis=1)
+        gate = scale.tolerance * (np.where(sticky[free], 1.5, 1.0) if sticky is not None else 1.0)
+        ok = d[np.arange(len(free)), near] <= gate
+        if not np.any(ok):
+            break
+        for k in np.unique(near[ok]):
+            members[k] = np.r_[members[k], free[ok & (near == k)]]
+        taken[free[ok]] = True
+    d = direction(lines)
+    return [(ln, m[np.argsort(points[m] @ dk)]) for ln, m, dk in zip(lines, members, d, strict=True)]
+
+
+@dataclass
+class _Piece:
+    """A straight piece in its own frame: direction d, coordinates t of its plants along d."""
+
+    line: np.ndarray
+    idx: np.ndarray
+    t: np.ndarray
+    t_mean: float
+    s_tt: float
+    rms: float
+
+
+def _pieces(points: np.ndarray, segments) -> list[_Piece]:
+    out = []
+    for line, idx in segments:
+        d = direction(line[None])[0]
+        t = points[idx] @ d
+        r = points[idx] @ line[:2] - line[2]
+        out.append(_Piece(line, idx, t, float(t.mean()), float(np.sum((t - t.mean()) ** 2)),
+                          float(np.sqrt(np.mean(r * r)))))
+    return out
+
+
+def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: LineScale) -> list[list[int]]:
+    """Join straight pieces that continue one planting line (a line that bends, one split between two
+    labels, one with missing plants).  Tolerances come from the measured scatter ``sigma``: the two
+    fitted pieces must meet sideways, at the junction, within the line tolerance plus 3 standard
+    deviations of their extrapolated positions (``s^2/n + (t - t_mean)^2 s^2 / S_tt`` each, Deming /
+    total-least-squares line variance) and at an angle within 3 standard deviations of their directions
+    (at least the parallel tolerance), never farther than ~1/3 of the spacing between lines.
+    Overlapping pieces are merged; a piece continues into the nearest piece after its end (mutually
+    nearest).  A gap longer than ``gap_spacings`` in-row spacings is bridged only when the
+    neighbouring lines on both sides have plants in it (missing plants inside a row); a gap that the
+    neighbours share is an alley across the rows and ends the line; without neighbours the gap must
+    stay below ``line_gap``.  Returns groups of segment indices."""
     m = len(segments)
     if m == 0:
         return []
-    lines = np.array([ln for ln, _ in segments])
+    pcs = _pieces(points, segments)
+    lines = np.array([p.line for p in pcs])
     d = direction(lines)
     ang = angle_between(lines[:, None, :], lines[None, :, :])
-    tol = cfg.coral.outlier_cost
-    cands = []
-    for i, j in np.argwhere(np.triu(ang < np.radians(cfg.match_angle_deg), k=1)):
+    tol = scale.tolerance
+    sig = max(scale.sigma, 1e-3)
+    cap_side = 0.35 * (scale.line_spacing if scale.line_spacing > 0 else cfg.row_spacing_max)
+    min_ang = np.radians(cfg.match_angle_deg)
+    g_in = cfg.gap_spacings * scale.spacing
+    overlaps, seq = [], []
+    for i, j in np.argwhere(np.triu(ang < np.radians(15.0), k=1)):
         dij = d[i] if d[i] @ d[j] >= 0 else -d[i]
         nrm = np.array([-dij[1], dij[0]])
-        ti, tj = points[segments[i][1]] @ dij, points[segments[j][1]] @ dij
+        ti, tj = points[pcs[i].idx] @ dij, points[pcs[j].idx] @ dij
         a, b = (i, j) if ti.min() <= tj.min() else (j, i)
         ta, tb = (ti, tj) if a == i else (tj, ti)
         gap = tb.min() - ta.max()
-        if gap > cfg.line_gap:
+        if gap > cfg.line_gap_max:
             continue
-        # the two fitted lines, sideways, in the middle of the junction (of the overlap, if any)
         t_mid = 0.5 * (ta.max() + tb.min())
         side = abs(_lateral(lines[a], dij, nrm, t_mid) - _lateral(lines[b], dij, nrm, t_mid))
-        if side <= tol:
-            cands.append((float(np.hypot(max(gap, 0.0), side)), int(a), int(b)))
+        var, var_ang = 0.0, 0.0
+        for k, tk in ((a, ta), (b, tb)):
+            s2 = max(sig, pcs[k].rms) ** 2
+            sxx = max(pcs[k].s_tt, 1e-6)
+            var += s2 / len(tk) + (t_mid - float(tk.mean())) ** 2 * s2 / sxx
+            var_ang += s2 / sxx
+        if side > min(tol + 3.0 * np.sqrt(var), cap_side):
+            continue
+        if ang[i, j] > max(min_ang, 3.0 * np.sqrt(var_ang)):
+            continue
+        if gap <= 0:
+            overlaps.append((int(a), int(b)))
+        else:
+            seq.append((float(gap), float(side), int(a), int(b), dij, nrm, float(ta.max()), float(tb.min())))
     parent = list(range(m))
 
     def root(x: int) -> int:
@@ -239,7 +499,22 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig) -> list[lis
             x = parent[x]
         return x
 
-    for _, a, b in cands:
+    for a, b in overlaps:
+        ra, rb = root(a), root(b)
+        if ra != rb:
+            parent[rb] = ra
+    best_next: dict[int, tuple[float, int]] = {}
+    best_prev: dict[int, tuple[float, int]] = {}
+    for k, (gap, _side, a, b, *_rest) in enumerate(seq):
+        if a not in best_next or gap < best_next[a][0]:
+            best_next[a] = (gap, k)
+        if b not in best_prev or gap < best_prev[b][0]:
+            best_prev[b] = (gap, k)
+    for k, (gap, _side, a, b, dij, nrm, t0, t1) in enumerate(seq):
+        if best_next[a][1] != k or best_prev[b][1] != k:
+            continue
+        if gap > g_in and not _bridged(points, pcs, (a, b), lines, dij, nrm, t0, t1, scale, cfg):
+            continue
         ra, rb = root(a), root(b)
         if ra != rb:
             parent[rb] = ra
@@ -247,6 +522,62 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig) -> list[lis
     for k in range(m):
         comps.setdefault(root(k), []).append(k)
     return list(comps.values())
+
+
+def _bridged(points, pcs, pair, lines, d, nrm, t0, t1, scale: LineScale, cfg: LineFitConfig) -> bool:
+    """Whether the gap (t0, t1) along ``d`` between pieces ``pair`` lies inside a planting line: the
+    nearest neighbouring pieces on each side (parallel, within ``row_spacing_max`` sideways, reaching
+    the gap's surroundings) do not both have a gap of their own (longer than ``gap_spacings`` in-row
+    spacings) overlapping it; a line at the edge of a block compares with the next two lines on its
+    side; with no neighbour at all, the gap is bridged up to ``line_gap``."""
+    a, b = pair
+    gap = t1 - t0
+    ref = lines[a]
+    t_mid = 0.5 * (t0 + t1)
+    off_ref = _lateral(ref, d, nrm, t_mid)
+    cos = np.abs(lines[:, :2] @ ref[:2])
+    tol = scale.tolerance
+    sides: dict[int, list[tuple[float, int]]] = {1: [], -1: []}
+    for k, p in enumerate(pcs):
+        if k in pair or cos[k] < np.cos(np.radians(10.0)):
+            continue
+        tk = points[p.idx] @ d
+        if tk.max() < t0 - gap or tk.min() > t1 + gap:
+            continue  # not beside the gap
+        off = _lateral(lines[k], d, nrm, t_mid) - off_ref
+        if 2.0 * tol < abs(off) <= 2.5 * cfg.row_spacing_max:
+            sides[1 if off > 0 else -1].append((abs(off), k))
+    g_in = cfg.gap_spacings * scale.spacing
+
+    def level_shares(ks: list[int]) -> bool:
+        # every plant near these neighbours' lines counts (also those no piece holds)
+        dk = local_distances(points, lines[ks], support_extents(points, lines[ks], [pcs[k].idx for k in ks]),
+                             gap + g_in)
+        tk = np.sort(points[np.min(dk, axis=1) <= tol] @ d)
+        # their own gaps (their ends count as gaps to infinity) overlapping this one
+        edges = np.r_[-np.inf, tk, np.inf]
+        g0, g1 = edges[:-1], edges[1:]
+        overlap = np.minimum(g1, t1) - np.maximum(g0, t0)
+        return bool(np.any(((g1 - g0) > g_in) & (overlap >= max(0.5 * g_in, 0.3 * gap))))
+
+    levels = []
+    for cands in sides.values():
+        cands = sorted(c for c in cands if c[0] <= 1.25 * cfg.row_spacing_max or
+                       c[0] <= 2.5 * min(o for o, _ in cands))
+        side_levels = []
+        while cands and len(side_levels) < 2:
+            near = cands[0][0]
+            band = [k for o, k in cands if o <= near + max(2.0 * tol, 0.25 * near)]
+            side_levels.append(band)
+            cands = [c for c in cands if c[1] not in band]
+        levels.append(side_levels)
+    levels = [lv for lv in levels if lv]
+    if not levels:
+        return gap <= cfg.line_gap
+    # an alley: the nearest neighbours on both sides share the gap (for a line at the edge of the
+    # block, the next two lines on its one side)
+    check = [lv[0] for lv in levels] if len(levels) == 2 else levels[0]
+    return not all(level_shares(ks) for ks in check)
 
 
 def _lateral(line: np.ndarray, d: np.ndarray, nrm: np.ndarray, t: float) -> float:
@@ -277,18 +608,20 @@ def _chain_line(points: np.ndarray, pieces) -> PlantingLine:
                         plant_spacing=spacing, vertices=np.array(verts))
 
 
-def segments_from_labels(points: np.ndarray, labels: np.ndarray, n_labels: int,
-                         cfg: LineFitConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+def segments_from_labels(points: np.ndarray, labels: np.ndarray, n_labels: int, cfg: LineFitConfig,
+                         scale: LineScale) -> list[tuple[np.ndarray, np.ndarray]]:
     """TLS line per label, without the plants farther than the line tolerance from it, split where
-    consecutive plants are more than ``line_gap`` apart; pieces with fewer than ``min_line_plants``
-    plants are dropped.
+    consecutive plants are more than ``gap_spacings`` in-row spacings apart; pieces with fewer than
+    ``min_line_plants`` plants are dropped.  Sets ``scale.spacing`` to the in-row spacing measured
+    on the labels (median distance between consecutive plants).
 
     Returns ``[(line, plant indices ordered along it)]``."""
-    out = []
+    tol = scale.tolerance
     order = np.argsort(labels, kind="stable")
     sl = labels[order]
     starts = np.searchsorted(sl, np.arange(n_labels))
     ends = np.searchsorted(sl, np.arange(n_labels), side="right")
+    fitted, steps = [], []
     for a, b in zip(starts, ends, strict=True):
         if b - a < cfg.min_line_plants:
             continue
@@ -296,14 +629,24 @@ def segments_from_labels(points: np.ndarray, labels: np.ndarray, n_labels: int,
         line, _ = tls_fit(points[idx])
         # A plant is on a planting line only within the line tolerance of its axis (the smoothness
         # term may pull a stray point next to a line into its label).
-        idx = idx[np.abs(points[idx] @ line[:2] - line[2]) <= cfg.coral.outlier_cost]
+        idx = idx[np.abs(points[idx] @ line[:2] - line[2]) <= tol]
         if len(idx) < cfg.min_line_plants:
             continue
         line, _ = tls_fit(points[idx])
         t = points[idx] @ direction(line[None])[0]
         srt = np.argsort(t)
-        idx, t = idx[srt], t[srt]
-        cuts = np.flatnonzero(np.diff(t) > cfg.line_gap) + 1
+        fitted.append((line, idx[srt], t[srt]))
+        steps.append(np.diff(t[srt]))
+    if steps:
+        allsteps = np.concatenate(steps)
+        # in-row spacing: median step, ignoring gaps of several spacings
+        if allsteps.size:
+            med = float(np.median(allsteps))
+            scale.spacing = float(np.median(allsteps[allsteps < 3.0 * med])) if med > 0 else scale.spacing
+    gap = cfg.gap_spacings * scale.spacing
+    out = []
+    for line, idx, t in fitted:
+        cuts = np.flatnonzero(np.diff(t) > gap) + 1
         for piece in np.split(idx, cuts):
             if len(piece) >= cfg.min_line_plants:
                 out.append((tls_fit(points[piece])[0] if len(cuts) else line, piece))
@@ -370,11 +713,12 @@ def match_lines(new: list[PlantingLine], old: list[PlantingLine], angle_tol: flo
     return out
 
 
-def finish_fit(lines, labels, keys, previous, rounds, iterations, energy, cfg) -> LineFitResult:
+def finish_fit(lines, labels, keys, previous, rounds, iterations, energy, cfg, scale=None) -> LineFitResult:
     """The result of a line fit: line ids matched to ``previous`` lines (new ids from its next_id)."""
     old = previous.lines if previous is not None else []
     next_id = previous.next_id if previous is not None else 0
-    match = match_lines(lines, old, np.radians(cfg.match_angle_deg), cfg.coral.outlier_cost * 2)
+    tol = scale.tolerance if scale is not None else cfg.tolerance_min
+    match = match_lines(lines, old, np.radians(cfg.match_angle_deg), max(2.0 * tol, 0.3))
     for i, ln in enumerate(lines):
         if i in match:
             ln.id = old[match[i]].id
@@ -385,6 +729,6 @@ def finish_fit(lines, labels, keys, previous, rounds, iterations, energy, cfg) -
     line_of_point = np.where(labels >= 0, ids[np.maximum(labels, 0)] if len(ids) else -1, -1)
     state = LineFitState(lines=lines, point_keys=np.asarray(keys), line_of_point=line_of_point,
                          next_id=next_id, segments=np.zeros((0, 3)),
-                         segment_of_point=np.full(len(keys), -1, dtype=np.int64))
+                         segment_of_point=np.full(len(keys), -1, dtype=np.int64), scale=scale)
     return LineFitResult(lines=lines, labels=labels, state=state, rounds=rounds, iterations=iterations,
                          energy=energy)

@@ -15,8 +15,6 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
-from osiris_ros.settings import setting
-
 from .coral import CoralConfig
 from .lines import LineFitConfig, LineFitState, PlantingLine, fit_lines
 from .rows import Row, RowConfig, find_rows
@@ -27,47 +25,40 @@ from .sections import Section, SectionConfig, find_sections
 class SceneConfig:
     """Farm profile: the physical structure of the farm the reasoning expects (metres, degrees)."""
 
-    row_spacing_min: float = setting(
-        0.5, 'Smallest distance between the two planting lines of a robot row.', lo=0, lo_open=True
-    )
-    row_spacing_max: float = setting(
-        4.0, 'Largest distance between the two planting lines of a robot row.', lo=0, lo_open=True
-    )
-    parallel_tolerance_deg: float = setting(
-        5.0, 'Largest angle between two planting lines of one row (t_parallel of III-F).', lo=0, hi=90
-    )
-    line_tolerance: float = setting(
-        0.3, "Largest distance of a plant from its planting line's axis (the CORAL outlier cost).",
-        lo=0, lo_open=True,
-    )
-    line_gap: float = setting(
-        5.0, "Largest gap between consecutive plants of one planting line (a wider gap is a headland).",
-        lo=0, lo_open=True,
-    )
-    min_line_plants: int = setting(
-        4, 'Fewest plants of a planting line.', lo=2
-    )
-    coral_lambda: float = setting(
-        0.2, 'CORAL smoothness weight lambda (Eq. 1).', lo=0
-    )
-    coral_beta: float = setting(
-        1.0, 'CORAL label cost beta (Eq. 1), in metres of summed plant-to-line residual.', lo=0
-    )
-    coral_neighbours: int = setting(
-        6, 'k of the k-nearest-neighbour graph of the smoothness term.', lo=1
-    )
-    min_row_overlap: float = setting(
-        0.3, 'Overlap of the two lines of a row, as a fraction of the shorter one.', lo=0, hi=1
-    )
-    section_spacing_change: float = setting(
-        0.25, 'Relative change of row width that starts a new section.', lo=0, lo_open=True
-    )
-    section_plant_spacing_change: float = setting(
-        0.5, 'Relative change of plant spacing along the lines that starts a new section.', lo=0, lo_open=True
-    )
-    seed: int = setting(
-        0, 'Seed of the random choices of the line search (repeatable runs).', lo=0
-    )
+    row_spacing_min: float = 0.5
+    """Smallest distance between the two planting lines of a robot row."""
+    row_spacing_max: float = 4.0
+    """Largest distance between the two planting lines of a robot row."""
+    parallel_tolerance_deg: float = 5.0
+    """Largest angle between two planting lines of one row (t_parallel of III-F)."""
+    line_tolerance: float = 0.0
+    """Largest distance of a plant from its planting line's axis (the CORAL outlier cost); 0 = measured
+    from the data: ``tolerance_sigmas`` x the plants' robust scatter about their lines."""
+    tolerance_sigmas: float = 3.0
+    """The measured line tolerance in standard deviations of the scatter."""
+    tolerance_min: float = 0.1
+    """Smallest measured line tolerance (m)."""
+    gap_spacings: float = 5.0
+    """A gap of more than this many in-row spacings inside a line is bridged only when the neighbouring
+    lines have plants beside it; a gap they share is an alley that ends the lines."""
+    line_gap: float = 5.0
+    """Largest gap bridged inside a planting line without neighbouring lines to compare with."""
+    line_gap_max: float = 30.0
+    """Largest gap ever bridged inside one planting line (a wider gap is a headland)."""
+    min_line_plants: int = 4
+    coral_lambda: float = 0.4
+    """CORAL smoothness weight lambda (Eq. 1), in units of the line tolerance."""
+    coral_beta: float = 3.3
+    """CORAL label cost beta (Eq. 1), in units of the line tolerance (plants a line must explain)."""
+    coral_neighbours: int = 6
+    """k of the k-nearest-neighbour graph of the smoothness term."""
+    min_row_overlap: float = 0.3
+    """Overlap of the two lines of a row, as a fraction of the shorter one."""
+    section_spacing_change: float = 0.25
+    """Relative change of row width that starts a new section."""
+    section_plant_spacing_change: float = 0.5
+    """Relative change of plant spacing along the lines that starts a new section."""
+    seed: int = 0
 
     @classmethod
     def from_mapping(cls, data: dict | None) -> SceneConfig:
@@ -87,8 +78,9 @@ class SceneConfig:
         cfg = cls(**out)
         if not 0 < cfg.row_spacing_min <= cfg.row_spacing_max:
             raise ValueError("farm profile: need 0 < row_spacing_min <= row_spacing_max")
-        if cfg.line_tolerance <= 0 or cfg.line_gap <= 0:
-            raise ValueError("farm profile: line_tolerance and line_gap must be positive")
+        if cfg.line_tolerance < 0 or cfg.line_gap <= 0 or cfg.tolerance_sigmas <= 0 or cfg.gap_spacings <= 0:
+            raise ValueError("farm profile: need line_tolerance >= 0 (0 = measured) and positive line_gap, "
+                             "tolerance_sigmas, gap_spacings")
         return cfg
 
     def to_dict(self) -> dict:
@@ -96,9 +88,11 @@ class SceneConfig:
 
     def line_config(self) -> LineFitConfig:
         return LineFitConfig(
-            coral=CoralConfig(lam=self.coral_lambda, beta=self.coral_beta, outlier_cost=self.line_tolerance,
-                              neighbours=self.coral_neighbours),
-            line_gap=self.line_gap, min_line_plants=self.min_line_plants,
+            coral=CoralConfig(neighbours=self.coral_neighbours), lam=self.coral_lambda, beta=self.coral_beta,
+            tolerance=self.line_tolerance, tolerance_sigmas=self.tolerance_sigmas,
+            tolerance_min=self.tolerance_min, row_spacing_min=self.row_spacing_min,
+            row_spacing_max=self.row_spacing_max, gap_spacings=self.gap_spacings, line_gap=self.line_gap,
+            line_gap_max=self.line_gap_max, min_line_plants=self.min_line_plants,
             match_angle_deg=self.parallel_tolerance_deg, seed=self.seed)
 
     def row_config(self) -> RowConfig:
@@ -179,11 +173,9 @@ def reason(positions: np.ndarray, ids: np.ndarray | None = None, crops: list | N
         fit = fit_lines(pos[:, :2], cfg.line_config(), previous.lines if previous else None, point_keys=ids)
     else:
         from .baselines import hough_lines, sequential_ransac
-        from .lines import finish_fit
 
-        peer = (sequential_ransac if method == "ransac" else hough_lines)(pos[:, :2], cfg.line_config())
-        fit = finish_fit(peer.lines, peer.labels, ids, previous.lines if previous else None, 1, 0, 0.0,
-                         cfg.line_config())
+        peer = sequential_ransac if method == "ransac" else hough_lines
+        fit = peer(pos[:, :2], cfg.line_config(), previous.lines if previous else None, point_keys=ids)
     t1 = time.perf_counter()
     lines = fit.lines
     rows, next_row = find_rows(lines, cfg.row_config(), previous.rows if previous else None,

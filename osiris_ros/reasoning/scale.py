@@ -1,0 +1,147 @@
+"""The scale of a plant map, measured from the data (issue 11): how far plants scatter about their
+planting lines, how far apart plants are along a line and how far apart neighbouring lines are.
+
+The line tolerance (CORAL's outlier cost, the inlier band of every line, the chaining tolerances) is
+``k * sigma``, with ``sigma`` the robust scatter of the plants about their lines, bounded below by
+``tolerance_min`` and above by a fraction of the distance between neighbouring lines (so that two
+lines of a row are never one band).  ``sigma`` comes from the median absolute residual of the plants
+inside a band (1.4826 MAD for a Gaussian) corrected for the truncation of the band: for residuals
+``r ~ N(0, s^2)`` kept when ``|r| < b``, ``median |r| = s * Phi^-1(1/4 + Phi(b / s) / 2)``, which
+is solved for ``s`` by fixed-point iteration (Rousseeuw & Croux 1993 for the MAD; the truncated
+form follows from the normal CDF).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.special import ndtr, ndtri
+
+from .geometry import distances
+from .hypotheses import refine_by_consensus, sample_nearby_pairs, suppress_duplicates
+
+
+@dataclass
+class LineScale:
+    """Scale of one plant map (metres)."""
+
+    sigma: float
+    """Robust scatter (standard deviation) of plants about their planting lines."""
+    tolerance: float
+    """Largest distance of a plant from its line's axis: the CORAL outlier cost and the inlier band."""
+    spacing: float
+    """In-row spacing: median distance between consecutive plants of a line (nearest-neighbour
+    distance until lines are known)."""
+    line_spacing: float
+    """Median distance between neighbouring parallel lines (0 = not measured)."""
+    residuals: int = 0
+    """Number of residuals the estimate rests on."""
+
+
+def truncated_sigma(residuals: np.ndarray, band: float, iterations: int = 40) -> float:
+    """Standard deviation of the Gaussian part of absolute ``residuals`` kept inside ``|r| < band``,
+    the rest being clutter spread uniformly over the band: EM on the mixture
+    ``w * N_trunc(0, s^2) + (1 - w) * U(0, band)``, started from the truncation-corrected median."""
+    r = np.abs(np.asarray(residuals, float))
+    r = r[r < band]
+    if r.size < 3:
+        return 0.0
+    med = float(np.median(r))
+    if med <= 1e-9:
+        return 0.0
+    s = min(1.4826 * med, band)
+    if med < 0.45 * band:
+        for _ in range(30):  # truncation-corrected median (no clutter)
+            s_new = med / max(float(ndtri(0.25 + 0.5 * float(ndtr(band / s)))), 1e-6)
+            done = abs(s_new - s) < 1e-6 * s
+            s = min(s_new, band)
+            if done:
+                break
+    w = 0.9
+    for _ in range(iterations):
+        c = band / s
+        mass = max(2.0 * float(ndtr(c)) - 1.0, 1e-9)
+        g = w * np.sqrt(2.0 / np.pi) / s * np.exp(-0.5 * (r / s) ** 2) / mass
+        u = (1.0 - w) / band
+        gam = g / (g + u)
+        w = float(np.clip(gam.mean(), 0.05, 0.999))
+        # variance of a normal truncated at +-c, as a fraction of s^2
+        frac = max(1.0 - 2.0 * c * np.exp(-0.5 * c * c) / np.sqrt(2.0 * np.pi) / mass, 1e-3)
+        s_new = float(np.sqrt(np.sum(gam * r * r) / max(gam.sum(), 1e-9) / frac))
+        s_new = min(max(s_new, 1e-4), band)
+        if abs(s_new - s) < 1e-5 * s:
+            s = s_new
+            break
+        s = s_new
+    return float(s)
+
+
+def bounded_tolerance(sigma: float, k: float, tolerance_min: float, line_spacing: float,
+                      row_spacing_max: float) -> float:
+    """``k * sigma`` within ``[tolerance_min, line_spacing / 4]`` (``row_spacing_max / 4`` if the line
+    spacing is not measured)."""
+    cap = 0.25 * (line_spacing if line_spacing > 0 else row_spacing_max)
+    return float(np.clip(k * sigma, tolerance_min, max(cap, tolerance_min)))
+
+
+def neighbour_line_spacing(points: np.ndarray, lines: np.ndarray, groups: list[np.ndarray],
+                           min_offset: float, max_angle: float = np.radians(2.0)) -> float:
+    """Median distance from each line to its nearest parallel line (farther than ``min_offset``; the
+    distance from the mean of each line's plants ``groups[k]`` to the other line must agree both
+    ways within 20 %, so lines crossing at a small angle are not neighbours); 0 if none."""
+    if len(lines) < 2:
+        return 0.0
+    mids = np.array([points[g].mean(axis=0) if len(g) else np.zeros(2) for g in groups])
+    off = distances(mids, lines)  # off[a, b]: centre of a to line b
+    cos = np.abs(lines[:, :2] @ lines[:, :2].T)
+    sym = np.abs(off - off.T) <= 0.2 * np.maximum(off, off.T)
+    ok = (cos > np.cos(max_angle)) & (off > min_offset) & sym
+    np.fill_diagonal(ok, False)
+    near = np.where(ok, off, np.inf).min(axis=1)
+    near = near[np.isfinite(near)]
+    return float(np.median(near)) if near.size else 0.0
+
+
+def estimate_scale(points: np.ndarray, rng: np.random.Generator, k: float = 3.0, tolerance_min: float = 0.05,
+                   row_spacing_max: float = 4.0, min_plants: int = 4, samples: int = 64, max_lines: int = 60,
+                   tree: cKDTree | None = None) -> LineScale:
+    """Scale of a plant map before any line is known: local line hypotheses (two nearby plants,
+    grown by consensus over a window of ~20 plant spacings), the best non-overlapping ones kept, and
+    the scatter of their inliers; twice, the second time with the band of the first estimate."""
+    pts = np.asarray(points, float)
+    n = len(pts)
+    tree = tree if tree is not None else cKDTree(pts)
+    spacing = max(float(np.median(tree.query(pts, k=2)[0][:, 1])), 1e-3) if n >= 2 else 1.0
+    band = float(np.clip(0.5 * spacing, tolerance_min, 0.25 * row_spacing_max))
+    anchors = rng.choice(n, size=min(samples, n), replace=False)
+    h, mid = sample_nearby_pairs(pts, anchors, rng, 3, tree)
+    sigma, line_spacing, used = 0.0, 0.0, 0
+    window = 3.0 * spacing
+    for _ in range(2):
+        lines, centre, cnt, _ = refine_by_consensus(pts, h, mid, band, window, 4, max(2 * min_plants, 6))
+        if not len(lines):
+            break
+        keep = suppress_duplicates(pts, lines, cnt, band, 0.3)[:max_lines]
+        # lines across the rows, or through clutter, hold few plants: keep the well supported ones
+        keep = keep[cnt[keep] >= 0.5 * np.percentile(cnt[keep], 90)]
+        lines, centre = lines[keep], centre[keep]
+        # residuals of each kept line's own inliers (inside its band and last consensus window)
+        res, groups = [], []
+        for ln, c in zip(lines, centre, strict=True):
+            idx = tree.query_ball_point(c, 8.0 * window)
+            r = np.abs(pts[idx] @ ln[:2] - ln[2])
+            groups.append(np.asarray(idx, dtype=np.int64)[r < band])
+            res.append(r[r < band])
+        res = np.concatenate(res)
+        used = len(res)
+        sigma = truncated_sigma(res, band)
+        line_spacing = neighbour_line_spacing(pts, lines, groups, 4.0 * max(sigma, 0.02))
+        band = bounded_tolerance(sigma, 1.6 * k, max(tolerance_min, 0.25 * spacing), line_spacing,
+                                 row_spacing_max)
+    if used < 10:  # too few plants on lines to measure: the nearest-neighbour prior
+        sigma = band / k
+    tol = bounded_tolerance(sigma, k, tolerance_min, line_spacing, row_spacing_max)
+    return LineScale(sigma=float(sigma), tolerance=tol, spacing=spacing, line_spacing=line_spacing,
+                     residuals=used)
