@@ -15,6 +15,8 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
+from osiris_ros.settings import setting
+
 from .coral import CoralConfig
 from .lines import LineFitConfig, LineFitState, PlantingLine, fit_lines
 from .rows import Row, RowConfig, find_rows
@@ -25,40 +27,63 @@ from .sections import Section, SectionConfig, find_sections
 class SceneConfig:
     """Farm profile: the physical structure of the farm the reasoning expects (metres, degrees)."""
 
-    row_spacing_min: float = 0.5
-    """Smallest distance between the two planting lines of a robot row."""
-    row_spacing_max: float = 4.0
-    """Largest distance between the two planting lines of a robot row."""
-    parallel_tolerance_deg: float = 5.0
-    """Largest angle between two planting lines of one row (t_parallel of III-F)."""
-    line_tolerance: float = 0.0
-    """Largest distance of a plant from its planting line's axis (the CORAL outlier cost); 0 = measured
-    from the data: ``tolerance_sigmas`` x the plants' robust scatter about their lines."""
-    tolerance_sigmas: float = 3.0
-    """The measured line tolerance in standard deviations of the scatter."""
-    tolerance_min: float = 0.1
-    """Smallest measured line tolerance (m)."""
-    gap_spacings: float = 5.0
-    """A gap of more than this many in-row spacings inside a line is bridged only when the neighbouring
-    lines have plants beside it; a gap they share is an alley that ends the lines."""
-    line_gap: float = 5.0
-    """Largest gap bridged inside a planting line without neighbouring lines to compare with."""
-    line_gap_max: float = 30.0
-    """Largest gap ever bridged inside one planting line (a wider gap is a headland)."""
-    min_line_plants: int = 4
-    coral_lambda: float = 0.4
-    """CORAL smoothness weight lambda (Eq. 1), in units of the line tolerance."""
-    coral_beta: float = 3.3
-    """CORAL label cost beta (Eq. 1), in units of the line tolerance (plants a line must explain)."""
-    coral_neighbours: int = 6
-    """k of the k-nearest-neighbour graph of the smoothness term."""
-    min_row_overlap: float = 0.3
-    """Overlap of the two lines of a row, as a fraction of the shorter one."""
-    section_spacing_change: float = 0.25
-    """Relative change of row width that starts a new section."""
-    section_plant_spacing_change: float = 0.5
-    """Relative change of plant spacing along the lines that starts a new section."""
-    seed: int = 0
+    row_spacing_min: float = setting(
+        0.5, 'Smallest distance between the two planting lines of a robot row.', lo=0, lo_open=True
+    )
+    row_spacing_max: float = setting(
+        4.0, 'Largest distance between the two planting lines of a robot row.', lo=0, lo_open=True
+    )
+    parallel_tolerance_deg: float = setting(
+        5.0, 'Largest angle between two planting lines of one row (t_parallel of III-F).', lo=0, hi=90
+    )
+    line_tolerance: float = setting(
+        0.0, "Largest distance of a plant from its planting line's axis (the CORAL outlier cost); "
+        "0 = measured: tolerance_sigmas x the plants' robust scatter about their lines.", lo=0,
+    )
+    tolerance_sigmas: float = setting(
+        3.0, 'The measured line tolerance, in standard deviations of the scatter.', lo=0, lo_open=True
+    )
+    tolerance_min: float = setting(
+        0.1, 'Smallest measured line tolerance (m).', lo=0, lo_open=True
+    )
+    gap_spacings: float = setting(
+        5.0, 'A gap of more than this many in-row spacings inside a line is bridged only when the '
+        'neighbouring lines have plants beside it; a gap they share is an alley that ends the lines.',
+        lo=0, lo_open=True,
+    )
+    line_gap: float = setting(
+        5.0, "Largest gap bridged inside a planting line without neighbouring lines to compare with.",
+        lo=0, lo_open=True,
+    )
+    line_gap_max: float = setting(
+        30.0, "Largest gap ever bridged inside one planting line (a wider gap is a headland).",
+        lo=0, lo_open=True,
+    )
+    min_line_plants: int = setting(
+        4, 'Fewest plants of a planting line.', lo=2
+    )
+    coral_lambda: float = setting(
+        0.4, 'CORAL smoothness weight lambda (Eq. 1), in units of the line tolerance.', lo=0
+    )
+    coral_beta: float = setting(
+        3.3, 'CORAL label cost beta (Eq. 1), in units of the line tolerance (about the plants a line '
+        'must explain to pay for itself).', lo=0
+    )
+    coral_neighbours: int = setting(
+        6, 'k of the k-nearest-neighbour graph of the smoothness term.', lo=1
+    )
+    min_row_overlap: float = setting(
+        0.3, 'Overlap of the two lines of a row, as a fraction of the shorter one.', lo=0, hi=1
+    )
+    section_spacing_change: float = setting(
+        0.25, 'Relative change of row width that starts a new section.', lo=0, lo_open=True
+    )
+    section_plant_spacing_change: float = setting(
+        0.5, 'Relative change of plant spacing along the lines that starts a new section.', lo=0, lo_open=True
+    )
+    seed: int = setting(
+        0, 'Seed of the random choices of the line search (repeatable runs).', lo=0
+    )
 
     @classmethod
     def from_mapping(cls, data: dict | None) -> SceneConfig:
