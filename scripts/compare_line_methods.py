@@ -11,8 +11,15 @@ blueberry farm (2 blocks x 5 lines of 133-222 bushes 0.74-1.22 m apart, lines 3.
 vineyard (467 vines, 7 lines 3.0 m apart, 5-7 m gaps inside the lines, a 13 m cross alley -> two
 sections).  Cases (testbeds.CASES): clean; noisy (0.1 m, 10 % dropped, 5 % clutter); hard (0.25 m,
 30 % dropped, 20 % clutter, the rows bent 1 m).  Every figure is the mean over the seeds of the
-paper's Eq. 2 over plant sets (osiris_ros.eval.metrics, radius 0.5 m); "sect" is the share of runs
-with the sections exact; "lines" the mean number of lines found / true.  The last line is JSON.
+paper's Eq. 2 over plant sets (osiris_ros.eval.metrics); by default every detected plant stands for
+the plant it was made from (the perturbation knows it; clutter for no plant), so the figures measure
+the grouping alone -- with ``--match radius`` a detection stands for the nearest true plant within
+0.5 m, as the pipeline is scored, and at 0.25 m noise ~11 % of the detections are farther than that
+from every true plant, which caps precision near 0.89 even for a perfect grouping.  "sect" is the
+share of runs with the sections exact; "lines" the mean number of lines found / true; "bound" the
+lines P/R of the true lines with the clutter inside their 3-sigma band (what any method that keeps
+the plants within 3 sigma of their line gets: clutter there is indistinguishable).  The last line is
+JSON.
 """
 
 from __future__ import annotations
@@ -56,16 +63,54 @@ def farm_truth(name: str, seed: int) -> dict:
     return blueberry_truth(rng) if name == "blueberry" else vineyard_truth(rng)
 
 
-def score(doc: dict, case: str, seed: int, method: str, cfg: SceneConfig) -> dict:
+def score(doc: dict, case: str, seed: int, method: str, cfg: SceneConfig, match: str = "source") -> dict:
+    """Mean figures of one run.  ``match="source"``: every detected plant is scored as the plant it
+    was made from (clutter as nothing), the grouping alone; ``"radius"``: as the pipeline is scored,
+    the nearest true plant within 0.5 m (a plant displaced farther counts as clutter)."""
     gt, pp = perturbed_case(doc, case, seed)
     t0 = time.perf_counter()
     st = reason(pp.positions, pp.ids, None, cfg, method=method)
     dt = time.perf_counter() - t0
-    m = structure_metrics(EstimatedStructure.from_scene(st, pp.positions, pp.ids), gt)
+    pos = pp.positions
+    if match == "source":
+        pos = pos.copy()
+        true = pp.source >= 0
+        pos[true] = gt.positions[np.searchsorted(gt.plant_ids, pp.source[true])]
+        pos[~true] += 1e6  # clutter matches no plant
+    m = structure_metrics(EstimatedStructure.from_scene(st, pos, pp.ids), gt)
     return {"lines_p": m["lines"]["precision"], "lines_r": m["lines"]["recall"],
             "rows_p": m["rows"]["precision"], "rows_r": m["rows"]["recall"],
             "sections": float(m["sections"]["exact"]), "n_lines": m["lines"]["n_est"],
             "n_gt": m["lines"]["n_gt"], "time_s": dt}
+
+
+def oracle(doc: dict, case: str, seed: int, match: str = "source") -> dict:
+    """The bound of any grouping that keeps a plant within 3 sigma of its line: the true lines, and
+    every clutter plant within 3 x the case's noise (at least 0.1 m) of a true plant
+    joined to that line (clutter there cannot be told from a plant): an optimistic bound."""
+    gt, pp = perturbed_case(doc, case, seed)
+    c = CASES[case]
+    band = max(3.0 * c["noise"], 0.1)
+    line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
+    lines = {lid: set() for lid in gt.lines}
+    true = pp.source >= 0
+    for i in np.flatnonzero(true):
+        lines[line_of[int(pp.source[i])]].add(int(pp.ids[i]))
+    cl = np.flatnonzero(~true)
+    if len(cl):
+        from scipy.spatial import cKDTree
+
+        d, j = cKDTree(gt.positions[:, :2]).query(pp.positions[cl, :2])
+        for i, dd, jj in zip(cl, d, j, strict=True):
+            if dd < band:
+                lines[line_of[int(gt.plant_ids[jj])]].add(int(pp.ids[i]))
+    pos = pp.positions.copy()
+    if match == "source":
+        pos[true] = gt.positions[np.searchsorted(gt.plant_ids, pp.source[true])]
+        pos[~true] += 1e6
+    est = EstimatedStructure(pp.ids, pos, None, lines, dict(gt.rows), gt.sections)
+    m = structure_metrics(est, gt)
+    return {"lines_p": m["lines"]["precision"], "lines_r": m["lines"]["recall"]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -74,6 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    ap.add_argument("--match", choices=("source", "radius"), default="source",
+                    help="score detections as their source plant (default) or by the 0.5 m radius")
     a = ap.parse_args(argv)
     cfg = SceneConfig()
     out = []
@@ -86,12 +133,15 @@ def main(argv: list[str] | None = None) -> int:
         for case in a.cases:
             cells, row = [], {"farm": farm, "case": case}
             for method in a.methods:
-                runs = [score(docs[s], case, s, method, cfg) for s in a.seeds]
+                runs = [score(docs[s], case, s, method, cfg, a.match) for s in a.seeds]
                 mean = {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
                 row[method] = mean
                 cells.append(f"{method:>6s} {mean['lines_p']:.3f}/{mean['lines_r']:.3f} "
                              f"{mean['rows_p']:.3f}/{mean['rows_r']:.3f} {mean['sections']:4.2f} "
                              f"{mean['n_lines']:4.1f}/{mean['n_gt']:.0f}")
+            bound = [oracle(docs[s], case, s, a.match) for s in a.seeds]
+            row["bound"] = {k: float(np.mean([b[k] for b in bound])) for k in bound[0]}
+            cells.append(f"bound {row['bound']['lines_p']:.3f}/{row['bound']['lines_r']:.3f}")
             out.append(row)
             print(f"{farm:15s} {case:6s} " + " | ".join(cells), flush=True)
     print(json.dumps(out))

@@ -1,6 +1,7 @@
 """Row detection (paper III-F): robot-navigable lanes between pairs of planting lines.
 
-A pair of planting lines forms a row when the lines are parallel within ``parallel_tolerance_deg``,
+A pair of planting lines forms a row when the lines are parallel within ``parallel_tolerance_deg``
+(or within 3 standard deviations of their fitted directions, for short lines of scattered plants),
 their perpendicular distance lies in ``[spacing_min, spacing_max]``, they overlap along their
 direction by at least ``min_overlap`` of the shorter one, and no other planting line runs between
 them over that overlap.  A line can therefore be in two rows (one on each side).
@@ -66,7 +67,11 @@ def find_rows(lines: list[PlantingLine], config: RowConfig | None = None,
     mids = np.array([ln.midpoint for ln in lines])
     sep = np.abs(mids @ arr[:, :2].T - arr[:, 2][None, :])  # sep[b, a]: midpoint of b to line a
     near = (np.minimum(sep, sep.T) <= cfg.spacing_max + np.maximum(sep, sep.T) * np.sin(tol))
-    for i, j in np.argwhere(np.triu((ang < tol) & near, k=1)):
+    # parallel within the tolerance, or within 3 standard deviations of the two fitted directions
+    # (TLS direction variance rms^2 / S_tt, S_tt ~ n L^2 / 12 for plants spread along the line)
+    var = np.array([12.0 * ln.rms ** 2 / max(len(ln.plants) * ln.length ** 2, 1e-9) for ln in lines])
+    ang_tol = np.minimum(np.maximum(tol, 3.0 * np.sqrt(var[:, None] + var[None, :])), np.radians(15.0))
+    for i, j in np.argwhere(np.triu((ang < ang_tol) & near, k=1)):
         a, b = lines[i], lines[j]
         d = a.direction + (b.direction if a.direction @ b.direction >= 0 else -b.direction)
         d /= np.linalg.norm(d)
@@ -80,7 +85,8 @@ def find_rows(lines: list[PlantingLine], config: RowConfig | None = None,
         width = abs(off_b - off_a)
         if not cfg.spacing_min <= width <= cfg.spacing_max:
             continue
-        if _line_between(arr, ends, (i, j), nrm, d, lo, hi, off_a, off_b, ang[i] < tol, cfg.min_overlap):
+        parallel = ang[i] < ang_tol[i]
+        if _line_between(arr, ends, (i, j), nrm, d, lo, hi, off_a, off_b, parallel, cfg.min_overlap):
             continue
         mid_off = 0.5 * (off_a + off_b)
         centre = np.array([d * lo + nrm * mid_off, d * hi + nrm * mid_off])

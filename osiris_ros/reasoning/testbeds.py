@@ -143,15 +143,22 @@ def riseholme_truth(names: list[str], positions: np.ndarray) -> dict:
 
 
 def bend(gt: GroundTruth, amplitude: float) -> GroundTruth:
-    """The same farm with every row bent sideways by ``amplitude`` m: a half sine over the farm's
-    extent along its principal axis (the rows' direction), applied to every plant."""
+    """The same farm with every row bent sideways by ``amplitude`` m: a half sine along the rows'
+    direction (the median direction of the true lines) over the farm's extent, applied to every plant."""
     pos = gt.positions.copy()
     if amplitude == 0 or len(pos) < 2:
         return gt
-    xy = pos[:, :2] - pos[:, :2].mean(axis=0)
-    evals, evecs = np.linalg.eigh(xy.T @ xy)
-    d, n = evecs[:, 1], evecs[:, 0]
-    t = xy @ d
+    dirs = []
+    for members in gt.lines.values():
+        xy = pos[np.isin(gt.plant_ids, list(members)), :2]
+        if len(xy) >= 2:
+            c = xy - xy.mean(axis=0)
+            v = np.linalg.eigh(c.T @ c)[1][:, 1]
+            dirs.append(v if v[0] >= 0 else -v)
+    d = np.median(np.array(dirs), axis=0) if dirs else np.array([1.0, 0.0])
+    d /= np.linalg.norm(d)
+    n = np.array([-d[1], d[0]])
+    t = pos[:, :2] @ d
     s = (t - t.min()) / max(float(np.ptp(t)), 1e-9)
     pos[:, :2] += np.outer(amplitude * np.sin(np.pi * s), n)
     return GroundTruth(plant_ids=gt.plant_ids, positions=pos, crops=gt.crops, lines=gt.lines, rows=gt.rows,
