@@ -44,6 +44,7 @@ from osiris_ros.reasoning.testbeds import (  # noqa: E402
     perturbed_case,
     profile_truth,
     riseholme_truth,
+    scored,
     vineyard_truth,
 )
 
@@ -71,13 +72,7 @@ def score(doc: dict, case: str, seed: int, method: str, cfg: SceneConfig, match:
     t0 = time.perf_counter()
     st = reason(pp.positions, pp.ids, None, cfg, method=method)
     dt = time.perf_counter() - t0
-    pos = pp.positions
-    if match == "source":
-        pos = pos.copy()
-        true = pp.source >= 0
-        pos[true] = gt.positions[np.searchsorted(gt.plant_ids, pp.source[true])]
-        pos[~true] += 1e6  # clutter matches no plant
-    m = structure_metrics(EstimatedStructure.from_scene(st, pos, pp.ids), gt)
+    m = scored(st, gt, pp, match)
     return {"lines_p": m["lines"]["precision"], "lines_r": m["lines"]["recall"],
             "rows_p": m["rows"]["precision"], "rows_r": m["rows"]["recall"],
             "sections": float(m["sections"]["exact"]), "n_lines": m["lines"]["n_est"],

@@ -70,6 +70,15 @@ def test_cli_writes_graph_and_json_summary(riseholme, tmp_path):
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     assert (summary["lines"], summary["rows"], summary["sections"]) == (10, 9, 1)
     assert json_io.load(out).num_nodes() == 120 + 10 + 9 + 1
+    for method in ("ransac", "hough"):  # the peers through the same command
+        plants = str(riseholme / "riseholme_vineyard_easting_northing_vines.csv")
+        r = subprocess.run([sys.executable, str(ROOT / "scripts/survey_to_graph.py"), "--plants", plants,
+                            "--out", str(out), "--method", method],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        summary = json.loads(r.stdout.strip().splitlines()[-1])
+        assert summary["method"] == method
+        assert (summary["lines"], summary["rows"], summary["sections"]) == (10, 9, 1)
     bad = subprocess.run([sys.executable, str(ROOT / "scripts/survey_to_graph.py"), "--plants",
                           str(riseholme / "SOURCE.txt"), "--out", str(out)], capture_output=True, text=True,
                          timeout=60)

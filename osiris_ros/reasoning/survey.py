@@ -160,9 +160,10 @@ def read_survey(path: str | Path) -> SurveyPlants:
     raise ValueError(f"{path}: unknown plant map format {suffix!r} (expected .csv or .geojson)")
 
 
-def build_graph(plants: SurveyPlants, config=None):
+def build_graph(plants: SurveyPlants, config=None, method: str = "coral"):
     """Scene graph of a surveyed field: plant nodes (layer 3, named by their survey id) and the
-    planting lines, rows and sections reasoned from them (layers 4-6) with their edges.
+    planting lines, rows and sections reasoned from them (layers 4-6) with their edges; ``method``
+    is the planting-line search (``osiris_ros.reasoning.scene.METHODS``).
 
     Returns ``(SceneGraph, SceneStructure)``."""
     from osiris_ros.graph.scene_graph import Layer, PlantAttrs, SceneGraph
@@ -170,7 +171,7 @@ def build_graph(plants: SurveyPlants, config=None):
 
     from .scene import reason
 
-    st = reason(plants.positions, np.arange(len(plants.names)), plants.crops, config)
+    st = reason(plants.positions, np.arange(len(plants.names)), plants.crops, config, method=method)
     g = SceneGraph()
     g.begin_update()
     plant_nodes = []

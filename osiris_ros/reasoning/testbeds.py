@@ -173,6 +173,24 @@ CASES = {
 """The perturbation cases of issue 11: position noise (m), dropped fraction, clutter fraction, bend (m)."""
 
 
+def scored(structure, gt: GroundTruth, pp: PerturbedPlants, match: str = "source") -> dict:
+    """Metrics (osiris_ros.eval.metrics) of a reasoned ``structure`` of the detected plants ``pp``.
+    ``match="source"``: every detection stands for the plant it was made from and clutter for no
+    plant (the grouping alone); ``"radius"``: for the nearest true plant within 0.5 m, as the
+    pipeline is scored (at 0.25 m noise ~11 % of detections are farther than that from any plant)."""
+    from osiris_ros.eval.metrics import EstimatedStructure, structure_metrics
+
+    pos = pp.positions
+    if match == "source":
+        pos = pos.copy()
+        true = pp.source >= 0
+        pos[true] = gt.positions[np.searchsorted(gt.plant_ids, pp.source[true])]
+        pos[~true] += 1e6  # clutter matches no plant
+    elif match != "radius":
+        raise ValueError(f"match: expected 'source' or 'radius', got {match!r}")
+    return structure_metrics(EstimatedStructure.from_scene(structure, pos, pp.ids), gt)
+
+
 def perturbed_case(doc: dict, case: str | dict, seed: int) -> tuple[GroundTruth, PerturbedPlants]:
     """(ground truth, detected plants) of ``doc`` under perturbation ``case`` (a name of CASES or a dict)."""
     c = CASES[case] if isinstance(case, str) else case

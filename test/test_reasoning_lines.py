@@ -1,0 +1,85 @@
+"""Planting lines whose scale comes from the data (issue 11): the measured scatter, one line per
+planting line under noise, dropped plants, clutter and a bend, in-row gaps bridged and a cross alley
+shared by all lines splitting them into two sections."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from osiris_ros.eval.ground_truth import from_dict
+from osiris_ros.reasoning.scale import estimate_scale, truncated_sigma
+from osiris_ros.reasoning.scene import SceneConfig, reason
+from osiris_ros.reasoning.testbeds import (
+    blueberry_truth,
+    perturbed_case,
+    profile_truth,
+    scored,
+    truth_document,
+    vineyard_truth,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_scatter_of_a_truncated_gaussian_with_clutter():
+    rng = np.random.default_rng(0)
+    r = np.abs(rng.normal(0.0, 0.2, 3000))
+    assert truncated_sigma(r, 0.3) == pytest.approx(0.2, rel=0.1)  # band at 1.5 sigma
+    cl = rng.uniform(0.0, 0.8, 600)  # 20 % clutter spread over the band
+    assert truncated_sigma(np.r_[r, cl], 0.8) == pytest.approx(0.2, rel=0.1)
+
+
+@pytest.mark.parametrize("noise", [0.05, 0.25])
+def test_measured_scale_follows_the_noise(noise):
+    doc = vineyard_truth(np.random.default_rng(0))
+    _, pp = perturbed_case(doc, {"noise": noise, "drop": 0.1, "clutter": 0.1}, 0)
+    s = estimate_scale(pp.positions[:, :2], np.random.default_rng(0))
+    assert s.sigma == pytest.approx(noise, rel=0.35)
+    # 3 sigma, at least 0.1 m, at most a quarter of the way to the next line
+    assert s.tolerance == pytest.approx(float(np.clip(3.0 * s.sigma, 0.1, 0.25 * s.line_spacing)))
+    assert s.line_spacing == pytest.approx(3.0, rel=0.1)
+
+
+@pytest.mark.parametrize("case", ["clean", "noisy"])
+def test_vineyard_gaps_bridged_and_the_alley_splits_sections(case):
+    """5-7 m gaps inside the lines are bridged; the 13 m alley all 7 lines share makes 14 lines, two
+    sections; RANSAC and Hough share the post-processing and agree."""
+    doc = vineyard_truth(np.random.default_rng(1000))
+    gt, pp = perturbed_case(doc, case, 0)
+    for method in ("coral", "ransac", "hough"):
+        st = reason(pp.positions, pp.ids, None, SceneConfig(), method=method)
+        m = scored(st, gt, pp)
+        assert len(st.lines) == 14 and m["sections"]["exact"], (method, len(st.lines))
+        assert m["lines"]["precision"] >= 0.99 and m["lines"]["recall"] >= 0.97, (method, m["lines"])
+        assert m["rows"]["precision"] >= 0.99 and m["rows"]["recall"] >= 0.97, (method, m["rows"])
+
+
+def test_blueberry_hard_one_line_per_planting_line():
+    """0.25 m noise, 30 % dropped, 20 % clutter, rows bent 1 m: each of the 10 planting lines (133-222
+    bushes) is found as one line holding nearly all of its plants."""
+    doc = blueberry_truth(np.random.default_rng(1000))
+    gt, pp = perturbed_case(doc, "hard", 0)
+    st = reason(pp.positions, pp.ids, None, SceneConfig())
+    m = scored(st, gt, pp)
+    assert len(st.lines) <= 12
+    assert m["lines"]["recall"] >= 0.95 and m["rows"]["recall"] >= 0.95, m
+    # the plants' scatter re-measured on the fitted lines (0.25 m of noise, clutter aside)
+    assert 0.15 <= st.state.lines.scale.sigma <= 0.35
+
+
+def test_long_bending_rows_stay_one_line():
+    """Five 250 m lines of the `long` profile (bending 0.8 m over 200 m): one line each."""
+    doc = profile_truth(ROOT / "config" / "farms" / "long.yaml")
+    gt = from_dict(doc)
+    keep = sorted(gt.lines)[:5]
+    lines = [gt.positions[np.isin(gt.plant_ids, list(gt.lines[k])), :2] for k in keep]
+    lines = [p[np.argsort(p[:, 0])] for p in lines]
+    small = truth_document(lines, [0] * len(lines), "blueberry", "long5")
+    gt5, pp = perturbed_case(small, "noisy", 0)
+    st = reason(pp.positions, pp.ids, None, SceneConfig())
+    m = scored(st, gt5, pp)
+    assert len(st.lines) == 5 and m["sections"]["exact"]
+    assert m["lines"]["precision"] >= 0.98 and m["lines"]["recall"] >= 0.97, m["lines"]
