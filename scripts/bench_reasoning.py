@@ -6,7 +6,8 @@
 Farm: straight planting lines 3 m apart, plants 0.7-1.2 m apart along them (the paper's berry farm
 has ~5,000 bushes on 14 rows of 250 m), 0.1 m noise, 10 % of the plants dropped, 5 % clutter.
 For each size: the cold pass (no previous solution), the warm pass (the next keyframe: previous
-solution + 1 % new plants, positions re-estimated with 2 cm jitter) and, beside it, the cvxpy
+solution + 1 % new plants, positions re-estimated with 2 cm jitter), wall and CPU time (process
+time: what the pass costs when the machine is shared), and, beside it, the cvxpy
 exact reference (CLARABEL) on the same relaxation as the warm pass's CORAL solve.  The last line is
 JSON.
 """
@@ -57,17 +58,20 @@ def main(argv: list[str] | None = None) -> int:
         rng = np.random.default_rng(n)
         pts = straight_farm(n, rng)
         ids = np.arange(len(pts))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         first = reason(pts[: int(0.99 * len(pts))], ids[: int(0.99 * len(pts))], None, cfg)
-        cold = time.perf_counter() - t0
-        warm_t, stats = [], {}
+        cold, cold_cpu = time.perf_counter() - t0, time.process_time() - c0
+        warm_t, warm_cpu, stats = [], [], {}
         for _ in range(a.repeats):
             jitter = pts + rng.normal(0.0, 0.02, pts.shape)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             st = reason(jitter, ids, None, cfg, first.state)
             warm_t.append(time.perf_counter() - t0)
+            warm_cpu.append(time.process_time() - c0)
             stats = st.stats
+        # CPU time beside wall time: on a shared, loaded machine the wall time measures the load
         row = {"plants": len(pts), "cold_s": round(cold, 3), "warm_s": round(float(np.median(warm_t)), 3),
+               "cold_cpu_s": round(cold_cpu, 3), "warm_cpu_s": round(float(np.median(warm_cpu)), 3),
                "lines": stats["lines"], "rows": stats["rows"], "sections": stats["sections"],
                "warm_rounds": stats["rounds"], "warm_coral_iterations": stats["coral_iterations"],
                "line_tolerance_m": round(st.state.lines.scale.tolerance, 3)}
