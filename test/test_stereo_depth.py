@@ -1,10 +1,12 @@
-"""SGBM stereo depth against the real Middlebury 2014 'Motorcycle' structured-light ground truth."""
+"""SGBM stereo depth: the real Middlebury 2014 'Motorcycle' structured-light ground truth, silhouettes of a
+random-dot pair, plant pixels of a rendered farm."""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
 import pytest
+from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synthetic farm)
 
 from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig
 
@@ -43,3 +45,59 @@ def test_bad_inputs_are_named() -> None:
         StereoDepth(500.0, 0.0)
     with pytest.raises(ValueError, match="differ in size"):
         StereoDepth(500.0, 0.12).depth(np.zeros((10, 10), np.uint8), np.zeros((10, 12), np.uint8))
+
+
+def _random_dots(shape: tuple[int, int], seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    dots = (rng.random((shape[0] // 2, shape[1] // 2)) * 255).astype(np.uint8)
+    return cv2.resize(dots, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
+
+
+def test_silhouette_pixels_never_take_the_other_surface_depth() -> None:
+    """Random-dot pair: a near square (24 px disparity) before a far plane (8 px). No pixel may get a
+    depth between the two surfaces or the wrong one; the occluded band and the silhouette are unknown;
+    confidence is 0 exactly where depth is unknown."""
+    h, w, x0, x1, y0, y1 = 160, 320, 140, 220, 40, 120
+    far, near = _random_dots((h, w), 1), _random_dots((h, w), 2)
+    d_far, d_near = 8, 24
+    left = far.copy()
+    left[y0:y1, x0:x1] = near[y0:y1, x0:x1]
+    right = np.roll(far, -d_far, axis=1)
+    right[y0:y1, x0 - d_near:x1 - d_near] = near[y0:y1, x0:x1]
+    fx, baseline = 400.0, 0.1
+    result = StereoDepth(fx, baseline, StereoDepthConfig(min_depth=1.0, max_depth=10.0)).compute(left, right)
+    z, conf = result.depth, result.confidence
+    z_far, z_near = fx * baseline / d_far, fx * baseline / d_near
+    square = np.zeros((h, w), bool)
+    square[y0:y1, x0:x1] = True
+    known = np.isfinite(z)
+    assert np.all(np.abs(z[known & square] - z_near) < 0.03 * z_near)
+    background = np.zeros((h, w), bool)
+    background[4:-4, d_far + 8:-4] = True  # not the image border (no match in the right view)
+    background &= known & ~square
+    assert np.all(np.abs(z[background] - z_far) < 0.03 * z_far)
+    assert known[y0 + 10:y1 - 10, x0 + 10:x1 - 10].mean() > 0.95  # the square's interior is kept
+    assert known[10:-10, 250:310].mean() > 0.95  # and so is the far plane's
+    occluded = (slice(y0 + 5, y1 - 5), slice(x0 - (d_near - d_far) + 1, x0))
+    assert not known[occluded].any()
+    assert not known[y0 + 5:y1 - 5, x1 - 1:x1 + 1].any()  # the right silhouette itself
+    assert np.all(conf[~known] == 0) and np.all((conf[known] > 0) & (conf[known] <= 1))
+
+
+def test_plant_pixels_keep_their_depth_on_a_rendered_farm(small_farm) -> None:  # noqa: F811
+    """Perfect semantics, SGBM depth: plant pixels (true labels) whose depth is > 0.3 m off are the
+    labels a fusion throws off the plants; the checks keep them rare."""
+    from osiris_ros.eval.depth import DepthErrors, depth_errors, depth_figures
+    from osiris_ros.perception.depth_data import bag_stereo_keyframes, render_truth
+    from osiris_ros.semantics import PRODUCE_IDS
+
+    camera, frames = bag_stereo_keyframes(small_farm.bag, every_m=0.6, limit=3)
+    stereo = StereoDepth(camera.fx, camera.baseline)
+    errors = []
+    for k in frames:
+        truth, labels = render_truth(small_farm.farm_dir, camera, k)
+        errors.append(depth_errors(stereo.depth(k.left, k.right), truth, labels, PRODUCE_IDS, 10.0))
+    fig = depth_figures(DepthErrors.concatenate(errors), 0.3)
+    assert len(errors) == 3
+    assert fig.abs_rel_median < 0.02 and fig.bad_delta < 0.02
+    assert fig.plant_off < 0.02 and fig.plant_coverage > 0.6 and fig.coverage > 0.6

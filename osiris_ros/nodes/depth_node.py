@@ -4,17 +4,20 @@ Subscribes
   ``osiris/keyframe/{left,right}/image_rect`` (Image) and ``.../camera_info`` (backend ``sgbm``), or
   ``osiris/keyframe/pose`` (PoseStamped) and the left CameraInfo (backend ``ground_truth``).
 Publishes
-  ``osiris/keyframe/depth`` (Image 32FC1, z-depth in metres, NaN = unknown), keyframe stamp.
-Parameters (:class:`DepthNodeConfig` and ``StereoDepthConfig``; ``--help`` lists no more)
-  ``backend``: ``sgbm`` (semi-global stereo matching, any rectified stereo camera) or
-  ``ground_truth`` (exact depth rendered from a simulated farm, ``farm_dir``); ``min_depth``,
-  ``max_depth`` [m], ``block_size`` [px], ``uniqueness`` [%] of SGBM; ``topics.*``.
-  The paper's learned depth network is not available: no weights can be shipped yet.
+  ``osiris/keyframe/depth`` (Image 32FC1, z-depth in metres, NaN = unknown), keyframe stamp;
+  ``osiris/keyframe/depth/confidence`` (Image 32FC1 in [0, 1], backend ``sgbm``; empty topic = off).
+Parameters (:class:`DepthNodeConfig`, ``StereoDepthConfig`` and ``onnx.*`` = ``OnnxDepthConfig``)
+  ``backend``: ``sgbm`` (semi-global matching with left-right, discontinuity, speckle and range checks
+  and a per-pixel confidence, any rectified stereo camera; ``perception/stereo_depth.py``), ``onnx``
+  (a monocular depth network in onnxruntime: ``onnx.model``, empty = our ``models/depth_pydnet.onnx``,
+  or a user's own under the contract of ``perception/depth_onnx.py``, with ``onnx.output``,
+  ``onnx.fit`` = per-keyframe scale/shift fit to sparse stereo matches, ``onnx.threads``) or
+  ``ground_truth`` (exact depth rendered from a simulated farm, ``farm_dir``); ``topics.*``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from sensor_msgs.msg import Image
 
@@ -23,21 +26,27 @@ from osiris_ros.nodes.base import run_node
 from osiris_ros.nodes.keyframe_inputs import Keyframe, KeyframeConsumer, KeyframeInputConfig
 from osiris_ros.nodes.qos import reliable_qos
 from osiris_ros.nodes.topics import topic
+from osiris_ros.odometry.stereo import StereoCamera
+from osiris_ros.paths import share_dir
+from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig
 from osiris_ros.perception.sim_truth import SimulatorTruth
 from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig
 from osiris_ros.settings import setting
 
-BACKENDS = ("sgbm", "ground_truth")
+BACKENDS = ("sgbm", "onnx", "ground_truth")
+DEFAULT_MODEL = "models/depth_pydnet.onnx"  # in the package share (colcon) or the source tree
 
 
 @dataclass(frozen=True)
 class DepthTopics:
-    keyframe_left_image: str = topic("keyframe_left_image", "left keyframe image (sgbm)")
-    keyframe_right_image: str = topic("keyframe_right_image", "right keyframe image (sgbm)")
+    keyframe_left_image: str = topic("keyframe_left_image", "left keyframe image (sgbm, onnx)")
+    keyframe_right_image: str = topic("keyframe_right_image", "right keyframe image (sgbm, onnx)")
     keyframe_left_camera_info: str = topic("keyframe_left_camera_info", "left keyframe CameraInfo")
     keyframe_right_camera_info: str = topic("keyframe_right_camera_info", "right keyframe CameraInfo (sgbm)")
     keyframe_pose: str = topic("keyframe_pose", "keyframe pose (ground_truth)")
     keyframe_depth: str = topic("keyframe_depth", "output: depth image, 32FC1 metres")
+    keyframe_depth_confidence: str = topic("keyframe_depth_confidence",
+                                           "output: sgbm confidence, 32FC1 in [0, 1] (empty = off)")
 
 
 @dataclass(frozen=True)
@@ -49,16 +58,22 @@ class DepthNodeConfig:
 
 
 class DepthNode(KeyframeConsumer):
-    CONFIGS = ((DepthNodeConfig, ""), (StereoDepthConfig, ""))
+    CONFIGS = ((DepthNodeConfig, ""), (StereoDepthConfig, ""), (OnnxDepthConfig, "onnx."))
 
     def __init__(self, **kwargs) -> None:
         super().__init__("depth_node", **kwargs)
         node = self.declare_config(DepthNodeConfig)
         self.backend = node.backend
         self.config = self.declare_config(StereoDepthConfig)
+        onnx = self.declare_config(OnnxDepthConfig, "onnx.")
+        self.onnx_config = replace(onnx, model=onnx.model or str(share_dir() / DEFAULT_MODEL))
         self.pub = self.create_publisher(Image, node.topics.keyframe_depth, reliable_qos())
+        confidence = node.topics.keyframe_depth_confidence
+        self.confidence_pub = (self.create_publisher(Image, confidence, reliable_qos())
+                               if confidence and self.backend == "sgbm" else None)
         self._stereo: StereoDepth | None = None
-        if self.backend == "sgbm":
+        self._onnx: OnnxDepth | None = None
+        if self.backend in ("sgbm", "onnx"):
             self.subscribe_keyframes(("left", "right"), node.topics, node.keyframes, need_right_camera=True)
         else:
             self.truth = SimulatorTruth(node.farm_dir)
@@ -68,16 +83,30 @@ class DepthNode(KeyframeConsumer):
     def on_keyframe(self, keyframe: Keyframe) -> None:
         if self.backend == "ground_truth":
             depth, _ = self.truth.render(keyframe.data["pose"], keyframe.left_camera)
+        elif self.backend == "onnx":
+            depth = self._network(keyframe).depth(keyframe.data["left"], keyframe.data["right"])
         else:
-            depth = self._sgbm(keyframe).depth(keyframe.data["left"], keyframe.data["right"])
+            result = self._sgbm(keyframe).compute(keyframe.data["left"], keyframe.data["right"])
+            depth = result.depth
+            if self.confidence_pub is not None:
+                self.confidence_pub.publish(numpy_to_image(result.confidence, "32FC1", keyframe.header))
         self.pub.publish(numpy_to_image(depth, "32FC1", keyframe.header))
 
     def _sgbm(self, keyframe: Keyframe) -> StereoDepth:
         if self._stereo is None:
-            right = keyframe.right_camera
-            baseline = -(right.P[0, 3] - keyframe.left_camera.P[0, 3]) / right.P[0, 0]
-            self._stereo = StereoDepth(keyframe.left_camera.fx, baseline, self.config)
+            cam = _stereo_camera(keyframe)
+            self._stereo = StereoDepth(cam.fx, cam.baseline, self.config, doffs=cam.doffs)
         return self._stereo
+
+    def _network(self, keyframe: Keyframe) -> OnnxDepth:
+        if self._onnx is None:
+            self._onnx = OnnxDepth(_stereo_camera(keyframe), self.onnx_config)
+        return self._onnx
+
+
+def _stereo_camera(keyframe: Keyframe) -> StereoCamera:
+    left, right = keyframe.left_camera, keyframe.right_camera
+    return StereoCamera.from_projections(left.P, right.P, left.width, left.height)
 
 
 def main(args=None) -> None:

@@ -31,6 +31,7 @@ DEFAULTS = {
     "keyframe_pose": "osiris/keyframe/pose",
     # perception
     "keyframe_depth": "osiris/keyframe/depth",
+    "keyframe_depth_confidence": "osiris/keyframe/depth/confidence",
     "keyframe_semantics": "osiris/keyframe/semantics",
     # mapping, objects, graph
     "mesh_vertices": "osiris/mesh/updated_vertices",

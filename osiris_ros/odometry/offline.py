@@ -99,8 +99,10 @@ def mount_from_tf(bag: BagSource, topics: BagTopics, base_frame: str = "base_lin
     return MountConfig(camera_height=float(T[2, 3]), camera_pitch_deg=pitch, camera_roll_deg=roll)
 
 
-def stereo_frames(bag: BagSource, topics: BagTopics, tolerance_ns: int = 5_000_000) -> Iterator[StereoFrame]:
-    """Stamp-paired grey stereo frames; uses <topic>/compressed when the raw topic is absent."""
+def stereo_frames(bag: BagSource, topics: BagTopics, tolerance_ns: int = 5_000_000,
+                  gray: bool = True) -> Iterator[StereoFrame]:
+    """Stamp-paired grey (or, ``gray=False``, as decoded) stereo frames; uses <topic>/compressed when
+    the raw topic is absent."""
     present = {t.topic for t in bag.topics()}
     names = []
     for t in (topics.left, topics.right):
@@ -117,7 +119,8 @@ def stereo_frames(bag: BagSource, topics: BagTopics, tolerance_ns: int = 5_000_0
         img = compressed_to_numpy(msg, m.topic) if m.topic.endswith("/compressed") else image_to_numpy(msg)
         pairer.add(side, stamp_to_ns(msg.header.stamp), img, now_ns=0)
         for pair in pairer.pop(now_ns=0).released:
-            yield StereoFrame(pair.stamp_ns, to_gray(pair.items["left"]), to_gray(pair.items["right"]))
+            left, right = pair.items["left"], pair.items["right"]
+            yield StereoFrame(pair.stamp_ns, *((to_gray(left), to_gray(right)) if gray else (left, right)))
 
 
 def ground_truth(

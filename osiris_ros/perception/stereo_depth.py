@@ -1,75 +1,214 @@
 """Dense depth of a rectified stereo pair by semi-global matching (Hirschmüller, PAMI 2008).
 
-OpenCV's StereoSGBM on the rectified left/right images, disparity -> metric z-depth with
-Z = fx * B / (d + doffs) (doffs = cx_right - cx_left, zero for ZED rectified pairs). Pixels whose
-disparity is invalid, below ``min_disparity_px`` or beyond ``max_depth`` are NaN, the unknown value of
-``/osiris/keyframe/depth``. This is the classical backend of depth_node; the paper's learned
-PyDNet2-style network has no weights we can ship yet.
+OpenCV's StereoSGBM on the rectified left/right images, then the post-processing of Hirschmüller's
+paper (section 4) and of the Middlebury-era matchers, all with relative parameters so that they hold
+on any camera:
+
+1. **Left-right consistency.** SGBM runs a second time on the mirrored pair (right image as the
+   reference); a left disparity d at x survives if the right disparity at x - d agrees within
+   ``lr_tolerance_px``. Both images are padded by the disparity range first, so the left image's
+   first columns keep the far matches they have. Occluded pixels and mismatches fail this test.
+2. **Depth discontinuities.** A matching window that straddles a silhouette gives its pixels the
+   depth of the other surface (plant pixels thrown onto the background). Pixels where neighbouring
+   disparities differ by more than ``discontinuity_jump`` relative (= a relative depth jump), but at
+   least ``disparity_noise_px`` (the sub-pixel matching noise), or border an unknown pixel are
+   silhouette pixels; everything within half the matching window of one is invalidated
+   (``discontinuity_radius_px``, default ``block_size // 2``).
+3. **Speckles.** Connected regions of similar depth (neighbours within ``speckle_rel_range``
+   relative, at least ``disparity_noise_px``) smaller than ``speckle_max_area`` of the image are
+   removed (``cv2.filterSpeckles`` on a warped disparity whose unit step is that range).
+4. **Confidence** in [0, 1] per pixel: left-right agreement x distance to the nearest silhouette
+   (1 beyond twice the window) x local texture (grey variance in the window against the sensor
+   noise ``noise_grey``, the textureless-region term of matching-confidence measures, Hu & Mordohai,
+   PAMI 2012). Pixels below ``min_confidence`` are unknown; depth_node publishes the rest.
+
+Disparity -> metric z-depth with Z = fx * B / (d + doffs) (doffs = cx_right - cx_left, zero for ZED
+rectified pairs). Unknown pixels, disparities below ``min_disparity_px`` and depth beyond
+``max_depth`` or beyond the range where the expected depth error sigma_z = Z^2 sigma_d / (fx B)
+exceeds ``max_depth_error`` (sigma_d = ``disparity_noise_px``, sub-pixel matching noise; 6.3 m for a
+ZED 2i at VGA, 8.9 m at HD720) are NaN, the unknown value of ``/osiris/keyframe/depth``: far stereo
+depth scatters plant labels along the rays further than the plants are wide.
 """
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from osiris_ros.odometry.features import to_gray
 from osiris_ros.settings import setting
+
+_INVALID_Q = np.iinfo(np.int16).min  # quantised log-disparity of unknown pixels (speckle filter)
 
 
 @dataclass(frozen=True)
 class StereoDepthConfig:
     """``max_depth`` [m]: beyond it stereo on a 0.12 m baseline is too coarse to map with.
     ``min_depth`` [m] sets the disparity search range; ``block_size`` [px] is the matching window;
-    ``uniqueness`` [%] rejects ambiguous matches; ``speckle_*`` removes small disparity blobs."""
+    ``uniqueness`` [%] rejects ambiguous matches. The post-processing parameters are described in
+    the module docstring; ``discontinuity_radius_px`` < 0 means half the matching window."""
 
     min_depth: float = setting(0.5, "m; nearest depth, sets the disparity search range", lo=0, lo_open=True)
     max_depth: float = setting(10.0, "m; farther depth is unknown (NaN)", lo=0, lo_open=True)
     block_size: int = setting(5, "px; SGBM matching window (odd)", lo=1, hi=51)
     uniqueness: int = setting(10, "%; SGBM uniqueness ratio", lo=0, hi=100)
-    speckle_window: int = setting(100, "px; disparity blobs smaller than this are removed (0 = off)", lo=0)
-    speckle_range: int = setting(2, "px; disparity variation within one speckle blob", lo=0)
     min_disparity_px: float = setting(1.0, "px; smaller disparities are unknown", lo=0)
+    lr_tolerance_px: float = setting(1.0, "px; left-right consistency tolerance", lo=0, lo_open=True)
+    discontinuity_jump: float = setting(
+        0.1, "relative disparity (= depth) jump between neighbours that marks a silhouette", lo=0, lo_open=True)
+    discontinuity_radius_px: int = setting(-1, "px invalidated around silhouettes (-1 = block_size // 2)", lo=-1)
+    speckle_rel_range: float = setting(0.05, "relative depth range within one speckle region", lo=0, lo_open=True)
+    speckle_max_area: float = setting(0.005, "share of the image; smaller regions are removed (0 = off)",
+                                      lo=0, hi=1, hi_open=True)
+    noise_grey: float = setting(2.0, "grey levels; image noise of the confidence's texture term", lo=0)
+    min_confidence: float = setting(0.0, "pixels of lower confidence are unknown", lo=0, hi=1)
+    disparity_noise_px: float = setting(0.25, "px; sub-pixel matching noise (floor of the ranges above)",
+                                        lo=0, lo_open=True)
+    max_depth_error: float = setting(0.3, "m; farther than where the expected depth error reaches this "
+                                     "is unknown", lo=0, lo_open=True)
+
+    def __post_init__(self) -> None:
+        if self.block_size % 2 == 0 or not self.max_depth > self.min_depth:
+            raise ValueError(f"StereoDepthConfig: block_size={self.block_size} must be odd and "
+                             f"max_depth={self.max_depth} > min_depth={self.min_depth}")
+
+    @property
+    def radius_px(self) -> int:
+        return self.block_size // 2 if self.discontinuity_radius_px < 0 else self.discontinuity_radius_px
+
+
+@dataclass
+class StereoResult:
+    depth: np.ndarray  # float32 z-depth [m], NaN = unknown
+    confidence: np.ndarray  # float32 [0, 1], 0 where depth is unknown
+    disparity: np.ndarray  # float32 px, NaN = invalid (after all checks)
 
 
 class StereoDepth:
-    """Rectified stereo pair -> float32 z-depth image in metres (NaN = unknown)."""
+    """Rectified stereo pair -> float32 z-depth image in metres (NaN = unknown) and its confidence."""
 
     def __init__(self, fx: float, baseline: float, config: StereoDepthConfig | None = None,
                  doffs: float = 0.0) -> None:
         if not (fx > 0 and baseline > 0):
             raise ValueError(f"StereoDepth: fx and baseline must be > 0, got fx={fx}, baseline={baseline}")
         self.fx, self.baseline, self.doffs = float(fx), float(baseline), float(doffs)
-        self.config = config or StereoDepthConfig()
-        c = self.config
+        self.config = c = config or StereoDepthConfig()
+        # the range where the expected depth error z^2 sigma_d / (f B) stays within max_depth_error
+        self.max_range = min(c.max_depth, float(np.sqrt(c.max_depth_error * fx * baseline
+                                                        / c.disparity_noise_px)))
         max_disp = fx * baseline / c.min_depth - doffs
-        num_disp = int(np.ceil(max(max_disp, 16) / 16.0) * 16)
-        channels = 1
-        self._sgbm = cv2.StereoSGBM_create(
+        self.num_disp = int(np.ceil(max(max_disp, 16) / 16.0) * 16)
+        self._sgbm_args = dict(
             minDisparity=0,
-            numDisparities=num_disp,
+            numDisparities=self.num_disp,
             blockSize=c.block_size,
-            P1=8 * channels * c.block_size**2,
-            P2=32 * channels * c.block_size**2,
+            P1=8 * c.block_size**2,
+            P2=32 * c.block_size**2,
             uniquenessRatio=c.uniqueness,
-            speckleWindowSize=c.speckle_window,
-            speckleRange=c.speckle_range,
+            speckleWindowSize=0,  # speckles are removed with a relative range below
             disp12MaxDiff=1,
             mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
         )
+        self._sgbm = cv2.StereoSGBM_create(**self._sgbm_args)
+        # the mirrored pass runs beside the left one (OpenCV releases the GIL): two cores, half the wall time
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sgbm_right")
+        self._sgbm_right = cv2.StereoSGBM_create(**self._sgbm_args)  # one matcher per thread
 
-    def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-        """Sub-pixel disparity (float32 px, NaN = invalid) of a rectified pair (gray or BGR)."""
-        if left.shape != right.shape:
-            raise ValueError(f"StereoDepth: left {left.shape} and right {right.shape} images differ in size")
-        gray_l, gray_r = (cv2.cvtColor(i, cv2.COLOR_BGR2GRAY) if i.ndim == 3 else i for i in (left, right))
-        disp = self._sgbm.compute(gray_l, gray_r).astype(np.float32) / 16.0
+    def _raw(self, reference: np.ndarray, other: np.ndarray,
+             matcher: cv2.StereoSGBM | None = None) -> np.ndarray:
+        """SGBM disparity of ``reference`` (the left image of the pair), float px, NaN = invalid."""
+        pad = self.num_disp
+        ref = cv2.copyMakeBorder(reference, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
+        oth = cv2.copyMakeBorder(other, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
+        disp = (matcher or self._sgbm).compute(ref, oth)[:, pad:].astype(np.float32) / 16.0
         disp[disp < self.config.min_disparity_px] = np.nan
         return disp
 
+    def compute(self, left: np.ndarray, right: np.ndarray) -> StereoResult:
+        """Depth, confidence and checked disparity of a rectified pair (8-bit grey, BGR or BGRA)."""
+        if left.shape != right.shape:
+            raise ValueError(f"StereoDepth: left {left.shape} and right {right.shape} images differ in size")
+        gray_l, gray_r = (to_gray(i) for i in (left, right))
+        c = self.config
+        mirrored = self._pool.submit(
+            self._raw, np.ascontiguousarray(gray_r[:, ::-1]), np.ascontiguousarray(gray_l[:, ::-1]),
+            self._sgbm_right)
+        disp = self._raw(gray_l, gray_r)
+        disp_r = mirrored.result()[:, ::-1]
+        lr_error = _lr_error(disp, disp_r)
+        disp[~(lr_error <= c.lr_tolerance_px)] = np.nan
+        edge_distance = _discontinuity_distance(_warp(disp, c.discontinuity_jump, c.disparity_noise_px))
+        disp[edge_distance <= c.radius_px] = np.nan
+        warped = _warp(disp, c.speckle_rel_range, c.disparity_noise_px)
+        disp[_speckles(warped, int(c.speckle_max_area * disp.size))] = np.nan
+        confidence = (
+            np.clip(1.0 - lr_error / c.lr_tolerance_px, 0.0, 1.0)
+            * np.clip(edge_distance / (2 * c.radius_px + 1), 0.0, 1.0)
+            * _texture(gray_l, c.block_size, c.noise_grey)
+        ).astype(np.float32)
+        disp[confidence < c.min_confidence] = np.nan
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = (self.fx * self.baseline) / (disp + self.doffs)
+        unknown = ~(z <= self.max_range)
+        z[unknown] = np.nan
+        confidence[unknown] = 0.0
+        return StereoResult(z.astype(np.float32), confidence, disp)
+
+    def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """Checked sub-pixel disparity (float32 px, NaN = invalid) of a rectified pair."""
+        return self.compute(left, right).disparity
+
     def depth(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """z-depth [m] float32, NaN where unknown or beyond ``max_depth``."""
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = (self.fx * self.baseline) / (self.disparity(left, right) + self.doffs)
-        z[~(z <= self.config.max_depth)] = np.nan
-        return z.astype(np.float32)
+        return self.compute(left, right).depth
+
+
+def _lr_error(disp: np.ndarray, disp_right: np.ndarray) -> np.ndarray:
+    """|d_L(x) - d_R(x - d_L(x))| per left pixel (NaN where either is unknown or x - d leaves the image)."""
+    w = disp.shape[1]
+    xr = np.arange(w, dtype=np.float32)[None, :] - np.nan_to_num(disp, nan=0.0)
+    inside = xr >= 0
+    cols = np.clip(np.rint(xr).astype(np.intp), 0, w - 1)
+    err = np.abs(np.take_along_axis(disp_right, cols, axis=1) - disp)
+    err[~inside] = np.nan
+    return err
+
+
+def _warp(disp: np.ndarray, rel: float, min_px: float) -> np.ndarray:
+    """Disparity warped so that a unit step is a disparity change of max(rel * d, min_px): relative at
+    near range (a jump of depth by a share), absolute where the relative step would fall below the
+    matching noise (far range). f(d) = d / m below d0 = m / rel, d0 / m + log(d / d0) / rel above."""
+    d0 = min_px / rel
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(disp < d0, disp / min_px, d0 / min_px + np.log(disp / d0) / rel)
+
+
+def _discontinuity_distance(warped: np.ndarray) -> np.ndarray:
+    """Distance [px] to the nearest silhouette pixel: a 3x3 neighbourhood whose warped disparities
+    (:func:`_warp`) span more than one step, or that holds an unknown pixel."""
+    kernel = np.ones((3, 3), np.uint8)
+    hi = cv2.dilate(np.nan_to_num(warped, nan=1e6).astype(np.float32), kernel)  # NaN neighbour: huge span
+    lo = cv2.erode(np.nan_to_num(warped, nan=-1e6).astype(np.float32), kernel)
+    smooth = (hi - lo <= 1.0).astype(np.uint8)
+    return cv2.distanceTransform(smooth, cv2.DIST_L2, 3)
+
+
+def _speckles(warped: np.ndarray, max_area: int) -> np.ndarray:
+    """Mask of connected regions (4-neighbours within one warped step) of at most ``max_area`` px."""
+    if max_area <= 0:
+        return np.zeros(warped.shape, bool)
+    q = np.where(np.isfinite(warped), np.rint(warped), _INVALID_Q).astype(np.int16)
+    filtered = q.copy()
+    cv2.filterSpeckles(filtered, _INVALID_Q, max_area, 1)
+    return (filtered == _INVALID_Q) & (q != _INVALID_Q)
+
+
+def _texture(gray: np.ndarray, block: int, noise: float) -> np.ndarray:
+    """var / (var + noise²) of the grey values in the matching window: ~0 where matching is a guess."""
+    g = gray.astype(np.float32)
+    mean = cv2.blur(g, (block, block))
+    var = np.maximum(cv2.blur(g * g, (block, block)) - mean * mean, 0.0)
+    return var / (var + noise * noise + 1e-6)

@@ -1,0 +1,74 @@
+#!/usr/bin/env python3
+"""Milliseconds per keyframe of every perception backend, on VGA keyframes of a bag; JSON last line.
+
+Each backend runs over ``--keyframes`` stereo keyframes of ``--bag`` (default the demo run, ZED 2i VGA
+672x376) after one warm-up call; the figures are the median wall time and the mean CPU time per
+keyframe (this process only). ``--threads`` caps OpenCV's and onnxruntime's threads (1 = a core of a
+2-core robot computer; 0 = library default). Figures taken on a loaded machine are upper bounds.
+
+    scripts/bench_perception.py [--bag data/demo/bag] [--keyframes 10] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from osiris_ros.odometry.stereo import StereoCamera  # noqa: E402
+from osiris_ros.perception.depth_data import StereoKeyframe, bag_stereo_keyframes  # noqa: E402
+from osiris_ros.perception.stereo_depth import StereoDepth  # noqa: E402
+
+Backend = Callable[[StereoKeyframe], object]
+
+
+def depth_backends(camera: StereoCamera, threads: int) -> dict[str, Backend]:
+    stereo = StereoDepth(camera.fx, camera.baseline, doffs=camera.doffs)
+    return {"depth/sgbm": lambda k: stereo.compute(k.left, k.right)}
+
+
+def time_backend(fn: Backend, keyframes: list[StereoKeyframe]) -> dict:
+    fn(keyframes[0])  # warm-up (lazy allocations, first-run costs)
+    wall, cpu = [], []
+    for k in keyframes:
+        w, c = time.perf_counter(), time.process_time()
+        fn(k)
+        wall.append(time.perf_counter() - w)
+        cpu.append(time.process_time() - c)
+    return {"ms_median": round(1000 * float(np.median(wall)), 1), "ms_max": round(1000 * max(wall), 1),
+            "cpu_ms_mean": round(1000 * float(np.mean(cpu)), 1)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bag", default=str(ROOT / "data" / "demo" / "bag"))
+    ap.add_argument("--keyframes", type=int, default=10)
+    ap.add_argument("--threads", type=int, default=1, help="threads per library (0 = library default)")
+    a = ap.parse_args(argv)
+    if a.threads:
+        cv2.setNumThreads(a.threads)
+    camera, frames = bag_stereo_keyframes(a.bag, every_m=1.0, stride=8, limit=a.keyframes)
+    keyframes = list(frames)
+    if not keyframes:
+        raise SystemExit(f"{a.bag}: no stereo keyframes")
+    out = {"bag": a.bag, "resolution": [camera.width, camera.height], "keyframes": len(keyframes),
+           "threads": a.threads, "backends": {}}
+    for name, fn in depth_backends(camera, a.threads).items():
+        out["backends"][name] = r = time_backend(fn, keyframes)
+        print(f"{name}: {r['ms_median']} ms median per keyframe (max {r['ms_max']}), "
+              f"{r['cpu_ms_mean']} CPU ms", flush=True)
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
