@@ -96,26 +96,45 @@
     max_dead_reckoning_s: 1.0  # s; constant-velocity prediction while lost, then the pose holds (a number >= 0)
 /**/depth_node:
   ros__parameters:
-    backend: sgbm  # depth backend (one of ['sgbm', 'ground_truth'])
+    backend: sgbm  # depth backend (one of ['sgbm', 'onnx', 'ground_truth'])
     farm_dir: ''  # simulated farm directory (farm model), ground_truth backend
     keyframes:
       max_pending: 50  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
       max_wait: 30.0  # s a keyframe waits for its missing parts (and CameraInfo) before it is dropped (a number >= 0)
       starve_after: 10  # keyframes without a message on an input before one 'starved' warning (0 = off) (an integer >= 0)
     topics:
-      keyframe_left_image: osiris/keyframe/left/image_rect  # topic: left keyframe image (sgbm)
-      keyframe_right_image: osiris/keyframe/right/image_rect  # topic: right keyframe image (sgbm)
+      keyframe_left_image: osiris/keyframe/left/image_rect  # topic: left keyframe image (sgbm, onnx)
+      keyframe_right_image: osiris/keyframe/right/image_rect  # topic: right keyframe image (sgbm, onnx)
       keyframe_left_camera_info: osiris/keyframe/left/camera_info  # topic: left keyframe CameraInfo
       keyframe_right_camera_info: osiris/keyframe/right/camera_info  # topic: right keyframe CameraInfo (sgbm)
       keyframe_pose: osiris/keyframe/pose  # topic: keyframe pose (ground_truth)
       keyframe_depth: osiris/keyframe/depth  # topic: output: depth image, 32FC1 metres
+      keyframe_depth_confidence: osiris/keyframe/depth/confidence  # topic: output: sgbm confidence, 32FC1 in [0, 1] (empty = off)
     min_depth: 0.5  # m; nearest depth, sets the disparity search range (a number > 0)
     max_depth: 10.0  # m; farther depth is unknown (NaN) (a number > 0)
     block_size: 5  # px; SGBM matching window (odd) (an integer >= 1 and <= 51)
     uniqueness: 10  # %; SGBM uniqueness ratio (an integer >= 0 and <= 100)
-    speckle_window: 100  # px; disparity blobs smaller than this are removed (0 = off) (an integer >= 0)
-    speckle_range: 2  # px; disparity variation within one speckle blob (an integer >= 0)
     min_disparity_px: 1.0  # px; smaller disparities are unknown (a number >= 0)
+    lr_tolerance_px: 1.0  # px; left-right consistency tolerance (a number > 0)
+    discontinuity_jump: 0.1  # relative disparity (= depth) jump between neighbours that marks a silhouette (a number > 0)
+    discontinuity_radius_px: -1  # px invalidated around silhouettes (-1 = block_size // 2) (an integer >= -1)
+    speckle_rel_range: 0.05  # relative depth range within one speckle region (a number > 0)
+    speckle_max_area: 0.005  # share of the image; smaller regions are removed (0 = off) (a number >= 0 and < 1)
+    noise_grey: 2.0  # grey levels; image noise of the confidence's texture term (a number >= 0)
+    min_confidence: 0.0  # pixels of lower confidence are unknown (a number >= 0 and <= 1)
+    disparity_noise_px: 0.25  # px; sub-pixel matching noise (floor of the ranges above) (a number > 0)
+    max_depth_error: 0.3  # m; farther than where the expected depth error reaches this is unknown (a number > 0)
+    onnx:
+      model: ''  # ONNX depth model file (depth_node: empty = models/depth_pydnet.onnx)
+      output: ''  # what the model outputs (empty: its card or metadata) (one of ['', 'depth', 'inverse_depth', 'disparity_share', 'relative_inverse_depth'])
+      fit: ''  # per-keyframe fit to sparse stereo matches (empty: its card or metadata) (one of ['', 'auto', 'none', 'scale', 'scale_shift'])
+      input_size: [0, 0]  # px (W, H) of a dynamic-size model (0, 0: card/metadata) (a list, each an integer >= 0)
+      normalize_mean: []  # RGB mean subtracted after /255 (empty: card or none)
+      normalize_std: []  # RGB std divided by after the mean (empty: card or none)
+      threads: 1  # onnxruntime intra-op threads (an integer >= 1)
+      min_depth: 0.5  # m; nearer depth is unknown (a number > 0)
+      max_depth: 10.0  # m; farther depth is unknown (a number > 0)
+      min_matches: 20  # stereo matches a keyframe needs for its own fit (an integer >= 3)
 /**/segmentation_node:
   ros__parameters:
     backend: learned  # segmentation backend (one of ['learned', 'vegetation', 'grounded', 'ground_truth'])

@@ -62,7 +62,7 @@ COMPOSED_EXECUTABLE = "composed"
 # Backends of the perception nodes, as the nodes declare them. The product's own perception (what a
 # user runs on a real ZED bag) is the first of each preference list the node offers; ``ground_truth``
 # renders the simulator's exact answer (synthetic runs only: the exact-input reference).
-PRODUCT_DEPTH = ("onnx", "sgbm")
+PRODUCT_DEPTH = ("sgbm", "onnx")  # sgbm first: the shipped depth network is still far less accurate
 PRODUCT_SEMANTICS = ("learned", "grounded", "vegetation")
 
 

@@ -7,6 +7,10 @@ keyframe (this process only). ``--threads`` caps OpenCV's and onnxruntime's thre
 2-core robot computer; 0 = library default). Figures taken on a loaded machine are upper bounds.
 
     scripts/bench_perception.py [--bag data/demo/bag] [--keyframes 10] [--threads 1]
+
+Backends: ``depth/sgbm`` (both matching passes, checks, confidence), ``depth/onnx`` with our model
+with and without the per-keyframe scale/shift fit (ORB stereo matches). The ``seg/*`` backends are
+added by the segmentation stage.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import json
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,14 +31,23 @@ import numpy as np  # noqa: E402
 
 from osiris_ros.odometry.stereo import StereoCamera  # noqa: E402
 from osiris_ros.perception.depth_data import StereoKeyframe, bag_stereo_keyframes  # noqa: E402
+from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig  # noqa: E402
 from osiris_ros.perception.stereo_depth import StereoDepth  # noqa: E402
 
 Backend = Callable[[StereoKeyframe], object]
 
 
-def depth_backends(camera: StereoCamera, threads: int) -> dict[str, Backend]:
+def depth_backends(camera: StereoCamera, threads: int, onnx_model: str) -> dict[str, Backend]:
     stereo = StereoDepth(camera.fx, camera.baseline, doffs=camera.doffs)
-    return {"depth/sgbm": lambda k: stereo.compute(k.left, k.right)}
+    backends: dict[str, Backend] = {"depth/sgbm": lambda k: stereo.compute(k.left, k.right)}
+    if Path(onnx_model).is_file():
+        config = OnnxDepthConfig(model=onnx_model, threads=max(threads, 1))
+        for fit in ("none", "scale_shift"):
+            net = OnnxDepth(camera, replace(config, fit=fit))
+            backends[f"depth/onnx fit={fit}"] = lambda k, net=net: net.depth(k.left, k.right)
+    else:
+        print(f"{onnx_model}: no such model, onnx not timed")
+    return backends
 
 
 def time_backend(fn: Backend, keyframes: list[StereoKeyframe]) -> dict:
@@ -53,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bag", default=str(ROOT / "data" / "demo" / "bag"))
     ap.add_argument("--keyframes", type=int, default=10)
     ap.add_argument("--threads", type=int, default=1, help="threads per library (0 = library default)")
+    ap.add_argument("--onnx-model", default=str(ROOT / "models" / "depth_pydnet.onnx"))
     a = ap.parse_args(argv)
     if a.threads:
         cv2.setNumThreads(a.threads)
@@ -62,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"{a.bag}: no stereo keyframes")
     out = {"bag": a.bag, "resolution": [camera.width, camera.height], "keyframes": len(keyframes),
            "threads": a.threads, "backends": {}}
-    for name, fn in depth_backends(camera, a.threads).items():
+    for name, fn in depth_backends(camera, a.threads, a.onnx_model).items():
         out["backends"][name] = r = time_backend(fn, keyframes)
         print(f"{name}: {r['ms_median']} ms median per keyframe (max {r['ms_max']}), "
               f"{r['cpu_ms_mean']} CPU ms", flush=True)

@@ -51,7 +51,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--minutes", type=float, default=12.0, help="training time budget")
     p.add_argument("--steps", type=int, default=0, help="stop after this many steps (0 = time budget)")
     p.add_argument("--batch", type=int, default=4)
-    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--lr", type=float, default=3e-3)
+    p.add_argument("--scales", type=int, default=2, choices=(1, 2, 3, 4), help="pyramid levels with losses")
     p.add_argument("--gt-weight", type=float, default=0.0, help="weight of exact depth (simulated runs)")
     p.add_argument("--proxy-weight", type=float, default=1.0, help="weight of the SGBM proxy labels")
     p.add_argument("--val-bag", help="simulated run for the validation figures (farm beside it)")
@@ -180,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         idx = torch.randint(0, n, (min(args.batch, n),), generator=gen)
         batch = augment(data["left"][idx], data["right"][idx], data["proxy"][idx],
                         data["truth"][idx] if "truth" in data else None, gen)
-        loss, terms = depth_loss(model, *batch, weights)
+        loss, terms = depth_loss(model, *batch, weights, args.scales)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -198,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
         "output": "disparity_share", "fit": "auto",
         "training": {"bags": [str(b) for b in args.bag], "pairs": n, "steps": step, "batch": args.batch,
                      "minutes": round((time.monotonic() - t_train) / 60, 1), "lr": args.lr,
-                     "losses": "photometric (0.85 SSIM + 0.15 L1, 4 scales) + 1e-3 edge-aware smoothness + "
+                     "losses": f"photometric (0.85 SSIM + 0.15 L1, {args.scales} scales) + 1e-3 edge-aware "
+                               "smoothness + "
                                f"{args.proxy_weight} SGBM proxy log-L1 + {args.gt_weight} exact-depth log-L1",
                      "final_terms": {k: round(v, 5) for k, v in terms.items()}},
         "licence": LICENCE,

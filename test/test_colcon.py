@@ -98,5 +98,5 @@ def test_installed_node_rejects_a_bad_parameter_clearly(
         env=install_env, capture_output=True, text=True, timeout=60,
     )
     assert result.returncode == 2
-    assert "backend='pydnet': expected one of ['sgbm', 'ground_truth']" in result.stderr
+    assert "backend='pydnet': expected one of ['sgbm', 'onnx', 'ground_truth']" in result.stderr
     assert "Traceback" not in result.stderr

@@ -165,7 +165,7 @@ def test_depth_node_onnx_backend_over_dds(trained, small_farm, ros_context, spaw
     shutil.copy(trained, model)
     shutil.copy(trained.with_suffix(".json"), model.with_suffix(".json"))
     bad = spawn_node("osiris_ros.nodes.depth_node", ["--ros-args", "-p", "backend:=onnx",
-                                                      "-p", f"model:={tmp_path / 'none.onnx'}"])
+                                                      "-p", f"onnx.model:={tmp_path / 'none.onnx'}"])
     camera, frames = bag_stereo_keyframes(small_farm.bag, limit=1)
     k = next(iter(frames))
     topics = BagTopics()
@@ -176,7 +176,7 @@ def test_depth_node_onnx_backend_over_dds(trained, small_farm, ros_context, spaw
             if len(infos) == 2:
                 break
     proc = spawn_node("osiris_ros.nodes.depth_node", ["--ros-args", "-p", "backend:=onnx",
-                                                       "-p", f"model:={model}"])
+                                                       "-p", f"onnx.model:={model}"])
     node = rclpy.create_node("test_depth_client", context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)

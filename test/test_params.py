@@ -148,7 +148,7 @@ def test_running_node_declares_exactly_the_generated_parameters(node: str, overr
          "mapping_node: parameter tsdf.block_resolution=1: expected an integer >= 2 and <= 16"),
         ("keyframe_node", "mount.camera_height:=true", "mount.camera_height=True: expected a number"),
         ("keyframe_node", "sync_tolerance_ms:=-1.0", "sync_tolerance_ms=-1.0: expected a number >= 0"),
-        ("depth_node", "backend:=pydnet", "backend='pydnet': expected one of ['sgbm', 'ground_truth']"),
+        ("depth_node", "backend:=pydnet", "backend='pydnet': expected one of ['sgbm', 'onnx', 'ground_tr"),
     ],
 )
 def test_bad_parameter_stops_a_node_with_exit_2_and_one_line(node: str, param: str, message: str) -> None:

@@ -72,7 +72,8 @@ class DepthNode(KeyframeConsumer):
         self.confidence_pub = (self.create_publisher(Image, confidence, reliable_qos())
                                if confidence and self.backend == "sgbm" else None)
         self._stereo: StereoDepth | None = None
-        self._onnx: OnnxDepth | None = None
+        # the model is loaded (file, sha256 of its card, contract) at start: a bad one stops the node
+        self._onnx = OnnxDepth(None, self.onnx_config) if self.backend == "onnx" else None
         if self.backend in ("sgbm", "onnx"):
             self.subscribe_keyframes(("left", "right"), node.topics, node.keyframes, need_right_camera=True)
         else:
@@ -99,8 +100,8 @@ class DepthNode(KeyframeConsumer):
         return self._stereo
 
     def _network(self, keyframe: Keyframe) -> OnnxDepth:
-        if self._onnx is None:
-            self._onnx = OnnxDepth(_stereo_camera(keyframe), self.onnx_config)
+        if self._onnx.camera is None:
+            self._onnx.set_camera(_stereo_camera(keyframe))
         return self._onnx
 
 

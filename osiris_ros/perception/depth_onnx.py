@@ -47,11 +47,11 @@ class OnnxDepthConfig:
     """See the module docstring. ``""``/``0`` fields are taken from the card / metadata / defaults."""
 
     model: str = setting("", "ONNX depth model file (depth_node: empty = models/depth_pydnet.onnx)")
-    output: str = setting("", f"what the model outputs, one of {OUTPUTS} (empty: card / metadata)",
+    output: str = setting("", "what the model outputs (empty: its card or metadata)",
                           choices=("", *OUTPUTS))
-    fit: str = setting("", f"per-keyframe fit to stereo matches, one of {FITS} (empty: card / metadata)",
+    fit: str = setting("", "per-keyframe fit to sparse stereo matches (empty: its card or metadata)",
                        choices=("", *FITS))
-    input_size: tuple[int, ...] = setting((0, 0), "px (W, H) for a dynamic-size model (0, 0: card / metadata)",
+    input_size: tuple[int, ...] = setting((0, 0), "px (W, H) of a dynamic-size model (0, 0: card/metadata)",
                                           lo=0)
     normalize_mean: tuple[float, ...] = setting((), "RGB mean subtracted after /255 (empty: card or none)")
     normalize_std: tuple[float, ...] = setting((), "RGB std divided by after the mean (empty: card or none)")
@@ -86,9 +86,12 @@ def load_card(model: Path) -> dict:
 
 
 class OnnxDepth:
-    """Keyframe (left, optionally right, image) -> z-depth [m] float32 (NaN = unknown)."""
+    """Keyframe (left, optionally right, image) -> z-depth [m] float32 (NaN = unknown).
 
-    def __init__(self, camera: StereoCamera, config: OnnxDepthConfig) -> None:
+    The model is loaded and checked at construction; ``camera`` (the rectified stereo camera whose
+    fx and baseline make the output metric) may come later, with :meth:`set_camera`."""
+
+    def __init__(self, camera: StereoCamera | None, config: OnnxDepthConfig) -> None:
         import onnxruntime as ort
 
         path = Path(config.model)
@@ -126,6 +129,12 @@ class OnnxDepth:
         self.std = np.asarray(config.normalize_std or card.get("normalize_std", (1, 1, 1)), np.float32)
         self.card = card
         self._last_fit: tuple[float, float] | None = None
+        if camera is not None:
+            self.set_camera(camera)
+
+    def set_camera(self, camera: StereoCamera) -> None:
+        self.camera = camera
+        self._last_fit = None
         if self.fit != "none":
             self._orb = OrbExtractor(FeatureConfig())
             self._matcher = StereoMatcher(camera)
@@ -157,7 +166,7 @@ class OnnxDepth:
 
     def to_disparity(self, out: np.ndarray) -> np.ndarray:
         """Output -> disparity [px] of the camera (relative outputs: the output itself)."""
-        cam = self.camera
+        cam = self._camera()
         fb = cam.fx * cam.baseline
         with np.errstate(divide="ignore", invalid="ignore"):
             if self.output == "depth":
@@ -176,11 +185,16 @@ class OnnxDepth:
             if a_b is None:
                 return np.full(disp.shape, np.nan, np.float32)
             disp = a_b[0] * disp + a_b[1]
-        cam = self.camera
+        cam = self._camera()
         with np.errstate(divide="ignore", invalid="ignore"):
             z = cam.fx * cam.baseline / (disp + cam.doffs)
         z[~((z >= self.config.min_depth) & (z <= self.config.max_depth))] = np.nan
         return z.astype(np.float32)
+
+    def _camera(self) -> StereoCamera:
+        if self.camera is None:
+            raise ValueError("onnx depth: no camera yet (set_camera)")
+        return self.camera
 
     def _fit(self, disp: np.ndarray, left: np.ndarray,
              right: np.ndarray | None) -> tuple[float, float] | None:

@@ -131,12 +131,14 @@ class LossWeights:
 
 
 def depth_loss(model: PyDNetLite, left: torch.Tensor, right: torch.Tensor, proxy: torch.Tensor,
-               truth: torch.Tensor | None, weights: LossWeights) -> tuple[torch.Tensor, dict[str, float]]:
-    """Total loss of a batch (images RGB [0,1], targets as disparity shares, 0 = unknown) and its terms."""
+               truth: torch.Tensor | None, weights: LossWeights,
+               scales: int = 4) -> tuple[torch.Tensor, dict[str, float]]:
+    """Total loss of a batch (images RGB [0,1], targets as disparity shares, 0 = unknown) and its
+    terms, over the ``scales`` finest pyramid levels."""
     size = left.shape[-2:]
     photo = smooth = sup = gt = left.new_zeros(())
     pyramid = model.forward_pyramid(left)
-    for scale, d in enumerate(pyramid[:4]):
+    for scale, d in enumerate(pyramid[:scales]):
         d_full = F.interpolate(d, size=size, mode="bilinear", align_corners=False)
         synth = warp_from_right(right, d_full)
         photo = photo + (0.85 * ssim(synth, left).mean(1) + 0.15 * (synth - left).abs().mean(1)).mean()
@@ -146,7 +148,7 @@ def depth_loss(model: PyDNetLite, left: torch.Tensor, right: torch.Tensor, proxy
         if truth is not None:
             gt = gt + log_l1(d_full, truth)
     total = (weights.photometric * photo + weights.smoothness * smooth + weights.proxy * sup
-             + weights.ground_truth * gt) / 4
-    terms = {k: float(v.detach()) / 4 for k, v in
+             + weights.ground_truth * gt) / scales
+    terms = {k: float(v.detach()) / scales for k, v in
              (("photometric", photo), ("smoothness", smooth), ("proxy", sup), ("ground_truth", gt))}
     return total, terms

@@ -56,11 +56,15 @@ class StereoDepthConfig:
     block_size: int = setting(5, "px; SGBM matching window (odd)", lo=1, hi=51)
     uniqueness: int = setting(10, "%; SGBM uniqueness ratio", lo=0, hi=100)
     min_disparity_px: float = setting(1.0, "px; smaller disparities are unknown", lo=0)
-    lr_tolerance_px: float = setting(1.0, "px; left-right consistency tolerance", lo=0, lo_open=True)
+    lr_tolerance_px: float = setting(1.0, "px; left-right consistency tolerance", lo=0,
+                                     lo_open=True)
     discontinuity_jump: float = setting(
-        0.1, "relative disparity (= depth) jump between neighbours that marks a silhouette", lo=0, lo_open=True)
-    discontinuity_radius_px: int = setting(-1, "px invalidated around silhouettes (-1 = block_size // 2)", lo=-1)
-    speckle_rel_range: float = setting(0.05, "relative depth range within one speckle region", lo=0, lo_open=True)
+        0.1, "relative disparity (= depth) jump between neighbours that marks a silhouette",
+        lo=0, lo_open=True)
+    discontinuity_radius_px: int = setting(-1, "px invalidated around silhouettes (-1 = block_size // 2)",
+                                           lo=-1)
+    speckle_rel_range: float = setting(0.05, "relative depth range within one speckle region",
+                                       lo=0, lo_open=True)
     speckle_max_area: float = setting(0.005, "share of the image; smaller regions are removed (0 = off)",
                                       lo=0, hi=1, hi_open=True)
     noise_grey: float = setting(2.0, "grey levels; image noise of the confidence's texture term", lo=0)
