@@ -93,6 +93,7 @@ class EsdfConfig:
     ground_cell: float = setting(1.0, "m; cell of the local ground estimate", lo=0, lo_open=True)
     no_label_ground_quantile: float = setting(0.1, "quantile of the lowest surfaces taken as ground "
                                               "where no voxel has a ground class", lo=0, hi=1)
+    ground_gap: float = setting(0.6, "m; holes in the seen ground up to this wide are closed", lo=0)
 
     def __post_init__(self) -> None:
         if not 0 <= self.step_height < self.robot_height:
@@ -111,7 +112,7 @@ class Esdf:
     ``observed`` bool (nx, ny); ``traversable`` bool (nx, ny): False where the observed ground is
     labelled with a ground class that is not traversable (soil strips under the planting lines);
     ``ground_z`` float32 (nx, ny): local ground height [m]; ``origin`` (3,) and ``voxel_size`` as the
-    window's; ``robot_position`` (3,).
+    window's; ``robot_position`` (3,); ``ground_seen`` bool (nx, ny): columns whose ground was seen.
     """
 
     origin: np.ndarray
@@ -123,6 +124,11 @@ class Esdf:
     traversable: np.ndarray
     ground_z: np.ndarray
     robot_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    ground_seen: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.ground_seen is None:
+            object.__setattr__(self, "ground_seen", np.ones(self.distance.shape, dtype=bool))
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -235,6 +241,7 @@ def compute_esdf(window: OccupancyWindow, config: EsdfConfig | None = None) -> E
         obstacle = np.zeros((nx, ny), dtype=bool)
     observed = np.asarray(window.observed).any(axis=2)
     observed |= occ.any(axis=2)
+    ground_seen = _ground_seen(occ, ground_z, column_class, origin[2], vs, config)
     blocked = _class_lut(config.ground_classes) & ~_class_lut(config.traversable_classes)
     traversable = ~blocked[column_class]
     if obstacle.any():
@@ -245,4 +252,26 @@ def compute_esdf(window: OccupancyWindow, config: EsdfConfig | None = None) -> E
         distance = np.full((nx, ny), np.inf, dtype=np.float32)
         nearest = np.full((nx, ny, 2), -1, dtype=np.int32)
     return Esdf(origin, vs, distance, nearest, obstacle, observed, traversable, ground_z,
-                np.asarray(window.robot_position, dtype=np.float64))
+                np.asarray(window.robot_position, dtype=np.float64), ground_seen)
+
+
+def _ground_seen(occ: np.ndarray, ground_z: np.ndarray, column_class: np.ndarray, z0: float, vs: float,
+                 config: EsdfConfig) -> np.ndarray:
+    """Columns whose ground surface was seen -- a ground-labelled voxel, or any surface within
+    ``step_height`` of the local ground -- with holes up to ``ground_gap`` wide closed (sparse
+    returns far away). A ground robot only drives where it has seen ground: the TSDF also observes
+    the air around a line's bushes, where the ground below (a gap, the soil under the line) is hidden."""
+    nz = occ.shape[2]
+    k_g = (ground_z - z0) / vs
+    s = config.step_height / vs
+    k0, k1 = max(0, int(np.floor(k_g.min() - s))), min(nz, int(np.ceil(k_g.max() + s)) + 1)
+    seen = column_class > 0
+    if k1 > k0:
+        kk = np.arange(k0, k1)
+        near = np.abs(kk - k_g[:, :, None]) <= s
+        seen |= (occ[:, :, k0:k1] & near).any(axis=2)
+    r = config.ground_gap / (2 * vs)
+    if r > 0 and seen.any() and not seen.all():
+        grown = ndimage.distance_transform_edt(~seen) <= r
+        seen = ndimage.distance_transform_edt(grown) > r  # closing: dilate, then erode by r
+    return seen

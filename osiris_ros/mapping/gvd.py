@@ -11,8 +11,9 @@ of the gaps between them are not Voronoi cells, the lane's centre ridge is.
 
 The number of basis points of a Voronoi cell is the number of distinct nearest obstacles among it
 and its 8 neighbours (greedy clustering with the same test): 2 on a ridge, 3 at a junction (a
-Voronoi vertex of the 2D slab). Cells closer than ``min_clearance`` to an obstacle, unobserved, or on
-observed non-traversable ground (the soil strip under a line) are not part of the GVD.
+Voronoi vertex of the 2D slab). Cells closer than ``min_clearance`` to an obstacle, unobserved,
+without seen ground, or on observed non-traversable ground (the soil strip under a line) are not part
+of the GVD.
 """
 
 from __future__ import annotations
@@ -75,6 +76,7 @@ def _distinct(cell: np.ndarray, pa: np.ndarray, pb: np.ndarray, config: GvdConfi
 def candidate_cells(esdf: Esdf, config: GvdConfig) -> np.ndarray:
     return (
         esdf.observed
+        & esdf.ground_seen
         & esdf.traversable
         & ~esdf.obstacle
         & np.isfinite(esdf.distance)
