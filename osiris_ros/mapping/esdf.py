@@ -241,7 +241,8 @@ def compute_esdf(window: OccupancyWindow, config: EsdfConfig | None = None) -> E
         obstacle = np.zeros((nx, ny), dtype=bool)
     observed = np.asarray(window.observed).any(axis=2)
     observed |= occ.any(axis=2)
-    ground_seen = _ground_seen(occ, ground_z, column_class, origin[2], vs, config)
+    observed_3d = np.asarray(window.observed)
+    ground_seen = _ground_seen(occ, observed_3d, ground_z, column_class, origin[2], vs, config)
     blocked = _class_lut(config.ground_classes) & ~_class_lut(config.traversable_classes)
     traversable = ~blocked[column_class]
     if obstacle.any():
@@ -255,21 +256,21 @@ def compute_esdf(window: OccupancyWindow, config: EsdfConfig | None = None) -> E
                 np.asarray(window.robot_position, dtype=np.float64), ground_seen)
 
 
-def _ground_seen(occ: np.ndarray, ground_z: np.ndarray, column_class: np.ndarray, z0: float, vs: float,
-                 config: EsdfConfig) -> np.ndarray:
-    """Columns whose ground surface was seen -- a ground-labelled voxel, or any surface within
-    ``step_height`` of the local ground -- with holes up to ``ground_gap`` wide closed (sparse
-    returns far away). A ground robot only drives where it has seen ground: the TSDF also observes
-    the air around a line's bushes, where the ground below (a gap, the soil under the line) is hidden."""
+def _ground_seen(occ: np.ndarray, observed: np.ndarray, ground_z: np.ndarray, column_class: np.ndarray,
+                 z0: float, vs: float, config: EsdfConfig) -> np.ndarray:
+    """Columns whose ground level was observed -- a ground-labelled voxel, or any observed voxel
+    within ``step_height`` of the local ground -- with holes up to ``ground_gap`` wide closed. A
+    ground robot only drives where it has seen the ground's level, not where the map knows only the
+    air higher up (around the top of a line's bushes)."""
     nz = occ.shape[2]
     k_g = (ground_z - z0) / vs
-    s = config.step_height / vs
+    s = max(config.step_height / vs, 1.0)
     k0, k1 = max(0, int(np.floor(k_g.min() - s))), min(nz, int(np.ceil(k_g.max() + s)) + 1)
     seen = column_class > 0
     if k1 > k0:
         kk = np.arange(k0, k1)
         near = np.abs(kk - k_g[:, :, None]) <= s
-        seen |= (occ[:, :, k0:k1] & near).any(axis=2)
+        seen |= ((occ[:, :, k0:k1] | observed[:, :, k0:k1]) & near).any(axis=2)
     r = config.ground_gap / (2 * vs)
     if r > 0 and seen.any() and not seen.all():
         grown = ndimage.distance_transform_edt(~seen) <= r

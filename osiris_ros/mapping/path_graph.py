@@ -223,7 +223,7 @@ def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.n
 
 def segment_clear(esdf: Esdf, a: np.ndarray, b: np.ndarray, min_clearance: float) -> bool:
     """Whether the straight segment a-b (world xy) keeps ``min_clearance`` from every obstacle and
-    stays off non-traversable ground, sampled every half voxel; its part outside the window is not
+    stays on seen, traversable ground, sampled every half voxel; its part outside the window is not
     checked (the graph keeps what earlier windows saw there)."""
     a, b = np.asarray(a, dtype=np.float64)[:2], np.asarray(b, dtype=np.float64)[:2]
     n = max(2, int(math.ceil(np.linalg.norm(b - a) / (0.5 * esdf.voxel_size))) + 1)
@@ -234,7 +234,8 @@ def segment_clear(esdf: Esdf, a: np.ndarray, b: np.ndarray, min_clearance: float
     if not len(cells):
         return True
     i, j = cells[:, 0], cells[:, 1]
-    return bool((esdf.distance[i, j] >= min_clearance).all() and esdf.traversable[i, j].all())
+    return bool((esdf.distance[i, j] >= min_clearance).all() and esdf.traversable[i, j].all()
+                and esdf.ground_seen[i, j].all())
 
 
 def core_of(region: np.ndarray, esdf: Esdf, config: PathGraphConfig) -> np.ndarray:
