@@ -85,6 +85,28 @@ def test_gvd_ridge_between_two_walls():
     assert np.allclose(e.distance[g.mask], 1.5)
 
 
+def test_gvd_only_over_seen_ground():
+    """The corridor of two walls, its ground seen only for x < 4 m (beyond, the map knows only the air
+    at the walls' tops): the GVD stops where the seen ground stops."""
+    nx, ny, nz = 80, 41, 15
+    occ = np.zeros((nx, ny, nz), bool)
+    lab = np.zeros((nx, ny, nz), np.uint8)
+    observed = np.zeros_like(occ)
+    occ[:40, :, 2] = True
+    lab[:40, :, 2] = PATH
+    observed[:40] = True
+    observed[40:, :, 9:] = True  # air above the walls' tops only
+    for j in (5, 35):
+        occ[:, j, 5:10] = True
+        lab[:, j, 5:10] = PLANT
+    w = OccupancyWindow(np.zeros(3), 0.1, occ, observed | occ, lab, np.zeros(3))
+    e = compute_esdf(w)
+    assert e.ground_seen[:40, 6:35].all() and not e.ground_seen[45:, 6:35].any()
+    g = extract_gvd(e)
+    cells = np.argwhere(g.mask)
+    assert len(cells) >= 35 and cells[:, 0].max() < 42
+
+
 def test_path_graph_single_window(world):
     seen = np.ones(world.occupied.shape[:2], bool)
     e = compute_esdf(window(world, (6.0, 3.0), 30.0, seen))
