@@ -94,6 +94,8 @@ class EsdfConfig:
     no_label_ground_quantile: float = setting(0.1, "quantile of the lowest surfaces taken as ground "
                                               "where no voxel has a ground class", lo=0, hi=1)
     ground_gap: float = setting(0.6, "m; holes in the seen ground up to this wide are closed", lo=0)
+    ground_label_radius: float = setting(0.5, "m; an unlabelled column takes the ground class of the "
+                                         "nearest labelled one this near", lo=0)
 
     def __post_init__(self) -> None:
         if not 0 <= self.step_height < self.robot_height:
@@ -244,7 +246,7 @@ def compute_esdf(window: OccupancyWindow, config: EsdfConfig | None = None) -> E
     observed_3d = np.asarray(window.observed)
     ground_seen = _ground_seen(occ, observed_3d, ground_z, column_class, origin[2], vs, config)
     blocked = _class_lut(config.ground_classes) & ~_class_lut(config.traversable_classes)
-    traversable = ~blocked[column_class]
+    traversable = ~blocked[_spread_class(column_class, config.ground_label_radius / vs)]
     if obstacle.any():
         dist, idx = ndimage.distance_transform_edt(~obstacle, return_indices=True)
         distance = (dist * vs).astype(np.float32)
@@ -254,6 +256,17 @@ def compute_esdf(window: OccupancyWindow, config: EsdfConfig | None = None) -> E
         nearest = np.full((nx, ny, 2), -1, dtype=np.int32)
     return Esdf(origin, vs, distance, nearest, obstacle, observed, traversable, ground_z,
                 np.asarray(window.robot_position, dtype=np.float64), ground_seen)
+
+
+def _spread_class(column_class: np.ndarray, radius: float) -> np.ndarray:
+    """Each unlabelled column takes the ground class of the nearest labelled column within
+    ``radius`` cells (a TSDF's ground surface is sparse where few, far observations fall)."""
+    labelled = column_class > 0
+    if radius <= 0 or not labelled.any() or labelled.all():
+        return column_class
+    dist, idx = ndimage.distance_transform_edt(~labelled, return_indices=True)
+    spread = column_class[idx[0], idx[1]]
+    return np.where(labelled | (dist > radius), column_class, spread)
 
 
 def _ground_seen(occ: np.ndarray, observed: np.ndarray, ground_z: np.ndarray, column_class: np.ndarray,
