@@ -31,11 +31,13 @@ _RING = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), 
 
 @dataclass(frozen=True)
 class GvdConfig:
-    """``min_clearance`` [m]: least distance to an obstacle of a GVD cell (half the robot's width, a
-    Husky A200 is 0.67 m wide, plus a margin); ``parent_l1_separation`` [cells] and
+    """``min_clearance`` [m]: least distance to an obstacle of a GVD cell: half the robot's width (a
+    Husky A200 is 0.67 m wide) plus ~0.25 m for path following on rough ground -- a lane the robot
+    may drive, not a gap it would scrape through (a missing plant, between a line's last bush and its
+    end post); ``parent_l1_separation`` [cells] and
     ``min_separation_angle_deg``: when two nearest obstacles count as distinct."""
 
-    min_clearance: float = setting(0.4, "m; least distance of a GVD cell to an obstacle", lo=0)
+    min_clearance: float = setting(0.6, "m; least distance of a GVD cell to an obstacle", lo=0)
     parent_l1_separation: int = setting(2, "cells; nearest obstacles closer (L1) are one basis point", lo=0)
     min_separation_angle_deg: float = setting(45.0, "deg; nearest obstacles seen under a smaller angle are "
                                               "one basis point", lo=0, hi=180)
