@@ -76,7 +76,7 @@ def test_scene_graph_node_survives_bad_objects_and_keeps_stamps_forward(ros_cont
     assert "objects[0].bbox_min: expected coordinates within 100000 m" in log
     assert "update refused: stamp 5000000000 is not after the last released keyframe 8000000000" in log \
         or "update refused: stamp 5000000000 is not after the last released keyframe 7000000000" in log
-    assert proc.poll() is None
+    assert proc.poll() is None and "cannot start" not in log  # run-time errors are not start-up errors
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=30) == 0, proc.log()
     graph = json_io.load(save)  # the save at shutdown works: nothing out of range got in
