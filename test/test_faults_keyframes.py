@@ -58,16 +58,12 @@ class Feeder:
         self.pubs["pose"].publish(matrix_to_pose_stamped(np.eye(4), stamp, "odom"))
 
 
-def test_mapping_node_skips_bad_semantics_reads_millimetres_and_holds_for_camera_info(
-    ros_context, spawn_node
-):
+def mapping_feeder(ros_context) -> Feeder:
+    """The streams mapping_node consumes."""
     from geometry_msgs.msg import PoseStamped
-    from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+    from sensor_msgs.msg import CameraInfo, Image
 
-    from osiris_ros.nodes.qos import reliable_qos
-
-    proc = spawn_node("osiris_ros.nodes.mapping_node")
-    f = Feeder(
+    return Feeder(
         ros_context,
         {
             "depth": (Image, "/osiris/keyframe/depth"),
@@ -76,6 +72,17 @@ def test_mapping_node_skips_bad_semantics_reads_millimetres_and_holds_for_camera
             "info": (CameraInfo, "/osiris/keyframe/left/camera_info"),
         },
     )
+
+
+def test_mapping_node_skips_bad_semantics_reads_millimetres_and_holds_for_camera_info(
+    ros_context, spawn_node
+):
+    from sensor_msgs.msg import PointCloud2
+
+    from osiris_ros.nodes.qos import reliable_qos
+
+    proc = spawn_node("osiris_ros.nodes.mapping_node")
+    f = mapping_feeder(ros_context)
     f.node.create_subscription(PointCloud2, "/osiris/mesh/updated_vertices", f.got.append, reliable_qos(50))
     f.wait_connected()
     depth_mm = np.full((H, W), 2000, np.uint16)  # 16UC1: 2 m
@@ -128,19 +135,9 @@ def test_depth_in_millimetres_becomes_metres_at_the_boundary() -> None:
 
 
 def test_a_stage_without_an_input_says_it_starved(ros_context, spawn_node):
-    from geometry_msgs.msg import PoseStamped
-    from sensor_msgs.msg import CameraInfo, Image
 
     proc = spawn_node("osiris_ros.nodes.mapping_node", ["--ros-args", "-p", "keyframes.starve_after:=3"])
-    f = Feeder(
-        ros_context,
-        {
-            "depth": (Image, "/osiris/keyframe/depth"),
-            "semantics": (Image, "/osiris/keyframe/semantics"),
-            "pose": (PoseStamped, "/osiris/keyframe/pose"),
-            "info": (CameraInfo, "/osiris/keyframe/left/camera_info"),
-        },
-    )
+    f = mapping_feeder(ros_context)
     f.wait_connected()
     for k in range(1, 5):  # depth and poses, never any semantics
         f.info("info", camera(), k * S)
