@@ -38,19 +38,20 @@ class EvalKeyframe:
     true_depth: np.ndarray  # exact depth (for what was visible)
 
 
-def keyframe_poses(bag: BagSource, T_base_cam: np.ndarray, distance: float,  # noqa: N803
-                   rotation_deg: float) -> list[tuple[int, np.ndarray]]:
-    """(stamp, T_odom_cam) of the ground-truth poses keyframe_node's thresholds would select."""
-    stamps, poses = ground_truth(bag, BagTopics().ground_truth)
+def select_keyframes(stamps: np.ndarray, poses: list[np.ndarray], T_base_cam: np.ndarray,  # noqa: N803
+                     distance: float, rotation_deg: float) -> list[tuple[int, np.ndarray]]:
+    """(stamp, T_odom_cam) of the base_link poses keyframe_node's thresholds would select: the first
+    pose, then each one ``distance`` metres or ``rotation_deg`` degrees from the last selected."""
     out: list[tuple[int, np.ndarray]] = []
-    for stamp, T in zip(stamps.tolist(), poses, strict=True):  # noqa: N806
-        if out:
-            last = out[-1][1] @ np.linalg.inv(T_base_cam)
+    last = None
+    for stamp, T in zip(np.asarray(stamps).tolist(), poses, strict=True):  # noqa: N806
+        if last is not None:
             moved = np.linalg.norm(T[:3, 3] - last[:3, 3])
             cos = np.clip((np.trace(last[:3, :3].T @ T[:3, :3]) - 1) / 2, -1, 1)
             if moved < distance and np.degrees(np.arccos(cos)) < rotation_deg:
                 continue
-        out.append((stamp, T @ T_base_cam))
+        last = T
+        out.append((int(stamp), T @ T_base_cam))
     return out
 
 
@@ -62,7 +63,8 @@ def keyframes(run: Path, depth: str = "ground_truth", distance: float = 0.4, rot
     truth = SimulatorTruth(run / "farm")
     farm = truth.farm
     with BagSource(run / "bag") as bag:
-        selected = keyframe_poses(bag, farm.T_base_camera, distance, rotation_deg)[:limit]
+        stamps, poses = ground_truth(bag, BagTopics().ground_truth)
+        selected = select_keyframes(stamps, poses, farm.T_base_camera, distance, rotation_deg)[:limit]
         wanted = dict(selected)
         stereo = None
         if depth == "sgbm":
