@@ -198,7 +198,30 @@
       initial_blocks: 4096  # blocks allocated at start (the grid grows as needed) (an integer >= 1)
     window_radius: 8.0  # m; radius of the ESDF window around the robot (a number > 0)
     vertex_move_threshold: 0.01  # m; smaller vertex moves are not republished (a number >= 0)
-    paths: true  # build layer 2 (ESDF, GVD, path graph)
+    build_paths: true  # build layer 2 (ESDF, GVD, path graph)
+    esdf:
+      step_height: 0.15  # m above the local ground: lower surface is driven over (a number >= 0)
+      robot_height: 1.0  # m above the local ground: higher surface passes over the robot (a number > 0)
+      ground_classes: [1, 2, 7]  # class ids of terrain (never obstacles) (a list, each an integer >= 0 and <= 255)
+      traversable_classes: [2, 7]  # ground class ids a robot may drive on (a list, each an integer >= 0 and <= 255)
+      ground_cell: 1.0  # m; cell of the local ground estimate (a number > 0)
+      no_label_ground_quantile: 0.1  # quantile of the lowest surfaces taken as ground where no voxel has a ground class (a number >= 0 and <= 1)
+    paths:
+      vertex_min_basis: 3  # basis points of a vertex (3 in the 2D slab) (an integer >= 2)
+      node_spacing: 1.5  # m; pitch of the world lattice where long edges get places (a number > 0)
+      split_deviation: 0.25  # m; an edge is split where the GVD strays farther (a number > 0)
+      edge_min_clearance: 0.3  # m; straight edges keep this from obstacles (a number >= 0)
+      max_split_iterations: 8  # label/join/split rounds per window (an integer >= 1)
+      min_component_length: 2.0  # m; shorter GVD skeleton pieces are dropped (a number >= 0)
+      min_branch_length: 1.0  # m; shorter dead ends off a junction are pruned (a number >= 0)
+      border_margin: 1.0  # m; the window decides a cell's GVD if its rim is farther than its obstacle by this (a number >= 0)
+      match_radius: 0.5  # m; a new vertex this near a place is that place (a number > 0)
+      stitch_radius: 2.5  # m; a cut end joins a frozen place this near (a number > 0)
+      freespace_radius: 5.0  # m; separate components are joined by a clear straight edge this long at most (0: never) (a number >= 0)
+      gvd:
+        min_clearance: 0.4  # m; least distance of a GVD cell to an obstacle (a number >= 0)
+        parent_l1_separation: 2  # cells; nearest obstacles closer (L1) are one basis point (an integer >= 0)
+        min_separation_angle_deg: 45.0  # deg; nearest obstacles seen under a smaller angle are one basis point (a number >= 0 and <= 180)
 /**/clustering_node:
   ros__parameters:
     starve_after: 10  # keyframes without mesh vertices before one 'starved' warning (0 = off) (an integer >= 0)

@@ -92,7 +92,7 @@ def main() -> int:
         source = ((k.stamp_ns, k.T_odom_cam, k.depth, k.labels)
                   for k in keyframes(args.run, args.depth, limit=args.keyframes))
         name = str(args.run)
-    mapper = Mapper(MapperConfig(tsdf=TsdfConfig(voxel_size=args.voxel_size), paths=not args.no_paths))
+    mapper = Mapper(MapperConfig(tsdf=TsdfConfig(voxel_size=args.voxel_size), build_paths=not args.no_paths))
     times: dict[str, list[float]] = {s: [] for s in STAGES}
     totals, rss, blocks, travelled = [], [], [], []
     last = None

@@ -13,7 +13,9 @@ exact or SGBM depth and the simulator's semantics through the mapping stage obje
   vertex updates: plant clustering (``objects/clustering.py``) and the scene-graph updater with
   planting lines and rows, with the paper's metrics over the observed part of the farm, as
   ``scripts/run_demo.py`` reports them;
-* path nodes (when layer 2 runs): count, clearance.
+* the path graph (layer 2, unless ``--no-paths``): nodes with clearance >= the minimum, inside the
+  traversable lanes, edges crossing a planting line, coverage of each driven lane by one connected
+  chain (``osiris_ros/eval/paths.py``).
 
     scripts/eval_mapping.py --bag data/demo [--depth sgbm] [--semantics ground_truth]
 
@@ -36,6 +38,7 @@ import numpy as np  # noqa: E402
 from osiris_ros.eval import metrics  # noqa: E402
 from osiris_ros.eval.mapping import DEPTH_SOURCES, VisiblePlants, keyframes, mesh_accuracy  # noqa: E402
 from osiris_ros.eval.observed import observed_truth  # noqa: E402
+from osiris_ros.eval.paths import path_metrics  # noqa: E402
 from osiris_ros.graph import json_io  # noqa: E402
 from osiris_ros.graph.updater import SceneGraphUpdater  # noqa: E402
 from osiris_ros.mapping.mapper import Mapper, MapperConfig  # noqa: E402
@@ -59,7 +62,7 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--keyframe-rotation", type=float, default=12.0, help="deg (keyframe_node's threshold)")
     p.add_argument("--limit", type=int, help="first N keyframes only")
     p.add_argument("--voxel-size", type=float, default=TsdfConfig.voxel_size)
-    p.add_argument("--paths", action="store_true", help="run layer 2 (ESDF, GVD, path graph) too")
+    p.add_argument("--no-paths", action="store_true", help="skip layer 2 (ESDF, GVD, path graph)")
     p.add_argument("--no-scene", action="store_true", help="skip clustering and the scene graph")
     p.add_argument("--mesh-out", type=Path, help="write the whole run's mesh as PLY here")
     p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
@@ -82,7 +85,7 @@ def main() -> int:
     run = args.bag if (args.bag / "bag").is_dir() else args.bag.parent
     if not (run / "farm").is_dir() or not (run / "ground_truth.json").is_file():
         raise SystemExit(f"--bag {args.bag}: expected a farm run directory (bag/, farm/, ground_truth.json)")
-    config = MapperConfig(tsdf=tsdf_config(args), paths=args.paths)
+    config = MapperConfig(tsdf=tsdf_config(args), build_paths=not args.no_paths)
     mapper = Mapper(config)
     farm = SimulatorTruth(run / "farm").farm
     truth_doc = json.loads((run / "ground_truth.json").read_text())
@@ -92,6 +95,7 @@ def main() -> int:
     produce_seen: dict[int, np.ndarray] = {}
     times: dict[str, list[float]] = {}
     places = []
+    trajectory_xy: list[np.ndarray] = []
     scene_errors: list[str] = []
     n = 0
     t0 = time.monotonic()
@@ -102,6 +106,7 @@ def main() -> int:
         for k, v in update.timings_ms.items():
             times.setdefault(k, []).append(v)
         places.extend(update.places.nodes)
+        trajectory_xy.append(kf.T_odom_cam[:2, 3])
         v = update.vertices
         if segmenter is not None:
             obj = segmenter.process(v.points.astype(np.float64), v.labels, v.ids, kf.stamp_ns)
@@ -121,9 +126,15 @@ def main() -> int:
                               config.tsdf.voxel_size),
         "ms_per_keyframe_mean": {k: round(float(np.mean(v)), 1) for k, v in times.items()},
     }
-    if places:
-        clearance = np.array([p.distance for p in places])
-        summary["paths"] = {"node_updates": len(places), "min_clearance_m": round(float(clearance.min()), 3)}
+    if mapper.places is not None:
+        graph = mapper.places.graph
+        positions = {n.id: np.asarray(n.position) for n in graph.nodes()}
+        clearance = {n.id: n.clearance for n in graph.nodes()}
+        min_clearance = mapper.places.config.paths.gvd.min_clearance
+        pm = path_metrics(positions, clearance, graph.edges, truth_doc, min_clearance,
+                          np.array(trajectory_xy))
+        summary["paths"] = {**pm.as_dict(), "min_clearance_m": min_clearance,
+                            "node_updates_published": len(places)}
     if updater is not None:
         graph_doc = json_io.to_json(updater.graph, stamp_ns=last_stamp)
         seen = np.array(list(produce_seen.values()), dtype=np.float64).reshape(-1, 3)
@@ -145,6 +156,12 @@ def main() -> int:
         print(f"plants found {o['objects']['found']:.1f} % correct {o['objects']['correct']:.1f} % "
               f"({o['objects']['n_est']} estimated, {o['objects']['n_gt']} observed); lines {o['lines']}; "
               f"rows {o['rows']}")
+    if "paths" in summary:
+        pm = summary["paths"]
+        lanes = ", ".join(f"lane {c['id']} {c['coverage']:.0%} ({c['components']} parts)"
+                          for c in pm["lanes"])
+        print(f"paths: {pm['nodes']} nodes, {pm['edges']} edges; clearance ok {pm['clearance_ok']:.0%}, "
+              f"in lanes {pm['in_lanes']:.0%}, edges crossing lines {pm['crossing_edges']}; {lanes}")
     print(json.dumps(summary))
     return 0
 

@@ -25,10 +25,10 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from osiris_ros.mapping.esdf import EsdfConfig, OccupancyWindow, compute_esdf
-from osiris_ros.mapping.gvd import extract_gvd
+from osiris_ros.mapping.esdf import OccupancyWindow
 from osiris_ros.mapping.mesh import BlockMesher, Mesh, MeshArchive, SerialIds, merge_meshes, save_ply
-from osiris_ros.mapping.path_graph import PathGraph, PathGraphConfig
+from osiris_ros.mapping.path_graph import PathGraphUpdate
+from osiris_ros.mapping.places import PlacesConfig, PlacesPipeline
 from osiris_ros.mapping.places_msg import MeshLink, PlaceRecord, PlacesMessage
 from osiris_ros.mapping.tsdf import SemanticTsdf, TsdfConfig
 from osiris_ros.settings import setting, validate
@@ -40,13 +40,13 @@ UNKNOWN_LABEL = 0
 class MapperConfig:
     """``tsdf``: the semantic TSDF. ``window_radius`` [m]: horizontal radius of the occupancy window
     handed to the ESDF (at most the TSDF's active radius). ``vertex_move_threshold`` [m]: a vertex
-    that moved less than this and kept its label is not republished. ``paths``: build layer 2
-    (its configs are :class:`Mapper`'s ``esdf`` and ``path_graph`` arguments)."""
+    that moved less than this and kept its label is not republished. ``build_paths``: run layer 2
+    (``mapping/places.py``: ESDF, GVD, path graph, configured by :class:`Mapper`'s ``places``)."""
 
     tsdf: TsdfConfig = field(default_factory=TsdfConfig)
     window_radius: float = setting(8.0, "m; radius of the ESDF window around the robot", lo=0, lo_open=True)
     vertex_move_threshold: float = setting(0.01, "m; smaller vertex moves are not republished", lo=0)
-    paths: bool = setting(True, "build layer 2 (ESDF, GVD, path graph)")
+    build_paths: bool = setting(True, "build layer 2 (ESDF, GVD, path graph)")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -78,8 +78,7 @@ class MapperUpdate:
 class Mapper:
     """Layers 1-2 of one robot's map; feed it keyframes in time order."""
 
-    def __init__(self, config: MapperConfig | None = None, esdf: EsdfConfig | None = None,
-                 path_graph: PathGraphConfig | None = None) -> None:
+    def __init__(self, config: MapperConfig | None = None, places: PlacesConfig | None = None) -> None:
         self.config = config or MapperConfig()
         self.tsdf = SemanticTsdf(self.config.tsdf)
         self.archive = MeshArchive()
@@ -90,9 +89,7 @@ class Mapper:
         self._prev_labels = np.zeros(0, np.uint8)
         self.mesh = Mesh.empty()
         self.keyframes = 0
-        self._layer2 = None
-        if self.config.paths:
-            self._layer2 = _Layer2(esdf or EsdfConfig(), path_graph or PathGraphConfig())
+        self.places = PlacesPipeline(places) if self.config.build_paths else None
 
     # ------------------------------------------------------------------ per keyframe
     def process(self, depth: np.ndarray, labels: np.ndarray, K: np.ndarray, T_odom_cam: np.ndarray,  # noqa: N803
@@ -119,10 +116,11 @@ class Mapper:
         t["meshing"] = 1e3 * (t2 - t1)
         places = PlacesMessage(int(stamp_ns), frame_id)
         window = None
-        if self._layer2 is not None:
+        if self.places is not None:
             window = self.occupancy_window(position)
-            places, layer2_t = self._layer2.update(window, int(stamp_ns), frame_id)
-            t.update(layer2_t)
+            places = places_message(self.places.update(window), int(stamp_ns), frame_id)
+            pt = self.places.timings
+            t.update(esdf=pt.esdf_ms, gvd=pt.gvd_ms, sparsification=pt.sparsify_ms)
             t3 = time.perf_counter()
             places = self._link_places(places)
             t["place_mesh_links"] = 1e3 * (time.perf_counter() - t3)
@@ -194,29 +192,10 @@ class Mapper:
         return save_ply(self.full_mesh(), path)
 
 
-class _Layer2:
-    """ESDF -> GVD -> sparse path graph of the occupancy window (mapping/esdf.py, gvd.py, path_graph.py)."""
-
-    def __init__(self, esdf: EsdfConfig, path_graph: PathGraphConfig) -> None:
-        self.esdf_config = esdf
-        self.gvd_config = path_graph.gvd
-        self.graph = PathGraph(path_graph)
-
-    def update(self, window: OccupancyWindow, stamp_ns: int, frame_id: str) -> tuple[PlacesMessage, dict]:
-        t0 = time.perf_counter()
-        field_ = compute_esdf(window, self.esdf_config)
-        t1 = time.perf_counter()
-        diagram = extract_gvd(field_, self.gvd_config)
-        t2 = time.perf_counter()
-        up = self.graph.update(diagram, field_)
-        t3 = time.perf_counter()
-        nodes = tuple(
-            PlaceRecord(int(n.id), tuple(float(v) for v in n.position), float(n.clearance),
-                        int(n.basis_count))
-            for n in up.nodes
-        )
-        edges = tuple((int(a), int(b)) for a, b in up.edges)
-        removed_edges = tuple((int(a), int(b)) for a, b in up.removed_edges)
-        removed = tuple(int(r) for r in up.removed)
-        msg = PlacesMessage(stamp_ns, frame_id, nodes, edges, removed, removed_edges)
-        return msg, {"esdf": 1e3 * (t1 - t0), "gvd": 1e3 * (t2 - t1), "sparsification": 1e3 * (t3 - t2)}
+def places_message(up: PathGraphUpdate, stamp_ns: int, frame_id: str) -> PlacesMessage:
+    """The places message of a path-graph update (the mapper adds the mesh links)."""
+    nodes = tuple(PlaceRecord(int(n.id), tuple(float(v) for v in n.position), float(n.clearance),
+                              int(n.basis_count)) for n in up.nodes)
+    return PlacesMessage(stamp_ns, frame_id, nodes, tuple((int(a), int(b)) for a, b in up.edges),
+                         tuple(int(r) for r in up.removed),
+                         tuple((int(a), int(b)) for a, b in up.removed_edges))

@@ -14,8 +14,9 @@ Services
   ``mesh_save_path`` as PLY; it is also written at shutdown when ``mesh_save_path`` is set.
 Parameters
   ``tsdf.*`` (voxel size, truncation, depth range, weights, class-vote edges, active radius:
-  ``mapping/tsdf.py``), ``window_radius``, ``vertex_move_threshold``, ``paths``, ``esdf.*``,
-  ``path_graph.*`` (``mapping/mapper.py`` and layer 2), ``frame_id``, ``mesh_every``,
+  ``mapping/tsdf.py``), ``window_radius``, ``vertex_move_threshold``, ``build_paths``
+  (``mapping/mapper.py``), ``esdf.*``, ``paths.*`` (layer 2, ``mapping/places.py``), ``frame_id``,
+  ``mesh_every``,
   ``mesh_save_path``, ``topics.*`` (:class:`MappingNodeConfig`).
 
 The node only converts messages; the stage is ``osiris_ros.mapping.mapper.Mapper``.
@@ -37,6 +38,7 @@ from msg_adapters.markers import mesh_marker
 from msg_adapters.stamps import make_header
 from osiris_ros.mapping.mapper import Mapper, MapperConfig, VertexBatch
 from osiris_ros.mapping.mesh import class_colors
+from osiris_ros.mapping.places import PlacesConfig
 from osiris_ros.mapping.places_msg import places_to_json
 from osiris_ros.nodes.base import run_node
 from osiris_ros.nodes.keyframe_inputs import Keyframe, KeyframeConsumer, KeyframeInputConfig
@@ -80,12 +82,12 @@ def vertex_cloud(batch: VertexBatch) -> np.ndarray:
 
 
 class MappingNode(KeyframeConsumer):
-    CONFIGS = ((MappingNodeConfig, ""), (MapperConfig, ""))
+    CONFIGS = ((MappingNodeConfig, ""), (MapperConfig, ""), (PlacesConfig, ""))
 
     def __init__(self, **kwargs) -> None:
         super().__init__("mapping_node", **kwargs)
         node = self.declare_config(MappingNodeConfig)
-        self.mapper = Mapper(self.declare_config(MapperConfig))
+        self.mapper = Mapper(self.declare_config(MapperConfig), self.declare_config(PlacesConfig))
         self.frame_id = node.frame_id
         self.mesh_every = node.mesh_every
         self.mesh_save_path = node.mesh_save_path
