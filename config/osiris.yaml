@@ -206,11 +206,13 @@
       traversable_classes: [2, 7]  # ground class ids a robot may drive on (a list, each an integer >= 0 and <= 255)
       ground_cell: 1.0  # m; cell of the local ground estimate (a number > 0)
       no_label_ground_quantile: 0.1  # quantile of the lowest surfaces taken as ground where no voxel has a ground class (a number >= 0 and <= 1)
+      ground_gap: 0.6  # m; holes in the seen ground up to this wide are closed (a number >= 0)
+      ground_label_radius: 0.5  # m; an unlabelled column takes the ground class of the nearest labelled one this near (a number >= 0)
     paths:
       vertex_min_basis: 3  # basis points of a vertex (3 in the 2D slab) (an integer >= 2)
       node_spacing: 1.5  # m; pitch of the world lattice where long edges get places (a number > 0)
       split_deviation: 0.25  # m; an edge is split where the GVD strays farther (a number > 0)
-      edge_min_clearance: 0.3  # m; straight edges keep this from obstacles (a number >= 0)
+      edge_min_clearance: 0.4  # m; straight edges keep this from obstacles (half the robot's width and a little) (a number >= 0)
       max_split_iterations: 8  # label/join/split rounds per window (an integer >= 1)
       min_component_length: 2.0  # m; shorter GVD skeleton pieces are dropped (a number >= 0)
       min_branch_length: 1.0  # m; shorter dead ends off a junction are pruned (a number >= 0)
@@ -219,7 +221,7 @@
       stitch_radius: 2.5  # m; a cut end joins a frozen place this near (a number > 0)
       freespace_radius: 5.0  # m; separate components are joined by a clear straight edge this long at most (0: never) (a number >= 0)
       gvd:
-        min_clearance: 0.4  # m; least distance of a GVD cell to an obstacle (a number >= 0)
+        min_clearance: 0.6  # m; least distance of a GVD cell to an obstacle (a number >= 0)
         parent_l1_separation: 2  # cells; nearest obstacles closer (L1) are one basis point (an integer >= 0)
         min_separation_angle_deg: 45.0  # deg; nearest obstacles seen under a smaller angle are one basis point (a number >= 0 and <= 180)
 /**/clustering_node:
