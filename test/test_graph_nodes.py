@@ -171,7 +171,8 @@ def test_scene_graph_node_serves_late_joiners_saves_and_survives_bad_json(ros_co
     log = proc.log()
     assert "osiris/objects: skipped (InputError" in log and "not valid JSON" in log
     assert "objects[0]: missing fields" in log
-    assert "osiris/places: skipped (InputError: /osiris/places: expected schema 'osiris_places/1'" in log
+    assert "osiris/places: skipped (InputError at validation.py" in log
+    assert "/osiris/places: expected schema 'osiris_places/1'" in log
     markers = []
     node.create_subscription(MarkerArray, "/osiris/scene_graph/markers", markers.append, LATCHED_QOS)
     spin_until(ex, lambda: markers, 30, "the latched markers")

@@ -25,6 +25,7 @@ import sys
 import traceback
 from collections import Counter
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any, TypeVar
 
 import rclpy
@@ -159,8 +160,10 @@ class OsirisNode(Node):
         kind = (where, type(exc).__name__, re.sub(r"\d{4,}", "#", str(exc))[:120])  # stamps, ids differ
         self.skipped[kind] += 1
         if self.skipped[kind] == 1:
+            frames = traceback.extract_tb(exc.__traceback__)
+            at = f" at {Path(frames[-1].filename).name}:{frames[-1].lineno}" if frames else ""
             self.get_logger().error(
-                f"{where}: skipped ({type(exc).__name__}: {exc}); expected {expected}. "
+                f"{where}: skipped ({type(exc).__name__}{at}: {exc}); expected {expected}. "
                 "Later errors of this kind here are counted, not logged"
             )
 
