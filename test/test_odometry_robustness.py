@@ -65,21 +65,28 @@ def test_stereo_depth_cut_is_a_disparity_so_it_travels_across_baselines():
     assert StereoMatcher(car, StereoConfig(max_depth_m=30.0)).min_disp == pytest.approx(718 * 0.54 / 30)
 
 
-def test_stereo_patch_check_is_invariant_to_camera_gain(real_data: Path):
-    """A right image with 1.6x contrast (another exposure) keeps the same stereo points."""
+def _middlebury(real_data: Path):
+    """The real Middlebury pair (test/data, calibration from its SOURCE.txt) and its disparity."""
     import cv2
 
     root = real_data / "middlebury_motorcycle_skimage"
     left = cv2.imread(str(root / "motorcycle_left.png"), cv2.IMREAD_GRAYSCALE)
     right = cv2.imread(str(root / "motorcycle_right.png"), cv2.IMREAD_GRAYSCALE)
-    bright = np.clip((right.astype(np.float32) - 128) * 1.6 + 140, 0, 255).astype(np.uint8)
-    from osiris_ros.odometry.features import OrbExtractor
-
     P = np.array([[994.978, 0, 311.193, 0], [0, 994.978, 254.877, 0], [0, 0, 1, 0]])
     Pr = P.copy()
     Pr[0, 2] += 31.086
     Pr[0, 3] = -994.978 * 0.193001
     cam = StereoCamera.from_projections(P, Pr, left.shape[1], left.shape[0])
+    return cam, left, right, np.load(root / "motorcycle_disp.npz")["arr_0"]
+
+
+def test_stereo_patch_check_is_invariant_to_camera_gain(real_data: Path):
+    """A right image with 1.6x contrast (another exposure) keeps the same stereo points."""
+
+    from osiris_ros.odometry.features import OrbExtractor
+
+    cam, left, right, _ = _middlebury(real_data)
+    bright = np.clip((right.astype(np.float32) - 128) * 1.6 + 140, 0, 255).astype(np.uint8)
     orb = OrbExtractor()
     fl = orb.detect(left)
     m = StereoMatcher(cam)
@@ -357,19 +364,10 @@ def test_car_like_wide_baseline_fast_run_is_tracked_within_one_percent(tmp_path_
 def test_row_search_adds_correct_stereo_points_where_orb_finds_few(real_data: Path):
     """Low texture: left keypoints without an ORB match in the right image are found by the row
     search, with sub-pixel disparities as good as the ORB matches' (Middlebury ground truth)."""
-    import cv2
 
     from osiris_ros.odometry.features import OrbExtractor
 
-    root = real_data / "middlebury_motorcycle_skimage"
-    left = cv2.imread(str(root / "motorcycle_left.png"), cv2.IMREAD_GRAYSCALE)
-    right = cv2.imread(str(root / "motorcycle_right.png"), cv2.IMREAD_GRAYSCALE)
-    gt = np.load(root / "motorcycle_disp.npz")["arr_0"]
-    P = np.array([[994.978, 0, 311.193, 0], [0, 994.978, 254.877, 0], [0, 0, 1, 0]])
-    Pr = P.copy()
-    Pr[0, 2] += 31.086
-    Pr[0, 3] = -994.978 * 0.193001
-    cam = StereoCamera.from_projections(P, Pr, left.shape[1], left.shape[0])
+    cam, left, right, gt = _middlebury(real_data)
     orb = OrbExtractor()
     fl = orb.detect(left)
     fr = orb.detect(right)
