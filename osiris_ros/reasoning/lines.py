@@ -73,6 +73,9 @@ class LineFitConfig:
     max_rounds: int = 6
     converged_fraction: float = 0.002
     """The loop stops when fewer than this fraction of the plants change line between rounds."""
+    warm_changed_fraction: float = 0.05
+    """A warm start stops after its first round when fewer than this fraction of the known plants
+    changed piece (the previous solution still explains the plants)."""
     gap_spacings: float = 5.0
     """A gap longer than this many in-row spacings ends a straight piece; gaps between pieces of one
     line are bridged unless the neighbouring lines share the gap (an alley across the rows)."""
@@ -236,7 +239,9 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
             new_labels[idx] = s
         known = labels >= 0 if warm and rounds == 1 else np.ones(n, dtype=bool)
         changed = _changed_points(new_labels[known], labels[known])
-        converged = changed <= cfg.converged_fraction * n and (rounds > 1 or warm)
+        # a warm start keeps the previous solution unless the new plants changed it a lot
+        frac = cfg.warm_changed_fraction if warm and rounds == 1 else cfg.converged_fraction
+        converged = changed <= frac * max(int(known.sum()), 1) and (rounds > 1 or warm)
         segments, labels = new_segments, new_labels
         if converged:
             break
