@@ -62,8 +62,14 @@ class Driver:
 
     def keyframe(self, k: int, graph_up: bool = True) -> None:
         spin_until(self.ex, lambda: self.pub.get_subscription_count() > 0, 30, "clustering_node")
-        self.pub.publish(cloud_msg(k))
-        spin_until(self.ex, lambda: k + 1 in self.objects, 60, f"the objects of keyframe {k}")
+        for attempt in range(3):  # a cloud sent before clustering_node matched us is lost: send again
+            self.pub.publish(cloud_msg(k))
+            try:
+                spin_until(self.ex, lambda: k + 1 in self.objects, 20, f"the objects of keyframe {k}")
+                break
+            except AssertionError:
+                if attempt == 2:
+                    raise
         if graph_up:
             spin_until(self.ex, lambda: self.graph_stamp == (k + 1) * S, 60, f"the graph of keyframe {k}")
 
