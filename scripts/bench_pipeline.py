@@ -141,7 +141,8 @@ def main() -> int:
         if args.two_hosts:
             from test_two_hosts import run_two_hosts
 
-            two = run_two_hosts(Path(args.bag), out / "two_hosts", args.depth, args.semantics)
+            (out / "two_hosts").mkdir(exist_ok=True)
+            two = run_two_hosts(Path(args.bag), out / "two_hosts", args.depth, args.semantics, timeout=1800.0)
             figures["runs"]["two_hosts"] = {k: v for k, v in two.items() if k != "stdout"}
             print("\n== two hosts (depth_node + segmentation_node across a veth link), lock-step")
             print(two["stdout"])

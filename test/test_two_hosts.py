@@ -31,7 +31,8 @@ pytestmark = pytest.mark.skipif(os.geteuid() != 0 or not Path("/usr/sbin/ip").ex
     "/sbin/ip").exists(), reason="network namespaces need root and iproute2")
 
 
-def run_two_hosts(bag: Path, out: Path, depth: str = "ground_truth", semantics: str = "ground_truth") -> dict:
+def run_two_hosts(bag: Path, out: Path, depth: str = "ground_truth", semantics: str = "ground_truth",
+                  timeout: float = 400.0) -> dict:
     """The launcher on the robot, the perception nodes on the box; the launcher's run.json + link bytes."""
     opts = pipeline.RunOptions(bag=str(bag), out=str(out), lockstep=True, depth=depth, semantics=semantics,
                                remote=REMOTE)
@@ -49,7 +50,8 @@ def run_two_hosts(bag: Path, out: Path, depth: str = "ground_truth", semantics: 
             run = subprocess.run(robot.command(
                 [sys.executable, str(ROOT / "scripts" / "launch.py"), "--bag", str(bag), "--out", str(out),
                  "--lock-step", "--depth", depth, "--semantics", semantics, "--remote", ",".join(REMOTE),
-                 "--no-record", "--quiet"]), capture_output=True, text=True, env=env, cwd=ROOT, timeout=400)
+                 "--no-record", "--quiet"]),
+                capture_output=True, text=True, env=env, cwd=ROOT, timeout=timeout)
             link = {"robot_rx_bytes": robot.bytes_received(), "box_rx_bytes": box.bytes_received()}
         finally:
             for proc in boxed:
