@@ -93,8 +93,8 @@ def export_rrd(results_bag: str | Path, out_rrd: str | Path, map_every: int = 5,
     vertices: list[np.ndarray] = []  # per update: id, x, y, z, label
     trajectory: list[tuple[float, float, float]] = []
     t0: int | None = None
-    keyframes = 0
-    camera = None
+    keyframes = meshes = 0
+    camera = last_mesh = None
     with BagSource(results_bag) as bag:
         for m in bag.messages([t for t in TOPICS if t in {i.topic for i in bag.topics()}]):
             msg = bag.deserialize(m.cdr, m.msgtype)
@@ -132,12 +132,17 @@ def export_rrd(results_bag: str | Path, out_rrd: str | Path, map_every: int = 5,
                 keyframes += 1
                 if keyframes % map_every == 1:
                     _log_vertices(rr, rec, vertices)
-            elif m.topic == "/osiris/mesh":
-                _log_mesh_marker(rr, rec, msg)
+            elif m.topic == "/osiris/mesh":  # the active mesh: every map_every-th, and the last
+                meshes += 1
+                last_mesh = msg
+                if meshes % map_every == 1:
+                    _log_mesh_marker(rr, rec, msg)
             elif m.topic == "/osiris/scene_graph":
                 log_graph(rr, rec, GraphReader.from_text(msg.data))
         if vertices:
             _log_vertices(rr, rec, vertices)
+        if last_mesh is not None:
+            _log_mesh_marker(rr, rec, last_mesh)
         if trajectory:
             _log_trajectory(rr, rec, trajectory)
     rec.flush()
