@@ -112,12 +112,13 @@ STREAM_TYPES = {
     "keyframe_depth": "sensor_msgs/msg/Image",
     "keyframe_semantics": "sensor_msgs/msg/Image",
     "mesh_vertices": "sensor_msgs/msg/PointCloud2",
+    "mesh": "visualization_msgs/msg/Marker",
     "places": "std_msgs/msg/String",
     "objects": "std_msgs/msg/String",
     "scene_graph": "std_msgs/msg/String",
     "scene_graph_markers": "visualization_msgs/msg/MarkerArray",
 }
-TOPICS = {f"/{STREAMS[stream]}": msgtype for stream, msgtype in STREAM_TYPES.items()}
+TOPICS = {f"/{STREAMS[stream]}": msgtype for stream, msgtype in STREAM_TYPES.items() if stream in STREAMS}
 LATCHED_TOPICS = ("/osiris/scene_graph", "/osiris/scene_graph/markers")
 
 # Per keyframe: what each stage needs (topics whose stamps must all have arrived) and what it makes.
