@@ -9,8 +9,9 @@ keyframe (this process only). ``--threads`` caps OpenCV's and onnxruntime's thre
     scripts/bench_perception.py [--bag data/demo/bag] [--keyframes 10] [--threads 1]
 
 Backends: ``depth/sgbm`` (both matching passes, checks, confidence), ``depth/onnx`` with our model
-with and without the per-keyframe scale/shift fit (ORB stereo matches). The ``seg/*`` backends are
-added by the segmentation stage.
+with and without the per-keyframe scale/shift fit (ORB stereo matches); ``segmentation/learned`` and
+``segmentation/vegetation`` on the left image (vegetation's SGBM depth computed beforehand, not timed).
+``grounded`` is not timed: no Grounding DINO / SAM weights ship.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import numpy as np  # noqa: E402
 from osiris_ros.odometry.stereo import StereoCamera  # noqa: E402
 from osiris_ros.perception.depth_data import StereoKeyframe, bag_stereo_keyframes  # noqa: E402
 from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig  # noqa: E402
+from osiris_ros.perception.segmentation.evaluation import segmentation_benchmarks  # noqa: E402
 from osiris_ros.perception.stereo_depth import StereoDepth  # noqa: E402
 
 Backend = Callable[[StereoKeyframe], object]
@@ -48,6 +50,16 @@ def depth_backends(camera: StereoCamera, threads: int, onnx_model: str) -> dict[
     else:
         print(f"{onnx_model}: no such model, onnx not timed")
     return backends
+
+
+def segmentation_backends(
+    camera: StereoCamera, keyframes: list[StereoKeyframe], threads: int
+) -> dict[str, Backend]:
+    """learned and vegetation on the left image; vegetation's SGBM depth is computed beforehand."""
+    stereo = StereoDepth(camera.fx, camera.baseline, doffs=camera.doffs)
+    depth = {id(k): stereo.compute(k.left, k.right).depth for k in keyframes}
+    fns = segmentation_benchmarks(camera, max(threads, 1))
+    return {name: (lambda k, fn=fn: fn(k.left, depth[id(k)])) for name, fn in fns.items()}
 
 
 def time_backend(fn: Backend, keyframes: list[StereoKeyframe]) -> dict:
@@ -77,7 +89,9 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"{a.bag}: no stereo keyframes")
     out = {"bag": a.bag, "resolution": [camera.width, camera.height], "keyframes": len(keyframes),
            "threads": a.threads, "backends": {}}
-    for name, fn in depth_backends(camera, a.threads, a.onnx_model).items():
+    backends = {**depth_backends(camera, a.threads, a.onnx_model),
+                **segmentation_backends(camera, keyframes, a.threads)}
+    for name, fn in backends.items():
         out["backends"][name] = r = time_backend(fn, keyframes)
         print(f"{name}: {r['ms_median']} ms median per keyframe (max {r['ms_max']}), "
               f"{r['cpu_ms_mean']} CPU ms", flush=True)

@@ -11,6 +11,14 @@ and the share of plant pixels (true semantics) whose depth is off by more than 0
 
     scripts/eval_perception.py --bag data/demo/bag [--depth sgbm onnx] [--every-m 1.0] [--limit 30]
         [--onnx-model models/depth_pydnet.onnx] [--onnx-fit none|scale|scale_shift]
+
+Segmentation (``--segmentation [learned vegetation]``, ``osiris_ros/perception/segmentation/
+evaluation.py``): per-class IoU on rendered VGA views (``--style-frames``) of farm styles (``--styles``):
+``demo`` (the generator's default look) and ``unseen_style`` (``config/farms/unseen_style.yaml`` with
+texture shapes outside the training ranges: no training image came from it), and the excess-green +
+Otsu baseline on plant vs the rest. ``vegetation`` gets the product's SGBM depth of each pair.
+
+    scripts/eval_perception.py --segmentation [--styles demo unseen_style] [--style-frames 8]
 """
 
 from __future__ import annotations
@@ -30,6 +38,7 @@ from osiris_ros.eval.depth import evaluate_depth  # noqa: E402
 from osiris_ros.odometry.stereo import StereoCamera  # noqa: E402
 from osiris_ros.perception.depth_data import StereoKeyframe, bag_stereo_keyframes, render_truth  # noqa: E402
 from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig  # noqa: E402
+from osiris_ros.perception.segmentation import evaluation as segmentation_eval  # noqa: E402
 from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig  # noqa: E402
 from osiris_ros.semantics import PRODUCE_IDS  # noqa: E402
 
@@ -42,7 +51,7 @@ DepthFn = Callable[[StereoKeyframe], np.ndarray]
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--bag", required=True, help="bag directory of a simulated run (make_farm_bag.py OUT/bag)")
+    p.add_argument("--bag", help="bag directory of a simulated run (make_farm_bag.py OUT/bag): depth figures")
     p.add_argument("--farm", help="farm model directory (default: BAG/../farm)")
     p.add_argument("--every-m", type=float, default=1.0, help="m of travel between keyframes")
     p.add_argument("--limit", type=int, default=None, help="at most this many keyframes")
@@ -51,7 +60,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="depth backends to score")
     p.add_argument("--onnx-model", default=str(DEFAULT_ONNX), help="ONNX depth model (backend onnx)")
     p.add_argument("--onnx-fit", default="", help="fit of the onnx backend (default: the model card's)")
-    return p.parse_args(argv)
+    segmentation_eval.add_arguments(p)
+    args = p.parse_args(argv)
+    if not args.bag and args.segmentation is None:
+        p.error("give --bag (depth figures) and/or --segmentation")
+    return args
 
 
 def load_keyframes(args: argparse.Namespace) -> tuple[StereoCamera, list[StereoKeyframe], list]:
@@ -89,11 +102,16 @@ def eval_depth(args: argparse.Namespace, camera: StereoCamera, keyframes: list[S
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    camera, keyframes, truths = load_keyframes(args)
-    summary = {"bag": str(args.bag), "keyframes": len(keyframes), "max_range_m": args.max_range,
-               "resolution": [camera.width, camera.height]}
-    if args.depth:
-        summary["depth"] = eval_depth(args, camera, keyframes, truths)
+    summary: dict = {}
+    if args.bag:
+        camera, keyframes, truths = load_keyframes(args)
+        summary = {"bag": str(args.bag), "keyframes": len(keyframes), "max_range_m": args.max_range,
+                   "resolution": [camera.width, camera.height]}
+        if args.depth:
+            summary["depth"] = eval_depth(args, camera, keyframes, truths)
+    segmentation = segmentation_eval.run(args, ROOT)
+    if segmentation is not None:
+        summary["segmentation"] = segmentation
     print(json.dumps(summary))
     return 0
 
