@@ -26,7 +26,7 @@ from msg_adapters import (  # noqa: E402
 from msg_adapters.markers import mesh_marker  # noqa: E402
 from osiris_ros.playback.bag_source import BagSource  # noqa: E402
 
-SPOT_RAW = Path(__file__).resolve().parents[2] / "shared" / "data" / "ros1_spot_multi_image_ctu" / "raw.bag"
+SPOT_RAW = Path(__file__).resolve().parents[1] / "test" / "data" / "ros1_spot_multi_image_ctu" / "raw.bag"
 
 
 def ms(fn, repeats: int = 5) -> float:

@@ -27,7 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from osiris_ros.perception.segmentation.onnx_model import sha256_of  # noqa: E402
+from osiris_ros.perception.onnx_model import sha256_of  # noqa: E402
 
 CHECK_TEXTS = ("blueberry bush", "grapevine", "ripe berries", "dirt track", "trellis post", "blue sky")
 

@@ -32,8 +32,9 @@ import torch  # noqa: E402
 
 from osiris_ros.eval.depth import evaluate_depth  # noqa: E402
 from osiris_ros.perception.depth_data import bag_stereo_keyframes, render_truth  # noqa: E402
-from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig, sha256  # noqa: E402
+from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig  # noqa: E402
 from osiris_ros.perception.depth_training import LossWeights, PyDNetLite, depth_loss  # noqa: E402
+from osiris_ros.perception.onnx_model import sha256_of  # noqa: E402
 from osiris_ros.perception.stereo_depth import StereoDepth  # noqa: E402
 
 LICENCE = "Apache-2.0 (the repository LICENSE); weights trained here on synthetic Osiris farm runs only"
@@ -192,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     export(model, out, size)
     card = {
-        "model": out.name, "sha256": sha256(out),
+        "model": out.name, "sha256": sha256_of(out),
         "architecture": "PyDNetLite (osiris_ros/perception/depth_training.py)",
         "parameters": int(sum(p.numel() for p in model.parameters())),
         "input": "float32 [1, 3, H, W] RGB in [0, 1]", "input_size": list(size),

@@ -8,9 +8,9 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
+from osiris_ros.perception.onnx_model import OnnxModel
 from osiris_ros.perception.segmentation import SegmentationConfig, SegmentationInput, make_segmenter
 from osiris_ros.perception.segmentation.grounded import GroundedSegmenter, build_caption
-from osiris_ros.perception.segmentation.onnx_model import OnnxModel
 from osiris_ros.perception.segmentation.text_encoder import VOCAB, WordPieceTokenizer
 from osiris_ros.semantics import CLASS_BY_NAME
 

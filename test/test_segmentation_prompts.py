@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from osiris_ros.perception.onnx_model import OnnxModel, sha256_of
 from osiris_ros.perception.segmentation.base import DEFAULT_PROMPTS
-from osiris_ros.perception.segmentation.onnx_model import OnnxModel, sha256_of
 from osiris_ros.perception.segmentation.prompts import match_prompts
 from osiris_ros.perception.segmentation.text_encoder import (
     TEXT_ENCODER,

@@ -26,8 +26,6 @@ These settings come from, in order: node parameters, the model card ``<model>.js
 
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +34,7 @@ import numpy as np
 
 from osiris_ros.odometry.features import FeatureConfig, OrbExtractor, to_gray
 from osiris_ros.odometry.stereo import StereoCamera, StereoMatcher
+from osiris_ros.perception.onnx_model import OnnxModel
 from osiris_ros.settings import setting
 
 OUTPUTS = ("depth", "inverse_depth", "disparity_share", "relative_inverse_depth")
@@ -61,30 +60,6 @@ class OnnxDepthConfig:
     min_matches: int = setting(20, "stereo matches a keyframe needs for its own fit", lo=3)
 
 
-def sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def load_card(model: Path) -> dict:
-    """The model card beside ``model`` (``<stem>.json``), checked against the file's sha256; {} if none."""
-    card_path = model.with_suffix(".json")
-    if not card_path.is_file():
-        return {}
-    try:
-        card = json.loads(card_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"model card {card_path}: not JSON ({exc})") from exc
-    expected = card.get("sha256")
-    if expected and sha256(model) != expected:
-        raise ValueError(f"model {model}: sha256 {sha256(model)} differs from its card {card_path} "
-                         f"({expected}); the file is corrupt or not the one the card describes")
-    return card
-
-
 class OnnxDepth:
     """Keyframe (left, optionally right, image) -> z-depth [m] float32 (NaN = unknown).
 
@@ -92,20 +67,12 @@ class OnnxDepth:
     fx and baseline make the output metric) may come later, with :meth:`set_camera`."""
 
     def __init__(self, camera: StereoCamera | None, config: OnnxDepthConfig) -> None:
-        import onnxruntime as ort
-
         path = Path(config.model)
         if not path.is_file():
             raise ValueError(f"onnx depth: model={config.model!r}: no such file (an ONNX depth model, "
                              "see perception/depth_onnx.py for the contract)")
-        card = load_card(path)
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = max(int(config.threads), 1)
-        options.inter_op_num_threads = 1
-        try:
-            self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own exception types
-            raise ValueError(f"onnx depth: model {path}: onnxruntime cannot load it: {exc}") from exc
+        model = OnnxModel(path, threads=config.threads, require_card=False)
+        self.session, card = model.session, model.card or {}
         meta = self.session.get_modelmeta().custom_metadata_map
         inputs = self.session.get_inputs()
         if len(inputs) != 1 or len(inputs[0].shape) != 4 or inputs[0].shape[1] not in (3, "3"):

@@ -44,8 +44,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from osiris_ros.perception.onnx_model import OnnxModel
 from osiris_ros.perception.segmentation.base import SegmentationConfig, SegmentationInput, require_image
-from osiris_ros.perception.segmentation.onnx_model import OnnxModel
 from osiris_ros.perception.segmentation.prompts import PromptTable
 from osiris_ros.perception.segmentation.text_encoder import VOCAB, WordPieceTokenizer
 

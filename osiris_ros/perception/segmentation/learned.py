@@ -16,8 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from osiris_ros.perception.onnx_model import OnnxModel
 from osiris_ros.perception.segmentation.base import SegmentationInput, require_image
-from osiris_ros.perception.segmentation.onnx_model import OnnxModel
 from osiris_ros.perception.segmentation.prompts import PromptTable
 from osiris_ros.semantics import CLASSES
 

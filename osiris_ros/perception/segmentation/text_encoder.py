@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from osiris_ros.perception.segmentation.onnx_model import OnnxModel, sha256_of
+from osiris_ros.perception.onnx_model import OnnxModel, sha256_of
 
 MODELS = Path(__file__).resolve().parents[3] / "models"
 TEXT_ENCODER = MODELS / "segmentation_text_encoder.onnx"

@@ -2,8 +2,8 @@
 
 A model shipped in ``models/`` has a card beside it (``<name>.json``, ``osiris_model_card/1``) whose
 ``sha256`` must match the file: a truncated or swapped model is refused at start-up with one line,
-instead of producing garbage. A user's own model (the ``grounded`` backend's exports) may come
-without a card; then only its input/output signature is checked by the backend that uses it.
+instead of producing garbage. A user's own model (the ``grounded`` backend's exports, a depth model) may
+come without a card; then only its input/output signature is checked by the backend that uses it.
 Sessions use ``threads`` intra-op threads (1 by default: a 2-core robot runs many nodes).
 """
 
@@ -29,7 +29,12 @@ def sha256_of(path: Path) -> str:
 def read_card(model_path: str | Path) -> dict[str, Any] | None:
     """The model card ``<model>.json`` beside ``model_path``, or None if there is none."""
     card = Path(model_path).with_suffix(".json")
-    return json.loads(card.read_text()) if card.is_file() else None
+    if not card.is_file():
+        return None
+    try:
+        return json.loads(card.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"model card {card}: not JSON ({exc})") from exc
 
 
 class OnnxModel:
