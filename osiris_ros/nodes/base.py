@@ -249,8 +249,9 @@ class OsirisNode(Node):
                 self._ready_waiting_logged = True
             return
         self._ready_timer.cancel()
-        self._ready_pub.publish(String(data=self.get_name()))
+        # logged first, so that whoever hears the announcement can already read why it was made
         self.get_logger().info("ready: stage loaded, every input connected (announced on osiris/ready)")
+        self._ready_pub.publish(String(data=self.get_name()))
 
     def request_stop(self, exit_code: int = 0) -> None:
         """Ask :func:`run_node` to leave its spin loop (e.g. at the end of a bag)."""
