@@ -7,7 +7,8 @@ Plant-labelled points: the produce faces of the generated farm model (no renderi
 voxel-downsampled (``--voxel``, a TSDF mesh's vertex spacing) with ``--vertex-noise`` of Gaussian
 jitter per run.  For every cluster tolerance they are clustered into plant objects by plain
 Euclidean clustering as in the paper (the clustering stage of osiris_ros/objects/clustering.py
-with its canopy re-splitting off) and the scene is reasoned for every beta:
+with its canopy re-splitting off) and the scene is reasoned for every beta (CORAL's label cost,
+in units of the measured line tolerance as ``SceneConfig.coral_beta``):
 
   fig3_objects_vs_cluster_tolerance.png   % found / % correct (radius 0.5 m)          (Fig. 3)
   fig4_lines_vs_cluster_tolerance.png     planting lines precision / recall, per beta  (Fig. 4)
@@ -42,7 +43,9 @@ from osiris_ros.reasoning.scene import SceneConfig, reason  # noqa: E402
 from osiris_ros.semantics import PRODUCE_IDS  # noqa: E402
 
 TOLERANCES = [0.1, 0.14, 0.18, 0.22, 0.3, 0.4, 0.5]
-BETAS = [0.25, 1.0, 4.0, 16.0]
+BETAS = [1.0, 2.0, 6.0, 12.0]
+"""CORAL label costs of Fig. 4-5 besides the default, in units of the measured line tolerance
+(SceneConfig.coral_beta: about the number of plants a line must explain to pay for itself)."""
 NOISES = [0.0, 0.05, 0.1, 0.15, 0.2, 0.25]
 
 
@@ -93,10 +96,11 @@ def main(argv: list[str] | None = None) -> int:
     gt = from_dict(farm.ground_truth)
     base_pts, base_lab = produce_vertices(farm, a.voxel)
     cfg = SceneConfig()
+    betas = sorted({*BETAS, cfg.coral_beta})
     a.out.mkdir(parents=True, exist_ok=True)
 
     # Fig. 3-5: cluster tolerance x beta, plants from clustering.
-    by_tol: dict[float, dict[float, list[dict]]] = {t: {b: [] for b in BETAS} for t in TOLERANCES}
+    by_tol: dict[float, dict[float, list[dict]]] = {t: {b: [] for b in betas} for t in TOLERANCES}
     for run in range(a.runs):
         rng = np.random.default_rng(run)
         pts = base_pts + rng.normal(0.0, a.vertex_noise, base_pts.shape)
@@ -106,12 +110,12 @@ def main(argv: list[str] | None = None) -> int:
                                                    plant_separation=0.0))
             up = seg.process(pts, base_lab, np.arange(len(pts)), 0)
             pos = np.array([o.position for o in up.updated]).reshape(-1, 3)
-            for beta in BETAS:
+            for beta in betas:
                 st = reason(pos, None, None, replace(cfg, coral_beta=beta))
                 by_tol[tol][beta].append(scores(st, pos, gt))
         print(f"run {run}: clustering sweep done", flush=True)
     fig3 = {t: mean_runs(by_tol[t][cfg.coral_beta]) for t in TOLERANCES}
-    curves = {f"beta={b:g}": [mean_runs(by_tol[t][b]) for t in TOLERANCES] for b in BETAS}
+    curves = {f"beta={b:g}": [mean_runs(by_tol[t][b]) for t in TOLERANCES] for b in betas}
 
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(TOLERANCES, [fig3[t]["found"] for t in TOLERANCES], "o-", label="% found")
@@ -131,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     plt.close("all")
 
     # beta and noise sweeps on perturbed ground-truth plants.
-    beta_grid = [0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0]
+    beta_grid = sorted({0.5, 1.0, 2.0, 5.0, 8.0, 12.0, 20.0, cfg.coral_beta})  # line tolerances, as BETAS
     beta_rows, noise_rows = [], []
     for beta in beta_grid:
         runs = [perturb_plants(gt, np.random.default_rng(r)) for r in range(a.runs)]
@@ -141,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
         noise_rows.append(mean_runs([scores(reason(pp.positions, pp.ids, None, cfg), pp.positions, gt)
                                      for pp in (perturb_plants(gt, np.random.default_rng(r), noise=noise)
                                                 for r in range(a.runs))]))
-    for name, x, rows_, xlabel, logx in (("beta_sweep.png", beta_grid, beta_rows, "beta (m)", True),
+    for name, x, rows_, xlabel, logx in (("beta_sweep.png", beta_grid, beta_rows, "beta (line tolerances)",
+                                          True),
                                          ("noise_sweep.png", NOISES, noise_rows, "plant position noise (m)",
                                           False)):
         fig, ax = plt.subplots(figsize=(6, 4))
@@ -153,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         fig.savefig(a.out / name, dpi=120)
     plt.close("all")
     result = {"profile": str(a.profile), "runs": a.runs, "default_beta": cfg.coral_beta,
-              "cluster_tolerance": {str(t): {f"beta={b:g}": mean_runs(by_tol[t][b]) for b in BETAS}
+              "cluster_tolerance": {str(t): {f"beta={b:g}": mean_runs(by_tol[t][b]) for b in betas}
                                     for t in TOLERANCES},
               "beta": {str(b): r for b, r in zip(beta_grid, beta_rows, strict=True)},
               "noise": {str(n): r for n, r in zip(NOISES, noise_rows, strict=True)}}

@@ -83,3 +83,18 @@ def test_long_bending_rows_stay_one_line():
     m = scored(st, gt5, pp)
     assert len(st.lines) == 5 and m["sections"]["exact"]
     assert m["lines"]["precision"] >= 0.98 and m["lines"]["recall"] >= 0.97, m["lines"]
+
+
+def test_plants_without_any_line_then_a_line():
+    """A map where no hypothesis gathers ``min_line_plants`` inliers (the first keyframes of a drive:
+    a few scattered plants) has no line; it used to raise IndexError (the label remap of an empty
+    hypothesis set).  The next keyframe, warm-started from it, finds the line that appears."""
+    from osiris_ros.reasoning.lines import fit_lines
+
+    scattered = np.array([[0.0, 0.0], [7.0, 3.0], [2.0, 9.0], [11.0, 1.0], [5.0, 14.0], [13.0, 8.0]])
+    first = fit_lines(scattered)
+    assert first.lines == [] and np.all(first.labels == -1)
+    row = np.column_stack([np.arange(8) * 1.0, np.full(8, 20.0)])
+    second = fit_lines(np.vstack([scattered, row]), previous=first.state, point_keys=np.arange(14))
+    assert len(second.lines) == 1
+    assert sorted(second.lines[0].plants.tolist()) == list(range(6, 14))

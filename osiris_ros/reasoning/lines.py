@@ -229,7 +229,7 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         remap[keep] = np.arange(len(keep))
         hyp, ext = hyp[keep], ext[keep]
         problem = build_problem(pts, hyp, cc, graph, ext, margin)
-        u0 = _initial_primal(problem, np.where(labels >= 0, remap[np.maximum(labels, 0)], -1))
+        u0 = _initial_primal(problem, _remapped(labels, remap))
         sol = solve(problem, cc, u0=u0)
         total_it += sol.iterations
         energy = sol.energy
@@ -655,6 +655,15 @@ def segments_from_labels(points: np.ndarray, labels: np.ndarray, n_labels: int, 
         for piece in np.split(idx, cuts):
             if len(piece) >= cfg.min_line_plants:
                 out.append((tls_fit(points[piece])[0] if len(cuts) else line, piece))
+    return out
+
+
+def _remapped(labels: np.ndarray, remap: np.ndarray) -> np.ndarray:
+    """Labels carried into the kept hypotheses' numbering (``remap[old] = new``, -1 = dropped); -1
+    stays -1.  Every hypothesis may have been dropped (a map without any line: ``remap`` empty)."""
+    out = np.full(len(labels), -1, dtype=np.int64)
+    on = labels >= 0
+    out[on] = remap[labels[on]]
     return out
 
 
