@@ -7,7 +7,8 @@
 The same processes with the same parameters as ``scripts/launch.py`` (both come from
 ``osiris_ros/pipeline.py``; ``test/test_launch_file.py`` keeps them in step): each node its own
 process (or one ``composed`` process), the package's ``config/osiris.yaml`` plus this run's overrides
-(``OUT/launch_params.yaml``), the bag played by ``bag_player``. When the bag has played, the launch
+(``OUT/launch_params.yaml``), the bag played by ``bag_player``; the keyframe stages start with
+``nice -n pipeline.STAGE_NICE`` (the camera path first). When the bag has played, the launch
 waits ``DRAIN_S`` seconds for the last keyframes to reach the graph, then shuts down; scene_graph_node
 saves ``OUT/scene_graph.json`` on shutdown (``composed:=true`` runs until Ctrl-C). For a live ZED,
 leave ``bag`` empty and start the ZED driver yourself: then no player is started.
@@ -36,7 +37,8 @@ def _actions(context):
     actions = []
     for spec in specs:
         node = Node(package=pipeline.PACKAGE, executable=spec.executable, name=spec.name,
-                    arguments=list(spec.arguments), parameters=files, output="screen")
+                    arguments=list(spec.arguments), parameters=files, output="screen",
+                    prefix=spec.prefix)
         actions.append(node)
     player = actions[-1]
     if not live and not opts.composed:  # a composed process runs until Ctrl-C

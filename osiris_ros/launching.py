@@ -12,6 +12,7 @@ from __future__ import annotations
 import ctypes
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -29,6 +30,15 @@ def _die_with_parent() -> None:  # runs in the child between fork and exec
         ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
     except (OSError, AttributeError):  # not Linux: the launcher's own stop() still applies
         pass
+
+
+def _child_setup(nice: int):
+    """What runs in a node's child process before exec: die with the parent, take its niceness."""
+    def setup() -> None:
+        _die_with_parent()
+        if nice:
+            os.nice(nice)
+    return setup
 
 
 class NodeProcess(subprocess.Popen):
@@ -50,15 +60,16 @@ class NodeGroup:
         self.cwd = cwd
         self.processes: list[NodeProcess] = []
 
-    def start(self, module: str, args: list[str] | None = None, name: str | None = None) -> NodeProcess:
-        """Run ``python -m module args``; its log is ``log_dir/<name>.log``."""
+    def start(self, module: str, args: list[str] | None = None, name: str | None = None,
+              nice: int = 0) -> NodeProcess:
+        """Run ``python -m module args``, ``nice`` added to its niceness; log in ``log_dir/<name>.log``."""
         name = name or f"{module.rsplit('.', 1)[-1]}_{len(self.processes)}"
         log_path = self.log_dir / f"{name}.log"
         with log_path.open("w") as log:
             proc = NodeProcess(
                 [sys.executable, "-m", module, *(args or [])],
                 stdout=log, stderr=subprocess.STDOUT, cwd=self.cwd, env=self.env,
-                preexec_fn=_die_with_parent,
+                preexec_fn=_child_setup(nice),
             )
         proc.log_path = log_path
         self.processes.append(proc)
@@ -172,7 +183,7 @@ def bag_camera(bag: str | Path) -> tuple[str, str, int]:
 def run_pipeline(opts, params_file: str | Path | None = None, composed: bool = False,
                  record: bool = True, progress: bool = True, timeout: float = 1800.0,
                  drain_s: float = 300.0, quiet_s: float = 30.0,
-                 on_started=None) -> RunResult:
+                 on_started=None, stage_nice: int | None = None) -> RunResult:
     """Run the whole pipeline over ``opts.bag`` (``osiris_ros.pipeline.RunOptions``) and stop it.
 
     Starts the pipeline nodes (one process each, or one composed process), then the bag player, shows
@@ -181,6 +192,7 @@ def run_pipeline(opts, params_file: str | Path | None = None, composed: bool = F
     (``~/save``), stops every process with SIGINT and reports each stage. ``OUT/logs`` holds each
     node's log, ``OUT/results_bag`` every ``/osiris/*`` message (if ``record``).
     ``on_started(group)`` is called once every process is up (the benchmark samples them).
+    ``stage_nice``: niceness of the keyframe stages (default ``pipeline.STAGE_NICE``).
     """
     import rclpy
 
@@ -211,9 +223,10 @@ def run_pipeline(opts, params_file: str | Path | None = None, composed: bool = F
     t_play = None
     try:
         with NodeGroup(out / "logs") as group:
-            *nodes, player = pipeline.processes(composed, remote=opts.remote)
+            nice = pipeline.STAGE_NICE if stage_nice is None else stage_nice
+            *nodes, player = pipeline.processes(composed, remote=opts.remote, stage_nice=nice)
             for spec in nodes:
-                group.start(spec.module, [*spec.arguments, *pipeline.ros_args(files)], spec.label)
+                group.start(spec.module, [*spec.arguments, *pipeline.ros_args(files)], spec.label, spec.nice)
             # the bag plays once every node publishes and the monitor hears every output topic
             _wait(monitor, group, lambda: not monitor.unmatched(list(pipeline.STAGE_OUTPUTS.values())),
                   120.0, "the pipeline nodes to start")
@@ -260,7 +273,8 @@ def run_pipeline(opts, params_file: str | Path | None = None, composed: bool = F
         monitor.close()
         context.try_shutdown()
     arrivals = monitor.arrivals
-    reports = run_report.stage_reports(arrivals.times, frames_total=n_frames)
+    reports = run_report.stage_reports(arrivals.times, frames_total=n_frames,
+                                       errors=skipped_inputs(out / "logs"))
     layers = _layer_counts(graph_path.read_text()) if graph_path.is_file() else {}
     produced = layers.get("plants", 0) > 0 or layers.get("paths", 0) > 0
     return RunResult(
@@ -270,6 +284,18 @@ def run_pipeline(opts, params_file: str | Path | None = None, composed: bool = F
         wall_s=time.monotonic() - t0, play_s=play_s, layers=layers, results_bag=bag_path,
         verdict=run_report.starved(reports),
     )
+
+
+def skipped_inputs(log_dir: str | Path) -> dict[str, int]:
+    """Inputs each node skipped after an error, from the line it prints at shutdown (nodes/base.py)."""
+    from osiris_ros.nodes.base import SKIPPED_LINE
+
+    pattern = re.compile(rf"^\[(\w+)\] {re.escape(SKIPPED_LINE)} (\d+)", re.MULTILINE)
+    counts: dict[str, int] = {}
+    for log in sorted(Path(log_dir).glob("*.log")):
+        for node, n in pattern.findall(log.read_text(errors="replace")):
+            counts[node] = counts.get(node, 0) + int(n)
+    return counts
 
 
 def _wait(monitor, group: NodeGroup, predicate, timeout: float, what: str,

@@ -33,10 +33,15 @@ PACKAGE = paths.PACKAGE
 
 @dataclass(frozen=True)
 class NodeSpec:
-    """One node of the pipeline: its name (= executable, = module ``osiris_ros.nodes.<name>``)."""
+    """One node of the pipeline: its name (= executable, = module ``osiris_ros.nodes.<name>``).
+
+    ``per_frame``: the node handles every camera frame (the time-critical path of a live run);
+    the others handle keyframes, which queue, and run at a lower CPU priority (:data:`STAGE_NICE`).
+    """
 
     name: str
     role: str
+    per_frame: bool = False
 
     @property
     def executable(self) -> str:
@@ -49,15 +54,21 @@ class NodeSpec:
 
 # In data-flow order; started in reverse so that every subscriber exists before its publisher talks.
 PIPELINE = (
-    NodeSpec("keyframe_node", "stereo visual odometry, keyframes"),
+    NodeSpec("keyframe_node", "stereo visual odometry, keyframes", per_frame=True),
     NodeSpec("depth_node", "depth of each keyframe"),
     NodeSpec("segmentation_node", "semantic classes of each keyframe"),
     NodeSpec("mapping_node", "mesh vertices, places"),
     NodeSpec("clustering_node", "plant objects"),
     NodeSpec("scene_graph_node", "scene graph: lines, rows, sections"),
 )
-PLAYER = NodeSpec("bag_player", "plays the bag")
+PLAYER = NodeSpec("bag_player", "plays the bag", per_frame=True)
 COMPOSED_EXECUTABLE = "composed"
+# Niceness added to the keyframe stages (depth, segmentation, mapping, clustering, scene graph): on a
+# machine with fewer cores than busy stages, the camera path (player, keyframe_node: every frame,
+# 15 per second, a short queue) gets the CPU first and the keyframe stages (a few per second, each
+# worth 100-300 ms of work) catch up from their queues in between, so a live run loses no frame
+# to a burst of keyframe work. Per process, or per node thread when composed (Linux nice is per thread).
+STAGE_NICE = 5
 
 # Backends of the perception nodes, as the nodes declare them. The product's own perception (what a
 # user runs on a real ZED bag) is the first of each preference list the node offers; ``ground_truth``
@@ -204,28 +215,39 @@ def options_from_arguments(arguments: dict[str, str]) -> RunOptions:
 @dataclass(frozen=True)
 class ProcessSpec:
     """One process to start: executable (``ros2 run osiris_ros <executable>``), module (``python -m``),
-    its own arguments (the node names of a composed process) and its node name (None if composed)."""
+    its own arguments (the node names of a composed process), its node name (None if composed) and
+    the niceness it starts with (``nice -n``)."""
 
     executable: str
     module: str
     arguments: tuple[str, ...] = ()
     name: str | None = None
+    nice: int = 0
 
     @property
     def label(self) -> str:
         return self.name or self.executable
 
+    @property
+    def prefix(self) -> str | None:
+        """The command prefix that starts it with its niceness (``ros2 launch``'s ``prefix``)."""
+        return f"nice -n {self.nice}" if self.nice else None
 
-def processes(composed: bool, with_player: bool = True, remote: tuple[str, ...] = ()) -> list[ProcessSpec]:
+
+def processes(composed: bool, with_player: bool = True, remote: tuple[str, ...] = (),
+              stage_nice: int = STAGE_NICE) -> list[ProcessSpec]:
     """The processes of a run, in start order: downstream nodes first (or the six composed in one
     process), the bag player last in its own process (it stands for the camera driver); no player
-    for a live camera; none for the ``remote`` nodes (they run on another host)."""
+    for a live camera; none for the ``remote`` nodes (they run on another host). Keyframe stages
+    get ``stage_nice`` (a composed process gives it to their threads: ``--stage-nice=N``)."""
     nodes = [n for n in reversed(PIPELINE) if n.name not in remote]
     if composed:
+        nice_arg = (f"--stage-nice={stage_nice}",) if stage_nice else ()
         specs = [ProcessSpec(COMPOSED_EXECUTABLE, f"{PACKAGE}.nodes.{COMPOSED_EXECUTABLE}",
-                             tuple(n.name for n in nodes))]
+                             (*(n.name for n in nodes), *nice_arg))]
     else:
-        specs = [ProcessSpec(n.executable, n.module, (), n.name) for n in nodes]
+        specs = [ProcessSpec(n.executable, n.module, (), n.name, 0 if n.per_frame else stage_nice)
+                 for n in nodes]
     if with_player:
         specs.append(ProcessSpec(PLAYER.executable, PLAYER.module, (), PLAYER.name))
     return specs

@@ -5,7 +5,9 @@ ROS-free: it reads the arrival times the launcher's monitor noted (stamp -> firs
 (:data:`osiris_ros.pipeline.STAGE_INPUTS` / ``STAGE_OUTPUTS``). A stage's input keyframes are the
 stamps that arrived on all its input topics; its output, the stamps on its output topic; its latency
 for one keyframe, the arrival of the output minus the latest arrival of its inputs (all measured in
-the monitor's process, so DDS delivery is included).
+the monitor's process, so DDS delivery is included). A keyframe a stage did not pass on was either
+*failed* (the stage hit an error on it, logged it and went on: its node counts these at shutdown,
+``errors``) or *lost* (no error: dropped by a queue or a join on the way).
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ ODOMETRY = "/osiris/odometry"
 
 @dataclass
 class StageReport:
-    """One stage of a run: keyframes in / out, lost, latency median and 95th percentile (ms)."""
+    """One stage of a run: keyframes in / out, not passed on (``lost``, of which ``failed`` on an
+    error the node logged), latency median and 95th percentile (ms), inputs skipped on an error."""
 
     stage: str
     n_in: int
@@ -30,21 +33,28 @@ class StageReport:
     lost: int
     latency_median_ms: float | None
     latency_p95_ms: float | None
+    errors: int = 0
+
+    @property
+    def failed(self) -> int:
+        """Keyframes not passed on that the stage's own errors account for."""
+        return min(self.errors, self.lost)
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        return {**asdict(self), "failed": self.failed}
 
 
 def stage_reports(times: Mapping[str, Mapping[int, float]],
                   inputs: Mapping[str, tuple[str, ...]] = STAGE_INPUTS,
                   outputs: Mapping[str, str] = STAGE_OUTPUTS, frames_total: int | None = None,
-                  ) -> list[StageReport]:
+                  errors: Mapping[str, int] | None = None) -> list[StageReport]:
     """Per-stage figures from first-arrival times (``times[topic][stamp_ns] = seconds``).
 
     keyframe_node's input is every camera frame (``frames_total``, the bag's, if given) and its output
     every keyframe; it loses a frame that gets no odometry; its latency is that of the odometry of each
-    frame (the camera frame to ``/osiris/odometry``).
+    frame (the camera frame to ``/osiris/odometry``). ``errors``: inputs each stage skipped on an error.
     """
+    errors = errors or {}
     reports = []
     for stage, topics in inputs.items():
         out_topic = outputs[stage]
@@ -69,16 +79,25 @@ def stage_reports(times: Mapping[str, Mapping[int, float]],
             stage, len(stamps_in), n_out, lost,
             round(float(np.median(ms)), 1) if len(ms) else None,
             round(float(np.percentile(ms, 95)), 1) if len(ms) else None,
+            int(errors.get(stage, 0)),
         ))
     return reports
 
 
 def starved(reports: list[StageReport]) -> str:
-    """One sentence: where keyframes were first lost, or that all reached the graph."""
+    """One sentence: where keyframes first failed (an error the stage logged) or were lost (no
+    error: a queue or a join dropped them), or that all reached the graph."""
     for r in reports:
-        if r.lost:
-            what = "frames without odometry" if r.stage == "keyframe_node" else "keyframes not passed on"
-            return f"{r.stage} lost {r.lost} of {r.n_in} ({what})"
+        if not r.lost:
+            continue
+        if r.stage == "keyframe_node":
+            return f"{r.stage} lost {r.lost} of {r.n_in} (frames without odometry)"
+        parts = []
+        if r.failed:
+            parts.append(f"failed on {r.failed} of {r.n_in} keyframes (errors: logs/{r.stage}.log)")
+        if r.lost - r.failed:
+            parts.append(f"lost {r.lost - r.failed} of {r.n_in} (keyframes not passed on, no error)")
+        return f"{r.stage} " + "; ".join(parts)
     slow = max((r for r in reports if r.latency_median_ms is not None),
                key=lambda r: r.latency_median_ms, default=None)
     tail = f"; slowest stage {slow.stage} ({slow.latency_median_ms:.0f} ms median)" if slow else ""
@@ -97,10 +116,11 @@ def end_to_end_ms(times: Mapping[str, Mapping[int, float]], frames: str = "frame
 
 def format_table(reports: list[StageReport]) -> str:
     """The per-stage table as fixed-width text."""
-    head = f"{'stage':<18} {'in':>5} {'out':>5} {'lost':>5} {'median ms':>10} {'p95 ms':>8}"
+    head = (f"{'stage':<18} {'in':>5} {'out':>5} {'failed':>6} {'lost':>5} {'median ms':>10} {'p95 ms':>8}")
     rows = [head, "-" * len(head)]
     for r in reports:
         med = "-" if r.latency_median_ms is None else f"{r.latency_median_ms:.0f}"
         p95 = "-" if r.latency_p95_ms is None else f"{r.latency_p95_ms:.0f}"
-        rows.append(f"{r.stage:<18} {r.n_in:>5} {r.n_out:>5} {r.lost:>5} {med:>10} {p95:>8}")
+        rows.append(f"{r.stage:<18} {r.n_in:>5} {r.n_out:>5} {r.failed:>6} {r.lost - r.failed:>5} "
+                    f"{med:>10} {p95:>8}")
     return "\n".join(rows)

@@ -190,4 +190,8 @@ def test_scene_graph_node_serves_late_joiners_saves_and_survives_bad_json(ros_co
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=20) == 0
     assert json_io.load(save) == graph  # written again on shutdown
+    # the three bad inputs are counted at shutdown, the line the launcher's summary reads
+    from osiris_ros.launching import skipped_inputs
+
+    assert skipped_inputs(proc.log_path.parent) == {"scene_graph_node": 3}, proc.log()[-600:]
     node.destroy_node()

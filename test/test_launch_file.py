@@ -42,6 +42,7 @@ def test_launch_file_builds_its_nodes_from_the_pipeline_description():
     assert kw["executable"] == "spec.executable" and kw["name"] == "spec.name"
     assert kw["arguments"] == "list(spec.arguments)"
     assert kw["parameters"] == "files"
+    assert kw["prefix"] == "spec.prefix"  # the keyframe stages' niceness
     loops = [n for n in ast.walk(tree) if isinstance(n, ast.For) and nodes[0] in ast.walk(n)]
     assert loops and _source(loops[0].iter) == "specs"
     assigns = {_source(a.targets[0]): _source(a.value) for a in ast.walk(tree) if isinstance(a, ast.Assign)}
@@ -65,7 +66,13 @@ def test_every_process_is_an_installed_executable_and_a_node_module():
             assert table[spec.executable] == f"{spec.module}:main"
             assert callable(importlib.import_module(spec.module).main)
     composed = pipeline.processes(True)
-    assert len(composed) == 2 and set(composed[0].arguments) == {n.name for n in pipeline.PIPELINE}
+    assert len(composed) == 2 and {a for a in composed[0].arguments if not a.startswith("-")} == {
+        n.name for n in pipeline.PIPELINE}
+    assert f"--stage-nice={pipeline.STAGE_NICE}" in composed[0].arguments
+    separate = {s.name: s for s in pipeline.processes(False)}  # the camera path first, keyframe stages after
+    assert separate["keyframe_node"].nice == separate["bag_player"].nice == 0
+    assert {separate[n.name].nice for n in pipeline.PIPELINE[1:]} == {pipeline.STAGE_NICE}
+    assert separate["depth_node"].prefix == f"nice -n {pipeline.STAGE_NICE}"
     for composed in (False, True):  # the bag plays last, in its own process (the camera driver)
         assert pipeline.processes(composed)[-1].name == "bag_player"
         assert pipeline.processes(composed, with_player=False)[-1].name != "bag_player"

@@ -20,8 +20,10 @@ so that a node can save what it has built (e.g. the scene graph) before the proc
 from __future__ import annotations
 
 import array
+import os
 import re
 import sys
+import threading
 import traceback
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -52,6 +54,9 @@ ROS_TYPES = {
     "float[]": Parameter.Type.DOUBLE_ARRAY,
     "str[]": Parameter.Type.STRING_ARRAY,
 }
+
+
+SKIPPED_LINE = "inputs skipped after an error:"  # the shutdown line that counts them
 
 
 class StartupError(ValueError):
@@ -281,11 +286,16 @@ def run_node(node_cls: type[OsirisNode], args: Sequence[str] | None = None) -> N
     run_nodes([node_cls], args)
 
 
-def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | None = None) -> None:
-    """Run several nodes composed in one process on one executor (see ``composed.py``).
+def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | None = None,
+              nice: Sequence[int] = ()) -> None:
+    """Run several nodes composed in one process (see ``composed.py``).
 
-    Spins until SIGINT/SIGTERM or until any node requests a stop; every node's
-    :meth:`OsirisNode.on_shutdown` is called once, even if another one fails.
+    One node spins in the main thread; several spin each on an executor of its own in a thread
+    of its own, so that a node busy with one keyframe does not hold up the others (OpenCV, numpy,
+    onnxruntime and open3d release the GIL while they compute) and each node's callbacks stay
+    serialised, as in a process of its own. ``nice[i]`` is added to node i's thread niceness
+    (Linux: niceness is per thread). Spins until SIGINT/SIGTERM or until any node requests a stop;
+    every node's :meth:`OsirisNode.on_shutdown` is called once, even if another one fails.
     """
     argv = list(sys.argv if args is None else args)
     if _help_requested(argv):
@@ -295,7 +305,7 @@ def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | No
         return
     rclpy.init(args=argv)
     nodes: list[OsirisNode] = []
-    executor = SingleThreadedExecutor()
+    executors: list[SingleThreadedExecutor] = []
     exit_code = 0
     try:
         for cls in node_classes:
@@ -307,12 +317,16 @@ def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | No
                 print(text, file=sys.stderr, flush=True)
                 exit_code = 2
                 break
-            executor.add_node(nodes[-1])
+            executors.append(SingleThreadedExecutor())
+            executors[-1].add_node(nodes[-1])
             nodes[-1].get_logger().info("ready")
             if nodes[-1].ANNOUNCE_READY:
                 nodes[-1].start_ready_announcement()
-        while not exit_code and rclpy.ok() and not any(n.stop_requested for n in nodes):
-            executor.spin_once(timeout_sec=0.1)
+        if not exit_code and len(nodes) == 1:
+            while rclpy.ok() and not nodes[0].stop_requested:
+                executors[0].spin_once(timeout_sec=0.1)
+        elif not exit_code:
+            exit_code = _spin_threads(nodes, executors, list(nice))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:  # a run-time error outside every guard (a bug): say so, with its traceback
@@ -323,13 +337,60 @@ def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | No
             print(f"run-time error in {names}:\n{traceback.format_exc()}", file=sys.stderr)
             exit_code = 1
     finally:
-        for node in nodes:
+        for node, executor in zip(nodes, executors, strict=False):
             _shutdown(node, executor)
-        executor.shutdown()
+            executor.shutdown()
         rclpy.try_shutdown()
     exit_code = max([exit_code, *(n.exit_code for n in nodes)])
     if exit_code:
         sys.exit(exit_code)
+
+
+def _add_thread_niceness(increment: int) -> None:
+    """Lower the calling thread's CPU priority by ``increment`` (Linux; elsewhere: nothing)."""
+    if increment <= 0 or not sys.platform.startswith("linux"):
+        return
+    tid = threading.get_native_id()
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, min(os.getpriority(os.PRIO_PROCESS, tid) + increment, 19))
+    except OSError:
+        pass
+
+
+def _spin_threads(nodes: Sequence[OsirisNode], executors: Sequence[SingleThreadedExecutor],
+                  nice: Sequence[int]) -> int:
+    """Spin each node on its executor in a thread of its own until a signal, a stop request or an
+    error in one of them (then stop all); the exit code (1 after an error)."""
+    stop, errors = threading.Event(), []
+
+    def spin(node: OsirisNode, executor: SingleThreadedExecutor, increment: int) -> None:
+        _add_thread_niceness(increment)
+        try:
+            while rclpy.ok() and not stop.is_set() and not node.stop_requested:
+                executor.spin_once(timeout_sec=0.1)
+        except ExternalShutdownException:
+            pass
+        except Exception:  # noqa: BLE001 - a bug outside every guard: reported by the main thread
+            if rclpy.ok():
+                errors.append(f"run-time error in {node.get_name()}:\n{traceback.format_exc()}")
+        finally:
+            stop.set()
+
+    threads = [threading.Thread(target=spin, args=(n, e, nice[i] if i < len(nice) else 0),
+                                name=n.get_name(), daemon=True)
+               for i, (n, e) in enumerate(zip(nodes, executors, strict=True))]
+    for t in threads:
+        t.start()
+    try:
+        while not stop.wait(0.1) and rclpy.ok():
+            pass
+    finally:
+        stop.set()
+        for t in threads:
+            t.join()
+    for text in errors:
+        print(text, file=sys.stderr)
+    return 1 if errors else 0
 
 
 def _shutdown(node: OsirisNode, executor: SingleThreadedExecutor) -> None:
@@ -337,6 +398,9 @@ def _shutdown(node: OsirisNode, executor: SingleThreadedExecutor) -> None:
         node.get_logger().info("shutting down")
     else:  # a signal shut the context down: rosout is gone, stderr is not
         print(f"[{node.get_name()}] shutting down on signal", file=sys.stderr)
+    if node.skipped:  # one line the launcher counts (launching.skipped_inputs): failed, not lost
+        kinds = "; ".join(f"{where}: {exc} x{n}" for (where, exc, _), n in node.skipped.most_common(3))
+        print(f"[{node.get_name()}] {SKIPPED_LINE} {sum(node.skipped.values())} ({kinds})", flush=True)
     try:
         node.on_shutdown()
     except Exception:  # noqa: BLE001 - one node's failed save must not keep the others from theirs

@@ -1,7 +1,10 @@
 """QoS profiles of every Osiris topic, in one place.
 
 - sensor input (camera images, CameraInfo): BEST_EFFORT by default like the ZED driver, or RELIABLE
-  (parameter ``reliable_sensors``), which lock-step bag replay needs so that no frame is dropped;
+  (parameter ``reliable_sensors``), which lock-step bag replay needs so that no frame is dropped; a
+  history of :data:`SENSOR_DEPTH` frames (2 s of a 15 Hz camera), so that a subscriber busy with a
+  keyframe, or starved of CPU for a moment, catches up instead of dropping frames (rclcpp's
+  SensorDataQoS keeps 5: a third of a second, which a 2-core robot computer often exceeds);
 - pipeline streams (keyframes, depth, semantics, vertices): RELIABLE, volatile;
 - places and objects: RELIABLE + TRANSIENT_LOCAL with a history (``history_qos``), so that a
   restarted scene_graph_node receives the updates it missed while it was down;
@@ -28,7 +31,10 @@ def _keep_last(depth: int, reliable: bool, durable: bool) -> QoSProfile:
     )
 
 
-def sensor_qos(reliable: bool = False, depth: int = 5) -> QoSProfile:
+SENSOR_DEPTH = 30
+
+
+def sensor_qos(reliable: bool = False, depth: int = SENSOR_DEPTH) -> QoSProfile:
     """QoS for camera streams; best-effort unless ``reliable``."""
     return _keep_last(depth, reliable, durable=False)
 
