@@ -37,14 +37,14 @@ import numpy as np  # noqa: E402
 
 from osiris_ros.eval import metrics  # noqa: E402
 from osiris_ros.eval.mapping import DEPTH_SOURCES, VisiblePlants, keyframes, mesh_accuracy  # noqa: E402
-from osiris_ros.eval.observed import observed_truth  # noqa: E402
+from osiris_ros.eval.observed import FinalVertices, observed_truth  # noqa: E402
 from osiris_ros.eval.paths import path_metrics  # noqa: E402
 from osiris_ros.graph import json_io  # noqa: E402
 from osiris_ros.graph.updater import SceneGraphUpdater  # noqa: E402
 from osiris_ros.mapping.mapper import Mapper, MapperConfig  # noqa: E402
 from osiris_ros.mapping.tsdf import TsdfConfig  # noqa: E402
 from osiris_ros.objects import messages  # noqa: E402
-from osiris_ros.objects.clustering import ObjectSegmenter  # noqa: E402
+from osiris_ros.objects.clustering import ClusteringConfig, ObjectSegmenter  # noqa: E402
 from osiris_ros.perception.sim_truth import SimulatorTruth  # noqa: E402
 from osiris_ros.semantics import CLASSES, PRODUCE_IDS  # noqa: E402
 
@@ -90,9 +90,10 @@ def main() -> int:
     farm = SimulatorTruth(run / "farm").farm
     truth_doc = json.loads((run / "ground_truth.json").read_text())
     visible = VisiblePlants(config.tsdf.voxel_size, config.tsdf.max_depth)
-    segmenter = ObjectSegmenter() if not args.no_scene else None
+    clustering = ClusteringConfig(vertex_spacing=config.tsdf.voxel_size)  # areas at this mesh's spacing
+    segmenter = None if args.no_scene else ObjectSegmenter(clustering)
     updater = SceneGraphUpdater() if not args.no_scene else None
-    produce_seen: dict[int, np.ndarray] = {}
+    final = FinalVertices()
     times: dict[str, list[float]] = {}
     places = []
     trajectory_xy: list[np.ndarray] = []
@@ -114,8 +115,7 @@ def main() -> int:
                 updater.update(kf.stamp_ns, update.places, messages.from_update(obj, kf.stamp_ns))
             except (IndexError, ValueError) as exc:  # a failure of the reasoning is reported, not fatal
                 scene_errors.append(f"keyframe {kf.stamp_ns}: {type(exc).__name__}: {exc}")
-        prod = np.isin(v.labels, list(PRODUCE_IDS))
-        produce_seen.update(zip(v.ids[prod].tolist(), v.points[prod], strict=True))
+        final.add(v.ids, v.points, v.labels)
         last_stamp = kf.stamp_ns
         n += 1
     mesh = mapper.full_mesh()
@@ -137,8 +137,7 @@ def main() -> int:
                             "node_updates_published": len(places)}
     if updater is not None:
         graph_doc = json_io.to_json(updater.graph, stamp_ns=last_stamp)
-        seen = np.array(list(produce_seen.values()), dtype=np.float64).reshape(-1, 3)
-        observed = observed_truth(truth_doc, seen, segmenter.config.min_cluster_size,
+        observed = observed_truth(truth_doc, final.points(PRODUCE_IDS), segmenter.config.min_vertices,
                                   updater.config.farm.min_line_plants)
         scores = metrics.evaluate(graph_doc, observed, RADIUS_M)
         summary["scene_observed"] = {k: scores[k] for k in ("objects", "lines", "rows")}

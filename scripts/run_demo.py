@@ -34,20 +34,23 @@ import numpy as np  # noqa: E402
 from msg_adapters.clouds import pointcloud2_to_array  # noqa: E402
 from msg_adapters.poses import odometry_to_matrix  # noqa: E402
 from msg_adapters.stamps import stamp_to_ns  # noqa: E402
-from osiris_ros import pipeline  # noqa: E402
+from osiris_ros import pipeline, settings  # noqa: E402
 from osiris_ros.eval import metrics  # noqa: E402
-from osiris_ros.eval.observed import observed_truth  # noqa: E402
+from osiris_ros.eval.observed import FinalVertices, observed_truth  # noqa: E402
 from osiris_ros.eval.trajectory import trajectory_errors  # noqa: E402
 from osiris_ros.graph.scene_graph import Layer  # noqa: E402
+from osiris_ros.graph.updater import UpdaterConfig  # noqa: E402
 from osiris_ros.launching import PipelineError  # noqa: E402
+from osiris_ros.objects.clustering import ClusteringConfig  # noqa: E402
 from osiris_ros.odometry.offline import ground_truth as ground_truth_trajectory  # noqa: E402
 from osiris_ros.playback.bag_source import BagSource  # noqa: E402
 from osiris_ros.semantics import PRODUCE_IDS  # noqa: E402
 from osiris_ros.viz.run_outputs import make_outputs  # noqa: E402
 
 RADIUS_M = 0.5  # the paper's match radius for plants
-MIN_OBJECT_VERTICES = 40  # clustering_node's min_cluster_size: a plant seen by fewer cannot be found
-MIN_LINE_PLANTS = 4  # scene_graph_node's farm.min_line_plants: a line needs that many plants
+# What counts as observed follows the run's own parameters (its params files): clustering_node's
+# smallest plant (min_plant_area at vertex_spacing, ClusteringConfig.min_vertices) and
+# scene_graph_node's farm.min_line_plants (osiris_ros/eval/observed.py).
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -101,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     summary = {"depth_backend": args.depth, "semantics_backend": args.semantics,
                "mode": "lock-step" if args.lockstep else f"rate {args.rate:g}", "composed": args.composed,
                "odometry_frames": result.odometry_frames, "frames": result.frames_in_bag}
-    summary.update(evaluate(result.graph_path, data, result.results_bag))
+    params = [Path(args.params or pipeline.default_params_file()), out / "launch_params.yaml"]
+    summary.update(evaluate(result.graph_path, data, result.results_bag, params))
     summary["timing_s"] = {"demo_data": round(t_data, 1), "pipeline": round(result.wall_s, 1),
                            "bag_played": round(result.play_s, 1),
                            "evaluation": round(time.monotonic() - t_eval, 1),
@@ -121,8 +125,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def results_from_bag(bag_path: Path) -> tuple[list[tuple[int, np.ndarray]], np.ndarray]:
-    """The run's odometry (stamp, 4x4) and its produce-labelled mesh vertices, from the results bag."""
-    odometry, produce = [], []
+    """The run's odometry (stamp, 4x4) and its produce-labelled mesh vertices (final state of each
+    vertex, once), from the results bag."""
+    odometry, vertices = [], FinalVertices()
     with BagSource(bag_path) as bag:
         for m in bag.messages(["/osiris/odometry", "/osiris/mesh/updated_vertices"]):
             msg = bag.deserialize(m.cdr, m.msgtype)
@@ -130,10 +135,31 @@ def results_from_bag(bag_path: Path) -> tuple[list[tuple[int, np.ndarray]], np.n
                 odometry.append((stamp_to_ns(msg.header.stamp), odometry_to_matrix(msg)))
             else:
                 cloud = pointcloud2_to_array(msg)
-                keep = np.isin(cloud["label"], list(PRODUCE_IDS))
-                produce.append(np.stack([cloud[a][keep] for a in "xyz"], axis=1))
+                vertices.add(cloud["id"], np.stack([cloud[a] for a in "xyz"], axis=1), cloud["label"])
     odometry.sort(key=lambda item: item[0])
-    return odometry, (np.concatenate(produce) if produce else np.zeros((0, 3)))
+    return odometry, vertices.points(PRODUCE_IDS)
+
+
+def node_config(config_cls: type, node: str, params_files: list[Path]):
+    """``config_cls`` as ``node`` built it from the run's params files (later files win)."""
+    import yaml
+
+    values: dict = {}
+
+    def flatten(d: dict, prefix: str = "") -> None:
+        for k, v in d.items():
+            if isinstance(v, dict):
+                flatten(v, f"{prefix}{k}.")
+            else:
+                values[f"{prefix}{k}"] = v
+
+    for path in params_files:
+        doc = yaml.safe_load(path.read_text()) if path.is_file() else None
+        for key, body in (doc or {}).items():
+            if key.split("/")[-1] == node:
+                flatten((body or {}).get("ros__parameters", {}))
+    known = {p.name for p in settings.parameters(config_cls)}
+    return settings.build(config_cls, {k: v for k, v in values.items() if k in known})
 
 
 def outputs_text(out: Path) -> str:
@@ -183,12 +209,14 @@ def evaluation_text(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def evaluate(graph_path: Path, data: Path, results_bag: Path) -> dict:
+def evaluate(graph_path: Path, data: Path, results_bag: Path, params_files: list[Path]) -> dict:
     """The paper's metrics over the observed plants and the whole farm, and the odometry's ATE."""
     odometry, produce = results_from_bag(results_bag)
     graph_doc = json.loads(graph_path.read_text())
     truth = json.loads((data / "ground_truth.json").read_text())
-    observed = observed_truth(truth, produce, MIN_OBJECT_VERTICES, MIN_LINE_PLANTS)
+    clustering = node_config(ClusteringConfig, "clustering_node", params_files)
+    farm = node_config(UpdaterConfig, "scene_graph_node", params_files).farm
+    observed = observed_truth(truth, produce, clustering.min_vertices, farm.min_line_plants)
     layers = [n["layer"] for n in graph_doc["nodes"]]
     counts = {layer.name.lower(): layers.count(int(layer)) for layer in Layer}
     with BagSource(data / "bag") as bag:

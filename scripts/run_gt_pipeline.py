@@ -14,8 +14,9 @@ From a farm run directory (``scripts/make_farm_bag.py`` output: ``bag/``, ``farm
    scene_graph_node's core);
 4. saves ``scene_graph.json`` and prints the paper's metrics against ``ground_truth.json``
    (``osiris_ros/eval/metrics.py``) twice: over the plants the camera observed -- those with at
-   least ``min_cluster_size`` produce vertices inside their true bounding box, fewer cannot form an
-   object by construction -- and over every plant of the farm (a short drive sees part of it).
+   least the clustering's smallest plant (``min_plant_area``) of produce vertices inside their true
+   box, fewer cannot form an object by construction -- and over every plant of the farm (a short
+   drive sees part of it).
 
 The last line printed is a JSON summary (metrics, layer counts, per-keyframe timings).
 
@@ -37,7 +38,7 @@ import numpy as np  # noqa: E402
 from msg_adapters.poses import odometry_to_matrix, pose_stamped_to_matrix  # noqa: E402
 from msg_adapters.stamps import stamp_to_ns  # noqa: E402
 from osiris_ros.eval.metrics import evaluate  # noqa: E402
-from osiris_ros.eval.observed import observed_truth  # noqa: E402
+from osiris_ros.eval.observed import FinalVertices, observed_truth  # noqa: E402
 from osiris_ros.graph import json_io  # noqa: E402
 from osiris_ros.graph.scene_graph import Layer  # noqa: E402
 from osiris_ros.graph.updater import SceneGraphUpdater  # noqa: E402
@@ -105,11 +106,12 @@ def main() -> None:
     )
     vmap = VoxelVertexMap(VoxelVerticesConfig(a.voxel_size, a.max_depth, a.stride))
     segmenter = ObjectSegmenter(
-        ClusteringConfig(cluster_tolerance=a.cluster_tolerance, plant_separation=a.plant_separation)
+        ClusteringConfig(cluster_tolerance=a.cluster_tolerance, plant_separation=a.plant_separation,
+                         vertex_spacing=a.voxel_size)
     )
     updater = SceneGraphUpdater()
     t_render, t_cluster, t_graph, n_vertices = [], [], [], []
-    produce: dict[int, np.ndarray] = {}  # vertex id -> position of every produce vertex seen
+    final = FinalVertices()  # last state of every vertex
     for stamp_ns, T_odom_cam in keyframes:  # noqa: N806
         t0 = time.perf_counter()
         depth, labels = truth.render(T_odom_cam, farm.camera)
@@ -123,16 +125,15 @@ def main() -> None:
         t_cluster.append(t2 - t1)
         t_graph.append(t3 - t2)
         n_vertices.append(len(vertices.ids))
-        is_produce = np.isin(vertices.labels, list(segmenter.config.produce_labels))
-        produce.update(zip(vertices.ids[is_produce].tolist(), vertices.points[is_produce], strict=True))
+        final.add(vertices.ids, vertices.points, vertices.labels)
 
     out = a.out or a.run / "scene_graph.json"
     graph = updater.graph
     json_io.save(graph, out, stamp_ns=keyframes[-1][0])
     truth_doc = json.loads((a.run / "ground_truth.json").read_text())
     graph_doc = json_io.to_json(graph)
-    seen = np.array(list(produce.values()), dtype=np.float64).reshape(-1, 3)
-    observed = observed_truth(truth_doc, seen, segmenter.config.min_cluster_size,
+    seen = final.points(segmenter.config.produce_labels)
+    observed = observed_truth(truth_doc, seen, segmenter.config.min_vertices,
                               updater.config.farm.min_line_plants)
     scores = evaluate(graph_doc, observed, a.radius)
     scores_all = evaluate(graph_doc, truth_doc, a.radius)

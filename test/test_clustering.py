@@ -1,6 +1,7 @@
 """Euclidean clustering of produce vertices and Hydra-style merging across keyframes (III-C)."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from osiris_ros.objects.clustering import (
     euclidean_cluster_labels,
     extract_clusters,
     split_plants,
+    vertices_for_area,
 )
 from osiris_ros.objects.objects import VertexSet
 
@@ -81,15 +83,44 @@ def test_cluster_tolerance_is_the_joining_distance():
     assert len(extract_clusters(p, lab, ids, ClusteringConfig(cluster_tolerance=0.22))) == 2
 
 
-def test_min_and_max_cluster_size():
+def test_min_and_max_plant_area():
+    # 600 vertices per bush, 10 on the stray one; at 0.05 m spacing 1.5 vertices per 0.0025 m²
     p, lab, ids = stack([*line_of_bushes(2), bush((5, 0, 0.5), n=10, seed=3)])
-    assert len(extract_clusters(p, lab, ids, ClusteringConfig(min_cluster_size=20))) == 2
-    assert len(extract_clusters(p, lab, ids, ClusteringConfig(min_cluster_size=5))) == 3
-    assert len(extract_clusters(p, lab, ids, ClusteringConfig(min_cluster_size=5, max_cluster_size=100))) == 1
-    with pytest.raises(ValueError, match="min_cluster_size"):
-        ClusteringConfig(min_cluster_size=50, max_cluster_size=10)
+    cfg = ClusteringConfig(vertex_spacing=0.05, min_plant_area=20 * 0.0025 / 1.5)
+    assert cfg.min_vertices == 20
+    assert len(extract_clusters(p, lab, ids, cfg)) == 2
+    assert len(extract_clusters(p, lab, ids, replace(cfg, min_plant_area=5 * 0.0025 / 1.5))) == 3
+    small = replace(cfg, min_plant_area=5 * 0.0025 / 1.5, max_plant_area=100 * 0.0025 / 1.5)
+    assert len(extract_clusters(p, lab, ids, small)) == 1
+    with pytest.raises(ValueError, match="max_plant_area"):
+        ClusteringConfig(min_plant_area=0.5, max_plant_area=0.2)
     with pytest.raises(ValueError, match="cluster_tolerance"):
         ClusteringConfig(cluster_tolerance=0.0)
+    with pytest.raises(ValueError, match="vertex_spacing"):
+        vertices_for_area(0.1, 0.0)
+
+
+def sphere_mesh_vertices(radius: float, voxel: float) -> np.ndarray:
+    """Vertices of the marching-cubes mesh (as mapping/mesh.py makes it) of a sphere's distance field."""
+    from skimage.measure import marching_cubes
+
+    g = np.arange(-1.0, 1.0 + voxel / 2, voxel)
+    x, y, z = np.meshgrid(g, g, g, indexing="ij")
+    verts, *_ = marching_cubes(np.sqrt(x**2 + y**2 + z**2) - radius, 0.0, spacing=(voxel,) * 3)
+    return verts
+
+
+@pytest.mark.parametrize("voxel", [0.05, 0.1])
+def test_plant_area_means_the_same_surface_at_any_voxel_size(voxel):
+    # a 0.8 m sphere (8.0 m²) meshed at 5 and 10 cm: the vertex count stands for its area within 5 %
+    verts = sphere_mesh_vertices(0.8, voxel)
+    area = 4 * np.pi * 0.8**2
+    assert len(verts) == pytest.approx(vertices_for_area(area, voxel), rel=0.05)
+    # the same physical minimum keeps the sphere at both sizes and drops it just above its area
+    lab, ids = np.full(len(verts), PLANT), np.arange(len(verts))
+    cfg = ClusteringConfig(vertex_spacing=voxel, min_plant_area=0.9 * area)
+    assert len(extract_clusters(verts, lab, ids, cfg)) == 1
+    assert extract_clusters(verts, lab, ids, replace(cfg, min_plant_area=1.1 * area)) == []
 
 
 def test_merge_across_overlapping_keyframes_keeps_ids_stable():
@@ -114,7 +145,9 @@ def test_merge_across_overlapping_keyframes_keeps_ids_stable():
 
 
 def test_bridging_cluster_merges_objects_into_oldest_id():
-    seg = ObjectSegmenter(ClusteringConfig(cluster_tolerance=0.1, plant_separation=0.0, min_cluster_size=10))
+    cfg = ClusteringConfig(cluster_tolerance=0.1, plant_separation=0.0, vertex_spacing=0.05,
+                           min_plant_area=10 * 0.0025 / 1.5)
+    seg = ObjectSegmenter(cfg)
     hedge = np.stack([np.arange(0, 3, 0.05), np.zeros(60), np.full(60, 0.5)], axis=1)
     left, mid, right = hedge[:20], hedge[20:40], hedge[40:]
     seg.process(*stack([left]), stamp_ns=1)
@@ -141,10 +174,16 @@ def hedge(xs, tops, **kw):
     return [canopy(x, t, seed=i, **kw) for i, (x, t) in enumerate(zip(xs, tops, strict=True))]
 
 
-def test_touching_canopies_are_split_at_their_tops():
-    parts = hedge([0.0, 0.8, 1.7], [1.2, 1.5, 1.1])
+@pytest.mark.parametrize(
+    ("tops", "smoothing"),
+    # the 1.2 m bush's top is lower than its 1.5 m neighbour's flank 0.3 m away: a shoulder only the
+    # raw height model resolves; with the default smoothing its top must stand out a little more
+    [([1.2, 1.5, 1.1], 0.0), ([1.3, 1.5, 1.2], ClusteringConfig().crown_smoothing)],
+)
+def test_touching_canopies_are_split_at_their_tops(tops, smoothing):
+    parts = hedge([0.0, 0.8, 1.7], tops)
     pts, lab, ids = stack(parts)
-    cfg = ClusteringConfig(plant_separation=0.35)
+    cfg = ClusteringConfig(plant_separation=0.35, crown_smoothing=smoothing)
     (cluster,) = extract_clusters(pts, lab, ids, cfg)  # one Euclidean cluster: the canopies touch
     seg = split_plants(cluster.points, cfg)
     assert sorted(np.bincount(seg) > 500) == [True, True, True]
@@ -155,6 +194,22 @@ def test_touching_canopies_are_split_at_their_tops():
     assert np.unique(split_plants(parts[1], cfg)).tolist() == [0]
     off = ClusteringConfig(plant_separation=0.0)
     assert len(ObjectSegmenter(off).process(pts, lab, ids, stamp_ns=1).updated) == 1
+
+
+def test_a_noisy_lumpy_crown_stays_one_plant():
+    # one 1 m bush with two 10 cm lumps 0.45 m apart and 5 cm of height noise (stereo): the smoothed
+    # height model keeps it whole in every draw, the raw one splits it in some
+    base = canopy(0.0, 1.3, half_width=0.5, n=3000, seed=4)
+    parts = {0.0: [], ClusteringConfig().crown_smoothing: []}
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        p = base + np.c_[np.zeros((len(base), 2)), rng.normal(0, 0.05, len(base))]
+        for c in ([0.0, -0.22], [0.0, 0.23]):
+            p[:, 2] += 0.1 * np.exp(-((np.linalg.norm(p[:, :2] - c, axis=1) / 0.1) ** 2))
+        for sigma, counts in parts.items():
+            counts.append(len(np.unique(split_plants(p, ClusteringConfig(crown_smoothing=sigma)))))
+    assert parts[ClusteringConfig().crown_smoothing] == [1] * 10
+    assert max(parts[0.0]) > 1
 
 
 def test_hedge_seen_in_sliding_windows_keeps_plant_ids():
@@ -182,7 +237,7 @@ def test_hedge_seen_in_sliding_windows_keeps_plant_ids():
 
 
 def test_relabelled_vertices_leave_their_object():
-    seg = ObjectSegmenter(ClusteringConfig(min_cluster_size=20))
+    seg = ObjectSegmenter(ClusteringConfig(vertex_spacing=0.05, min_plant_area=20 * 0.0025 / 1.5))
     pts, lab, ids = stack(line_of_bushes(2))
     seg.process(pts, lab, ids, stamp_ns=1)
     # all of bush 1 and 100 vertices of bush 0 are now seen as soil
@@ -241,3 +296,17 @@ def test_objects_json_roundtrip_and_bad_input():
     bad = dict(doc, objects=[dict(doc["objects"][0], centroid=[0, "x", 1])])
     with pytest.raises(ValueError, match="centroid"):
         messages.from_json(json.dumps(bad))
+
+
+def test_vertex_spacing_is_the_mapping_voxel_size():
+    # the plant areas are converted with the mesh's spacing: the shipped parameters must agree
+    import yaml
+
+    from osiris_ros import paths
+    from osiris_ros.mapping.tsdf import TsdfConfig
+
+    assert ClusteringConfig().vertex_spacing == TsdfConfig().voxel_size
+    doc = yaml.safe_load(paths.config_path("osiris.yaml").read_text())
+    clustering = doc["/**/clustering_node"]["ros__parameters"]
+    mapping = doc["/**/mapping_node"]["ros__parameters"]
+    assert clustering["vertex_spacing"] == mapping["tsdf"]["voxel_size"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from osiris_ros.eval.observed import observed_truth
+from osiris_ros.eval.observed import FinalVertices, observed_truth
 
 
 def _truth() -> dict:
@@ -32,3 +32,63 @@ def test_only_well_seen_plants_lines_and_their_rows_remain() -> None:
 def test_nothing_seen_leaves_an_empty_truth() -> None:
     observed = observed_truth(_truth(), np.zeros((0, 3)), min_vertices=40, min_line_plants=4)
     assert observed["plants"] == observed["lines"] == observed["rows"] == observed["sections"] == []
+
+
+def test_a_plant_of_an_unobserved_line_is_on_no_line() -> None:
+    # plants 0..4 observed (line 0) and plant 5 alone of line 1: line 1 is not observed, so plant 5
+    # must not stand for a one-plant line that lowers line recall
+    pts = [np.tile([i, 0.0, 0.5], (50, 1)) for i in range(6)]
+    observed = observed_truth(_truth(), np.concatenate(pts), min_vertices=40, min_line_plants=4)
+    lines = metrics_lines(observed)
+    assert lines == {0: {0, 1, 2, 3, 4}}
+    assert [p["line"] for p in observed["plants"]] == [0, 0, 0, 0, 0, None]
+
+
+def metrics_lines(doc: dict) -> dict:
+    from osiris_ros.eval.ground_truth import from_dict
+
+    return {k: v for k, v in from_dict(doc).lines.items() if v}
+
+
+def test_final_vertices_count_each_vertex_once_in_its_last_state() -> None:
+    final = FinalVertices()
+    final.add([1, 2, 3], [[0, 0, 0], [1, 0, 0], [2, 0, 0]], [3, 3, 1])
+    final.add([1, 2], [[0, 0, 0.01], [1, 0, 0]], [3, 0])  # 1 seen again (moved), 2 left the surface
+    final.add([3], [[2, 0, 0]], [4])  # 3 relabelled fruit
+    np.testing.assert_allclose(final.points([3, 4]), [[0, 0, 0.01], [2, 0, 0]])
+    assert final.points([5]).shape == (0, 3)
+
+
+def test_observed_rule_is_the_clustering_minimum_at_any_voxel_size() -> None:
+    # the same 0.3 m x 0.3 m patch of one plant, meshed at 5 and at 10 cm: observed at both sizes with
+    # a 0.05 m² minimum, at neither with 0.2 m²
+    from osiris_ros.objects.clustering import ClusteringConfig
+
+    for voxel in (0.05, 0.1):
+        g = np.arange(-0.15, 0.15, voxel / 1.5 ** 0.5)  # 1.5 vertices per voxel face
+        x, z = np.meshgrid(g, g)
+        patch = np.stack([x.ravel(), np.zeros(x.size), 0.5 + z.ravel()], axis=1)
+        for area, seen in ((0.05, [0]), (0.2, [])):
+            cfg = ClusteringConfig(vertex_spacing=voxel, min_plant_area=area)
+            observed = observed_truth(_truth(), patch, cfg.min_vertices, min_line_plants=4)
+            assert [p["id"] for p in observed["plants"]] == seen, (voxel, area)
+
+
+def test_demo_scores_with_the_clustering_minimum_the_run_used(tmp_path) -> None:
+    # scripts/run_demo.py reads the run's params files (main, then the run's overrides) for the rule
+    import importlib.util
+    from pathlib import Path
+
+    from osiris_ros import paths
+    from osiris_ros.objects.clustering import ClusteringConfig
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("run_demo_script", root / "scripts" / "run_demo.py")
+    run_demo = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(run_demo)
+    override = tmp_path / "launch_params.yaml"
+    override.write_text("/**/clustering_node:\n  ros__parameters:\n    min_plant_area: 0.3\n")
+    main = paths.config_path("osiris.yaml")
+    assert run_demo.node_config(ClusteringConfig, "clustering_node", [main]) == ClusteringConfig()
+    cfg = run_demo.node_config(ClusteringConfig, "clustering_node", [main, override])
+    assert cfg.min_plant_area == 0.3 and cfg.min_vertices == 45

@@ -3,10 +3,13 @@
 A 30 s drive sees only part of a farm, so scoring against the whole farm mixes the quality of the
 graph with the coverage of the drive. Observed, here:
 
-- a plant: at least ``min_vertices`` of the run's produce-labelled vertices lie inside its true
-  bounding box (the clustering's minimum object size: fewer and no pipeline could report it);
+- a plant: the run's final produce-labelled mesh vertices inside its true bounding box cover the
+  clustering's smallest plant, ``min_plant_area`` m² of surface (``ClusteringConfig.min_vertices``:
+  the same rule as the clustering's, so fewer and no pipeline could report it, whatever the voxel
+  size);
 - a planting line: at least ``min_line_plants`` observed plants (the reasoning's minimum line
-  support: a line seen by one or two plants cannot be told from clutter); it keeps those plants;
+  support: a line seen by one or two plants cannot be told from clutter); it keeps those plants. An
+  observed plant of a line that is not observed stays a plant, on no line;
 - a row: both of its lines observed; a section: some observed line, keeping its observed rows/lines.
 
 Print both this and the whole-farm score: the first says how right the graph is, the second how
@@ -15,11 +18,37 @@ much of the farm it covers.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 
 
+class FinalVertices:
+    """The last state of every mesh vertex of a run, from its vertex updates in order (id, position,
+    label; a vertex that left the surface comes last with label 0)."""
+
+    def __init__(self) -> None:
+        self._points: dict[int, np.ndarray] = {}
+        self._labels: dict[int, int] = {}
+
+    def add(self, ids: np.ndarray, points: np.ndarray, labels: np.ndarray) -> None:
+        ids = np.asarray(ids).reshape(-1).tolist()
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        self._points.update(zip(ids, points, strict=True))
+        self._labels.update(zip(ids, np.asarray(labels).reshape(-1).tolist(), strict=True))
+
+    def points(self, labels: Iterable[int]) -> np.ndarray:
+        """(n, 3) final positions of the vertices whose final label is one of ``labels``."""
+        wanted = set(int(x) for x in labels)
+        pts = [self._points[i] for i, lab in self._labels.items() if lab in wanted]
+        return np.array(pts, dtype=np.float64).reshape(-1, 3)
+
+
 def observed_truth(truth: dict, produce_points: np.ndarray, min_vertices: int, min_line_plants: int) -> dict:
-    """``truth`` (an ``osiris_ground_truth/1`` document) restricted to what was observed."""
+    """``truth`` (an ``osiris_ground_truth/1`` document) restricted to what was observed.
+
+    ``produce_points``: the run's produce vertices, each once (:class:`FinalVertices`);
+    ``min_vertices``: the clustering's smallest plant in vertices (``ClusteringConfig.min_vertices``)."""
     points = np.asarray(produce_points, dtype=np.float64).reshape(-1, 3)
     plants = []
     for p in truth["plants"]:
@@ -33,6 +62,7 @@ def observed_truth(truth: dict, produce_points: np.ndarray, min_vertices: int, m
         if len(kept) >= min_line_plants:
             lines.append({**line, "plants": kept})
     line_ids = {ln["id"] for ln in lines}
+    plants = [p if p.get("line") in line_ids else {**p, "line": None} for p in plants]
     rows = [r for r in truth["rows"] if set(r["lines"]) <= line_ids]
     row_ids = {r["id"] for r in rows}
     sections = [

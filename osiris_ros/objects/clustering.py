@@ -18,15 +18,17 @@ several plants. Each new cluster and the objects it matches are therefore re-spl
 together (``split_plants``: crown delineation on a canopy height model), and each resulting segment
 keeps the id of the old object it shares most vertices with (the oldest surviving a merge) or gets a
 new one; old ids left without a segment are reported as merged into the segment that took their
-vertices. Objects count (are reported) once they hold ``min_cluster_size`` vertices, summed over
-keyframes, so a plant seen a little at a time from far away still becomes an object. A plant stands
+vertices. Objects count (are reported) once their vertices, summed over keyframes, stand for
+``min_plant_area`` of visible surface, so a plant seen a little at a time from far away still becomes
+an object. Sizes are physical (m² of surface), converted to vertex counts with the mesh's vertex
+spacing (:func:`vertices_for_area`), so they mean the same whatever the mapping's voxel size. A plant stands
 on the ground: its box reaches down to the ground height measured nearby (soil, path and grass
 vertices), and its node position is the centre of that box, as Hydra's object nodes.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
@@ -39,16 +41,32 @@ from osiris_ros.objects.objects import GroundHeights, ObjectMap, ObjectUpdate, P
 from osiris_ros.semantics import PRODUCE_IDS
 from osiris_ros.settings import setting
 
+MESH_VERTICES_PER_VOXEL_FACE = 1.5
+"""Vertices per ``voxel_size``² of surface of a marching-cubes mesh (one vertex per grid edge the
+surface crosses) or of a voxel-centre cloud (one per voxel it crosses): a plane of unit normal n
+crosses (|n_x| + |n_y| + |n_z|) / s² edges (voxels) per m², 1.5 / s² on average over directions."""
+
+
+def vertices_for_area(area_m2: float, vertex_spacing: float) -> int:
+    """Vertices (at least 1) of a mesh of grid spacing ``vertex_spacing`` [m] covering ``area_m2``."""
+    if not vertex_spacing > 0:
+        raise ValueError(f"vertex_spacing must be > 0 m, got {vertex_spacing}")
+    return max(1, int(np.ceil(MESH_VERTICES_PER_VOXEL_FACE * area_m2 / vertex_spacing**2 - 1e-9)))
+
 
 @dataclass(frozen=True)
 class ClusteringConfig:
-    """Parameters of plant-object detection (lengths in metres).
+    """Parameters of plant-object detection (lengths in metres, areas in m² of visible surface).
 
     ``cluster_tolerance``: max gap between vertices of one plant (the paper's best: 0.22 m).
-    ``min_cluster_size`` [vertices] (Hydra's 40): an object is reported once it holds that many
-    vertices, and a split never leaves a smaller plant; clusters of more than
-    ``max_cluster_size`` vertices are dropped (not an object), as in PCL and Hydra. An object
-    whose vertices are relabelled away below ``min_cluster_size`` is removed.
+    ``vertex_spacing``: the mesh's grid spacing (mapping_node's ``tsdf.voxel_size``), which turns the
+    areas below into vertex counts (:func:`vertices_for_area`). ``min_plant_area``: an object is
+    reported once its vertices cover that much surface (the smallest part of a plant the camera must
+    see to tell a plant; Hydra's 40-vertex minimum at 5 cm is about 0.07 m²); an object whose
+    vertices are relabelled away below it is removed. ``min_segment_area``: a part split off a
+    cluster of touching canopies must cover that much (a whole plant's visible side, not a lump of
+    one canopy). Clusters larger than ``max_plant_area`` are dropped (not an object; 0 = no limit),
+    as in PCL and Hydra.
     ``plant_separation``: least distance between the tops of two neighbouring plants (about half
     the closest plant spacing of the crop), used to split touching canopies (0 disables);
     ``height_map_resolution``: cell of the canopy height model.
@@ -57,22 +75,47 @@ class ClusteringConfig:
     ``ground_search_radius`` of it (0 disables)."""
 
     cluster_tolerance: float = setting(0.22, "m; closer vertices join one object", lo=0, lo_open=True)
-    min_cluster_size: int = setting(40, "vertices of a reported object", lo=1)
-    max_cluster_size: int = setting(1_000_000, "vertices; larger clusters are dropped", lo=1)
+    vertex_spacing: float = setting(0.1, "m; the mesh's voxel size (mapping_node tsdf.voxel_size)", lo=0,
+                                    lo_open=True)
+    min_plant_area: float = setting(0.1, "m²; visible surface of the smallest reported plant", lo=0,
+                                    lo_open=True)
+    min_segment_area: float = setting(0.25, "m²; least surface of a plant split off touching canopies",
+                                      lo=0, lo_open=True)
+    max_plant_area: float = setting(0.0, "m²; larger clusters are dropped (0 = no limit)", lo=0)
     produce_labels: frozenset[int] = setting(PRODUCE_IDS, "class ids clustered into plants", lo=0, hi=255)
     plant_separation: float = setting(0.35, "m; least distance between plant tops (0 = no split)", lo=0)
     height_map_resolution: float = setting(0.1, "m; canopy height model cell", lo=0, lo_open=True)
+    crown_smoothing: float = setting(0.1, "m; Gaussian sigma of the canopy height model (0 = none)", lo=0)
     ground_labels: frozenset[int] = setting(frozenset({1, 2, 7}), "class ids of the ground", lo=0, hi=255)
     ground_cell: float = setting(0.5, "m; ground height cell", lo=0, lo_open=True)
     ground_search_radius: float = setting(5.0, "m; 0 = boxes not ground-anchored", lo=0)
 
+    @property
+    def min_vertices(self) -> int:
+        """Vertices of the smallest reported plant (``min_plant_area`` at ``vertex_spacing``)."""
+        return vertices_for_area(self.min_plant_area, self.vertex_spacing)
+
+    @property
+    def min_segment_vertices(self) -> int:
+        return vertices_for_area(self.min_segment_area, self.vertex_spacing)
+
+    @property
+    def max_vertices(self) -> int | None:
+        """Vertices of the largest cluster kept (None: no limit)."""
+        return vertices_for_area(self.max_plant_area, self.vertex_spacing) if self.max_plant_area else None
+
     def __post_init__(self) -> None:
         if not self.cluster_tolerance > 0:
             raise ValueError(f"cluster_tolerance must be > 0 m, got {self.cluster_tolerance}")
-        if not 1 <= self.min_cluster_size <= self.max_cluster_size:
+        if not (self.vertex_spacing > 0 and self.min_plant_area > 0 and self.min_segment_area > 0):
             raise ValueError(
-                f"need 1 <= min_cluster_size ({self.min_cluster_size}) <= max_cluster_size "
-                f"({self.max_cluster_size})"
+                f"need vertex_spacing (got {self.vertex_spacing} m), min_plant_area (got "
+                f"{self.min_plant_area} m²) and min_segment_area (got {self.min_segment_area} m²) > 0"
+            )
+        if self.max_plant_area and self.max_plant_area < self.min_plant_area:
+            raise ValueError(
+                f"need max_plant_area ({self.max_plant_area} m²) = 0 (no limit) or >= min_plant_area "
+                f"({self.min_plant_area} m²)"
             )
         if not self.produce_labels:
             raise ValueError("produce_labels must name at least one semantic class")
@@ -106,9 +149,11 @@ def euclidean_cluster_labels(points: np.ndarray, tolerance: float) -> np.ndarray
 
 
 def extract_clusters(
-    points: np.ndarray, labels: np.ndarray, vertex_ids: np.ndarray, config: ClusteringConfig
+    points: np.ndarray, labels: np.ndarray, vertex_ids: np.ndarray, config: ClusteringConfig,
+    min_vertices: int | None = None,
 ) -> list[VertexSet]:
-    """Euclidean clusters of the produce-labelled vertices within the size bounds, largest first."""
+    """Euclidean clusters of the produce-labelled vertices within the size bounds (``min_vertices``,
+    default the config's ``min_vertices``, up to its ``max_vertices``), largest first."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     labels = np.asarray(labels).reshape(-1)
     vertex_ids = np.asarray(vertex_ids).reshape(-1)
@@ -121,7 +166,9 @@ def extract_clusters(
     p, lab, ids = points[produce], labels[produce], vertex_ids[produce]
     comp = euclidean_cluster_labels(p, config.cluster_tolerance)
     sizes = np.bincount(comp) if len(comp) else np.zeros(0, dtype=np.int64)
-    keep = np.flatnonzero((sizes >= config.min_cluster_size) & (sizes <= config.max_cluster_size))
+    lo = config.min_vertices if min_vertices is None else min_vertices
+    hi = config.max_vertices or np.iinfo(np.int64).max
+    keep = np.flatnonzero((sizes >= lo) & (sizes <= hi))
     keep = keep[np.argsort(-sizes[keep], kind="stable")]
     order = np.argsort(comp, kind="stable")
     starts = np.concatenate([[0], np.cumsum(sizes)])
@@ -140,9 +187,9 @@ def split_plants(points: np.ndarray, config: ClusteringConfig) -> np.ndarray:
     local-maximum markers of Popescu and Wynne, 2004): the highest vertex per bird's-eye cell forms the
     height model, its local maxima at least ``plant_separation`` apart (greedy non-maximum
     suppression, highest first) mark the plant tops, a marker-controlled watershed of the inverted
-    model assigns cells to tops, and each vertex takes its cell's segment. Basins of fewer than
-    ``min_cluster_size`` vertices, and cells that no flood reaches (a gap in the model), join the
-    nearest big basin."""
+    model assigns cells to tops, and each vertex takes its cell's segment. Basins covering less than
+    ``min_segment_area``, and cells that no flood reaches (a gap in the model), join the nearest big
+    basin."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(points) == 0 or config.plant_separation == 0:
         return np.zeros(len(points), dtype=np.int64)
@@ -153,6 +200,11 @@ def split_plants(points: np.ndarray, config: ClusteringConfig) -> np.ndarray:
     height = np.full(shape, -np.inf)
     np.maximum.at(height, (ij[:, 0], ij[:, 1]), points[:, 2])
     occupied = np.isfinite(height)
+    if config.crown_smoothing > 0:  # normalised convolution: a Gaussian over the occupied cells only
+        sigma = config.crown_smoothing / res
+        weight = ndimage.gaussian_filter(occupied.astype(np.float64), sigma, mode="constant")
+        total = ndimage.gaussian_filter(np.where(occupied, height, 0.0), sigma, mode="constant")
+        height = np.where(occupied, total / np.maximum(weight, 1e-12), -np.inf)
     floor = height[occupied].min() - 1.0
     filled = np.where(occupied, height, floor)
     k = max(1, int(round(config.plant_separation / res)))
@@ -171,10 +223,10 @@ def split_plants(points: np.ndarray, config: ClusteringConfig) -> np.ndarray:
     for m, pk in enumerate(kept, start=1):
         markers[tuple(pk)] = m
     cells = watershed(-filled, markers, mask=occupied)
-    # a basin holding fewer than min_cluster_size vertices is no plant: its cells join the nearest
-    # big basin (as do cells no flood reached)
+    # a basin covering less than min_segment_area is no plant: its cells join the nearest big basin
+    # (as do cells no flood reached)
     counts = np.bincount(cells[ij[:, 0], ij[:, 1]], minlength=len(kept) + 1)
-    small = counts < config.min_cluster_size
+    small = counts < config.min_segment_vertices
     small[0] = True
     if small[1:].all():
         return np.zeros(len(points), dtype=np.int64)
@@ -206,7 +258,7 @@ class ObjectSegmenter:
         objects it matches form a region that is re-split into plants (``split_plants``); the
         resulting segments inherit the ids of the objects they share most vertices with."""
         # small clusters are kept: a plant seen a little per keyframe (far away) grows across keyframes
-        clusters = extract_clusters(points, labels, vertex_ids, replace(self.config, min_cluster_size=1))
+        clusters = extract_clusters(points, labels, vertex_ids, self.config, min_vertices=1)
         update = ObjectUpdate()
         touched: set[int] = set()
         self._prune_relabelled(points, labels, vertex_ids, stamp_ns, update, touched)
@@ -226,12 +278,12 @@ class ObjectSegmenter:
         return self._report(update, touched)
 
     def _report(self, internal: ObjectUpdate, touched: set[int]) -> ObjectUpdate:
-        """The update as consumers see it: objects count once they hold ``min_cluster_size``
-        vertices; an object reported before that shrinks below it (or vanishes) is removed."""
+        """The update as consumers see it: objects count once they hold ``min_vertices`` vertices
+        (``min_plant_area``); an object reported before that shrinks below it (or vanishes) is removed."""
         big = {
             i
             for i in touched
-            if i in self.objects and len(self.objects[i].vertices) >= self.config.min_cluster_size
+            if i in self.objects and len(self.objects[i].vertices) >= self.config.min_vertices
         }
         gone = [i for i in internal.removed if i in self._reported]
         gone += sorted(i for i in touched if i in self._reported and i in self.objects and i not in big)
@@ -361,7 +413,7 @@ class ObjectSegmenter:
             if not np.isin(obj.vertices.vertex_ids, ids, assume_unique=True).any():
                 continue
             rest = obj.vertices.without(ids)
-            if len(rest) < self.config.min_cluster_size:
+            if len(rest) < self.config.min_vertices:
                 self.objects.remove(oid)
                 update.removed.append(oid)
             else:
