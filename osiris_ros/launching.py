@@ -132,7 +132,8 @@ class Progress:
         self._last_decile = -1
         self._last_draw = 0.0
 
-    def update(self, done: int, text: str, force: bool = False) -> None:
+    def update(self, done: int, text, force: bool = False) -> None:
+        """Redraw with ``done`` of the total; ``text`` (a string, or a callable made only when drawn)."""
         if not self.enabled:
             return
         frac = min(done / self.total, 1.0)
@@ -141,11 +142,13 @@ class Progress:
             if not force and now - self._last_draw < 0.25:
                 return
             bar = "#" * int(frac * self.width)
+            text = text() if callable(text) else text
             sys.stderr.write(f"\r[{bar:<{self.width}}] {frac * 100:3.0f}% {text}\033[K")
             sys.stderr.flush()
             self._last_draw = now
         elif int(frac * 10) > self._last_decile or force:
             self._last_decile = int(frac * 10)
+            text = text() if callable(text) else text
             print(f"  {frac * 100:3.0f}% {text}", file=sys.stderr, flush=True)
 
     def finish(self) -> None:
@@ -243,7 +246,7 @@ def run_pipeline(opts, params_file: str | Path | None = None, composed: bool = F
 
             def played() -> bool:
                 nonlocal t_play
-                bar.update(monitor.arrivals.counts.get(run_report.ODOMETRY, 0), status())
+                bar.update(monitor.arrivals.counts.get(run_report.ODOMETRY, 0), status)  # made when drawn
                 if t_play is None and monitor.arrivals.counts.get(FRAMES):
                     t_play = time.monotonic()
                 return monitor.done
@@ -259,7 +262,7 @@ def run_pipeline(opts, params_file: str | Path | None = None, composed: bool = F
 
             _wait(monitor, group, drained, drain_s, "the last keyframe to reach the graph",
                   allow_exit=(pipeline.PLAYER.name,), fail=False)
-            bar.update(monitor.arrivals.counts.get(run_report.ODOMETRY, 0), status(), force=True)
+            bar.update(monitor.arrivals.counts.get(run_report.ODOMETRY, 0), status, force=True)
             bar.finish()
             saves = [("/scene_graph_node/save", "scene_graph_node")]
             if pipeline.saves_mesh() and "mapping_node" not in opts.remote:

@@ -26,13 +26,17 @@ from std_srvs.srv import Trigger
 
 from osiris_ros.nodes.bag_player import import_msg_type
 from osiris_ros.nodes.qos import LATCHED_QOS, reliable_qos, sensor_qos
-from osiris_ros.pipeline import LATCHED_TOPICS, TOPICS
+from osiris_ros.pipeline import LATCHED_TOPICS, STAGE_INPUTS, STAGE_OUTPUTS, TOPICS
 from osiris_ros.playback.scheduler import header_stamp_ns
+from osiris_ros.run_report import ODOMETRY
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 DONE_TOPIC = "/bag_player/done"
 FRAMES = "frames"  # the arrivals key of the camera input
 _ZERO = QosTime(0, 0)
+# what the per-stage report needs (osiris_ros/run_report.py): every stage's inputs and outputs, odometry
+REPORT_TOPICS = frozenset({ODOMETRY, *STAGE_OUTPUTS.values(),
+                           *(t for ts in STAGE_INPUTS.values() for t in ts if t.startswith("/"))})
 
 
 def _bag_qos(latched: bool) -> Qos:
@@ -120,13 +124,17 @@ class PipelineMonitor:
         self.graph_text: str | None = None
         self._subscribed: dict[str, object] = {}
         self.node.create_subscription(Empty, DONE_TOPIC, self._on_done, LATCHED_QOS)
-        for topic, msgtype in TOPICS.items():
+        # recording: every /osiris/* topic; else only what the per-stage report reads (no images the
+        # report does not need: less copying and fewer wake-ups in the launcher's own process)
+        wanted = TOPICS if record else {t: m for t, m in TOPICS.items() if t in REPORT_TOPICS}
+        for topic, msgtype in wanted.items():
             self._subscribe(topic, msgtype, latched=topic in LATCHED_TOPICS)
         if frames_topic:  # the camera input: only counted (not recorded), to see what keyframe_node got
             self.node.create_subscription(
                 import_msg_type(frames_type), frames_topic, self._frame_callback(),
                 sensor_qos(reliable=frames_reliable, depth=50), raw=True)
-        self.node.create_timer(1.0, self._discover)
+        if record:
+            self.node.create_timer(1.0, self._discover)
 
     # ------------------------------------------------------------------ subscriptions
     def _subscribe(self, topic: str, msgtype: str, latched: bool) -> None:

@@ -57,7 +57,7 @@ def add_arguments(p: argparse.ArgumentParser, out_default: str | None = None) ->
     p.add_argument("--no-record", action="store_true", help="do not write OUT/results_bag")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--viz", action="store_true",
-                   help="also write OUT/birdseye.png, OUT/osiris.rrd (rerun) and OUT/osiris.rviz")
+                   help="also write OUT/birdseye.png, OUT/osiris.rrd (rerun), OUT/rerun.png, OUT/osiris.rviz")
     p.add_argument("--timeout", type=float, default=1800.0, help="s before the run is abandoned")
 
 
@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.viz and result.produced:
             from osiris_ros.viz.run_outputs import make_outputs
 
-            for name, path in make_outputs(args.out, f"Osiris: {args.bag}").items():
+            for name, path in make_outputs(args.out, f"Osiris: {args.bag}", screenshot=True).items():
                 print(f"{name}: {path}")
     except ValueError as err:  # bad options or bag: say which, no traceback
         print(f"launch: {err}", file=sys.stderr)

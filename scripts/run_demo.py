@@ -114,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
     t_viz = time.monotonic()
     title = f"Osiris demo: {args.depth} depth, {args.semantics} semantics ({summary['mode']})"
     truth = json.loads((data / "ground_truth.json").read_text())
-    make_outputs(out, title, rrd=not args.no_rrd, truth_lines=[ln["points"] for ln in truth["lines"]])
+    make_outputs(out, title, rrd=not args.no_rrd, truth_lines=[ln["points"] for ln in truth["lines"]],
+                 screenshot=not args.no_rrd)
     summary["timing_s"]["pictures"] = round(time.monotonic() - t_viz, 1)
     summary["timing_s"]["total"] = round(time.monotonic() - t0, 1)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -169,6 +170,7 @@ def outputs_text(out: Path) -> str:
         "mesh.ply": "the mesh (PLY)",
         "birdseye.png": "bird's-eye picture: sections, rows, lines, plants by line, path graph",
         "osiris.rrd": "rerun recording over time: `rerun osiris.rrd`",
+        "rerun.png": "what the rerun viewer shows of it at the end of the run",
         "results_bag": "every /osiris/* message (MCAP): Foxglove, or `ros2 bag play` + RViz",
         "osiris.rviz": "RViz set-up: `rviz2 -d osiris.rviz`",
         "run.json": "the launcher's per-stage summary",

@@ -346,6 +346,22 @@ def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | No
         sys.exit(exit_code)
 
 
+def _name_thread(name: str) -> None:
+    """Give the calling thread ``name`` (its first 15 characters) as its OS name (Linux ``comm``:
+    ``top -H``, ``ps -L`` and the benchmark's per-node CPU see it; threads it starts inherit it)."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_NAME, name.encode()[:15], 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+_PR_SET_NAME = 15
+
+
 def _add_thread_niceness(increment: int) -> None:
     """Lower the calling thread's CPU priority by ``increment`` (Linux; elsewhere: nothing)."""
     if increment <= 0 or not sys.platform.startswith("linux"):
@@ -364,6 +380,7 @@ def _spin_threads(nodes: Sequence[OsirisNode], executors: Sequence[SingleThreade
     stop, errors = threading.Event(), []
 
     def spin(node: OsirisNode, executor: SingleThreadedExecutor, increment: int) -> None:
+        _name_thread(node.get_name())
         _add_thread_niceness(increment)
         try:
             while rclpy.ok() and not stop.is_set() and not node.stop_requested:

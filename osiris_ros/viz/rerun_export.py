@@ -4,7 +4,9 @@ Everything over time (timeline ``stamp``: seconds of keyframe stamp since the fi
 keyframe camera (pose, pinhole, left image, depth, semantic classes), the labelled mesh vertices
 accumulated so far (or the mesh, where ``/osiris/mesh`` was published), the odometry trajectory,
 and every layer of each scene graph the pipeline published (path graph, plants coloured by line,
-planting lines, rows, sections). Open with ``rerun OUT/osiris.rrd``.
+planting lines, rows, sections). Its default blueprint (:func:`blueprint`) shows the map and the graph
+in 3D from above the mapped area, the camera image with its classes and the depth beside it, with the
+time cursor following the end, so it opens on the whole run: ``rerun OUT/osiris.rrd``.
 """
 
 from __future__ import annotations
@@ -145,9 +147,41 @@ def export_rrd(results_bag: str | Path, out_rrd: str | Path, map_every: int = 5,
             _log_mesh_marker(rr, rec, last_mesh)
         if trajectory:
             _log_trajectory(rr, rec, trajectory)
+    mapped = np.concatenate(vertices)[:, 1:4] if vertices else np.asarray(trajectory, float).reshape(-1, 3)
+    rec.send_blueprint(blueprint(mapped), make_active=True, make_default=True)
     rec.flush()
     rec.disconnect()
     return Path(out_rrd)
+
+
+def blueprint(points: np.ndarray):
+    """The recording's layout: the 3D map + graph (eye above and to the side of ``points``' centre,
+    looking down at ~45 deg), the keyframe image, its classes and its depth; time follows the end."""
+    import rerun.blueprint as rrb
+
+    eye = None
+    if len(points):
+        lo, hi = np.percentile(points, 2, axis=0), np.percentile(points, 98, axis=0)
+        centre, reach = (lo + hi) / 2, max(float(np.max(hi[:2] - lo[:2])) / 2, 5.0)
+        centre[2] = lo[2]
+        eye = rrb.EyeControls3D(position=centre + np.array([-0.2, -1.4, 1.5]) * reach,
+                                look_target=centre, eye_up=(0.0, 0.0, 1.0))
+    image = "world/camera/image"
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="world", name="map and scene graph", eye_controls=eye,
+                              contents=["+ world/**", f"- {image}/**"]),
+            rrb.Vertical(
+                rrb.Spatial2DView(origin=image, name="keyframe image", contents=["+ $origin/rgb"]),
+                rrb.Spatial2DView(origin=image, name="classes", contents=["+ $origin/semantics"]),
+                rrb.Spatial2DView(origin=image, name="depth", contents=["+ $origin/depth"]),
+            ),
+            column_shares=[3, 1],
+        ),
+        rrb.TimePanel(timeline="stamp", play_state="following", state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+    )
 
 
 def _log_trajectory(rr, rec, trajectory: list) -> None:

@@ -1,13 +1,16 @@
 """The pictures and recordings of a finished run, beside its scene graph in OUT.
 
 ``birdseye.png`` (:mod:`osiris_ros.viz.birdseye`), ``osiris.rrd`` (:mod:`osiris_ros.viz.rerun_export`,
-from ``OUT/results_bag``) and ``osiris.rviz`` (the package's RViz set-up, for a live run or
-``ros2 bag play OUT/results_bag``).
+from ``OUT/results_bag``), ``rerun.png`` (what the rerun viewer shows of it, :mod:`osiris_ros.viz.screenshot`;
+headless, it needs the ``xvfb`` and ``mesa-vulkan-drivers`` packages) and ``osiris.rviz`` (the
+package's RViz set-up, for a live run or ``ros2 bag play OUT/results_bag``).
 """
 
 from __future__ import annotations
 
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -30,9 +33,10 @@ def trajectory_from_bag(results_bag: str | Path, topic: str = "/osiris/odometry"
 
 
 def make_outputs(out: str | Path, title: str = "", rrd: bool = True, trajectory: np.ndarray | None = None,
-                 truth_lines: list | None = None) -> dict[str, Path]:
+                 truth_lines: list | None = None, screenshot: bool = False) -> dict[str, Path]:
     """Write what a person looks at into ``out`` (a launcher output folder); name -> path.
-    ``truth_lines``: true planting lines to draw under the graph (a simulated or surveyed field)."""
+    ``truth_lines``: true planting lines to draw under the graph (a simulated or surveyed field);
+    ``screenshot``: also ``rerun.png`` (skipped with a message on stderr where it cannot be made)."""
     from osiris_ros.viz.birdseye import render_birdseye
 
     out = Path(out)
@@ -48,6 +52,13 @@ def make_outputs(out: str | Path, title: str = "", rrd: bool = True, trajectory:
         from osiris_ros.viz.rerun_export import export_rrd
 
         made["rerun"] = export_rrd(bag, out / "osiris.rrd")
+        if screenshot:
+            from osiris_ros.viz.screenshot import rerun_screenshot
+
+            try:
+                made["rerun_screenshot"] = rerun_screenshot(made["rerun"], out / "rerun.png")
+            except (RuntimeError, OSError, subprocess.TimeoutExpired) as err:
+                print(f"outputs: no rerun screenshot: {err}", file=sys.stderr)
     rviz = paths.config_path("osiris.rviz")
     if rviz.is_file():
         made["rviz"] = Path(shutil.copy(rviz, out / "osiris.rviz"))
