@@ -72,6 +72,31 @@ def test_primal_dual_reaches_cvxpy_optimum(seed, candidates):
     assert pd.gap <= cfg.tolerance * pd.energy  # certified by the duality gap
 
 
+def test_block_step_with_held_plants_and_paid_labels_reaches_cvxpy_optimum():
+    """The warm start's block-coordinate step: a third of the plants free, the rest held one-hot on
+    their labels of a full solve, the labels they use already paid (beta 0)."""
+    rng = np.random.default_rng(3)
+    pts, _ = grid_farm(rng)
+    hyp, _ = sample_nearby_pairs(pts, rng.choice(len(pts), 20, replace=False), rng, 3)
+    cfg = coral.CoralConfig(candidates=4)
+    full = coral.solve(coral.build_problem(pts, hyp, cfg), cfg)
+    fixed = pts[:, 0] > np.percentile(pts[:, 0], 33)
+    lab = full.labels
+    paid = np.isin(np.arange(len(hyp)), lab[fixed & (lab >= 0)])
+    prob = coral.build_problem(pts, hyp, cfg, beta=np.where(paid, 0.0, cfg.beta), fixed=fixed)
+    u0 = np.zeros(prob.shape)
+    slot = np.argmax(prob.slot_label == np.where(lab >= 0, lab, prob.n_labels)[:, None], axis=1)
+    u0[np.arange(len(pts)), slot] = 1.0
+    pd = coral.solve(prob, cfg, u0=u0)
+    ref = solve_reference(prob, u_fixed=u0)
+    assert ref.status == "optimal" and 0 < paid.sum() < len(hyp)
+    np.testing.assert_array_equal(pd.u[fixed], u0[fixed])  # held plants do not move
+    assert abs(pd.energy - ref.energy) <= 0.01 * ref.energy
+    assert pd.gap <= cfg.tolerance * pd.energy
+    with pytest.raises(ValueError, match="u_fixed"):
+        solve_reference(prob)
+
+
 def test_fit_lines_recovers_planting_lines_and_warm_start_keeps_ids():
     rng = np.random.default_rng(3)
     pts, lab = grid_farm(rng, n_lines=8, per_line=60)

@@ -21,6 +21,11 @@ projection, over-relaxation ``u_bar = 2 u - u_old``.  The primal-dual gap ``E(u)
 Each point only carries its ``candidates`` nearest hypotheses (within ``gate``) plus the outlier
 label: the relaxation is solved over that sparse label support (weights of the other labels are 0),
 which keeps the cost linear in the number of points for farms with hundreds of lines.
+
+A problem may hold ``fixed`` points (their weights stay at the initial primal) and a label cost per
+label: a block-coordinate step of the same energy, minimised over the free points with the rest of
+the plants held (their TV edges to the free points kept; a label a held plant uses has its cost
+already paid, beta 0).  A warm start solves only the block around the new plants this way.
 """
 
 from __future__ import annotations
@@ -100,10 +105,17 @@ class CoralProblem:
     n_labels: int
     graph: NeighbourGraph
     lam: float
-    beta: float
+    beta: float | np.ndarray
+    """Label cost: one value, or one per label (0 = already paid by plants outside the problem)."""
+    fixed: np.ndarray | None = None
+    """(N,) points whose weights are held at the initial primal (block-coordinate step)."""
 
     def __post_init__(self) -> None:
         n, s = self.costs.shape
+        self.beta_l = np.broadcast_to(np.asarray(self.beta, float), (self.n_labels,)).copy()
+        if np.any(self.beta_l < 0):
+            raise ValueError("CORAL label cost beta must be >= 0")
+        self.fixed_mask = np.zeros(n, bool) if self.fixed is None else np.asarray(self.fixed, bool)
         self.valid = self.slot_label >= 0
         flat_label = self.slot_label.ravel()
         cols = np.flatnonzero(self.valid.ravel())
@@ -135,7 +147,7 @@ class CoralProblem:
         np.maximum.at(edge_max, self.row_edge, row_sum)
         self.sigma_p = 1.0 / np.maximum(edge_max[self.row_edge], 1e-12)
         col_sum = np.asarray(abs_k.sum(axis=0)).ravel().reshape(n, s).max(axis=1)
-        self.tau = 1.0 / (col_sum + 1.0)
+        self.tau = np.where(self.fixed_mask, 0.0, 1.0 / (col_sum + 1.0))
         # Label-cost entries: valid, non-outlier slots, grouped by label.
         lab = self.valid.copy()
         lab[:, -1] = False
@@ -156,13 +168,18 @@ class CoralProblem:
         if self.lab_cols.size:
             mx = np.zeros(self.n_labels)
             np.maximum.at(mx, self.lab_group, u.ravel()[self.lab_cols])
-            lab = self.beta * float(mx.sum())
+            lab = float(np.sum(self.beta_l * mx))
         return data + tv + lab
 
-    def dual_energy(self, p: np.ndarray, q: np.ndarray) -> float:
-        """Dual objective D(p, q) = sum_i min_l (rho + K^T p + q)_il for feasible p, q."""
+    def dual_energy(self, p: np.ndarray, q: np.ndarray, u_fixed: np.ndarray | None = None) -> float:
+        """Dual objective D(p, q) = sum_i min_l (rho + K^T p + q)_il for feasible p, q (a fixed
+        point's term is its value at its held weights ``u_fixed``)."""
         g = self.costs + (self.KT @ p).reshape(self.shape) + q
-        return float(np.sum(np.min(np.where(self.valid, g, np.inf), axis=1)))
+        d = np.min(np.where(self.valid, g, np.inf), axis=1)
+        if u_fixed is not None and self.fixed_mask.any():
+            f = self.fixed_mask
+            d[f] = np.sum(np.where(self.valid[f], g[f], 0.0) * u_fixed[f], axis=1)
+        return float(np.sum(d))
 
 
 @dataclass
@@ -191,9 +208,10 @@ def project_simplex_rows(v: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.maximum(v - theta[:, None], 0.0)
 
 
-def project_l1_groups(v: np.ndarray, group: np.ndarray, radius: float,
+def project_l1_groups(v: np.ndarray, group: np.ndarray, radius: float | np.ndarray,
                       n_groups: int | None = None) -> np.ndarray:
-    """Project each group of entries of ``v`` (``group`` ids) onto the L1 ball of ``radius``.
+    """Project each group of entries of ``v`` (``group`` ids) onto the L1 ball of ``radius`` (one
+    value, or one per group; radius 0 projects onto 0).
 
     Michelot's finite algorithm (1986), vectorised over groups: the soft threshold
     ``theta = (sum_{|v| > theta} |v| - radius) / #{|v| > theta}`` is iterated from below until no
@@ -201,22 +219,24 @@ def project_l1_groups(v: np.ndarray, group: np.ndarray, radius: float,
     if v.size == 0:
         return v
     m = int(group.max()) + 1 if n_groups is None else n_groups
+    rad = np.broadcast_to(np.asarray(radius, float), (m,))
     a = np.abs(v)
     total = np.bincount(group, a, minlength=m)
-    over = total > radius
+    over = total > rad
     if not np.any(over):
         return v
+    zero = (rad <= 0)[group]
     theta = np.zeros(m)
-    active = np.ones(v.size, dtype=bool)
+    active = ~zero
     for _ in range(v.size + 1):
         cnt = np.bincount(group, active, minlength=m)
         ssum = np.bincount(group, np.where(active, a, 0.0), minlength=m)
-        theta = np.where(over, np.maximum((ssum - radius) / np.maximum(cnt, 1), 0.0), 0.0)
+        theta = np.where(over, np.maximum((ssum - rad) / np.maximum(cnt, 1), 0.0), 0.0)
         still = active & (a > theta[group])
         if np.array_equal(still, active):
             break
         active = still
-    return np.sign(v) * np.maximum(a - theta[group], 0.0)
+    return np.where(zero, 0.0, np.sign(v) * np.maximum(a - theta[group], 0.0))
 
 
 def solve(problem: CoralProblem, config: CoralConfig, u0: np.ndarray | None = None,
@@ -236,7 +256,7 @@ def solve(problem: CoralProblem, config: CoralConfig, u0: np.ndarray | None = No
     p = np.zeros(problem.K.shape[0]) if p0 is None else _project_ball(problem, np.asarray(p0, float))
     q = np.zeros(n * s) if q0 is None else np.asarray(q0, float).ravel().copy()
     if q0 is not None:
-        q[problem.lab_cols] = project_l1_groups(q[problem.lab_cols], problem.lab_group, problem.beta,
+        q[problem.lab_cols] = project_l1_groups(q[problem.lab_cols], problem.lab_group, problem.beta_l,
                                                  problem.n_labels)
     mask_other = np.ones(n * s, dtype=bool)
     mask_other[problem.lab_cols] = False
@@ -251,14 +271,14 @@ def solve(problem: CoralProblem, config: CoralConfig, u0: np.ndarray | None = No
         p = _project_ball(problem, p + problem.sigma_p * (problem.K @ ub))
         if problem.lab_cols.size:
             q[problem.lab_cols] = project_l1_groups(q[problem.lab_cols] + ub[problem.lab_cols],
-                                                    problem.lab_group, problem.beta, problem.n_labels)
+                                                    problem.lab_group, problem.beta_l, problem.n_labels)
         grad = problem.costs + (problem.KT @ p).reshape(n, s) + q.reshape(n, s)
         u_old = u
         u = project_simplex_rows(u - tau * grad, valid)
         u_bar = 2.0 * u - u_old
         if it % config.check_every == 0 or it == config.max_iterations:
             energy = problem.energy(u)
-            gap = energy - problem.dual_energy(p, q.reshape(n, s))
+            gap = energy - problem.dual_energy(p, q.reshape(n, s), u)
             if gap <= config.tolerance * max(abs(energy), 1e-9):
                 break
     best = np.argmax(u, axis=1)
@@ -276,14 +296,16 @@ def _project_ball(problem: CoralProblem, p: np.ndarray) -> np.ndarray:
 
 def build_problem(points: np.ndarray, lines: np.ndarray, config: CoralConfig,
                   graph: NeighbourGraph | None = None, extents: np.ndarray | None = None,
-                  margin: float = 0.0) -> CoralProblem:
+                  margin: float = 0.0, beta: np.ndarray | None = None,
+                  fixed: np.ndarray | None = None) -> CoralProblem:
     """Relaxation instance for 2D ``points`` and normal-form ``lines`` (L, 3).
 
     rho is the orthogonal point-to-line distance; each point keeps its ``config.candidates``
     nearest hypotheses closer than ``config.gate * config.outlier_cost`` plus the outlier label.
     With ``extents`` ((L, 2) supports along the lines) a hypothesis is a segment: points farther
     than ``margin`` beyond its ends are not among its candidates (a straight piece of a bending row
-    does not claim the plants where the row has bent away)."""
+    does not claim the plants where the row has bent away).  ``beta`` (L,) overrides the label cost
+    per line and ``fixed`` (N,) holds points at their initial weights (:class:`CoralProblem`)."""
     from .geometry import local_distances
 
     n = len(points)
@@ -310,4 +332,4 @@ def build_problem(points: np.ndarray, lines: np.ndarray, config: CoralConfig,
     if graph is None:
         graph = knn_graph(points, config.neighbours)
     return CoralProblem(costs=costs, slot_label=slot_label, n_labels=n_lines, graph=graph,
-                        lam=config.lam, beta=config.beta)
+                        lam=config.lam, beta=config.beta if beta is None else beta, fixed=fixed)

@@ -24,8 +24,10 @@ class ReferenceSolution:
     status: str
 
 
-def solve_reference(problem: CoralProblem, solver: str = "CLARABEL") -> ReferenceSolution:
-    """Solve ``problem`` to optimality with cvxpy; the isotropic TV makes it a second-order cone program."""
+def solve_reference(problem: CoralProblem, solver: str = "CLARABEL",
+                    u_fixed: np.ndarray | None = None) -> ReferenceSolution:
+    """Solve ``problem`` to optimality with cvxpy; the isotropic TV makes it a second-order cone program.
+    The problem's fixed points are held at their weights in ``u_fixed`` ((N, S), needed if any)."""
     n, s = problem.shape
     cols = problem.cols
     m = len(cols)
@@ -35,6 +37,11 @@ def solve_reference(problem: CoralProblem, solver: str = "CLARABEL") -> Referenc
     point_of = cols // s
     simplex = sp.csr_matrix((np.ones(m), (point_of, np.arange(m))), shape=(n, m))
     constraints = [simplex @ x == 1]
+    if problem.fixed_mask.any():
+        if u_fixed is None:
+            raise ValueError("u_fixed: the problem holds fixed points; their weights are needed")
+        held = np.flatnonzero(problem.fixed_mask[point_of])
+        constraints.append(x[held] == np.asarray(u_fixed, float).ravel()[cols[held]])
     objective = problem.costs.ravel()[cols] @ x
     kk = problem.K[:, cols].tocoo()
     if kk.nnz:
@@ -54,7 +61,7 @@ def solve_reference(problem: CoralProblem, solver: str = "CLARABEL") -> Referenc
                                                               col_of[problem.lab_cols])),
                             shape=(problem.lab_cols.size, m))
         constraints.append(sel @ x <= t[problem.lab_group])
-        objective = objective + problem.beta * cp.sum(t)
+        objective = objective + problem.beta_l @ t
     prob = cp.Problem(cp.Minimize(objective), constraints)
     prob.solve(solver=solver)
     if x.value is None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .coral import CoralConfig, build_problem, knn_graph, solve
@@ -73,6 +74,8 @@ class LineFitConfig:
     max_rounds: int = 6
     converged_fraction: float = 0.002
     """The loop stops when fewer than this fraction of the plants change line between rounds."""
+    block_hops: int = 2
+    """Warm start: the free block is the new plants grown by this many kNN-graph steps."""
     warm_changed_fraction: float = 0.05
     """A warm start stops after its first round when fewer than this fraction of the known plants
     changed piece (the previous solution still explains the plants)."""
@@ -203,6 +206,12 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     groups = [np.flatnonzero(labels == i) for i in range(len(seg_lines))]
     seg_ext = support_extents(pts, seg_lines, groups)
     sticky = labels >= 0  # plants on a line in the previous call keep it within a wider gate
+    # Convergence is judged on the planting lines (the chained pieces), not on the pieces: pieces of
+    # one line trade plants between rounds without changing any line.
+    line_labels = np.full(n, -1, dtype=np.int64)
+    if warm:
+        line_labels = np.where(found, previous.line_of_point[order[pos]] if len(order) else -1, -1)
+    lines: list[PlantingLine] = []
 
     total_it, energy, rounds = 0, 0.0, 0
     segments: list[tuple[np.ndarray, np.ndarray]] = []
@@ -228,21 +237,37 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         remap = np.full(len(hyp), -1, dtype=np.int64)
         remap[keep] = np.arange(len(keep))
         hyp, ext = hyp[keep], ext[keep]
-        problem = build_problem(pts, hyp, cc, graph, ext, margin)
-        u0 = _initial_primal(problem, _remapped(labels, remap))
-        sol = solve(problem, cc, u0=u0)
+        lab0 = _remapped(labels, remap)
+        block = None
+        if warm and rounds == 1:
+            block = _warm_block(pts, hyp, ext, margin, lab0, ~found | ((labels >= 0) & (lab0 < 0)),
+                                int(np.sum(remap[:len(seg_lines)] >= 0)), graph, cc.outlier_cost,
+                                cfg.block_hops)
+        if block is None:
+            problem = build_problem(pts, hyp, cc, graph, ext, margin)
+            sol = solve(problem, cc, u0=_initial_primal(problem, lab0))
+            sol_labels = sol.labels
+        else:  # block-coordinate step: only the plants around what is new are free
+            sub, free, beta_l, sub_graph = block
+            problem = build_problem(pts[sub], hyp, cc, sub_graph, ext, margin, beta=cc.beta * beta_l,
+                                    fixed=~free)
+            sol = solve(problem, cc, u0=_initial_primal(problem, lab0[sub], held=~free))
+            sol_labels = lab0.copy()
+            sol_labels[sub[free]] = sol.labels[free]
         total_it += sol.iterations
         energy = sol.energy
-        new_segments = segments_from_labels(pts, sol.labels, len(hyp), cfg, scale)
+        new_segments = segments_from_labels(pts, sol_labels, len(hyp), cfg, scale)
         new_labels = np.full(n, -1, dtype=np.int64)
         for s, (_, idx) in enumerate(new_segments):
             new_labels[idx] = s
+        new_lines, new_line_labels = lines_from_segments(pts, new_segments, cfg, scale, sticky)
         known = labels >= 0 if warm and rounds == 1 else np.ones(n, dtype=bool)
-        changed = _changed_points(new_labels[known], labels[known])
+        changed = _changed_points(new_line_labels[known], line_labels[known])
         # a warm start keeps the previous solution unless the new plants changed it a lot
         frac = cfg.warm_changed_fraction if warm and rounds == 1 else cfg.converged_fraction
         converged = changed <= frac * max(int(known.sum()), 1) and (rounds > 1 or warm)
         segments, labels = new_segments, new_labels
+        lines, line_labels = new_lines, new_line_labels
         if converged:
             break
         seg_lines = np.array([ln for ln, _ in segments]).reshape(-1, 3)
@@ -252,7 +277,6 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         cap = max(int(np.ceil(cfg.resample_fraction * n)), 20)
         if len(anchors) > cap:  # unexplained plants are mostly clutter once the lines are found
             anchors = rng.choice(anchors, size=cap, replace=False)
-    lines, line_labels = lines_from_segments(pts, segments, cfg, scale, sticky)
     res = finish_fit(lines, line_labels, keys, previous, rounds, total_it, energy, cfg, scale)
     res.state.segments = np.array([ln for ln, _ in segments]).reshape(-1, 3)
     res.state.segment_of_point = labels
@@ -667,16 +691,54 @@ def _remapped(labels: np.ndarray, remap: np.ndarray) -> np.ndarray:
     return out
 
 
-def _initial_primal(problem, labels: np.ndarray) -> np.ndarray:
-    """One-hot primal on each point's previous label when it is among its candidates, else nearest."""
+def _initial_primal(problem, labels: np.ndarray, held: np.ndarray | None = None) -> np.ndarray:
+    """One-hot primal on each point's previous label when it is among its candidates, else nearest;
+    ``held`` points with label -1 start (and stay) on the outlier label."""
     n, s = problem.shape
     u = np.zeros((n, s))
     hit = problem.slot_label == labels[:, None]
     hit &= labels[:, None] >= 0
     has = hit.any(axis=1)
     nearest = np.argmin(np.where(problem.valid, problem.costs, np.inf), axis=1)
+    if held is not None:
+        nearest = np.where(held & (labels < 0), s - 1, nearest)
     u[np.arange(n), np.where(has, np.argmax(hit, axis=1), nearest)] = 1.0
     return u
+
+
+def _warm_block(points, hyp, ext, margin, lab0, seed, n_old, graph, outlier_cost, hops):
+    """The block of a warm start's block-coordinate step (:mod:`osiris_ros.reasoning.coral`): the
+    ``seed`` plants (new, or whose piece is gone) and the unexplained inliers of fresh hypotheses
+    (index >= ``n_old``), grown by ``hops`` steps of the kNN graph, are free; their other graph neighbours are
+    held on their previous label.  A label that a plant outside the free set holds has its cost paid
+    (beta 0).  Returns ``(sub indices, free mask over sub, per-label beta factor, sub graph)``, or
+    None when the block would hold most plants (then the whole problem is solved)."""
+    from .coral import NeighbourGraph
+
+    n = len(points)
+    seed = seed.copy()
+    if len(hyp) > n_old:
+        d_new = local_distances(points, hyp[n_old:], ext[n_old:], margin)
+        seed |= (d_new.min(axis=1) < outlier_cost) & (lab0 < 0)
+    if not graph.i.size or seed.sum() > 0.3 * n:
+        return None
+    adj = sp.csr_matrix((np.ones(2 * len(graph.i)), (np.r_[graph.i, graph.j], np.r_[graph.j, graph.i])),
+                        shape=(n, n))
+    free = seed.copy()
+    for _ in range(hops):
+        free |= (adj @ free.astype(np.float64)) > 0
+    ring = ((adj @ free.astype(np.float64)) > 0) & ~free
+    if free.sum() > 0.5 * n:
+        return None
+    sub = np.flatnonzero(free | ring)
+    pos = np.full(n, -1, dtype=np.int64)
+    pos[sub] = np.arange(len(sub))
+    e = (pos[graph.i] >= 0) & (pos[graph.j] >= 0) & (free[graph.i] | free[graph.j])
+    sub_graph = NeighbourGraph(pos[graph.i[e]], pos[graph.j[e]], graph.w[e])
+    paid = np.zeros(len(hyp), dtype=bool)
+    held = lab0[~free]
+    paid[held[held >= 0]] = True
+    return sub, free[sub], np.where(paid, 0.0, 1.0), sub_graph
 
 
 def _changed_points(a: np.ndarray, b: np.ndarray) -> int:
