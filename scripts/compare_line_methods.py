@@ -2,7 +2,8 @@
 """CORAL against sequential RANSAC and Hough on the same perturbed plant maps (issue 11), one table.
 
     scripts/compare_line_methods.py [--farms demo vineyard long riseholme blueberry vineyard_alley]
-                                    [--cases clean noisy hard] [--seeds 0 1 2] [--methods coral ransac hough]
+                                    [--cases clean noisy hard hard_bent] [--seeds 0 1 2]
+                                    [--methods coral ransac hough]
 
 Farms: the simulator's profiles ``config/farms/{demo,vineyard,long}.yaml`` (their layout's plants,
 osiris_ros.reasoning.testbeds.profile_truth), the surveyed Riseholme vineyard
@@ -10,7 +11,8 @@ osiris_ros.reasoning.testbeds.profile_truth), the surveyed Riseholme vineyard
 blueberry farm (2 blocks x 5 lines of 133-222 bushes 0.74-1.22 m apart, lines 3.0-3.3 m apart) and a
 vineyard (467 vines, 7 lines 3.0 m apart, 5-7 m gaps inside the lines, a 13 m cross alley -> two
 sections).  Cases (testbeds.CASES): clean; noisy (0.1 m, 10 % dropped, 5 % clutter); hard (0.25 m,
-30 % dropped, 20 % clutter, the rows bent 1 m).  Every figure is the mean over the seeds of the
+30 % dropped, 20 % clutter, the rows bent 1 m per 200 m of row); hard_bent (the same, every farm
+bent 1 m whatever its rows' length).  Every figure is the mean over the seeds of the
 paper's Eq. 2 over plant sets (osiris_ros.eval.metrics); by default every detected plant stands for
 the plant it was made from (the perturbation knows it; clutter for no plant), so the figures measure
 the grouping alone -- with ``--match radius`` a detection stands for the nearest true plant within

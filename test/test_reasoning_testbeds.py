@@ -48,7 +48,7 @@ def test_profile_truth_and_hard_case():
     doc = profile_truth(ROOT / "config" / "farms" / "demo.yaml")
     gt = from_dict(doc)
     assert len(gt.lines) == 9 and len(gt.sections) == 2 and len(gt.rows) == 7
-    bent, pp = perturbed_case(doc, "hard", 0)
+    bent, pp = perturbed_case(doc, "hard_bent", 0)
     moved = np.linalg.norm(bent.positions[:, :2] - gt.positions[:, :2], axis=1)
     assert 0.95 < moved.max() <= 1.0 + 1e-9  # the 1 m bend
     true = pp.source >= 0

@@ -22,7 +22,6 @@ from .geometry import (
     angle_between,
     as_points2d,
     direction,
-    distances,
     local_distances,
     support_extents,
     tls_fit,
@@ -87,6 +86,9 @@ class LineFitConfig:
     line_gap_max: float = 30.0
     """Largest gap ever bridged inside one planting line."""
     min_line_plants: int = 4
+    sparse_spacings: float = 3.0
+    """A short line whose plants are this many in-row spacings apart (median step) or more is a chance
+    alignment of clutter, not a planting line."""
     duplicate_shared: float = 0.5
     """A hypothesis sharing more than this fraction of its inliers with a better one is dropped."""
     match_angle_deg: float = 5.0
@@ -220,7 +222,9 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         # Lines carried over from the previous call are already refined: re-sample them only
         # after a round that changed the solution.
         per_line = 0 if warm and rounds == 1 else cfg.resample_per_line
-        r_lines, r_mid = sample_within_groups(pts, groups, per_line, rng)
+        # wide baselines inside the current pieces and inside the planting lines they chain into (a
+        # hypothesis along a whole line can replace the pieces a noisy row was cut into)
+        r_lines, r_mid = sample_within_groups(pts, groups + [ln.plants for ln in lines], per_line, rng)
         new_lines, _, new_cnt, new_ext = refine_by_consensus(
             pts, np.vstack([r_lines, h_lines]), np.vstack([r_mid, h_mid]), cc.outlier_cost,
             cfg.refine_window * spacing, cfg.refine_iterations, cfg.min_line_plants, coarse_band=coarse)
@@ -302,13 +306,16 @@ def call_scale(points: np.ndarray, cfg: LineFitConfig, previous: LineFitState | 
 
 def measure_scale(points: np.ndarray, segments, scale: LineScale, cfg: LineFitConfig) -> LineScale:
     """The scale re-measured on fitted pieces: scatter of all plants within 1.6 x the tolerance of
-    their nearest piece (a band wider than the one that selected them), distance between
+    their nearest piece (along its support) (a band wider than the one that selected them), distance between
     neighbouring pieces.  Falls back to ``scale`` with too few plants."""
     if not segments:
         return scale
     lines = np.array([ln for ln, _ in segments])
     band = 1.6 * scale.tolerance
-    d = distances(points, lines).min(axis=1)
+    # distance to the nearest piece along its support (an infinite line of a slightly tilted piece
+    # crosses the other lines of a long block and would pull the distances down)
+    ext = support_extents(points, lines, [i for _, i in segments])
+    d = local_distances(points, lines, ext, cfg.gap_spacings * scale.spacing).min(axis=1)
     if int(np.sum(d < band)) < 10:
         return scale
     sigma = truncated_sigma(d, band)
@@ -328,17 +335,65 @@ def lines_from_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale:
     of its line per plant (-1 = none)."""
     segments = grow_segments(points, segments, cfg, scale, sticky)
     chains = chain_segments(points, segments, cfg, scale)
-    released = _stray_pieces(points, segments, chains, cfg, scale)
-    if released:
+    lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
+    for _ in range(4):  # a released piece lets a longer one grow, which may reach the next one
+        released = _stray_pieces(points, segments, chains, cfg, scale)
+        for c in _crossing_lines(points, lines, cfg, scale):
+            released.update(chains[c])
+        if not released:
+            break
+        # the released pieces go; their plants are free for the others to grow over
         kept = [sg for k, sg in enumerate(segments) if k not in released]
         segments = grow_segments(points, kept, cfg, scale, sticky)
         chains = chain_segments(points, segments, cfg, scale)
-    lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
+        lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
     lines = _drop_stray_lines(points, lines, cfg, scale)
     labels = np.full(len(points), -1, dtype=np.int64)
     for k, ln in enumerate(lines):
         labels[ln.plants] = k
     return lines, labels
+
+
+def _crossing_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
+                    scale: LineScale) -> set[int]:
+    """Planting lines do not cross one another and hold plants at the in-row spacing.  The lines
+    that cross a line with more plants and as dense (their plants beyond the tolerance on both sides
+    of it, within its extent, at more than the parallel tolerance), that run across most of the
+    longer and as dense lines around them (more than 30 degrees: the lines of a block are parallel)
+    or, short, whose plants are farther apart than ``sparse_spacings`` in-row spacings (median
+    step): chance alignments of clutter and plants of several lines."""
+    tol = scale.tolerance
+    sizes = np.array([len(ln.plants) for ln in lines])
+    order = np.argsort(-sizes, kind="stable")
+    mids = np.array([ln.midpoint for ln in lines])
+    bad: set[int] = set()
+    for rank, k in enumerate(order):
+        ln = lines[k]
+        sparse = ln.plant_spacing > cfg.sparse_spacings * scale.spacing
+        if sparse and len(ln.plants) < 6 * cfg.min_line_plants:
+            bad.add(int(k))
+            continue
+        # across the block: the lines around it (with more plants, as dense) run in another direction
+        denser = np.array([m.plant_spacing <= 1.25 * ln.plant_spacing for m in lines])
+        close = np.linalg.norm(mids - mids[k], axis=1) <= ln.length + 2.0 * cfg.row_spacing_max
+        around = np.flatnonzero(close & (sizes > sizes[k]) & denser)
+        if len(around) >= 2:
+            ang = angle_between(ln.line[None], np.array([lines[j].line for j in around]))
+            if np.sum(sizes[around] * (ang > np.radians(30.0))) > 0.5 * np.sum(sizes[around]):
+                bad.add(int(k))
+                continue
+        pk = points[ln.plants]
+        for j in order[:rank]:
+            m = lines[j]
+            if j in bad or not denser[j] or angle_between(ln.line, m.line) <= np.radians(cfg.match_angle_deg):
+                continue  # only a line as dense as this one outranks it
+            t = pk @ m.direction
+            lo, hi = sorted((float(m.start @ m.direction), float(m.end @ m.direction)))
+            s = pk[(t >= lo) & (t <= hi)] @ m.line[:2] - m.line[2]
+            if np.any(s > tol) and np.any(s < -tol):
+                bad.add(int(k))
+                break
+    return bad
 
 
 def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
@@ -395,11 +450,13 @@ def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
 
 def _stray_pieces(points: np.ndarray, segments, chains: list[list[int]], cfg: LineFitConfig,
                   scale: LineScale) -> set[int]:
-    """Short pieces left on their own (chains of one piece, fewer than 2 x ``min_line_plants`` plants)
-    whose plants lie mostly on a longer piece's line, within its reach: a hypothesis across the rows
-    that took a few plants of each; they are released to the longer pieces."""
+    """Pieces left on their own (chains of one piece) whose plants lie mostly on a longer piece's line
+    (one with more plants; at least twice as many for a piece of ``2 x min_line_plants`` plants or
+    more) where it is within that piece's reach: a hypothesis across the rows that took a few plants
+    of each, or a short piece of a row tilted by the noise of its few plants; they are released to
+    the longer pieces."""
     sizes = np.array([len(i) for _, i in segments])
-    small = [c[0] for c in chains if len(c) == 1 and sizes[c[0]] < 2 * cfg.min_line_plants]
+    small = [c[0] for c in chains if len(c) == 1]
     if not small or len(segments) < 2:
         return set()
     lines = np.array([ln for ln, _ in segments])
@@ -409,8 +466,10 @@ def _stray_pieces(points: np.ndarray, segments, chains: list[list[int]], cfg: Li
     for k in small:
         idx = segments[k][1]
         d = local_distances(points[idx], lines, ext, reach)
-        d[:, sizes <= sizes[k]] = np.inf
-        if np.mean(d.min(axis=1) <= scale.tolerance) >= 0.5:
+        d[:, sizes <= (sizes[k] if sizes[k] < 2 * cfg.min_line_plants else 2 * sizes[k] - 1)] = np.inf
+        dk = d.min(axis=1)
+        near = np.isfinite(dk)  # within a longer piece's reach
+        if near.sum() >= min(3, len(idx)) and np.mean(dk[near] <= scale.tolerance) >= 0.5:
             out.add(int(k))
     return out
 
@@ -477,11 +536,12 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
     deviations of their extrapolated positions (``s^2/n + (t - t_mean)^2 s^2 / S_tt`` each, Deming /
     total-least-squares line variance) and at an angle within 3 standard deviations of their directions
     (at least the parallel tolerance), never farther than ~1/3 of the spacing between lines.
-    Overlapping pieces are merged; a piece continues into the nearest piece after its end (mutually
-    nearest).  A gap longer than ``gap_spacings`` in-row spacings is bridged only when the
-    neighbouring lines on both sides have plants in it (missing plants inside a row); a gap that the
-    neighbours share is an alley across the rows and ends the line; without neighbours the gap must
-    stay below ``line_gap``.  Returns groups of segment indices."""
+    Overlapping pieces are merged (the closest first); a piece continues into the nearest piece after
+    its end (mutually nearest); no chain holds two pieces side by side (overlapping along the line
+    and apart sideways: two planting lines).  A gap longer than ``gap_spacings`` in-row spacings is
+    bridged only when the neighbouring lines on both sides have plants in it (missing plants inside a
+    row); a gap that the neighbours share is an alley across the rows and ends the line; without
+    neighbours the gap must stay below ``line_gap``.  Returns groups of segment indices."""
     m = len(segments)
     if m == 0:
         return []
@@ -495,6 +555,9 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
     min_ang = np.radians(cfg.match_angle_deg)
     g_in = cfg.gap_spacings * scale.spacing
     overlaps, seq = [], []
+    # side by side: two near-parallel pieces that overlap along the line by more than two in-row
+    # spacings and lie apart sideways are two planting lines; a chain never holds both
+    conflict = np.zeros((m, m), dtype=bool)
     for i, j in np.argwhere(np.triu(ang < np.radians(15.0), k=1)):
         dij = d[i] if d[i] @ d[j] >= 0 else -d[i]
         nrm = np.array([-dij[1], dij[0]])
@@ -502,6 +565,11 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
         a, b = (i, j) if ti.min() <= tj.min() else (j, i)
         ta, tb = (ti, tj) if a == i else (tj, ti)
         gap = tb.min() - ta.max()
+        o_lo, o_hi = max(ta.min(), tb.min()), min(ta.max(), tb.max())
+        if o_hi - o_lo > 2.0 * scale.spacing:
+            t_o = 0.5 * (o_lo + o_hi)
+            side_o = abs(_lateral(lines[a], dij, nrm, t_o) - _lateral(lines[b], dij, nrm, t_o))
+            conflict[i, j] = conflict[j, i] = side_o > max(2.0 * tol, min(cap_side, 3.0 * tol))
         if gap > cfg.line_gap_max:
             continue
         t_mid = 0.5 * (ta.max() + tb.min())
@@ -517,10 +585,11 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
         if ang[i, j] > max(min_ang, 3.0 * np.sqrt(var_ang)):
             continue
         if gap <= 0:
-            overlaps.append((int(a), int(b)))
+            overlaps.append((float(side), int(a), int(b)))
         else:
             seq.append((float(gap), float(side), int(a), int(b), dij, nrm, float(ta.max()), float(tb.min())))
     parent = list(range(m))
+    members = {k: [k] for k in range(m)}
 
     def root(x: int) -> int:
         while parent[x] != x:
@@ -528,25 +597,31 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
             x = parent[x]
         return x
 
-    for a, b in overlaps:
+    def join(a: int, b: int) -> None:
         ra, rb = root(a), root(b)
-        if ra != rb:
+        if ra != rb and not conflict[np.ix_(members[ra], members[rb])].any():
             parent[rb] = ra
-    best_next: dict[int, tuple[float, int]] = {}
-    best_prev: dict[int, tuple[float, int]] = {}
-    for k, (gap, _side, a, b, *_rest) in enumerate(seq):
-        if a not in best_next or gap < best_next[a][0]:
-            best_next[a] = (gap, k)
-        if b not in best_prev or gap < best_prev[b][0]:
-            best_prev[b] = (gap, k)
-    for k, (gap, _side, a, b, dij, nrm, t0, t1) in enumerate(seq):
-        if best_next[a][1] != k or best_prev[b][1] != k:
-            continue
-        if gap > g_in and not _bridged(points, pcs, (a, b), lines, dij, nrm, t0, t1, scale, cfg):
-            continue
-        ra, rb = root(a), root(b)
-        if ra != rb:
-            parent[rb] = ra
+            members[ra] += members.pop(rb)
+
+    for _side, a, b in sorted(overlaps):  # the closest first
+        join(a, b)
+    # the pieces with enough plants to have a direction of their own are chained first, so that a
+    # short piece tilted by noise between two of them does not cut the line; then all pieces
+    big = np.array([len(p.idx) >= 2 * cfg.min_line_plants for p in pcs])
+    for links in ([s for s in seq if big[s[2]] and big[s[3]]], seq):
+        best_next: dict[int, tuple[float, int]] = {}
+        best_prev: dict[int, tuple[float, int]] = {}
+        for k, (gap, _side, a, b, *_rest) in enumerate(links):
+            if a not in best_next or gap < best_next[a][0]:
+                best_next[a] = (gap, k)
+            if b not in best_prev or gap < best_prev[b][0]:
+                best_prev[b] = (gap, k)
+        for k, (gap, _side, a, b, dij, nrm, t0, t1) in enumerate(links):
+            if best_next[a][1] != k or best_prev[b][1] != k or root(a) == root(b):
+                continue
+            if gap > g_in and not _bridged(points, pcs, (a, b), lines, dij, nrm, t0, t1, scale, cfg):
+                continue
+            join(a, b)
     comps: dict[int, list[int]] = {}
     for k in range(m):
         comps.setdefault(root(k), []).append(k)

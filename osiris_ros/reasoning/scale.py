@@ -88,9 +88,10 @@ def bounded_tolerance(sigma: float, k: float, tolerance_min: float, line_spacing
 
 def neighbour_line_spacing(points: np.ndarray, lines: np.ndarray, groups: list[np.ndarray],
                            min_offset: float, max_angle: float = np.radians(2.0)) -> float:
-    """Median distance from each line to its nearest parallel line (farther than ``min_offset``; the
-    distance from the mean of each line's plants ``groups[k]`` to the other line must agree both
-    ways within 20 %, so lines crossing at a small angle are not neighbours); 0 if none."""
+    """Median distance from each line to its nearest parallel line (weighted by the line's plants;
+    farther than ``min_offset``; the distance from the mean of each line's plants ``groups[k]`` to
+    the other line must agree both ways within 20 %, so lines crossing at a small angle are not
+    neighbours); 0 if none."""
     if len(lines) < 2:
         return 0.0
     mids = np.array([points[g].mean(axis=0) if len(g) else np.zeros(2) for g in groups])
@@ -100,16 +101,37 @@ def neighbour_line_spacing(points: np.ndarray, lines: np.ndarray, groups: list[n
     ok = (cos > np.cos(max_angle)) & (off > min_offset) & sym
     np.fill_diagonal(ok, False)
     near = np.where(ok, off, np.inf).min(axis=1)
-    near = near[np.isfinite(near)]
-    return float(np.median(near)) if near.size else 0.0
+    has = np.isfinite(near)
+    if not has.any():
+        return 0.0
+    # weighted median (weight: the line's plants), so that short stray lines count little
+    w = np.array([len(g) for g in groups], float)[has] + 1e-9
+    srt = np.argsort(near[has])
+    cw = np.cumsum(w[srt])
+    return float(near[has][srt][np.searchsorted(cw, 0.5 * cw[-1])])
+
+
+def along_dominant(lines: np.ndarray, weight: np.ndarray, tol: float) -> np.ndarray:
+    """Mask of the ``lines`` whose direction is within ``tol`` (rad) of the dominant one: the direction
+    with the largest ``weight`` of lines within ``tol`` of it (directions modulo pi)."""
+    if len(lines) == 0:
+        return np.zeros(0, dtype=bool)
+    th = np.arctan2(lines[:, 1], lines[:, 0]) % np.pi
+    diff = np.abs(th[:, None] - th[None, :])
+    near = np.minimum(diff, np.pi - diff) <= tol
+    best = int(np.argmax(near.astype(float) @ np.asarray(weight, float)))
+    return near[best]
 
 
 def estimate_scale(points: np.ndarray, rng: np.random.Generator, k: float = 3.0, tolerance_min: float = 0.05,
                    row_spacing_max: float = 4.0, min_plants: int = 4, samples: int = 64, max_lines: int = 60,
-                   tree: cKDTree | None = None) -> LineScale:
+                   tree: cKDTree | None = None, dominant_deg: float = 5.0) -> LineScale:
     """Scale of a plant map before any line is known: local line hypotheses (two nearby plants,
-    grown by consensus over a window of ~20 plant spacings), the best non-overlapping ones kept, and
-    the scatter of their inliers; twice, the second time with the band of the first estimate."""
+    grown by consensus over a window of ~20 plant spacings), the best non-overlapping ones kept, those
+    along the dominant direction (within ``dominant_deg`` of the direction most of the densest lines
+    take: the planting lines of a block are parallel and their plants closer than the lines, a chance
+    alignment across them is not), and the scatter of their inliers; twice, the second time
+    with the band of the first estimate."""
     pts = np.asarray(points, float)
     n = len(pts)
     tree = tree if tree is not None else cKDTree(pts)
@@ -120,12 +142,16 @@ def estimate_scale(points: np.ndarray, rng: np.random.Generator, k: float = 3.0,
     sigma, line_spacing, used = 0.0, 0.0, 0
     window = 3.0 * spacing
     for _ in range(2):
-        lines, centre, cnt, _ = refine_by_consensus(pts, h, mid, band, window, 4, max(2 * min_plants, 6))
+        lines, centre, cnt, ext = refine_by_consensus(pts, h, mid, band, window, 4, max(min_plants + 2, 6))
         if not len(lines):
             break
         keep = suppress_duplicates(pts, lines, cnt, band, 0.3)[:max_lines]
-        # lines across the rows, or through clutter, hold few plants: keep the well supported ones
-        keep = keep[cnt[keep] >= 0.5 * np.percentile(cnt[keep], 90)]
+        # plants are closest along their planting lines: lines across the rows, or through clutter,
+        # are sparse; keep the dense ones, along the direction most of them take
+        density = cnt[keep] / np.maximum(ext[keep, 1] - ext[keep, 0], spacing)
+        dense = density >= 0.5 * np.percentile(density, 90)
+        keep, density = keep[dense], density[dense]
+        keep = keep[along_dominant(lines[keep], density, np.radians(dominant_deg))]
         lines, centre = lines[keep], centre[keep]
         # residuals of each kept line's own inliers (inside its band and last consensus window)
         res, groups = [], []
@@ -137,7 +163,8 @@ def estimate_scale(points: np.ndarray, rng: np.random.Generator, k: float = 3.0,
         res = np.concatenate(res)
         used = len(res)
         sigma = truncated_sigma(res, band)
-        line_spacing = neighbour_line_spacing(pts, lines, groups, 4.0 * max(sigma, 0.02))
+        line_spacing = neighbour_line_spacing(pts, lines, groups, 4.0 * max(sigma, 0.02),
+                                              np.radians(dominant_deg))
         band = bounded_tolerance(sigma, 1.6 * k, max(tolerance_min, 0.25 * spacing), line_spacing,
                                  row_spacing_max)
     if used < 10:  # too few plants on lines to measure: the nearest-neighbour prior

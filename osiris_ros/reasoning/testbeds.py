@@ -142,11 +142,12 @@ def riseholme_truth(names: list[str], positions: np.ndarray) -> dict:
             "lanes": [], "posts": []}
 
 
-def bend(gt: GroundTruth, amplitude: float) -> GroundTruth:
-    """The same farm with every row bent sideways by ``amplitude`` m: a half sine along the rows'
-    direction (the median direction of the true lines) over the farm's extent, applied to every plant."""
+def bend(gt: GroundTruth, amplitude: float, ratio: float = 0.0) -> GroundTruth:
+    """The same farm with every row bent sideways by ``amplitude`` m plus ``ratio`` x the farm's
+    extent along the rows: a half sine along the rows' direction (the median direction of the true
+    lines) over the farm's extent, applied to every plant."""
     pos = gt.positions.copy()
-    if amplitude == 0 or len(pos) < 2:
+    if (amplitude == 0 and ratio == 0) or len(pos) < 2:
         return gt
     dirs = []
     for members in gt.lines.values():
@@ -160,6 +161,7 @@ def bend(gt: GroundTruth, amplitude: float) -> GroundTruth:
     n = np.array([-d[1], d[0]])
     t = pos[:, :2] @ d
     s = (t - t.min()) / max(float(np.ptp(t)), 1e-9)
+    amplitude = amplitude + ratio * float(np.ptp(t))
     pos[:, :2] += np.outer(amplitude * np.sin(np.pi * s), n)
     return GroundTruth(plant_ids=gt.plant_ids, positions=pos, crops=gt.crops, lines=gt.lines, rows=gt.rows,
                        sections=gt.sections, doc=gt.doc)
@@ -168,9 +170,13 @@ def bend(gt: GroundTruth, amplitude: float) -> GroundTruth:
 CASES = {
     "clean": {"noise": 0.0, "drop": 0.0, "clutter": 0.0, "bend": 0.0},
     "noisy": {"noise": 0.1, "drop": 0.1, "clutter": 0.05, "bend": 0.0},
-    "hard": {"noise": 0.25, "drop": 0.3, "clutter": 0.2, "bend": 1.0},
+    "hard": {"noise": 0.25, "drop": 0.3, "clutter": 0.2, "bend_ratio": 0.005},
+    "hard_bent": {"noise": 0.25, "drop": 0.3, "clutter": 0.2, "bend": 1.0},
 }
-"""The perturbation cases of issue 11: position noise (m), dropped fraction, clutter fraction, bend (m)."""
+"""The perturbation cases of issue 11: position noise (m), dropped fraction, clutter fraction, bend (m,
+plus ``bend_ratio`` x the rows' length).  "hard" bends the rows 1 m per 200 m of row (the issue's
+blueberry case: 1 m over its ~200 m rows); "hard_bent" bends every farm 1 m whatever its rows' length
+(on the 15-40 m rows of the demo, Riseholme and vineyard profiles a curve of 30-200 m radius)."""
 
 
 def scored(structure, gt: GroundTruth, pp: PerturbedPlants, match: str = "source") -> dict:
@@ -194,7 +200,7 @@ def scored(structure, gt: GroundTruth, pp: PerturbedPlants, match: str = "source
 def perturbed_case(doc: dict, case: str | dict, seed: int) -> tuple[GroundTruth, PerturbedPlants]:
     """(ground truth, detected plants) of ``doc`` under perturbation ``case`` (a name of CASES or a dict)."""
     c = CASES[case] if isinstance(case, str) else case
-    gt = bend(from_dict(doc), c.get("bend", 0.0))
+    gt = bend(from_dict(doc), c.get("bend", 0.0), c.get("bend_ratio", 0.0))
     pp = perturb_plants(gt, np.random.default_rng(seed), noise=c["noise"], drop=c["drop"],
                         clutter=c["clutter"])
     return gt, pp
