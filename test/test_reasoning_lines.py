@@ -98,3 +98,23 @@ def test_plants_without_any_line_then_a_line():
     second = fit_lines(np.vstack([scattered, row]), previous=first.state, point_keys=np.arange(14))
     assert len(second.lines) == 1
     assert sorted(second.lines[0].plants.tolist()) == list(range(6, 14))
+
+
+@pytest.mark.parametrize("name", ["product", "exact"])
+def test_demo_plant_maps_far_line_seen_in_part(name):
+    """The demo's final plant maps (pipeline runs, test/data/demo_plant_maps): three blueberry lines,
+    the far one (y ~ 4.3) seen through the gaps of the near one.  One section (its few plants' wide
+    gaps are missed plants, not another crop); on the exact map its first three plants, beyond an
+    occluded 5.6 m stretch the neighbouring line bridges, belong to it (12 plants, as the truth)."""
+    from osiris_ros.reasoning.survey import read_survey
+
+    plants = read_survey(ROOT / "test" / "data" / "demo_plant_maps" / f"demo_{name}_plants.csv")
+    st = reason(plants.positions, None, None, SceneConfig())
+    assert (len(st.lines), len(st.rows), len(st.sections)) == (3, 2, 1)
+    far = max(st.lines, key=lambda ln: plants.positions[ln.plants, 1].mean())
+    xy = plants.positions[far.plants, :2]
+    assert np.all(np.abs(xy[:, 1] - 4.3) < 0.3)
+    if name == "exact":
+        assert len(far.plants) == 12 and xy[:, 0].min() < 4.5
+    else:
+        assert len(far.plants) == 5

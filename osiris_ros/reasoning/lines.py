@@ -347,11 +347,62 @@ def lines_from_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale:
         segments = grow_segments(points, kept, cfg, scale, sticky)
         chains = chain_segments(points, segments, cfg, scale)
         lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
+    if _extend_over_gaps(points, segments, chains, cfg, scale):
+        lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
     lines = _drop_stray_lines(points, lines, cfg, scale)
     labels = np.full(len(points), -1, dtype=np.int64)
     for k, ln in enumerate(lines):
         labels[ln.plants] = k
     return lines, labels
+
+
+def _extend_over_gaps(points: np.ndarray, segments, chains: list[list[int]], cfg: LineFitConfig,
+                      scale: LineScale) -> bool:
+    """A line's first or last few plants beyond an unobserved stretch (fewer than
+    ``min_line_plants``, so no piece of their own): a run of at least two free plants on the axis of
+    the line's end piece (within the tolerance), its plants at most ``gap_spacings`` in-row spacings
+    apart, beyond a gap up to ``line_gap_max`` that the neighbouring lines bridge
+    (:func:`_bridged`), joins that end piece.  Edits ``segments`` in place; True if any joined."""
+    if not segments:
+        return False
+    taken = np.zeros(len(points), dtype=bool)
+    for _, idx in segments:
+        taken[idx] = True
+    pcs = _pieces(points, segments)
+    lines = np.array([p.line for p in pcs])
+    reach = cfg.gap_spacings * scale.spacing
+    changed = False
+    for chain in chains:
+        d0 = direction(lines[chain[0]][None])[0]
+        t_of = {k: points[segments[k][1]] @ d0 for k in chain}
+        first = min(chain, key=lambda k: t_of[k].min())
+        last = max(chain, key=lambda k: t_of[k].max())
+        ends = [(first, -1.0), (last, 1.0)]
+        for k, sgn in ends:
+            ln, idx = segments[k]
+            d = direction(ln[None])[0] * (sgn if d0 @ direction(ln[None])[0] >= 0 else -sgn)
+            nrm = np.array([-d[1], d[0]])
+            t_end = float(np.max(points[idx] @ d))
+            free = np.flatnonzero(~taken)
+            if not free.size:
+                return changed
+            t = points[free] @ d - t_end
+            on = np.abs(points[free] @ ln[:2] - ln[2]) <= scale.tolerance
+            on &= (t > reach) & (t <= cfg.line_gap_max)
+            if on.sum() < 2:
+                continue
+            cand = free[on][np.argsort(t[on])]
+            tc = np.sort(t[on])
+            run = cand[: 1 + int(np.argmax(np.r_[np.diff(tc) > reach, True]))]
+            if len(run) < 2 or len(run) >= cfg.min_line_plants:
+                continue
+            if not _bridged(points, pcs, (k, k), lines, d, nrm, t_end, t_end + float(tc[0]), scale, cfg):
+                continue
+            new = np.r_[idx, run]
+            segments[k] = (ln, new[np.argsort(points[new] @ direction(ln[None])[0])])
+            taken[run] = True
+            changed = True
+    return changed
 
 
 def _crossing_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
@@ -605,9 +656,10 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
 
     for _side, a, b in sorted(overlaps):  # the closest first
         join(a, b)
-    # the pieces with enough plants to have a direction of their own are chained first, so that a
-    # short piece tilted by noise between two of them does not cut the line; then all pieces
-    big = np.array([len(p.idx) >= 2 * cfg.min_line_plants for p in pcs])
+    # the pieces whose direction is known within the parallel tolerance (3 sd of the TLS direction)
+    # are chained first, so that a short piece tilted by noise, or across two lines, between two of
+    # them does not cut the line; then all pieces
+    big = np.array([3.0 * max(sig, p.rms) / np.sqrt(max(p.s_tt, 1e-9)) <= min_ang for p in pcs])
     for links in ([s for s in seq if big[s[2]] and big[s[3]]], seq):
         best_next: dict[int, tuple[float, int]] = {}
         best_prev: dict[int, tuple[float, int]] = {}

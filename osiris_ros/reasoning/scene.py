@@ -127,7 +127,8 @@ class SceneConfig:
     def section_config(self) -> SectionConfig:
         return SectionConfig(parallel_tolerance_deg=self.parallel_tolerance_deg,
                              spacing_change=self.section_spacing_change,
-                             plant_spacing_change=self.section_plant_spacing_change)
+                             plant_spacing_change=self.section_plant_spacing_change,
+                             spacing_min_plants=2 * self.min_line_plants)
 
 
 @dataclass

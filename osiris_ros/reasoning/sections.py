@@ -3,7 +3,8 @@
 Two rows sharing a planting line belong to the same section unless the crop changes (where the
 crop of the lines is known) or the geometry changes: their directions differ by more than the
 parallel tolerance, their widths (line spacings) differ by more than ``spacing_change``, or the plant
-spacings of their lines differ by more than ``plant_spacing_change`` (relative).  Rows that do not
+spacings of their lines differ by more than ``plant_spacing_change`` (relative; compared only for lines
+of ``spacing_min_plants`` plants or more).  Rows that do not
 share a line (a headland or a gap wider than ``line_gap`` splits the planting lines) are in
 different sections.  A planting line that is in no row forms a section of its own.
 """
@@ -29,6 +30,10 @@ class SectionConfig:
     """Largest relative change of row width inside one section."""
     plant_spacing_change: float = 0.5
     """Largest relative change of plant spacing along the lines inside one section."""
+    spacing_min_plants: int = 8
+    """Fewest plants of a line whose plant spacing is compared (SceneConfig: 2 x min_line_plants): a
+    line seen only in part (a far line through the gaps of a near one) has few plants and gaps over
+    the plants missed, so its median gap says little about its crop."""
 
 
 @dataclass
@@ -106,6 +111,8 @@ def _compatible(r1: Row, r2: Row, shared: int, lines, crops, tol, cfg: SectionCo
         return False
     other1 = [k for k in r1.line_index if k != shared][0]
     other2 = [k for k in r2.line_index if k != shared][0]
+    if min(len(lines[other1].plants), len(lines[other2].plants)) < cfg.spacing_min_plants:
+        return True
     s1, s2 = lines[other1].plant_spacing, lines[other2].plant_spacing
     return not (s1 > 0 and s2 > 0 and _rel_change(s1, s2) > cfg.plant_spacing_change)
 
