@@ -212,7 +212,7 @@
       vertex_min_basis: 3  # basis points of a vertex (3 in the 2D slab) (an integer >= 2)
       node_spacing: 1.5  # m; pitch of the world lattice where long edges get places (a number > 0)
       split_deviation: 0.25  # m; an edge is split where the GVD strays farther (a number > 0)
-      edge_min_clearance: 0.4  # m; straight edges keep this from obstacles (half the robot's width and a little) (a number >= 0)
+      edge_min_clearance: 0.6  # m; straight edges keep this from obstacles (as the GVD's places: no edge through a gap the GVD refuses) (a number >= 0)
       max_split_iterations: 8  # label/join/split rounds per window (an integer >= 1)
       min_component_length: 2.0  # m; shorter GVD skeleton pieces are dropped (a number >= 0)
       min_branch_length: 1.0  # m; shorter dead ends off a junction are pruned (a number >= 0)

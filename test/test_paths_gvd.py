@@ -11,7 +11,7 @@ from osiris_ros.eval.paths import path_metrics
 from osiris_ros.mapping.esdf import EsdfConfig, OccupancyWindow, compute_esdf
 from osiris_ros.mapping.gvd import GvdConfig, extract_gvd
 from osiris_ros.mapping.oracle_occupancy import run_on_truth
-from osiris_ros.mapping.path_graph import PathGraph
+from osiris_ros.mapping.path_graph import PathGraph, segment_clear
 from osiris_ros.sim.occupancy import PATH, PLANT, RowBlock, make_world, observe, truth, window
 
 
@@ -201,3 +201,25 @@ def test_path_graph_on_the_demo_farm(small_farm):  # noqa: F811
     assert driven, m.lanes
     for lane in driven:
         assert lane.components == 1 and lane.coverage >= 0.9, lane
+
+
+def test_no_edge_squeezes_between_a_lines_last_bush_and_its_end_post():
+    """A planting line ends in a bush, then 1.1 m of open ground, then its end post: a robot-wide
+    gap the GVD refuses (less than twice its clearance), so no straight edge, split check, stitch or
+    free-space join (they all use ``segment_clear``) may pass it either (it did at 0.4 m on the demo)."""
+    occ, lab, _ = _flat_window(nx=60, ny=60)
+    ii, jj = np.meshgrid(np.arange(60) * 0.1, np.arange(60) * 0.1, indexing="ij")
+    bush = np.hypot(ii - 2.0, jj - 3.0) <= 0.35
+    occ[bush, 7:14] = True
+    lab[bush, 7:14] = PLANT
+    occ[34, 30, 6:18] = True  # post at x = 3.4 m: 1.1 m beyond the bush's last cell (x = 2.3 m)
+    lab[34, 30, 6:18] = 5
+    w = OccupancyWindow(np.zeros(3), 0.1, occ, np.ones_like(occ), lab, np.array([3.0, 1.0, 1.2]))
+    e = compute_esdf(w)
+    config = PathGraph().config
+    across = (np.array([2.85, 1.5, 0.0]), np.array([2.85, 4.5, 0.0]))  # through the gap's middle
+    beside = (np.array([4.5, 1.5, 0.0]), np.array([4.5, 4.5, 0.0]))  # 1.1 m past the post
+    assert 0.4 <= float(e.distance[24:34, 30].max()) < config.gvd.min_clearance  # wide enough at 0.4 m
+    assert not segment_clear(e, *across, config.edge_min_clearance)
+    assert segment_clear(e, *beside, config.edge_min_clearance)
+    assert config.edge_min_clearance >= config.gvd.min_clearance

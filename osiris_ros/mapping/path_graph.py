@@ -65,8 +65,8 @@ class PathGraphConfig:
                                   lo_open=True)
     split_deviation: float = setting(0.25, "m; an edge is split where the GVD strays farther", lo=0,
                                      lo_open=True)
-    edge_min_clearance: float = setting(0.4, "m; straight edges keep this from obstacles (half the "
-                                        "robot's width and a little)", lo=0)
+    edge_min_clearance: float = setting(0.6, "m; straight edges keep this from obstacles (as the GVD's "
+                                        "places: no edge through a gap the GVD refuses)", lo=0)
     max_split_iterations: int = setting(8, "label/join/split rounds per window", lo=1)
     min_component_length: float = setting(2.0, "m; shorter GVD skeleton pieces are dropped", lo=0)
     min_branch_length: float = setting(1.0, "m; shorter dead ends off a junction are pruned", lo=0)
