@@ -472,12 +472,11 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
             continue
         j = int(long_[np.argmin(dist)])
         pk = points[ln.plants]
-        on = np.abs(pk @ lines[j].line[:2] - lines[j].line[2])
-        t = pk @ lines[j].direction
-        dj = lines[j].direction
-        lo, hi = sorted((float(lines[j].start @ dj), float(lines[j].end @ dj)))
-        inside = (t >= lo - reach_along) & (t <= hi + reach_along)
-        across = angle_between(ln.line, lines[j].line) > np.radians(cfg.match_angle_deg)
+        # against the long line's own polyline (a long line bends: its straight TLS line is off
+        # by up to the bend at its ends), extended along its end pieces by ``reach_along``
+        on, inside, local_dir = _polyline_distances(pk, lines[j], reach_along)
+        local = np.array([-local_dir[1], local_dir[0], 0.0])
+        across = angle_between(ln.line, local) > np.radians(cfg.match_angle_deg)
         if across or np.mean((on <= 2.0 * tol) & inside) >= 0.5:
             keep[k] = False
             extra.setdefault(j, []).append(ln.plants[(on <= tol) & inside])
@@ -491,6 +490,37 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
             ln.vertices = verts
         out.append(ln)
     return out
+
+
+def _polyline_distances(pts: np.ndarray, line: PlantingLine, extend: float
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distances of ``pts`` to the polyline of ``line`` (its vertices, else its start-end segment),
+    the first and last segments extended by ``extend``; whether each point projects onto it; the
+    direction of the segment nearest to the points' mean."""
+    verts = line.vertices if line.vertices is not None and len(line.vertices) >= 2 else \
+        np.array([line.start, line.end])
+    a, b = verts[:-1], verts[1:]
+    seg = b - a
+    length = np.linalg.norm(seg, axis=1)
+    ok = length > 1e-9
+    if not ok.any():
+        a, seg, length = np.array([line.start]), np.array([line.end - line.start]), \
+            np.array([max(line.length, 1e-9)])
+        ok = np.array([True])
+    a, seg, length = a[ok], seg[ok], length[ok]
+    u = seg / length[:, None]
+    lo = np.zeros(len(u))
+    hi = length.copy()
+    lo[0] -= extend
+    hi[-1] += extend
+    rel = pts[:, None, :] - a[None]
+    t = np.einsum("nsk,sk->ns", rel, u)
+    inside = (t >= lo) & (t <= hi)
+    foot = a[None] + np.clip(t, lo, hi)[..., None] * u[None]
+    dist = np.linalg.norm(pts[:, None, :] - foot, axis=2)
+    dist_in = np.where(inside, dist, np.inf)
+    near = int(np.argmin(np.linalg.norm(pts.mean(axis=0) - (a + 0.5 * seg), axis=1)))
+    return dist_in.min(axis=1), inside.any(axis=1), u[near]
 
 
 def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
@@ -530,7 +560,9 @@ def grow_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: LineS
     """Extend straight pieces along their axis over the plants no piece holds: a free plant within
     the line tolerance of a piece's line and at most ``gap_spacings`` in-row spacings beyond its
     ends joins the nearest such piece (repeated, so a piece walks over a stretch the relaxation left
-    unexplained but that lies on its line)."""
+    unexplained but that lies on its line).  Beyond its ends a piece extends along the TLS line of
+    its last ``2 x min_line_plants`` plants there (a long piece of a bending row leaves its straight
+    line at its ends)."""
     if not segments:
         return segments
     lines = np.array([ln for ln, _ in segments])
@@ -539,12 +571,26 @@ def grow_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: LineS
     for i in members:
         taken[i] = True
     reach = cfg.gap_spacings * scale.spacing
+    m_end = 2 * cfg.min_line_plants
+    dirs = direction(lines)
     for _ in range(passes):
         free = np.flatnonzero(~taken)
         if free.size == 0:
             break
         ext = support_extents(points, lines, members)
-        d = local_distances(points[free], lines, ext, reach)
+        d = local_distances(points[free], lines, ext, 0.0)
+        # the end lines: each long piece's first and last plants, reaching beyond its ends
+        for k, mem in enumerate(members):
+            if len(mem) < 2 * m_end:
+                d[:, k] = local_distances(points[free], lines[k:k + 1], ext[k:k + 1], reach)[:, 0]
+                continue
+            order = mem[np.argsort(points[mem] @ dirs[k])]
+            t_free = points[free] @ dirs[k]
+            for end, beyond in ((order[:m_end], t_free < ext[k, 0]), (order[-m_end:], t_free > ext[k, 1])):
+                el, _ = tls_fit(points[end])
+                te = points[end] @ direction(el[None])[0]
+                de = local_distances(points[free], el[None], np.array([[te.min(), te.max()]]), reach)[:, 0]
+                d[beyond, k] = de[beyond]
         near = np.argmin(d, axis=1)
         gate = scale.tolerance * (np.where(sticky[free], 1.5, 1.0) if sticky is not None else 1.0)
         ok = d[np.arange(len(free)), near] <= gate
