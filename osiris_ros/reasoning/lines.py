@@ -360,9 +360,10 @@ def _extend_over_gaps(points: np.ndarray, segments, chains: list[list[int]], cfg
                       scale: LineScale) -> bool:
     """A line's first or last few plants beyond an unobserved stretch (fewer than
     ``min_line_plants``, so no piece of their own): a run of at least two free plants on the axis of
-    the line's end piece (within the tolerance), its plants at most ``gap_spacings`` in-row spacings
-    apart, beyond a gap up to ``line_gap_max`` that the neighbouring lines bridge
-    (:func:`_bridged`), joins that end piece.  Edits ``segments`` in place; True if any joined."""
+    the line's end piece (within the tolerance), its plants at most 1.5 in-row spacings apart,
+    beyond a gap up to ``line_gap_max`` that the neighbouring lines bridge (:func:`_bridged`) and
+    not within reach of another piece's axis, joins that end piece.  Edits ``segments`` in place;
+    True if any joined."""
     if not segments:
         return False
     taken = np.zeros(len(points), dtype=bool)
@@ -393,9 +394,17 @@ def _extend_over_gaps(points: np.ndarray, segments, chains: list[list[int]], cfg
                 continue
             cand = free[on][np.argsort(t[on])]
             tc = np.sort(t[on])
-            run = cand[: 1 + int(np.argmax(np.r_[np.diff(tc) > reach, True]))]
+            # consecutive plants of a line: steps of at most 1.5 in-row spacings (a chance pair of
+            # clutter plants on the axis is rarely that close)
+            run = cand[: 1 + int(np.argmax(np.r_[np.diff(tc) > 1.5 * scale.spacing, True]))]
             if len(run) < 2 or len(run) >= cfg.min_line_plants:
                 continue
+            # the first plants of another piece on the same axis (a line beyond an alley) stay its own
+            others = np.array([j for j in range(len(segments)) if j != k])
+            if others.size:
+                ext_o = support_extents(points, lines[others], [segments[j][1] for j in others])
+                if np.any(local_distances(points[run], lines[others], ext_o, reach) <= scale.tolerance):
+                    continue
             if not _bridged(points, pcs, (k, k), lines, d, nrm, t_end, t_end + float(tc[0]), scale, cfg):
                 continue
             new = np.r_[idx, run]
@@ -472,11 +481,12 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
             continue
         j = int(long_[np.argmin(dist)])
         pk = points[ln.plants]
-        # against the long line's own polyline (a long line bends: its straight TLS line is off
-        # by up to the bend at its ends), extended along its end pieces by ``reach_along``
-        on, inside, local_dir = _polyline_distances(pk, lines[j], reach_along)
-        local = np.array([-local_dir[1], local_dir[0], 0.0])
-        across = angle_between(ln.line, local) > np.radians(cfg.match_angle_deg)
+        on = np.abs(pk @ lines[j].line[:2] - lines[j].line[2])
+        t = pk @ lines[j].direction
+        dj = lines[j].direction
+        lo, hi = sorted((float(lines[j].start @ dj), float(lines[j].end @ dj)))
+        inside = (t >= lo - reach_along) & (t <= hi + reach_along)
+        across = angle_between(ln.line, lines[j].line) > np.radians(cfg.match_angle_deg)
         if across or np.mean((on <= 2.0 * tol) & inside) >= 0.5:
             keep[k] = False
             extra.setdefault(j, []).append(ln.plants[(on <= tol) & inside])
@@ -490,37 +500,6 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
             ln.vertices = verts
         out.append(ln)
     return out
-
-
-def _polyline_distances(pts: np.ndarray, line: PlantingLine, extend: float
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Distances of ``pts`` to the polyline of ``line`` (its vertices, else its start-end segment),
-    the first and last segments extended by ``extend``; whether each point projects onto it; the
-    direction of the segment nearest to the points' mean."""
-    verts = line.vertices if line.vertices is not None and len(line.vertices) >= 2 else \
-        np.array([line.start, line.end])
-    a, b = verts[:-1], verts[1:]
-    seg = b - a
-    length = np.linalg.norm(seg, axis=1)
-    ok = length > 1e-9
-    if not ok.any():
-        a, seg, length = np.array([line.start]), np.array([line.end - line.start]), \
-            np.array([max(line.length, 1e-9)])
-        ok = np.array([True])
-    a, seg, length = a[ok], seg[ok], length[ok]
-    u = seg / length[:, None]
-    lo = np.zeros(len(u))
-    hi = length.copy()
-    lo[0] -= extend
-    hi[-1] += extend
-    rel = pts[:, None, :] - a[None]
-    t = np.einsum("nsk,sk->ns", rel, u)
-    inside = (t >= lo) & (t <= hi)
-    foot = a[None] + np.clip(t, lo, hi)[..., None] * u[None]
-    dist = np.linalg.norm(pts[:, None, :] - foot, axis=2)
-    dist_in = np.where(inside, dist, np.inf)
-    near = int(np.argmin(np.linalg.norm(pts.mean(axis=0) - (a + 0.5 * seg), axis=1)))
-    return dist_in.min(axis=1), inside.any(axis=1), u[near]
 
 
 def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
@@ -679,7 +658,10 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
             var_ang += s2 / sxx
         if side > min(tol + 3.0 * np.sqrt(var), cap_side):
             continue
-        if ang[i, j] > max(min_ang, 3.0 * np.sqrt(var_ang)):
+        # a curving row turns at the junction of two straight pieces: where they meet end to end
+        # within the tolerance, a turn of up to twice the parallel tolerance
+        tight = gap <= g_in and side <= tol
+        if ang[i, j] > max(min_ang * (2.0 if tight else 1.0), 3.0 * np.sqrt(var_ang)):
             continue
         if gap <= 0:
             overlaps.append((float(side), int(a), int(b)))
