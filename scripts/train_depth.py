@@ -44,33 +44,44 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--bag", nargs="+", required=True, help="bag directories with rectified stereo")
     p.add_argument("--out", default=str(ROOT / "models" / "depth_pydnet.onnx"))
-    p.add_argument("--input-size", type=int, nargs=2, default=(224, 128), metavar=("W", "H"),
+    p.add_argument("--input-size", type=int, nargs=2, default=(320, 192), metavar=("W", "H"),
                    help="network input (multiples of 32)")
     p.add_argument("--every-m", type=float, default=0.2, help="m between training pairs (bags with truth)")
     p.add_argument("--stride", type=int, default=3, help="every n-th pair (bags without truth)")
     p.add_argument("--max-pairs", type=int, default=400, help="training pairs at most, over all bags")
-    p.add_argument("--minutes", type=float, default=12.0, help="training time budget")
-    p.add_argument("--steps", type=int, default=0, help="stop after this many steps (0 = time budget)")
+    p.add_argument("--cache", help="folder for the prepared pairs of each bag (reused when present)")
+    p.add_argument("--minutes", type=float, default=12.0, help="training time budget of this run")
+    p.add_argument("--steps", type=int, default=0, help="stop at this many steps in all (0 = time budget)")
+    p.add_argument("--total-steps", type=int, default=0,
+                   help="length of the cosine schedule over resumed runs (0: this run's budget)")
+    p.add_argument("--checkpoint", help="torch checkpoint written every --save-every steps and at the end")
+    p.add_argument("--resume", action="store_true", help="continue from --checkpoint when it exists")
+    p.add_argument("--save-every", type=int, default=50)
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--lr", type=float, default=3e-3)
-    p.add_argument("--scales", type=int, default=2, choices=(1, 2, 3, 4), help="pyramid levels with losses")
+    p.add_argument("--scales", type=int, default=4, choices=(1, 2, 3, 4, 5),
+                   help="pyramid levels with the label (proxy, ground-truth) losses")
+    p.add_argument("--photo-scales", type=int, default=2, choices=(0, 1, 2, 3, 4, 5),
+                   help="pyramid levels with the photometric and smoothness losses")
+    p.add_argument("--photo-weight", type=float, default=1.0, help="weight of the photometric loss")
     p.add_argument("--gt-weight", type=float, default=0.0, help="weight of exact depth (simulated runs)")
     p.add_argument("--proxy-weight", type=float, default=1.0, help="weight of the SGBM proxy labels")
     p.add_argument("--val-bag", help="simulated run for the validation figures (farm beside it)")
     p.add_argument("--val-limit", type=int, default=30)
+    p.add_argument("--val-fit", default="", help="fit of the validation (default: the card's, none)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (more oversubscribe a busy CPU)")
     p.add_argument("--seed", type=int, default=0)
     return p.parse_args(argv)
 
 
 def rgb(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """BGR/BGRA/grey uint8 -> RGB float32 (3,H,W) in [0,1] at ``size`` (W, H)."""
+    """BGR/BGRA/grey uint8 -> RGB uint8 (3,H,W) at ``size`` (W, H)."""
     if image.ndim == 2:
         image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
     elif image.shape[2] == 4:
         image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
     small = cv2.resize(image, size, interpolation=cv2.INTER_AREA)[:, :, ::-1]
-    return np.ascontiguousarray(small.transpose(2, 0, 1), np.float32) / 255.0
+    return np.ascontiguousarray(small.transpose(2, 0, 1))
 
 
 def share_map(disparity_px: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -79,50 +90,70 @@ def share_map(disparity_px: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return cv2.resize(share, size, interpolation=cv2.INTER_NEAREST)[None]
 
 
-def load_pairs(args: argparse.Namespace) -> dict[str, np.ndarray]:
+def bag_pairs(bag: str, args: argparse.Namespace, limit: int) -> dict[str, np.ndarray]:
+    """One bag's training pairs at the input size: images (uint8), SGBM proxy of the left view and,
+    with ``--gt-weight``, the exact disparity of both views (float16 shares, 0 = unknown)."""
     size = tuple(args.input_size)
-    lefts, rights, proxies, truths = [], [], [], []
-    per_bag = max(args.max_pairs // len(args.bag), 1)
-    for bag in args.bag:
-        camera, frames = bag_stereo_keyframes(bag, every_m=args.every_m, stride=args.stride, limit=per_bag)
-        stereo = StereoDepth(camera.fx, camera.baseline, doffs=camera.doffs)
-        farm = Path(bag).resolve().parent / "farm"
-        n = 0
-        for k in frames:
-            lefts.append(rgb(k.left, size))
-            rights.append(rgb(k.right, size))
-            proxies.append(share_map(stereo.compute(k.left, k.right).disparity, size))
-            if args.gt_weight > 0:
-                if k.T_odom_base is None or not farm.is_dir():
-                    raise SystemExit(f"--gt-weight needs simulated runs: {bag} has no truth / farm")
-                z, _ = render_truth(farm, camera, k)
+    camera, frames = bag_stereo_keyframes(bag, every_m=args.every_m, stride=args.stride, limit=limit)
+    stereo = StereoDepth(camera.fx, camera.baseline, doffs=camera.doffs)
+    farm = Path(bag).resolve().parent / "farm"
+    out: dict[str, list] = {"left": [], "right": [], "proxy": [], "truth": [], "truth_right": []}
+    for k in frames:
+        out["left"].append(rgb(k.left, size))
+        out["right"].append(rgb(k.right, size))
+        out["proxy"].append(share_map(stereo.compute(k.left, k.right).disparity, size))
+        if args.gt_weight > 0:
+            if k.T_odom_base is None or not farm.is_dir():
+                raise SystemExit(f"--gt-weight needs simulated runs: {bag} has no truth / farm")
+            for key, view in (("truth", "left"), ("truth_right", "right")):
+                z, _ = render_truth(farm, camera, k, view)
                 with np.errstate(divide="ignore", invalid="ignore"):
-                    truths.append(share_map(camera.fx * camera.baseline / z - camera.doffs, size))
-            n += 1
-        print(f"{bag}: {n} stereo pairs", flush=True)
-    if not lefts:
+                    out[key].append(share_map(camera.fx * camera.baseline / z - camera.doffs, size))
+    return {k: np.stack(v).astype(np.float16 if k not in ("left", "right") else np.uint8)
+            for k, v in out.items() if v}
+
+
+def load_pairs(args: argparse.Namespace) -> dict[str, np.ndarray]:
+    per_bag = max(args.max_pairs // len(args.bag), 1)
+    parts = []
+    for bag in args.bag:
+        cached = None
+        if args.cache:
+            name = "_".join(Path(bag).resolve().parts[-2:])
+            w, h = args.input_size
+            cached = Path(args.cache) / f"{name}_{w}x{h}_e{args.every_m}_s{args.stride}_n{per_bag}" \
+                                        f"{'_gt' if args.gt_weight > 0 else ''}.npz"
+        if cached is not None and cached.is_file():
+            part = dict(np.load(cached))
+        else:
+            part = bag_pairs(bag, args, per_bag)
+            if cached is not None and part:
+                cached.parent.mkdir(parents=True, exist_ok=True)
+                np.savez(cached, **part)
+        print(f"{bag}: {len(part.get('left', ()))} stereo pairs", flush=True)
+        if part:
+            parts.append(part)
+    if not parts:
         raise SystemExit("no stereo pairs in the bags")
-    out = {"left": np.stack(lefts), "right": np.stack(rights), "proxy": np.stack(proxies)}
-    if truths:
-        out["truth"] = np.stack(truths)
-    return out
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
 def augment(left: torch.Tensor, right: torch.Tensor, proxy: torch.Tensor, truth: torch.Tensor | None,
-            gen: torch.Generator) -> tuple:
-    """Random left/right swap + mirror (the targets belong to the left view: unknown after a swap) and
-    the same photometric jitter on both views (gain per channel, gamma, brightness)."""
+            truth_right: torch.Tensor | None, gen: torch.Generator) -> tuple:
+    """Random left/right swap + mirror (the left targets then become the right view's: the proxy is
+    unknown, the exact disparity is the right view's) and the same photometric jitter on both views
+    (gain per channel, gamma, brightness). Images uint8 -> float [0, 1]; targets float16 -> float."""
+    left, right = left.float() / 255.0, right.float() / 255.0
+    proxy = proxy.float()
+    truth = truth.float() if truth is not None else None
     n = left.shape[0]
     swap = torch.rand(n, generator=gen) < 0.5
     if swap.any():
         l2, r2 = right[swap].flip(-1), left[swap].flip(-1)
-        left, right = left.clone(), right.clone()
         left[swap], right[swap] = l2, r2
-        proxy = proxy.clone()
         proxy[swap] = 0
         if truth is not None:
-            truth = truth.clone()
-            truth[swap] = 0
+            truth[swap] = truth_right[swap].float().flip(-1) if truth_right is not None else 0
     gain = 0.8 + 0.4 * torch.rand(n, 3, 1, 1, generator=gen)
     gamma = 0.8 + 0.4 * torch.rand(n, 1, 1, 1, generator=gen)
     bright = 0.8 + 0.4 * torch.rand(n, 1, 1, 1, generator=gen)
@@ -146,13 +177,21 @@ def export(model: PyDNetLite, path: Path, size: tuple[int, int]) -> None:
     onnx.save(proto, str(path))
 
 
-def validate(path: Path, bag: str, limit: int) -> dict:
+def validate(path: Path, bag: str, limit: int, fit: str = "") -> dict:
     camera, frames = bag_stereo_keyframes(bag, every_m=1.0, limit=limit)
     farm = Path(bag).resolve().parent / "farm"
-    net = OnnxDepth(camera, OnnxDepthConfig(model=str(path)))
+    net = OnnxDepth(camera, OnnxDepthConfig(model=str(path), fit=fit))
     keyframes = list(frames)
     truths = [render_truth(farm, camera, k) for k in keyframes]
     return evaluate_depth(lambda k: net.depth(k.left, k.right), keyframes, truths)
+
+
+def save_checkpoint(path: Path, model: PyDNetLite, opt: torch.optim.Optimizer, gen: torch.Generator,
+                    state: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(), **state}, tmp)
+    tmp.replace(path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -162,34 +201,63 @@ def main(argv: list[str] | None = None) -> int:
     size = tuple(args.input_size)
     if size[0] % 32 or size[1] % 32:
         raise SystemExit(f"--input-size {size}: W and H must be multiples of 32")
+    if args.resume and not args.checkpoint:
+        raise SystemExit("--resume needs --checkpoint PATH")
     t0 = time.monotonic()
     data = {k: torch.from_numpy(v) for k, v in load_pairs(args).items()}
     n = len(data["left"])
     model = PyDNetLite()
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
-    weights = LossWeights(proxy=args.proxy_weight, ground_truth=args.gt_weight)
+    weights = LossWeights(photometric=args.photo_weight, proxy=args.proxy_weight,
+                          ground_truth=args.gt_weight)
     gen = torch.Generator().manual_seed(args.seed)
+    state = {"step": 0, "minutes": 0.0}
+    checkpoint = Path(args.checkpoint) if args.checkpoint else None
+    if args.resume and checkpoint.is_file():
+        saved = torch.load(checkpoint, weights_only=False)
+        model.load_state_dict(saved["model"])
+        opt.load_state_dict(saved["opt"])
+        gen.set_state(saved["gen"])
+        state = {"step": saved["step"], "minutes": saved["minutes"]}
+        print(f"resumed {checkpoint} at step {state['step']} ({state['minutes']:.1f} min)", flush=True)
     budget = args.minutes * 60.0
-    t_train, step, terms = time.monotonic(), 0, {}
+    t_train, step, terms = time.monotonic(), state["step"], {}
+    first = step
+
+    def progress(elapsed: float) -> float:
+        if args.total_steps:
+            return step / args.total_steps
+        return (step - first) / args.steps if args.steps else elapsed / max(budget, 1e-9)
+
+    def keep() -> None:
+        if checkpoint is not None:
+            save_checkpoint(checkpoint, model, opt, gen, {
+                "step": step, "minutes": state["minutes"] + (time.monotonic() - t_train) / 60})
+
     model.train()
     while True:
         elapsed = time.monotonic() - t_train
         if (args.steps and step >= args.steps) or (not args.steps and elapsed >= budget):
             break
-        progress = step / args.steps if args.steps else elapsed / budget
-        for group in opt.param_groups:  # cosine decay over the budget
-            group["lr"] = args.lr * 0.5 * (1 + np.cos(np.pi * min(progress, 1.0)))
+        for group in opt.param_groups:  # cosine decay over the schedule
+            group["lr"] = args.lr * 0.5 * (1 + np.cos(np.pi * min(progress(elapsed), 1.0)))
         idx = torch.randint(0, n, (min(args.batch, n),), generator=gen)
         batch = augment(data["left"][idx], data["right"][idx], data["proxy"][idx],
-                        data["truth"][idx] if "truth" in data else None, gen)
-        loss, terms = depth_loss(model, *batch, weights, args.scales)
+                        data["truth"][idx] if "truth" in data else None,
+                        data["truth_right"][idx] if "truth_right" in data else None, gen)
+        loss, terms = depth_loss(model, *batch, weights, args.scales, args.photo_scales)
         opt.zero_grad()
         loss.backward()
         opt.step()
         step += 1
-        if step % 20 == 0 or step == 1:
+        if step % 20 == 0 or step == first + 1:
             print(f"step {step} ({elapsed:.0f} s): loss {float(loss.detach()):.4f} "
                   + " ".join(f"{k} {v:.4f}" for k, v in terms.items()), flush=True)
+        if step % args.save_every == 0:
+            keep()
+    if step > first:
+        keep()
+    minutes = state["minutes"] + (time.monotonic() - t_train) / 60
     out = Path(args.out)
     export(model, out, size)
     card = {
@@ -197,17 +265,19 @@ def main(argv: list[str] | None = None) -> int:
         "architecture": "PyDNetLite (osiris_ros/perception/depth_training.py)",
         "parameters": int(sum(p.numel() for p in model.parameters())),
         "input": "float32 [1, 3, H, W] RGB in [0, 1]", "input_size": list(size),
-        "output": "disparity_share", "fit": "auto",
+        "output": "disparity_share", "fit": args.val_fit or "auto",
         "training": {"bags": [str(b) for b in args.bag], "pairs": n, "steps": step, "batch": args.batch,
-                     "minutes": round((time.monotonic() - t_train) / 60, 1), "lr": args.lr,
-                     "losses": f"photometric (0.85 SSIM + 0.15 L1, {args.scales} scales) + 1e-3 edge-aware "
-                               "smoothness + "
-                               f"{args.proxy_weight} SGBM proxy log-L1 + {args.gt_weight} exact-depth log-L1",
+                     "minutes": round(minutes, 1), "lr": args.lr,
+                     "losses": f"{args.photo_weight} photometric (0.85 SSIM + 0.15 L1, {args.photo_scales} "
+                               f"scales) + 1e-3 edge-aware smoothness + {args.proxy_weight} SGBM proxy "
+                               "log-L1 + "
+                               f"{args.gt_weight} exact-depth log-L1 ({args.scales} scales)",
                      "final_terms": {k: round(v, 5) for k, v in terms.items()}},
         "licence": LICENCE,
     }
     if args.val_bag:
-        card["validation"] = {"bag": args.val_bag, **validate(out, args.val_bag, args.val_limit)}
+        card["validation"] = {"bag": args.val_bag, "fit": args.val_fit or "auto",
+                              **validate(out, args.val_bag, args.val_limit, args.val_fit)}
     out.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
     summary = {"model": str(out), "steps": step, "pairs": n, "seconds": round(time.monotonic() - t0, 1),
                "validation": card.get("validation")}

@@ -77,8 +77,11 @@ def _keyframes(path: Path, topics: BagTopics, truth: dict[int, np.ndarray], ever
 
 
 def render_truth(farm_dir: str | Path, camera: StereoCamera, keyframe: StereoKeyframe,
-                 _cache: dict = {}) -> tuple[np.ndarray, np.ndarray]:  # noqa: B006
-    """Exact (z-depth [m] NaN = sky, class ids) of a simulated run at the keyframe's left camera."""
+                 view: str = "left", _cache: dict = {}) -> tuple[np.ndarray, np.ndarray]:  # noqa: B006
+    """Exact (z-depth [m] NaN = sky, class ids) of a simulated run at the keyframe's left camera, or
+    at its right one (``view="right"``: the left optical frame moved by the baseline along its x)."""
+    if view not in ("left", "right"):
+        raise ValueError(f"render_truth: view={view!r}: expected 'left' or 'right'")
     from osiris_ros.perception.sim_truth import SimulatorTruth
 
     if keyframe.T_odom_base is None:
@@ -88,4 +91,8 @@ def render_truth(farm_dir: str | Path, camera: StereoCamera, keyframe: StereoKey
     if key not in _cache:
         _cache[key] = SimulatorTruth(farm_dir)
     truth = _cache[key]
-    return truth.render(keyframe.T_odom_base @ truth.farm.T_base_camera, camera)
+    T_odom_cam = keyframe.T_odom_base @ truth.farm.T_base_camera  # noqa: N806
+    if view == "right":
+        T_odom_cam = T_odom_cam.copy()  # noqa: N806
+        T_odom_cam[:3, 3] += T_odom_cam[:3, 0] * camera.baseline
+    return truth.render(T_odom_cam, camera)

@@ -131,24 +131,32 @@ class LossWeights:
 
 
 def depth_loss(model: PyDNetLite, left: torch.Tensor, right: torch.Tensor, proxy: torch.Tensor,
-               truth: torch.Tensor | None, weights: LossWeights,
-               scales: int = 4) -> tuple[torch.Tensor, dict[str, float]]:
+               truth: torch.Tensor | None, weights: LossWeights, scales: int = 4,
+               photo_scales: int | None = None) -> tuple[torch.Tensor, dict[str, float]]:
     """Total loss of a batch (images RGB [0,1], targets as disparity shares, 0 = unknown) and its
-    terms, over the ``scales`` finest pyramid levels."""
+    terms: the label terms (proxy, ground truth) over the ``scales`` finest pyramid levels, each
+    upsampled to the input size (multi-scale supervision, Monodepth2), the photometric and smoothness
+    terms over the ``photo_scales`` finest (default ``scales``); each term is the mean over its levels."""
+    photo_scales = scales if photo_scales is None else photo_scales
     size = left.shape[-2:]
     photo = smooth = sup = gt = left.new_zeros(())
     pyramid = model.forward_pyramid(left)
-    for scale, d in enumerate(pyramid[:scales]):
+    for scale, d in enumerate(pyramid[:max(scales, photo_scales)]):
         d_full = F.interpolate(d, size=size, mode="bilinear", align_corners=False)
-        synth = warp_from_right(right, d_full)
-        photo = photo + (0.85 * ssim(synth, left).mean(1) + 0.15 * (synth - left).abs().mean(1)).mean()
-        small = F.interpolate(left, size=d.shape[-2:], mode="area")
-        smooth = smooth + smoothness(d, small) / 2**scale
-        sup = sup + log_l1(d_full, proxy)
-        if truth is not None:
-            gt = gt + log_l1(d_full, truth)
+        if scale < photo_scales and weights.photometric > 0:
+            synth = warp_from_right(right, d_full)
+            photo = photo + (0.85 * ssim(synth, left).mean(1) + 0.15 * (synth - left).abs().mean(1)).mean()
+            small = F.interpolate(left, size=d.shape[-2:], mode="area")
+            smooth = smooth + smoothness(d, small) / 2**scale
+        if scale < scales:
+            if weights.proxy > 0:
+                sup = sup + log_l1(d_full, proxy)
+            if truth is not None and weights.ground_truth > 0:
+                gt = gt + log_l1(d_full, truth)
+    photo, smooth = photo / max(photo_scales, 1), smooth / max(photo_scales, 1)
+    sup, gt = sup / scales, gt / scales
     total = (weights.photometric * photo + weights.smoothness * smooth + weights.proxy * sup
-             + weights.ground_truth * gt) / scales
-    terms = {k: float(v.detach()) / scales for k, v in
+             + weights.ground_truth * gt)
+    terms = {k: float(v.detach()) for k, v in
              (("photometric", photo), ("smoothness", smooth), ("proxy", sup), ("ground_truth", gt))}
     return total, terms
