@@ -29,13 +29,17 @@ sys.path.insert(0, str(ROOT))
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+import torch.nn.functional as F  # noqa: E402, N812
 
 from osiris_ros.eval.depth import evaluate_depth  # noqa: E402
+from osiris_ros.odometry.offline import BagTopics, read_camera  # noqa: E402
+from osiris_ros.odometry.stereo import StereoCamera  # noqa: E402
 from osiris_ros.perception.depth_data import bag_stereo_keyframes, render_truth  # noqa: E402
 from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig  # noqa: E402
 from osiris_ros.perception.depth_training import LossWeights, PyDNetLite, depth_loss  # noqa: E402
 from osiris_ros.perception.onnx_model import sha256_of  # noqa: E402
 from osiris_ros.perception.stereo_depth import StereoDepth  # noqa: E402
+from osiris_ros.playback.bag_source import BagSource  # noqa: E402
 
 LICENCE = "Apache-2.0 (the repository LICENSE); weights trained here on synthetic Osiris farm runs only"
 
@@ -46,6 +50,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", default=str(ROOT / "models" / "depth_pydnet.onnx"))
     p.add_argument("--input-size", type=int, nargs=2, default=(320, 192), metavar=("W", "H"),
                    help="network input (multiples of 32)")
+    p.add_argument("--train-scale", type=int, default=1, choices=(1, 2, 4),
+                   help="train on pairs shrunk by this factor (cheap warm-up of the fully convolutional "
+                        "net; the export stays at --input-size)")
     p.add_argument("--every-m", type=float, default=0.2, help="m between training pairs (bags with truth)")
     p.add_argument("--stride", type=int, default=3, help="every n-th pair (bags without truth)")
     p.add_argument("--max-pairs", type=int, default=400, help="training pairs at most, over all bags")
@@ -65,6 +72,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="pyramid levels with the photometric and smoothness losses")
     p.add_argument("--photo-weight", type=float, default=1.0, help="weight of the photometric loss")
     p.add_argument("--gt-weight", type=float, default=0.0, help="weight of exact depth (simulated runs)")
+    p.add_argument("--far-m", type=float, default=20.0,
+                   help="m; exact depth beyond it only says 'farther' (a bound, not a value), 0 = off")
     p.add_argument("--proxy-weight", type=float, default=1.0, help="weight of the SGBM proxy labels")
     p.add_argument("--val-bag", help="simulated run for the validation figures (farm beside it)")
     p.add_argument("--val-limit", type=int, default=30)
@@ -113,6 +122,17 @@ def bag_pairs(bag: str, args: argparse.Namespace, limit: int) -> dict[str, np.nd
             for k, v in out.items() if v}
 
 
+def bound_far(truth: np.ndarray, far_share: float) -> np.ndarray:
+    """Exact disparity shares beyond the working range (0 < share < ``far_share``) -> the bound
+    -far_share: the net only has to know they are far (``depth_training.log_l1``)."""
+    return np.where((truth > 0) & (truth < far_share), np.float16(-far_share), truth).astype(truth.dtype)
+
+
+def read_bag_camera(bag: str) -> StereoCamera:
+    with BagSource(Path(bag)) as source:
+        return read_camera(source, BagTopics())
+
+
 def load_pairs(args: argparse.Namespace) -> dict[str, np.ndarray]:
     per_bag = max(args.max_pairs // len(args.bag), 1)
     parts = []
@@ -131,6 +151,12 @@ def load_pairs(args: argparse.Namespace) -> dict[str, np.ndarray]:
                 cached.parent.mkdir(parents=True, exist_ok=True)
                 np.savez(cached, **part)
         print(f"{bag}: {len(part.get('left', ()))} stereo pairs", flush=True)
+        if args.far_m > 0:
+            camera = read_bag_camera(bag)
+            far_share = (camera.fx * camera.baseline / args.far_m - camera.doffs) / camera.width
+            for key in ("truth", "truth_right"):
+                if key in part:
+                    part[key] = bound_far(part[key], far_share)
         if part:
             parts.append(part)
     if not parts:
@@ -159,6 +185,18 @@ def augment(left: torch.Tensor, right: torch.Tensor, proxy: torch.Tensor, truth:
     bright = 0.8 + 0.4 * torch.rand(n, 1, 1, 1, generator=gen)
     jitter = lambda x: torch.clamp((x ** gamma) * gain * bright, 0, 1)  # noqa: E731
     return jitter(left), jitter(right), proxy, truth
+
+
+def shrink(data: dict[str, torch.Tensor], factor: int) -> dict[str, torch.Tensor]:
+    """Pairs at 1/``factor`` size: images area-averaged, targets every ``factor``-th pixel (a disparity
+    share is a share of the width, so it does not change with the size)."""
+    out = {}
+    for key, value in data.items():
+        if key in ("left", "right"):
+            out[key] = F.avg_pool2d(value.float(), factor).round().to(torch.uint8)
+        else:
+            out[key] = value[..., ::factor, ::factor].contiguous()
+    return out
 
 
 def export(model: PyDNetLite, path: Path, size: tuple[int, int]) -> None:
@@ -205,6 +243,8 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("--resume needs --checkpoint PATH")
     t0 = time.monotonic()
     data = {k: torch.from_numpy(v) for k, v in load_pairs(args).items()}
+    if args.train_scale > 1:
+        data = shrink(data, args.train_scale)
     n = len(data["left"])
     model = PyDNetLite()
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
@@ -268,17 +308,21 @@ def main(argv: list[str] | None = None) -> int:
         "output": "disparity_share", "fit": args.val_fit or "auto",
         "training": {"bags": [str(b) for b in args.bag], "pairs": n, "steps": step, "batch": args.batch,
                      "minutes": round(minutes, 1), "lr": args.lr,
+                     "train_scale_last_run": args.train_scale,
                      "losses": f"{args.photo_weight} photometric (0.85 SSIM + 0.15 L1, {args.photo_scales} "
                                f"scales) + 1e-3 edge-aware smoothness + {args.proxy_weight} SGBM proxy "
                                "log-L1 + "
-                               f"{args.gt_weight} exact-depth log-L1 ({args.scales} scales)",
+                               f"{args.gt_weight} exact-depth log-L1 ({args.scales} scales; "
+                               f"beyond {args.far_m} m a bound only)",
                      "final_terms": {k: round(v, 5) for k, v in terms.items()}},
         "licence": LICENCE,
     }
+    card_path = out.with_suffix(".json")
+    card_path.write_text(json.dumps(card, indent=2) + "\n")  # the new sha256 before validation loads it
     if args.val_bag:
         card["validation"] = {"bag": args.val_bag, "fit": args.val_fit or "auto",
                               **validate(out, args.val_bag, args.val_limit, args.val_fit)}
-    out.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
+    card_path.write_text(json.dumps(card, indent=2) + "\n")
     summary = {"model": str(out), "steps": step, "pairs": n, "seconds": round(time.monotonic() - t0, 1),
                "validation": card.get("validation")}
     print(json.dumps(summary))

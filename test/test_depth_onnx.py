@@ -124,9 +124,13 @@ def trained(small_farm, tmp_path_factory) -> Path:  # noqa: F811
     """scripts/train_depth.py for a few steps on the small farm (what CI runs so that it cannot rot)."""
     import train_depth
 
-    out = tmp_path_factory.mktemp("depth_model") / "depth_test.onnx"
-    assert train_depth.main(["--bag", str(small_farm.bag), "--out", str(out), "--max-pairs", "4",
-                             "--steps", "2", "--batch", "2", "--gt-weight", "0.5",
+    work = tmp_path_factory.mktemp("depth_model")
+    out = work / "depth_test.onnx"
+    common = ["--bag", str(small_farm.bag), "--out", str(out), "--max-pairs", "4", "--batch", "2",
+              "--gt-weight", "0.5", "--cache", str(work / "cache"), "--checkpoint", str(work / "ck.pt")]
+    assert train_depth.main([*common, "--steps", "1"]) == 0  # a first chunk, then resumed at half size
+    assert len(list((work / "cache").glob("*.npz"))) == 1
+    assert train_depth.main([*common, "--resume", "--steps", "2", "--train-scale", "2",
                              "--val-bag", str(small_farm.bag), "--val-limit", "1"]) == 0
     return out
 

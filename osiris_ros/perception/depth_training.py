@@ -115,11 +115,15 @@ def smoothness(disparity: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
 
 
 def log_l1(disparity: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Mean |log d - log d*| over the pixels where the target is known (> 0); 0 if there are none."""
-    known = target > 0
-    if not bool(known.any()):
+    """Mean |log d - log d*| over the pixels where the target is known (> 0); a negative target -t is
+    a bound (the pixel is farther than disparity t: only log d - log t > 0 costs); 0 if none is known."""
+    known, bound = target > 0, target < 0
+    if not bool(known.any() or bound.any()):
         return disparity.sum() * 0.0
-    return (torch.log(disparity[known] + 1e-6) - torch.log(target[known])).abs().mean()
+    log_d = torch.log(disparity + 1e-6)
+    cost = (log_d[known] - torch.log(target[known])).abs().sum()
+    cost = cost + torch.relu(log_d[bound] - torch.log(-target[bound])).sum()
+    return cost / (known.sum() + bound.sum())
 
 
 @dataclass(frozen=True)
