@@ -9,8 +9,9 @@ keyframe (this process only). ``--threads`` caps OpenCV's and onnxruntime's thre
     scripts/bench_perception.py [--bag data/demo/bag] [--keyframes 10] [--threads 1]
 
 Backends: ``depth/sgbm`` (both matching passes, checks, confidence), ``depth/onnx`` with our model
-with and without the per-keyframe scale/shift fit (ORB stereo matches); ``segmentation/learned`` and
-``segmentation/vegetation`` on the left image (vegetation's SGBM depth computed beforehand, not timed).
+without and with the per-keyframe scale or scale/shift fit (ORB stereo matches);
+``segmentation/learned`` and ``segmentation/vegetation`` on the left image (vegetation's SGBM depth
+computed beforehand, not timed).
 ``grounded`` is not timed: no Grounding DINO / SAM weights ship.
 """
 
@@ -44,7 +45,7 @@ def depth_backends(camera: StereoCamera, threads: int, onnx_model: str) -> dict[
     backends: dict[str, Backend] = {"depth/sgbm": lambda k: stereo.compute(k.left, k.right)}
     if Path(onnx_model).is_file():
         config = OnnxDepthConfig(model=onnx_model, threads=max(threads, 1))
-        for fit in ("none", "scale_shift"):
+        for fit in ("none", "scale", "scale_shift"):
             net = OnnxDepth(camera, replace(config, fit=fit))
             backends[f"depth/onnx fit={fit}"] = lambda k, net=net: net.depth(k.left, k.right)
     else:

@@ -51,8 +51,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--input-size", type=int, nargs=2, default=(320, 192), metavar=("W", "H"),
                    help="network input (multiples of 32)")
     p.add_argument("--train-scale", type=int, default=1, choices=(1, 2, 4),
-                   help="train on pairs shrunk by this factor (cheap warm-up of the fully convolutional "
-                        "net; the export stays at --input-size)")
+                   help="train and export the net at --input-size / this factor (pairs prepared, and "
+                        "cached, at --input-size are shrunk)")
     p.add_argument("--every-m", type=float, default=0.2, help="m between training pairs (bags with truth)")
     p.add_argument("--stride", type=int, default=3, help="every n-th pair (bags without truth)")
     p.add_argument("--max-pairs", type=int, default=400, help="training pairs at most, over all bags")
@@ -236,9 +236,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
-    size = tuple(args.input_size)
+    size = (args.input_size[0] // args.train_scale, args.input_size[1] // args.train_scale)
     if size[0] % 32 or size[1] % 32:
-        raise SystemExit(f"--input-size {size}: W and H must be multiples of 32")
+        raise SystemExit(f"--input-size {tuple(args.input_size)} / --train-scale {args.train_scale}: "
+                         "W and H must be multiples of 32")
     if args.resume and not args.checkpoint:
         raise SystemExit("--resume needs --checkpoint PATH")
     t0 = time.monotonic()
@@ -308,7 +309,6 @@ def main(argv: list[str] | None = None) -> int:
         "output": "disparity_share", "fit": args.val_fit or "auto",
         "training": {"bags": [str(b) for b in args.bag], "pairs": n, "steps": step, "batch": args.batch,
                      "minutes": round(minutes, 1), "lr": args.lr,
-                     "train_scale_last_run": args.train_scale,
                      "losses": f"{args.photo_weight} photometric (0.85 SSIM + 0.15 L1, {args.photo_scales} "
                                f"scales) + 1e-3 edge-aware smoothness + {args.proxy_weight} SGBM proxy "
                                "log-L1 + "

@@ -139,7 +139,7 @@ def test_training_script_exports_a_model_the_backend_loads(trained, small_farm) 
     from osiris_ros.perception.depth_data import bag_stereo_keyframes
 
     card = json.loads(trained.with_suffix(".json").read_text())
-    assert card["output"] == "disparity_share" and card["input_size"] == [320, 192]
+    assert card["output"] == "disparity_share" and card["input_size"] == [160, 96]
     assert card["training"]["steps"] == 2 and card["validation"]["pixels"] > 0
     camera, frames = bag_stereo_keyframes(small_farm.bag, limit=1)
     k = next(iter(frames))
