@@ -67,7 +67,7 @@ COMPOSED_EXECUTABLE = "composed"
 # machine with fewer cores than busy stages, the camera path (player, keyframe_node: every frame,
 # 15 per second, a short queue) gets the CPU first and the keyframe stages (a few per second, each
 # worth 100-300 ms of work) catch up from their queues in between, so a live run loses no frame
-# to a burst of keyframe work. Per process, or per node thread when composed (Linux nice is per thread).
+# to a burst of keyframe work. Separate processes only (composed: see nodes/composed.py).
 STAGE_NICE = 5
 
 # Backends of the perception nodes, as the nodes declare them. The product's own perception (what a
@@ -238,13 +238,12 @@ def processes(composed: bool, with_player: bool = True, remote: tuple[str, ...] 
               stage_nice: int = STAGE_NICE) -> list[ProcessSpec]:
     """The processes of a run, in start order: downstream nodes first (or the six composed in one
     process), the bag player last in its own process (it stands for the camera driver); no player
-    for a live camera; none for the ``remote`` nodes (they run on another host). Keyframe stages
-    get ``stage_nice`` (a composed process gives it to their threads: ``--stage-nice=N``)."""
+    for a live camera; none for the ``remote`` nodes (they run on another host). Keyframe stages'
+    processes get ``stage_nice``."""
     nodes = [n for n in reversed(PIPELINE) if n.name not in remote]
     if composed:
-        nice_arg = (f"--stage-nice={stage_nice}",) if stage_nice else ()
         specs = [ProcessSpec(COMPOSED_EXECUTABLE, f"{PACKAGE}.nodes.{COMPOSED_EXECUTABLE}",
-                             (*(n.name for n in nodes), *nice_arg))]
+                             tuple(n.name for n in nodes))]
     else:
         specs = [ProcessSpec(n.executable, n.module, (), n.name, 0 if n.per_frame else stage_nice)
                  for n in nodes]

@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -331,6 +332,7 @@ def link_latency(count: int, period: float, warmup: int = 5) -> dict:
     figures = {}
     with two_hosts() as (robot, box):
         for label, echo_host in (("one host", robot), ("two hosts", box)):
+            rx0 = (robot.bytes_received(), box.bytes_received())
             echo = subprocess.Popen(echo_host.command([*me, "echo"]), env=env, cwd=ROOT,
                                     stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
             try:
@@ -338,13 +340,19 @@ def link_latency(count: int, period: float, warmup: int = 5) -> dict:
                                                     "--link-period", str(period)]),
                                      env=env, cwd=ROOT, capture_output=True, text=True, timeout=180)
             finally:
-                echo.terminate()
-                echo.wait(timeout=15)
+                echo.send_signal(signal.SIGINT)
+                try:
+                    echo.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    echo.kill()
+                    echo.wait()
             if run.returncode:
                 raise PipelineError(f"link probe ({label}) failed:\n{run.stdout[-1500:]}{run.stderr[-1500:]}")
             got = json.loads(run.stdout.strip().splitlines()[-1])
             rtt = np.array(got["rtt_ms"][warmup:])
-            figures[label] = {"sent": got["sent"] - warmup, "returned": len(rtt),
+            figures[label] = {"link_mb_to_box": round((box.bytes_received() - rx0[1]) / 1e6, 1),
+                              "link_mb_to_robot": round((robot.bytes_received() - rx0[0]) / 1e6, 1),
+                              "sent": got["sent"] - warmup, "returned": len(rtt),
                               "rtt_median_ms": round(float(np.median(rtt)), 2) if len(rtt) else None,
                               "rtt_p95_ms": round(float(np.percentile(rtt, 95)), 2) if len(rtt) else None}
     one, two = figures["one host"], figures["two hosts"]
@@ -458,7 +466,8 @@ def main() -> int:
                   f"{one['rtt_median_ms']} ms median, {one['rtt_p95_ms']} p95 "
                   f"({one['returned']}/{one['sent']}); "
                   f"across the veth link {two['rtt_median_ms']} ms median, {two['rtt_p95_ms']} p95 "
-                  f"({two['returned']}/{two['sent']}); added per keyframe: "
+                  f"({two['returned']}/{two['sent']}; {two['link_mb_to_box']} MB to the box and "
+                  f"{two['link_mb_to_robot']} MB back over the link); added per keyframe: "
                   f"{link.get('added_ms_per_keyframe')} ms")
     except PipelineError as err:
         print(f"bench_pipeline: {err}", file=sys.stderr)

@@ -66,9 +66,7 @@ def test_every_process_is_an_installed_executable_and_a_node_module():
             assert table[spec.executable] == f"{spec.module}:main"
             assert callable(importlib.import_module(spec.module).main)
     composed = pipeline.processes(True)
-    assert len(composed) == 2 and {a for a in composed[0].arguments if not a.startswith("-")} == {
-        n.name for n in pipeline.PIPELINE}
-    assert f"--stage-nice={pipeline.STAGE_NICE}" in composed[0].arguments
+    assert len(composed) == 2 and set(composed[0].arguments) == {n.name for n in pipeline.PIPELINE}
     separate = {s.name: s for s in pipeline.processes(False)}  # the camera path first, keyframe stages after
     assert separate["keyframe_node"].nice == separate["bag_player"].nice == 0
     assert {separate[n.name].nice for n in pipeline.PIPELINE[1:]} == {pipeline.STAGE_NICE}

@@ -20,7 +20,6 @@ so that a node can save what it has built (e.g. the scene graph) before the proc
 from __future__ import annotations
 
 import array
-import os
 import re
 import sys
 import threading
@@ -286,15 +285,14 @@ def run_node(node_cls: type[OsirisNode], args: Sequence[str] | None = None) -> N
     run_nodes([node_cls], args)
 
 
-def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | None = None,
-              nice: Sequence[int] = ()) -> None:
+def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | None = None) -> None:
     """Run several nodes composed in one process (see ``composed.py``).
 
     One node spins in the main thread; several spin each on an executor of its own in a thread
-    of its own, so that a node busy with one keyframe does not hold up the others (OpenCV, numpy,
-    onnxruntime and open3d release the GIL while they compute) and each node's callbacks stay
-    serialised, as in a process of its own. ``nice[i]`` is added to node i's thread niceness
-    (Linux: niceness is per thread). Spins until SIGINT/SIGTERM or until any node requests a stop;
+    of its own (named after the node), so that a node busy with one keyframe does not hold up the
+    others (OpenCV, numpy, onnxruntime and open3d release the GIL while they compute) and each node's
+    callbacks stay serialised, as in a process of its own. Spins until SIGINT/SIGTERM or until any
+    node requests a stop;
     every node's :meth:`OsirisNode.on_shutdown` is called once, even if another one fails.
     """
     argv = list(sys.argv if args is None else args)
@@ -326,7 +324,7 @@ def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | No
             while rclpy.ok() and not nodes[0].stop_requested:
                 executors[0].spin_once(timeout_sec=0.1)
         elif not exit_code:
-            exit_code = _spin_threads(nodes, executors, list(nice))
+            exit_code = _spin_threads(nodes, executors)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:  # a run-time error outside every guard (a bug): say so, with its traceback
@@ -362,26 +360,13 @@ def _name_thread(name: str) -> None:
 _PR_SET_NAME = 15
 
 
-def _add_thread_niceness(increment: int) -> None:
-    """Lower the calling thread's CPU priority by ``increment`` (Linux; elsewhere: nothing)."""
-    if increment <= 0 or not sys.platform.startswith("linux"):
-        return
-    tid = threading.get_native_id()
-    try:
-        os.setpriority(os.PRIO_PROCESS, tid, min(os.getpriority(os.PRIO_PROCESS, tid) + increment, 19))
-    except OSError:
-        pass
-
-
-def _spin_threads(nodes: Sequence[OsirisNode], executors: Sequence[SingleThreadedExecutor],
-                  nice: Sequence[int]) -> int:
+def _spin_threads(nodes: Sequence[OsirisNode], executors: Sequence[SingleThreadedExecutor]) -> int:
     """Spin each node on its executor in a thread of its own until a signal, a stop request or an
     error in one of them (then stop all); the exit code (1 after an error)."""
     stop, errors = threading.Event(), []
 
-    def spin(node: OsirisNode, executor: SingleThreadedExecutor, increment: int) -> None:
+    def spin(node: OsirisNode, executor: SingleThreadedExecutor) -> None:
         _name_thread(node.get_name())
-        _add_thread_niceness(increment)
         try:
             while rclpy.ok() and not stop.is_set() and not node.stop_requested:
                 executor.spin_once(timeout_sec=0.1)
@@ -393,9 +378,8 @@ def _spin_threads(nodes: Sequence[OsirisNode], executors: Sequence[SingleThreade
         finally:
             stop.set()
 
-    threads = [threading.Thread(target=spin, args=(n, e, nice[i] if i < len(nice) else 0),
-                                name=n.get_name(), daemon=True)
-               for i, (n, e) in enumerate(zip(nodes, executors, strict=True))]
+    threads = [threading.Thread(target=spin, args=(n, e), name=n.get_name(), daemon=True)
+               for n, e in zip(nodes, executors, strict=True)]
     for t in threads:
         t.start()
     try:

@@ -1,12 +1,14 @@
 """Run several Osiris nodes composed in one process (one executor thread per node).
 
-    ros2 run osiris_ros composed keyframe_node clustering_node scene_graph_node [--stage-nice=N] \\
+    ros2 run osiris_ros composed keyframe_node clustering_node scene_graph_node \\
         --ros-args --params-file config/osiris.yaml
 
 Each name is a node module of ``osiris_ros.nodes``; its parameters come from the same params file
 as when it runs alone, under its own node name. Each node spins in a thread of its own
-(``base.run_nodes``); ``--stage-nice=N`` lowers the CPU priority of the keyframe stages' threads by N
-(every node but the per-frame ones of ``osiris_ros.pipeline``), as the launcher does for processes.
+(``base.run_nodes``; OpenCV, numpy, onnxruntime and open3d release Python's GIL while they compute, so
+the nodes' heavy parts overlap). The threads share one priority: a lowered one for the keyframe stages,
+as the launcher gives their processes, would invert under the GIL (a preempted low-priority thread
+holding it stalls keyframe_node), so a composed process has no per-stage niceness.
 """
 
 from __future__ import annotations
@@ -40,18 +42,7 @@ def main(args: Sequence[str] | None = None) -> None:
     if not names:
         print(__doc__)
         raise SystemExit(2)
-    stage_nice = 0
-    for a in argv[1:ros_at]:
-        if a.startswith("--stage-nice="):
-            try:
-                stage_nice = int(a.partition("=")[2])
-            except ValueError:
-                raise SystemExit(f"composed: {a}: expected --stage-nice=N with an integer N") from None
-    from osiris_ros.pipeline import PIPELINE
-
-    per_frame = {n.name for n in PIPELINE if n.per_frame}
-    nice = [0 if n in per_frame else stage_nice for n in names]
-    run_nodes([node_class(n) for n in names], [argv[0], *argv[ros_at:]], nice=nice)
+    run_nodes([node_class(n) for n in names], [argv[0], *argv[ros_at:]])
 
 
 if __name__ == "__main__":
