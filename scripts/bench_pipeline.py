@@ -72,6 +72,7 @@ class Sampler:
         self.cpu: dict[str, float] = {}
         self.peak_rss: dict[str, int] = {}
         self.series: dict[str, list[tuple[float, float]]] = {}  # name -> [(s since start, MB)]
+        self.play_end: float | None = None  # when the bag player ended (the end of the bag)
         self._procs: list[tuple[str, psutil.Process]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -102,6 +103,8 @@ class Sampler:
                             self.cpu[f"  {thread_name}"] = cpu
                 except psutil.Error:
                     pass  # ended
+                if name == pipeline.PLAYER.name and self.play_end is None and not _running(proc):
+                    self.play_end = now
             self._stop.wait(self.period)
 
     def stop(self) -> dict:
@@ -115,6 +118,13 @@ class Sampler:
                        "peak_rss_mb": (round(self.peak_rss[name] / 2**20, 1)
                                        if name in self.peak_rss else None)}
                 for name in names}
+
+
+def _running(proc: psutil.Process) -> bool:
+    try:
+        return proc.status() != psutil.STATUS_ZOMBIE
+    except psutil.Error:
+        return False
 
 
 def _main_thread_cpu(proc: psutil.Process, total):
@@ -140,9 +150,10 @@ def _thread_cpu(proc: psutil.Process) -> dict[str, float]:
     return {k: round(v, 1) for k, v in out.items()}
 
 
-def memory_growth(series: list[tuple[float, float]]) -> dict:
-    """Resident memory of one process over a run: at a quarter, at the end, peak, and the slope of
-    the second half (MB per minute, least squares)."""
+def memory_growth(series: list[tuple[float, float]], until: float | None = None) -> dict:
+    """Resident memory of one process while the bag played (samples up to ``until``): at a quarter,
+    at the end, peak, and the slope of the second half (MB per minute, least squares)."""
+    series = [(t, mb) for t, mb in series if until is None or t <= until]
     if len(series) < 8:
         return {}
     t, mb = np.array(series).T
@@ -198,7 +209,7 @@ def one_run(args, bag: str, out: Path, lockstep: bool, rate: float, composed: bo
             "cpu_s_total": round(cpu_total, 1),
             "cpu_s_per_bag_s": round(cpu_total / bag_s, 2) if bag_s else None,
             "accuracy": accuracy(result.graph_path, truth), "memory": {
-                name: memory_growth(s) for name, s in sampler.series.items()},
+                name: memory_growth(s, sampler.play_end) for name, s in sampler.series.items()},
             "table": format_table(result.stages)}
 
 
@@ -231,7 +242,7 @@ def verdict_of(run: dict, ref: dict | None, tolerance: float) -> list[str]:
         why.append(f"{run['frames_lost']} frames without odometry")
     if run["keyframes_not_passed_on"]:
         why.append(f"{run['keyframes_not_passed_on']} keyframes not passed on "
-                   f"({run['keyframes_failed']} failed on an error)")
+                   f"({run['keyframes_failed']} failed on an error, the rest lost)")
     why += worse_than(run["accuracy"], ref["accuracy"] if ref else None, tolerance)
     return why
 
@@ -376,6 +387,10 @@ def summary_table(figures: dict) -> str:
         rpr = f"{r['precision']:.2f}/{r['recall']:.2f}" if r else "-"
         why = run.get("fails") or []
         verdict = "reference" if run["lockstep"] else ("pass" if not why else "FAIL: " + "; ".join(why))
+        if label.startswith("long"):
+            grow = [m.get("second_half_mb_per_min") or 0.0 for m in run.get("memory", {}).values() if m]
+            verdict = (f"memory: at most {max(grow, default=0):+.1f} MB/min over the 2nd half; "
+                       + ("every frame in real time" if not why else "real time: " + "; ".join(why)))
         rows.append(f"{label:<22} {run['odometry_frames']:>4}/{run['frames']:<4} {run['keyframes']:>4} "
                     f"{run['keyframes_not_passed_on']:>10} {pf:>13} {lpr:>10} {rpr:>10} "
                     f"{run['cpu_s_per_bag_s']!s:>11} {verdict}")
@@ -449,6 +464,7 @@ def main() -> int:
         if not args.no_long:
             bag = long_bag(Path(args.long))
             run = one_run(args, str(bag), out / "long", False, 1.0, False, None)
+            run["fails"] = verdict_of(run, None, args.tolerance)
             figures["runs"]["long drive, rate 1"] = run
             print_run(f"long drive ({LONG_SECONDS:g} s, VGA, farm profile long), rate 1, "
                       "one process per node", run)

@@ -97,6 +97,7 @@ class OsirisNode(Node):
         self._stop_requested = False
         self.exit_code = 0
         self.skipped: Counter[tuple[str, str, str]] = Counter()  # (where, exception, what) -> skipped
+        self.dropped: Counter[tuple[str, str, str]] = Counter()  # the same, for inputs never complete
         self._starving: dict[str, int] = {}  # watched input topic -> keyframes since its last message
         self._starved: set[str] = set()
         self._starve_after = 0
@@ -157,12 +158,18 @@ class OsirisNode(Node):
 
         return run
 
-    def report_skipped(self, where: str, exc: BaseException, expected: str) -> None:
-        """Count one skipped input; log it the first time this kind of failure happens here."""
+    def report_skipped(self, where: str, exc: BaseException, expected: str, dropped: bool = False) -> None:
+        """Count one skipped input; log it the first time this kind of failure happens here.
+        ``dropped``: not an error of this stage's work on it, a keyframe it never got whole (a part
+        lost upstream or in a queue): counted apart, so a run's summary calls it lost, not failed."""
         if not self.context.ok():
             return  # shutting down on a signal: publishers are gone, nothing was wrong with the input
         kind = (where, type(exc).__name__, re.sub(r"\d{4,}", "#", str(exc))[:120])  # stamps, ids differ
-        self.skipped[kind] += 1
+        (self.dropped if dropped else self.skipped)[kind] += 1
+        if dropped:
+            if self.dropped[kind] == 1:
+                self.get_logger().warning(f"{where}: {exc}; expected {expected}. Later ones are counted")
+            return
         if self.skipped[kind] == 1:
             frames = traceback.extract_tb(exc.__traceback__)
             at = f" at {Path(frames[-1].filename).name}:{frames[-1].lineno}" if frames else ""
@@ -402,6 +409,8 @@ def _shutdown(node: OsirisNode, executor: SingleThreadedExecutor) -> None:
     if node.skipped:  # one line the launcher counts (launching.skipped_inputs): failed, not lost
         kinds = "; ".join(f"{where}: {exc} x{n}" for (where, exc, _), n in node.skipped.most_common(3))
         print(f"[{node.get_name()}] {SKIPPED_LINE} {sum(node.skipped.values())} ({kinds})", flush=True)
+    if node.dropped:
+        print(f"[{node.get_name()}] keyframes dropped incomplete: {sum(node.dropped.values())}", flush=True)
     try:
         node.on_shutdown()
     except Exception:  # noqa: BLE001 - one node's failed save must not keep the others from theirs

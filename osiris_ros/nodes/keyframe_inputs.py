@@ -137,7 +137,7 @@ class KeyframeConsumer(OsirisNode):
             self.report_skipped(
                 "keyframe join", validation.InputError(f"keyframe {dropped.stamp_ns} dropped: "
                                                        f"nothing came on {parts}"),
-                "every part of a keyframe (and its CameraInfo) within max_wait",
+                "every part of a keyframe (and its CameraInfo) within max_wait", dropped=True,
             )
         for joined in result.released:
             self.guarded("keyframe", self._dispatch, "a keyframe this stage can process")(joined)
