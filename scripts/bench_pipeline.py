@@ -4,7 +4,7 @@
     scripts/bench_pipeline.py [--bag data/demo/bag] [--rates 1,1.5,2] [--modes separate,composed]
                               [--long data/pipeline-long | --no-long] [--two-hosts] [--budget 720]
 
-One command, about 7 minutes on an idle 2-core machine (the long bag, made once on first use, adds
+One command, about 10 minutes on an idle 2-core machine (the long bag, made once on first use, adds
 about 4). In order:
 
 1. **Lock-step reference** (one process per node; each frame waits for its odometry, each keyframe
@@ -18,8 +18,9 @@ about 4). In order:
    the graph is as good as lock-step's (each accuracy figure within ``--tolerance`` of it, or
    better). The real-time factor is the highest rate that passed (0 if rate 1 did not).
 3. **Memory on a long drive** (``--long``: a 120 s VGA drive of the ``long`` farm profile, made once
-   with scripts/make_farm_bag.py): every process's resident memory sampled through the run at rate
-   1; flat means the growth over the second half stays small (MB per minute printed).
+   with scripts/make_farm_bag.py): every process's resident memory sampled while the bag plays, in
+   lock-step (so that no queue holds a backlog of keyframes, which a machine too slow for rate 1 would
+   show as growth); flat means the growth over the second half stays small (MB per minute printed).
 4. ``--two-hosts`` (root): the latency a keyframe gains crossing a veth link between two network
    namespaces (test/two_hosts.py) with config/fastdds_robot.xml: a keyframe bundle (two VGA bgr8
    images out; a 32FC1 depth and a mono8 semantics image back, what depth_node + segmentation_node
@@ -389,8 +390,8 @@ def summary_table(figures: dict) -> str:
         verdict = "reference" if run["lockstep"] else ("pass" if not why else "FAIL: " + "; ".join(why))
         if label.startswith("long"):
             grow = [m.get("second_half_mb_per_min") or 0.0 for m in run.get("memory", {}).values() if m]
-            verdict = (f"memory: at most {max(grow, default=0):+.1f} MB/min over the 2nd half; "
-                       + ("every frame in real time" if not why else "real time: " + "; ".join(why)))
+            verdict = (f"memory: at most {max(grow, default=0):+.1f} MB/min over the 2nd half"
+                       + ("" if not why else "; " + "; ".join(why)))
         rows.append(f"{label:<22} {run['odometry_frames']:>4}/{run['frames']:<4} {run['keyframes']:>4} "
                     f"{run['keyframes_not_passed_on']:>10} {pf:>13} {lpr:>10} {rpr:>10} "
                     f"{run['cpu_s_per_bag_s']!s:>11} {verdict}")
@@ -463,10 +464,10 @@ def main() -> int:
                 figures["real_time_factor"][mode] = rate
         if not args.no_long:
             bag = long_bag(Path(args.long))
-            run = one_run(args, str(bag), out / "long", False, 1.0, False, None)
+            run = one_run(args, str(bag), out / "long", True, 1.0, False, None)
             run["fails"] = verdict_of(run, None, args.tolerance)
-            figures["runs"]["long drive, rate 1"] = run
-            print_run(f"long drive ({LONG_SECONDS:g} s, VGA, farm profile long), rate 1, "
+            figures["runs"]["long drive, lock-step"] = run
+            print_run(f"long drive ({LONG_SECONDS:g} s, VGA, farm profile long), lock-step, "
                       "one process per node", run)
             print(f"{'memory MB':<20} {'at 1/4':>7} {'end':>7} {'peak':>7} {'2nd half MB/min':>16}")
             for name, m in run["memory"].items():
