@@ -6,9 +6,11 @@
 Farm: straight planting lines 3 m apart, plants 0.7-1.2 m apart along them (the paper's berry farm
 has ~5,000 bushes on 14 rows of 250 m), 0.1 m noise, 10 % of the plants dropped, 5 % clutter.
 For each size: the cold pass (no previous solution), the warm pass (the next keyframe: previous
-solution + 1 % new plants, positions re-estimated with 2 cm jitter), wall and CPU time (process
-time: what the pass costs when the machine is shared), and, beside it, the cvxpy
-exact reference (CLARABEL) on the same relaxation as the warm pass's CORAL solve.  The last line is
+solution + 1 % new plants, positions re-estimated with 2 cm jitter; a block-coordinate step around
+the new plants), wall and CPU time (process time: what the pass costs when the machine is shared;
+BLAS runs single-threaded unless OPENBLAS_NUM_THREADS / OMP_NUM_THREADS say otherwise: on 2 shared
+cores its worker threads spin and double the CPU time of the small products here), and, beside it,
+the cvxpy exact reference (CLARABEL) on the same relaxation as the warm pass's CORAL solve.  The last line is
 JSON.
 """
 
@@ -16,11 +18,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # before numpy loads its BLAS
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
