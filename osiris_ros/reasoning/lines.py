@@ -733,11 +733,22 @@ def _bridged(points, pcs, pair, lines, d, nrm, t0, t1, scale: LineScale, cfg: Li
             sides[1 if off > 0 else -1].append((abs(off), k))
     g_in = cfg.gap_spacings * scale.spacing
 
+    held = np.zeros(len(points), dtype=bool)
+    for p in pcs:
+        held[p.idx] = True
+
     def level_shares(ks: list[int]) -> bool:
-        # every plant near these neighbours' lines counts (also those no piece holds)
+        # the plants near these neighbours' lines count, also those no piece holds, but not a lone
+        # one (no other plant within 1.5 in-row spacings along the line): clutter in an alley
         dk = local_distances(points, lines[ks], support_extents(points, lines[ks], [pcs[k].idx for k in ks]),
                              gap + g_in)
-        tk = np.sort(points[np.min(dk, axis=1) <= tol] @ d)
+        near = np.flatnonzero(np.min(dk, axis=1) <= tol)
+        t_near = points[near] @ d
+        srt = np.argsort(t_near)
+        near, t_near = near[srt], t_near[srt]
+        step = np.diff(t_near)
+        close = np.r_[step <= 1.5 * scale.spacing, False] | np.r_[False, step <= 1.5 * scale.spacing]
+        tk = t_near[held[near] | close]
         # their own gaps (their ends count as gaps to infinity) overlapping this one
         edges = np.r_[-np.inf, tk, np.inf]
         g0, g1 = edges[:-1], edges[1:]
