@@ -74,6 +74,7 @@ class Sampler:
         self.peak_rss: dict[str, int] = {}
         self.series: dict[str, list[tuple[float, float]]] = {}  # name -> [(s since start, MB)]
         self.play_end: float | None = None  # when the bag player ended (the end of the bag)
+        self._threads: dict[int, tuple[str, float]] = {}  # composed: thread id -> (node, CPU s)
         self._procs: list[tuple[str, psutil.Process]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -99,9 +100,11 @@ class Sampler:
                     self.peak_rss[name] = max(self.peak_rss.get(name, 0), rss)
                     if rss and proc.status() != psutil.STATUS_ZOMBIE:  # not an ended process
                         self.series.setdefault(name, []).append((now, rss / 2**20))
-                    if name == pipeline.COMPOSED_EXECUTABLE:
-                        for thread_name, cpu in _thread_cpu(proc).items():
-                            self.cpu[f"  {thread_name}"] = cpu
+                    if name == pipeline.COMPOSED_EXECUTABLE:  # per thread, kept after it ended
+                        self._threads.update(_thread_cpu(proc))
+                        for thread_name in {n for n, _ in self._threads.values()}:
+                            self.cpu[f"  {thread_name}"] = round(
+                                sum(c for n, c in self._threads.values() if n == thread_name), 1)
                 except psutil.Error:
                     pass  # ended
                 if name == pipeline.PLAYER.name and self.play_end is None and not _running(proc):
@@ -137,18 +140,18 @@ def _main_thread_cpu(proc: psutil.Process, total):
     return total._replace(user=total.user - own.user_time, system=total.system - own.system_time)
 
 
-def _thread_cpu(proc: psutil.Process) -> dict[str, float]:
-    """CPU seconds per thread name (composed: each node's thread is named after it; other threads
-    started from a node's thread, e.g. OpenCV's, inherit its name)."""
-    out: dict[str, float] = {}
+def _thread_cpu(proc: psutil.Process) -> dict[int, tuple[str, float]]:
+    """Thread id -> (node, CPU seconds) of a composed process: each node's thread is named after it,
+    and threads started from it (OpenCV's, onnxruntime's) inherit the name; the rest are "other"."""
+    out: dict[int, tuple[str, float]] = {}
     for t in proc.threads():
         try:
             name = Path(f"/proc/{proc.pid}/task/{t.id}/comm").read_text().strip()
         except OSError:
             continue
         node = next((n.name for n in pipeline.PIPELINE if n.name[:15] == name), "other threads")
-        out[node] = out.get(node, 0.0) + t.user_time + t.system_time
-    return {k: round(v, 1) for k, v in out.items()}
+        out[t.id] = (node, t.user_time + t.system_time)
+    return out
 
 
 def memory_growth(series: list[tuple[float, float]], until: float | None = None) -> dict:

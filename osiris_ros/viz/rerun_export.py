@@ -30,6 +30,7 @@ CLASS_COLORS = {0: (0, 0, 0), 1: (140, 100, 60), 2: (200, 180, 120), 3: (40, 170
                 5: (120, 120, 120), 6: (120, 180, 250), 7: (110, 200, 90)}
 LINE_COLORS = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
                         (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)])
+PATH_COLOR = (255, 205, 0)  # yellow: apart from the lines' tab10 colours, the magenta rows, white sections
 TOPICS = ("/osiris/odometry", "/osiris/keyframe/left/camera_info", "/osiris/keyframe/pose",
           "/osiris/keyframe/left/image_rect", "/osiris/keyframe/depth", "/osiris/keyframe/semantics",
           "/osiris/mesh/updated_vertices", "/osiris/mesh", "/osiris/scene_graph")
@@ -77,9 +78,9 @@ def log_graph(rr, rec, reader: GraphReader) -> None:
     paths = reader.ids("paths")
     if paths:
         nodes = [reader.position(p) for p in paths]
-        rec.log("world/graph/paths/nodes", rr.Points3D(nodes, colors=(30, 90, 255), radii=0.06))
+        rec.log("world/graph/paths/nodes", rr.Points3D(nodes, colors=PATH_COLOR, radii=0.06))
         edges = [[reader.position(a), reader.position(b)] for a, b in reader.path_edges()]
-        rec.log("world/graph/paths/edges", rr.LineStrips3D(edges, colors=(30, 90, 255), radii=0.02))
+        rec.log("world/graph/paths/edges", rr.LineStrips3D(edges, colors=PATH_COLOR, radii=0.02))
 
 
 def export_rrd(results_bag: str | Path, out_rrd: str | Path, map_every: int = 5,
