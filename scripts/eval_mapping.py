@@ -37,7 +37,7 @@ import numpy as np  # noqa: E402
 
 from osiris_ros.eval import metrics  # noqa: E402
 from osiris_ros.eval.mapping import DEPTH_SOURCES, VisiblePlants, keyframes, mesh_accuracy  # noqa: E402
-from osiris_ros.eval.observed import FinalVertices, observed_truth  # noqa: E402
+from osiris_ros.eval.observed import observed_truth  # noqa: E402
 from osiris_ros.eval.paths import path_metrics  # noqa: E402
 from osiris_ros.graph import json_io  # noqa: E402
 from osiris_ros.graph.updater import SceneGraphUpdater  # noqa: E402
@@ -46,7 +46,7 @@ from osiris_ros.mapping.tsdf import TsdfConfig  # noqa: E402
 from osiris_ros.objects import messages  # noqa: E402
 from osiris_ros.objects.clustering import ClusteringConfig, ObjectSegmenter  # noqa: E402
 from osiris_ros.perception.sim_truth import SimulatorTruth  # noqa: E402
-from osiris_ros.semantics import CLASSES, PRODUCE_IDS  # noqa: E402
+from osiris_ros.semantics import CLASSES  # noqa: E402
 
 RADIUS_M = 0.5  # the paper's match radius for plants
 
@@ -93,7 +93,6 @@ def main() -> int:
     clustering = ClusteringConfig(vertex_spacing=config.tsdf.voxel_size)  # areas at this mesh's spacing
     segmenter = None if args.no_scene else ObjectSegmenter(clustering)
     updater = SceneGraphUpdater() if not args.no_scene else None
-    final = FinalVertices()
     times: dict[str, list[float]] = {}
     places = []
     trajectory_xy: list[np.ndarray] = []
@@ -115,7 +114,6 @@ def main() -> int:
                 updater.update(kf.stamp_ns, update.places, messages.from_update(obj, kf.stamp_ns))
             except (IndexError, ValueError) as exc:  # a failure of the reasoning is reported, not fatal
                 scene_errors.append(f"keyframe {kf.stamp_ns}: {type(exc).__name__}: {exc}")
-        final.add(v.ids, v.points, v.labels)
         last_stamp = kf.stamp_ns
         n += 1
     mesh = mapper.full_mesh()
@@ -137,7 +135,7 @@ def main() -> int:
                             "node_updates_published": len(places)}
     if updater is not None:
         graph_doc = json_io.to_json(updater.graph, stamp_ns=last_stamp)
-        observed = observed_truth(truth_doc, final.points(PRODUCE_IDS), segmenter.config.min_vertices,
+        observed = observed_truth(truth_doc, visible.points(), segmenter.config.min_vertices,
                                   updater.config.farm.min_line_plants)
         scores = metrics.evaluate(graph_doc, observed, RADIUS_M)
         summary["scene_observed"] = {k: scores[k] for k in ("objects", "lines", "rows")}

@@ -31,26 +31,30 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import numpy as np  # noqa: E402
 
-from msg_adapters.clouds import pointcloud2_to_array  # noqa: E402
 from msg_adapters.poses import odometry_to_matrix  # noqa: E402
 from msg_adapters.stamps import stamp_to_ns  # noqa: E402
 from osiris_ros import pipeline, settings  # noqa: E402
 from osiris_ros.eval import metrics  # noqa: E402
-from osiris_ros.eval.observed import FinalVertices, observed_truth  # noqa: E402
+from osiris_ros.eval.mapping import VisiblePlants, keyframes  # noqa: E402
+from osiris_ros.eval.observed import observed_truth  # noqa: E402
 from osiris_ros.eval.trajectory import trajectory_errors  # noqa: E402
 from osiris_ros.graph.scene_graph import Layer  # noqa: E402
 from osiris_ros.graph.updater import UpdaterConfig  # noqa: E402
 from osiris_ros.launching import PipelineError  # noqa: E402
+from osiris_ros.mapping.mapper import MapperConfig  # noqa: E402
 from osiris_ros.objects.clustering import ClusteringConfig  # noqa: E402
 from osiris_ros.odometry.offline import ground_truth as ground_truth_trajectory  # noqa: E402
+from osiris_ros.odometry.vo import VOConfig  # noqa: E402
+from osiris_ros.perception.sim_truth import SimulatorTruth  # noqa: E402
 from osiris_ros.playback.bag_source import BagSource  # noqa: E402
-from osiris_ros.semantics import PRODUCE_IDS  # noqa: E402
 from osiris_ros.viz.run_outputs import make_outputs  # noqa: E402
 
 RADIUS_M = 0.5  # the paper's match radius for plants
-# What counts as observed follows the run's own parameters (its params files): clustering_node's
-# smallest plant (min_plant_area at vertex_spacing, ClusteringConfig.min_vertices) and
-# scene_graph_node's farm.min_line_plants (osiris_ros/eval/observed.py).
+# The observed part is what the camera saw, the same for every run of the bag whatever its
+# perception: the truth's produce surface in view of the keyframes (exact depth, within
+# mapping_node's tsdf.max_depth, seen from two keyframes: eval/mapping.py VisiblePlants), a plant
+# once that surface covers clustering_node's smallest plant, a line once it has
+# scene_graph_node's farm.min_line_plants of them (eval/observed.py). All from the run's params files.
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -125,20 +129,27 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def results_from_bag(bag_path: Path) -> tuple[list[tuple[int, np.ndarray]], np.ndarray]:
-    """The run's odometry (stamp, 4x4) and its produce-labelled mesh vertices (final state of each
-    vertex, once), from the results bag."""
-    odometry, vertices = [], FinalVertices()
+def odometry_from_bag(bag_path: Path) -> list[tuple[int, np.ndarray]]:
+    """The run's odometry (stamp, 4x4), in stamp order, from the results bag."""
+    odometry = []
     with BagSource(bag_path) as bag:
-        for m in bag.messages(["/osiris/odometry", "/osiris/mesh/updated_vertices"]):
+        for m in bag.messages(["/osiris/odometry"]):
             msg = bag.deserialize(m.cdr, m.msgtype)
-            if m.topic == "/osiris/odometry":
-                odometry.append((stamp_to_ns(msg.header.stamp), odometry_to_matrix(msg)))
-            else:
-                cloud = pointcloud2_to_array(msg)
-                vertices.add(cloud["id"], np.stack([cloud[a] for a in "xyz"], axis=1), cloud["label"])
+            odometry.append((stamp_to_ns(msg.header.stamp), odometry_to_matrix(msg)))
     odometry.sort(key=lambda item: item[0])
-    return odometry, vertices.points(PRODUCE_IDS)
+    return odometry
+
+
+def seen_produce(data: Path, params_files: list[Path]) -> np.ndarray:
+    """The produce surface the camera saw (voxel centres), with the run's keyframe and mapping
+    parameters: exact depth at the true keyframe poses, so the same for every perception."""
+    kf = node_config(VOConfig, "keyframe_node", params_files).keyframes
+    tsdf = node_config(MapperConfig, "mapping_node", params_files).tsdf
+    camera = SimulatorTruth(data / "farm").farm.camera
+    visible = VisiblePlants(tsdf.voxel_size, tsdf.max_depth)
+    for frame in keyframes(data, "ground_truth", kf.min_translation_m, kf.min_rotation_deg):
+        visible.add(frame, camera)
+    return visible.points()
 
 
 def node_config(config_cls: type, node: str, params_files: list[Path]):
@@ -213,12 +224,13 @@ def evaluation_text(summary: dict) -> str:
 
 def evaluate(graph_path: Path, data: Path, results_bag: Path, params_files: list[Path]) -> dict:
     """The paper's metrics over the observed plants and the whole farm, and the odometry's ATE."""
-    odometry, produce = results_from_bag(results_bag)
+    odometry = odometry_from_bag(results_bag)
     graph_doc = json.loads(graph_path.read_text())
     truth = json.loads((data / "ground_truth.json").read_text())
     clustering = node_config(ClusteringConfig, "clustering_node", params_files)
     farm = node_config(UpdaterConfig, "scene_graph_node", params_files).farm
-    observed = observed_truth(truth, produce, clustering.min_vertices, farm.min_line_plants)
+    observed = observed_truth(truth, seen_produce(data, params_files), clustering.min_vertices,
+                              farm.min_line_plants)
     layers = [n["layer"] for n in graph_doc["nodes"]]
     counts = {layer.name.lower(): layers.count(int(layer)) for layer in Layer}
     with BagSource(data / "bag") as bag:

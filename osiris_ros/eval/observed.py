@@ -3,10 +3,12 @@
 A 30 s drive sees only part of a farm, so scoring against the whole farm mixes the quality of the
 graph with the coverage of the drive. Observed, here:
 
-- a plant: the run's final produce-labelled mesh vertices inside its true bounding box cover the
-  clustering's smallest plant, ``min_plant_area`` m² of surface (``ClusteringConfig.min_vertices``:
-  the same rule as the clustering's, so fewer and no pipeline could report it, whatever the voxel
-  size);
+- a plant: the produce surface seen inside its true bounding box covers the clustering's smallest
+  plant, ``min_plant_area`` m² of surface (``ClusteringConfig.min_vertices``: the same rule as the
+  clustering's, so fewer and no pipeline could report it, whatever the voxel size). The surface
+  seen is the truth's in view of the keyframes (exact depth: ``eval/mapping.py`` VisiblePlants),
+  so that every perception of one bag is scored against the same plants; a pipeline fed the
+  simulator's exact inputs may pass its own final produce vertices instead (:class:`FinalVertices`);
 - a planting line: at least ``min_line_plants`` observed plants (the reasoning's minimum line
   support: a line seen by one or two plants cannot be told from clutter); it keeps those plants. An
   observed plant of a line that is not observed stays a plant, on no line;
@@ -47,7 +49,8 @@ class FinalVertices:
 def observed_truth(truth: dict, produce_points: np.ndarray, min_vertices: int, min_line_plants: int) -> dict:
     """``truth`` (an ``osiris_ground_truth/1`` document) restricted to what was observed.
 
-    ``produce_points``: the run's produce vertices, each once (:class:`FinalVertices`);
+    ``produce_points``: the produce surface seen, one point per voxel (VisiblePlants, or a run's own
+    vertices, each once: :class:`FinalVertices`);
     ``min_vertices``: the clustering's smallest plant in vertices (``ClusteringConfig.min_vertices``)."""
     points = np.asarray(produce_points, dtype=np.float64).reshape(-1, 3)
     plants = []
