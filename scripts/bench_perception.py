@@ -7,12 +7,14 @@ keyframe (this process only). ``--threads`` caps OpenCV's and onnxruntime's thre
 2-core robot computer; 0 = library default). Figures taken on a loaded machine are upper bounds.
 
     scripts/bench_perception.py [--bag data/demo/bag] [--keyframes 10] [--threads 1]
+        [--grounding-model G.onnx --sam-encoder E.onnx --sam-decoder D.onnx]
 
 Backends: ``depth/sgbm`` (both matching passes, checks, confidence), ``depth/onnx`` with our model
 without and with the per-keyframe scale or scale/shift fit (ORB stereo matches);
 ``segmentation/learned`` and ``segmentation/vegetation`` on the left image (vegetation's SGBM depth
 computed beforehand, not timed).
-``grounded`` is not timed: no Grounding DINO / SAM weights ship.
+``segmentation/grounded`` only with your Grounding DINO + SAM exports (``--grounding-model
+--sam-encoder --sam-decoder``): none ship, and none can be fetched here.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from osiris_ros.perception.segmentation.evaluation import segmentation_benchmark
 from osiris_ros.perception.stereo_depth import StereoDepth  # noqa: E402
 
 Backend = Callable[[StereoKeyframe], object]
+GROUNDED_FLAGS = ("grounding_model", "sam_encoder", "sam_decoder")
 
 
 def depth_backends(camera: StereoCamera, threads: int, onnx_model: str) -> dict[str, Backend]:
@@ -54,12 +57,13 @@ def depth_backends(camera: StereoCamera, threads: int, onnx_model: str) -> dict[
 
 
 def segmentation_backends(
-    camera: StereoCamera, keyframes: list[StereoKeyframe], threads: int
+    camera: StereoCamera, keyframes: list[StereoKeyframe], threads: int,
+    grounded_models: dict[str, str] | None = None,
 ) -> dict[str, Backend]:
     """learned and vegetation on the left image; vegetation's SGBM depth is computed beforehand."""
     stereo = StereoDepth(camera.fx, camera.baseline, doffs=camera.doffs)
     depth = {id(k): stereo.compute(k.left, k.right).depth for k in keyframes}
-    fns = segmentation_benchmarks(camera, max(threads, 1))
+    fns = segmentation_benchmarks(camera, max(threads, 1), grounded_models)
     return {name: (lambda k, fn=fn: fn(k.left, depth[id(k)])) for name, fn in fns.items()}
 
 
@@ -81,7 +85,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keyframes", type=int, default=10)
     ap.add_argument("--threads", type=int, default=1, help="threads per library (0 = library default)")
     ap.add_argument("--onnx-model", default=str(ROOT / "models" / "depth_pydnet.onnx"))
+    for flag in GROUNDED_FLAGS:
+        ap.add_argument(f"--{flag.replace('_', '-')}", help="grounded backend: your ONNX export "
+                        "(all three to time it; signatures in perception/segmentation/grounded.py)")
     a = ap.parse_args(argv)
+    grounded = {flag: getattr(a, flag) for flag in GROUNDED_FLAGS}
+    if any(grounded.values()) and not all(grounded.values()):
+        raise SystemExit(f"grounded: give all of {['--' + f.replace('_', '-') for f in GROUNDED_FLAGS]}")
     if a.threads:
         cv2.setNumThreads(a.threads)
     camera, frames = bag_stereo_keyframes(a.bag, every_m=1.0, stride=8, limit=a.keyframes)
@@ -91,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     out = {"bag": a.bag, "resolution": [camera.width, camera.height], "keyframes": len(keyframes),
            "threads": a.threads, "backends": {}}
     backends = {**depth_backends(camera, a.threads, a.onnx_model),
-                **segmentation_backends(camera, keyframes, a.threads)}
+                **segmentation_backends(camera, keyframes, a.threads,
+                                        grounded if all(grounded.values()) else None)}
     for name, fn in backends.items():
         out["backends"][name] = r = time_backend(fn, keyframes)
         print(f"{name}: {r['ms_median']} ms median per keyframe (max {r['ms_max']}), "
