@@ -16,7 +16,11 @@ monocular depth estimation with left-right consistency", CVPR 2017; Monodepth2, 
 * proxy supervision by the classical matcher on its confident pixels (our SGBM after its left-right,
   discontinuity and speckle checks; the "traditional stereo knowledge" of Tosi et al., CVPR 2019):
   L1 of log-disparity, so near and far pixels weigh alike;
-* optionally, the same L1 against exact depth where a simulated run has it (``gt_weight``).
+* optionally, the same L1 against exact depth where a simulated run has it (``gt_weight``); a
+  negative target is a bound ("farther than"), for exact depth beyond the working range.
+
+The label terms are taken at every pyramid level upsampled to the input size (multi-scale
+supervision, Monodepth2), the photometric and smoothness terms at the finest ``photo_scales``.
 """
 
 from __future__ import annotations
