@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import sys
 import time
@@ -130,11 +131,12 @@ def main() -> int:
         "active_blocks_at_25_50_75_100_pct": [blocks[i] for i in quarters],
         "archived_triangles": len(mapper.archive),
         "active_mesh_vertices": len(mapper.mesh),
-        "note": "2-core machine shared with other jobs: timings are inflated by the load",
+        "load_average": [round(x, 2) for x in os.getloadavg()],  # timings on a loaded machine say little
     }
     l12 = summary["ms_per_keyframe_layers_1_2"]
     print(f"{name}: {n} keyframes over {dist:.0f} m; layers 1-2 {l12['mean']} ms/keyframe mean "
-          f"({l12['p95']} p95); RSS {summary['rss_mb']['at_25_50_75_100_pct']} MB at 25/50/75/100 %")
+          f"({l12['p95']} p95); RSS {summary['rss_mb']['at_25_50_75_100_pct']} MB at 25/50/75/100 %; "
+          f"load average {summary['load_average']}")
     print(json.dumps(summary))
     return 0
 
