@@ -25,3 +25,11 @@ class TopicHarness:
     def close(self) -> None:
         self.executor.shutdown()
         self.node.destroy_node()
+
+
+def ros_params(**params: object) -> list[str]:
+    """``--ros-args -p name:=value ...`` for a node's command line (values as ROS parses them)."""
+    args = ["--ros-args"]
+    for name, value in params.items():
+        args += ["-p", f"{name}:={value}"]
+    return args

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ros_harness import ros_params
 from test_graph_nodes import make_executor, spin_until
 
 from osiris_ros.playback.bag_source import BagSource
@@ -72,17 +73,7 @@ def test_corrupted_chunk_is_skipped_and_done_is_signalled(tmp_path, ros_context,
     node.create_subscription(Empty, "/bag_player/done", done.append, LATCHED_QOS)
     proc = spawn_node(
         "osiris_ros.nodes.bag_player",
-        [
-            "--ros-args",
-            "-p",
-            f"bag:={bag}",
-            "-p",
-            "rate:=0.0",
-            "-p",
-            "wait_for_subscribers:=30.0",
-            "-p",
-            "wait_for_nodes:=['']",
-        ],
+        ros_params(bag=bag, rate="0.0", wait_for_subscribers="30.0", wait_for_nodes="['']"),
     )
     spin_until(ex, lambda: done, 90, "the done signal")
     spin_until(ex, lambda: len(got) >= 8, 10, "the images of the good chunks")

@@ -4,6 +4,7 @@ stage is loaded and every input is connected; bag_player waits for all the nodes
 from __future__ import annotations
 
 import pytest
+from ros_harness import ros_params
 from test_graph_nodes import make_executor, spin_until, wait_for_log
 
 pytestmark = pytest.mark.timeout(180)
@@ -47,19 +48,8 @@ def test_bag_player_waits_for_every_announced_node(ros_context, spawn_node, real
     bag = real_data / "rosbag2_tests" / "mcap_talker"
     proc = spawn_node(
         "osiris_ros.nodes.bag_player",
-        [
-            "--ros-args",
-            "-p",
-            f"bag:={bag}",
-            "-p",
-            "rate:=0.0",
-            "-p",
-            "wait_for_subscribers:=120.0",
-            "-p",
-            f"wait_for_nodes:={names}",
-            "-p",
-            "wait_topics:=['/osiris/ready']",
-        ],
+        ros_params(bag=bag, rate="0.0", wait_for_subscribers="120.0", wait_for_nodes=names,
+                   wait_topics="['/osiris/ready']"),
     )
     wait_for_log(proc, "; playing", 150)
     log = proc.log()
