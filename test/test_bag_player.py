@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ros_harness import ros_params
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Writer
 from rosbags.typesys import Stores, get_typestore
@@ -183,10 +184,8 @@ def same_cdr(received: bytes, recorded: bytes) -> bool:
 
 
 def player_args(bag: Path, *params: str) -> list[str]:
-    args = ["--ros-args", "-p", f"bag:={bag}", "-p", "wait_for_subscribers:=15.0"]
-    for p in params:
-        args += ["-p", p]
-    return args
+    """bag_player's command line: ``bag``, a 15 s wait for subscribers, then ``params`` (NAME:=VALUE)."""
+    return ros_params(bag=bag, wait_for_subscribers="15.0", **dict(p.split(":=", 1) for p in params))
 
 
 def subscribe_done(node, got: list) -> None:

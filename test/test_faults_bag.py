@@ -90,7 +90,7 @@ def test_truncated_mcap_says_truncated(tmp_path):
     shutil.copytree(bag, cut)
     (cut / "bag.mcap").write_bytes((bag / "bag.mcap").read_bytes()[:1_800_000])
     result = subprocess.run(
-        [sys.executable, "-m", "osiris_ros.nodes.bag_player", "--ros-args", "-p", f"bag:={cut}"],
+        [sys.executable, "-m", "osiris_ros.nodes.bag_player", *ros_params(bag=cut)],
         capture_output=True,
         text=True,
         cwd=ROOT,

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
+from ros_harness import TopicHarness
 from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synthetic farm)
 
 from msg_adapters import image_to_numpy, stamp_to_ns
@@ -41,21 +40,17 @@ def read_frames(bag_path, n):
     return frames[:n], infos[f"{ZED}/left/camera_info"], infos[f"{ZED}/right/camera_info"]
 
 
-class Harness:
+class Harness(TopicHarness):
     """Test-process side: publishers of the ZED topics, subscribers of the node's outputs."""
 
     def __init__(self, context):
-        import rclpy
         from geometry_msgs.msg import PoseStamped
         from nav_msgs.msg import Odometry
-        from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import CameraInfo, Image
 
         from osiris_ros.nodes.qos import reliable_qos
 
-        self.node = rclpy.create_node("keyframe_test", context=context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
+        super().__init__(context, "keyframe_test")
         q = reliable_qos()
         self.pub_img = {
             s: self.node.create_publisher(Image, f"{ZED}/{s}/image_rect_color", q) for s in ("left", "right")
@@ -77,12 +72,6 @@ class Harness:
                 CameraInfo, f"/osiris/keyframe/{s}/camera_info", self.kf_info[s].append, q
             )
 
-    def spin_until(self, cond, timeout):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end and not cond():
-            self.executor.spin_once(timeout_sec=0.05)
-        return cond()
-
     def wait_connected(self, timeout=20.0):
         pubs = [*self.pub_img.values(), *self.pub_info.values()]
         return self.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs), timeout)
@@ -96,10 +85,6 @@ class Harness:
             self.pub_img[s].publish(
                 numpy_to_image(img, encoding, make_header(stamp, f"zed_{s}_camera_optical_frame"))
             )
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
 
 
 @pytest.fixture
