@@ -265,7 +265,7 @@ def run_pipeline(opts, params_file: str | Path | None = None, composed: bool = F
             bar.update(monitor.arrivals.counts.get(run_report.ODOMETRY, 0), status, force=True)
             bar.finish()
             saves = [("/scene_graph_node/save", "scene_graph_node")]
-            if pipeline.saves_mesh() and "mapping_node" not in opts.remote:
+            if "mapping_node" not in opts.remote:
                 saves.append(("/mapping_node/save_mesh", "mapping_node"))
             for service, node in saves:
                 ok, message = monitor.call_trigger(service, timeout=60.0)

@@ -186,6 +186,11 @@ class RunOptions:
         return "ground_truth" in (self.depth, self.semantics)
 
 
+def node_list(text: str) -> tuple[str, ...]:
+    """Node names from a comma-separated list (``--remote``, ``remote:=``); blanks ignored."""
+    return tuple(n.strip() for n in text.split(",") if n.strip())
+
+
 def _flag(text: str, name: str) -> bool:
     value = str(text).strip().lower()
     if value not in ("true", "false", "1", "0"):
@@ -209,7 +214,7 @@ def options_from_arguments(arguments: dict[str, str]) -> RunOptions:
                       depth=a["depth"], semantics=a["semantics"], farm_dir=a["farm_dir"],
                       compressed=_flag(a["compressed"], "compressed"),
                       composed=_flag(a["composed"], "composed"),
-                      remote=tuple(n.strip() for n in a["remote"].split(",") if n.strip()))
+                      remote=node_list(a["remote"]))
 
 
 @dataclass(frozen=True)
@@ -281,11 +286,6 @@ def declared(node: str) -> set[str]:
     return {p.name for p in node_parameters(node)}
 
 
-def saves_mesh() -> bool:
-    """Whether mapping_node can save the run's mesh (its ``mesh_save_path`` and ``~/save_mesh``)."""
-    return "mesh_save_path" in declared("mapping_node")
-
-
 def overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
     """Per-node parameters of this run, on top of the params file (node name -> {param: value})."""
     farm = opts.farm_dir or default_farm_dir(opts.bag)
@@ -297,7 +297,7 @@ def overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
         "keyframe_node": {"compressed": bool(opts.compressed), "reliable_sensors": bool(opts.lockstep)},
         "depth_node": {"backend": opts.depth},
         "segmentation_node": {"backend": opts.semantics},
-        "mapping_node": {},
+        "mapping_node": {"mesh_save_path": str(mesh_path(opts.out).resolve())},
         "clustering_node": {},
         "scene_graph_node": {"save_path": str(scene_graph_path(opts.out).resolve())},
         "bag_player": {
@@ -312,8 +312,6 @@ def overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
             "wait_for_nodes": [n.name for n in PIPELINE] if opts.lockstep else [""],
         },
     }
-    if saves_mesh():
-        params["mapping_node"]["mesh_save_path"] = str(mesh_path(opts.out).resolve())
     if opts.depth == "ground_truth":
         params["depth_node"]["farm_dir"] = farm
     if opts.semantics == "ground_truth":

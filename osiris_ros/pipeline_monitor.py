@@ -46,17 +46,22 @@ def _bag_qos(latched: bool) -> Qos:
                _ZERO, _ZERO, QosLiveliness.AUTOMATIC, _ZERO, False)
 
 
+def document_stamp_ns(text: str) -> int | None:
+    """The keyframe stamp of an Osiris JSON document (``metadata.stamp_ns`` or ``stamp``), if any."""
+    try:
+        doc = json.loads(text)
+    except ValueError:
+        return None
+    if "stamp_ns" in doc.get("metadata", {}):
+        return int(doc["metadata"]["stamp_ns"])
+    stamp = doc.get("stamp")
+    return int(stamp["sec"]) * 1_000_000_000 + int(stamp["nanosec"]) if isinstance(stamp, dict) else None
+
+
 def message_stamp_ns(topic: str, msgtype: str, cdr: bytes) -> int | None:
     """The keyframe stamp a message carries: its header stamp, or the stamp of an Osiris JSON document."""
     if msgtype == "std_msgs/msg/String":
-        try:
-            doc = json.loads(TYPESTORE.deserialize_cdr(cdr, msgtype).data)
-        except ValueError:
-            return None
-        if "stamp_ns" in doc.get("metadata", {}):
-            return int(doc["metadata"]["stamp_ns"])
-        stamp = doc.get("stamp")
-        return int(stamp["sec"]) * 1_000_000_000 + int(stamp["nanosec"]) if isinstance(stamp, dict) else None
+        return document_stamp_ns(TYPESTORE.deserialize_cdr(cdr, msgtype).data)
     if msgtype == "visualization_msgs/msg/MarkerArray":
         return None
     try:
@@ -149,9 +154,12 @@ class PipelineMonitor:
 
     def _callback(self, topic: str, msgtype: str) -> Callable[[bytes], None]:
         def on_message(cdr: bytes) -> None:
-            self.arrivals.add(topic, message_stamp_ns(topic, msgtype, cdr), time.monotonic())
-            if topic == "/osiris/scene_graph":
+            if topic == "/osiris/scene_graph":  # deserialised once: its text is kept as well
                 self.graph_text = TYPESTORE.deserialize_cdr(cdr, msgtype).data
+                stamp = document_stamp_ns(self.graph_text)
+            else:
+                stamp = message_stamp_ns(topic, msgtype, cdr)
+            self.arrivals.add(topic, stamp, time.monotonic())
             if self.bag is not None:
                 self.bag.write(topic, msgtype, cdr, time.time_ns())
         return on_message

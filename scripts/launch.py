@@ -77,7 +77,7 @@ def options_from(args: argparse.Namespace, bag: str) -> pipeline.RunOptions:
         extra.setdefault(node, {})[name] = value
     return pipeline.RunOptions(bag=bag, out=args.out, lockstep=args.lockstep, rate=args.rate,
                                depth=args.depth, semantics=args.semantics, farm_dir=args.farm, extra=extra,
-                               remote=tuple(n.strip() for n in args.remote.split(",") if n.strip()))
+                               remote=pipeline.node_list(args.remote))
 
 
 def launch(args: argparse.Namespace, bag: str) -> RunResult:

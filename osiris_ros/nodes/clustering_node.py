@@ -71,7 +71,8 @@ class ClusteringNode(OsirisNode):
         if missing:
             raise ValueError(f"PointCloud2 lacks fields {missing} (expected {list(REQUIRED_FIELDS)})")
         what = self.input_topic
-        points = validation.check_points(np.stack([cloud["x"], cloud["y"], cloud["z"]], axis=1), what)
+        xyz = np.stack([cloud["x"], cloud["y"], cloud["z"]], axis=1, dtype=np.float64)  # one copy
+        points = validation.check_points(xyz, what)
         labels = validation.check_labels(cloud["label"], f"{what} label")
         ids = validation.check_ids(cloud["id"], f"{what} id")
         stamp_ns = stamp_to_ns(msg.header.stamp)

@@ -183,7 +183,7 @@ class SceneGraphNode(OsirisNode):
             except Exception as exc:  # noqa: BLE001 - the guard's report; the graph is then rebuilt
                 self.report_skipped("graph update", exc, "places and objects in range")
                 self.writer.rebuild()  # the failed update may have applied part of its changes
-                self.updated_pub.publish(Header(stamp=ns_to_stamp(stamp_ns), frame_id=self.frame_id))
+                self._acknowledge(stamp_ns)
                 continue
             self.writer.apply(delta)
             for why in self.updater.stats.skipped:
@@ -192,12 +192,16 @@ class SceneGraphNode(OsirisNode):
             self._updates += 1
             if self.save_path and self.save_every and self._updates % self.save_every == 0:
                 self.save(text)
-            self.updated_pub.publish(Header(stamp=ns_to_stamp(stamp_ns), frame_id=self.frame_id))
+            self._acknowledge(stamp_ns)
             s = self.updater.stats
             self.get_logger().info(
                 f"keyframe {stamp_ns}: {s.plants} plants, {s.lines} lines, {s.rows} rows, {s.sections} "
                 f"sections, {s.places} places ({(time.perf_counter() - t0) * 1e3:.0f} ms)"
             )
+
+    def _acknowledge(self, stamp_ns: int) -> None:
+        """Tell the lock-step player this keyframe is done (``topics.scene_graph_updated``)."""
+        self.updated_pub.publish(Header(stamp=ns_to_stamp(stamp_ns), frame_id=self.frame_id))
 
     def publish(self, stamp_ns: int | None) -> str:
         text = self.writer.dumps(stamp_ns=stamp_ns, frame=self.frame_id)
