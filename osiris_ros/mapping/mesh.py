@@ -1,6 +1,6 @@
 """The metric-semantic mesh (layer 1): stable vertex ids, class labels, archive, PLY.
 
-Marching cubes (Lorensen & Cline 1987, open3d's implementation in ``SemanticTsdf.extract_mesh``)
+Marching cubes (Lorensen & Cline 1987; scikit-image's, classic tables, in :class:`BlockMesher`)
 puts every vertex on an edge of the voxel grid, between two neighbouring voxel samples. That edge,
 in global voxel coordinates (lower voxel index + axis), is the vertex's identity: the same place of
 the surface, re-extracted at a later keyframe, lies on the same edge and gets the same id, as the
@@ -278,9 +278,8 @@ class BlockMesher:
         upper = lower.copy()
         upper[np.arange(len(lower)), axis] += 1
         # label: the class votes of the edge's two voxels, each weighted by its nearness
-        _, _, votes_a, _ = self.tsdf.voxel_values(lower)
-        _, _, votes_b, _ = self.tsdf.voxel_values(upper)
-        votes = votes_a * (1.0 - t)[:, None] + votes_b * t[:, None]
+        _, _, both, _ = self.tsdf.voxel_values(np.concatenate([lower, upper]))  # one lookup
+        votes = both[: len(lower)] * (1.0 - t)[:, None] + both[len(lower):] * t[:, None]
         labels = np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), 0).astype(np.uint8)
         ids = self.ids.ids_of(edge_keys(lower, axis))
         return ids[faces], owner, ids, world, labels, np.floor_divide(lower, r).astype(np.int32)

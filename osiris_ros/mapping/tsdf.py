@@ -16,7 +16,7 @@ Weights, so that one bad keyframe does not make surface:
 * per observation ``w = min(1, (full_weight_depth / z)^weight_exponent)``: stereo depth error grows
   with z^2 (voxblox's quadratic weighting, Oleynikova et al. IROS 2017, is exponent 2);
 * a voxel is surface only once its weight reaches ``min_weight`` (more than one full observation by
-  default), see :meth:`SemanticTsdf.extract_mesh`;
+  default), which :class:`~osiris_ros.mapping.mesh.BlockMesher` checks at all eight corners of a cube;
 * class votes are weighted by the observation weight, by a tent ``1 - |sdf| / truncation`` (a voxel
   votes for the class of the surface it is on, not of one behind it) and by ``edge_vote_weight``
   within ``edge_margin_px`` of a depth discontinuity or a class boundary of the image, where stereo
@@ -312,21 +312,6 @@ class SemanticTsdf:
         return changed
 
     # ------------------------------------------------------------------ meshing and window
-    def extract_mesh(self) -> tuple[np.ndarray, np.ndarray]:
-        """Marching cubes of the active blocks: (vertices (V,3) float64, triangles (T,3) int64).
-
-        Only voxels with weight >= ``min_weight`` take part (open3d's ``weight_threshold``)."""
-        _, buf = self.active_blocks()
-        # open3d fails on a grid without any surface voxel (it cannot set empty vertex colours)
-        if not len(buf) or not (self.arrays()[1][buf] >= self.config.min_weight).any():
-            return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-        mesh = self.grid.extract_triangle_mesh(weight_threshold=float(self.config.min_weight))
-        if "positions" not in mesh.vertex or mesh.vertex.positions.shape[0] == 0:
-            return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-        verts = mesh.vertex.positions.numpy().astype(np.float64)
-        tris = mesh.triangle.indices.numpy().astype(np.int64)
-        return verts, tris
-
     def blocks_beyond(self, position: np.ndarray, radius: float | None = None) -> np.ndarray:
         """Active block coordinates (N,3) whose centre lies farther than ``radius`` (xy) from ``position``."""
         blocks, _ = self.active_blocks()

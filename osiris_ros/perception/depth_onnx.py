@@ -137,7 +137,7 @@ class OnnxDepth:
         fb = cam.fx * cam.baseline
         with np.errstate(divide="ignore", invalid="ignore"):
             if self.output == "depth":
-                return fb / out - cam.doffs
+                return cam.depth_to_disparity(out)
             if self.output == "inverse_depth":
                 return fb * out - cam.doffs
             if self.output == "disparity_share":
@@ -154,7 +154,7 @@ class OnnxDepth:
             disp = a_b[0] * disp + a_b[1]
         cam = self._camera()
         with np.errstate(divide="ignore", invalid="ignore"):
-            z = cam.fx * cam.baseline / (disp + cam.doffs)
+            z = cam.disparity_to_depth(disp)
         z[~((z >= self.config.min_depth) & (z <= self.config.max_depth))] = np.nan
         return z.astype(np.float32)
 
