@@ -47,6 +47,7 @@ from osiris_ros.reasoning.testbeds import (  # noqa: E402
     profile_truth,
     riseholme_truth,
     scored,
+    scored_positions,
     vineyard_truth,
 )
 
@@ -101,11 +102,7 @@ def oracle(doc: dict, case: str, seed: int, match: str = "source") -> dict:
         for i, dd, jj in zip(cl, d, j, strict=True):
             if dd < band:
                 lines[line_of[int(gt.plant_ids[jj])]].add(int(pp.ids[i]))
-    pos = pp.positions.copy()
-    if match == "source":
-        pos[true] = gt.positions[np.searchsorted(gt.plant_ids, pp.source[true])]
-        pos[~true] += 1e6
-    est = EstimatedStructure(pp.ids, pos, None, lines, dict(gt.rows), gt.sections)
+    est = EstimatedStructure(pp.ids, scored_positions(gt, pp, match), None, lines, dict(gt.rows), gt.sections)
     m = structure_metrics(est, gt)
     return {"lines_p": m["lines"]["precision"], "lines_r": m["lines"]["recall"]}
 

@@ -197,7 +197,8 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         # Fresh hypotheses only where plants are new and no current line explains them (plants
         # already judged clutter in the previous call are not re-sampled), plus a few explorers.
         groups = [np.flatnonzero(labels == i) for i in range(len(seg_lines))]
-        d_prev = local_distances(pts, seg_lines, support_extents(pts, seg_lines, groups), margin).min(axis=1)
+        seg_ext = support_extents(pts, seg_lines, groups)
+        d_prev = local_distances(pts, seg_lines, seg_ext, margin).min(axis=1)
         unexplained = np.flatnonzero(~found & (d_prev > cc.outlier_cost))
         explore = rng.choice(n, size=int(np.ceil(cfg.explore_fraction * n)), replace=False)
         anchors = np.union1d(unexplained, explore)
@@ -205,8 +206,7 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         seg_lines = np.zeros((0, 3))
         n_h = max(int(np.ceil(cfg.hypotheses_per_plant * n)), 1)
         anchors = rng.choice(n, size=min(n_h, n), replace=False)
-    groups = [np.flatnonzero(labels == i) for i in range(len(seg_lines))]
-    seg_ext = support_extents(pts, seg_lines, groups)
+        groups, seg_ext = [], np.zeros((0, 2))
     sticky = labels >= 0  # plants on a line in the previous call keep it within a wider gate
     # Convergence is judged on the planting lines (the chained pieces), not on the pieces: pieces of
     # one line trade plants between rounds without changing any line.

@@ -186,6 +186,13 @@ def scored(structure, gt: GroundTruth, pp: PerturbedPlants, match: str = "source
     pipeline is scored (at 0.25 m noise ~11 % of detections are farther than that from any plant)."""
     from osiris_ros.eval.metrics import EstimatedStructure, structure_metrics
 
+    pos = scored_positions(gt, pp, match)
+    return structure_metrics(EstimatedStructure.from_scene(structure, pos, pp.ids), gt)
+
+
+def scored_positions(gt: GroundTruth, pp: PerturbedPlants, match: str = "source") -> np.ndarray:
+    """The positions detections are scored at (see :func:`scored`): with ``match="source"`` each
+    detection at the plant it was made from, clutter far from every plant."""
     pos = pp.positions
     if match == "source":
         pos = pos.copy()
@@ -194,7 +201,7 @@ def scored(structure, gt: GroundTruth, pp: PerturbedPlants, match: str = "source
         pos[~true] += 1e6  # clutter matches no plant
     elif match != "radius":
         raise ValueError(f"match: expected 'source' or 'radius', got {match!r}")
-    return structure_metrics(EstimatedStructure.from_scene(structure, pos, pp.ids), gt)
+    return pos
 
 
 def perturbed_case(doc: dict, case: str | dict, seed: int) -> tuple[GroundTruth, PerturbedPlants]:
