@@ -11,7 +11,7 @@ import signal
 
 import pytest
 from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synthetic farm)
-from test_graph_nodes import farm_objects_json, make_executor, spin_until
+from test_graph_nodes import farm_objects_json, spin_until, start_scene_graph_node
 from test_keyframe_node import Harness, read_frames
 
 from msg_adapters import stamp_to_ns
@@ -43,20 +43,12 @@ def test_keyframe_node_refuses_repeated_and_backward_stamps(small_farm, spawn_no
 
 
 def test_sigint_while_publishing_exits_cleanly(ros_context, spawn_node, tmp_path):
-    import rclpy
     from std_msgs.msg import String
 
     from osiris_ros.graph import json_io
-    from osiris_ros.nodes.qos import LATCHED_QOS, history_qos
+    from osiris_ros.nodes.qos import LATCHED_QOS
 
-    save = tmp_path / "graph.json"
-    proc = spawn_node(
-        "osiris_ros.nodes.scene_graph_node",
-        ["--ros-args", "-p", "join_timeout:=0.0", "-p", f"save_path:={save}"],
-    )
-    node = rclpy.create_node("test_sigint_client", context=ros_context)
-    ex = make_executor(ros_context, node)
-    pub = node.create_publisher(String, "/osiris/objects", history_qos())
+    save, proc, node, ex, pub = start_scene_graph_node(ros_context, spawn_node, tmp_path, "test_sigint")
     graphs: list[str] = []
     node.create_subscription(String, "/osiris/scene_graph", lambda m: graphs.append(m.data), LATCHED_QOS)
     spin_until(ex, lambda: pub.get_subscription_count() > 0, 30, "scene_graph_node")

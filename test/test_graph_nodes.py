@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from ros_harness import ros_params
 
 from osiris_ros.graph import json_io
 from osiris_ros.graph.scene_graph import Layer
@@ -120,22 +121,29 @@ def farm_objects_json(stamp_ns: int) -> str:
     return messages.to_json(messages.from_update(update, stamp_ns))
 
 
-def test_scene_graph_node_serves_late_joiners_saves_and_survives_bad_json(ros_context, spawn_node, tmp_path):
+def start_scene_graph_node(ros_context, spawn_node, tmp_path, client: str):
+    """scene_graph_node saving to ``tmp_path``/graph.json (no join wait) and a client node ``client``
+    with its executor and an /osiris/objects publisher: (save path, process, node, executor, publisher)."""
     import rclpy
+    from std_msgs.msg import String
+
+    from osiris_ros.nodes.qos import history_qos
+
+    save = tmp_path / "graph.json"
+    proc = spawn_node("osiris_ros.nodes.scene_graph_node", ros_params(join_timeout="0.0", save_path=save))
+    node = rclpy.create_node(client, context=ros_context)
+    ex = make_executor(ros_context, node)
+    return save, proc, node, ex, node.create_publisher(String, "/osiris/objects", history_qos())
+
+
+def test_scene_graph_node_serves_late_joiners_saves_and_survives_bad_json(ros_context, spawn_node, tmp_path):
     from std_msgs.msg import String
     from std_srvs.srv import Trigger
     from visualization_msgs.msg import MarkerArray
 
     from osiris_ros.nodes.qos import LATCHED_QOS, history_qos
 
-    save = tmp_path / "graph.json"
-    proc = spawn_node(
-        "osiris_ros.nodes.scene_graph_node",
-        ["--ros-args", "-p", "join_timeout:=0.0", "-p", f"save_path:={save}"],
-    )
-    node = rclpy.create_node("test_graph_client", context=ros_context)
-    ex = make_executor(ros_context, node)
-    pub = node.create_publisher(String, "/osiris/objects", history_qos())
+    save, proc, node, ex, pub = start_scene_graph_node(ros_context, spawn_node, tmp_path, "test_graph_client")
     places = node.create_publisher(String, "/osiris/places", history_qos())
     spin_until(
         ex,

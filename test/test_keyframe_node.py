@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from ros_harness import TopicHarness
+from ros_harness import TopicHarness, ros_params
 from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synthetic farm)
 
 from msg_adapters import image_to_numpy, stamp_to_ns
@@ -94,6 +94,30 @@ def harness(ros_context):
     h.close()
 
 
+def start_with_odometry_topic(small_farm, spawn_node, harness, source: str):  # noqa: F811
+    """keyframe_node with ``odometry_source`` = ``source`` reading the odometry topic /test/odom, the
+    harness connected to it and the camera infos sent: (frames, true base poses by stamp, process,
+    the /test/odom publisher)."""
+    from nav_msgs.msg import Odometry
+
+    from osiris_ros.nodes.qos import reliable_qos
+    from osiris_ros.odometry.offline import ground_truth
+
+    frames, linfo, rinfo = read_frames(small_farm.bag, N_FRAMES)
+    with BagSource(small_farm.bag) as bag:
+        gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
+    gt = dict(zip(gt_stamps.tolist(), gt_poses, strict=True))
+    params = ros_params(reliable_sensors="true", odometry_source=source,
+                        **{"topics.external_odometry": "/test/odom"})
+    proc = spawn_node("osiris_ros.nodes.keyframe_node", params)
+    pub_odom = harness.node.create_publisher(Odometry, "/test/odom", reliable_qos())
+    assert harness.wait_connected(), proc.log()
+    assert harness.spin_until(lambda: pub_odom.get_subscription_count() > 0, 10.0), proc.log()
+    harness.publish_infos(linfo, rinfo, frames[0][0])
+    harness.spin_until(lambda: False, 0.5)
+    return frames, gt, proc, pub_odom
+
+
 def test_keyframe_node_odometry_every_frame_and_keyframe_bundles(small_farm, spawn_node, harness):  # noqa: F811
     frames, linfo, rinfo = read_frames(small_farm.bag, N_FRAMES)
     assert len(frames) == N_FRAMES
@@ -158,32 +182,10 @@ def test_keyframe_node_odometry_every_frame_and_keyframe_bundles(small_farm, spa
 
 
 def test_keyframe_node_takes_ego_motion_from_an_odometry_topic(small_farm, spawn_node, harness):  # noqa: F811
-    from nav_msgs.msg import Odometry
-
     from msg_adapters.poses import matrix_to_odometry
-    from osiris_ros.nodes.qos import reliable_qos
-    from osiris_ros.odometry.offline import ground_truth
 
-    frames, linfo, rinfo = read_frames(small_farm.bag, N_FRAMES)
-    with BagSource(small_farm.bag) as bag:
-        gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
-    gt = dict(zip(gt_stamps.tolist(), gt_poses, strict=True))
-    args = [
-        "-p",
-        "reliable_sensors:=true",
-        "-p",
-        "odometry_source:=topic",
-        "-p",
-        "topics.external_odometry:=/test/odom",
-    ]
-    proc = spawn_node("osiris_ros.nodes.keyframe_node", ["--ros-args", *args])
+    frames, gt, proc, pub_odom = start_with_odometry_topic(small_farm, spawn_node, harness, "topic")
     h = harness
-    pub_odom = h.node.create_publisher(Odometry, "/test/odom", reliable_qos())
-    assert h.wait_connected() and h.spin_until(lambda: pub_odom.get_subscription_count() > 0, 10.0), (
-        proc.log()
-    )
-    h.publish_infos(linfo, rinfo, frames[0][0])
-    h.spin_until(lambda: False, 0.5)
     for k, (stamp, f) in enumerate(frames):
         odom = matrix_to_odometry(gt[stamp], stamp, "odom", "base_link")
         if k % 2:  # images first: the node waits for the odometry of that stamp
@@ -211,26 +213,10 @@ def test_keyframe_node_takes_ego_motion_from_an_odometry_topic(small_farm, spawn
 def test_keyframe_node_fuses_wheel_odometry_as_prior_and_fallback(small_farm, spawn_node, harness):  # noqa: F811
     """odometry_source vo+topic: the VO runs with the topic as its motion prior; while the images are
     blank (lens covered) the pose follows that odometry, and every frame gets an odometry message."""
-    from nav_msgs.msg import Odometry
-
     from msg_adapters.poses import matrix_to_odometry
-    from osiris_ros.nodes.qos import reliable_qos
-    from osiris_ros.odometry.offline import ground_truth
 
-    frames, linfo, rinfo = read_frames(small_farm.bag, N_FRAMES)
-    with BagSource(small_farm.bag) as bag:
-        gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
-    gt = dict(zip(gt_stamps.tolist(), gt_poses, strict=True))
-    args = ["-p", "reliable_sensors:=true", "-p", "odometry_source:=vo+topic",
-            "-p", "topics.external_odometry:=/test/wheel_odom"]
-    proc = spawn_node("osiris_ros.nodes.keyframe_node", ["--ros-args", *args])
+    frames, gt, proc, pub_odom = start_with_odometry_topic(small_farm, spawn_node, harness, "vo+topic")
     h = harness
-    pub_odom = h.node.create_publisher(Odometry, "/test/wheel_odom", reliable_qos())
-    assert h.wait_connected() and h.spin_until(lambda: pub_odom.get_subscription_count() > 0, 10.0), (
-        proc.log()
-    )
-    h.publish_infos(linfo, rinfo, frames[0][0])
-    h.spin_until(lambda: False, 0.5)
     for k, (stamp, f) in enumerate(frames):
         pub_odom.publish(matrix_to_odometry(gt[stamp], stamp, "odom", "base_link"))
         left, right = f["left"][..., :3].copy(), f["right"][..., :3].copy()
