@@ -61,11 +61,10 @@ def profile_farm(profile: Path) -> Path:
     return out
 
 
-def farm_keyframes(farm_dir: Path, limit: int | None):
+def farm_keyframes(farm_dir: Path, truth: SimulatorTruth, limit: int | None):
     """(stamp, T_odom_cam, depth, labels) of the exact renders along the farm's drive."""
     from osiris_ros.sim.farm import load_trajectory
 
-    truth = SimulatorTruth(farm_dir)
     traj = load_trajectory(farm_dir)
     stamps = (np.asarray(traj.times) * 1e9).astype(np.int64)
     for stamp, T in select_keyframes(stamps, list(traj.T), truth.farm.T_base_camera, 0.4, 12.0)[:limit]:  # noqa: N806
@@ -85,14 +84,15 @@ def main() -> int:
 
     if args.profile:
         farm_dir = profile_farm(args.profile)
-        source = farm_keyframes(farm_dir, args.keyframes)
-        camera = SimulatorTruth(farm_dir).farm.camera
+        truth = SimulatorTruth(farm_dir)
+        source = farm_keyframes(farm_dir, truth, args.keyframes)
         name = args.profile.stem
     else:
-        camera = SimulatorTruth(args.run / "farm").farm.camera
+        truth = SimulatorTruth(args.run / "farm")
         source = ((k.stamp_ns, k.T_odom_cam, k.depth, k.labels)
-                  for k in keyframes(args.run, args.depth, limit=args.keyframes))
+                  for k in keyframes(args.run, truth, args.depth, limit=args.keyframes))
         name = str(args.run)
+    camera = truth.farm.camera
     mapper = Mapper(MapperConfig(tsdf=TsdfConfig(voxel_size=args.voxel_size), build_paths=not args.no_paths))
     times: dict[str, list[float]] = {s: [] for s in STAGES}
     totals, rss, blocks, travelled = [], [], [], []

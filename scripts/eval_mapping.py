@@ -87,7 +87,8 @@ def main() -> int:
         raise SystemExit(f"--bag {args.bag}: expected a farm run directory (bag/, farm/, ground_truth.json)")
     config = MapperConfig(tsdf=tsdf_config(args), build_paths=not args.no_paths)
     mapper = Mapper(config)
-    farm = SimulatorTruth(run / "farm").farm
+    truth = SimulatorTruth(run / "farm")
+    farm = truth.farm
     truth_doc = json.loads((run / "ground_truth.json").read_text())
     visible = VisiblePlants(config.tsdf.voxel_size, config.tsdf.max_depth)
     clustering = ClusteringConfig(vertex_spacing=config.tsdf.voxel_size)  # areas at this mesh's spacing
@@ -100,7 +101,7 @@ def main() -> int:
     n = 0
     t0 = time.monotonic()
     last_stamp = 0
-    for kf in keyframes(run, args.depth, args.keyframe_distance, args.keyframe_rotation, args.limit):
+    for kf in keyframes(run, truth, args.depth, args.keyframe_distance, args.keyframe_rotation, args.limit):
         update = mapper.process(kf.depth, kf.labels, farm.camera.K, kf.T_odom_cam, kf.stamp_ns)
         visible.add(kf, farm.camera)
         for k, v in update.timings_ms.items():

@@ -145,9 +145,10 @@ def seen_produce(data: Path, params_files: list[Path]) -> np.ndarray:
     parameters: exact depth at the true keyframe poses, so the same for every perception."""
     kf = node_config(VOConfig, "keyframe_node", params_files).keyframes
     tsdf = node_config(MapperConfig, "mapping_node", params_files).tsdf
-    camera = SimulatorTruth(data / "farm").farm.camera
+    truth = SimulatorTruth(data / "farm")
+    camera = truth.farm.camera
     visible = VisiblePlants(tsdf.voxel_size, tsdf.max_depth)
-    for frame in keyframes(data, "ground_truth", kf.min_translation_m, kf.min_rotation_deg):
+    for frame in keyframes(data, truth, "ground_truth", kf.min_translation_m, kf.min_rotation_deg):
         visible.add(frame, camera)
     return visible.points()
 

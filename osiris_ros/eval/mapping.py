@@ -55,12 +55,12 @@ def select_keyframes(stamps: np.ndarray, poses: list[np.ndarray], T_base_cam: np
     return out
 
 
-def keyframes(run: Path, depth: str = "ground_truth", distance: float = 0.4, rotation_deg: float = 12.0,
-              limit: int | None = None) -> Iterator[EvalKeyframe]:
-    """The keyframes of a farm run with ``depth`` from ``ground_truth`` or ``sgbm``."""
+def keyframes(run: Path, truth: SimulatorTruth, depth: str = "ground_truth", distance: float = 0.4,
+              rotation_deg: float = 12.0, limit: int | None = None) -> Iterator[EvalKeyframe]:
+    """The keyframes of a farm run (``truth``: its farm, ``SimulatorTruth(run / "farm")``) with
+    ``depth`` from ``ground_truth`` or ``sgbm``."""
     if depth not in DEPTH_SOURCES:
         raise ValueError(f"depth={depth!r}: expected one of {DEPTH_SOURCES}")
-    truth = SimulatorTruth(run / "farm")
     farm = truth.farm
     with BagSource(run / "bag") as bag:
         stamps, poses = ground_truth(bag, BagTopics().ground_truth)
@@ -69,7 +69,7 @@ def keyframes(run: Path, depth: str = "ground_truth", distance: float = 0.4, rot
         stereo = None
         if depth == "sgbm":
             camera = read_camera(bag, BagTopics())
-            stereo = StereoDepth(camera.fx, camera.baseline)
+            stereo = StereoDepth(camera.fx, camera.baseline, doffs=camera.doffs)
             frames = (f for f in stereo_frames(bag, BagTopics()) if f.stamp_ns in wanted)
         else:
             frames = iter(())

@@ -219,11 +219,11 @@ class BlockMesher:
         cand = (np.asarray(blocks, np.int64)[:, None, :] + _NEIGHBOURS_BELOW[None]).reshape(-1, 3)
         active, _ = self.tsdf.active_blocks()
         keys = np.unique(pack_block_keys(cand))
-        cand = unpack_block_keys(keys[np.isin(keys, pack_block_keys(active))])
-        if not len(cand):
+        keys = keys[np.isin(keys, pack_block_keys(active))]
+        if not len(keys):
             return
-        tri_ids, owner, ids, pos, lab, blk = self._march(cand)
-        keep = ~np.isin(self.tri_owner, pack_block_keys(cand))
+        tri_ids, owner, ids, pos, lab, blk = self._march(unpack_block_keys(keys), keys)
+        keep = ~np.isin(self.tri_owner, keys)
         self.tri_ids = np.concatenate([self.tri_ids[keep], tri_ids])
         self.tri_owner = np.concatenate([self.tri_owner[keep], owner])
         self._set_vertices(ids, pos, lab, blk)
@@ -238,8 +238,9 @@ class BlockMesher:
         used = np.isin(uniq, self.tri_ids.reshape(-1))
         self.v_ids, self.v_pos, self.v_lab, self.v_blk = uniq[used], pos[used], lab[used], blk[used]
 
-    def _march(self, blocks: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Triangles (id triples, owner keys) and vertex records of the cubes ``blocks`` own."""
+    def _march(self, blocks: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Triangles (id triples, owner keys) and vertex records of the cubes ``blocks`` (N,3) own
+        (``keys``: their packed keys)."""
         c = self.tsdf.config
         r = c.block_resolution
         empty = (np.zeros((0, 3), np.uint32), np.zeros(0, np.int64), np.zeros(0, np.uint32),
@@ -267,7 +268,7 @@ class BlockMesher:
         cube = np.minimum(cube, np.array(ok.shape) - 1)
         cube_ok = ok[tuple(cube.T)]
         owner = pack_block_keys(np.floor_divide(cube + origin, r))
-        keep = cube_ok & np.isin(owner, pack_block_keys(blocks))
+        keep = cube_ok & np.isin(owner, keys)
         faces, owner = faces[keep], owner[keep]
         if not len(faces):
             return empty

@@ -149,6 +149,7 @@ class SemanticTsdf:
         lz, ly, lx = np.meshgrid(np.arange(r), np.arange(r), np.arange(r), indexing="ij")
         # voxel offsets inside a block in the grid's memory order (z, y, x): (r^3, 3) as (x, y, z)
         self._local = np.stack([lx.ravel(), ly.ravel(), lz.ravel()], axis=1).astype(np.int32)
+        self._active: tuple[np.ndarray, np.ndarray] | None = None  # cache of active_blocks()
 
     # ------------------------------------------------------------------ state
     def __len__(self) -> int:
@@ -156,11 +157,16 @@ class SemanticTsdf:
         return int(self.grid.hashmap().size())
 
     def active_blocks(self) -> tuple[np.ndarray, np.ndarray]:
-        """(block coordinates (N,3) int32, buffer indices (N,) int64) of the active blocks."""
-        hm = self.grid.hashmap()
-        buf = hm.active_buf_indices().to(o3c.int64)
-        keys = hm.key_tensor()[buf].numpy().reshape(-1, 3)
-        return keys.astype(np.int32), buf.numpy().astype(np.int64)
+        """(block coordinates (N,3) int32, buffer indices (N,) int64) of the active blocks (read-only,
+        cached until blocks are activated or erased)."""
+        if self._active is None:
+            hm = self.grid.hashmap()
+            buf = hm.active_buf_indices().to(o3c.int64)
+            keys = hm.key_tensor()[buf].numpy().reshape(-1, 3).astype(np.int32)
+            buf = buf.numpy().astype(np.int64)
+            keys.flags.writeable = buf.flags.writeable = False
+            self._active = keys, buf
+        return self._active
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Views of (tsdf (B,r,r,r), weight (B,r,r,r), votes (B,r,r,r,C)) indexed by buffer, z, y, x."""
@@ -231,6 +237,7 @@ class SemanticTsdf:
     def _activate(self, blocks: o3c.Tensor) -> None:
         """Allocate ``blocks``; new ones start empty (a buffer freed by ``erase_blocks`` keeps old data)."""
         buf, fresh = self.grid.hashmap().activate(blocks)
+        self._active = None  # activation may also rehash (move buffers)
         fresh_buf = buf.numpy().astype(np.int64)[fresh.numpy().astype(bool)]
         if len(fresh_buf):
             tsdf, weight, votes = self.arrays()
@@ -325,6 +332,7 @@ class SemanticTsdf:
         """Drop blocks from the grid (after their mesh was archived)."""
         if len(blocks):
             self.grid.hashmap().erase(o3c.Tensor(np.ascontiguousarray(blocks, dtype=np.int32)))
+            self._active = None
 
     def dense_region(self, lo_block: np.ndarray, hi_block: np.ndarray) -> tuple[np.ndarray, ...]:
         """Dense copies of the active blocks with coordinates in [lo_block, hi_block] (inclusive).
