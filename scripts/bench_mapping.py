@@ -3,7 +3,8 @@
 
 Per keyframe: TSDF integration, meshing, ESDF, GVD, sparsification (and the path-node mesh
 links) in milliseconds, and the process's resident memory as the run goes on (it must stay flat
-on a long run: blocks beyond the active radius leave the TSDF, only their mesh is kept).
+on a long run: blocks beyond the active radius leave the TSDF, their mesh and vertex ids go to disk);
+the growth over the second half is a least-squares slope in MB per minute of the drive.
 
 Inputs are the simulator's exact depth and semantics rendered at keyframes (every 0.4 m or 12
 degrees of the drive, keyframe_node's thresholds), so rendering is not timed:
@@ -95,7 +96,7 @@ def main() -> int:
     camera = truth.farm.camera
     mapper = Mapper(MapperConfig(tsdf=TsdfConfig(voxel_size=args.voxel_size), build_paths=not args.no_paths))
     times: dict[str, list[float]] = {s: [] for s in STAGES}
-    totals, rss, blocks, travelled = [], [], [], []
+    totals, rss, blocks, travelled, stamps = [], [], [], [], []
     last = None
     dist = 0.0
     rss0 = rss_mb()
@@ -111,6 +112,7 @@ def main() -> int:
         rss.append(rss_mb())
         blocks.append(len(mapper.tsdf))
         travelled.append(dist)
+        stamps.append(stamp)
     n = len(totals)
     if not n:
         raise SystemExit("no keyframes")
@@ -121,21 +123,26 @@ def main() -> int:
                 "p95": round(float(np.percentile(a, 95)), 1)}
 
     quarters = [min(n - 1, int(q * n)) for q in (0.25, 0.5, 0.75, 1.0)]
+    drive_s = (np.asarray(stamps) - stamps[0]) / 1e9
+    half = drive_s >= drive_s[-1] / 2
+    slope = float(np.polyfit(drive_s[half], np.asarray(rss)[half], 1)[0]) * 60 if half.sum() >= 4 else None
     summary = {
         "run": name, "keyframes": n, "distance_m": round(dist, 1), "voxel_size": args.voxel_size,
         "ms_per_keyframe": {s: stats(v) for s, v in times.items()},
         "ms_per_keyframe_layers_1_2": stats(totals),
         "rss_mb": {"start": round(rss0, 1),
                    "peak": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-                   "at_25_50_75_100_pct": [round(rss[i], 1) for i in quarters]},
+                   "at_25_50_75_100_pct": [round(rss[i], 1) for i in quarters],
+                   "second_half_mb_per_drive_min": None if slope is None else round(slope, 2)},
         "active_blocks_at_25_50_75_100_pct": [blocks[i] for i in quarters],
         "archived_triangles": len(mapper.archive),
         "active_mesh_vertices": len(mapper.mesh),
         "load_average": [round(x, 2) for x in os.getloadavg()],  # timings on a loaded machine say little
     }
-    l12 = summary["ms_per_keyframe_layers_1_2"]
-    print(f"{name}: {n} keyframes over {dist:.0f} m; layers 1-2 {l12['mean']} ms/keyframe mean "
-          f"({l12['p95']} p95); RSS {summary['rss_mb']['at_25_50_75_100_pct']} MB at 25/50/75/100 %; "
+    l12, mem = summary["ms_per_keyframe_layers_1_2"], summary["rss_mb"]
+    print(f"{name}: {n} keyframes over {dist:.0f} m; layers 1-2 {l12['median']} ms/keyframe median, "
+          f"{l12['mean']} mean, {l12['p95']} p95; RSS {mem['at_25_50_75_100_pct']} MB at 25/50/75/100 %, "
+          f"{mem['second_half_mb_per_drive_min']} MB per minute of drive over the second half; "
           f"load average {summary['load_average']}")
     print(json.dumps(summary))
     return 0

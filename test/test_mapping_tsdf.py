@@ -6,13 +6,14 @@ checked against the true surface."""
 from __future__ import annotations
 
 import json
+import tracemalloc
 
 import numpy as np
 import open3d as o3d
 import pytest
 
 from osiris_ros.mapping.mapper import Mapper, MapperConfig
-from osiris_ros.mapping.mesh import SerialIds, edge_keys, edge_of_vertices
+from osiris_ros.mapping.mesh import Mesh, MeshArchive, SerialIds, edge_keys, edge_of_vertices, merge_meshes
 from osiris_ros.mapping.places_msg import (
     MeshLink,
     PlaceRecord,
@@ -122,6 +123,66 @@ def test_serial_ids_survive_table_merges() -> None:
     c = ids.ids_of(np.array([7, 10, 3, 105]))
     np.testing.assert_array_equal(c, [a[2], a[0], a[1], b[5]])
     assert len(ids) == 23
+
+
+def test_serial_ids_spill_and_come_back() -> None:
+    ids = SerialIds(group=lambda k: k // 10)
+    a = ids.ids_of(np.arange(50))
+    assert ids.spill(keep=np.array([0, 1])) == 30 and ids.resident == 20
+    b = ids.ids_of(np.array([35, 5, 100]))  # 35 brings group 3 back, 100 is new
+    np.testing.assert_array_equal(b, [a[35], a[5], 50])
+    assert ids.resident == 31 and len(ids) == 51
+    assert ids.spill(keep=np.array([0])) == 0  # not due: RAM holds less than twice the last kept
+    np.testing.assert_array_equal(ids.ids_of(np.arange(50)), a)
+
+
+def test_archive_merges_its_pieces_as_one_merge() -> None:
+    rng = np.random.default_rng(0)
+    pieces = []
+    for k in range(7):  # overlapping pieces: ids 0-29 recur, the newest position wins
+        ids = rng.choice(30, 12, replace=False).astype(np.uint32)
+        tris = rng.integers(0, 12, (8, 3))
+        pieces.append(Mesh(rng.random((12, 3)) + k, tris, rng.integers(0, 8, 12).astype(np.uint8), ids,
+                           rng.integers(-5, 5, (12, 3)).astype(np.int32)))
+    archive = MeshArchive(merge_every=2)
+    for piece in pieces:
+        archive.add(piece)
+    got, want = archive.mesh(), merge_meshes(pieces)
+    assert len(archive) == 7 * 8
+    for name in ("vertices", "triangles", "labels", "ids", "blocks"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+
+
+def test_a_long_drive_keeps_the_archive_on_disk_and_ids_stable(tmp_path) -> None:
+    config = MapperConfig(tsdf=TsdfConfig(voxel_size=VOXEL, max_depth=6.0, active_radius=3.0),
+                          build_paths=False)
+    mapper = Mapper(config)
+    drive(mapper, np.arange(0.0, 1.6, 0.4))
+    first = dict(zip(edge_keys(*edge_of_vertices(mapper.mesh.vertices, VOXEL)[:2]).tolist(),
+                     mapper.mesh.ids.tolist(), strict=True))
+    tracemalloc.start()
+    drive(mapper, np.arange(1.6, 12.0, 0.4), stamp0=10)
+    early = tracemalloc.get_traced_memory()[0], len(mapper.archive)
+    drive(mapper, np.arange(12.0, 40.0, 0.4), stamp0=100)
+    late = tracemalloc.get_traced_memory()[0], len(mapper.archive)
+    tracemalloc.stop()
+    full = mapper.full_mesh()
+    mesh_bytes = sum(getattr(full, f).nbytes for f in ("vertices", "triangles", "labels", "ids", "blocks"))
+    # the archive grew by 28 m of ground; RAM by far less than what that mesh weighs
+    assert late[1] > 2 * early[1]
+    assert late[0] - early[0] < 0.1 * mesh_bytes * (late[1] - early[1]) / late[1]
+    assert mapper.ids.resident < len(mapper.ids) / 3  # most ids (those of archived blocks) left RAM
+    # back where the drive began: the same places get the same ids as then (from the spool)
+    drive(mapper, np.arange(12.0, 1.0, -0.4), stamp0=300)
+    keys = edge_keys(*edge_of_vertices(mapper.mesh.vertices, VOXEL)[:2]).tolist()
+    again = [(first[k], i) for k, i in zip(keys, mapper.mesh.ids.tolist(), strict=True) if k in first]
+    assert len(again) > 0.2 * len(first) and all(a == b for a, b in again)
+    # the PLY holds the whole drive, archived parts included
+    ply = o3d.io.read_triangle_mesh(str(mapper.save_mesh(tmp_path / "mesh.ply")))
+    full = mapper.full_mesh()
+    x = np.asarray(ply.vertices)[:, 0]
+    assert len(ply.triangles) == len(full.triangles) > len(mapper.mesh.triangles) + late[1] // 2
+    assert x.min() < 1.5 and x.max() > 40.0
 
 
 def test_one_bad_keyframe_makes_no_surface() -> None:

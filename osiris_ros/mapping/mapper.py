@@ -20,17 +20,26 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from osiris_ros.mapping.esdf import OccupancyWindow
-from osiris_ros.mapping.mesh import BlockMesher, Mesh, MeshArchive, SerialIds, merge_meshes, save_ply
+from osiris_ros.mapping.mesh import (
+    BlockMesher,
+    Mesh,
+    MeshArchive,
+    SerialIds,
+    edge_blocks,
+    merge_meshes,
+    save_ply,
+)
 from osiris_ros.mapping.path_graph import PathGraphUpdate
 from osiris_ros.mapping.places import PlacesConfig, PlacesPipeline
 from osiris_ros.mapping.places_msg import MeshLink, PlaceRecord, PlacesMessage
-from osiris_ros.mapping.tsdf import SemanticTsdf, TsdfConfig
+from osiris_ros.mapping.tsdf import SemanticTsdf, TsdfConfig, pack_block_keys
 from osiris_ros.settings import setting, validate
 
 UNKNOWN_LABEL = 0
@@ -82,7 +91,8 @@ class Mapper:
         self.config = config or MapperConfig()
         self.tsdf = SemanticTsdf(self.config.tsdf)
         self.archive = MeshArchive()
-        self.ids = SerialIds()
+        # ids of archived blocks' vertices leave RAM (and come back if the robot does)
+        self.ids = SerialIds(group=partial(edge_blocks, block_resolution=self.config.tsdf.block_resolution))
         self.mesher = BlockMesher(self.tsdf, self.ids)
         self._prev_ids = np.zeros(0, np.uint32)  # sorted ids of the last active mesh
         self._prev_points = np.zeros((0, 3), np.float32)
@@ -107,6 +117,7 @@ class Mapper:
             piece = self.mesher.pop(far)
             self.archive.add(piece)
             self.tsdf.erase_blocks(far)
+            self.ids.spill(pack_block_keys(self.tsdf.active_blocks()[0]))
             archived_ids = piece.ids
         mesh = self.mesher.mesh()
         self.mesh = mesh

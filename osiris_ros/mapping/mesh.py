@@ -10,12 +10,15 @@ incremental meshes of voxblox and Hydra do. Edge keys are mapped to serial ``uin
 A vertex's label is the majority class of the votes of its edge's two voxels, each weighted by
 its nearness to the vertex (the interpolation weight of marching cubes).
 
-:class:`MeshArchive` keeps the mesh of blocks that left the active window (per block, so that
-re-archiving a block merges pieces), and :func:`save_ply` writes the whole run's mesh.
+:class:`MeshArchive` keeps the mesh of blocks that left the active window and :func:`save_ply` writes
+the whole run's mesh. So that memory follows the active window, not the run, the archive and the id
+table of archived blocks live in temporary on-disk SQLite databases (:func:`spool`), not in RAM.
 """
 
 from __future__ import annotations
 
+import sqlite3
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,6 +61,14 @@ def edge_of_vertices(vertices: np.ndarray, voxel_size: float) -> tuple[np.ndarra
     return lower, axis, t
 
 
+def spool(schema: str) -> sqlite3.Connection:
+    """A private temporary SQLite database with the table ``schema``: on disk (SQLite keeps a 2 MB page
+    cache), deleted when the connection closes; autocommit, usable from any thread."""
+    db = sqlite3.connect("", isolation_level=None, check_same_thread=False)
+    db.execute(f"CREATE TABLE {schema}")
+    return db
+
+
 def edge_keys(lower: np.ndarray, axis: np.ndarray) -> np.ndarray:
     """int64 key of grid edges (lower voxel index, axis): 20 signed bits per axis + 2 bits of axis."""
     b = np.asarray(lower, dtype=np.int64).reshape(-1, 3) + (1 << (EDGE_KEY_BITS - 1))
@@ -66,20 +77,92 @@ def edge_keys(lower: np.ndarray, axis: np.ndarray) -> np.ndarray:
     return (((b[:, 0] << (2 * EDGE_KEY_BITS)) | (b[:, 1] << EDGE_KEY_BITS) | b[:, 2]) << 2) | np.asarray(axis)
 
 
+def edge_blocks(keys: np.ndarray, block_resolution: int) -> np.ndarray:
+    """Packed block keys (``tsdf.pack_block_keys``) of the lower voxels of edge keys (:func:`edge_keys`)."""
+    k = np.asarray(keys, dtype=np.int64).reshape(-1) >> 2
+    mask = (1 << EDGE_KEY_BITS) - 1
+    lower = np.stack([(k >> (2 * EDGE_KEY_BITS)) & mask, (k >> EDGE_KEY_BITS) & mask, k & mask], axis=1)
+    return pack_block_keys(np.floor_divide(lower - (1 << (EDGE_KEY_BITS - 1)), block_resolution))
+
+
 class SerialIds:
     """Stable serial ``uint32`` ids of int64 keys: a key keeps its id for the whole run.
 
     New keys are kept in a small sorted table merged into the main one when it grows, so that
-    each call costs O(n log N) lookups plus an occasional merge, not a full re-sort."""
+    each call costs O(n log N) lookups plus an occasional merge, not a full re-sort.
 
-    def __init__(self, merge_every: int = 200_000) -> None:
+    With ``group`` (int64 keys -> int64 group keys, e.g. the block of a vertex's edge),
+    :meth:`spill` moves the keys of groups out of use to a :func:`spool`; looking up one of them
+    brings its whole group back, with its ids. RAM then holds the groups in use, not the run."""
+
+    def __init__(self, merge_every: int = 200_000,
+                 group: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         self._keys = [np.zeros(0, np.int64), np.zeros(0, np.int64)]  # main, recent (both sorted)
         self._ids = [np.zeros(0, np.uint32), np.zeros(0, np.uint32)]
         self._next = 0
         self._merge_every = merge_every
+        self._group = group
+        self._spool: sqlite3.Connection | None = None  # made at the first spill
+        self._spill_at = 0  # resident entries that make the next spill due
 
     def __len__(self) -> int:
         return self._next
+
+    @property
+    def resident(self) -> int:
+        """Keys held in RAM."""
+        return sum(len(k) for k in self._keys)
+
+    def spill(self, keep: np.ndarray) -> int:
+        """Move the keys whose group is not in ``keep`` (int64 group keys) to the spool, when RAM holds
+        twice the keys it kept at the last spill (so the cost is amortised); returns how many moved."""
+        if self._group is None or self.resident <= self._spill_at:
+            return 0
+        keys, ids = np.concatenate(self._keys), np.concatenate(self._ids)
+        groups = self._group(keys)
+        out = ~np.isin(groups, keep)
+        if out.any():
+            if self._spool is None:
+                self._spool = spool("spilled (grp INTEGER PRIMARY KEY, keys BLOB, ids BLOB)")
+            order = np.argsort(groups[out], kind="stable")
+            g, k, i = groups[out][order], keys[out][order], ids[out][order]
+            first, start = np.unique(g, return_index=True)
+            end = np.append(start[1:], len(g))
+            self._spool.executemany("INSERT INTO spilled VALUES (?, ?, ?)", (
+                (int(grp), k[a:b].tobytes(), i[a:b].tobytes())
+                for grp, a, b in zip(first.tolist(), start.tolist(), end.tolist(), strict=True)))
+        order = np.argsort(keys[~out], kind="stable")
+        self._keys = [keys[~out][order], np.zeros(0, np.int64)]
+        self._ids = [ids[~out][order], np.zeros(0, np.uint32)]
+        self._spill_at = 2 * self.resident
+        return int(out.sum())
+
+    def _restore(self, keys: np.ndarray) -> bool:
+        """Bring back from the spool the groups of ``keys``; whether there were any."""
+        groups = np.unique(self._group(keys)).tolist()
+        rows = []
+        for a in range(0, len(groups), 500):  # SQLite's limit of bound parameters
+            part = groups[a:a + 500]
+            where = f"FROM spilled WHERE grp IN ({','.join('?' * len(part))})"
+            rows += self._spool.execute(f"SELECT keys, ids {where}", part).fetchall()
+            self._spool.execute(f"DELETE {where}", part)
+        if rows:
+            self._insert(np.concatenate([np.frombuffer(k, np.int64) for k, _ in rows]),
+                         np.concatenate([np.frombuffer(i, np.uint32) for _, i in rows]))
+        return bool(rows)
+
+    def _insert(self, keys: np.ndarray, ids: np.ndarray) -> None:
+        """Add entries (keys not in the tables) to the recent table, merging it when it grew."""
+        k = np.concatenate([self._keys[1], keys])
+        s = np.concatenate([self._ids[1], ids])
+        order = np.argsort(k, kind="stable")
+        self._keys[1], self._ids[1] = k[order], s[order]
+        if len(self._keys[1]) > self._merge_every:
+            k = np.concatenate(self._keys)
+            s = np.concatenate(self._ids)
+            order = np.argsort(k, kind="stable")
+            self._keys = [k[order], np.zeros(0, np.int64)]
+            self._ids = [s[order], np.zeros(0, np.uint32)]
 
     def _lookup(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ids = np.zeros(len(keys), np.uint32)
@@ -97,22 +180,14 @@ class SerialIds:
         """Ids of ``keys`` (any order, duplicates allowed); unseen keys get the next serials."""
         keys = np.asarray(keys, dtype=np.int64).reshape(-1)
         ids, found = self._lookup(keys)
+        if not found.all() and self._spool is not None and self._restore(keys[~found]):
+            ids, found = self._lookup(keys)
         if not found.all():
             new = np.unique(keys[~found])
             if self._next + len(new) >= 2**32:
                 raise OverflowError("mesh: more than 2^32 vertex ids; lower the map extent or voxel size")
-            serial = np.arange(self._next, self._next + len(new), dtype=np.uint32)
+            self._insert(new, np.arange(self._next, self._next + len(new), dtype=np.uint32))
             self._next += len(new)
-            k = np.concatenate([self._keys[1], new])
-            s = np.concatenate([self._ids[1], serial])
-            order = np.argsort(k, kind="stable")
-            self._keys[1], self._ids[1] = k[order], s[order]
-            if len(self._keys[1]) > self._merge_every:
-                k = np.concatenate(self._keys)
-                s = np.concatenate(self._ids)
-                order = np.argsort(k, kind="stable")
-                self._keys = [k[order], np.zeros(0, np.int64)]
-                self._ids = [s[order], np.zeros(0, np.uint32)]
             ids, _ = self._lookup(keys)
         return ids
 
@@ -165,26 +240,40 @@ def merge_meshes(meshes: list[Mesh]) -> Mesh:
     return Mesh(verts, tris[np.sort(keep)], labels, uniq.astype(np.uint32), blocks)
 
 
+# a Mesh's arrays as the archive stores them: (field, dtype, columns)
+_MESH_FIELDS = (("vertices", np.float64, 3), ("triangles", np.int64, 3), ("labels", np.uint8, 0),
+                ("ids", np.uint32, 0), ("blocks", np.int32, 3))
+
+
 class MeshArchive:
-    """The mesh of blocks that left the active window (memory grows with the mesh only). Pieces are
-    joined by vertex id when the whole mesh is asked for; a place archived twice (the robot came
-    back) keeps one copy of each triangle."""
+    """The mesh of blocks that left the active window, written to a :func:`spool` piece by piece (RAM
+    holds none of it). Pieces are joined by vertex id when the whole mesh is asked for, ``merge_every``
+    at a time; a place archived twice (the robot came back) keeps one copy of each triangle."""
 
     def __init__(self, merge_every: int = 50) -> None:
-        self._pieces: list[Mesh] = []
+        self._db = spool("piece (" + ", ".join(f"{name} BLOB" for name, _, _ in _MESH_FIELDS) + ")")
+        self._triangles = 0
         self._merge_every = merge_every
 
     def __len__(self) -> int:
-        return sum(len(p.triangles) for p in self._pieces)
+        """Triangles archived (twice for a place archived twice)."""
+        return self._triangles
 
     def add(self, piece: Mesh) -> None:
         if len(piece.triangles):
-            self._pieces.append(piece)
-        if len(self._pieces) > self._merge_every:
-            self._pieces = [merge_meshes(self._pieces)]
+            blobs = tuple(np.ascontiguousarray(getattr(piece, name), dtype).tobytes()
+                          for name, dtype, _ in _MESH_FIELDS)
+            self._db.execute(f"INSERT INTO piece VALUES ({', '.join('?' * len(blobs))})", blobs)
+            self._triangles += len(piece.triangles)
 
     def mesh(self) -> Mesh:
-        return merge_meshes(self._pieces)
+        merged, batch = Mesh.empty(), []
+        for row in self._db.execute("SELECT * FROM piece ORDER BY rowid"):
+            batch.append(Mesh(*(np.frombuffer(blob, dtype).reshape((-1, cols) if cols else -1)
+                                for blob, (_, dtype, cols) in zip(row, _MESH_FIELDS, strict=True))))
+            if len(batch) == self._merge_every:
+                merged, batch = merge_meshes([merged, *batch]), []
+        return merge_meshes([merged, *batch])
 
 
 _NEIGHBOURS_BELOW = np.array([[-i, -j, -k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], np.int64)
