@@ -105,16 +105,54 @@ def test_demo_plant_maps_far_line_seen_in_part(name):
     """The demo's final plant maps (pipeline runs, test/data/demo_plant_maps): three blueberry lines,
     the far one (y ~ 4.3) seen through the gaps of the near one.  One section (its few plants' wide
     gaps are missed plants, not another crop); on the exact map its first three plants, beyond an
-    occluded 5.6 m stretch the neighbouring line bridges, belong to it (12 plants, as the truth)."""
+    occluded 5.6 m stretch the neighbouring line bridges, belong to it (12 plants, as the truth).
+    The exact map also holds 5 plants of the next line, one 3 m lane farther (y ~ 7.3, x 13.9-19.5,
+    seen through the gaps of both nearer lines): found as a fourth line or left, for some seeds
+    each, so it is allowed there and nowhere else."""
     from osiris_ros.reasoning.survey import read_survey
 
     plants = read_survey(ROOT / "test" / "data" / "demo_plant_maps" / f"demo_{name}_plants.csv")
     st = reason(plants.positions, None, None, SceneConfig())
-    assert (len(st.lines), len(st.rows), len(st.sections)) == (3, 2, 1)
-    far = max(st.lines, key=lambda ln: plants.positions[ln.plants, 1].mean())
+    mean_y = [float(plants.positions[ln.plants, 1].mean()) for ln in st.lines]
+    extra = [y for y in mean_y if abs(y - 7.3) < 0.3]
+    assert len(extra) <= (1 if name == "exact" else 0)
+    assert (len(st.lines) - len(extra), len(st.rows) - len(extra), len(st.sections)) == (3, 2, 1)
+    far = st.lines[int(np.argmin(np.abs(np.array(mean_y) - 4.3)))]
     xy = plants.positions[far.plants, :2]
     assert np.all(np.abs(xy[:, 1] - 4.3) < 0.3)
     if name == "exact":
         assert len(far.plants) == 12 and xy[:, 0].min() < 4.5
     else:
         assert len(far.plants) == 5
+
+
+def test_hypotheses_of_an_anchor_do_not_depend_on_the_other_anchors():
+    """Common random numbers: an anchor's partner, and a group's wide-baseline pair, are drawn per
+    plant, so one anchor (or group) more or less leaves the others' hypotheses as they were."""
+    from osiris_ros.reasoning.hypotheses import sample_nearby_pairs, sample_within_groups
+
+    pts = np.random.default_rng(5).uniform(0.0, 20.0, (60, 2))
+    one, _ = sample_nearby_pairs(pts, np.array([7]), np.random.default_rng(0))
+    many, _ = sample_nearby_pairs(pts, np.array([3, 7, 40]), np.random.default_rng(0))
+    np.testing.assert_array_equal(many[1], one[0])
+    g = [np.arange(10, 30), np.arange(30, 45)]
+    few, _ = sample_within_groups(pts, g[1:], 2, np.random.default_rng(0))
+    all_, _ = sample_within_groups(pts, g, 2, np.random.default_rng(0))
+    np.testing.assert_array_equal(all_[2:], few)
+
+
+def test_lines_do_not_move_with_rounding():
+    """A shift of the plants far below any physical scale (1e-9 m, what another BLAS kernel or thread
+    count changes) gives the same planting lines on the hard demo case (ends of a support counted
+    with slack, hypotheses in the order of their supports, common random numbers)."""
+    doc = profile_truth(ROOT / "config" / "farms" / "demo.yaml")
+    _, pp = perturbed_case(doc, "hard", 0)
+
+    def lines_of(pos):
+        st = reason(pos, pp.ids, None, SceneConfig())
+        return sorted(sorted(pp.ids[ln.plants].tolist()) for ln in st.lines)
+
+    ref = lines_of(pp.positions)
+    for k in range(2):
+        jitter = np.random.default_rng(k).uniform(-1e-9, 1e-9, pp.positions.shape)
+        assert lines_of(pp.positions + jitter) == ref

@@ -8,6 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
+SUPPORT_SLACK = 1e-4
+"""Slack (m) of a support's ends, far below any plant spacing: ``t`` of a support's end plant computed
+again (another BLAS kernel or thread count; the float32 extents of consensus refits) differs from the
+extent in the last bits, and without slack that plant, at exactly the margin 0 of the support it
+defines, falls in or out by rounding (an inlier count flips by one)."""
+
 
 def as_points2d(points: np.ndarray, name: str = "points") -> np.ndarray:
     """Return ``points`` as a float ``(N, 2)`` array (the bird's-eye view of (N, >=2) input)."""
@@ -49,12 +55,14 @@ def distances(points: np.ndarray, lines: np.ndarray) -> np.ndarray:
 def local_distances(points: np.ndarray, lines: np.ndarray, extents: np.ndarray | None,
                     margin: float = 0.0) -> np.ndarray:
     """Point-to-line distances (N, L) of lines with a support: ``extents[l] = (t_lo, t_hi)`` along
-    ``direction(lines[l])``; a point beyond the support by more than ``margin`` is at infinity."""
+    ``direction(lines[l])``; a point beyond the support by more than ``margin`` is at infinity.  A
+    support's own end plants are inside it whatever the rounding of ``t`` (``SUPPORT_SLACK``)."""
     d = distances(points, lines)
     if extents is None or len(lines) == 0:
         return d
     t = points @ direction(lines).T
-    out = (t < extents[:, 0] - margin) | (t > extents[:, 1] + margin)
+    reach = margin + SUPPORT_SLACK
+    out = (t < extents[:, 0] - reach) | (t > extents[:, 1] + reach)
     d[out] = np.inf
     return d
 
@@ -68,6 +76,11 @@ def support_extents(points: np.ndarray, lines: np.ndarray, members: list[np.ndar
             t = points[idx] @ d[k]
             out[k] = (t.min(), t.max())
     return out
+
+
+def support_midpoints(lines: np.ndarray, extents: np.ndarray) -> np.ndarray:
+    """(L, 2) midpoints of the supports ``extents`` ((L, 2) along each line's direction)."""
+    return lines[:, :2] * lines[:, 2:3] + direction(lines) * extents.mean(axis=1, keepdims=True)
 
 
 def direction(lines: np.ndarray) -> np.ndarray:

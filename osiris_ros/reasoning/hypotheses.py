@@ -17,15 +17,21 @@ from .geometry import canonical, direction, line_through, local_distances
 def sample_nearby_pairs(points: np.ndarray, anchors: np.ndarray, rng: np.random.Generator,
                         neighbours: int = 4, tree: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
     """One hypothesis per anchor index: the line through the anchor and a random one of its
-    ``neighbours`` nearest plants.  Returns ``(lines (K, 3), midpoints (K, 2))``."""
+    ``neighbours`` nearest plants.  The partner is drawn for every plant (a fixed number of draws),
+    so an anchor's hypothesis does not depend on which other plants are anchors (common random
+    numbers: one plant more or less among the anchors changes one hypothesis, not all).
+    Returns ``(lines (K, 3), midpoints (K, 2))``."""
     anchors = np.asarray(anchors, dtype=np.int64)
-    if len(points) < 2 or anchors.size == 0:
+    if len(points) < 2:
         return np.zeros((0, 3)), np.zeros((0, 2))
     k = min(neighbours, len(points) - 1)
+    pick = rng.integers(1, k + 1, size=len(points))
+    if anchors.size == 0:
+        return np.zeros((0, 3)), np.zeros((0, 2))
     tree = tree if tree is not None else cKDTree(points)
     _, nn = tree.query(points[anchors], k=k + 1)
     nn = np.asarray(nn).reshape(len(anchors), k + 1)
-    partner = nn[np.arange(len(anchors)), rng.integers(1, k + 1, size=len(anchors))]
+    partner = nn[np.arange(len(anchors)), pick[anchors]]
     lines = line_through(points[anchors], points[partner])
     ok = np.any(lines[:, :2] != 0, axis=1)
     mid = 0.5 * (points[anchors] + points[partner])
@@ -34,21 +40,25 @@ def sample_nearby_pairs(points: np.ndarray, anchors: np.ndarray, rng: np.random.
 
 def sample_within_groups(points: np.ndarray, groups: list[np.ndarray], per_group: int,
                          rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Hypotheses re-sampled around current lines: lines through random pairs of the plants of each
-    group (wide baselines, so the direction is accurate).  Returns ``(lines, midpoints)``."""
-    out, mids = [], []
-    for idx in groups:
-        if len(idx) < 2 or per_group < 1:
-            continue
-        a = rng.choice(idx, size=per_group)
-        b = rng.choice(idx, size=per_group)
-        keep = a != b
-        if np.any(keep):
-            out.append(line_through(points[a[keep]], points[b[keep]]))
-            mids.append(0.5 * (points[a[keep]] + points[b[keep]]))
-    if not out:
+    """Hypotheses re-sampled around current lines: ``per_group`` lines through random pairs of the
+    plants of each group (wide baselines, so the direction is accurate).  Every plant draws a random
+    key per pick (a fixed number of draws) and a group's pick is its plant of lowest key, so a group's
+    pairs change only when the plant picked leaves it (not when another group changes).
+    Returns ``(lines, midpoints)``."""
+    keys = rng.random((len(points), 2 * per_group))
+    sizes = np.array([len(g) for g in groups], dtype=np.int64)
+    big = sizes >= 2
+    if per_group < 1 or not big.any():
         return np.zeros((0, 3)), np.zeros((0, 2))
-    lines, mid = np.vstack(out), np.vstack(mids)
+    flat = np.concatenate([np.asarray(g, dtype=np.int64) for g, b in zip(groups, big, strict=True) if b])
+    gid = np.repeat(np.arange(int(big.sum())), sizes[big])
+    first = np.r_[0, np.cumsum(sizes[big])[:-1]]
+    # per pick: each group's plant of lowest key (sorted by group, then key)
+    pick = np.stack([flat[np.lexsort((keys[flat, c], gid))[first]] for c in range(2 * per_group)], axis=1)
+    a, b = pick[:, :per_group].ravel(), pick[:, per_group:].ravel()
+    keep = a != b
+    lines = line_through(points[a[keep]], points[b[keep]])
+    mid = 0.5 * (points[a[keep]] + points[b[keep]])
     ok = np.any(lines[:, :2] != 0, axis=1)
     return canonical(lines[ok]), mid[ok]
 

@@ -24,6 +24,7 @@ from .geometry import (
     direction,
     local_distances,
     support_extents,
+    support_midpoints,
     tls_fit,
 )
 from .hypotheses import refine_by_consensus, sample_nearby_pairs, sample_within_groups, suppress_duplicates
@@ -224,9 +225,11 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         per_line = 0 if warm and rounds == 1 else cfg.resample_per_line
         # wide baselines inside the current pieces and inside the planting lines they chain into (a
         # hypothesis along a whole line can replace the pieces a noisy row was cut into)
-        r_lines, r_mid = sample_within_groups(pts, groups + [ln.plants for ln in lines], per_line, rng)
+        r_seg = sample_within_groups(pts, groups, per_line, rng)
+        r_line = sample_within_groups(pts, [ln.plants for ln in lines], per_line, rng)
         new_lines, _, new_cnt, new_ext = refine_by_consensus(
-            pts, np.vstack([r_lines, h_lines]), np.vstack([r_mid, h_mid]), cc.outlier_cost,
+            pts, np.vstack([r_seg[0], r_line[0], h_lines]), np.vstack([r_seg[1], r_line[1], h_mid]),
+            cc.outlier_cost,
             cfg.refine_window * spacing, cfg.refine_iterations, cfg.min_line_plants, coarse_band=coarse)
         hyp = np.vstack([seg_lines, new_lines])
         ext = np.vstack([seg_ext, new_ext])
@@ -236,17 +239,18 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
             seg_score = np.sum(local_distances(pts, seg_lines, seg_ext, 0.0) < cc.outlier_cost, axis=0) + 0.5
         score = np.r_[seg_score, new_cnt]
         keep = suppress_duplicates(pts, hyp, score, cc.outlier_cost, cfg.duplicate_shared, ext, 0.0)
-        # Current lines first, so their labels survive as the warm start.
-        keep = np.sort(keep)
+        # in the order of their supports' midpoints, not of their sampling: the labels, and every
+        # greedy step after them, then do not depend on the order the hypotheses were drawn in
+        keep = keep[np.lexsort(support_midpoints(hyp[keep], ext[keep]).T[::-1])]
         remap = np.full(len(hyp), -1, dtype=np.int64)
         remap[keep] = np.arange(len(keep))
+        fresh = keep >= len(seg_lines)
         hyp, ext = hyp[keep], ext[keep]
         lab0 = _remapped(labels, remap)
         block = None
         if warm and rounds == 1:
             block = _warm_block(pts, hyp, ext, margin, lab0, ~found | ((labels >= 0) & (lab0 < 0)),
-                                int(np.sum(remap[:len(seg_lines)] >= 0)), graph, cc.outlier_cost,
-                                cfg.block_hops)
+                                fresh, graph, cc.outlier_cost, cfg.block_hops)
         if block is None:
             problem = build_problem(pts, hyp, cc, graph, ext, margin)
             sol = solve(problem, cc, u0=_initial_primal(problem, lab0))
@@ -279,8 +283,9 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         seg_ext = support_extents(pts, seg_lines, groups)
         anchors = np.flatnonzero(labels < 0)
         cap = max(int(np.ceil(cfg.resample_fraction * n)), 20)
+        priority = rng.random(n)  # one draw per plant: the subsample below keeps its other anchors
         if len(anchors) > cap:  # unexplained plants are mostly clutter once the lines are found
-            anchors = rng.choice(anchors, size=cap, replace=False)
+            anchors = np.sort(anchors[np.argsort(priority[anchors], kind="stable")[:cap]])
     res = finish_fit(lines, line_labels, keys, previous, rounds, total_it, energy, cfg, scale)
     res.state.segments = np.array([ln for ln, _ in segments]).reshape(-1, 3)
     res.state.segment_of_point = labels
@@ -872,19 +877,20 @@ def _initial_primal(problem, labels: np.ndarray, held: np.ndarray | None = None)
     return u
 
 
-def _warm_block(points, hyp, ext, margin, lab0, seed, n_old, graph, outlier_cost, hops):
+def _warm_block(points, hyp, ext, margin, lab0, seed, fresh, graph, outlier_cost, hops):
     """The block of a warm start's block-coordinate step (:mod:`osiris_ros.reasoning.coral`): the
     ``seed`` plants (new, or whose piece is gone) and the unexplained inliers of fresh hypotheses
-    (index >= ``n_old``), grown by ``hops`` steps of the kNN graph, are free; their other graph neighbours are
-    held on their previous label.  A label that a plant outside the free set holds has its cost paid
-    (beta 0).  Returns ``(sub indices, free mask over sub, per-label beta factor, sub graph)``, or
-    None when the block would hold most plants (then the whole problem is solved)."""
+    (mask ``fresh`` over ``hyp``), grown by ``hops`` steps of the kNN graph, are free; their other
+    graph neighbours are held on their previous label.  A label that a plant outside the free set
+    holds has its cost paid (beta 0).  Returns ``(sub indices, free mask over sub, per-label beta
+    factor, sub graph)``, or None when the block would hold most plants (then the whole problem is
+    solved)."""
     from .coral import NeighbourGraph
 
     n = len(points)
     seed = seed.copy()
-    if len(hyp) > n_old:
-        d_new = local_distances(points, hyp[n_old:], ext[n_old:], margin)
+    if fresh.any():
+        d_new = local_distances(points, hyp[fresh], ext[fresh], margin)
         seed |= (d_new.min(axis=1) < outlier_cost) & (lab0 < 0)
     if not graph.i.size or seed.sum() > 0.3 * n:
         return None
