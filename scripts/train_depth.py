@@ -5,12 +5,17 @@ No labels needed: the network (``perception/depth_training.py``, PyDNet-like, mo
 learns by reconstructing the left image from the right one, with edge-aware smoothness and the
 confident pixels of our SGBM (left-right, discontinuity and speckle checked) as proxy labels, so a user
 can train on a bag of their own farm. ``--gt-weight`` > 0 adds exact depth where a simulated run has
-it (``farm`` beside the bag). ``--val-bag`` (a simulated run the training did not see) gives the
-validation figures written to the model card; the card ``<out>.json`` also holds the sha256 that
-depth_node checks at load, the input size, the output kind and the training data.
+it (``farm`` beside the bag). ``--random-farms N`` adds stereo pairs of N domain-randomised generator
+farms with their exact depth, no bag needed (``perception/depth_data.random_farm_pairs``: the
+segmentation's random farms, textures, camera poses and camera photometry). ``--val-bag`` (simulated
+runs the training did not see) gives the validation figures written to the model card; the card
+``<out>.json`` also holds the sha256 that depth_node checks at load, the input size, the output kind
+and the training data.
 
     nice -n 10 scripts/train_depth.py --bag data/depth-train-demo21/bag data/depth-train-vine5/bag \\
         --val-bag data/demo/bag --minutes 12 --out models/depth_pydnet.onnx
+    nice -n 10 scripts/train_depth.py --random-farms 48 --gt-weight 1 --proxy-weight 0 --photo-weight 0 \\
+        --cache data/depth-random --minutes 12 --out /tmp/depth.onnx
 
 Needs the ``[train]`` extra (requirements-train.txt: torch, onnx). Last line: JSON summary.
 """
@@ -26,17 +31,29 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402, N812
 
 from osiris_ros.eval.depth import evaluate_depth  # noqa: E402
 from osiris_ros.odometry.offline import BagTopics, read_camera  # noqa: E402
-from osiris_ros.odometry.stereo import StereoCamera  # noqa: E402
-from osiris_ros.perception.depth_data import bag_stereo_keyframes, render_truth  # noqa: E402
+from osiris_ros.perception.depth_data import (  # noqa: E402
+    IMAGE_KEYS,
+    bag_stereo_keyframes,
+    random_farm_pairs,
+    render_truth,
+    rgb,
+    share_map,
+    stack_pairs,
+    training_camera,
+)
 from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig  # noqa: E402
-from osiris_ros.perception.depth_training import LossWeights, PyDNetLite, depth_loss  # noqa: E402
+from osiris_ros.perception.depth_training import (  # noqa: E402
+    LossWeights,
+    PyDNetLite,
+    depth_loss,
+    load_onnx_weights,
+)
 from osiris_ros.perception.onnx_model import sha256_of  # noqa: E402
 from osiris_ros.perception.stereo_depth import StereoDepth  # noqa: E402
 from osiris_ros.playback.bag_source import BagSource  # noqa: E402
@@ -46,7 +63,11 @@ LICENCE = "Apache-2.0 (the repository LICENSE); weights trained here on syntheti
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--bag", nargs="+", required=True, help="bag directories with rectified stereo")
+    p.add_argument("--bag", nargs="*", default=[], help="bag directories with rectified stereo")
+    p.add_argument("--random-farms", type=int, default=0,
+                   help="domain-randomised generator farms to render pairs of (exact depth, no bag)")
+    p.add_argument("--farm-views", type=int, default=16, help="stereo pairs per random farm")
+    p.add_argument("--farm-seed", type=int, default=2000, help="seed of the first random farm")
     p.add_argument("--out", default=str(ROOT / "models" / "depth_pydnet.onnx"))
     p.add_argument("--input-size", type=int, nargs=2, default=(320, 192), metavar=("W", "H"),
                    help="network input (multiples of 32)")
@@ -63,6 +84,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="length of the cosine schedule over resumed runs (0: this run's budget)")
     p.add_argument("--checkpoint", help="torch checkpoint written every --save-every steps and at the end")
     p.add_argument("--resume", action="store_true", help="continue from --checkpoint when it exists")
+    p.add_argument("--init", help="warm start from an ONNX export of this script (not when resuming)")
     p.add_argument("--save-every", type=int, default=50)
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--lr", type=float, default=3e-3)
@@ -75,28 +97,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--far-m", type=float, default=20.0,
                    help="m; exact depth beyond it only says 'farther' (a bound, not a value), 0 = off")
     p.add_argument("--proxy-weight", type=float, default=1.0, help="weight of the SGBM proxy labels")
-    p.add_argument("--val-bag", help="simulated run for the validation figures (farm beside it)")
+    p.add_argument("--val-bag", nargs="*", default=[],
+                   help="simulated runs for the validation figures (farm beside each)")
+    p.add_argument("--val-every-m", type=float, nargs="*", default=[1.0],
+                   help="m between validation keyframes: one for all --val-bag or one per bag")
     p.add_argument("--val-limit", type=int, default=30)
     p.add_argument("--val-fit", default="", help="fit of the validation (default: the card's, none)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (more oversubscribe a busy CPU)")
     p.add_argument("--seed", type=int, default=0)
-    return p.parse_args(argv)
-
-
-def rgb(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """BGR/BGRA/grey uint8 -> RGB uint8 (3,H,W) at ``size`` (W, H)."""
-    if image.ndim == 2:
-        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-    elif image.shape[2] == 4:
-        image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
-    small = cv2.resize(image, size, interpolation=cv2.INTER_AREA)[:, :, ::-1]
-    return np.ascontiguousarray(small.transpose(2, 0, 1))
-
-
-def share_map(disparity_px: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Disparity [px] at full width (NaN = unknown) -> disparity share of width at ``size``, 0 = unknown."""
-    share = np.nan_to_num(disparity_px / disparity_px.shape[1], nan=0.0).astype(np.float32)
-    return cv2.resize(share, size, interpolation=cv2.INTER_NEAREST)[None]
+    args = p.parse_args(argv)
+    if not args.bag and not args.random_farms:
+        p.error("give --bag and/or --random-farms")
+    if len(args.val_every_m) not in (1, len(args.val_bag)):
+        p.error("--val-every-m: one value, or one per --val-bag")
+    return args
 
 
 def bag_pairs(bag: str, args: argparse.Namespace, limit: int) -> dict[str, np.ndarray]:
@@ -118,8 +132,7 @@ def bag_pairs(bag: str, args: argparse.Namespace, limit: int) -> dict[str, np.nd
                 z, _ = render_truth(farm, camera, k, view)
                 with np.errstate(divide="ignore", invalid="ignore"):
                     out[key].append(share_map(camera.fx * camera.baseline / z - camera.doffs, size))
-    return {k: np.stack(v).astype(np.float16 if k not in ("left", "right") else np.uint8)
-            for k, v in out.items() if v}
+    return stack_pairs(out)
 
 
 def bound_far(truth: np.ndarray, far_share: float) -> np.ndarray:
@@ -128,39 +141,54 @@ def bound_far(truth: np.ndarray, far_share: float) -> np.ndarray:
     return np.where((truth > 0) & (truth < far_share), np.float16(-far_share), truth).astype(truth.dtype)
 
 
-def read_bag_camera(bag: str) -> StereoCamera:
-    with BagSource(Path(bag)) as source:
-        return read_camera(source, BagTopics())
+def far_bound(part: dict[str, np.ndarray], fx: float, baseline: float, doffs: float, width: int,
+              far_m: float) -> dict[str, np.ndarray]:
+    """``part`` with its exact disparities beyond ``far_m`` (camera fx, baseline, doffs, width) bounded."""
+    if far_m <= 0:
+        return part
+    far_share = np.float16((fx * baseline / far_m - doffs) / width)
+    return {k: bound_far(v, far_share) if k.startswith("truth") else v for k, v in part.items()}
+
+
+def cached(path: Path | None, make) -> dict[str, np.ndarray]:
+    """``make()``, kept in ``path`` (an .npz; reused when present; None = not kept)."""
+    if path is not None and path.is_file():
+        return dict(np.load(path))
+    part = make()
+    if path is not None and part:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, **part)
+        tmp.replace(path)
+    return part
 
 
 def load_pairs(args: argparse.Namespace) -> dict[str, np.ndarray]:
-    per_bag = max(args.max_pairs // len(args.bag), 1)
+    """The training pairs of the bags (at most --max-pairs over all) and of the random farms."""
+    cache = Path(args.cache) if args.cache else None
+    w, h = args.input_size
     parts = []
+    per_bag = max(args.max_pairs // max(len(args.bag), 1), 1)
     for bag in args.bag:
-        cached = None
-        if args.cache:
-            name = "_".join(Path(bag).resolve().parts[-2:])
-            w, h = args.input_size
-            cached = Path(args.cache) / f"{name}_{w}x{h}_e{args.every_m}_s{args.stride}_n{per_bag}" \
-                                        f"{'_gt' if args.gt_weight > 0 else ''}.npz"
-        if cached is not None and cached.is_file():
-            part = dict(np.load(cached))
-        else:
-            part = bag_pairs(bag, args, per_bag)
-            if cached is not None and part:
-                cached.parent.mkdir(parents=True, exist_ok=True)
-                np.savez(cached, **part)
+        name = "_".join(Path(bag).resolve().parts[-2:])
+        path = cache / f"{name}_{w}x{h}_e{args.every_m}_s{args.stride}_n{per_bag}" \
+                       f"{'_gt' if args.gt_weight > 0 else ''}.npz" if cache else None
+        part = cached(path, lambda bag=bag: bag_pairs(bag, args, per_bag))
         print(f"{bag}: {len(part.get('left', ()))} stereo pairs", flush=True)
-        if args.far_m > 0:
-            camera = read_bag_camera(bag)
-            far_share = (camera.fx * camera.baseline / args.far_m - camera.doffs) / camera.width
-            for key in ("truth", "truth_right"):
-                if key in part:
-                    part[key] = bound_far(part[key], far_share)
-        if part:
-            parts.append(part)
+        with BagSource(Path(bag)) as source:
+            camera = read_camera(source, BagTopics())
+        parts.append(far_bound(part, camera.fx, camera.baseline, camera.doffs, camera.width, args.far_m))
+    camera = training_camera((w, h))
+    for seed in range(args.farm_seed, args.farm_seed + args.random_farms):
+        path = cache / f"farm{seed}_v{args.farm_views}_{w}x{h}.npz" if cache else None
+        part = cached(path, lambda seed=seed: random_farm_pairs(seed, args.farm_views, (w, h)))
+        parts.append(far_bound(part, camera.fx, camera.baseline, 0.0, camera.width, args.far_m))
+    if args.random_farms:
+        print(f"{args.random_farms} random farms: {sum(len(p['left']) for p in parts[len(args.bag):])} "
+              "stereo pairs", flush=True)
+    parts = [p for p in parts if p]
     if not parts:
-        raise SystemExit("no stereo pairs in the bags")
+        raise SystemExit("no stereo pairs in the bags or random farms")
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
@@ -192,7 +220,7 @@ def shrink(data: dict[str, torch.Tensor], factor: int) -> dict[str, torch.Tensor
     share is a share of the width, so it does not change with the size)."""
     out = {}
     for key, value in data.items():
-        if key in ("left", "right"):
+        if key in IMAGE_KEYS:
             out[key] = F.avg_pool2d(value.float(), factor).round().to(torch.uint8)
         else:
             out[key] = value[..., ::factor, ::factor].contiguous()
@@ -215,13 +243,25 @@ def export(model: PyDNetLite, path: Path, size: tuple[int, int]) -> None:
     onnx.save(proto, str(path))
 
 
-def validate(path: Path, bag: str, limit: int, fit: str = "") -> dict:
-    camera, frames = bag_stereo_keyframes(bag, every_m=1.0, limit=limit)
+def validate(path: Path, bag: str, every_m: float, limit: int, fit: str = "") -> dict:
+    camera, frames = bag_stereo_keyframes(bag, every_m=every_m, limit=limit)
     farm = Path(bag).resolve().parent / "farm"
     net = OnnxDepth(camera, OnnxDepthConfig(model=str(path), fit=fit))
     keyframes = list(frames)
     truths = [render_truth(farm, camera, k) for k in keyframes]
     return evaluate_depth(lambda k: net.depth(k.left, k.right), keyframes, truths)
+
+
+def random_farms_entry(args: argparse.Namespace) -> dict:
+    """The card's account of the random farms (none: empty)."""
+    if not args.random_farms:
+        return {}
+    return {"random_farms": {
+        "seeds": [args.farm_seed, args.farm_seed + args.random_farms - 1], "pairs_per_farm": args.farm_views,
+        "generator": "perception/depth_data.random_farm_pairs: segmentation/training_data's random farms, "
+                     "texture shapes and camera poses, ZED 2i VGA rendered at the input size, one random "
+                     "camera photometry per pair (per-class colour, exposure, white balance, tone, "
+                     "saturation, blur, noise per view, JPEG), exact disparity of both views"}}
 
 
 def save_checkpoint(path: Path, model: PyDNetLite, opt: torch.optim.Optimizer, gen: torch.Generator,
@@ -261,6 +301,9 @@ def main(argv: list[str] | None = None) -> int:
         gen.set_state(saved["gen"])
         state = {"step": saved["step"], "minutes": saved["minutes"]}
         print(f"resumed {checkpoint} at step {state['step']} ({state['minutes']:.1f} min)", flush=True)
+    elif args.init:
+        load_onnx_weights(model, args.init)
+        print(f"warm start from {args.init}", flush=True)
     budget = args.minutes * 60.0
     t_train, step, terms = time.monotonic(), state["step"], {}
     first = step
@@ -307,7 +350,10 @@ def main(argv: list[str] | None = None) -> int:
         "parameters": int(sum(p.numel() for p in model.parameters())),
         "input": "float32 [1, 3, H, W] RGB in [0, 1]", "input_size": list(size),
         "output": "disparity_share", "fit": args.val_fit or "auto",
-        "training": {"bags": [str(b) for b in args.bag], "pairs": n, "steps": step, "batch": args.batch,
+        "training": {"bags": [str(b) for b in args.bag], **random_farms_entry(args),
+                     **({"init": f"{args.init} (sha256 {sha256_of(Path(args.init))})"} if args.init else {}),
+                     "pairs": n,
+                     "steps": step, "batch": args.batch,
                      "minutes": round(minutes, 1), "lr": args.lr,
                      "losses": f"{args.photo_weight} photometric (0.85 SSIM + 0.15 L1, {args.photo_scales} "
                                f"scales) + 1e-3 edge-aware smoothness + {args.proxy_weight} SGBM proxy "
@@ -319,9 +365,11 @@ def main(argv: list[str] | None = None) -> int:
     }
     card_path = out.with_suffix(".json")
     card_path.write_text(json.dumps(card, indent=2) + "\n")  # the new sha256 before validation loads it
+    every = args.val_every_m * len(args.val_bag) if len(args.val_every_m) == 1 else args.val_every_m
     if args.val_bag:
-        card["validation"] = {"bag": args.val_bag, "fit": args.val_fit or "auto",
-                              **validate(out, args.val_bag, args.val_limit, args.val_fit)}
+        card["validation"] = [{"bag": bag, "every_m": m, "fit": args.val_fit or "auto",
+                               **validate(out, bag, m, args.val_limit, args.val_fit)}
+                              for bag, m in zip(args.val_bag, every, strict=True)]
     card_path.write_text(json.dumps(card, indent=2) + "\n")
     summary = {"model": str(out), "steps": step, "pairs": n, "seconds": round(time.monotonic() - t0, 1),
                "validation": card.get("validation")}

@@ -127,12 +127,61 @@ def trained(small_farm, tmp_path_factory) -> Path:  # noqa: F811
     work = tmp_path_factory.mktemp("depth_model")
     out = work / "depth_test.onnx"
     common = ["--bag", str(small_farm.bag), "--out", str(out), "--max-pairs", "4", "--batch", "2",
-              "--gt-weight", "0.5", "--cache", str(work / "cache"), "--checkpoint", str(work / "ck.pt")]
+              "--gt-weight", "0.5", "--random-farms", "1", "--farm-views", "2", "--farm-seed", "7",
+              "--init", str(ROOT / "models" / "depth_pydnet.onnx"),
+              "--cache", str(work / "cache"), "--checkpoint", str(work / "ck.pt")]
     assert train_depth.main([*common, "--steps", "1"]) == 0  # a first chunk, then resumed at half size
-    assert len(list((work / "cache").glob("*.npz"))) == 1
+    assert len(list((work / "cache").glob("*.npz"))) == 2  # the bag's pairs and the random farm's
     assert train_depth.main([*common, "--resume", "--steps", "2", "--train-scale", "2",
-                             "--val-bag", str(small_farm.bag), "--val-limit", "1"]) == 0
+                             "--val-bag", str(small_farm.bag), str(small_farm.bag), "--val-every-m", "1", "2",
+                             "--val-limit", "1"]) == 0
     return out
+
+
+def test_warm_start_takes_the_weights_of_an_exported_model(trained, tmp_path) -> None:
+    """--init: the torch network loaded from our ONNX export gives what onnxruntime gives; an ONNX
+    model of another network is refused."""
+    import onnxruntime as ort
+    import torch
+
+    from osiris_ros.perception.depth_training import PyDNetLite, load_onnx_weights
+
+    model = PyDNetLite()
+    load_onnx_weights(model, str(trained))
+    image = np.random.default_rng(0).random((1, 3, 96, 160), dtype=np.float32)
+    with torch.no_grad():
+        ours = model.eval()(torch.from_numpy(image)).numpy()
+    session = ort.InferenceSession(str(trained), providers=["CPUExecutionProvider"])
+    assert np.allclose(ours, session.run(None, {"image": image})[0], atol=1e-5)
+    other = tmp_path / "other.onnx"
+    constant_model(other, np.ones((1, 1, 12, 20), np.float32), {})
+    with pytest.raises(ValueError, match="not an export of this network"):
+        load_onnx_weights(PyDNetLite(), str(other))
+
+
+def test_random_farm_pairs_are_stereo_pairs_with_exact_disparity(trained) -> None:
+    """The random-farm data step (cached by the training run): two pairs at the input size whose exact
+    disparities of the two views agree where both see the same surface, images whose left-to-right
+    warp by that disparity matches (one photometry for both views), and another look in each pair."""
+    cache = trained.parent / "cache"
+    pairs = dict(np.load(next(cache.glob("farm7_*.npz"))))
+    assert pairs["left"].shape == pairs["right"].shape == (2, 3, 192, 320)
+    assert not pairs["proxy"].any()
+    ys, xs = np.mgrid[0:192, 0:320]
+    for i in range(2):
+        d = pairs["truth"][i, 0].astype(np.float64)
+        d_right = pairs["truth_right"][i, 0].astype(np.float64)
+        assert 0.5 < (d > 0).mean() < 1.0  # the sky has no disparity
+        x_right = np.rint(xs - d * 320).astype(int)
+        inside = (d > 0) & (x_right >= 0)
+        seen = d_right[ys[inside], x_right[inside]]
+        rel = np.abs(seen - d[inside]) / d[inside]
+        assert np.median(rel) < 0.02 and (rel < 0.1).mean() > 0.85  # the rest: occluded in the right view
+        left = pairs["left"][i].astype(np.float64)
+        right = pairs["right"][i].astype(np.float64)
+        warped = np.abs(right[:, ys[inside], x_right[inside]] - left[:, inside])
+        assert np.median(warped) < 0.7 * np.median(np.abs(right - left)[:, inside])  # + noise per view
+    assert abs(pairs["left"][0].mean() - pairs["left"][1].mean()) > 1.0
 
 
 def test_training_script_exports_a_model_the_backend_loads(trained, small_farm) -> None:  # noqa: F811
@@ -140,7 +189,9 @@ def test_training_script_exports_a_model_the_backend_loads(trained, small_farm) 
 
     card = json.loads(trained.with_suffix(".json").read_text())
     assert card["output"] == "disparity_share" and card["input_size"] == [160, 96]
-    assert card["training"]["steps"] == 2 and card["validation"]["pixels"] > 0
+    assert card["training"]["steps"] == 2 and card["training"]["random_farms"]["seeds"] == [7, 7]
+    assert card["training"]["init"].startswith(str(ROOT / "models" / "depth_pydnet.onnx"))
+    assert [v["every_m"] for v in card["validation"]] == [1.0, 2.0] and card["validation"][0]["pixels"] > 0
     camera, frames = bag_stereo_keyframes(small_farm.bag, limit=1)
     k = next(iter(frames))
     net = OnnxDepth(camera, OnnxDepthConfig(model=str(trained)))

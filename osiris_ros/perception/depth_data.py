@@ -6,6 +6,11 @@ recorded) every ``every_m`` metres of travel along ``/ground_truth/odom`` (keyfr
 translation rule on the true trajectory) or, in a bag without ground truth, every ``stride``-th
 pair. A simulated run's keyframes carry the true pose, so that :func:`render_truth` renders the
 simulator's exact depth and class image at the left camera (``perception/sim_truth.py``).
+
+:func:`random_farm_pairs` is the bag-free data step: stereo pairs of domain-randomised generator
+farms (the segmentation's random farms, textures, camera poses and camera photometry,
+``perception/segmentation/training_data.py``) through the ZED 2i at VGA, with the exact disparity of
+both views. :func:`stack_pairs` packs either kind for ``scripts/train_depth.py``.
 """
 
 from __future__ import annotations
@@ -14,12 +19,15 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from osiris_ros.odometry.features import to_gray
 from osiris_ros.odometry.offline import BagTopics, ground_truth, read_camera, stereo_frames
 from osiris_ros.odometry.stereo import StereoCamera
 from osiris_ros.playback.bag_source import BagSource
+
+IMAGE_KEYS = ("left", "right")  # uint8 RGB (3, H, W); the other keys of a pair are float16 (1, H, W)
 
 
 @dataclass
@@ -96,3 +104,55 @@ def render_truth(farm_dir: str | Path, camera: StereoCamera, keyframe: StereoKey
         T_odom_cam = T_odom_cam.copy()  # noqa: N806
         T_odom_cam[:3, 3] += T_odom_cam[:3, 0] * camera.baseline
     return truth.render(T_odom_cam, camera)
+
+
+def rgb(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """BGR/BGRA/grey uint8 -> RGB uint8 (3,H,W) at ``size`` (W, H)."""
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    elif image.shape[2] == 4:
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    small = cv2.resize(image, size, interpolation=cv2.INTER_AREA)[:, :, ::-1]
+    return np.ascontiguousarray(small.transpose(2, 0, 1))
+
+
+def share_map(disparity_px: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Disparity [px] at full width (NaN = unknown) -> disparity share of width at ``size``, 0 = unknown."""
+    share = np.nan_to_num(disparity_px / disparity_px.shape[1], nan=0.0).astype(np.float32)
+    return cv2.resize(share, size, interpolation=cv2.INTER_NEAREST)[None]
+
+
+def stack_pairs(pairs: dict[str, list]) -> dict[str, np.ndarray]:
+    """Per-pair lists -> arrays (images uint8, targets float16 shares, 0 = unknown); empty lists dropped."""
+    return {k: np.stack(v).astype(np.uint8 if k in IMAGE_KEYS else np.float16) for k, v in pairs.items() if v}
+
+
+def training_camera(size: tuple[int, int]):
+    """The ZED 2i at VGA (``sim.camera``) resampled to ``size`` (W, H): what the net sees of a keyframe
+    (rendered at the net's size, pixels as stretched by the resize)."""
+    from osiris_ros.sim.camera import StereoCamera as SimCamera
+
+    vga = SimCamera.zed2i("vga")
+    sx, sy = size[0] / vga.width, size[1] / vga.height
+    return SimCamera(size[0], size[1], vga.fx * sx, vga.fy * sy, (vga.cx + 0.5) * sx - 0.5,
+                     (vga.cy + 0.5) * sy - 0.5, vga.baseline)
+
+
+def random_farm_pairs(seed: int, views: int, size: tuple[int, int]) -> dict[str, np.ndarray]:
+    """``views`` stereo pairs of the random farm ``seed`` at ``size`` (W, H) through
+    :func:`training_camera`: images after one camera photometry shared by both views (each with its own
+    noise), exact disparity shares of both views (``truth``, ``truth_right``); no proxy labels (0)."""
+    from osiris_ros.perception.segmentation import training_data as rnd
+
+    camera = training_camera(size)
+    rng = np.random.default_rng([seed, 1])
+    out: dict[str, list] = {"left": [], "right": [], "proxy": [], "truth": [], "truth_right": []}
+    for frame in rnd.render_random_views(seed, views, camera):
+        photometry = rnd.draw_photometry(rng, np.union1d(frame.labels, frame.right_labels))
+        for key, image, labels in (("left", frame.left, frame.labels),
+                                   ("right", frame.right, frame.right_labels)):
+            out[key].append(rgb(rnd.apply_photometry(photometry, rng, image, labels), size))
+        for key, z in (("truth", frame.depth), ("truth_right", frame.right_depth)):
+            out[key].append(share_map(camera.fx * camera.baseline / z, size))
+        out["proxy"].append(np.zeros_like(out["truth"][-1]))
+    return stack_pairs(out)

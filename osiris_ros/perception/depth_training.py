@@ -89,6 +89,21 @@ class PyDNetLite(nn.Module):
                              align_corners=False)
 
 
+def load_onnx_weights(model: PyDNetLite, path: str) -> None:
+    """Warm start: ``model``'s parameters from an ONNX export of the same architecture (the initializers
+    keep the parameter names); a missing or misshapen parameter is an error."""
+    import onnx
+    from onnx import numpy_helper
+
+    weights = {i.name: numpy_helper.to_array(i) for i in onnx.load(path).graph.initializer}
+    state = model.state_dict()
+    missing = [k for k, v in state.items() if k not in weights or weights[k].shape != tuple(v.shape)]
+    if missing:
+        raise ValueError(f"{path}: not an export of this network (no {missing[0]} of shape "
+                         f"{tuple(state[missing[0]].shape)})")
+    model.load_state_dict({k: torch.from_numpy(weights[k].copy()) for k in state})
+
+
 def warp_from_right(right: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
     """The left view synthesised from the right image: I_R(x - d * W) (bilinear, border padding)."""
     n, _, h, w = right.shape

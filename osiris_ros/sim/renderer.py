@@ -10,7 +10,8 @@ Public API (stable; the perception `ground_truth` backend and the plant tests us
         # labels: uint8 (H, W) osiris_ros.semantics class ids (6 = sky where depth is NaN)
         # camera: any object with .width, .height and .K (3x3), e.g. StereoCamera or
         #         msg_adapters.camera_info.CameraModel; T_odom_cam_optical: 4x4 pose of the camera
-    frame = StereoRenderer(farm).render(T_odom_left)    # StereoFrame: left, right (BGR uint8), depth, labels
+    frame = StereoRenderer(farm).render(T_odom_left)    # StereoFrame: left, right (BGR uint8), depth,
+        # labels (left view), right_depth, right_labels (right view)
 
 Rendering is one ray cast per pixel (left and right rays in one call; rays have optical z = 1 so the
 hit parameter is the z-depth). Shading: per-face base colour x world-anchored mip-mapped texture
@@ -57,6 +58,8 @@ class StereoFrame:
     right: np.ndarray  # (H, W, 3) uint8 BGR
     depth: np.ndarray  # (H, W) float32 left z-depth, NaN = no hit
     labels: np.ndarray  # (H, W) uint8 left semantic class
+    right_depth: np.ndarray  # (H, W) float32 right z-depth, NaN = no hit
+    right_labels: np.ndarray  # (H, W) uint8 right semantic class
 
 
 def _fill_rays(rays: np.ndarray, dirs_cam: np.ndarray, T: np.ndarray) -> None:
@@ -125,7 +128,7 @@ def render_ground_truth(
 
 
 class StereoRenderer:
-    """Photo-like stereo pairs + left ground truth of a farm for a rectified stereo camera."""
+    """Photo-like stereo pairs + the ground truth of both views of a farm for a rectified stereo camera."""
 
     def __init__(
         self,
@@ -180,7 +183,7 @@ class StereoRenderer:
     def render(
         self, T_odom_left: np.ndarray, motion: np.ndarray | None = None, exposure: float | None = None
     ) -> StereoFrame:
-        """Render left and right images (one ray cast) and the left ground truth.
+        """Render left and right images (one ray cast) and the ground truth of both.
 
         `motion`: 4x4 pose of the left camera half an exposure later, in the current left camera
         frame (motion blur over [-motion, +motion]); `exposure`: gain of this frame (default: the
@@ -205,10 +208,10 @@ class StereoRenderer:
                 img = self._motion_blur(img, t[sl], motion if k == 0 else np.linalg.inv(T_lr) @ motion @ T_lr)
             return self._sensor(img, (self.seed, self.frames, k), gain), labels
 
-        (left, labels), (right, _) = self.pool.map(camera_image, (0, 1))
+        (left, labels), (right, right_labels) = self.pool.map(camera_image, (0, 1))
         self.frames += 1
-        depth = np.where(np.isfinite(t[:n]), t[:n], np.nan).astype(np.float32)
-        return StereoFrame(left, right, depth.reshape(h, w), labels.reshape(h, w))
+        depth = np.where(np.isfinite(t), t, np.nan).astype(np.float32).reshape(2, h, w)
+        return StereoFrame(left, right, depth[0], labels.reshape(h, w), depth[1], right_labels.reshape(h, w))
 
     def _shade(self, t: np.ndarray, prim: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Planar linear RGB (3, N) and class ids (N,) of one camera's pixels (pose T, hits t, prim).

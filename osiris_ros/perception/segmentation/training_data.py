@@ -6,7 +6,9 @@ and each image from a random camera (height, pitch, roll, yaw off the lane, foca
 offset in the lane) at the network's input size, so rendering stays cheap. :func:`augment` then
 randomises the photometry as a camera would (exposure, white balance, gamma, per-class colour
 shifts, blur, noise, JPEG). This is domain randomisation (Tobin et al., IROS 2017): a network that
-sees enough variation in simulation treats a real farm as one more variation.
+sees enough variation in simulation treats a real farm as one more variation. The depth network's
+data step (``perception/depth_data.random_farm_pairs``) renders stereo pairs of the same random farms
+(:func:`render_random_views`) and gives both views of a pair one :class:`Photometry`.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from osiris_ros.sim.profile import (
     SunProfile,
     TrajectoryProfile,
 )
-from osiris_ros.sim.renderer import StereoRenderer
+from osiris_ros.sim.renderer import StereoFrame, StereoRenderer
 
 PLANT_ID, FRUIT_ID, POST_ID = (CLASS_BY_NAME[n].id for n in ("plant", "fruit", "post"))
 INPUT_SIZE = (256, 144)  # network input (width, height); VGA's aspect ratio
@@ -154,6 +156,37 @@ def _camera_pose(rng: np.random.Generator, T_base: np.ndarray) -> np.ndarray:
     return T_base @ T @ mount @ R_roll
 
 
+def render_random_views(
+    seed: int,
+    views: int,
+    camera: StereoCamera | None = None,
+    size: tuple[int, int] = INPUT_SIZE,
+    profile: FarmProfile | None = None,
+    variant: textures.TextureVariant | None = None,
+) -> list[StereoFrame]:
+    """``views`` stereo frames of one random farm (or of ``profile``) from random camera poses, by
+    ``camera`` (default: a random one at ``size`` (width, height)); no sensor blur or noise (see
+    :func:`augment`). Mostly views into the rows: few crop pixels are kept 1 time in 5."""
+    rng = np.random.default_rng(seed)
+    profile = profile or random_profile(rng)
+    camera = camera or random_camera(rng, size)
+    farm, traj = generate_farm(replace(profile, seed=seed), seed, camera)
+    renderer = StereoRenderer(
+        farm, camera, nthreads=1, noise=0.0, blur_sigma=0.0, exposure=_u(rng, 0.7, 1.4), seed=seed
+    )
+    renderer.atlas = textures.build_atlas(seed, variant=variant or random_variant(rng))
+    out: list[StereoFrame] = []
+    for _ in range(4 * views):
+        if len(out) == views:
+            break
+        frame = renderer.render(_camera_pose(rng, traj.T[int(rng.integers(len(traj.times)))]))
+        crop = np.isin(frame.labels, (PLANT_ID, FRUIT_ID, POST_ID)).mean()
+        if crop > 0.08 or rng.random() < 0.2:
+            out.append(frame)
+    renderer.pool.shutdown()
+    return out
+
+
 def render_farm_samples(
     seed: int,
     views: int,
@@ -161,46 +194,63 @@ def render_farm_samples(
     profile: FarmProfile | None = None,
     variant: textures.TextureVariant | None = None,
 ) -> list[Sample]:
-    """``views`` images of one random farm (or of ``profile``) at ``size`` (width, height)."""
-    rng = np.random.default_rng(seed)
-    profile = profile or random_profile(rng)
-    camera = random_camera(rng, size)
-    farm, traj = generate_farm(replace(profile, seed=seed), seed, camera)
-    renderer = StereoRenderer(
-        farm, camera, nthreads=1, noise=0.0, blur_sigma=0.0, exposure=_u(rng, 0.7, 1.4), seed=seed
-    )
-    renderer.atlas = textures.build_atlas(seed, variant=variant or random_variant(rng))
-    out: list[Sample] = []
-    for _ in range(4 * views):  # mostly views into the rows: few crop pixels are kept 1 time in 5
-        if len(out) == views:
-            break
-        frame = renderer.render(_camera_pose(rng, traj.T[int(rng.integers(len(traj.times)))]))
-        crop = np.isin(frame.labels, (PLANT_ID, FRUIT_ID, POST_ID)).mean()
-        if crop > 0.08 or rng.random() < 0.2:
-            out.append(Sample(frame.left, frame.labels))
-    renderer.pool.shutdown()
+    """``views`` left images of one random farm (or of ``profile``) at ``size`` (width, height)."""
+    frames = render_random_views(seed, views, None, size, profile, variant)
+    return [Sample(f.left, f.labels) for f in frames]
+
+
+@dataclass(frozen=True)
+class Photometry:
+    """A camera's photometric randomisation (:func:`draw_photometry`), applied alike to the views of a
+    stereo pair by :func:`apply_photometry` (each view gets its own sensor noise)."""
+
+    class_gains: dict[int, np.ndarray]  # class id -> gain per BGR channel
+    exposure: float
+    white_balance: np.ndarray
+    gamma: float
+    saturation: float  # 1 = unchanged
+    blur_sigma: float  # px, 0 = none
+    noise_sigma: float  # of [0, 1] intensities
+    jpeg_quality: int  # 0 = no JPEG
+
+
+def draw_photometry(rng: np.random.Generator, classes) -> Photometry:
+    """Random photometry for the class ids ``classes``: per-class colour shifts (soil, tracks, grass and
+    foliage colours differ between farms), exposure, white balance, tone curve, saturation, blur,
+    noise, JPEG."""
+    gains = {int(c): rng.uniform(0.75, 1.25, 3).astype(np.float32) for c in classes if rng.random() < 0.5}
+    exposure = rng.uniform(0.55, 1.6)
+    white_balance = rng.uniform(0.8, 1.2, 3).astype(np.float32)
+    gamma = rng.uniform(0.7, 1.4)
+    saturation = rng.uniform(0.5, 1.4) if rng.random() < 0.3 else 1.0
+    blur = rng.uniform(0.3, 1.4) if rng.random() < 0.6 else 0.0
+    noise = rng.uniform(0.0, 0.04)
+    jpeg = int(rng.integers(35, 95)) if rng.random() < 0.7 else 0
+    return Photometry(gains, exposure, white_balance, gamma, saturation, blur, noise, jpeg)
+
+
+def apply_photometry(
+    p: Photometry, rng: np.random.Generator, image: np.ndarray, labels: np.ndarray
+) -> np.ndarray:
+    """``p`` on one BGR uint8 image with its class ids (``rng`` draws the sensor noise)."""
+    img = image.astype(np.float32) / 255.0
+    for cls, gain in p.class_gains.items():
+        img[labels == cls] *= gain
+    img *= np.float32(p.exposure) * p.white_balance
+    img = np.clip(img, 0.0, 1.0) ** np.float32(p.gamma)
+    if p.saturation != 1.0:
+        grey = img.mean(axis=2, keepdims=True)
+        img = np.clip(grey + (img - grey) * np.float32(p.saturation), 0.0, 1.0)
+    if p.blur_sigma > 0:
+        img = cv2.GaussianBlur(img, (0, 0), p.blur_sigma)
+    img += rng.normal(0.0, p.noise_sigma, img.shape).astype(np.float32)
+    out = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    if p.jpeg_quality:
+        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, p.jpeg_quality])
+        out = cv2.imdecode(buf, cv2.IMREAD_COLOR)
     return out
 
 
 def augment(rng: np.random.Generator, image: np.ndarray, labels: np.ndarray) -> np.ndarray:
     """Camera-like photometric randomisation of one BGR uint8 image (labels stay valid)."""
-    img = image.astype(np.float32) / 255.0
-    # per-class colour shifts (soil, tracks, grass and foliage colours differ between farms)
-    for cls in np.unique(labels):
-        if rng.random() < 0.5:
-            m = labels == cls
-            img[m] *= rng.uniform(0.75, 1.25, 3).astype(np.float32)
-    img *= rng.uniform(0.55, 1.6)  # exposure
-    img *= rng.uniform(0.8, 1.2, 3).astype(np.float32)  # white balance
-    img = np.clip(img, 0.0, 1.0) ** rng.uniform(0.7, 1.4)  # tone curve
-    if rng.random() < 0.3:  # desaturation / over-saturation
-        grey = img.mean(axis=2, keepdims=True)
-        img = np.clip(grey + (img - grey) * rng.uniform(0.5, 1.4), 0.0, 1.0)
-    if rng.random() < 0.6:
-        img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.3, 1.4))
-    img += rng.normal(0.0, rng.uniform(0.0, 0.04), img.shape).astype(np.float32)
-    out = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    if rng.random() < 0.7:
-        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(35, 95))])
-        out = cv2.imdecode(buf, cv2.IMREAD_COLOR)
-    return out
+    return apply_photometry(draw_photometry(rng, np.unique(labels)), rng, image, labels)
