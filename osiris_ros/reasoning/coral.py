@@ -70,8 +70,9 @@ class NeighbourGraph:
     w: np.ndarray
 
 
-def knn_graph(points: np.ndarray, k: int) -> NeighbourGraph:
-    """Symmetric k-nearest-neighbour graph of 2D ``points`` (deduplicated ``i < j`` edges).
+def knn_graph(points: np.ndarray, k: int, tree: cKDTree | None = None) -> NeighbourGraph:
+    """Symmetric k-nearest-neighbour graph of 2D ``points`` (deduplicated ``i < j`` edges; ``tree``: a
+    kd-tree of ``points`` already built).
 
     Weights ``w = exp(-d^2 / (2 s^2))`` with ``s`` the median nearest-neighbour distance, so the weight
     falls with distance on the scale of the planting density (farm independent)."""
@@ -80,7 +81,7 @@ def knn_graph(points: np.ndarray, k: int) -> NeighbourGraph:
         empty = np.zeros(0, dtype=np.int64)
         return NeighbourGraph(empty, empty.copy(), np.zeros(0))
     kk = min(k, n - 1)
-    dist, idx = cKDTree(points).query(points, k=kk + 1)
+    dist, idx = (tree if tree is not None else cKDTree(points)).query(points, k=kk + 1)
     dist, idx = dist[:, 1:], idx[:, 1:]
     a = np.repeat(np.arange(n), kk)
     b = idx.ravel()

@@ -21,6 +21,7 @@ from .coral import CoralConfig, build_problem, knn_graph, solve
 from .geometry import (
     angle_between,
     as_points2d,
+    canonical,
     direction,
     local_distances,
     support_extents,
@@ -174,11 +175,11 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     rng = np.random.default_rng(cfg.seed)
     if n < max(cfg.min_line_plants, 2):
         return finish_fit([], np.full(n, -1), keys, previous, 0, 0, 0.0, cfg)
-    tree = cKDTree(pts)
+    tree = cKDTree(pts)  # one tree for the scale, the spacing, the kNN graph and the samples
     scale = call_scale(pts, cfg, previous, rng, tree)
     cc = cfg.scaled_coral(scale.tolerance)
     spacing = max(float(np.median(tree.query(pts, k=2)[0][:, 1])), 1e-3)
-    graph = knn_graph(pts, cc.neighbours)
+    graph = knn_graph(pts, cc.neighbours, tree)
 
     # Hypotheses are straight segments: their support (the span of their plants) grows by at most
     # ``margin`` per round, so that a straight piece of a bending row claims only where it fits.
@@ -371,10 +372,9 @@ def _extend_over_gaps(points: np.ndarray, segments, chains: list[list[int]], cfg
     True if any joined."""
     if not segments:
         return False
-    taken = np.zeros(len(points), dtype=bool)
-    for _, idx in segments:
-        taken[idx] = True
     pcs = _pieces(points, segments)
+    held = _held(len(points), pcs)
+    taken = held.copy()
     lines = np.array([p.line for p in pcs])
     reach = cfg.gap_spacings * scale.spacing
     changed = False
@@ -410,7 +410,8 @@ def _extend_over_gaps(points: np.ndarray, segments, chains: list[list[int]], cfg
                 ext_o = support_extents(points, lines[others], [segments[j][1] for j in others])
                 if np.any(local_distances(points[run], lines[others], ext_o, reach) <= scale.tolerance):
                     continue
-            if not _bridged(points, pcs, (k, k), lines, d, nrm, t_end, t_end + float(tc[0]), scale, cfg):
+            if not _bridged(points, pcs, held, (k, k), lines, d, nrm, t_end, t_end + float(tc[0]), scale,
+                            cfg):
                 continue
             new = np.r_[idx, run]
             segments[k] = (ln, new[np.argsort(points[new] @ direction(ln[None])[0])])
@@ -428,37 +429,40 @@ def _crossing_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitC
     or, short, whose plants are farther apart than ``sparse_spacings`` in-row spacings (median
     step): chance alignments of clutter and plants of several lines."""
     tol = scale.tolerance
+    if not lines:
+        return set()
     sizes = np.array([len(ln.plants) for ln in lines])
     order = np.argsort(-sizes, kind="stable")
+    arr = np.array([ln.line for ln in lines])
+    dirs = direction(arr)
     mids = np.array([ln.midpoint for ln in lines])
-    bad: set[int] = set()
+    step = np.array([ln.plant_spacing for ln in lines])
+    length = np.array([ln.length for ln in lines])
+    ang = angle_between(arr[:, None, :], arr[None, :, :])
+    sparse = (step > cfg.sparse_spacings * scale.spacing) & (sizes < 6 * cfg.min_line_plants)
+    # [k, j]: line j is as dense as line k (only such a line outranks k)
+    denser = step[None, :] <= 1.25 * step[:, None]
+    # across the block: the lines around k (with more plants, as dense) run in another direction
+    reach = length[:, None] + 2.0 * cfg.row_spacing_max
+    close = np.linalg.norm(mids[None, :] - mids[:, None], axis=2) <= reach
+    around = close & (sizes[None, :] > sizes[:, None]) & denser
+    w = around * sizes[None, :]
+    across = (around.sum(axis=1) >= 2) & (np.sum(w * (ang > np.radians(30.0)), axis=1) > 0.5 * w.sum(axis=1))
+    # [k, j]: plants of k beyond the tolerance on both sides of j, within j's extent
+    pts = points[np.concatenate([ln.plants for ln in lines])]
+    first = np.r_[0, np.cumsum(sizes)[:-1]]
+    t = pts @ dirs.T
+    ends = np.stack([np.einsum("ij,ij->i", np.array([ln.start for ln in lines]), dirs),
+                     np.einsum("ij,ij->i", np.array([ln.end for ln in lines]), dirs)], axis=1)
+    inside = (t >= ends.min(axis=1)) & (t <= ends.max(axis=1))
+    side = pts @ arr[:, :2].T - arr[:, 2]
+    crosses = (np.add.reduceat((inside & (side > tol)).astype(np.int64), first, axis=0) > 0) & \
+        (np.add.reduceat((inside & (side < -tol)).astype(np.int64), first, axis=0) > 0)
+    crosses &= denser & (ang > np.radians(cfg.match_angle_deg))
+    bad = np.zeros(len(lines), dtype=bool)
     for rank, k in enumerate(order):
-        ln = lines[k]
-        sparse = ln.plant_spacing > cfg.sparse_spacings * scale.spacing
-        if sparse and len(ln.plants) < 6 * cfg.min_line_plants:
-            bad.add(int(k))
-            continue
-        # across the block: the lines around it (with more plants, as dense) run in another direction
-        denser = np.array([m.plant_spacing <= 1.25 * ln.plant_spacing for m in lines])
-        close = np.linalg.norm(mids - mids[k], axis=1) <= ln.length + 2.0 * cfg.row_spacing_max
-        around = np.flatnonzero(close & (sizes > sizes[k]) & denser)
-        if len(around) >= 2:
-            ang = angle_between(ln.line[None], np.array([lines[j].line for j in around]))
-            if np.sum(sizes[around] * (ang > np.radians(30.0))) > 0.5 * np.sum(sizes[around]):
-                bad.add(int(k))
-                continue
-        pk = points[ln.plants]
-        for j in order[:rank]:
-            m = lines[j]
-            if j in bad or not denser[j] or angle_between(ln.line, m.line) <= np.radians(cfg.match_angle_deg):
-                continue  # only a line as dense as this one outranks it
-            t = pk @ m.direction
-            lo, hi = sorted((float(m.start @ m.direction), float(m.end @ m.direction)))
-            s = pk[(t >= lo) & (t <= hi)] @ m.line[:2] - m.line[2]
-            if np.any(s > tol) and np.any(s < -tol):
-                bad.add(int(k))
-                break
-    return bad
+        bad[k] = sparse[k] or across[k] or bool(np.any(crosses[k, order[:rank]] & ~bad[order[:rank]]))
+    return {int(k) for k in np.flatnonzero(bad)}
 
 
 def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
@@ -561,20 +565,16 @@ def grow_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: LineS
         free = np.flatnonzero(~taken)
         if free.size == 0:
             break
+        pf = points[free]
         ext = support_extents(points, lines, members)
-        d = local_distances(points[free], lines, ext, 0.0)
-        # the end lines: each long piece's first and last plants, reaching beyond its ends
-        for k, mem in enumerate(members):
-            if len(mem) < 2 * m_end:
-                d[:, k] = local_distances(points[free], lines[k:k + 1], ext[k:k + 1], reach)[:, 0]
-                continue
-            order = mem[np.argsort(points[mem] @ dirs[k])]
-            t_free = points[free] @ dirs[k]
-            for end, beyond in ((order[:m_end], t_free < ext[k, 0]), (order[-m_end:], t_free > ext[k, 1])):
-                el, _ = tls_fit(points[end])
-                te = points[end] @ direction(el[None])[0]
-                de = local_distances(points[free], el[None], np.array([[te.min(), te.max()]]), reach)[:, 0]
-                d[beyond, k] = de[beyond]
+        size = np.array([len(m) for m in members])
+        short = size < 2 * m_end
+        d = local_distances(pf, lines, ext, 0.0)
+        d[:, short] = local_distances(pf, lines[short], ext[short], reach)
+        long_ = np.flatnonzero(~short)
+        if long_.size:  # beyond its ends, a long piece reaches along the lines of its end plants
+            d[:, long_] = _end_distances(points, pf, lines[long_], [members[k] for k in long_],
+                                         ext[long_], m_end, reach, d[:, long_])
         near = np.argmin(d, axis=1)
         gate = scale.tolerance * (np.where(sticky[free], 1.5, 1.0) if sticky is not None else 1.0)
         ok = d[np.arange(len(free)), near] <= gate
@@ -583,8 +583,31 @@ def grow_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: LineS
         for k in np.unique(near[ok]):
             members[k] = np.r_[members[k], free[ok & (near == k)]]
         taken[free[ok]] = True
-    d = direction(lines)
-    return [(ln, m[np.argsort(points[m] @ dk)]) for ln, m, dk in zip(lines, members, d, strict=True)]
+    return [(ln, m[np.argsort(points[m] @ dk)]) for ln, m, dk in zip(lines, members, dirs, strict=True)]
+
+
+def _end_distances(points: np.ndarray, pf: np.ndarray, lines: np.ndarray, members: list[np.ndarray],
+                   ext: np.ndarray, m_end: int, reach: float, d: np.ndarray) -> np.ndarray:
+    """Distances (F, L) of plants ``pf`` to pieces ``lines`` (supports ``ext``, plants ``members``, at
+    least ``m_end`` each): ``d`` within a support, beyond its first (last) plant the distance to the TLS
+    line of its first (last) ``m_end`` plants, within ``reach`` of them."""
+    dirs = direction(lines)
+    size = np.array([len(m) for m in members])
+    flat = np.concatenate(members)
+    owner = np.repeat(np.arange(len(lines)), size)
+    srt = flat[np.lexsort((np.einsum("ij,ij->i", points[flat], dirs[owner]), owner))]
+    start = np.r_[0, np.cumsum(size)[:-1]]
+    k = np.arange(m_end)
+    # (2L, m_end) plants: the first and the last m_end of each piece along it
+    end = srt[np.stack([start[:, None] + k, (start + size - m_end)[:, None] + k], axis=1).reshape(-1, m_end)]
+    pe = points[end]
+    c = pe - pe.mean(axis=1, keepdims=True)
+    nrm = np.linalg.eigh(np.swapaxes(c, 1, 2) @ c)[1][:, :, 0]  # TLS normals (as tls_fit)
+    el = canonical(np.column_stack([nrm, np.einsum("ij,ij->i", nrm, pe.mean(axis=1))]))
+    te = np.einsum("imj,ij->im", pe, direction(el))
+    de = local_distances(pf, el, np.column_stack([te.min(axis=1), te.max(axis=1)]), reach)
+    t = pf @ dirs.T
+    return np.where(t < ext[:, 0], de[:, 0::2], np.where(t > ext[:, 1], de[:, 1::2], d))
 
 
 @dataclass
@@ -610,6 +633,14 @@ def _pieces(points: np.ndarray, segments) -> list[_Piece]:
     return out
 
 
+def _held(n: int, pcs: list[_Piece]) -> np.ndarray:
+    """(n,) mask of the plants some piece holds."""
+    held = np.zeros(n, dtype=bool)
+    if pcs:
+        held[np.concatenate([p.idx for p in pcs])] = True
+    return held
+
+
 def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: LineScale) -> list[list[int]]:
     """Join straight pieces that continue one planting line (a line that bends, one split between two
     labels, one with missing plants).  Tolerances come from the measured scatter ``sigma``: the two
@@ -627,6 +658,7 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
     if m == 0:
         return []
     pcs = _pieces(points, segments)
+    held = _held(len(points), pcs)
     lines = np.array([p.line for p in pcs])
     d = direction(lines)
     ang = angle_between(lines[:, None, :], lines[None, :, :])
@@ -704,7 +736,7 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
         for k, (gap, _side, a, b, dij, nrm, t0, t1) in enumerate(links):
             if best_next[a][1] != k or best_prev[b][1] != k or root(a) == root(b):
                 continue
-            if gap > g_in and not _bridged(points, pcs, (a, b), lines, dij, nrm, t0, t1, scale, cfg):
+            if gap > g_in and not _bridged(points, pcs, held, (a, b), lines, dij, nrm, t0, t1, scale, cfg):
                 continue
             join(a, b)
     comps: dict[int, list[int]] = {}
@@ -713,12 +745,13 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
     return list(comps.values())
 
 
-def _bridged(points, pcs, pair, lines, d, nrm, t0, t1, scale: LineScale, cfg: LineFitConfig) -> bool:
+def _bridged(points, pcs, held, pair, lines, d, nrm, t0, t1, scale: LineScale, cfg: LineFitConfig) -> bool:
     """Whether the gap (t0, t1) along ``d`` between pieces ``pair`` lies inside a planting line: the
     nearest neighbouring pieces on each side (parallel, within ``row_spacing_max`` sideways, reaching
     the gap's surroundings) do not both have a gap of their own (longer than ``gap_spacings`` in-row
     spacings) overlapping it; a line at the edge of a block compares with the next two lines on its
-    side; with no neighbour at all, the gap is bridged up to ``line_gap``."""
+    side; with no neighbour at all, the gap is bridged up to ``line_gap``.  ``held``: (N,) mask of
+    the plants the pieces ``pcs`` hold."""
     a, b = pair
     gap = t1 - t0
     ref = lines[a]
@@ -737,10 +770,6 @@ def _bridged(points, pcs, pair, lines, d, nrm, t0, t1, scale: LineScale, cfg: Li
         if 2.0 * tol < abs(off) <= 2.5 * cfg.row_spacing_max:
             sides[1 if off > 0 else -1].append((abs(off), k))
     g_in = cfg.gap_spacings * scale.spacing
-
-    held = np.zeros(len(points), dtype=bool)
-    for p in pcs:
-        held[p.idx] = True
 
     def level_shares(ks: list[int]) -> bool:
         # the plants near these neighbours' lines count, also those no piece holds, but not a lone
