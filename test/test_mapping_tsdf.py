@@ -253,3 +253,39 @@ def test_places_codec_round_trip() -> None:
     assert places_from_json(text) == msg
     with pytest.raises(ValueError, match="removed_edges"):
         places_from_json(json.dumps({**json.loads(text), "removed_edges": [[1]]}))
+
+
+def _wall_keyframes(distance: float, every: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Two keyframes 0.3 m apart, level, looking along +x at a plant wall ``distance`` m ahead, with
+    depth (z-depth, VGA-like 300 px focal) only at every ``every``-th pixel of each row and column, as
+    stereo leaves far plants seen through gaps."""
+    k = np.array([[300.0, 0.0, 99.5], [0.0, 300.0, 74.5], [0.0, 0.0, 1.0]])
+    out = []
+    for y in (0.0, 0.3):
+        T = np.eye(4)  # noqa: N806
+        T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = (0, -1, 0), (0, 0, -1), (1, 0, 0), (0.0, y, 1.0)
+        depth = np.full((150, 200), np.nan, np.float32)
+        depth[::every, ::every] = distance
+        out.append((depth, np.full((150, 200), PLANT, np.uint8), k, T))
+    return out
+
+
+@pytest.mark.parametrize(("distance", "every", "fill", "full_weight_depth", "surface"), [
+    (6.5, 1, 0.0, 3.0, False),  # the old weights: 2 x 3/6.5 < min_weight, never surface
+    (6.5, 1, 0.0, 6.0, True),  # full weight where stereo's expected error is within the truncation
+    (6.5, 3, 0.0, 6.0, False),  # a voxel reading only its centre pixel misses the sparse depth
+    (6.5, 3, 1.0, 6.0, True),  # reading its footprint (6.5 m: 2.3 px half-width) finds it
+    (2.0, 1, 1.0, 6.0, True),
+])
+def test_far_sparse_surface_seen_twice_is_mapped(distance, every, fill, full_weight_depth, surface) -> None:
+    config = TsdfConfig(voxel_size=VOXEL, footprint_fill=fill, full_weight_depth=full_weight_depth)
+    mapper = Mapper(MapperConfig(tsdf=config, build_paths=False))
+    for stamp, (depth, labels, k, T) in enumerate(_wall_keyframes(distance, every)):  # noqa: N806
+        mapper.process(depth, labels, k, T, stamp)
+    on_wall = np.abs(mapper.mesh.vertices[:, 0] - distance) < VOXEL
+    plant = on_wall & (mapper.mesh.labels == PLANT)
+    assert (plant.sum() > 50) == surface, f"{plant.sum()} plant vertices on the wall"
+    assert np.mean(on_wall) > 0.95 if surface else on_wall.sum() == 0
+    one = Mapper(MapperConfig(tsdf=config, build_paths=False))  # one keyframe alone: never surface
+    one.process(*_wall_keyframes(distance, every)[0], 0)
+    assert len(one.mesh) == 0

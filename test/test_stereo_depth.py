@@ -101,3 +101,24 @@ def test_plant_pixels_keep_their_depth_on_a_rendered_farm(small_farm) -> None:  
     assert len(errors) == 3
     assert fig.abs_rel_median < 0.02 and fig.bad_delta < 0.02
     assert fig.plant_off < 0.02 and fig.plant_coverage > 0.6 and fig.coverage > 0.6
+
+
+def test_a_far_plant_seen_through_a_gap_keeps_its_depth() -> None:
+    """ZED 2i VGA geometry (f 277 px, B 0.12 m): a far patch at 8.3 m (4 px) seen through a 60 x 24 px
+    gap of a near occluder at 1.66 m (20 px), as the far planting lines are seen through the near
+    line. The checks must keep it: the speckle filter (a mismatch blob is a few matching windows big,
+    not a far patch of hundreds of pixels) and the range cap (expected error 0.5 m at 8.3 m)."""
+    h, w, fx, baseline = 376, 672, 277.0, 0.12
+    d_far, d_near = 4, 20
+    y0, y1, x0, x1 = 170, 194, 300, 360
+    far, near = _random_dots((h, w), 3), _random_dots((h, w), 4)
+    gap = np.zeros((h, w), bool)
+    gap[y0:y1, x0:x1] = True
+    left = np.where(gap, far, near)
+    right = np.where(np.roll(gap, -d_near, axis=1), np.roll(far, -d_far, axis=1),
+                     np.roll(near, -d_near, axis=1))
+    z = StereoDepth(fx, baseline).depth(left, right)
+    seen = z[y0 + 3:y1 - 3, x0 + 3:x1 - (d_near - d_far) - 3]  # in both views (the right one sees less)
+    z_far = fx * baseline / d_far
+    assert np.isfinite(seen).mean() > 0.8
+    assert abs(np.nanmedian(seen) - z_far) < 0.03 * z_far

@@ -14,7 +14,14 @@ updated too (free space), so a surface made by a bad keyframe is carved away by 
 Weights, so that one bad keyframe does not make surface:
 
 * per observation ``w = min(1, (full_weight_depth / z)^weight_exponent)``: stereo depth error grows
-  with z^2 (voxblox's quadratic weighting, Oleynikova et al. IROS 2017, is exponent 2);
+  with z^2 (voxblox's quadratic weighting, Oleynikova et al. IROS 2017, is exponent 2). Full weight
+  up to 6 m: there the expected error of ZED 2i VGA stereo, z^2 sigma_d / (f B) with sigma_d 0.25 px
+  (depth_node's ``disparity_noise_px``), reaches the truncation (0.3 m), so nearer observations land
+  inside the band the TSDF averages over; with 3 m, a plant at 6-8 m seen by two keyframes never
+  reached ``min_weight``;
+* a voxel whose centre pixel has no depth (stereo leaves holes in far plants seen through gaps)
+  reads the nearest pixel with depth inside its own image footprint (``footprint_fill`` of f s / 2z
+  px): the voxel is that wide in the image, so the depth and class it reads are the voxel's own;
 * a voxel is surface only once its weight reaches ``min_weight`` (more than one full observation by
   default), which :class:`~osiris_ros.mapping.mesh.BlockMesher` checks at all eight corners of a cube;
 * class votes are weighted by the observation weight, by a tent ``1 - |sdf| / truncation`` (a voxel
@@ -51,12 +58,15 @@ class TsdfConfig:
     truncation_voxels: float = setting(3.0, "voxels; truncation distance of the signed distance", lo=1)
     min_depth: float = setting(0.3, "m; nearer depth is not integrated", lo=0)
     max_depth: float = setting(8.0, "m; farther depth is not integrated", lo=0, lo_open=True)
-    full_weight_depth: float = setting(3.0, "m; observations nearer than this get full weight", lo=0,
-                                       lo_open=True)
+    full_weight_depth: float = setting(6.0, "m; nearer observations get full weight (where stereo's expected "
+                                       "error reaches the truncation)", lo=0, lo_open=True)
     weight_exponent: float = setting(1.0, "weight falls as (full_weight_depth / z)^exponent beyond", lo=0)
     min_weight: float = setting(1.2, "accumulated weight a voxel needs to be surface (> 1: never one "
                                      "keyframe)", lo=0)
     max_weight: float = setting(50.0, "cap of the accumulated weight (the map can still change)", lo=1)
+    footprint_fill: float = setting(1.0, "a voxel without depth at its centre pixel reads the nearest depth "
+                                    "within this share of its half footprint, f s / 2z px (0: off)", lo=0,
+                                    hi=1)
     edge_margin_px: int = setting(3, "px; class votes near depth/class edges are down-weighted", lo=0)
     edge_vote_weight: float = setting(0.1, "vote weight near those edges", lo=0, hi=1)
     depth_edge_ratio: float = setting(0.08, "local depth range / depth that marks a discontinuity", lo=0,
@@ -128,6 +138,16 @@ def observation_weights(depth: np.ndarray, labels: np.ndarray,
         class_edge = cv2.dilate(lab, kernel) != cv2.erode(lab, kernel)
         vote[(depth_edge | class_edge) & valid] *= np.float32(c.edge_vote_weight)
     return w, vote
+
+
+def _nearest_valid(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel (flat): the distance [px] to the nearest ``valid`` pixel and that pixel's flat index."""
+    if valid.all() or not valid.any():
+        n = valid.size
+        return np.where(valid.reshape(-1), 0.0, np.inf).astype(np.float32), np.arange(n)
+    dist, label = cv2.distanceTransformWithLabels((~valid).astype(np.uint8), cv2.DIST_L2, 5,
+                                                  labelType=cv2.DIST_LABEL_PIXEL)
+    return dist.reshape(-1), np.flatnonzero(valid)[label.reshape(-1) - 1]
 
 
 class SemanticTsdf:
@@ -231,7 +251,8 @@ class SemanticTsdf:
         blocks, buf = self._in_view(blocks, buf, K, extrinsic, depth.shape)
         if not len(buf):
             return IntegrationStats(np.zeros((0, 3), np.int32), 0, pixels)
-        updated = self._update_voxels(blocks, buf, z_img, w_pix, vote_pix, labels, K, extrinsic)
+        source = _nearest_valid(w_pix > 0) if c.footprint_fill > 0 else None
+        updated = self._update_voxels(blocks, buf, z_img, w_pix, vote_pix, labels, K, extrinsic, source)
         return IntegrationStats(blocks[updated], int(updated.sum()), pixels)
 
     def _activate(self, blocks: o3c.Tensor) -> None:
@@ -267,8 +288,9 @@ class SemanticTsdf:
 
     def _update_voxels(self, blocks: np.ndarray, buf: np.ndarray, z_img: np.ndarray, w_pix: np.ndarray,
                        vote_pix: np.ndarray, labels: np.ndarray, K: np.ndarray,  # noqa: N803
-                       extrinsic: np.ndarray) -> np.ndarray:
-        """The projective update of every voxel of ``buf``; returns which blocks changed."""
+                       extrinsic: np.ndarray, source: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+        """The projective update of every voxel of ``buf``; returns which blocks changed. ``source``:
+        (distance [px] to, index of) the nearest pixel with depth, per pixel (:func:`_nearest_valid`)."""
         c = self.config
         r3 = c.block_resolution**3
         h, w = z_img.shape
@@ -285,6 +307,11 @@ class SemanticTsdf:
         ok = in_front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
         idx = np.flatnonzero(ok)
         pix = v[idx] * w + u[idx]
+        if source is not None:  # a voxel without depth at its centre pixel reads its footprint's nearest
+            dist, nearest = source
+            reach = np.float32(0.5 * c.footprint_fill * K[0, 0] * c.voxel_size) / z[idx]
+            fill = dist[pix] <= reach
+            pix[fill] = nearest[pix[fill]]
         d = z_img.reshape(-1)[pix]
         sdf = d - z[idx]
         trunc = np.float32(c.truncation)

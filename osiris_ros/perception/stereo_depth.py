@@ -16,7 +16,10 @@ on any camera:
    (``discontinuity_radius_px``, default ``block_size // 2``).
 3. **Speckles.** Connected regions of similar depth (neighbours within ``speckle_rel_range``
    relative, at least ``disparity_noise_px``) smaller than ``speckle_max_area`` of the image are
-   removed (``cv2.filterSpeckles`` on a warped disparity whose unit step is that range).
+   removed (``cv2.filterSpeckles`` on a warped disparity whose unit step is that range). The default,
+   126 px at VGA, is OpenCV's usual speckle window (50-200 px): a mismatch blob is as big as the
+   matching window and the SGM paths make it, whatever the depth, while a plant seen at 7 m through a
+   gap of the near line is a patch of a few hundred pixels (0.005 of the image removed them).
 4. **Confidence** in [0, 1] per pixel: left-right agreement x distance to the nearest silhouette
    (1 beyond twice the window) x local texture (grey variance in the window against the sensor
    noise ``noise_grey``, the textureless-region term of matching-confidence measures, Hu & Mordohai,
@@ -25,9 +28,11 @@ on any camera:
 Disparity -> metric z-depth with Z = fx * B / (d + doffs) (doffs = cx_right - cx_left, zero for ZED
 rectified pairs). Unknown pixels, disparities below ``min_disparity_px`` and depth beyond
 ``max_depth`` or beyond the range where the expected depth error sigma_z = Z^2 sigma_d / (fx B)
-exceeds ``max_depth_error`` (sigma_d = ``disparity_noise_px``, sub-pixel matching noise; 6.3 m for a
-ZED 2i at VGA, 8.9 m at HD720) are NaN, the unknown value of ``/osiris/keyframe/depth``: far stereo
-depth scatters plant labels along the rays further than the plants are wide.
+exceeds ``max_depth_error`` (sigma_d = ``disparity_noise_px``, sub-pixel matching noise; 0.6 m, half
+a plant's width, reached at 8.9 m for a ZED 2i at VGA, beyond ``max_depth`` at HD720) are NaN, the
+unknown value of ``/osiris/keyframe/depth``: farther stereo depth scatters plant labels along the
+rays further than the plants are wide. (At 0.3 m, 6.3 m at VGA, it cut off the far planting lines
+seen through the near one's gaps at 6-8 m, which the mapping fuses over several keyframes.)
 """
 
 from __future__ import annotations
@@ -65,13 +70,13 @@ class StereoDepthConfig:
                                            lo=-1)
     speckle_rel_range: float = setting(0.05, "relative depth range within one speckle region",
                                        lo=0, lo_open=True)
-    speckle_max_area: float = setting(0.005, "share of the image; smaller regions are removed (0 = off)",
+    speckle_max_area: float = setting(0.0005, "share of the image; smaller regions are removed (0 = off)",
                                       lo=0, hi=1, hi_open=True)
     noise_grey: float = setting(2.0, "grey levels; image noise of the confidence's texture term", lo=0)
     min_confidence: float = setting(0.0, "pixels of lower confidence are unknown", lo=0, hi=1)
     disparity_noise_px: float = setting(0.25, "px; sub-pixel matching noise (floor of the ranges above)",
                                         lo=0, lo_open=True)
-    max_depth_error: float = setting(0.3, "m; farther than where the expected depth error reaches this "
+    max_depth_error: float = setting(0.6, "m; farther than where the expected depth error reaches this "
                                      "is unknown", lo=0, lo_open=True)
 
     def __post_init__(self) -> None:
