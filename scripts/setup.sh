@@ -19,6 +19,16 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
   fi
 fi
 
+# The rerun screenshot (out/rerun.png) of a headless machine needs a virtual X server and Mesa's software
+# Vulkan (lavapipe); without them the demo says so and skips that one picture.
+if ! command -v Xvfb >/dev/null || ! ls /usr/share/vulkan/icd.d/lvp_icd*.json >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "setup: installing xvfb and mesa-vulkan-drivers (the rerun screenshot's virtual display)"
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+      xvfb mesa-vulkan-drivers) >/dev/null || echo "setup: could not install them; out/rerun.png will be skipped" >&2
+  fi
+fi
+
 if [ ! -x "$VENV/bin/python" ]; then
   echo "setup: creating $VENV with $("$PYTHON" --version)"
   "$PYTHON" -m venv "$VENV"
