@@ -286,6 +286,12 @@ def declared(node: str) -> set[str]:
     return {p.name for p in node_parameters(node)}
 
 
+# s a keyframe's parts may take in lock-step before a joining stage gives it up. The nodes' 30 s default
+# is for live runs (a part that never comes must not hold a keyframe forever); in lock-step a loaded
+# machine's first keyframe (models loading, the simulator's first render) has taken longer than that.
+LOCKSTEP_MAX_WAIT_S = 600.0
+
+
 def overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
     """Per-node parameters of this run, on top of the params file (node name -> {param: value})."""
     farm = opts.farm_dir or default_farm_dir(opts.bag)
@@ -312,6 +318,10 @@ def overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
             "wait_for_nodes": [n.name for n in PIPELINE] if opts.lockstep else [""],
         },
     }
+    if opts.lockstep:  # nothing may be lost to slowness: a keyframe waits for its parts as long as it takes
+        for node, p in params.items():
+            if "keyframes.max_wait" in declared(node):
+                p["keyframes.max_wait"] = LOCKSTEP_MAX_WAIT_S
     if opts.depth == "ground_truth":
         params["depth_node"]["farm_dir"] = farm
     if opts.semantics == "ground_truth":

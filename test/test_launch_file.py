@@ -77,7 +77,11 @@ def test_every_process_is_an_installed_executable_and_a_node_module():
 
 
 def test_every_parameter_the_pipeline_sets_is_declared_by_its_node(tmp_path):
-    shipped = {k.split("/")[-1]: set(v["ros__parameters"])
+    def names(params: dict, prefix: str = "") -> set[str]:  # a params file's nested keys, as ROS names them
+        return set().union(*(names(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k}
+                             for k, v in params.items()))
+
+    shipped = {k.split("/")[-1]: names(v["ros__parameters"])
                for k, v in yaml.safe_load((ROOT / "config" / "osiris.yaml").read_text()).items()}
     farm = tmp_path / "farm"
     farm.mkdir()
@@ -88,6 +92,16 @@ def test_every_parameter_the_pipeline_sets_is_declared_by_its_node(tmp_path):
             for node, params in pipeline.overrides(opts).items():
                 assert set(params) <= pipeline.declared(node), node
                 assert set(params) <= shipped[node], f"{node}: config/osiris.yaml is not regenerated"
+
+
+def test_lock_step_never_drops_a_slow_keyframe_and_real_time_keeps_the_nodes_default(tmp_path):
+    bag, out = str(tmp_path / "bag"), str(tmp_path / "out")
+    lock = pipeline.overrides(pipeline.RunOptions(bag=bag, out=out, lockstep=True))
+    live = pipeline.overrides(pipeline.RunOptions(bag=bag, out=out, rate=1.0))
+    waits = {node: p["keyframes.max_wait"] for node, p in lock.items() if "keyframes.max_wait" in p}
+    joins = ("depth_node", "segmentation_node", "mapping_node")
+    assert waits == dict.fromkeys(joins, pipeline.LOCKSTEP_MAX_WAIT_S)
+    assert not any("keyframes.max_wait" in p for p in live.values())
 
 
 def test_launcher_command_line_and_launch_arguments_give_the_same_run(tmp_path):
