@@ -88,17 +88,24 @@ def direction(lines: np.ndarray) -> np.ndarray:
     return np.column_stack([-lines[:, 1], lines[:, 0]])
 
 
-def tls_fit(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Total-least-squares line through ``points`` (M >= 2, (M, 2)).
+def tls_lines(groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Total-least-squares lines through each of G point sets of M >= 2 points ((G, M, 2)).
 
-    Returns ``(line[3], rms)``: the normal is the eigenvector of the scatter matrix with the
-    smallest eigenvalue (orthogonal regression), ``rms`` the root-mean-square orthogonal residual."""
-    centroid = points.mean(axis=0)
-    centred = points - centroid
-    evals, evecs = np.linalg.eigh(centred.T @ centred)
-    n = evecs[:, 0]
-    line = canonical(np.array([[n[0], n[1], float(n @ centroid)]]))[0]
-    return line, float(np.sqrt(max(evals[0], 0.0) / len(points)))
+    Returns ``(lines (G, 3), rms (G,))``: each normal is the eigenvector of its scatter matrix with
+    the smallest eigenvalue (orthogonal regression), ``rms`` the root-mean-square orthogonal residual."""
+    centroid = groups.mean(axis=1)
+    centred = groups - centroid[:, None, :]
+    evals, evecs = np.linalg.eigh(np.swapaxes(centred, 1, 2) @ centred)
+    n = evecs[:, :, 0]
+    lines = canonical(np.column_stack([n, np.einsum("ij,ij->i", n, centroid)]))
+    return lines, np.sqrt(np.maximum(evals[:, 0], 0.0) / groups.shape[1])
+
+
+def tls_fit(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Total-least-squares line through ``points`` (M >= 2, (M, 2)): ``(line[3], rms)``
+    (:func:`tls_lines` of one set)."""
+    lines, rms = tls_lines(np.asarray(points)[None])
+    return lines[0], float(rms[0])
 
 
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:

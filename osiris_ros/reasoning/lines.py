@@ -21,12 +21,12 @@ from .coral import CoralConfig, build_problem, knn_graph, solve
 from .geometry import (
     angle_between,
     as_points2d,
-    canonical,
     direction,
     local_distances,
     support_extents,
     support_midpoints,
     tls_fit,
+    tls_lines,
 )
 from .hypotheses import refine_by_consensus, sample_nearby_pairs, sample_within_groups, suppress_duplicates
 from .scale import LineScale, bounded_tolerance, estimate_scale, neighbour_line_spacing, truncated_sigma
@@ -601,9 +601,7 @@ def _end_distances(points: np.ndarray, pf: np.ndarray, lines: np.ndarray, member
     # (2L, m_end) plants: the first and the last m_end of each piece along it
     end = srt[np.stack([start[:, None] + k, (start + size - m_end)[:, None] + k], axis=1).reshape(-1, m_end)]
     pe = points[end]
-    c = pe - pe.mean(axis=1, keepdims=True)
-    nrm = np.linalg.eigh(np.swapaxes(c, 1, 2) @ c)[1][:, :, 0]  # TLS normals (as tls_fit)
-    el = canonical(np.column_stack([nrm, np.einsum("ij,ij->i", nrm, pe.mean(axis=1))]))
+    el, _ = tls_lines(pe)
     te = np.einsum("imj,ij->im", pe, direction(el))
     de = local_distances(pf, el, np.column_stack([te.min(axis=1), te.max(axis=1)]), reach)
     t = pf @ dirs.T
