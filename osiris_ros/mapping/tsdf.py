@@ -310,7 +310,8 @@ class SemanticTsdf:
         if source is not None:  # a voxel without depth at its centre pixel reads its footprint's nearest
             dist, nearest = source
             reach = np.float32(0.5 * c.footprint_fill * K[0, 0] * c.voxel_size) / z[idx]
-            fill = dist[pix] <= reach
+            gap = dist[pix]
+            fill = (gap > 0) & (gap <= reach)  # (a pixel with depth is its own nearest)
             pix[fill] = nearest[pix[fill]]
         d = z_img.reshape(-1)[pix]
         sdf = d - z[idx]
