@@ -3,6 +3,7 @@ farms have the structure issue 11 describes, and the perturbations do what they 
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -56,3 +57,34 @@ def test_profile_truth_and_hard_case():
     assert (~true).sum() == round(0.2 * len(gt.plant_ids))  # 20 % clutter
     src = bent.positions[np.searchsorted(bent.plant_ids, pp.source[true]), :2]
     assert 0.2 < np.std(pp.positions[true, :2] - src) < 0.3  # 0.25 m noise
+
+
+def test_compare_line_methods_averages_search_seeds_and_pairs_runs(tmp_path, capsys):
+    """scripts/compare_line_methods.py runs every perturbation seed with every search seed, gives the
+    standard error of the mean recall, and --against pairs the runs of a saved table (a table against
+    itself: every change 0 with standard error 0)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("compare_line_methods",
+                                                  ROOT / "scripts" / "compare_line_methods.py")
+    cmp = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cmp)
+    saved = tmp_path / "run.json"
+    args = ["--farms", "riseholme", "--cases", "hard", "--seeds", "0", "--search-seeds", "0", "1", "2",
+            "--methods", "coral", "ransac"]
+    assert cmp.main([*args, "--save", str(saved)]) == 0
+    table = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    runs = json.loads(saved.read_text())["runs"]
+    coral = runs["riseholme/hard/coral"]
+    assert [(r["seed"], r["search_seed"]) for r in coral] == [(0, 0), (0, 1), (0, 2)]
+    recall = [r["lines_r"] for r in coral]
+    assert len(set(recall)) > 1  # the search seed moves a hard run's result
+    cell = table[0]["coral"]
+    assert cell["runs"] == 3 and abs(cell["lines_r"] - np.mean(recall)) < 1e-12
+    assert abs(cell["lines_r_se"] - np.std(recall, ddof=1) / np.sqrt(3)) < 1e-12
+    assert len({r["lines_r"] for r in runs["riseholme/hard/ransac"]}) > 1  # RANSAC draws with the seed too
+    assert cmp.main([*args, "--against", str(saved)]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    change = json.loads(out[-1])[0]["coral"]["change"]
+    assert change["pairs"] == 3 and change["lines_r"] == 0.0 and change["lines_r_se"] == 0.0
+    assert any(line.split()[0] == "change" for line in out)

@@ -40,12 +40,13 @@ def _finish(pts: np.ndarray, labels: np.ndarray, n_labels: int, cfg: LineFitConf
 
 def sequential_ransac(points: np.ndarray, config: LineFitConfig | None = None,
                       previous: LineFitState | None = None, point_keys: np.ndarray | None = None,
-                      iterations: int = 500, seed: int = 0) -> LineFitResult:
-    """Sequential RANSAC with uniform two-point samples, ``iterations`` samples per extracted line
-    (``previous`` / ``point_keys`` only keep line ids stable, as in :func:`fit_lines`)."""
+                      iterations: int = 500, seed: int | None = None) -> LineFitResult:
+    """Sequential RANSAC with uniform two-point samples, ``iterations`` samples per extracted line, drawn
+    with ``seed`` (default: the config's search seed, as CORAL's draws) (``previous`` / ``point_keys``
+    only keep line ids stable, as in :func:`fit_lines`)."""
     cfg = config or LineFitConfig()
     pts = as_points2d(points)
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(cfg.seed if seed is None else seed)
     scale = call_scale(pts, cfg, None, rng)
     tol = scale.tolerance
     labels = np.full(len(pts), -1, dtype=np.int64)
