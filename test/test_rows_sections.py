@@ -152,6 +152,38 @@ def test_rows_sections_by_geometry_and_crop():
     assert not any(abs(r.width - 6.0) < 0.3 for r in st.rows)
 
 
+def test_sections_allow_for_missing_plants():
+    """A line of a block missing 2 plants in 5 has median step two in-row spacings (the others one):
+    its spacing allowing for missing plants is the block's, so the block stays one section (the median
+    steps split it).  Lines whose plants really are 1.8 x farther apart still start a new section."""
+    rng = np.random.default_rng(3)
+    doc = grid_truth([{"lines": 5, "spacing": 3.0, "step": 1.0, "length": 30.0, "y0": 0.0, "crop": "berry"}])
+    gt = from_dict(doc)
+    idx = np.arange(30)
+    missing = {lid: set() for lid in gt.lines}
+    missing[2] = {int(p) for p, k in zip(sorted(gt.lines[2]), idx, strict=True) if k % 2 and k % 5}
+    keep = np.array([p not in missing[2] for p in gt.plant_ids])
+    pos = gt.positions[keep] + rng.normal(0, 0.05, (int(keep.sum()), 3)) * [1, 1, 0]
+    st = reason(pos, gt.plant_ids[keep], None, SceneConfig())
+    assert len(st.lines) == 5 and len(st.rows) == 4
+    sparse = next(ln for ln in st.lines if abs(pos[ln.plants, 1].mean() - 6.0) < 0.5)
+    assert sparse.plant_spacing > 1.8  # the median step: two spacings
+    assert len(st.sections) == 1
+    old = find_sections(st.lines, st.rows, None, SceneConfig().section_config())[0]  # median steps
+    assert len(old) > 1
+    two = grid_truth([{"lines": 3, "spacing": 3.0, "step": 1.0, "length": 30.0, "y0": 0.0, "crop": "a"},
+                      {"lines": 2, "spacing": 3.0, "step": 1.8, "length": 30.0, "y0": 9.0, "crop": "b"}])
+    gt2 = from_dict(two)
+    pos2 = gt2.positions + rng.normal(0, 0.05, gt2.positions.shape) * [1, 1, 0]
+    st2 = reason(pos2, gt2.plant_ids, None, SceneConfig())
+    assert len(st2.lines) == 5 and len(st2.rows) == 4
+    # the two blocks' rows apart, and the lane between them (a row of each spacing) on its own, as before
+    groups = sorted(len(s.rows) for s in st2.sections)
+    assert groups == [1, 1, 2]
+    assert groups == sorted(len(s.rows) for s in find_sections(st2.lines, st2.rows, None,
+                                                                SceneConfig().section_config())[0])
+
+
 def test_stable_ids_across_keyframes():
     doc = grid_truth([{"lines": 6, "spacing": 3.0, "step": 1.0, "length": 40.0, "y0": 0.0, "crop": "berry"}])
     gt = from_dict(doc)

@@ -172,3 +172,71 @@ def estimate_scale(points: np.ndarray, rng: np.random.Generator, k: float = 3.0,
     tol = bounded_tolerance(sigma, k, tolerance_min, line_spacing, row_spacing_max)
     return LineScale(sigma=float(sigma), tolerance=tol, spacing=spacing, line_spacing=line_spacing,
                      residuals=used)
+
+
+def spacing_likelihood(t: np.ndarray, sigma: float, grid: np.ndarray, jitter: float = 0.1,
+                       clutter: float = 0.1, max_steps: int = 48) -> np.ndarray:
+    """Log-likelihood, for each in-row spacing ``s`` of ``grid``, of the steps between the consecutive
+    plants of one planting line (coordinates ``t`` along it), allowing for missing plants: a step is
+    ``k`` spacings (``k - 1`` plants missing; ``k`` geometric, with the share ``p`` of present plants
+    by EM for each ``s``) plus noise of variance ``2 sigma^2 + k (jitter s)^2`` (two positions
+    scattered by ``sigma``; a planting spacing that varies by ``jitter`` of itself from plant to
+    plant), or with probability ``clutter`` a step cut by a stray plant (uniform up to the longest
+    step).  Steps longer than 4 median steps are gaps (bridged or not), not spacings, and at most
+    ``max_steps`` steps are used (evenly picked).  Zeros with fewer than two steps."""
+    d = np.diff(np.sort(np.asarray(t, float)))
+    grid = np.asarray(grid, float)
+    if len(d) < 2:
+        return np.zeros(len(grid))
+    d = d[d <= 4.0 * float(np.median(d))]
+    if len(d) > max_steps:
+        d = d[np.linspace(0, len(d) - 1, max_steps).round().astype(int)]
+    s = grid[:, None, None]  # (G, 1, 1)
+    k = np.arange(1, int(np.ceil(d.max() / max(grid.min(), 1e-6))) + 2, dtype=float)[None, None, :]
+    var = 2.0 * sigma ** 2 + k * (jitter * s) ** 2 + 1e-12
+    logn = -0.5 * (d[None, :, None] - k * s) ** 2 / var - 0.5 * np.log(2.0 * np.pi * var)  # (G, M, K)
+    log_u = np.log(clutter) - np.log(max(float(d.max()), 1e-6))
+    p = np.full((len(grid), 1, 1), 0.8)
+    for it in range(7):  # EM on p; the last pass gives the likelihood
+        la = np.log1p(-clutter) + np.log(p) + (k - 1.0) * np.log1p(-np.minimum(p, 1.0 - 1e-9)) + logn
+        top = np.maximum(la.max(axis=2, keepdims=True), log_u)
+        w = np.exp(la - top)
+        total = w.sum(axis=2, keepdims=True) + np.exp(log_u - top)
+        if it == 6:
+            return np.sum(top[..., 0] + np.log(total[..., 0]), axis=1)
+        resp = w / total
+        p = np.clip(resp.sum(axis=(1, 2), keepdims=True)
+                    / np.maximum((resp * k).sum(axis=(1, 2), keepdims=True), 1e-9), 1e-3, 1.0)
+    raise AssertionError("unreachable")
+
+
+def spacing_grid(*medians: float, points: int = 64) -> np.ndarray:
+    """Candidate in-row spacings for lines of median steps ``medians``: 0.4 x the least to 1.3 x the
+    largest (a median step is at most a few spacings with missing plants, at least most of one with
+    clutter), log-spaced."""
+    lo, hi = 0.4 * min(medians), 1.3 * max(medians)
+    return np.geomspace(max(lo, 1e-3), max(hi, 2e-3), points)
+
+
+def spacings_differ(t1: np.ndarray, t2: np.ndarray, sigma: float, change: float, sigmas: float = 3.0,
+                    tests: int = 1) -> bool:
+    """Whether two planting lines (plant coordinates ``t1``, ``t2`` along each) have in-row spacings
+    that differ by more than ``change`` (relative to their mean) and significantly: the likelihood
+    ratio of one spacing each against one common spacing (missing plants allowed,
+    :func:`spacing_likelihood`; one degree of freedom) is beyond the two-sided ``sigmas`` level, shared
+    out over the ``tests`` pairs of lines a farm compares (Bonferroni: the chance of any false split is
+    that of one test at ``sigmas``).  On rough maps a short line's spacing is too uncertain to say.
+    Lines whose median steps differ by less than ``change`` do not differ (as when the median steps
+    were compared; the likelihoods are then not computed)."""
+    from scipy.stats import chi2, norm
+
+    m1, m2 = (float(np.median(np.diff(np.sort(t)))) if len(t) > 2 else 0.0 for t in (t1, t2))
+    if m1 <= 0 or m2 <= 0 or abs(m1 - m2) / (0.5 * (m1 + m2)) <= change:
+        return False
+    grid = spacing_grid(m1, m2, points=96)
+    l1, l2 = spacing_likelihood(t1, sigma, grid), spacing_likelihood(t2, sigma, grid)
+    s1, s2 = grid[int(np.argmax(l1))], grid[int(np.argmax(l2))]
+    if abs(s1 - s2) / (0.5 * (s1 + s2)) <= change:
+        return False
+    level = float(chi2.isf(2.0 * norm.sf(sigmas) / max(tests, 1), 1))
+    return bool(2.0 * (l1.max() + l2.max() - np.max(l1 + l2)) > level)

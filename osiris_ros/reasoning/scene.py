@@ -212,7 +212,8 @@ def reason(positions: np.ndarray, ids: np.ndarray | None = None, crops: list | N
         line_crops.append(Counter(known).most_common(1)[0][0] if known else None)
     sections, next_sec = find_sections(lines, rows, line_crops, cfg.section_config(),
                                        previous.sections if previous else None,
-                                       previous.next_section_id if previous else 0)
+                                       previous.next_section_id if previous else 0, pos,
+                                       fit.state.scale.sigma if fit.state.scale is not None else 0.0)
     t2 = time.perf_counter()
     line_pos = {ln.id: pos[ln.plants].mean(axis=0) for ln in lines}
     row_pos = {r.id: 0.5 * (line_pos[r.lines[0]] + line_pos[r.lines[1]]) for r in rows}

@@ -2,9 +2,11 @@
 
 Two rows sharing a planting line belong to the same section unless the crop changes (where the
 crop of the lines is known) or the geometry changes: their directions differ by more than the
-parallel tolerance, their widths (line spacings) differ by more than ``spacing_change``, or the plant
+parallel tolerance, their widths (line spacings) differ by more than ``spacing_change``, or the in-row
 spacings of their lines differ by more than ``plant_spacing_change`` (relative; compared only for lines
-of ``spacing_min_plants`` plants or more).  Rows that do not
+of ``spacing_min_plants`` plants or more; given the plants' positions, the spacings allowing for
+missing plants and only where the difference is significant over all the pairs compared,
+:func:`osiris_ros.reasoning.scale.spacings_differ`, else the lines' median steps).  Rows that do not
 share a line (a headland or a gap wider than ``line_gap`` splits the planting lines) are in
 different sections.  A planting line that is in no row forms a section of its own.
 """
@@ -21,6 +23,7 @@ from scipy.spatial import ConvexHull, QhullError
 from .geometry import angle_between
 from .lines import PlantingLine
 from .rows import Row
+from .scale import spacings_differ
 
 
 @dataclass
@@ -54,26 +57,30 @@ def _rel_change(a: float, b: float) -> float:
 
 def find_sections(lines: list[PlantingLine], rows: list[Row], line_crops: list[str | None] | None = None,
                   config: SectionConfig | None = None, previous: list[Section] | None = None,
-                  next_id: int = 0) -> tuple[list[Section], int]:
+                  next_id: int = 0, points: np.ndarray | None = None,
+                  sigma: float = 0.0) -> tuple[list[Section], int]:
     """Group ``rows`` (computed from ``lines``) into sections; ``line_crops[k]`` is the crop of
-    ``lines[k]`` or None.  Section ids are kept from ``previous`` by largest line overlap.
-    Returns ``(sections, next_id)``."""
+    ``lines[k]`` or None; ``points`` the (N, >=2) plant positions the lines index and ``sigma`` the
+    plants' scatter about their lines (the in-row spacings then allow for missing plants and the
+    positions' noise).  Section ids are kept from ``previous`` by largest line
+    overlap.  Returns ``(sections, next_id)``."""
     cfg = config or SectionConfig()
     crops = list(line_crops) if line_crops is not None else [None] * len(lines)
     if len(crops) != len(lines):
         raise ValueError(f"line_crops: expected {len(lines)} entries, got {len(crops)}")
     tol = np.radians(cfg.parallel_tolerance_deg)
-
     by_line: dict[int, list[int]] = {}
     for ri, r in enumerate(rows):
         for k in r.line_index:
             by_line.setdefault(k, []).append(ri)
+    # every pair of rows sharing a line may compare its lines' spacings
+    spacing = _Spacings(lines, points, sigma, sum(len(rs) * (len(rs) - 1) // 2 for rs in by_line.values()))
     ea, eb = [], []
     for k, rs in by_line.items():
         for x in range(len(rs)):
             for y in range(x + 1, len(rs)):
                 r1, r2 = rows[rs[x]], rows[rs[y]]
-                if _compatible(r1, r2, k, lines, crops, tol, cfg):
+                if _compatible(r1, r2, k, lines, crops, tol, cfg, spacing):
                     ea.append(rs[x])
                     eb.append(rs[y])
     n = len(rows)
@@ -98,7 +105,28 @@ def find_sections(lines: list[PlantingLine], rows: list[Row], line_crops: list[s
     return _keep_ids(sections, previous or [], next_id)
 
 
-def _compatible(r1: Row, r2: Row, shared: int, lines, crops, tol, cfg: SectionConfig) -> bool:
+class _Spacings:
+    """Whether the in-row spacings of two lines differ (cached per pair of lines)."""
+
+    def __init__(self, lines: list[PlantingLine], points: np.ndarray | None, sigma: float,
+                 tests: int) -> None:
+        self.lines, self.points, self.sigma, self.tests, self.cache = lines, points, sigma, tests, {}
+
+    def differ(self, a: int, b: int, change: float) -> bool:
+        la, lb = self.lines[a], self.lines[b]
+        if self.points is None:  # the median steps
+            s1, s2 = la.plant_spacing, lb.plant_spacing
+            return bool(s1 > 0 and s2 > 0 and _rel_change(s1, s2) > change)
+        key = (min(a, b), max(a, b))
+        if key not in self.cache:
+            self.cache[key] = spacings_differ(self.points[la.plants, :2] @ la.direction,
+                                              self.points[lb.plants, :2] @ lb.direction,
+                                              max(self.sigma, la.rms, lb.rms), change, tests=self.tests)
+        return self.cache[key]
+
+
+def _compatible(r1: Row, r2: Row, shared: int, lines, crops, tol, cfg: SectionConfig,
+                spacing: _Spacings) -> bool:
     """Whether two rows sharing line ``shared`` continue the same section."""
     if len({crops[k] for k in (*r1.line_index, *r2.line_index)} - {None}) > 1:
         return False
@@ -113,8 +141,7 @@ def _compatible(r1: Row, r2: Row, shared: int, lines, crops, tol, cfg: SectionCo
     other2 = [k for k in r2.line_index if k != shared][0]
     if min(len(lines[other1].plants), len(lines[other2].plants)) < cfg.spacing_min_plants:
         return True
-    s1, s2 = lines[other1].plant_spacing, lines[other2].plant_spacing
-    return not (s1 > 0 and s2 > 0 and _rel_change(s1, s2) > cfg.plant_spacing_change)
+    return not spacing.differ(other1, other2, cfg.plant_spacing_change)
 
 
 def _hull(pts: np.ndarray) -> np.ndarray:
