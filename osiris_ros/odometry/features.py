@@ -9,6 +9,7 @@ bucketed on a regular grid so that every cell keeps at most its strongest respon
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import attrgetter
 
 import cv2
 import numpy as np
@@ -78,8 +79,8 @@ class OrbExtractor:
         kps, desc = self._orb.compute(gray, kps)
         if desc is None or not kps:
             return Features(np.zeros((0, 2), np.float32), np.zeros(0, np.int32), np.zeros((0, 32), np.uint8))
-        xy = np.array([k.pt for k in kps], np.float32)
-        octave = np.array([k.octave for k in kps], np.int32)
+        xy = keypoint_xy(kps)
+        octave = np.fromiter(map(_OCTAVE, kps), np.int32, len(kps))
         return Features(self._level0_coordinates(xy, octave, gray.shape), octave, desc)
 
     def _cells(self, shape: tuple[int, int]) -> tuple[float, int, int]:
@@ -92,7 +93,7 @@ class OrbExtractor:
         """Detect again with the low FAST threshold inside under-filled cells, then re-bucket."""
         c = self.cfg
         size, ncols, nrows = self._cells(gray.shape)
-        xy = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
+        xy = keypoint_xy(kps)
         cell = (xy[:, 1] // size).astype(np.int64) * ncols + (xy[:, 0] // size).astype(np.int64)
         counts = np.bincount(cell, minlength=ncols * nrows)
         share = c.n_features / (ncols * nrows)
@@ -134,8 +135,8 @@ class OrbExtractor:
             return []
         c = self.cfg
         size, ncols, nrows = self._cells(shape)
-        xy = np.array([k.pt for k in kps], np.float32)
-        resp = np.array([k.response for k in kps], np.float32)
+        xy = keypoint_xy(kps)
+        resp = np.fromiter(map(_RESPONSE, kps), np.float32, len(kps))
         cell = (xy[:, 1] // size).astype(np.int64) * ncols + (xy[:, 0] // size).astype(np.int64)
         order = np.lexsort((-resp, cell))
         cell_sorted = cell[order]
@@ -149,6 +150,17 @@ class OrbExtractor:
             # Round-robin over cells (rank within its cell first), response breaks ties.
             keep = keep[np.lexsort((-resp[keep], rank_of[keep]))[: c.n_features]]
         return [kps[i] for i in keep]
+
+
+_OCTAVE, _RESPONSE = attrgetter("octave"), attrgetter("response")
+
+
+def keypoint_xy(kps) -> np.ndarray:
+    """(N, 2) float32 positions of cv2.KeyPoints (cv2.KeyPoint_convert: one C++ loop; reading
+    ``k.pt`` in Python costs ~1 us per keypoint, milliseconds per image)."""
+    if not kps:
+        return np.zeros((0, 2), np.float32)
+    return cv2.KeyPoint_convert(kps).reshape(-1, 2)
 
 
 def to_gray(img: np.ndarray) -> np.ndarray:
