@@ -58,6 +58,13 @@ def _skew(q: np.ndarray) -> np.ndarray:
     return S
 
 
+def _sum_by(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """Sums of ``values`` (N, ...) per ``index`` (N,) in 0..n-1: (n, ...) (one bincount, not np.add.at)."""
+    per = int(np.prod(values.shape[1:]))
+    flat = (index[:, None] * per + np.arange(per)).ravel()
+    return np.bincount(flat, weights=values.reshape(-1), minlength=n * per).reshape((n, *values.shape[1:]))
+
+
 def _exp_se3(d: np.ndarray) -> np.ndarray:
     """(K, 4, 4) transforms of increments d = (rotation vector, translation), applied on the left."""
     out = np.tile(np.eye(4), (len(d), 1, 1))
@@ -142,6 +149,7 @@ class LocalBundleAdjuster:
         obs = np.column_stack([xy, np.where(stereo, ur, 0.0)])
         isg = 1.0 / sigma
         free = kf > 0
+        kf_free, pt_free = kf[free], pt[free]
         bf = cam.fx * cam.baseline
         T_cb = np.linalg.inv(T_base_cam) if c.planar_prior and T_base_cam is not None else None
         B0_inv = None if T_cb is None else T_cb_inv_base(T[0], T_cb)
@@ -166,6 +174,7 @@ class LocalBundleAdjuster:
             return [planar_residual(T[k], T_cb, B0_inv, c) for k in range(1, K)]
 
         pc, z, r = project(T, X)
+        R_obs = T[kf, :3, :3]
         cost0 = cost = robust_cost(r, prior_terms(T))
         lam = 1e-3
         for _ in range(c.max_evaluations):
@@ -180,39 +189,45 @@ class LocalBundleAdjuster:
             A[:, 2, 2] += bf * iz**2
             A[~stereo, 2] = 0.0
             A *= isg[:, None, None]
-            Jx = np.einsum("nbi,nij->nbj", A, T[kf, :3, :3])
-            Jp = np.concatenate([-np.einsum("nbi,nij->nbj", A, _skew(pc)), A], axis=2)
+            Jx = A @ R_obs  # d(residual)/d(world point)
+            Jp = np.concatenate([-(A @ _skew(pc)), A], axis=2)  # d(residual)/d(pose increment)
             e = np.linalg.norm(r, axis=1)
             w = np.where(e <= c.huber_px, 1.0, c.huber_px / np.maximum(e, 1e-12))  # IRLS Huber weights
             # Normal equations, points eliminated by the Schur complement (block 3x3 per point).
-            Hxx = np.zeros((P, 3, 3))
-            np.add.at(Hxx, pt, w[:, None, None] * np.einsum("nbi,nbj->nij", Jx, Jx))
-            gx = np.zeros((P, 3))
-            np.add.at(gx, pt, w[:, None] * np.einsum("nbi,nb->ni", Jx, r))
-            Hpp = np.zeros((K, 6, 6))
-            np.add.at(Hpp, kf, w[:, None, None] * np.einsum("nbi,nbj->nij", Jp, Jp))
-            gp = np.zeros((K, 6))
-            np.add.at(gp, kf, w[:, None] * np.einsum("nbi,nb->ni", Jp, r))
+            wJx, wr = w[:, None, None] * Jx, w[:, None] * r
+            JxT, JpT = Jx.transpose(0, 2, 1), Jp.transpose(0, 2, 1)
+            Hxx = _sum_by(pt, JxT @ wJx, P)
+            gx = _sum_by(pt, np.einsum("nbi,nb->ni", Jx, wr), P)
+            Hpp = _sum_by(kf, JpT @ (w[:, None, None] * Jp), K)
+            gp = _sum_by(kf, np.einsum("nbi,nb->ni", Jp, wr), K)
             planar = planar_jacobians(T, T_cb, B0_inv, c) if B0_inv is not None else []
             for k, (rp, Jk) in enumerate(planar, 1):
                 Hpp[k] += Jk.T @ Jk
                 gp[k] += Jk.T @ rp
-            Bf = np.zeros((P, K, 6, 3))
-            Bf[pt[free], kf[free]] = w[free, None, None] * np.einsum("nbi,nbj->nij", Jp[free], Jx[free])
-            Bf, Hpp, gp = Bf[:, 1:], Hpp[1:], gp[1:]  # the oldest keyframe is fixed (gauge)
             Hxx_d = Hxx + lam * (np.einsum("pii->pi", Hxx)[:, :, None] * np.eye(3) + 1e-9 * np.eye(3))
             Hinv = np.linalg.inv(Hxx_d)
-            BH = np.einsum("pkab,pbc->pkac", Bf, Hinv)
-            S = -np.einsum("pkac,pldc->kald", BH, Bf).reshape(6 * (K - 1), 6 * (K - 1))
+            # pose-point blocks W = sum w Jp^T Jx, one per (point, free keyframe) seen, and W Hinv; laid
+            # out (keyframe, 6, point, 3) so that the Schur complement sums over (point, 3) contiguously
+            W_obs = JpT[free] @ wJx[free]
+            B = np.zeros((K, 6, P, 3))
+            B[kf_free, :, pt_free, :] = W_obs
+            BH = np.zeros((K, 6, P, 3))
+            BH[kf_free, :, pt_free, :] = W_obs @ Hinv[pt_free]
+            m = 6 * (K - 1)  # the oldest keyframe is fixed (gauge)
+            B2, BH2 = B[1:].reshape(m, 3 * P), BH[1:].reshape(m, 3 * P)
+            Hpp, gp = Hpp[1:], gp[1:]
+            # numpy's own loops, not BLAS: a threaded BLAS call spins its idle threads for far longer
+            # than this product takes (~100 ms of CPU against ~3 ms on a loaded 2-core machine)
+            S = -np.einsum("ij,kj->ik", BH2, B2)
             Hpp_d = Hpp + lam * np.einsum("kii->ki", Hpp)[:, :, None] * np.eye(6)
             for k in range(K - 1):
                 S[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] += Hpp_d[k]
-            bs = gp - np.einsum("pkac,pc->ka", BH, gx)
+            bs = gp - np.einsum("ij,j->i", BH2, gx.ravel()).reshape(K - 1, 6)
             try:
                 dp = np.linalg.solve(S + 1e-9 * np.eye(len(S)), -bs.ravel()).reshape(K - 1, 6)
             except np.linalg.LinAlgError:
                 break
-            dx = -np.einsum("pab,pb->pa", Hinv, gx + np.einsum("pkab,ka->pb", Bf, dp))
+            dx = -np.einsum("pab,pb->pa", Hinv, gx + np.einsum("ij,i->j", B2, dp.ravel()).reshape(P, 3))
             T_new = T.copy()
             T_new[1:] = np.einsum("kij,kjl->kil", _exp_se3(dp), T[1:])
             X_new = X + dx
@@ -220,6 +235,7 @@ class LocalBundleAdjuster:
             cost_n = robust_cost(r_n, prior_terms(T_new))
             if cost_n < cost:
                 T, X, pc, z, r, cost = T_new, X_new, pc_n, z_n, r_n, cost_n
+                R_obs = T[kf, :3, :3]
                 lam = max(lam / 3.0, 1e-7)
                 if np.abs(dp).max() < 1e-7:
                     break
