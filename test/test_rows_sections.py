@@ -184,6 +184,21 @@ def test_sections_allow_for_missing_plants():
                                                                 SceneConfig().section_config())[0])
 
 
+def test_row_widths_split_sections_beyond_their_uncertainty():
+    """A row width is the difference of two lines' offsets, each known to its scatter / sqrt(plants):
+    on the vineyard profile's hard case (0.25 m noise, 30 % dropped, 20 % clutter; perturbation seed
+    2, search seed 2) two rows sharing a short line of scattered plants differ by more than 25 % in
+    width, within three standard errors: one section, as the truth (the relative change alone split
+    it).  The 3 m and 2 m lanes of test_rows_sections_by_geometry_and_crop still split."""
+    from osiris_ros.reasoning.testbeds import perturbed_case, profile_truth, scored
+
+    gt, pp = perturbed_case(profile_truth(ROOT / "config" / "farms" / "vineyard.yaml"), "hard", 2)
+    st = reason(pp.positions, pp.ids, None, SceneConfig(seed=2))
+    assert scored(st, gt, pp)["sections"]["exact"]
+    old = find_sections(st.lines, st.rows, None, SceneConfig().section_config())[0]  # the relative change
+    assert len(old) > 1 and len(st.sections) == 1
+
+
 def test_stable_ids_across_keyframes():
     doc = grid_truth([{"lines": 6, "spacing": 3.0, "step": 1.0, "length": 40.0, "y0": 0.0, "crop": "berry"}])
     gt = from_dict(doc)

@@ -228,8 +228,6 @@ def spacings_differ(t1: np.ndarray, t2: np.ndarray, sigma: float, change: float,
     that of one test at ``sigmas``).  On rough maps a short line's spacing is too uncertain to say.
     Lines whose median steps differ by less than ``change`` do not differ (as when the median steps
     were compared; the likelihoods are then not computed)."""
-    from scipy.stats import chi2, norm
-
     m1, m2 = (float(np.median(np.diff(np.sort(t)))) if len(t) > 2 else 0.0 for t in (t1, t2))
     if m1 <= 0 or m2 <= 0 or abs(m1 - m2) / (0.5 * (m1 + m2)) <= change:
         return False
@@ -238,5 +236,12 @@ def spacings_differ(t1: np.ndarray, t2: np.ndarray, sigma: float, change: float,
     s1, s2 = grid[int(np.argmax(l1))], grid[int(np.argmax(l2))]
     if abs(s1 - s2) / (0.5 * (s1 + s2)) <= change:
         return False
-    level = float(chi2.isf(2.0 * norm.sf(sigmas) / max(tests, 1), 1))
-    return bool(2.0 * (l1.max() + l2.max() - np.max(l1 + l2)) > level)
+    return bool(2.0 * (l1.max() + l2.max() - np.max(l1 + l2)) > bound_sigmas(sigmas, tests) ** 2)
+
+
+def bound_sigmas(sigmas: float, tests: int) -> float:
+    """The two-sided level, in standard deviations, of one of ``tests`` tests that together keep the
+    chance of any false alarm at that of one test at ``sigmas`` (Bonferroni)."""
+    from scipy.stats import norm
+
+    return float(norm.isf(norm.sf(sigmas) / max(tests, 1)))

@@ -2,7 +2,9 @@
 
 Two rows sharing a planting line belong to the same section unless the crop changes (where the
 crop of the lines is known) or the geometry changes: their directions differ by more than the
-parallel tolerance, their widths (line spacings) differ by more than ``spacing_change``, or the in-row
+parallel tolerance, their widths (line spacings) differ by more than ``spacing_change`` (given the
+plants' positions, also by more than the level of the spacing test in standard errors of the widths'
+difference, each line's offset known to its scatter / sqrt(plants)), or the in-row
 spacings of their lines differ by more than ``plant_spacing_change`` (relative; compared only for lines
 of ``spacing_min_plants`` plants or more; given the plants' positions, the spacings allowing for
 missing plants and only where the difference is significant over all the pairs compared,
@@ -23,7 +25,7 @@ from scipy.spatial import ConvexHull, QhullError
 from .geometry import angle_between
 from .lines import PlantingLine
 from .rows import Row
-from .scale import spacings_differ
+from .scale import bound_sigmas, spacings_differ
 
 
 @dataclass
@@ -106,11 +108,13 @@ def find_sections(lines: list[PlantingLine], rows: list[Row], line_crops: list[s
 
 
 class _Spacings:
-    """Whether the in-row spacings of two lines differ (cached per pair of lines)."""
+    """Whether the in-row spacings of two lines (cached per pair of lines) or the widths of two rows
+    differ significantly."""
 
     def __init__(self, lines: list[PlantingLine], points: np.ndarray | None, sigma: float,
                  tests: int) -> None:
         self.lines, self.points, self.sigma, self.tests, self.cache = lines, points, sigma, tests, {}
+        self.level = bound_sigmas(3.0, tests)
 
     def differ(self, a: int, b: int, change: float) -> bool:
         la, lb = self.lines[a], self.lines[b]
@@ -124,6 +128,17 @@ class _Spacings:
                                               max(self.sigma, la.rms, lb.rms), change, tests=self.tests)
         return self.cache[key]
 
+    def widths_differ(self, change: float, shared: int, a: int, b: int) -> bool:
+        """Whether the widths of the rows (``shared``, ``a``) and (``shared``, ``b``), ``change`` apart,
+        differ significantly: by more than the level of :meth:`differ` in standard errors of their
+        difference, each line's offset known to its scatter / sqrt(plants) (the shared line's
+        counts twice in each width's difference).  Without plant positions, any change differs."""
+        if self.points is None:
+            return True
+        var = [max(self.sigma, ln.rms) ** 2 / max(len(ln.plants), 1)
+               for ln in (self.lines[shared], self.lines[a], self.lines[b])]
+        return bool(abs(change) > self.level * np.sqrt(4.0 * var[0] + var[1] + var[2]))
+
 
 def _compatible(r1: Row, r2: Row, shared: int, lines, crops, tol, cfg: SectionConfig,
                 spacing: _Spacings) -> bool:
@@ -135,10 +150,11 @@ def _compatible(r1: Row, r2: Row, shared: int, lines, crops, tol, cfg: SectionCo
     if angle_between(np.r_[-d1[1], d1[0]] / max(np.linalg.norm(d1), 1e-9),
                      np.r_[-d2[1], d2[0]] / max(np.linalg.norm(d2), 1e-9)) > tol:
         return False
-    if _rel_change(r1.width, r2.width) > cfg.spacing_change:
-        return False
     other1 = [k for k in r1.line_index if k != shared][0]
     other2 = [k for k in r2.line_index if k != shared][0]
+    if _rel_change(r1.width, r2.width) > cfg.spacing_change and \
+            spacing.widths_differ(r1.width - r2.width, shared, other1, other2):
+        return False
     if min(len(lines[other1].plants), len(lines[other2].plants)) < cfg.spacing_min_plants:
         return True
     return not spacing.differ(other1, other2, cfg.plant_spacing_change)
