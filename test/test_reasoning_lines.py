@@ -126,6 +126,26 @@ def test_demo_plant_maps_far_line_seen_in_part(name):
         assert len(far.plants) == 5
 
 
+def test_short_line_tilted_by_clutter_is_refit_parallel_to_its_block():
+    """The demo's hard case (0.25 m noise, 30 % dropped, 20 % clutter; perturbation and search seed
+    0): a grape line keeps 7 plants, a 4-plant piece tilted 7 degrees by its noise grows along its
+    axis over 3 clutter plants, 8-10 degrees off its neighbours, and forms no row.  Refit with its
+    neighbours' direction it holds as many plants: every line runs within the parallel tolerance of
+    the block, it holds 5 of its line's plants (4 before), and the sections are exact."""
+    from osiris_ros.reasoning.geometry import angle_between
+
+    gt, pp = perturbed_case(profile_truth(ROOT / "config" / "farms" / "demo.yaml"), "hard", 0)
+    st = reason(pp.positions, pp.ids, None, SceneConfig(seed=0))
+    line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
+    true = [[line_of.get(int(s), -1) for s in pp.source[ln.plants]] for ln in st.lines]
+    grape = [k for k, t in enumerate(true) if max(set(t), key=t.count) in (5, 6, 7, 8)]
+    assert len(grape) == 4
+    arr = np.array([st.lines[k].line for k in grape])
+    assert np.degrees(angle_between(arr[:, None, :], arr[None, :, :])).max() < 5.0
+    assert min(max(true[k].count(lid) for k in grape) for lid in (5, 6, 7, 8)) >= 5
+    assert scored(st, gt, pp)["sections"]["exact"]
+
+
 def test_hypotheses_of_an_anchor_do_not_depend_on_the_other_anchors():
     """Common random numbers: an anchor's partner, and a group's wide-baseline pair, are drawn per
     plant, so one anchor (or group) more or less leaves the others' hypotheses as they were."""

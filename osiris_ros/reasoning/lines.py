@@ -356,6 +356,7 @@ def lines_from_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale:
     if _extend_over_gaps(points, segments, chains, cfg, scale):
         lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
     lines = _drop_stray_lines(points, lines, cfg, scale)
+    lines = _parallel_short_lines(points, lines, cfg, scale)
     labels = np.full(len(points), -1, dtype=np.int64)
     for k, ln in enumerate(lines):
         labels[ln.plants] = k
@@ -508,6 +509,63 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
             ln = _chain_line(points, [(ln.line, np.concatenate([ln.plants, *extra[k]]))])
             ln.vertices = verts
         out.append(ln)
+    return out
+
+
+def _parallel_short_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
+                          scale: LineScale) -> list[PlantingLine]:
+    """The planting lines of a block are parallel.  A short line (fewer than 3 x ``min_line_plants``
+    plants) at more than the parallel tolerance to the lines beside it (within 1.5 x
+    ``row_spacing_max``; their plant-weighted direction) was tilted by its few plants' scatter and the
+    clutter its tilted axis picked up; a line of the neighbours' direction through its plants and the
+    free plants there (the offset holding most of them within the tolerance) that holds at least as
+    many plants replaces it (the plants it leaves are free)."""
+    if len(lines) < 2:
+        return lines
+    tol = scale.tolerance
+    sizes = np.array([len(ln.plants) for ln in lines])
+    arr = np.array([ln.line for ln in lines])
+    dirs = direction(arr)
+    ang = angle_between(arr[:, None, :], arr[None, :, :])
+    held = np.zeros(len(points), dtype=bool)
+    held[np.concatenate([ln.plants for ln in lines])] = True
+    reach = 1.5 * cfg.row_spacing_max
+    min_ang = np.radians(cfg.match_angle_deg)
+    out = list(lines)
+    for k in np.flatnonzero(sizes < 3 * cfg.min_line_plants):
+        ln = out[k]
+        near = np.array([j != k and _segment_distance(ln.midpoint, lines[j].start, lines[j].end) <= reach
+                         and ang[k, j] < np.radians(30.0) for j in range(len(lines))])
+        if not near.any() or np.all(ang[k, near] <= min_ang):
+            continue
+        w = sizes[near].astype(float)
+        dn = dirs[near] * np.sign(dirs[near] @ dirs[k])[:, None]
+        d = (w[:, None] * dn).sum(axis=0)
+        d /= np.linalg.norm(d)
+        if angle_between(np.r_[-d[1], d[0], 0.0], ln.line) <= min_ang:
+            continue
+        nrm = np.array([-d[1], d[0]])
+        t_k = points[ln.plants] @ d
+        cand = np.r_[ln.plants, np.flatnonzero(~held)]
+        tc = points[cand] @ d
+        cand = cand[(tc >= t_k.min() - cfg.gap_spacings * scale.spacing)
+                    & (tc <= t_k.max() + cfg.gap_spacings * scale.spacing)]
+        if len(cand) < cfg.min_line_plants:
+            continue
+        off = points[cand] @ nrm
+        srt = np.sort(off)
+        # the offset whose band of +-tol holds most of the candidates (the first such, then their mean)
+        count = np.searchsorted(srt, srt + 2.0 * tol, side="right") - np.arange(len(srt))
+        lo = srt[int(np.argmax(count))]
+        inl = cand[(off >= lo) & (off <= lo + 2.0 * tol)]
+        c = float(np.mean(points[inl] @ nrm))
+        inl = cand[np.abs(off - c) <= tol]
+        if len(inl) < len(ln.plants):
+            continue
+        new = _chain_line(points, [(np.r_[nrm, c], inl)])
+        held[ln.plants] = False
+        held[inl] = True
+        out[k] = new
     return out
 
 
