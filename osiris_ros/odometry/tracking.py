@@ -21,7 +21,9 @@ from scipy.spatial import cKDTree
 from osiris_ros.settings import setting
 
 from .features import Features
-from .stereo import StereoCamera, best_two, hamming
+from .stereo import StereoCamera, hamming
+
+_FAR = np.iinfo(np.int32).max  # the distance of a missing candidate (as best_two's "none")
 
 
 @dataclass
@@ -35,6 +37,16 @@ class TrackingConfig:
     ransac_iterations: int = setting(100, "PnP RANSAC iterations", lo=1)
     min_inliers: int = setting(25, "fewer PnP inliers = tracking lost", lo=3)
     min_matches_guided: int = setting(40, "below it the guided search falls back to global matching", lo=0)
+
+
+def best_two_rows(dist: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row of a (N, k) distance table: column of the smallest (the first of equal ones), that
+    distance and the second smallest (ties count twice; one column: the second is _FAR)."""
+    n, k = dist.shape
+    col = np.argmin(dist, axis=1) if k else np.zeros(n, np.int64)
+    best = dist[np.arange(n), col] if k else np.full(n, _FAR, np.int64)
+    second = np.partition(dist, 1, axis=1)[:, 1] if k > 1 else np.full(n, _FAR, np.int64)
+    return col, best, second
 
 
 def _first_of_groups(keys: np.ndarray, dist: np.ndarray, candidates: np.ndarray) -> np.ndarray:
@@ -201,13 +213,14 @@ class Tracker:
         _, nn = tree.query(uv, k=k, distance_upper_bound=radius)
         nn = nn.reshape(len(front), k)
         valid = nn < len(feats)
-        group = np.repeat(np.arange(len(front)), k)[valid.ravel()]
-        cand = nn[valid]
-        dist = hamming(local_map.desc[front[group]], feats.desc[cand])
-        pos, best_d, second_d = best_two(group, dist, len(front))
-        good = (pos >= 0) & (best_d <= c.max_hamming) & (best_d < c.ratio * second_d)
+        # descriptor distances as a (map point, candidate) table; missing candidates are "far"
+        rows = np.broadcast_to(front[:, None], nn.shape)[valid]
+        dist = np.full(nn.shape, _FAR, np.int64)
+        dist[valid] = hamming(local_map.desc[rows], feats.desc[nn[valid]])
+        col, best_d, second_d = best_two_rows(dist)
+        good = (best_d < _FAR) & (best_d <= c.max_hamming) & (best_d < c.ratio * second_d)
         m_idx = front[good]
-        f_idx = cand[pos[good]]
+        f_idx = nn[np.flatnonzero(good), col[good]]
         return self._unique(m_idx, f_idx, best_d[good])
 
     def match_global(self, feats: Features, local_map: LocalMap) -> tuple[np.ndarray, np.ndarray]:
