@@ -202,6 +202,42 @@ def test_vo_follows_four_times_faster_motion_without_loss(small_farm):  # noqa: 
     assert fig["rpe_frame_trans_rmse_m"] < 0.03
 
 
+def test_dropped_frames_keep_the_guided_search_on_the_map(small_farm):  # noqa: F811
+    """Every frame, then only every 5th (a machine too busy for the camera): the constant-velocity
+    prior is scaled to the stamp gap, so the projection-guided search still finds the map without
+    the optical-flow fallback (disabled here). Unscaled, the prior is a fifth of the motion and
+    frames are lost (measured: 1 of 16, ATE 0.13 m against 0.005 m)."""
+    from osiris_ros.odometry.flow import FlowConfig
+    from osiris_ros.odometry.offline import BagTopics, evaluate, ground_truth, read_camera, stereo_frames
+    from osiris_ros.odometry.vo import StereoVO, VOConfig
+    from osiris_ros.playback.bag_source import BagSource
+
+    with BagSource(small_farm.bag) as bag:
+        cam = read_camera(bag, BagTopics())
+        frames = list(stereo_frames(bag, BagTopics()))
+        gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
+    frames = frames[:10] + frames[10::5]
+    vo = StereoVO(cam, VOConfig(flow=FlowConfig(min_inliers=10**6)))  # no flow pose: the prior alone
+    results = [vo.process(f.stamp_ns, f.left, f.right) for f in frames]
+    assert [r.status for r in results[1:]] == ["ok"] * (len(frames) - 1)
+    fig = evaluate(results, gt_stamps, gt_poses)
+    assert fig["ate_rmse_m"] <= 0.01 * fig["distance_m"] + 0.02
+
+
+def test_se3_power_carries_the_screw_motion_on():
+    from scipy.spatial.transform import Rotation
+
+    from osiris_ros.odometry.tracking import se3_power
+
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec([0.02, 0.05, -0.01]).as_matrix()
+    T[:3, 3] = [0.05, -0.01, 0.06]
+    assert np.allclose(se3_power(T, 3.0), T @ T @ T, atol=1e-12)
+    assert np.allclose(se3_power(se3_power(T, 0.5), 2.0), T, atol=1e-12)
+    assert np.allclose(se3_power(T, 1.0), T, atol=1e-12)
+    assert np.allclose(se3_power(np.eye(4), 2.5), np.eye(4))
+
+
 def test_vo_start_failure_is_initializing_not_a_loss(small_farm):  # noqa: F811
     from osiris_ros.odometry.offline import BagTopics, read_camera, stereo_frames
     from osiris_ros.odometry.vo import StereoVO

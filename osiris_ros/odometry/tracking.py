@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from osiris_ros.settings import setting
 
@@ -85,6 +86,25 @@ def invert(T: np.ndarray) -> np.ndarray:
     Ti[:3, :3] = T[:3, :3].T
     Ti[:3, 3] = -T[:3, :3].T @ T[:3, 3]
     return Ti
+
+
+def _se3_v(w: np.ndarray) -> np.ndarray:
+    """SE(3)'s left Jacobian V(w) of a rotation vector: exp((w, v)) has translation V(w) v."""
+    th = float(np.linalg.norm(w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-9:
+        return np.eye(3) + 0.5 * K
+    return np.eye(3) + (1 - np.cos(th)) / th**2 * K + (th - np.sin(th)) / th**3 * (K @ K)
+
+
+def se3_power(T: np.ndarray, a: float) -> np.ndarray:
+    """T^a for a rigid transform: the same screw motion (constant twist) carried on for a times as long."""
+    w = Rotation.from_matrix(T[:3, :3]).as_rotvec()
+    v = np.linalg.solve(_se3_v(w), T[:3, 3])
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_rotvec(a * w).as_matrix()
+    out[:3, 3] = _se3_v(a * w) @ (a * v)
+    return out
 
 
 class LocalMap:

@@ -1,7 +1,8 @@
 """StereoVO: the ego-motion stage of Osiris (paper III-A; ORB-SLAM-style stereo VO).
 
 Per frame: ORB on the rectified left image, tracking against the local map (tracking.py) from a
-motion prior (wheel odometry when given, else constant velocity); when the guided search fails
+motion prior (wheel odometry when given, else constant velocity, scaled to the stamp gap when frames
+were dropped); when the guided search fails
 the prior is re-seeded by frame-to-frame optical flow (flow.py), then by global matching. When the
 keyframe selector fires, ORB on the right image, row-constrained stereo matching and triangulation
 (stereo.py) add the keyframe's new points to the local map.
@@ -26,13 +27,16 @@ from .flow import FlowConfig, FlowEstimate, FlowTracker
 from .keyframes import KeyframeConfig, KeyframeSelector
 from .local_ba import BAConfig, KeyframeObservations, LocalBundleAdjuster
 from .stereo import StereoCamera, StereoConfig, StereoMatcher
-from .tracking import LocalMap, Tracker, TrackingConfig, invert, transform
+from .tracking import LocalMap, Tracker, TrackingConfig, invert, se3_power, transform
 from .world import MountConfig, base_T_camera, fit_ground_plane, mount_from_ground_plane
 
 log = logging.getLogger(__name__)
 
 #: statuses whose pose is measured (vision or odometry); "lost" = dead reckoning, "initializing" = no pose
 MEASURED = ("initialized", "ok", "recovered", "flow", "odometry")
+#: stamp gaps within this fraction of the last one are "even" (driver jitter): the motion prior is the
+#: last motion as measured; beyond it (a dropped frame is +100 %) it is scaled to the gap
+EVEN_GAP = 0.2
 
 
 @dataclass
@@ -87,7 +91,9 @@ class StereoVO:
         )
         self.T_wc: np.ndarray | None = None  # camera pose in the VO world (= first camera frame)
         self.T_odom_c0 = self.T_base_cam.copy()  # the VO world in odom (base_link of the first frame)
-        self.velocity = np.eye(4)
+        self.velocity = np.eye(4)  # camera motion over velocity_dt_ns (constant-velocity prior)
+        self.velocity_dt_ns: int | None = None
+        self.prev_ns: int | None = None  # stamp of the frame T_wc belongs to
         self.kf_id = -1
         self.kf_tracked: int | None = None  # inliers of the first frame tracked after the last keyframe
         self.last_measured_ns: int | None = None
@@ -117,8 +123,10 @@ class StereoVO:
             return self._initialise(stamp_ns, feats, left_gray, right_gray)
         if odom_motion is not None:
             T_pred = self.T_wc @ odom_motion
+        elif self.cfg.constant_velocity:
+            T_pred = self.T_wc @ self._constant_velocity(stamp_ns)
         else:
-            T_pred = self.T_wc @ self.velocity if self.cfg.constant_velocity else self.T_wc
+            T_pred = self.T_wc
         flow_cache: list[FlowEstimate | None] = []
 
         def flow_estimate() -> FlowEstimate | None:
@@ -134,8 +142,8 @@ class StereoVO:
         if not tr.ok:
             return self._lost(stamp_ns, feats, left_gray, right_gray, T_pred, tr.n_matches,
                               flow_estimate(), odom_motion is not None)
-        self.velocity = invert(self.T_wc) @ tr.T_wc
-        self.T_wc = tr.T_wc
+        self._measured_motion(stamp_ns, tr.T_wc)
+        self.T_wc, self.prev_ns = tr.T_wc, stamp_ns
         self.last_measured_ns = stamp_ns
         if self.kf_tracked is None:
             self.kf_tracked = len(tr.map_idx)
@@ -156,6 +164,24 @@ class StereoVO:
             stamp_ns, pose_cam @ invert(self.T_base_cam), pose_cam, is_kf, tracked, inliers, status, reason
         )
 
+    def _measured_motion(self, stamp_ns: int, T_wc: np.ndarray) -> None:
+        """The constant-velocity prior: the motion from the previous frame to this one, and its gap."""
+        self.velocity = invert(self.T_wc) @ T_wc
+        self.velocity_dt_ns = stamp_ns - self.prev_ns if self.prev_ns is not None else None
+
+    def _constant_velocity(self, stamp_ns: int) -> np.ndarray:
+        """The last inter-frame motion, scaled to this frame's stamp gap when that differs from the
+        gap it was measured over by more than EVEN_GAP (a frame dropped by a busy machine or a lossy
+        link, or a driver that skips): the same velocity over a longer time is a longer motion.
+        Extrapolated at most max_dead_reckoning_s."""
+        ref = self.velocity_dt_ns
+        if not ref or ref <= 0 or self.prev_ns is None:
+            return self.velocity
+        gap = min(stamp_ns - self.prev_ns, self.cfg.max_dead_reckoning_s * 1e9)
+        if gap <= 0 or abs(gap / ref - 1) <= EVEN_GAP:
+            return self.velocity
+        return se3_power(self.velocity, gap / ref)
+
     def _odom_motion(self, odom_base: np.ndarray | None) -> np.ndarray | None:
         """Camera motion since the previous frame from wheel odometry (None without odometry)."""
         if odom_base is None:
@@ -167,7 +193,7 @@ class StereoVO:
         return invert(self.T_base_cam) @ invert(prev) @ odom_base @ self.T_base_cam
 
     def _initialise(self, stamp_ns, feats, left_gray, right_gray) -> VOResult:
-        self.T_wc = np.eye(4)
+        self.T_wc, self.prev_ns = np.eye(4), stamp_ns
         right = self.orb.detect(right_gray)
         sm = self.stereo.match(feats, right, left_gray, right_gray)
         if self.cfg.mount.estimate_ground:
@@ -248,11 +274,11 @@ class StereoVO:
             since = (stamp_ns - (self.last_measured_ns or stamp_ns)) * 1e-9
             T_new = T_pred if since <= c.max_dead_reckoning_s else self.T_wc
         if status != "lost":
-            self.velocity = invert(self.T_wc) @ T_new
+            self._measured_motion(stamp_ns, T_new)
             self.last_measured_ns = stamp_ns
         elif T_new is self.T_wc:
             self.velocity = np.eye(4)  # dead reckoning exhausted: hold the pose
-        self.T_wc = T_new
+        self.T_wc, self.prev_ns = T_new, stamp_ns
         right = self.orb.detect(right_gray)
         sm = self.stereo.match(feats, right, left_gray, right_gray)
         is_kf = False
