@@ -727,39 +727,61 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
     # side by side: two near-parallel pieces that overlap along the line by more than two in-row
     # spacings and lie apart sideways are two planting lines; a chain never holds both
     conflict = np.zeros((m, m), dtype=bool)
-    for i, j in np.argwhere(np.triu(ang < np.radians(15.0), k=1)):
-        dij = d[i] if d[i] @ d[j] >= 0 else -d[i]
-        nrm = np.array([-dij[1], dij[0]])
-        ti, tj = points[pcs[i].idx] @ dij, points[pcs[j].idx] @ dij
-        a, b = (i, j) if ti.min() <= tj.min() else (j, i)
-        ta, tb = (ti, tj) if a == i else (tj, ti)
-        gap = tb.min() - ta.max()
-        o_lo, o_hi = max(ta.min(), tb.min()), min(ta.max(), tb.max())
-        if o_hi - o_lo > 2.0 * scale.spacing:
-            t_o = 0.5 * (o_lo + o_hi)
-            side_o = abs(_lateral(lines[a], dij, nrm, t_o) - _lateral(lines[b], dij, nrm, t_o))
-            conflict[i, j] = conflict[j, i] = side_o > max(2.0 * tol, min(cap_side, 3.0 * tol))
-        if gap > cfg.line_gap_max:
-            continue
-        t_mid = 0.5 * (ta.max() + tb.min())
-        side = abs(_lateral(lines[a], dij, nrm, t_mid) - _lateral(lines[b], dij, nrm, t_mid))
-        var, var_ang = 0.0, 0.0
-        for k, tk in ((a, ta), (b, tb)):
-            s2 = max(sig, pcs[k].rms) ** 2
-            sxx = max(pcs[k].s_tt, 1e-6)
-            var += s2 / len(tk) + (t_mid - float(tk.mean())) ** 2 * s2 / sxx
-            var_ang += s2 / sxx
-        if side > min(tol + 3.0 * np.sqrt(var), cap_side):
-            continue
+    pairs = np.argwhere(np.triu(ang < np.radians(15.0), k=1))
+    if len(pairs):
+        i, j = pairs[:, 0], pairs[:, 1]
+        # every piece's extent and mean along every piece's direction: (m pieces, m directions)
+        sizes = np.array([len(p.idx) for p in pcs])
+        first = np.r_[0, np.cumsum(sizes)[:-1]]
+        t_all = points[np.concatenate([p.idx for p in pcs])] @ d.T
+        t_lo, t_hi = np.minimum.reduceat(t_all, first, axis=0), np.maximum.reduceat(t_all, first, axis=0)
+        t_mean = np.add.reduceat(t_all, first, axis=0) / sizes[:, None]
+        sgn = np.where(np.einsum("pk,pk->p", d[i], d[j]) >= 0, 1.0, -1.0)
+        dij = d[i] * sgn[:, None]  # along piece i, pointing as piece j
+        nrm = np.column_stack([-dij[:, 1], dij[:, 0]])
+
+        def extent(k):  # (lo, hi, mean) of pieces k along dij
+            lo, hi, mu = t_lo[k, i], t_hi[k, i], t_mean[k, i]
+            return np.where(sgn > 0, lo, -hi), np.where(sgn > 0, hi, -lo), sgn * mu
+
+        lo_i, hi_i, mu_i = extent(i)
+        lo_j, hi_j, mu_j = extent(j)
+        i_first = lo_i <= lo_j
+        a, b = np.where(i_first, i, j), np.where(i_first, j, i)
+        lo_a, hi_a, mu_a = (np.where(i_first, x, y) for x, y in ((lo_i, lo_j), (hi_i, hi_j), (mu_i, mu_j)))
+        lo_b, hi_b, mu_b = (np.where(i_first, y, x) for x, y in ((lo_i, lo_j), (hi_i, hi_j), (mu_i, mu_j)))
+        gap = lo_b - hi_a
+        o_lo, o_hi = np.maximum(lo_a, lo_b), np.minimum(hi_a, hi_b)
+
+        def lateral(k, t):  # _lateral of pieces k at t along dij, vectorised
+            n = lines[k, :2]
+            den = np.einsum("pk,pk->p", n, nrm)
+            den = np.where(np.abs(den) > 1e-9, den, 1e-9)
+            return (lines[k, 2] - t * np.einsum("pk,pk->p", n, dij)) / den
+
+        over = o_hi - o_lo > 2.0 * scale.spacing
+        t_o = 0.5 * (o_lo + o_hi)
+        side_o = np.abs(lateral(a, t_o) - lateral(b, t_o))
+        clash = over & (side_o > max(2.0 * tol, min(cap_side, 3.0 * tol)))
+        conflict[i[clash], j[clash]] = conflict[j[clash], i[clash]] = True
+        t_mid = 0.5 * (hi_a + lo_b)
+        side = np.abs(lateral(a, t_mid) - lateral(b, t_mid))
+        s2 = np.maximum(sig, np.array([p.rms for p in pcs])) ** 2
+        sxx = np.maximum(np.array([p.s_tt for p in pcs]), 1e-6)
+        var = s2[a] / sizes[a] + (t_mid - mu_a) ** 2 * s2[a] / sxx[a] \
+            + s2[b] / sizes[b] + (t_mid - mu_b) ** 2 * s2[b] / sxx[b]
+        var_ang = s2[a] / sxx[a] + s2[b] / sxx[b]
         # a curving row turns at the junction of two straight pieces: where they meet end to end
         # within the tolerance, a turn of up to twice the parallel tolerance
-        tight = gap <= g_in and side <= tol
-        if ang[i, j] > max(min_ang * (2.0 if tight else 1.0), 3.0 * np.sqrt(var_ang)):
-            continue
-        if gap <= 0:
-            overlaps.append((float(side), int(a), int(b)))
-        else:
-            seq.append((float(gap), float(side), int(a), int(b), dij, nrm, float(ta.max()), float(tb.min())))
+        tight = (gap <= g_in) & (side <= tol)
+        ok = (gap <= cfg.line_gap_max) & (side <= np.minimum(tol + 3.0 * np.sqrt(var), cap_side))
+        ok &= ang[i, j] <= np.maximum(min_ang * np.where(tight, 2.0, 1.0), 3.0 * np.sqrt(var_ang))
+        for k in np.flatnonzero(ok):
+            if gap[k] <= 0:
+                overlaps.append((float(side[k]), int(a[k]), int(b[k])))
+            else:
+                seq.append((float(gap[k]), float(side[k]), int(a[k]), int(b[k]), dij[k], nrm[k],
+                            float(hi_a[k]), float(lo_b[k])))
     parent = list(range(m))
     members = {k: [k] for k in range(m)}
 
