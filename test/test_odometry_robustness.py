@@ -224,6 +224,38 @@ def test_dropped_frames_keep_the_guided_search_on_the_map(small_farm):  # noqa: 
     assert fig["ate_rmse_m"] <= 0.01 * fig["distance_m"] + 0.02
 
 
+def test_vo_looks_at_the_right_image_only_when_it_needs_it(small_farm):  # noqa: F811
+    """The right image (here a function, as keyframe_node's lazy decoding) is asked for at the
+    start and for keyframes only; a bad one on such a frame raises before the VO's state changes."""
+    from osiris_ros.odometry.offline import BagTopics, read_camera, stereo_frames
+    from osiris_ros.odometry.vo import StereoVO
+    from osiris_ros.playback.bag_source import BagSource
+
+    with BagSource(small_farm.bag) as bag:
+        cam = read_camera(bag, BagTopics())
+        frames = list(stereo_frames(bag, BagTopics()))[:20]
+    asked: list[int] = []
+
+    def right_of(f):
+        return lambda: asked.append(f.stamp_ns) or f.right
+
+    lazy, eager = StereoVO(cam), StereoVO(cam)
+    for f in frames:
+        a, b = lazy.process(f.stamp_ns, f.left, right_of(f)), eager.process(f.stamp_ns, f.left, f.right)
+        assert np.array_equal(a.pose_base, b.pose_base) and a.is_keyframe == b.is_keyframe
+        if not a.is_keyframe:
+            assert f.stamp_ns not in asked
+    assert 0 < len(asked) < len(frames)  # the start and the keyframes
+    f = frames[-1]
+    later = f.stamp_ns + (f.stamp_ns - frames[-2].stamp_ns)
+    lazy.selector.last_pose = None  # the next frame must be a keyframe ("first")
+    before = (lazy.T_wc.copy(), lazy.velocity.copy(), lazy.kf_id)
+    with pytest.raises(ValueError, match="right image"):
+        lazy.process(later, f.left, lambda: f.right[:, :-2])
+    assert np.array_equal(lazy.T_wc, before[0]) and np.array_equal(lazy.velocity, before[1])
+    assert lazy.kf_id == before[2]
+
+
 def test_se3_power_carries_the_screw_motion_on():
     from scipy.spatial.transform import Rotation
 

@@ -164,7 +164,10 @@ class KeyframeNode(OsirisNode):
     # -- processing ---------------------------------------------------------------------------
     def _on_pair(self, stamp_ns: int, left: Any, right: Any) -> None:
         try:
-            imgs = [self._decode(m, self.image_topics[s]) for s, m in ((0, left), (1, right))]
+            # the right image is decoded when it is needed (VO keyframes, start, re-initialisation;
+            # published keyframes): most frames are tracked on the left image alone
+            imgs = [self._decode(left, self.image_topics[0]),
+                    _Decoded(self._decode, right, self.image_topics[1])]
             if self.source != "vo":
                 self.waiting.append((stamp_ns, left, right, imgs))
                 self._resolve_external()
@@ -185,7 +188,7 @@ class KeyframeNode(OsirisNode):
         try:
             if self.vo is None:
                 self.vo = self._make_vo()
-            result = self.vo.process(stamp_ns, to_gray(imgs[0]), to_gray(imgs[1]), odom_base)
+            result = self.vo.process(stamp_ns, to_gray(imgs[0]), lambda: to_gray(imgs[1].get()), odom_base)
         except ValueError as exc:  # the VO raises ValueError naming the input
             self._skip(stamp_ns, left, exc)
             return
@@ -242,9 +245,11 @@ class KeyframeNode(OsirisNode):
         self.pub_odom.publish(odom)
 
     def _publish_keyframe(self, r: VOResult, left: Any, right: Any, imgs: list, stamp: Any) -> None:
+        if self.compressed:  # both decoded before any part of the keyframe goes out
+            arrays = (imgs[0], imgs[1].get())
         for side, msg in ((0, left), (1, right)):
             if self.compressed:
-                img = imgs[side]
+                img = arrays[side]
                 enc = "mono8" if img.ndim == 2 else ("bgra8" if img.shape[2] == 4 else "bgr8")
                 out = numpy_to_image(img, enc, msg.header)
             else:
@@ -255,6 +260,19 @@ class KeyframeNode(OsirisNode):
             self.pub_img[side].publish(out)
             self.pub_info[side].publish(info)
         self.pub_pose.publish(matrix_to_pose_stamped(r.pose_cam, stamp, self.odom_frame))
+
+
+class _Decoded:
+    """An image message decoded on first use (then kept); decoding errors raise there."""
+
+    def __init__(self, decode, msg: Any, topic: str) -> None:
+        self._decode, self._msg, self._topic = decode, msg, topic
+        self._img: Any = None
+
+    def get(self) -> Any:
+        if self._img is None:
+            self._img = self._decode(self._msg, self._topic)
+        return self._img
 
 
 def main(args=None) -> None:

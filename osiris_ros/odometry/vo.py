@@ -16,6 +16,7 @@ so the trajectory never jumps and tracking resumes at once.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -103,24 +104,48 @@ class StereoVO:
         self,
         stamp_ns: int,
         left_gray: np.ndarray,
-        right_gray: np.ndarray,
+        right_gray: np.ndarray | Callable[[], np.ndarray],
         odom_base: np.ndarray | None = None,
     ) -> VOResult:
         """Track one rectified stereo pair (8-bit grey, the CameraInfo size).
 
+        `right_gray`: the right image, or a function that gives it: it is needed only at the start, for
+        a keyframe or to re-initialise the map, so a caller that decodes it (a compressed stream)
+        saves that on the other frames. An image that is not uint8 of the CameraInfo size raises
+        ValueError before the VO's state changes (the right one only on a frame that needs it).
         `odom_base`: optional 4x4 base_link pose from wheel odometry at this stamp (any fixed world);
         its motion since the previous frame is the motion prior and the fallback when vision fails.
         """
-        for name, img in (("left", left_gray), ("right", right_gray)):
-            if img.shape != (self.cam.height, self.cam.width) or img.dtype != np.uint8:
-                raise ValueError(
-                    f"{name} image must be uint8 {self.cam.height}x{self.cam.width} (from CameraInfo), "
-                    f"got {img.dtype} {img.shape}"
-                )
+        self._check_image("left", left_gray)
+        cache: list[np.ndarray] = []
+
+        def right() -> np.ndarray:
+            if not cache:
+                img = right_gray() if callable(right_gray) else right_gray
+                self._check_image("right", img)
+                cache.append(img)
+            return cache[0]
+
+        prev_odom = self.prev_odom
+        try:
+            return self._process(stamp_ns, left_gray, right, odom_base)
+        except ValueError:
+            self.prev_odom = prev_odom  # the frame is skipped: as if it had not come
+            raise
+
+    def _check_image(self, name: str, img: np.ndarray) -> None:
+        if img.shape != (self.cam.height, self.cam.width) or img.dtype != np.uint8:
+            raise ValueError(
+                f"{name} image must be uint8 {self.cam.height}x{self.cam.width} (from CameraInfo), "
+                f"got {img.dtype} {img.shape}"
+            )
+
+    def _process(self, stamp_ns: int, left_gray: np.ndarray, right: Callable[[], np.ndarray],
+                 odom_base: np.ndarray | None) -> VOResult:
         odom_motion = self._odom_motion(odom_base)
         feats = self.orb.detect(left_gray)
         if self.T_wc is None:
-            return self._initialise(stamp_ns, feats, left_gray, right_gray)
+            return self._initialise(stamp_ns, feats, left_gray, right())
         if odom_motion is not None:
             T_pred = self.T_wc @ odom_motion
         elif self.cfg.constant_velocity:
@@ -140,15 +165,15 @@ class StereoVO:
 
         tr = self.tracker.track(feats, self.map, T_pred, flow_pose)
         if not tr.ok:
-            return self._lost(stamp_ns, feats, left_gray, right_gray, T_pred, tr.n_matches,
+            return self._lost(stamp_ns, feats, left_gray, right(), T_pred, tr.n_matches,
                               flow_estimate(), odom_motion is not None)
+        kf_tracked = len(tr.map_idx) if self.kf_tracked is None else self.kf_tracked
+        reason = self.selector.decide(tr.T_wc, len(tr.map_idx) / max(kf_tracked, 1))
+        right_gray = right() if reason is not None else None  # before the state changes
         self._measured_motion(stamp_ns, tr.T_wc)
         self.T_wc, self.prev_ns = tr.T_wc, stamp_ns
         self.last_measured_ns = stamp_ns
-        if self.kf_tracked is None:
-            self.kf_tracked = len(tr.map_idx)
-        ratio = len(tr.map_idx) / max(self.kf_tracked, 1)
-        reason = self.selector.decide(self.T_wc, ratio)
+        self.kf_tracked = kf_tracked
         is_kf = False
         if reason is not None:
             is_kf = self._add_keyframe(feats, left_gray, right_gray, tr.map_idx, tr.feat_idx)
