@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import rclpy
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
@@ -35,6 +36,11 @@ DONE_TOPIC = "/bag_player/done"
 FRAMES = "frames"  # the arrivals key of the camera input
 _ZERO = QosTime(0, 0)
 # what the per-stage report needs (osiris_ros/run_report.py): every stage's inputs and outputs, odometry
+# The monitor's subscriptions carry no QoS event handlers (rclpy's default one per subscription logs
+# incompatible QoS): each one is an entity of the wait set the Python executor rebuilds on every
+# wake-up, and with ~25 subscriptions that tripled the cost of a spin (2.1 -> 0.7 CPU-ms measured),
+# paid for every message the launcher sees. The nodes keep theirs.
+NO_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
 REPORT_TOPICS = frozenset({ODOMETRY, *STAGE_OUTPUTS.values(),
                            *(t for ts in STAGE_INPUTS.values() for t in ts if t.startswith("/"))})
 
@@ -128,7 +134,8 @@ class PipelineMonitor:
         self.done = False
         self.graph_text: str | None = None
         self._subscribed: dict[str, object] = {}
-        self.node.create_subscription(Empty, DONE_TOPIC, self._on_done, LATCHED_QOS)
+        self.node.create_subscription(Empty, DONE_TOPIC, self._on_done, LATCHED_QOS,
+                                      event_callbacks=NO_EVENTS)
         # recording: every /osiris/* topic; else only what the per-stage report reads (no images the
         # report does not need: less copying and fewer wake-ups in the launcher's own process)
         wanted = TOPICS if record else {t: m for t, m in TOPICS.items() if t in REPORT_TOPICS}
@@ -137,7 +144,7 @@ class PipelineMonitor:
         if frames_topic:  # the camera input: only counted (not recorded), to see what keyframe_node got
             self.node.create_subscription(
                 import_msg_type(frames_type), frames_topic, self._frame_callback(),
-                sensor_qos(reliable=frames_reliable, depth=50), raw=True)
+                sensor_qos(reliable=frames_reliable, depth=50), raw=True, event_callbacks=NO_EVENTS)
         if record:
             self.node.create_timer(1.0, self._discover)
 
@@ -150,7 +157,7 @@ class PipelineMonitor:
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL) if latched else reliable_qos(200)
         self._subscribed[topic] = self.node.create_subscription(
-            cls, topic, self._callback(topic, msgtype), qos, raw=True)
+            cls, topic, self._callback(topic, msgtype), qos, raw=True, event_callbacks=NO_EVENTS)
 
     def _callback(self, topic: str, msgtype: str) -> Callable[[bytes], None]:
         def on_message(cdr: bytes) -> None:
