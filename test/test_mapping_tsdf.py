@@ -270,6 +270,39 @@ def _wall_keyframes(distance: float, every: int) -> list[tuple[np.ndarray, np.nd
     return out
 
 
+def _fence_keyframes(distance: float, gap_every: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The two keyframes of :func:`_wall_keyframes`, the wall seen through a fence 2 m away: only every
+    ``gap_every``-th pixel column sees the wall, the others the fence (as a far planting line is seen
+    through the gaps of the near one)."""
+    out = []
+    for depth, labels, k, T in _wall_keyframes(distance, 1):  # noqa: N806
+        fence = (np.arange(depth.shape[1]) % gap_every) != 0
+        depth[:, fence] = 2.0
+        labels[:, fence] = SOIL
+        out.append((depth, labels, k, T))
+    return out
+
+
+@pytest.mark.parametrize(("fill", "plant_vertices"), [(0.0, 0), (1.0, 600)])
+def test_wall_seen_through_a_fence_is_mapped(fill, plant_vertices) -> None:
+    """A voxel of the wall whose centre ray meets the fence reads the pixel of its footprint that
+    sees the wall (at 5 m the half footprint is 3 px, the gaps 3 px apart); with centre rays only,
+    few voxels are seen by both keyframes and hardly any cube is surface."""
+    config = TsdfConfig(voxel_size=VOXEL, footprint_fill=fill)
+    mapper = Mapper(MapperConfig(tsdf=config, build_paths=False))
+    for stamp, (depth, labels, k, T) in enumerate(_fence_keyframes(5.0, 3)):  # noqa: N806
+        mapper.process(depth, labels, k, T, stamp)
+    on_wall = np.abs(mapper.mesh.vertices[:, 0] - 5.0) < VOXEL
+    plant = on_wall & (mapper.mesh.labels == PLANT)
+    assert plant.sum() >= plant_vertices, f"{plant.sum()} plant vertices on the wall"
+    if not fill:
+        assert plant.sum() < 30, f"{plant.sum()} plant vertices on the wall"
+    assert np.all(mapper.mesh.labels[on_wall] == PLANT)  # the fence's class never reaches the wall
+    one = Mapper(MapperConfig(tsdf=config, build_paths=False))  # one keyframe alone: never surface
+    one.process(*_fence_keyframes(5.0, 3)[0], 0)
+    assert not np.any(np.abs(one.mesh.vertices[:, 0] - 5.0) < VOXEL)
+
+
 @pytest.mark.parametrize(("distance", "every", "fill", "full_weight_depth", "surface"), [
     (6.5, 1, 0.0, 3.0, False),  # the old weights: 2 x 3/6.5 < min_weight, never surface
     (6.5, 1, 0.0, 6.0, True),  # full weight where stereo's expected error is within the truncation

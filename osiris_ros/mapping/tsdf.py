@@ -22,6 +22,12 @@ Weights, so that one bad keyframe does not make surface:
 * a voxel whose centre pixel has no depth (stereo leaves holes in far plants seen through gaps)
   reads the nearest pixel with depth inside its own image footprint (``footprint_fill`` of f s / 2z
   px): the voxel is that wide in the image, so the depth and class it reads are the voxel's own;
+  a voxel whose centre ray meets a nearer surface (hidden at its centre) but whose footprint shows a
+  surface within one voxel of its centre is partly visible, and reads that pixel (of 4 x 4 samples of
+  the footprint, the depth nearest the voxel's): a far planting line is seen through the gaps of the
+  near one in a window that moves ~0.8 m per keyframe, so by its centre ray a far voxel is seen by
+  one keyframe where its footprint is seen by two or more (within the whole truncation band instead,
+  the reads of voxels inside near bushes off their sides thickened the mesh by 0.15-0.2 m);
 * a voxel is surface only once its weight reaches ``min_weight`` (more than one full observation by
   default), which :class:`~osiris_ros.mapping.mesh.BlockMesher` checks at all eight corners of a cube;
 * class votes are weighted by the observation weight, by a tent ``1 - |sdf| / truncation`` (a voxel
@@ -65,8 +71,8 @@ class TsdfConfig:
                                      "keyframe)", lo=0)
     max_weight: float = setting(50.0, "cap of the accumulated weight (the map can still change)", lo=1)
     footprint_fill: float = setting(1.0, "a voxel without depth at its centre pixel reads the nearest depth "
-                                    "within this share of its half footprint, f s / 2z px (0: off)", lo=0,
-                                    hi=1)
+                                    "within this share of its half footprint, f s / 2z px, and one hidden at "
+                                    "its centre a surface there within a voxel of it (0: off)", lo=0, hi=1)
     edge_margin_px: int = setting(3, "px; class votes near depth/class edges are down-weighted", lo=0)
     edge_vote_weight: float = setting(0.1, "vote weight near those edges", lo=0, hi=1)
     depth_edge_ratio: float = setting(0.08, "local depth range / depth that marks a discontinuity", lo=0,
@@ -148,6 +154,39 @@ def _nearest_valid(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     dist, label = cv2.distanceTransformWithLabels((~valid).astype(np.uint8), cv2.DIST_L2, 5,
                                                   labelType=cv2.DIST_LABEL_PIXEL)
     return dist.reshape(-1), np.flatnonzero(valid)[label.reshape(-1) - 1]
+
+
+_SPLIT = (-0.75, -0.25, 0.25, 0.75)
+_FOOTPRINT_SAMPLES = np.array([(a, b) for a in _SPLIT for b in _SPLIT], np.float32)
+"""Where a voxel's footprint is sampled, in half footprints: the centres of a 4 x 4 split of it."""
+
+
+def _unhide(pix: np.ndarray, z: np.ndarray, reach: np.ndarray, u: np.ndarray, v: np.ndarray,
+            z_img: np.ndarray, trunc: np.float32, band: np.float32) -> None:
+    """Voxels whose centre ray meets a surface in front of their truncation band (hidden at the
+    centre) but whose footprint (``reach`` px half-width) shows a surface within ``band`` of their
+    depth read that pixel instead (the one whose depth is nearest the voxel's): ``pix`` is changed
+    in place."""
+    d = z_img.reshape(-1)[pix]
+    k = np.flatnonzero((d > 0) & (d - z < -trunc) & (reach >= 1.0))
+    if not len(k):
+        return
+    h, w = z_img.shape
+    flat = z_img.reshape(-1)
+    rk, zk, uk, vk = reach[k], z[k], u[k], v[k]
+    best = np.full(len(k), np.inf, np.float32)
+    best_pix = pix[k].copy()
+    for a, b in _FOOTPRINT_SAMPLES:
+        uu = np.clip(np.rint(uk + a * rk).astype(np.int64), 0, w - 1)
+        vv = np.clip(np.rint(vk + b * rk).astype(np.int64), 0, h - 1)
+        p = vv * w + uu
+        dd = flat[p]
+        err = np.where(dd > 0, np.abs(dd - zk), np.inf)
+        better = err < best
+        best[better] = err[better]
+        best_pix[better] = p[better]
+    ok = best <= band
+    pix[k[ok]] = best_pix[ok]
 
 
 class SemanticTsdf:
@@ -307,15 +346,16 @@ class SemanticTsdf:
         ok = in_front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
         idx = np.flatnonzero(ok)
         pix = v[idx] * w + u[idx]
+        trunc = np.float32(c.truncation)
         if source is not None:  # a voxel without depth at its centre pixel reads its footprint's nearest
             dist, nearest = source
             reach = np.float32(0.5 * c.footprint_fill * K[0, 0] * c.voxel_size) / z[idx]
             gap = dist[pix]
             fill = (gap > 0) & (gap <= reach)  # (a pixel with depth is its own nearest)
             pix[fill] = nearest[pix[fill]]
+            _unhide(pix, z[idx], reach, u[idx], v[idx], z_img, trunc, np.float32(c.voxel_size))
         d = z_img.reshape(-1)[pix]
         sdf = d - z[idx]
-        trunc = np.float32(c.truncation)
         use = (d > 0) & (sdf >= -trunc)
         idx, pix, sdf = idx[use], pix[use], sdf[use]
         obs_w = w_pix.reshape(-1)[pix]
