@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
 """Generate a synthetic ZED 2i farm run: OUT/bag (rosbag2), OUT/ground_truth.json, OUT/farm.
 
-Deterministic for a seed; does nothing if OUT already holds a complete run for the same arguments.
+Deterministic for a seed; does nothing if OUT already holds a complete run for the same arguments,
+regenerates it if the arguments changed, and refuses (exit 2) to replace a run of another farm profile
+without --force.
 Example: scripts/make_farm_bag.py --profile config/farms/demo.yaml --out /tmp/demo --compressed
 """
 
@@ -11,7 +13,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from osiris_ros.sim.dataset import make_farm_bag
+from osiris_ros.sim.dataset import ExistingRunError, make_farm_bag
 
 
 def main() -> int:
@@ -25,16 +27,20 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=None, help="seconds of drive (default: the profile's)")
     ap.add_argument("--force", action="store_true", help="regenerate even if OUT is complete")
     a = ap.parse_args()
-    make_farm_bag(
-        a.profile,
-        a.out,
-        seed=a.seed,
-        compressed=a.compressed,
-        storage=a.storage,
-        resolution=a.resolution,
-        duration=a.duration,
-        force=a.force,
-    )
+    try:
+        make_farm_bag(
+            a.profile,
+            a.out,
+            seed=a.seed,
+            compressed=a.compressed,
+            storage=a.storage,
+            resolution=a.resolution,
+            duration=a.duration,
+            force=a.force,
+        )
+    except ExistingRunError as e:
+        print(f"make_farm_bag: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -84,7 +84,9 @@ def make_demo_data(profile: str, data: Path) -> None:
     """Run scripts/make_farm_bag.py (it returns at once when ``data`` is complete)."""
     cmd = [sys.executable, str(ROOT / "scripts" / "make_farm_bag.py"), "--profile", profile,
            "--out", str(data), "--compressed"]
-    subprocess.run(cmd, check=True)
+    status = subprocess.run(cmd).returncode
+    if status:
+        raise SystemExit(status)  # make_farm_bag said why
 
 
 def main(argv: list[str] | None = None) -> int:

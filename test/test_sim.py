@@ -17,7 +17,7 @@ from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig
 from osiris_ros.semantics import PRODUCE_IDS, TRAVERSABLE_IDS
 from osiris_ros.sim.bag_writer import COMPRESSED_FORMAT
 from osiris_ros.sim.camera import HD720_INTRINSICS, StereoCamera, read_hd720_intrinsics
-from osiris_ros.sim.dataset import make_farm_bag
+from osiris_ros.sim.dataset import ExistingRunError, make_farm_bag
 from osiris_ros.sim.farm import generate_farm, load_farm, load_trajectory
 from osiris_ros.sim.profile import SectionProfile, load_profile, profile_from_dict
 from osiris_ros.sim.renderer import StereoRenderer, render_ground_truth
@@ -191,6 +191,10 @@ def test_bag_sqlite3_raw_images(tmp_path):
         DEMO_PROFILE, tmp_path / "run", storage="sqlite3", compressed=False, duration=0.2, log=lambda *_: None
     )
     assert (again.root / "manifest.json").stat().st_mtime_ns == mtime
+    # another farm profile into the same directory is refused, naming both, and the run is kept
+    with pytest.raises(ExistingRunError, match=r"a run of the farm profile 'demo'.*'vineyard'.*--force"):
+        make_farm_bag(DEMO_PROFILE.parent / "vineyard.yaml", tmp_path / "run", log=lambda *_: None)
+    assert (run.root / "manifest.json").stat().st_mtime_ns == mtime and list(run.bag.glob("*.db3"))
 
 
 def test_ground_truth_json_consistent(small_farm):  # noqa: F811

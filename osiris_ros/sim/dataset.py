@@ -47,6 +47,10 @@ def _dir_size(path: Path) -> int:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
 
 
+class ExistingRunError(ValueError):
+    """OUT already holds a run of another farm profile; it is not overwritten without ``force``."""
+
+
 def make_farm_bag(
     profile_path: str | Path,
     out: str | Path,
@@ -58,7 +62,10 @@ def make_farm_bag(
     force: bool = False,
     log=print,
 ) -> FarmRun:
-    """Generate (or reuse, if OUT holds a complete run for the same arguments) a synthetic farm run."""
+    """Generate (or reuse, if OUT holds a complete run for the same arguments) a synthetic farm run.
+
+    A run of the same profile made with other arguments is regenerated; a run of another profile is not
+    replaced unless ``force`` (:class:`ExistingRunError`): a wrong ``--out`` must not wipe a dataset."""
     profile_path = Path(profile_path)
     profile = load_profile(profile_path)
     seed = profile.seed if seed is None else int(seed)
@@ -77,10 +84,16 @@ def make_farm_bag(
     out = Path(out)
     manifest_path = out / "manifest.json"
     if not force and manifest_path.is_file():
-        old = json.loads(manifest_path.read_text())
-        if old.get("args") == args and (out / "bag" / "metadata.yaml").is_file():
+        old = json.loads(manifest_path.read_text()).get("args", {})
+        if old == args and (out / "bag" / "metadata.yaml").is_file():
             log(f"{out}: complete run for these arguments exists, not regenerating")
             return FarmRun.at(out)
+        if old.get("profile") not in (None, profile.name):
+            raise ExistingRunError(
+                f"{out} holds a run of the farm profile {old['profile']!r} (seed {old.get('seed')}), not "
+                f"{profile.name!r}: choose another output directory, or pass --force to replace it")
+        changed = sorted(k for k in args if old.get(k) != args[k])
+        log(f"{out}: regenerating, the arguments changed ({', '.join(changed)})")
     for stale in (manifest_path, out / "ground_truth.json"):
         stale.unlink(missing_ok=True)
     for stale in (out / "bag", out / "farm"):
