@@ -36,13 +36,13 @@ DONE_TOPIC = "/bag_player/done"
 FRAMES = "frames"  # the arrivals key of the camera input
 _ZERO = QosTime(0, 0)
 # what the per-stage report needs (osiris_ros/run_report.py): every stage's inputs and outputs, odometry
+REPORT_TOPICS = frozenset({ODOMETRY, *STAGE_OUTPUTS.values(),
+                           *(t for ts in STAGE_INPUTS.values() for t in ts if t.startswith("/"))})
 # The monitor's subscriptions carry no QoS event handlers (rclpy's default one per subscription logs
 # incompatible QoS): each one is an entity of the wait set the Python executor rebuilds on every
 # wake-up, and with ~25 subscriptions that tripled the cost of a spin (2.1 -> 0.7 CPU-ms measured),
 # paid for every message the launcher sees. The nodes keep theirs.
 NO_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
-REPORT_TOPICS = frozenset({ODOMETRY, *STAGE_OUTPUTS.values(),
-                           *(t for ts in STAGE_INPUTS.values() for t in ts if t.startswith("/"))})
 
 
 def _bag_qos(latched: bool) -> Qos:

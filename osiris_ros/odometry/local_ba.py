@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 from osiris_ros.settings import setting
 
 from .stereo import StereoCamera
-from .tracking import LocalMap
+from .tracking import LocalMap, skew
 
 
 @dataclass
@@ -48,14 +48,6 @@ class KeyframeObservations:
     xy: np.ndarray  # (N, 2) left pixels
     sigma: np.ndarray  # (N,) px, octave scale
     u_right: np.ndarray  # (N,) right image column, NaN without a stereo match
-
-
-def _skew(q: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) cross-product matrices [q]x."""
-    S = np.zeros((len(q), 3, 3))
-    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -q[:, 2], q[:, 1], -q[:, 0]
-    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = q[:, 2], -q[:, 1], q[:, 0]
-    return S
 
 
 def _sum_by(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
@@ -190,7 +182,7 @@ class LocalBundleAdjuster:
             A[~stereo, 2] = 0.0
             A *= isg[:, None, None]
             Jx = A @ R_obs  # d(residual)/d(world point)
-            Jp = np.concatenate([-(A @ _skew(pc)), A], axis=2)  # d(residual)/d(pose increment)
+            Jp = np.concatenate([-(A @ skew(pc)), A], axis=2)  # d(residual)/d(pose increment)
             e = np.linalg.norm(r, axis=1)
             w = np.where(e <= c.huber_px, 1.0, c.huber_px / np.maximum(e, 1e-12))  # IRLS Huber weights
             # Normal equations, points eliminated by the Schur complement (block 3x3 per point).

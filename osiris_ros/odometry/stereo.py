@@ -128,12 +128,16 @@ def hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.bitwise_count(np.bitwise_xor(a, b)).sum(axis=-1, dtype=np.int32)
 
 
+NO_CANDIDATE = np.iinfo(np.int32).max
+"""The descriptor distance of a missing candidate (larger than any Hamming distance)."""
+
+
 def best_two(group: np.ndarray, dist: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per group: position (in the pair arrays) of the best pair, its distance, second-best distance.
 
-    Groups without a candidate get position -1; groups with one candidate get second = large.
+    Groups without a candidate get position -1; groups with one candidate get second = NO_CANDIDATE.
     """
-    big = np.iinfo(np.int32).max
+    big = NO_CANDIDATE
     best_pos = np.full(n_groups, -1, np.int64)
     best_d = np.full(n_groups, big, np.int64)
     second_d = np.full(n_groups, big, np.int64)

@@ -22,9 +22,7 @@ from scipy.spatial.transform import Rotation
 from osiris_ros.settings import setting
 
 from .features import Features
-from .stereo import StereoCamera, hamming
-
-_FAR = np.iinfo(np.int32).max  # the distance of a missing candidate (as best_two's "none")
+from .stereo import NO_CANDIDATE, StereoCamera, hamming
 
 
 @dataclass
@@ -42,11 +40,11 @@ class TrackingConfig:
 
 def best_two_rows(dist: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per row of a (N, k) distance table: column of the smallest (the first of equal ones), that
-    distance and the second smallest (ties count twice; one column: the second is _FAR)."""
+    distance and the second smallest (ties count twice; one column: the second is NO_CANDIDATE)."""
     n, k = dist.shape
     col = np.argmin(dist, axis=1) if k else np.zeros(n, np.int64)
-    best = dist[np.arange(n), col] if k else np.full(n, _FAR, np.int64)
-    second = np.partition(dist, 1, axis=1)[:, 1] if k > 1 else np.full(n, _FAR, np.int64)
+    best = dist[np.arange(n), col] if k else np.full(n, NO_CANDIDATE, np.int64)
+    second = np.partition(dist, 1, axis=1)[:, 1] if k > 1 else np.full(n, NO_CANDIDATE, np.int64)
     return col, best, second
 
 
@@ -88,10 +86,18 @@ def invert(T: np.ndarray) -> np.ndarray:
     return Ti
 
 
+def skew(q: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) cross-product matrices [q]x of (N, 3) vectors."""
+    S = np.zeros((len(q), 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -q[:, 2], q[:, 1], -q[:, 0]
+    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = q[:, 2], -q[:, 1], q[:, 0]
+    return S
+
+
 def _se3_v(w: np.ndarray) -> np.ndarray:
     """SE(3)'s left Jacobian V(w) of a rotation vector: exp((w, v)) has translation V(w) v."""
     th = float(np.linalg.norm(w))
-    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    K = skew(w[None])[0]
     if th < 1e-9:
         return np.eye(3) + 0.5 * K
     return np.eye(3) + (1 - np.cos(th)) / th**2 * K + (th - np.sin(th)) / th**3 * (K @ K)
@@ -235,10 +241,10 @@ class Tracker:
         valid = nn < len(feats)
         # descriptor distances as a (map point, candidate) table; missing candidates are "far"
         rows = np.broadcast_to(front[:, None], nn.shape)[valid]
-        dist = np.full(nn.shape, _FAR, np.int64)
+        dist = np.full(nn.shape, NO_CANDIDATE, np.int64)
         dist[valid] = hamming(local_map.desc[rows], feats.desc[nn[valid]])
         col, best_d, second_d = best_two_rows(dist)
-        good = (best_d < _FAR) & (best_d <= c.max_hamming) & (best_d < c.ratio * second_d)
+        good = (best_d < NO_CANDIDATE) & (best_d <= c.max_hamming) & (best_d < c.ratio * second_d)
         m_idx = front[good]
         f_idx = nn[np.flatnonzero(good), col[good]]
         return self._unique(m_idx, f_idx, best_d[good])
