@@ -218,6 +218,11 @@ def spacing_grid(*medians: float, points: int = 64) -> np.ndarray:
     return np.geomspace(max(lo, 1e-3), max(hi, 2e-3), points)
 
 
+def rel_change(a: float, b: float) -> float:
+    """The change from ``a`` to ``b`` relative to their mean."""
+    return abs(a - b) / max(0.5 * (a + b), 1e-9)
+
+
 def spacings_differ(t1: np.ndarray, t2: np.ndarray, sigma: float, change: float, sigmas: float = 3.0,
                     tests: int = 1) -> bool:
     """Whether two planting lines (plant coordinates ``t1``, ``t2`` along each) have in-row spacings
@@ -229,12 +234,12 @@ def spacings_differ(t1: np.ndarray, t2: np.ndarray, sigma: float, change: float,
     Lines whose median steps differ by less than ``change`` do not differ (as when the median steps
     were compared; the likelihoods are then not computed)."""
     m1, m2 = (float(np.median(np.diff(np.sort(t)))) if len(t) > 2 else 0.0 for t in (t1, t2))
-    if m1 <= 0 or m2 <= 0 or abs(m1 - m2) / (0.5 * (m1 + m2)) <= change:
+    if m1 <= 0 or m2 <= 0 or rel_change(m1, m2) <= change:
         return False
     grid = spacing_grid(m1, m2, points=96)
     l1, l2 = spacing_likelihood(t1, sigma, grid), spacing_likelihood(t2, sigma, grid)
     s1, s2 = grid[int(np.argmax(l1))], grid[int(np.argmax(l2))]
-    if abs(s1 - s2) / (0.5 * (s1 + s2)) <= change:
+    if rel_change(s1, s2) <= change:
         return False
     return bool(2.0 * (l1.max() + l2.max() - np.max(l1 + l2)) > bound_sigmas(sigmas, tests) ** 2)
 

@@ -25,7 +25,7 @@ from scipy.spatial import ConvexHull, QhullError
 from .geometry import angle_between
 from .lines import PlantingLine
 from .rows import Row
-from .scale import bound_sigmas, spacings_differ
+from .scale import bound_sigmas, rel_change, spacings_differ
 
 
 @dataclass
@@ -51,10 +51,6 @@ class Section:
     crop: str | None
     polygon: np.ndarray
     """(K, 2) convex hull of the section's line end points (counter-clockwise)."""
-
-
-def _rel_change(a: float, b: float) -> float:
-    return abs(a - b) / max(0.5 * (a + b), 1e-9)
 
 
 def find_sections(lines: list[PlantingLine], rows: list[Row], line_crops: list[str | None] | None = None,
@@ -120,7 +116,7 @@ class _Spacings:
         la, lb = self.lines[a], self.lines[b]
         if self.points is None:  # the median steps
             s1, s2 = la.plant_spacing, lb.plant_spacing
-            return bool(s1 > 0 and s2 > 0 and _rel_change(s1, s2) > change)
+            return bool(s1 > 0 and s2 > 0 and rel_change(s1, s2) > change)
         key = (min(a, b), max(a, b))
         if key not in self.cache:
             self.cache[key] = spacings_differ(self.points[la.plants, :2] @ la.direction,
@@ -152,7 +148,7 @@ def _compatible(r1: Row, r2: Row, shared: int, lines, crops, tol, cfg: SectionCo
         return False
     other1 = [k for k in r1.line_index if k != shared][0]
     other2 = [k for k in r2.line_index if k != shared][0]
-    if _rel_change(r1.width, r2.width) > cfg.spacing_change and \
+    if rel_change(r1.width, r2.width) > cfg.spacing_change and \
             spacing.widths_differ(r1.width - r2.width, shared, other1, other2):
         return False
     if min(len(lines[other1].plants), len(lines[other2].plants)) < cfg.spacing_min_plants:
