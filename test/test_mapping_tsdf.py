@@ -322,3 +322,56 @@ def test_far_sparse_surface_seen_twice_is_mapped(distance, every, fill, full_wei
     one = Mapper(MapperConfig(tsdf=config, build_paths=False))  # one keyframe alone: never surface
     one.process(*_wall_keyframes(distance, every)[0], 0)
     assert len(one.mesh) == 0
+
+
+def test_window_labels_by_the_region_table_equal_the_hash_lookups(mapped) -> None:
+    mapper, _ = mapped
+    position = camera_pose(1.2)[:3, 3]
+    window = mapper.occupancy_window(position)
+    cells = np.argwhere(window.occupied)
+    assert len(cells) > 100
+    origin = np.rint(window.origin / VOXEL).astype(np.int64)
+    by_hash = mapper.tsdf.labels_at(cells + origin)
+    np.testing.assert_array_equal(window.labels[tuple(cells.T)], by_hash)
+    assert set(np.unique(by_hash)) >= {SOIL, PLANT}
+    # cells of blocks that are not allocated read 0, as labels_at does
+    outside = np.array([[10**4, 0, 0], [0, 10**3, 5]])
+    np.testing.assert_array_equal(mapper.tsdf.region_labels(origin, outside), [0, 0])
+    np.testing.assert_array_equal(mapper.tsdf.labels_at(outside + origin), [0, 0])
+
+
+def test_index_in_sorted_matches_a_binary_search() -> None:
+    from osiris_ros.mapping.mesh import index_in_sorted
+
+    rng = np.random.default_rng(3)
+    for table in (np.unique(rng.integers(1000, 3000, 800)).astype(np.uint32),  # dense: the table
+                  np.unique(rng.integers(0, 2**31, 500)).astype(np.uint32)):  # sparse: the search
+        ids = rng.choice(table, 2000)
+        got = index_in_sorted(table, ids)
+        np.testing.assert_array_equal(got, np.searchsorted(table, ids))
+        np.testing.assert_array_equal(table[got], ids)
+
+
+def test_observation_weights_fall_with_depth_and_drop_bad_pixels() -> None:
+    from osiris_ros.mapping.tsdf import observation_weights
+
+    c = TsdfConfig()
+    depth = np.full((20, 20), 3.0, np.float32)
+    depth[:, 10:] = 12.0 * 0.5  # 6 m: still full weight
+    depth[0, 0], depth[0, 1], depth[0, 2], depth[0, 3] = np.nan, np.inf, 0.1, 9.0  # unusable
+    depth[19, 19] = 7.5
+    labels = np.full((20, 20), SOIL, np.uint8)
+    w, vote = observation_weights(depth, labels, c)
+    assert w.dtype == vote.dtype == np.float32
+    np.testing.assert_array_equal(w[0, :4], 0.0)
+    assert w[5, 5] == 1.0 and w[5, 15] == 1.0
+    assert w[19, 19] == pytest.approx(6.0 / 7.5)
+    # the depth jump at column 10 (3 m -> 6 m) down-weights votes within edge_margin_px of it
+    assert vote[10, 10 - c.edge_margin_px - 1] == 1.0
+    assert vote[10, 10] == pytest.approx(c.edge_vote_weight)
+    assert vote[10, 9] == pytest.approx(c.edge_vote_weight)
+    w2, _ = observation_weights(depth, labels, TsdfConfig(weight_exponent=2.0))
+    assert w2[19, 19] == pytest.approx((6.0 / 7.5) ** 2)
+    w0, _ = observation_weights(depth, labels, TsdfConfig(weight_exponent=0.0))
+    np.testing.assert_array_equal(w0[0, :4], 0.0)
+    assert w0[19, 19] == 1.0

@@ -223,3 +223,22 @@ def test_no_edge_squeezes_between_a_lines_last_bush_and_its_end_post():
     assert not segment_clear(e, *across, config.edge_min_clearance)
     assert segment_clear(e, *beside, config.edge_min_clearance)
     assert config.edge_min_clearance >= config.gvd.min_clearance
+
+
+def test_distance_transform_equals_scipys() -> None:
+    from scipy import ndimage
+
+    from osiris_ros.mapping.esdf import distance_transform
+
+    rng = np.random.default_rng(7)
+    for fill in (0.02, 0.3, 0.9, 0.999):
+        mask = rng.random((63, 41)) < fill
+        mask[rng.integers(63), rng.integers(41)] = False
+        got = distance_transform(mask)
+        assert got.dtype == np.float64
+        np.testing.assert_array_equal(got, ndimage.distance_transform_edt(mask))
+    mask = np.zeros((9, 9), bool)
+    mask[1:8, 1:8] = True
+    assert distance_transform(mask)[4, 4] == 4.0 and distance_transform(mask)[1, 1] == 1.0
+    np.testing.assert_array_equal(distance_transform(np.ones((5, 5), bool)),
+                                  ndimage.distance_transform_edt(np.ones((5, 5), bool)))

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 from scipy import ndimage
 
@@ -166,6 +167,19 @@ class Esdf:
         return out
 
 
+def distance_transform(mask: np.ndarray) -> np.ndarray:
+    """Exact Euclidean distance [cells] of each True cell of a 2D bool ``mask`` to the nearest False
+    one, the same float64 values as ``scipy.ndimage.distance_transform_edt(mask)``, 3x faster: OpenCV's
+    exact transform (float32) gives each cell's integer squared distance, whose float64 square root is
+    scipy's value."""
+    mask = np.asarray(mask, dtype=bool)
+    if mask.all() or mask.ndim != 2:  # no False cell: scipy's own (degenerate) answer
+        return ndimage.distance_transform_edt(mask)
+    d = cv2.distanceTransform(np.ascontiguousarray(mask).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    d = d.astype(np.float64)
+    return np.sqrt(np.rint(d * d))
+
+
 def _class_lut(ids) -> np.ndarray:
     """bool lookup table over uint8 class ids (faster than np.isin on a voxel grid)."""
     lut = np.zeros(256, dtype=bool)
@@ -286,6 +300,6 @@ def _ground_seen(occ: np.ndarray, observed: np.ndarray, ground_z: np.ndarray, co
         seen |= ((occ[:, :, k0:k1] | observed[:, :, k0:k1]) & near).any(axis=2)
     r = config.ground_gap / (2 * vs)
     if r > 0 and seen.any() and not seen.all():
-        grown = ndimage.distance_transform_edt(~seen) <= r
-        seen = ndimage.distance_transform_edt(grown) > r  # closing: dilate, then erode by r
+        grown = distance_transform(~seen) <= r
+        seen = distance_transform(grown) > r  # closing: dilate, then erode by r
     return seen

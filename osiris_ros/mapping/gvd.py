@@ -67,11 +67,12 @@ class Gvd:
 
 
 def _distinct(cell: np.ndarray, pa: np.ndarray, pb: np.ndarray, config: GvdConfig) -> np.ndarray:
-    """Whether obstacle cells ``pa`` and ``pb`` (N, 2) are distinct basis points of ``cell`` (N, 2)."""
-    far = np.abs(pa - pb).sum(axis=1) > config.parent_l1_separation
+    """Whether obstacle cells ``pa`` and ``pb`` (..., 2) are distinct basis points of ``cell`` (..., 2)
+    (arrays that broadcast against each other)."""
+    far = np.abs(pa - pb).sum(axis=-1) > config.parent_l1_separation
     va, vb = (pa - cell).astype(np.float64), (pb - cell).astype(np.float64)
-    na, nb = np.linalg.norm(va, axis=1), np.linalg.norm(vb, axis=1)
-    cos = (va * vb).sum(axis=1) / np.maximum(na * nb, 1e-12)
+    na, nb = np.linalg.norm(va, axis=-1), np.linalg.norm(vb, axis=-1)
+    cos = (va * vb).sum(axis=-1) / np.maximum(na * nb, 1e-12)
     return far & (cos <= math.cos(math.radians(config.min_separation_angle_deg)))
 
 
@@ -129,13 +130,9 @@ def count_basis(esdf: Esdf, cells: np.ndarray, config: GvdConfig) -> np.ndarray:
     nbc = np.where(valid[..., None], nb, 0)
     par = esdf.nearest[nbc[..., 0], nbc[..., 1]].astype(np.int64)
     valid &= par[..., 0] >= 0
+    # neighbour k is a new basis point unless it is not distinct from an earlier one that was
+    distinct = _distinct(cells[:, None, None, :], par[:, :, None, :], par[:, None, :, :], config)  # (N, 9, 9)
     rep = np.zeros((n, 9), dtype=bool)
     for k in range(9):
-        new = valid[:, k].copy()
-        for j in range(k):
-            check = new & rep[:, j]
-            if check.any():
-                idx = np.flatnonzero(check)
-                new[idx] &= _distinct(cells[idx], par[idx, k], par[idx, j], config)
-        rep[:, k] = new
+        rep[:, k] = valid[:, k] & ~(rep[:, :k] & ~distinct[:, k, :k]).any(axis=1)
     return rep.sum(axis=1).astype(np.uint8)

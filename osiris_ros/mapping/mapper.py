@@ -184,7 +184,7 @@ class Mapper:
         occupied = observed & (weight >= c.min_weight) & (np.abs(tsdf) * c.truncation < 0.5 * c.voxel_size)
         labels = np.zeros(occupied.shape, np.uint8)
         cells = np.argwhere(occupied)
-        labels[tuple(cells.T)] = self.tsdf.labels_at(cells + origin_idx)
+        labels[tuple(cells.T)] = self.tsdf.region_labels(origin_idx, cells)
         return OccupancyWindow(
             origin=origin_idx.astype(np.float64) * c.voxel_size,
             voxel_size=float(c.voxel_size),

@@ -26,7 +26,7 @@ import numpy as np
 import open3d as o3d
 from skimage.measure import marching_cubes
 
-from osiris_ros.mapping.tsdf import SemanticTsdf, pack_block_keys, unpack_block_keys
+from osiris_ros.mapping.tsdf import SemanticTsdf, majority, pack_block_keys, unpack_block_keys
 
 EDGE_KEY_BITS = 20  # per axis, signed voxel index: +-52 km at 0.1 m
 
@@ -336,10 +336,23 @@ class BlockMesher:
                  np.zeros((0, 3)), np.zeros(0, np.uint8), np.zeros((0, 3), np.int32))
         origin, tsdf, weight = self.tsdf.dense_region(blocks.min(axis=0), blocks.max(axis=0) + 1)
         valid = weight >= c.min_weight
-        if not valid.any() or not (tsdf[valid].min() < 0 < tsdf[valid].max()):
+        # a cube is meshed only when all eight corners are observed enough (lower corner (i, j, k))
+        ok = valid[:-1] & valid[1:]
+        ok = ok[:, :-1] & ok[:, 1:]
+        ok = ok[:, :, :-1] & ok[:, :, 1:]
+        # ... and owned by one of ``blocks`` (the region is their bounding box plus one block)
+        lo = blocks.min(axis=0)
+        owned = np.zeros(tuple(blocks.max(axis=0) - lo + 2), bool)
+        owned[tuple((blocks - lo).T)] = True
+        ok &= owned[np.ix_(*(np.arange(n) // r for n in ok.shape))]
+        if not ok.any() or not (tsdf[valid].min() < 0 < tsdf[valid].max()):
             return empty
+        # scikit-image marches the cube of lower corner (i, j, k) where mask[i + 1, j + 1, k + 1]:
+        # only those cubes, so no time goes into triangles that would be dropped below
+        mask = np.zeros(valid.shape, bool)
+        mask[1:, 1:, 1:] = ok
         try:
-            verts, faces, _, _ = marching_cubes(tsdf, 0.0, mask=valid, method="lorensen",
+            verts, faces, _, _ = marching_cubes(tsdf, 0.0, mask=mask, method="lorensen",
                                                 gradient_direction="ascent", allow_degenerate=False)
         except (ValueError, RuntimeError):  # no surface crossing inside the mask
             return empty
@@ -347,13 +360,6 @@ class BlockMesher:
             return empty
         faces = faces.astype(np.int64)
         cube = np.floor(verts[faces].mean(axis=1)).astype(np.int64)
-        # a cube is meshed only when all eight corners are observed enough (scikit-image's mask
-        # is not that test)
-        ok = np.ones(tuple(np.array(valid.shape) - 1), bool)
-        for dx in (0, 1):
-            for dy in (0, 1):
-                for dz in (0, 1):
-                    ok &= valid[dx:dx + ok.shape[0], dy:dy + ok.shape[1], dz:dz + ok.shape[2]]
         cube = np.minimum(cube, np.array(ok.shape) - 1)
         cube_ok = ok[tuple(cube.T)]
         owner = pack_block_keys(np.floor_divide(cube + origin, r))
@@ -370,7 +376,7 @@ class BlockMesher:
         # label: the class votes of the edge's two voxels, each weighted by its nearness
         _, _, both, _ = self.tsdf.voxel_values(np.concatenate([lower, upper]))  # one lookup
         votes = both[: len(lower)] * (1.0 - t)[:, None] + both[len(lower):] * t[:, None]
-        labels = np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), 0).astype(np.uint8)
+        labels = majority(votes)
         ids = self.ids.ids_of(edge_keys(lower, axis))
         return ids[faces], owner, ids, world, labels, np.floor_divide(lower, r).astype(np.int32)
 
@@ -392,8 +398,20 @@ class BlockMesher:
 
     def mesh(self) -> Mesh:
         """The active mesh (vertices sorted by id)."""
-        tris = np.searchsorted(self.v_ids, self.tri_ids).astype(np.int64)
+        tris = index_in_sorted(self.v_ids, self.tri_ids)
         return Mesh(self.v_pos, tris.reshape(-1, 3), self.v_lab, self.v_ids, self.v_blk)
+
+
+def index_in_sorted(table: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """Positions (int64, shape of ``ids``) of ``ids`` in ``table``, sorted unique integers holding every
+    one of them: by a dense table over the span of ``table`` when that is small (serial ids of an
+    active region are nearly contiguous), else by binary search."""
+    if len(table) and int(table[-1]) - int(table[0]) < 4 * len(table) + 1024:
+        lo = int(table[0])
+        where = np.empty(int(table[-1]) - lo + 1, np.int64)
+        where[table.astype(np.int64) - lo] = np.arange(len(table))
+        return where[ids.astype(np.int64) - lo]
+    return np.searchsorted(table, ids).astype(np.int64)
 
 
 def save_ply(mesh: Mesh, path: str | Path) -> Path:

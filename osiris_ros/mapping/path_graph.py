@@ -46,7 +46,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from skimage.morphology import skeletonize
 
-from osiris_ros.mapping.esdf import Esdf
+from osiris_ros.mapping.esdf import Esdf, distance_transform
 from osiris_ros.mapping.gvd import Gvd, GvdConfig, count_basis
 from osiris_ros.settings import setting
 
@@ -536,7 +536,7 @@ class PathGraph:
         grow = int(math.ceil(self.config.stitch_radius / esdf.voxel_size))
         if not changed.any():
             return changed
-        return ndimage.distance_transform_edt(~changed) <= grow
+        return distance_transform(~changed) <= grow
 
     def _restitch(self, frozen: set[int], window_ids: list[int], esdf: Esdf) -> None:
         """Join each frozen place without an edge to ``window_ids`` to the nearest of them within

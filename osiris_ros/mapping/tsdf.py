@@ -42,6 +42,7 @@ bounded by the active region however long the run.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -126,67 +127,87 @@ def observation_weights(depth: np.ndarray, labels: np.ndarray,
                         config: TsdfConfig) -> tuple[np.ndarray, np.ndarray]:
     """Per-pixel (fusion weight, class-vote weight), both 0 where the depth is not usable."""
     c = config
-    z = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
-    valid = (z >= max(c.min_depth, 1e-6)) & (z <= c.max_depth)
-    falloff = np.minimum(1.0, (c.full_weight_depth / np.maximum(z, 1e-6)) ** c.weight_exponent)
-    w = np.where(valid, falloff, 0.0).astype(np.float32)
-    vote = w.copy()
-    if c.edge_margin_px > 0 and c.edge_vote_weight < 1:
-        k = 2 * c.edge_margin_px + 1
-        kernel = np.ones((k, k), np.uint8)
-        # depth discontinuity: the local depth range exceeds depth_edge_ratio of the depth
-        far = np.where(valid, z, 0).astype(np.float32)
-        near = np.where(valid, z, np.float32(1e9)).astype(np.float32)
-        zmax = cv2.dilate(far, kernel)
-        zmin = cv2.erode(near, kernel)
-        depth_edge = (zmax - zmin) > c.depth_edge_ratio * np.maximum(z, c.min_depth)
-        lab = np.asarray(labels, np.uint8)
-        class_edge = cv2.dilate(lab, kernel) != cv2.erode(lab, kernel)
-        vote[(depth_edge | class_edge) & valid] *= np.float32(c.edge_vote_weight)
-    return w, vote
+    z = np.asarray(depth, np.float32)
+    valid = (z >= max(c.min_depth, 1e-6)) & (z <= c.max_depth)  # False for NaN and inf
+    far = np.where(valid, z, np.float32(0.0))  # the usable depth, 0 elsewhere
+    w = np.zeros(z.shape, np.float32)
+    np.divide(np.float32(c.full_weight_depth), far, out=w, where=valid)
+    if c.weight_exponent != 1.0:
+        np.power(w, np.float32(c.weight_exponent), out=w, where=valid)
+    np.minimum(w, np.float32(1.0), out=w)
+    if not (c.edge_margin_px > 0 and c.edge_vote_weight < 1):
+        return w, w.copy()
+    k = 2 * c.edge_margin_px + 1
+    kernel = np.ones((k, k), np.uint8)
+    # depth discontinuity: the local depth range exceeds depth_edge_ratio of the depth
+    zmax = cv2.dilate(far, kernel)
+    zmin = cv2.erode(np.where(valid, z, np.float32(1e9)), kernel)
+    edge = (zmax - zmin) > np.float32(c.depth_edge_ratio) * np.maximum(far, np.float32(c.min_depth))
+    lab = np.asarray(labels, np.uint8)
+    edge |= cv2.dilate(lab, kernel) != cv2.erode(lab, kernel)  # class boundary
+    edge &= valid
+    return w, np.where(edge, w * np.float32(c.edge_vote_weight), w)
 
 
-def _nearest_valid(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per pixel (flat): the distance [px] to the nearest ``valid`` pixel and that pixel's flat index."""
+def majority(votes: np.ndarray) -> np.ndarray:
+    """Class of the largest vote of each row of ``votes`` (N,C) (the first on a tie), 0 without votes."""
+    return np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), 0).astype(np.uint8)
+
+
+def _nearest_valid(valid: np.ndarray) -> tuple[np.ndarray, Callable[[np.ndarray], np.ndarray]]:
+    """Per pixel (flat): the distance [px] to the nearest ``valid`` pixel, and a function from flat
+    pixel indices to the flat index of their nearest valid pixel (only the pixels asked for are
+    mapped: the few a keyframe's voxels fill, not the whole image)."""
     if valid.all() or not valid.any():
-        n = valid.size
-        return np.where(valid.reshape(-1), 0.0, np.inf).astype(np.float32), np.arange(n)
+        return np.where(valid.reshape(-1), 0.0, np.inf).astype(np.float32), lambda pix: pix
     dist, label = cv2.distanceTransformWithLabels((~valid).astype(np.uint8), cv2.DIST_L2, 5,
                                                   labelType=cv2.DIST_LABEL_PIXEL)
-    return dist.reshape(-1), np.flatnonzero(valid)[label.reshape(-1) - 1]
+    label = label.reshape(-1)
+    valid_pixels = np.flatnonzero(valid)
+    return dist.reshape(-1), lambda pix: valid_pixels[label[pix] - 1]
 
 
 _SPLIT = (-0.75, -0.25, 0.25, 0.75)
 _FOOTPRINT_SAMPLES = np.array([(a, b) for a in _SPLIT for b in _SPLIT], np.float32)
 """Where a voxel's footprint is sampled, in half footprints: the centres of a 4 x 4 split of it."""
+_PREFILTER_PX = 8  # half-width of the deepest-depth filter that rules out hidden voxels' footprints
 
 
 def _unhide(pix: np.ndarray, z: np.ndarray, reach: np.ndarray, u: np.ndarray, v: np.ndarray,
             z_img: np.ndarray, trunc: np.float32, band: np.float32) -> None:
     """Voxels whose centre ray meets a surface in front of their truncation band (hidden at the
     centre) but whose footprint (``reach`` px half-width) shows a surface within ``band`` of their
-    depth read that pixel instead (the one whose depth is nearest the voxel's): ``pix`` is changed
-    in place."""
-    d = z_img.reshape(-1)[pix]
-    k = np.flatnonzero((d > 0) & (d - z < -trunc) & (reach >= 1.0))
-    if not len(k):
+    depth read that pixel instead (the one whose depth is nearest the voxel's; the first sample of
+    :data:`_FOOTPRINT_SAMPLES` on a tie): ``pix`` is changed in place. ``u``, ``v``: the voxels'
+    centre pixels (integers)."""
+    flat = z_img.reshape(-1)
+    d = flat[pix]
+    hidden = (d > 0) & (d - z < -trunc) & (reach >= 1.0)
+    if not hidden.any():
         return
     h, w = z_img.shape
-    flat = z_img.reshape(-1)
-    rk, zk, uk, vk = reach[k], z[k], u[k], v[k]
-    best = np.full(len(k), np.inf, np.float32)
-    best_pix = pix[k].copy()
-    for a, b in _FOOTPRINT_SAMPLES:
-        uu = np.clip(np.rint(uk + a * rk).astype(np.int64), 0, w - 1)
-        vv = np.clip(np.rint(vk + b * rk).astype(np.int64), 0, h - 1)
-        p = vv * w + uu
-        dd = flat[p]
-        err = np.where(dd > 0, np.abs(dd - zk), np.inf)
-        better = err < best
-        best[better] = err[better]
-        best_pix[better] = p[better]
-    ok = best <= band
-    pix[k[ok]] = best_pix[ok]
+    # a footprint that fits in the square of _PREFILTER_PX around the centre pixel and whose
+    # deepest depth there is nearer than z - band holds no sample within band: skip it
+    r = _PREFILTER_PX
+    deepest = cv2.dilate(z_img, np.ones((2 * r + 1, 2 * r + 1), np.uint8)).reshape(-1)
+    fits = _FOOTPRINT_SAMPLES.max() * reach <= r  # rint(u + a * reach) stays within u +- r
+    hidden &= ~fits | (deepest[v * w + u] >= z - band)
+    k = np.flatnonzero(hidden)
+    if not len(k):
+        return
+    rk = reach[k, None]
+    uu = np.rint(u[k, None] + _FOOTPRINT_SAMPLES[None, :, 0] * rk).astype(np.int64)
+    vv = np.rint(v[k, None] + _FOOTPRINT_SAMPLES[None, :, 1] * rk).astype(np.int64)
+    np.clip(uu, 0, w - 1, out=uu)
+    np.clip(vv, 0, h - 1, out=vv)
+    p = vv * w + uu  # (K, 16) sample pixels
+    dd = flat[p]
+    err = np.abs(dd - z[k, None])
+    err[dd <= 0] = np.inf
+    j = np.argmin(err, axis=1)
+    rows = np.arange(len(k))
+    ok = err[rows, j] <= band
+    pix[k[ok]] = p[rows[ok], j[ok]]
 
 
 class SemanticTsdf:
@@ -327,9 +348,10 @@ class SemanticTsdf:
 
     def _update_voxels(self, blocks: np.ndarray, buf: np.ndarray, z_img: np.ndarray, w_pix: np.ndarray,
                        vote_pix: np.ndarray, labels: np.ndarray, K: np.ndarray,  # noqa: N803
-                       extrinsic: np.ndarray, source: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+                       extrinsic: np.ndarray, source: tuple[np.ndarray, Callable] | None) -> np.ndarray:
         """The projective update of every voxel of ``buf``; returns which blocks changed. ``source``:
-        (distance [px] to, index of) the nearest pixel with depth, per pixel (:func:`_nearest_valid`)."""
+        (distance [px] to the nearest pixel with depth per pixel, pixel -> that pixel), see
+        :func:`_nearest_valid`."""
         c = self.config
         r3 = c.block_resolution**3
         h, w = z_img.shape
@@ -352,7 +374,7 @@ class SemanticTsdf:
             reach = np.float32(0.5 * c.footprint_fill * K[0, 0] * c.voxel_size) / z[idx]
             gap = dist[pix]
             fill = (gap > 0) & (gap <= reach)  # (a pixel with depth is its own nearest)
-            pix[fill] = nearest[pix[fill]]
+            pix[fill] = nearest(pix[fill])
             _unhide(pix, z[idx], reach, u[idx], v[idx], z_img, trunc, np.float32(c.voxel_size))
         d = z_img.reshape(-1)[pix]
         sdf = d - z[idx]
@@ -375,7 +397,7 @@ class SemanticTsdf:
         near = vote > 0
         if near.any():
             lab = np.asarray(labels).reshape(-1)[pix[near]].astype(np.int64)
-            np.add.at(flat_v, (mem[near], lab), vote[near])
+            flat_v[mem[near], lab] += vote[near]  # each voxel once: no repeated index to accumulate
         # a vote total that keeps growing would freeze the label: scale votes down with the weight cap
         capped = mem[w_new > c.max_weight]
         if len(capped):
@@ -383,7 +405,7 @@ class SemanticTsdf:
             scale = np.minimum(1.0, 2.0 * c.max_weight / np.maximum(total, 1e-12))
             flat_v[capped] *= scale
         changed = np.zeros(len(buf), bool)
-        changed[np.unique(idx // r3)] = True
+        changed[idx // r3] = True
         return changed
 
     # ------------------------------------------------------------------ meshing and window
@@ -428,7 +450,30 @@ class SemanticTsdf:
     def labels_at(self, voxels: np.ndarray) -> np.ndarray:
         """Majority class (uint8, 0 without votes) of global voxel indices (N,3)."""
         _, _, votes, _ = self.voxel_values(voxels)
-        return np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), 0).astype(np.uint8)
+        return majority(votes)
+
+    def region_labels(self, origin: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """:meth:`labels_at` of the voxels ``origin + cells`` (``origin``: the block-aligned voxel index of
+        a :meth:`dense_region`, ``cells`` (N,3) >= 0 its array indices), by a dense table of the region's
+        blocks instead of hash lookups; voxels of unallocated blocks get 0."""
+        r = self.config.block_resolution
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1, 3)
+        if not len(cells):
+            return np.zeros(0, np.uint8)
+        lo = np.asarray(origin, np.int64) // r
+        cell_block = cells // r
+        table = np.full(tuple(cell_block.max(axis=0) + 1), -1, np.int64)
+        blocks, buf = self.active_blocks()
+        b = blocks.astype(np.int64) - lo
+        inside = np.all((b >= 0) & (b < table.shape), axis=1)
+        table[tuple(b[inside].T)] = buf[inside]
+        where = table[tuple(cell_block.T)]
+        local = cells - cell_block * r
+        found = where >= 0
+        out = np.zeros(len(cells), np.uint8)
+        votes = self.arrays()[2]
+        out[found] = majority(votes[where[found], local[found, 2], local[found, 1], local[found, 0]])
+        return out
 
     def dense_window(self, position: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:
         """:meth:`dense_region` of the active blocks within ``radius`` (xy) of ``position``."""
