@@ -375,3 +375,16 @@ def test_observation_weights_fall_with_depth_and_drop_bad_pixels() -> None:
     w0, _ = observation_weights(depth, labels, TsdfConfig(weight_exponent=0.0))
     np.testing.assert_array_equal(w0[0, :4], 0.0)
     assert w0[19, 19] == 1.0
+
+
+def test_isin_ids_matches_numpy() -> None:
+    from osiris_ros.mapping.mesh import isin_ids
+
+    rng = np.random.default_rng(5)
+    for hi in (5000, 2**32 - 1):  # a dense span (the table) and a sparse one (np.isin)
+        a = rng.integers(0, hi, 3000).astype(np.uint32)
+        b = np.concatenate([rng.choice(a, 500), rng.integers(0, hi, 500).astype(np.uint32)])
+        np.testing.assert_array_equal(isin_ids(a, b), np.isin(a, b))
+        assert isin_ids(a, b).sum() >= 400
+    assert isin_ids(np.zeros(0, np.uint32), b).shape == (0,)
+    assert not isin_ids(a, np.zeros(0, np.uint32)).any()

@@ -33,6 +33,7 @@ from osiris_ros.mapping.mesh import (
     MeshArchive,
     SerialIds,
     edge_blocks,
+    isin_ids,
     merge_meshes,
     save_ply,
 )
@@ -140,8 +141,10 @@ class Mapper:
 
     def _changed_vertices(self, mesh: Mesh, archived_ids: np.ndarray) -> VertexBatch:
         """Vertices new, moved or relabelled since the last keyframe, plus vanished ones as unknown."""
-        order = np.argsort(mesh.ids)
-        ids, pts, lab = mesh.ids[order], mesh.vertices[order].astype(np.float32), mesh.labels[order]
+        ids, pts, lab = mesh.ids, mesh.vertices.astype(np.float32), mesh.labels
+        if len(ids) > 1 and not (ids[1:] > ids[:-1]).all():  # the mesher's are sorted already
+            order = np.argsort(ids)
+            ids, pts, lab = ids[order], pts[order], lab[order]
         pos = np.searchsorted(self._prev_ids, ids)
         pos_c = np.minimum(pos, max(len(self._prev_ids) - 1, 0))
         known = (self._prev_ids[pos_c] == ids) if len(self._prev_ids) else np.zeros(len(ids), bool)
@@ -152,7 +155,7 @@ class Mapper:
             moved = step > self.config.vertex_move_threshold
             relabelled = lab[k] != self._prev_labels[pos_c[k]]
             changed[k] = moved | relabelled
-        vanished = ~np.isin(self._prev_ids, ids, assume_unique=True)
+        vanished = ~isin_ids(self._prev_ids, ids)
         vanished &= ~np.isin(self._prev_ids, archived_ids)
         out = VertexBatch(
             np.concatenate([pts[changed], self._prev_points[vanished]]),

@@ -318,13 +318,17 @@ class BlockMesher:
         self._set_vertices(ids, pos, lab, blk)
 
     def _set_vertices(self, ids, pos, lab, blk) -> None:
-        """Insert or overwrite vertex records, then keep only the vertices triangles use."""
-        all_ids = np.concatenate([ids, self.v_ids])  # new records first: np.unique keeps the first
-        uniq, first = np.unique(all_ids, return_index=True)
-        pos = np.concatenate([pos, self.v_pos])[first]
-        lab = np.concatenate([lab, self.v_lab])[first]
-        blk = np.concatenate([blk, self.v_blk])[first]
-        used = np.isin(uniq, self.tri_ids.reshape(-1))
+        """Insert or overwrite vertex records (the first record of an id wins), then keep only the
+        vertices triangles use."""
+        new_ids, first = np.unique(ids, return_index=True)
+        old = ~isin_ids(self.v_ids, new_ids)
+        # two sorted runs: a stable sort merges them
+        order = np.argsort(np.concatenate([new_ids, self.v_ids[old]]), kind="stable")
+        uniq = np.concatenate([new_ids, self.v_ids[old]])[order]
+        pos = np.concatenate([pos[first], self.v_pos[old]])[order]
+        lab = np.concatenate([lab[first], self.v_lab[old]])[order]
+        blk = np.concatenate([blk[first], self.v_blk[old]])[order]
+        used = isin_ids(uniq, self.tri_ids.reshape(-1))
         self.v_ids, self.v_pos, self.v_lab, self.v_blk = uniq[used], pos[used], lab[used], blk[used]
 
     def _march(self, blocks: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -385,7 +389,7 @@ class BlockMesher:
         gone = np.isin(self.tri_owner, pack_block_keys(blocks))
         out = self._as_mesh(self.tri_ids[gone])
         self.tri_ids, self.tri_owner = self.tri_ids[~gone], self.tri_owner[~gone]
-        used = np.isin(self.v_ids, self.tri_ids.reshape(-1))
+        used = isin_ids(self.v_ids, self.tri_ids.reshape(-1))
         self.v_ids, self.v_pos, self.v_lab, self.v_blk = (
             self.v_ids[used], self.v_pos[used], self.v_lab[used], self.v_blk[used])
         return out
@@ -400,6 +404,20 @@ class BlockMesher:
         """The active mesh (vertices sorted by id)."""
         tris = index_in_sorted(self.v_ids, self.tri_ids)
         return Mesh(self.v_pos, tris.reshape(-1, 3), self.v_lab, self.v_ids, self.v_blk)
+
+
+def isin_ids(ids: np.ndarray, among: np.ndarray) -> np.ndarray:
+    """``np.isin(ids, among)`` for non-negative integer ids (vertex ids), by a dense table over their
+    span when that is small, else by ``np.isin``."""
+    if not len(ids) or not len(among):
+        return np.zeros(len(ids), bool)
+    lo = min(int(ids.min()), int(among.min()))
+    span = max(int(ids.max()), int(among.max())) - lo + 1
+    if span >= 4 * (len(ids) + len(among)) + 1024:
+        return np.isin(ids, among)
+    member = np.zeros(span, bool)
+    member[among.astype(np.int64) - lo] = True
+    return member[ids.astype(np.int64) - lo]
 
 
 def index_in_sorted(table: np.ndarray, ids: np.ndarray) -> np.ndarray:
