@@ -198,14 +198,26 @@ class CoralSolution:
 
 def project_simplex_rows(v: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Euclidean projection of each row of ``v`` onto the simplex over its ``valid`` entries
-    (sort-based algorithm of Held et al. / Duchi et al. 2008), vectorised over rows."""
+    (sort-based algorithm of Held et al. / Duchi et al. 2008), vectorised over rows.  The few slots
+    of a row (a point's candidates + the outlier) are sorted by a compare-exchange network over the
+    columns (``s (s - 1) / 2`` elementwise max / min: ~3x faster than ``np.sort`` along rows of 5)."""
     v = np.where(valid, v, _INVALID)
-    s = -np.sort(-v, axis=1)
-    css = np.cumsum(s, axis=1) - 1.0
-    r = np.arange(1, v.shape[1] + 1)
-    cond = s - css / r > 0
-    rho = v.shape[1] - 1 - np.argmax(cond[:, ::-1], axis=1)
-    theta = css[np.arange(len(v)), rho] / (rho + 1)
+    s = v.shape[1]
+    if s > 8:  # a wide label support: the network's s^2 / 2 passes cost more than a sort
+        srt = -np.sort(-v, axis=1)
+        col = [srt[:, k] for k in range(s)]
+    else:
+        col = [np.ascontiguousarray(v[:, k]) for k in range(s)]
+        for i in range(s - 1):  # bubble network: after pass i the i-th largest is in place
+            for k in range(s - 1 - i):
+                col[k], col[k + 1] = np.maximum(col[k], col[k + 1]), np.minimum(col[k], col[k + 1])
+    # theta from the largest k with sorted[k] > (cumsum[k] - 1) / (k + 1) (those k form a prefix)
+    css = col[0] - 1.0
+    theta = css
+    for k in range(1, s):
+        css = css + col[k]
+        t = css / (k + 1)
+        theta = np.where(col[k] > t, t, theta)
     return np.maximum(v - theta[:, None], 0.0)
 
 
@@ -226,18 +238,22 @@ def project_l1_groups(v: np.ndarray, group: np.ndarray, radius: float | np.ndarr
     over = total > rad
     if not np.any(over):
         return v
-    zero = (rad <= 0)[group]
+    # only the groups outside their ball move: the iterations run over their entries alone
+    sel = np.flatnonzero(over[group])
+    gs, av = group[sel], a[sel]
+    active = rad[gs] > 0
     theta = np.zeros(m)
-    active = ~zero
-    for _ in range(v.size + 1):
-        cnt = np.bincount(group, active, minlength=m)
-        ssum = np.bincount(group, np.where(active, a, 0.0), minlength=m)
-        theta = np.where(over, np.maximum((ssum - rad) / np.maximum(cnt, 1), 0.0), 0.0)
-        still = active & (a > theta[group])
+    for _ in range(sel.size + 1):
+        cnt = np.bincount(gs, active, minlength=m)
+        ssum = np.bincount(gs, np.where(active, av, 0.0), minlength=m)
+        theta = np.maximum((ssum - rad) / np.maximum(cnt, 1), 0.0)
+        still = active & (av > theta[gs])
         if np.array_equal(still, active):
             break
         active = still
-    return np.where(zero, 0.0, np.sign(v) * np.maximum(a - theta[group], 0.0))
+    out = v.copy()
+    out[sel] = np.where(rad[gs] <= 0, 0.0, np.sign(v[sel]) * np.maximum(av - theta[gs], 0.0))
+    return out
 
 
 def solve(problem: CoralProblem, config: CoralConfig, u0: np.ndarray | None = None,

@@ -6,6 +6,8 @@ A line is kept in Hessian normal form ``n . p = c`` with a unit normal ``n``; it
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 SUPPORT_SLACK = 1e-4
@@ -69,12 +71,18 @@ def local_distances(points: np.ndarray, lines: np.ndarray, extents: np.ndarray |
 
 def support_extents(points: np.ndarray, lines: np.ndarray, members: list[np.ndarray]) -> np.ndarray:
     """(L, 2) extent along each line's direction of its member points ``members[l]``."""
-    d = direction(lines)
     out = np.zeros((len(lines), 2))
-    for k, idx in enumerate(members):
-        if len(idx):
-            t = points[idx] @ d[k]
-            out[k] = (t.min(), t.max())
+    sizes = np.array([len(idx) for idx in members], dtype=np.int64)
+    has = np.flatnonzero(sizes)
+    if not has.size:
+        return out
+    flat = np.concatenate([np.asarray(members[k], dtype=np.int64) for k in has])
+    owner = np.repeat(has, sizes[has])
+    d = direction(lines)
+    t = points[flat, 0] * d[owner, 0] + points[flat, 1] * d[owner, 1]
+    first = np.r_[0, np.cumsum(sizes[has])[:-1]]
+    out[has, 0] = np.minimum.reduceat(t, first)
+    out[has, 1] = np.maximum.reduceat(t, first)
     return out
 
 
@@ -85,7 +93,10 @@ def support_midpoints(lines: np.ndarray, extents: np.ndarray) -> np.ndarray:
 
 def direction(lines: np.ndarray) -> np.ndarray:
     """Unit directions (L, 2) of normal-form lines."""
-    return np.column_stack([-lines[:, 1], lines[:, 0]])
+    out = np.empty((len(lines), 2))
+    out[:, 0] = -lines[:, 1]
+    out[:, 1] = lines[:, 0]
+    return out
 
 
 def tls_lines(groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -102,10 +113,20 @@ def tls_lines(groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def tls_fit(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Total-least-squares line through ``points`` (M >= 2, (M, 2)): ``(line[3], rms)``
-    (:func:`tls_lines` of one set)."""
-    lines, rms = tls_lines(np.asarray(points)[None])
-    return lines[0], float(rms[0])
+    """Total-least-squares line through ``points`` (M >= 2, (M, 2)): ``(line[3], rms)``, as
+    :func:`tls_lines` of one set, the 2 x 2 eigenproblem in closed form (the major axis of the
+    scatter is at ``atan2(2 s_xy, s_xx - s_yy) / 2``; a few scalar steps instead of a batched eigh,
+    for the many single sets of the line loop)."""
+    p = np.asarray(points, dtype=float)
+    c = p.mean(axis=0)
+    q = p - c
+    x, y = q[:, 0], q[:, 1]
+    theta = 0.5 * math.atan2(2.0 * float(x @ y), float(x @ x) - float(y @ y))
+    nx, ny = -math.sin(theta), math.cos(theta)
+    if ny < 0 or (ny == 0 and nx < 0):  # canonical sign
+        nx, ny = -nx, -ny
+    r = x * nx + y * ny
+    return np.array([nx, ny, nx * float(c[0]) + ny * float(c[1])]), math.sqrt(float(r @ r) / len(p))
 
 
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -77,14 +77,15 @@ def suppress_duplicates(points: np.ndarray, lines: np.ndarray, score: np.ndarray
     inl = sp.csc_matrix(local_distances(points, lines, extents, margin) < band, dtype=np.float32)
     shared = (inl.T @ inl).tocsr()
     support = np.asarray(inl.sum(axis=0)).ravel()
+    ptr, cols, vals = shared.indptr, shared.indices, shared.data  # rows by hand: getrow costs ~0.3 ms
     kept: list[int] = []
     dominated = np.zeros(len(lines))
     for h in np.argsort(-np.asarray(score), kind="stable"):
         if support[h] == 0 or dominated[h] > max_shared * support[h]:
             continue
         kept.append(int(h))
-        row = shared.getrow(h)
-        dominated[row.indices] = np.maximum(dominated[row.indices], row.data)
+        c = cols[ptr[h]:ptr[h + 1]]
+        dominated[c] = np.maximum(dominated[c], vals[ptr[h]:ptr[h + 1]])
     return np.asarray(kept, dtype=np.int64)
 
 

@@ -679,14 +679,23 @@ class _Piece:
 
 
 def _pieces(points: np.ndarray, segments) -> list[_Piece]:
-    out = []
-    for line, idx in segments:
-        d = direction(line[None])[0]
-        t = points[idx] @ d
-        r = points[idx] @ line[:2] - line[2]
-        out.append(_Piece(line, idx, t, float(t.mean()), float(np.sum((t - t.mean()) ** 2)),
-                          float(np.sqrt(np.mean(r * r)))))
-    return out
+    if not segments:
+        return []
+    lines = np.array([ln for ln, _ in segments]).reshape(-1, 3)
+    sizes = np.array([len(i) for _, i in segments], dtype=np.int64)
+    m = len(segments)
+    owner = np.repeat(np.arange(m), sizes)
+    p = points[np.concatenate([np.asarray(i, dtype=np.int64) for _, i in segments])]
+    d = direction(lines)
+    t = p[:, 0] * d[owner, 0] + p[:, 1] * d[owner, 1]
+    r = p[:, 0] * lines[owner, 0] + p[:, 1] * lines[owner, 1] - lines[owner, 2]
+    cnt = np.maximum(sizes, 1)
+    t_mean = np.bincount(owner, t, minlength=m) / cnt
+    s_tt = np.bincount(owner, (t - t_mean[owner]) ** 2, minlength=m)
+    rms = np.sqrt(np.bincount(owner, r * r, minlength=m) / cnt)
+    ts = np.split(t, np.cumsum(sizes)[:-1])
+    return [_Piece(ln, idx, tk, float(mu), float(st), float(rk))
+            for (ln, idx), tk, mu, st, rk in zip(segments, ts, t_mean, s_tt, rms, strict=True)]
 
 
 def _held(n: int, pcs: list[_Piece]) -> np.ndarray:
