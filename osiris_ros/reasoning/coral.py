@@ -238,10 +238,13 @@ def project_l1_groups(v: np.ndarray, group: np.ndarray, radius: float | np.ndarr
     over = total > rad
     if not np.any(over):
         return v
-    # only the groups outside their ball move: the iterations run over their entries alone
-    sel = np.flatnonzero(over[group])
+    out = np.where((rad <= 0)[group], 0.0, v)
+    # only the groups outside a ball of radius > 0 move: the iterations run over their entries alone
+    sel = np.flatnonzero((over & (rad > 0))[group])
+    if not sel.size:
+        return out
     gs, av = group[sel], a[sel]
-    active = rad[gs] > 0
+    active = np.ones(sel.size, dtype=bool)
     theta = np.zeros(m)
     for _ in range(sel.size + 1):
         cnt = np.bincount(gs, active, minlength=m)
@@ -251,8 +254,7 @@ def project_l1_groups(v: np.ndarray, group: np.ndarray, radius: float | np.ndarr
         if np.array_equal(still, active):
             break
         active = still
-    out = v.copy()
-    out[sel] = np.where(rad[gs] <= 0, 0.0, np.sign(v[sel]) * np.maximum(av - theta[gs], 0.0))
+    out[sel] = np.sign(v[sel]) * np.maximum(av - theta[gs], 0.0)
     return out
 
 

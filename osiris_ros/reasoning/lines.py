@@ -619,29 +619,43 @@ def grow_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: LineS
     reach = cfg.gap_spacings * scale.spacing
     m_end = 2 * cfg.min_line_plants
     dirs = direction(lines)
-    for _ in range(passes):
-        free = np.flatnonzero(~taken)
-        if free.size == 0:
-            break
-        pf = points[free]
-        ext = support_extents(points, lines, members)
-        size = np.array([len(m) for m in members])
-        short = size < 2 * m_end
-        d = local_distances(pf, lines, ext, 0.0)
-        d[:, short] = local_distances(pf, lines[short], ext[short], reach)
-        long_ = np.flatnonzero(~short)
-        if long_.size:  # beyond its ends, a long piece reaches along the lines of its end plants
-            d[:, long_] = _end_distances(points, pf, lines[long_], [members[k] for k in long_],
-                                         ext[long_], m_end, reach, d[:, long_])
+    free = np.flatnonzero(~taken)
+    gate_of = scale.tolerance * (np.where(sticky, 1.5, 1.0) if sticky is not None else np.ones(len(points)))
+    # distances of the free plants to every piece; a pass changes only the pieces that grew, so only
+    # their columns are computed again (and the rows of the plants taken go)
+    d = _grow_distances(points, points[free], lines, members, np.arange(len(lines)), m_end, reach) \
+        if free.size else None
+    for _ in range(passes if free.size else 0):
         near = np.argmin(d, axis=1)
-        gate = scale.tolerance * (np.where(sticky[free], 1.5, 1.0) if sticky is not None else 1.0)
-        ok = d[np.arange(len(free)), near] <= gate
+        ok = d[np.arange(len(free)), near] <= gate_of[free]
         if not np.any(ok):
             break
-        for k in np.unique(near[ok]):
+        grown = np.unique(near[ok])
+        for k in grown:
             members[k] = np.r_[members[k], free[ok & (near == k)]]
-        taken[free[ok]] = True
+        free, d = free[~ok], d[~ok]
+        if not free.size:
+            break
+        d[:, grown] = _grow_distances(points, points[free], lines, members, grown, m_end, reach)
     return [(ln, m[np.argsort(points[m] @ dk)]) for ln, m, dk in zip(lines, members, dirs, strict=True)]
+
+
+def _grow_distances(points: np.ndarray, pf: np.ndarray, lines: np.ndarray, members: list[np.ndarray],
+                    cols: np.ndarray, m_end: int, reach: float) -> np.ndarray:
+    """(F, len(cols)) distances of free plants ``pf`` to the pieces ``cols`` (:func:`grow_segments`):
+    within a short piece's support + ``reach``, within a long piece's support, and beyond a long
+    piece's ends to the lines of its end plants."""
+    mem = [members[k] for k in cols]
+    ext = support_extents(points, lines[cols], mem)
+    size = np.array([len(m) for m in mem])
+    short = size < 2 * m_end
+    d = local_distances(pf, lines[cols], ext, 0.0)
+    d[:, short] = local_distances(pf, lines[cols][short], ext[short], reach)
+    long_ = np.flatnonzero(~short)
+    if long_.size:  # beyond its ends, a long piece reaches along the lines of its end plants
+        d[:, long_] = _end_distances(points, pf, lines[cols][long_], [mem[k] for k in long_],
+                                     ext[long_], m_end, reach, d[:, long_])
+    return d
 
 
 def _end_distances(points: np.ndarray, pf: np.ndarray, lines: np.ndarray, members: list[np.ndarray],
