@@ -68,6 +68,8 @@ class NeighbourGraph:
     i: np.ndarray
     j: np.ndarray
     w: np.ndarray
+    nearest: float = 0.0
+    """Median distance from a point to its nearest neighbour (0 for a graph without edges)."""
 
 
 def knn_graph(points: np.ndarray, k: int, tree: cKDTree | None = None) -> NeighbourGraph:
@@ -90,8 +92,9 @@ def knn_graph(points: np.ndarray, k: int, tree: cKDTree | None = None) -> Neighb
     key = lo.astype(np.int64) * n + hi
     _, first = np.unique(key, return_index=True)
     lo, hi, d = lo[first], hi[first], d[first]
-    s = max(float(np.median(dist[:, 0])), 1e-6)
-    return NeighbourGraph(lo.astype(np.int64), hi.astype(np.int64), np.exp(-0.5 * (d / s) ** 2))
+    nearest = float(np.median(dist[:, 0]))
+    s = max(nearest, 1e-6)
+    return NeighbourGraph(lo.astype(np.int64), hi.astype(np.int64), np.exp(-0.5 * (d / s) ** 2), nearest)
 
 
 @dataclass

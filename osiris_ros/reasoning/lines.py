@@ -21,6 +21,7 @@ from .coral import CoralConfig, build_problem, knn_graph, solve
 from .geometry import (
     angle_between,
     as_points2d,
+    canonical,
     direction,
     local_distances,
     support_extents,
@@ -178,8 +179,8 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     tree = cKDTree(pts)  # one tree for the scale, the spacing, the kNN graph and the samples
     scale = call_scale(pts, cfg, previous, rng, tree)
     cc = cfg.scaled_coral(scale.tolerance)
-    spacing = max(float(np.median(tree.query(pts, k=2)[0][:, 1])), 1e-3)
     graph = knn_graph(pts, cc.neighbours, tree)
+    spacing = max(graph.nearest, 1e-3)  # median nearest-neighbour distance
 
     # Hypotheses are straight segments: their support (the span of their plants) grows by at most
     # ``margin`` per round, so that a straight piece of a bending row claims only where it fits.
@@ -200,8 +201,9 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         # already judged clutter in the previous call are not re-sampled), plus a few explorers.
         groups = [np.flatnonzero(labels == i) for i in range(len(seg_lines))]
         seg_ext = support_extents(pts, seg_lines, groups)
-        d_prev = local_distances(pts, seg_lines, seg_ext, margin).min(axis=1)
-        unexplained = np.flatnonzero(~found & (d_prev > cc.outlier_cost))
+        new_pts = np.flatnonzero(~found)
+        d_prev = local_distances(pts[new_pts], seg_lines, seg_ext, margin).min(axis=1)
+        unexplained = new_pts[d_prev > cc.outlier_cost]
         explore = rng.choice(n, size=int(np.ceil(cfg.explore_fraction * n)), replace=False)
         anchors = np.union1d(unexplained, explore)
     else:
@@ -947,26 +949,30 @@ def segments_from_labels(points: np.ndarray, labels: np.ndarray, n_labels: int, 
 
     Returns ``[(line, plant indices ordered along it)]``."""
     tol = scale.tolerance
-    order = np.argsort(labels, kind="stable")
-    sl = labels[order]
-    starts = np.searchsorted(sl, np.arange(n_labels))
-    ends = np.searchsorted(sl, np.arange(n_labels), side="right")
+    # every label's TLS line at once (moments by label), the plants beyond the tolerance dropped, the
+    # lines fitted again on the rest
+    on = np.flatnonzero((labels >= 0) & (labels < n_labels))
+    cnt = np.bincount(labels[on], minlength=n_labels)
+    on = on[cnt[labels[on]] >= cfg.min_line_plants]
+    line = _label_lines(points[on], labels[on], n_labels)
+    lab = labels[on]
+    # A plant is on a planting line only within the line tolerance of its axis (the smoothness
+    # term may pull a stray point next to a line into its label).
+    on = on[np.abs(points[on, 0] * line[lab, 0] + points[on, 1] * line[lab, 1] - line[lab, 2]) <= tol]
+    cnt = np.bincount(labels[on], minlength=n_labels)
+    on = on[cnt[labels[on]] >= cfg.min_line_plants]
+    lab = labels[on]
+    line = _label_lines(points[on], lab, n_labels)
+    d = direction(line)
+    t = points[on, 0] * d[lab, 0] + points[on, 1] * d[lab, 1]
+    srt = np.lexsort((t, lab))
+    on, lab, t = on[srt], lab[srt], t[srt]
+    bounds = np.flatnonzero(np.diff(lab)) + 1
     fitted, steps = [], []
-    for a, b in zip(starts, ends, strict=True):
-        if b - a < cfg.min_line_plants:
-            continue
-        idx = order[a:b]
-        line, _ = tls_fit(points[idx])
-        # A plant is on a planting line only within the line tolerance of its axis (the smoothness
-        # term may pull a stray point next to a line into its label).
-        idx = idx[np.abs(points[idx] @ line[:2] - line[2]) <= tol]
-        if len(idx) < cfg.min_line_plants:
-            continue
-        line, _ = tls_fit(points[idx])
-        t = points[idx] @ direction(line[None])[0]
-        srt = np.argsort(t)
-        fitted.append((line, idx[srt], t[srt]))
-        steps.append(np.diff(t[srt]))
+    for idx, tk in zip(np.split(on, bounds), np.split(t, bounds), strict=True):
+        if idx.size:
+            fitted.append((line[labels[idx[0]]], idx, tk))
+            steps.append(np.diff(tk))
     if steps:
         allsteps = np.concatenate(steps)
         # in-row spacing: median step, ignoring gaps of several spacings
@@ -981,6 +987,19 @@ def segments_from_labels(points: np.ndarray, labels: np.ndarray, n_labels: int, 
             if len(piece) >= cfg.min_line_plants:
                 out.append((tls_fit(points[piece])[0] if len(cuts) else line, piece))
     return out
+
+
+def _label_lines(points: np.ndarray, labels: np.ndarray, n_labels: int) -> np.ndarray:
+    """(n_labels, 3) total-least-squares line of the ``points`` of each label (:func:`tls_fit`, by
+    moments summed per label; a label without points gets a zero row)."""
+    cnt = np.maximum(np.bincount(labels, minlength=n_labels), 1)
+    c = np.column_stack([np.bincount(labels, points[:, k], minlength=n_labels) / cnt for k in (0, 1)])
+    x, y = points[:, 0] - c[labels, 0], points[:, 1] - c[labels, 1]
+    sxy = np.bincount(labels, x * y, minlength=n_labels)
+    diff = np.bincount(labels, x * x, minlength=n_labels) - np.bincount(labels, y * y, minlength=n_labels)
+    theta = 0.5 * np.arctan2(2.0 * sxy, diff)
+    n = np.column_stack([-np.sin(theta), np.cos(theta)])
+    return canonical(np.column_stack([n, np.einsum("ij,ij->i", n, c)]))
 
 
 def _remapped(labels: np.ndarray, remap: np.ndarray) -> np.ndarray:
@@ -1020,8 +1039,8 @@ def _warm_block(points, hyp, ext, margin, lab0, seed, fresh, graph, outlier_cost
     n = len(points)
     seed = seed.copy()
     if fresh.any():
-        d_new = local_distances(points, hyp[fresh], ext[fresh], margin)
-        seed |= (d_new.min(axis=1) < outlier_cost) & (lab0 < 0)
+        off = np.flatnonzero(lab0 < 0)  # only plants on no line become seeds this way
+        seed[off] |= local_distances(points[off], hyp[fresh], ext[fresh], margin).min(axis=1) < outlier_cost
     if not graph.i.size or seed.sum() > 0.3 * n:
         return None
     adj = sp.csr_matrix((np.ones(2 * len(graph.i)), (np.r_[graph.i, graph.j], np.r_[graph.j, graph.i])),
@@ -1048,11 +1067,13 @@ def _changed_points(a: np.ndarray, b: np.ndarray) -> int:
     ``a`` is matched to the label of ``b`` it shares most points with."""
     if len(a) == 0:
         return 0
-    pairs, count = np.unique(np.column_stack([a, b]), axis=0, return_counts=True)
-    best: dict[int, int] = {}
-    for (la, _), c in zip(pairs, count, strict=True):
-        best[int(la)] = max(best.get(int(la), 0), int(c))
-    return int(len(a) - sum(best.values()))
+    a, b = np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
+    lo_b = int(b.min())
+    key, count = np.unique((a - int(a.min())) * (int(b.max()) - lo_b + 1) + (b - lo_b), return_counts=True)
+    # keys sorted by label of a first: the largest count of each label of a
+    la = key // (int(b.max()) - lo_b + 1)
+    first = np.flatnonzero(np.r_[True, la[1:] != la[:-1]])
+    return int(len(a) - np.maximum.reduceat(count, first).sum())
 
 
 def match_lines(new: list[PlantingLine], old: list[PlantingLine], angle_tol: float,

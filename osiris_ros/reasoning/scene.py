@@ -221,7 +221,9 @@ def reason(positions: np.ndarray, ids: np.ndarray | None = None, crops: list | N
     for s in sections:
         src = [row_pos[r] for r in s.rows] or [line_pos[k] for k in s.lines]
         sec_pos[s.id] = np.mean(src, axis=0)
-    plant_to_line = {int(ids[i]): ln.id for ln in lines for i in ln.plants}
+    on_line = np.concatenate([ln.plants for ln in lines]).astype(np.int64) if lines else np.zeros(0, np.int64)
+    line_ids = np.repeat([ln.id for ln in lines], [len(ln.plants) for ln in lines]).astype(np.int64)
+    plant_to_line = dict(zip(ids[on_line].tolist(), line_ids.tolist(), strict=True))
     state = SceneState(lines=fit.state, rows=rows, sections=sections, next_row_id=next_row,
                        next_section_id=next_sec)
     stats = {"plants": n, "lines": len(lines), "rows": len(rows), "sections": len(sections),
