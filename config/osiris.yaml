@@ -135,6 +135,7 @@
       min_depth: 0.5  # m; nearer depth is unknown (a number > 0)
       max_depth: 10.0  # m; farther depth is unknown (a number > 0)
       min_matches: 20  # stereo matches a keyframe needs for its own fit (an integer >= 3)
+      fit_corners: 400  # corners of the left image tracked into the right one for the fit (an integer >= 3)
 /**/segmentation_node:
   ros__parameters:
     backend: learned  # segmentation backend (one of ['learned', 'vegetation', 'grounded', 'ground_truth'])

@@ -10,7 +10,7 @@ keyframe (this process only). ``--threads`` caps OpenCV's and onnxruntime's thre
         [--grounding-model G.onnx --sam-encoder E.onnx --sam-decoder D.onnx]
 
 Backends: ``depth/sgbm`` (both matching passes, checks, confidence), ``depth/onnx`` with our model
-without and with the per-keyframe scale or scale/shift fit (ORB stereo matches);
+without and with the per-keyframe scale or scale/shift fit (sparse stereo matches);
 ``segmentation/learned`` and ``segmentation/vegetation`` on the left image (vegetation's SGBM depth
 computed beforehand, not timed).
 ``segmentation/grounded`` only with your Grounding DINO + SAM exports (``--grounding-model

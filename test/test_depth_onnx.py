@@ -16,7 +16,7 @@ import pytest
 from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synthetic farm)
 
 from osiris_ros.odometry.stereo import StereoCamera
-from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig, fit_affine
+from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig, fit_affine, row_matches
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -81,9 +81,29 @@ def test_fit_affine_rejects_outliers() -> None:
     assert fit_affine(x[:2], y[:2], shift=True) is None
 
 
+def test_row_matches_are_the_true_disparities_and_only_those() -> None:
+    """The fit's sparse stereo matches (corners tracked left -> right and back) on the two-plane pair:
+    hundreds, at the true disparity to 0.05 px but for a few corners at the planes' seam (the right
+    image shows the other plane there) or whose window leaves the right image; none against an
+    unrelated image, a pair 3 rows out of rectification or a flat one; the disparity range holds."""
+    left, right, disp = two_plane_pair()
+    xy, d = row_matches(left, right, 1.0, 72.0, 400)
+    truth = disp[np.rint(xy[:, 1]).astype(int), np.rint(xy[:, 0]).astype(int)]
+    off = np.abs(d - truth) >= 0.05
+    near_seam = np.abs(xy[:, 0] - W // 2) <= 12 + 5
+    at_border = (xy[:, 0] - d < 5) | (xy[:, 1] < 5) | (xy[:, 1] >= H - 5)
+    assert len(d) > 300 and off.mean() < 0.05 and np.all(near_seam[off] | at_border[off])
+    assert {12.0, 24.0} <= set(np.unique(truth))
+    assert len(row_matches(left, np.ascontiguousarray(right[::-1, ::-1]), 1.0, 72.0, 400)[1]) == 0
+    assert len(row_matches(left, np.roll(right, 3, axis=0), 1.0, 72.0, 400)[1]) == 0
+    assert len(row_matches(np.full_like(left, 90), np.full_like(right, 90), 1.0, 72.0, 400)[1]) == 0
+    far_cut = row_matches(left, right, 13.0, 72.0, 400)[1]
+    assert len(far_cut) > 100 and far_cut.min() >= 13.0
+
+
 def test_users_relative_inverse_depth_model_is_fitted_to_stereo_matches(tmp_path) -> None:
     """A MiDaS-like model (affine-invariant inverse depth, coarser than the image, dynamic input size)
-    becomes metric through the per-keyframe scale/shift fit to the ORB stereo matches."""
+    becomes metric through the per-keyframe scale/shift fit to the sparse stereo matches."""
     left, right, disp = two_plane_pair()
     relative = cv2.resize((disp - 5.0) / 40.0, (W // 2, H // 2), interpolation=cv2.INTER_NEAREST)
     path = tmp_path / "midas_like.onnx"

@@ -14,8 +14,10 @@ by a per-keyframe fit to sparse stereo matches.
   z = fx B / (s W)), or ``relative_inverse_depth`` (affine-invariant: MiDaS, Depth Anything, ...).
 * ``fit``: ``scale_shift`` fits disparity = a * o + b per keyframe, ``scale`` fits disparity = a * o
   (``o`` the model's output converted to disparity, or the raw output for relative models), both by
-  iteratively trimmed least squares on the sparse ORB stereo matches of the keyframe (the VO's
-  row-constrained matcher, ``odometry/stereo.py``), ``none`` uses the output as it is.
+  iteratively trimmed least squares on sparse stereo matches of the keyframe (:func:`row_matches`:
+  Shi-Tomasi corners of the left image tracked into the right one by pyramidal Lucas-Kanade, kept
+  on their row, within the disparity range and when tracked back to where they started), ``none``
+  uses the output as it is.
   ``relative_inverse_depth`` needs ``scale_shift``; ``auto`` picks it for relative models and
   ``none`` otherwise. A keyframe with too few matches reuses the last fit (or is unknown if none yet).
 
@@ -32,8 +34,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from osiris_ros.odometry.features import FeatureConfig, OrbExtractor, to_gray
-from osiris_ros.odometry.stereo import StereoCamera, StereoMatcher
+from osiris_ros.odometry.features import to_gray
+from osiris_ros.odometry.stereo import StereoCamera
 from osiris_ros.perception.onnx_model import OnnxModel
 from osiris_ros.settings import setting
 
@@ -58,6 +60,8 @@ class OnnxDepthConfig:
     min_depth: float = setting(0.5, "m; nearer depth is unknown", lo=0, lo_open=True)
     max_depth: float = setting(10.0, "m; farther depth is unknown", lo=0, lo_open=True)
     min_matches: int = setting(20, "stereo matches a keyframe needs for its own fit", lo=3)
+    fit_corners: int = setting(400, "corners of the left image tracked into the right one for the fit",
+                               lo=3)
 
 
 class OnnxDepth:
@@ -102,9 +106,6 @@ class OnnxDepth:
     def set_camera(self, camera: StereoCamera) -> None:
         self.camera = camera
         self._last_fit = None
-        if self.fit != "none":
-            self._orb = OrbExtractor(FeatureConfig())
-            self._matcher = StereoMatcher(camera)
 
     @staticmethod
     def _input_size(shape: list, config: OnnxDepthConfig, card: dict, meta: dict) -> tuple[int, int] | None:
@@ -167,25 +168,55 @@ class OnnxDepth:
              right: np.ndarray | None) -> tuple[float, float] | None:
         if right is None:
             raise ValueError(f"onnx depth: fit={self.fit} needs the right image of the keyframe")
-        gl, gr = to_gray(left), to_gray(right)
-        fl, fr = self._orb.detect(gl), self._orb.detect(gr)
-        matches = self._matcher.match(fl, fr, gl, gr)
-        if len(matches) >= self.config.min_matches:
-            xy = np.rint(fl.xy[matches.left_idx]).astype(int)
+        cam, c = self._camera(), self.config
+        xy, matched = row_matches(to_gray(left), to_gray(right), cam.depth_to_disparity(c.max_depth),
+                                  cam.depth_to_disparity(c.min_depth), c.fit_corners)
+        if len(matched) >= c.min_matches:
+            xy = np.rint(xy).astype(int)
             h, w = disp.shape
             xy[:, 0], xy[:, 1] = np.clip(xy[:, 0], 0, w - 1), np.clip(xy[:, 1], 0, h - 1)
             o = disp[xy[:, 1], xy[:, 0]]
             ok = np.isfinite(o)
-            fitted = fit_affine(o[ok], matches.disparity[ok], self.fit == "scale_shift")
+            fitted = fit_affine(o[ok], matched[ok], self.fit == "scale_shift")
             if fitted is not None:
                 self._last_fit = fitted
         return self._last_fit
 
 
+_LK_WINDOW = (11, 11)
+_LK_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
+
+
+def row_matches(left: np.ndarray, right: np.ndarray, min_disp: float, max_disp: float, corners: int,
+                row_px: float = 1.0, back_px: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Sparse stereo matches of a rectified grey pair: (left xy (N, 2), disparity (N,) px).
+
+    Shi-Tomasi corners of the left image (at most ``corners``, 8 px apart) tracked into the right
+    one by pyramidal Lucas-Kanade (11 px window; enough levels that the widest disparity is a few
+    pixels at the top), kept when the match stays within ``row_px`` of the corner's row (the pair is
+    rectified), its disparity is within [min_disp, max_disp], and it tracks back to within ``back_px``
+    of the corner (the forward-backward check: a match that is not mutual is a mismatch)."""
+    pts = cv2.goodFeaturesToTrack(left, corners, 0.01, 8, blockSize=5)
+    if pts is None:
+        return np.zeros((0, 2), np.float32), np.zeros(0, np.float32)
+    levels = max(1, int(np.ceil(np.log2(max(max_disp, 1.0) / 4))))
+    fwd, ok_f, _ = cv2.calcOpticalFlowPyrLK(left, right, pts, None, winSize=_LK_WINDOW, maxLevel=levels,
+                                            criteria=_LK_CRITERIA)
+    back, ok_b, _ = cv2.calcOpticalFlowPyrLK(right, left, fwd, None, winSize=_LK_WINDOW,
+                                             maxLevel=levels, criteria=_LK_CRITERIA)
+    p, fwd, back = pts[:, 0], fwd[:, 0], back[:, 0]
+    disp = p[:, 0] - fwd[:, 0]
+    ok = ((ok_f[:, 0] == 1) & (ok_b[:, 0] == 1) & (np.abs(fwd[:, 1] - p[:, 1]) <= row_px)
+          & (np.linalg.norm(back - p, axis=1) <= back_px) & (disp >= min_disp) & (disp <= max_disp))
+    return p[ok], disp[ok]
+
+
 def fit_affine(x: np.ndarray, y: np.ndarray, shift: bool, rounds: int = 3,
-               keep_sigma: float = 2.5) -> tuple[float, float] | None:
+               keep_sigma: float = 2.5, noise: float = 0.1) -> tuple[float, float] | None:
     """y ~ a x (+ b) by least squares, re-fitted ``rounds`` times without residuals beyond
-    ``keep_sigma`` robust standard deviations (1.4826 MAD). None with fewer than 3 points or a < 0."""
+    ``keep_sigma`` robust standard deviations (1.4826 MAD, at least ``noise``: the sub-pixel noise
+    of the matched disparities y, so that near-exact matches are not trimmed down to one depth).
+    None with fewer than 3 points or a < 0."""
     keep = np.ones(len(x), bool)
     a = b = 0.0
     for _ in range(rounds):
@@ -197,6 +228,6 @@ def fit_affine(x: np.ndarray, y: np.ndarray, shift: bool, rounds: int = 3,
         else:
             a, b = float(xs @ ys / max(xs @ xs, 1e-12)), 0.0
         r = y - (a * x + b)
-        sigma = 1.4826 * np.median(np.abs(r[keep])) + 1e-9
+        sigma = max(1.4826 * float(np.median(np.abs(r[keep]))), noise)
         keep = np.abs(r) <= keep_sigma * sigma
     return (float(a), float(b)) if a > 0 else None
