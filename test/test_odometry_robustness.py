@@ -371,6 +371,38 @@ def test_low_texture_refill_finds_corners_where_the_fast_threshold_finds_none():
     assert cells(refilled) >= 0.8 * 14 * 8 > cells(plain)
 
 
+def test_refill_searches_near_the_poor_cells_only_and_finds_what_the_whole_image_gives():
+    """Half the image strongly textured, half faint, a flat band between: the refill, which searches
+    only around the under-filled cells (the rest made flat), finds exactly the keypoints (position,
+    level, response, angle) of a low-threshold search of the whole image masked to those cells."""
+    import cv2
+
+    from osiris_ros.odometry.features import PATCH_PX, OrbExtractor
+
+    rng = np.random.default_rng(4)
+    img = cv2.GaussianBlur(rng.normal(0, 1, (376, 672)).astype(np.float32), (0, 0), 1.5)
+    img = img / img.std()
+    img[:, :300] *= 40
+    img[:, 300:380] = 0
+    img[:, 380:] *= 5
+    img = np.clip(120 + img, 0, 255).astype(np.uint8)
+    orb = OrbExtractor()
+    kps = orb._orb.detect(img, None)
+    mask = orb._poor_cells(img.shape, orb._bucket(tuple(kps), img.shape))
+    assert mask is not None and 0.2 < (mask > 0).mean() < 0.8
+    c = orb.cfg
+    whole = cv2.ORB_create(nfeatures=int(c.n_features * c.oversample), scaleFactor=c.scale_factor,
+                           nlevels=c.n_levels, edgeThreshold=PATCH_PX, patchSize=PATCH_PX,
+                           fastThreshold=c.min_fast_threshold).detect(img, mask)
+    near = orb._detect_low(img, mask)
+
+    def rows(kps):
+        return sorted((k.pt, k.octave, k.response, k.angle) for k in kps)
+
+    assert len(whole) > 100
+    assert rows(near) == rows(whole)
+
+
 def test_wheel_odometry_carries_the_pose_through_blind_frames(small_farm):  # noqa: F811
     """With wheel odometry (here the ground truth) as the prior, 1.3 s of covered lens are
     bridged by it (status 'odometry', not 'lost'), and vision takes over again afterwards."""

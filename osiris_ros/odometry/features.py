@@ -49,6 +49,10 @@ class Features:
         return len(self.xy)
 
 
+#: ORB's patch size and image border, px at each pyramid level
+PATCH_PX = 19
+
+
 class OrbExtractor:
     """Grid-bucketed ORB detector/descriptor for one camera resolution."""
 
@@ -59,8 +63,8 @@ class OrbExtractor:
             nfeatures=int(c.n_features * c.oversample),
             scaleFactor=c.scale_factor,
             nlevels=c.n_levels,
-            edgeThreshold=19,
-            patchSize=19,
+            edgeThreshold=PATCH_PX,
+            patchSize=PATCH_PX,
             fastThreshold=c.fast_threshold,
         )
         self._orb_low: cv2.ORB | None = None  # low-threshold detector of the refill pass, made on demand
@@ -91,26 +95,46 @@ class OrbExtractor:
 
     def _refill(self, gray: np.ndarray, kps: list) -> list:
         """Detect again with the low FAST threshold inside under-filled cells, then re-bucket."""
+        mask = self._poor_cells(gray.shape, kps)
+        if mask is None:
+            return kps
+        extra = self._detect_low(gray, mask)
+        return self._bucket(tuple(kps) + tuple(extra), gray.shape) if extra else kps
+
+    def _poor_cells(self, shape: tuple[int, int], kps: list) -> np.ndarray | None:
+        """Mask (255) of the cells with fewer keypoints than refill_fraction of their share; None if none."""
         c = self.cfg
-        size, ncols, nrows = self._cells(gray.shape)
+        size, ncols, nrows = self._cells(shape)
         xy = keypoint_xy(kps)
         cell = (xy[:, 1] // size).astype(np.int64) * ncols + (xy[:, 0] // size).astype(np.int64)
         counts = np.bincount(cell, minlength=ncols * nrows)
         share = c.n_features / (ncols * nrows)
         poor = np.flatnonzero(counts < c.refill_fraction * share)
         if len(poor) == 0:
-            return kps
-        mask = np.zeros(gray.shape, np.uint8)
+            return None
+        mask = np.zeros(shape, np.uint8)
         for k in poor:
             r, q = divmod(int(k), ncols)
             mask[int(r * size) : int((r + 1) * size), int(q * size) : int((q + 1) * size)] = 255
+        return mask
+
+    def _detect_low(self, gray: np.ndarray, mask: np.ndarray) -> tuple:
+        """The low-threshold ORB keypoints of the whole image inside `mask`.
+
+        FAST's cost goes with the texture it searches, and a mask only filters its corners
+        afterwards: beyond the mask and the detector's reach around it (its patch at the coarsest
+        level: corner test, non-maximum suppression, Harris window, orientation patch) the image is
+        made flat, so the same keypoints come out for less (searching the whole image at the low
+        threshold cost about twice the first detection, on a quarter of the demo's images)."""
+        c = self.cfg
         if self._orb_low is None:
             self._orb_low = cv2.ORB_create(
                 nfeatures=int(c.n_features * c.oversample), scaleFactor=c.scale_factor, nlevels=c.n_levels,
-                edgeThreshold=19, patchSize=19, fastThreshold=c.min_fast_threshold,
+                edgeThreshold=PATCH_PX, patchSize=PATCH_PX, fastThreshold=c.min_fast_threshold,
             )
-        extra = self._orb_low.detect(gray, mask)
-        return self._bucket(tuple(kps) + tuple(extra), gray.shape) if extra else kps
+        reach = int(np.ceil(PATCH_PX * c.scale_factor ** (c.n_levels - 1)))
+        near = cv2.dilate(mask, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8))
+        return tuple(self._orb_low.detect(np.where(near > 0, gray, np.uint8(0)), mask))
 
     def _level0_coordinates(self, xy: np.ndarray, octave: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """Exact level-0 pixel coordinates of ORB keypoints.
