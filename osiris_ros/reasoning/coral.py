@@ -175,10 +175,12 @@ class CoralProblem:
             lab = float(np.sum(self.beta_l * mx))
         return data + tv + lab
 
-    def dual_energy(self, p: np.ndarray, q: np.ndarray, u_fixed: np.ndarray | None = None) -> float:
+    def dual_energy(self, p: np.ndarray, q: np.ndarray, u_fixed: np.ndarray | None = None,
+                    g: np.ndarray | None = None) -> float:
         """Dual objective D(p, q) = sum_i min_l (rho + K^T p + q)_il for feasible p, q (a fixed
-        point's term is its value at its held weights ``u_fixed``)."""
-        g = self.costs + (self.KT @ p).reshape(self.shape) + q
+        point's term is its value at its held weights ``u_fixed``; ``g``: that sum, if known)."""
+        if g is None:
+            g = self.costs + (self.KT @ p).reshape(self.shape) + q
         d = np.min(np.where(self.valid, g, np.inf), axis=1)
         if u_fixed is not None and self.fixed_mask.any():
             f = self.fixed_mask
@@ -300,7 +302,7 @@ def solve(problem: CoralProblem, config: CoralConfig, u0: np.ndarray | None = No
         u_bar = 2.0 * u - u_old
         if it % config.check_every == 0 or it == config.max_iterations:
             energy = problem.energy(u)
-            gap = energy - problem.dual_energy(p, q.reshape(n, s), u)
+            gap = energy - problem.dual_energy(p, q.reshape(n, s), u, g=grad)  # grad: rho + K^T p + q
             if gap <= config.tolerance * max(abs(energy), 1e-9):
                 break
     best = np.argmax(u, axis=1)

@@ -921,20 +921,23 @@ def _lateral(line: np.ndarray, d: np.ndarray, nrm: np.ndarray, t: float) -> floa
 def _chain_line(points: np.ndarray, pieces) -> PlantingLine:
     """One planting line from straight pieces: TLS line of all its plants, polyline through the pieces."""
     idx = np.concatenate([i for _, i in pieces])
-    line, _ = tls_fit(points[idx])
+    pts = points[idx]
+    line, _ = tls_fit(pts)
     d = direction(line[None])[0]
-    t = points[idx] @ d
+    t = pts @ d
     srt = np.argsort(t)
-    idx, t = idx[srt], t[srt]
+    idx, t, pts = idx[srt], t[srt], pts[srt]
     foot = line[:2] * line[2]
     verts = []
-    for pl, pi in sorted(pieces, key=lambda p: float(np.mean(points[p[1]] @ d))):
+    if len(pieces) > 1:
+        pieces = sorted(pieces, key=lambda p: float(np.mean(points[p[1]] @ d)))
+    for pl, pi in pieces:
         pd = direction(pl[None])[0]
         pf = pl[:2] * pl[2]
         tt = points[pi] @ pd
         ends = [pf + pd * tt.min(), pf + pd * tt.max()]
         verts.extend(sorted(ends, key=lambda e: float(e @ d)))
-    rms = float(np.sqrt(np.mean((points[idx] @ line[:2] - line[2]) ** 2)))
+    rms = float(np.sqrt(np.mean((pts @ line[:2] - line[2]) ** 2)))
     spacing = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     return PlantingLine(id=-1, line=line, start=foot + d * t[0], end=foot + d * t[-1], plants=idx, rms=rms,
                         plant_spacing=spacing, vertices=np.array(verts))

@@ -119,10 +119,16 @@ class _Spacings:
             return bool(s1 > 0 and s2 > 0 and rel_change(s1, s2) > change)
         key = (min(a, b), max(a, b))
         if key not in self.cache:
-            self.cache[key] = spacings_differ(self.points[la.plants, :2] @ la.direction,
-                                              self.points[lb.plants, :2] @ lb.direction,
-                                              max(self.sigma, la.rms, lb.rms), change, tests=self.tests)
+            self.cache[key] = spacings_differ(self.along(a), self.along(b), max(self.sigma, la.rms, lb.rms),
+                                              change, tests=self.tests)
         return self.cache[key]
+
+    def along(self, k: int) -> np.ndarray:
+        """Coordinates of line ``k``'s plants along it (cached: a line is in several pairs)."""
+        if ("t", k) not in self.cache:
+            ln = self.lines[k]
+            self.cache[("t", k)] = self.points[ln.plants, :2] @ ln.direction
+        return self.cache[("t", k)]
 
     def widths_differ(self, change: float, shared: int, a: int, b: int) -> bool:
         """Whether the widths of the rows (``shared``, ``a``) and (``shared``, ``b``), ``change`` apart,
