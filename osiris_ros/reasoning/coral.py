@@ -249,16 +249,16 @@ def project_l1_groups(v: np.ndarray, group: np.ndarray, radius: float | np.ndarr
     if not sel.size:
         return out
     gs, av = group[sel], a[sel]
-    active = np.ones(sel.size, dtype=bool)
+    g_act, a_act = gs, av  # the entries still above theta (an entry once below stays below)
     theta = np.zeros(m)
     for _ in range(sel.size + 1):
-        cnt = np.bincount(gs, active, minlength=m)
-        ssum = np.bincount(gs, np.where(active, av, 0.0), minlength=m)
+        cnt = np.bincount(g_act, minlength=m)
+        ssum = np.bincount(g_act, a_act, minlength=m)
         theta = np.maximum((ssum - rad) / np.maximum(cnt, 1), 0.0)
-        still = active & (av > theta[gs])
-        if np.array_equal(still, active):
+        still = a_act > theta[g_act]
+        if still.all():
             break
-        active = still
+        g_act, a_act = g_act[still], a_act[still]
     out[sel] = np.sign(v[sel]) * np.maximum(av - theta[gs], 0.0)
     return out
 
