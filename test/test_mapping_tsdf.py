@@ -388,3 +388,22 @@ def test_isin_ids_matches_numpy() -> None:
         assert isin_ids(a, b).sum() >= 400
     assert isin_ids(np.zeros(0, np.uint32), b).shape == (0,)
     assert not isin_ids(a, np.zeros(0, np.uint32)).any()
+
+
+def test_window_masks_and_dense_surface_equal_the_dense_floats(mapped) -> None:
+    mapper, _ = mapped
+    tsdf, c = mapper.tsdf, mapper.tsdf.config
+    position = camera_pose(1.2)[:3, 3]
+    origin, t, w = tsdf.dense_window(position, 8.0)
+    origin_m, observed, occupied = tsdf.window_masks(position, 8.0)
+    np.testing.assert_array_equal(origin_m, origin)
+    np.testing.assert_array_equal(observed, w > 0)
+    np.testing.assert_array_equal(occupied, (w > 0) & (w >= c.min_weight) & (np.abs(t) * c.truncation < 0.05))
+    assert occupied.sum() > 100 and observed.sum() > 5 * occupied.sum()
+    blocks, _ = tsdf.active_blocks()
+    lo, hi = blocks.min(axis=0), blocks.max(axis=0)
+    origin_s, t_s, valid = tsdf.dense_surface(lo, hi)
+    origin_r, t_r, w_r = tsdf.dense_region(lo, hi)
+    np.testing.assert_array_equal(origin_s, origin_r)
+    np.testing.assert_array_equal(t_s, t_r)
+    np.testing.assert_array_equal(valid, w_r >= c.min_weight)

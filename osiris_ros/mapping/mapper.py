@@ -182,9 +182,7 @@ class Mapper:
     def occupancy_window(self, position: np.ndarray) -> OccupancyWindow:
         """The ``OccupancyWindow`` (mapping/esdf.py) of the active TSDF around ``position``."""
         c = self.config.tsdf
-        origin_idx, tsdf, weight = self.tsdf.dense_window(position, self.config.window_radius)
-        observed = weight > 0
-        occupied = observed & (weight >= c.min_weight) & (np.abs(tsdf) * c.truncation < 0.5 * c.voxel_size)
+        origin_idx, observed, occupied = self.tsdf.window_masks(position, self.config.window_radius)
         labels = np.zeros(occupied.shape, np.uint8)
         cells = np.argwhere(occupied)
         labels[tuple(cells.T)] = self.tsdf.region_labels(origin_idx, cells)

@@ -338,8 +338,7 @@ class BlockMesher:
         r = c.block_resolution
         empty = (np.zeros((0, 3), np.uint32), np.zeros(0, np.int64), np.zeros(0, np.uint32),
                  np.zeros((0, 3)), np.zeros(0, np.uint8), np.zeros((0, 3), np.int32))
-        origin, tsdf, weight = self.tsdf.dense_region(blocks.min(axis=0), blocks.max(axis=0) + 1)
-        valid = weight >= c.min_weight
+        origin, tsdf, valid = self.tsdf.dense_surface(blocks.min(axis=0), blocks.max(axis=0) + 1)
         # a cube is meshed only when all eight corners are observed enough (lower corner (i, j, k))
         ok = valid[:-1] & valid[1:]
         ok = ok[:, :-1] & ok[:, 1:]

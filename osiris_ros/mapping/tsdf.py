@@ -429,23 +429,39 @@ class SemanticTsdf:
 
         Returns (origin voxel index (3,) int64, tsdf (float32, 1 where unallocated), weight (0 where
         unallocated)), arrays (nx, ny, nz) in x, y, z order."""
+        tsdf, weight, _ = self.arrays()
+        origin, (out_t, out_w) = self._densify(lo_block, hi_block, lambda buf: (tsdf[buf], weight[buf]),
+                                               (np.float32(1.0), np.float32(0.0)))
+        return origin, out_t, out_w
+
+    def dense_surface(self, lo_block: np.ndarray, hi_block: np.ndarray) -> tuple[np.ndarray, ...]:
+        """:meth:`dense_region`'s (origin, tsdf) and, instead of the weight, where it reaches
+        ``min_weight`` (bool): what marching cubes needs."""
+        tsdf, weight, _ = self.arrays()
+        w_min = self.config.min_weight
+        origin, (out_t, valid) = self._densify(lo_block, hi_block,
+                                               lambda buf: (tsdf[buf], weight[buf] >= w_min),
+                                               (np.float32(1.0), bool(0.0 >= w_min)))  # unallocated: weight 0
+        return origin, out_t, valid
+
+    def _densify(self, lo_block: np.ndarray, hi_block: np.ndarray, values: Callable,
+                 fills: tuple) -> tuple[np.ndarray, list[np.ndarray]]:
+        """(origin voxel index, dense (nx, ny, nz) arrays) of per-voxel ``values(buffer indices)`` (arrays
+        (B, r, r, r) in the grid's block layout) over the active blocks in [lo_block, hi_block], ``fills``
+        elsewhere (their dtypes are the arrays')."""
         r = self.config.block_resolution
         lo = np.asarray(lo_block, np.int64)
         nb = tuple(int(v) for v in np.asarray(hi_block, np.int64) - lo + 1)
-        d_t = np.ones(nb + (r, r, r), np.float32)  # (bx, by, bz, z, y, x): the grid's block layout
-        d_w = np.zeros(nb + (r, r, r), np.float32)
+        dense = [np.full(nb + (r, r, r), f) for f in fills]  # (bx, by, bz, z, y, x): the grid's layout
         blocks, buf = self.active_blocks()
         inside = np.all((blocks >= lo) & (blocks <= np.asarray(hi_block)), axis=1)
         if inside.any():
             b = tuple((blocks[inside].astype(np.int64) - lo).T)
-            tsdf, weight, _ = self.arrays()
-            d_t[b] = tsdf[buf[inside]]
-            d_w[b] = weight[buf[inside]]
+            for d, v in zip(dense, values(buf[inside]), strict=True):
+                d[b] = v
         n = (nb[0] * r, nb[1] * r, nb[2] * r)
         # (bx, by, bz, z, y, x) -> (bx, x, by, y, bz, z) -> (nx, ny, nz)
-        out_t = d_t.transpose(0, 5, 1, 4, 2, 3).reshape(n)
-        out_w = d_w.transpose(0, 5, 1, 4, 2, 3).reshape(n)
-        return lo * r, out_t, out_w
+        return lo * r, [d.transpose(0, 5, 1, 4, 2, 3).reshape(n) for d in dense]
 
     def labels_at(self, voxels: np.ndarray) -> np.ndarray:
         """Majority class (uint8, 0 without votes) of global voxel indices (N,3)."""
@@ -475,15 +491,40 @@ class SemanticTsdf:
         out[found] = majority(votes[where[found], local[found, 2], local[found, 1], local[found, 0]])
         return out
 
-    def dense_window(self, position: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:
-        """:meth:`dense_region` of the active blocks within ``radius`` (xy) of ``position``."""
+    def _window_blocks(self, position: np.ndarray, radius: float) -> np.ndarray:
+        """Active block coordinates (N,3) whose centre lies within ``radius`` (xy) of ``position``."""
         c = self.config
         blocks, _ = self.active_blocks()
         if len(blocks):
             centres = blocks[:, :2].astype(np.float64) * c.block_size + 0.5 * c.block_size
             xy = np.asarray(position, dtype=np.float64)[:2]
             blocks = blocks[np.linalg.norm(centres - xy, axis=1) <= radius]
+        return blocks
+
+    def dense_window(self, position: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:
+        """:meth:`dense_region` of the active blocks within ``radius`` (xy) of ``position``."""
+        blocks = self._window_blocks(position, radius)
         if not len(blocks):
             z = np.zeros((0, 0, 0), np.float32)
             return np.zeros(3, np.int64), z, z
         return self.dense_region(blocks.min(axis=0), blocks.max(axis=0))
+
+    def window_masks(self, position: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The voxels of :meth:`dense_window` as (origin voxel index, observed (weight > 0), occupied:
+        observed with ``min_weight`` and within half a voxel of the surface), bool (nx, ny, nz), computed
+        on the blocks before they are laid out densely (a quarter of the memory traffic of floats)."""
+        c = self.config
+        blocks = self._window_blocks(position, radius)
+        if not len(blocks):
+            z = np.zeros((0, 0, 0), bool)
+            return np.zeros(3, np.int64), z, z
+        tsdf, weight, _ = self.arrays()
+
+        def masks(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            t, w = tsdf[buf], weight[buf]
+            observed = w > 0
+            return observed, observed & (w >= c.min_weight) & (np.abs(t) * c.truncation < 0.5 * c.voxel_size)
+
+        origin, (observed, occupied) = self._densify(blocks.min(axis=0), blocks.max(axis=0), masks,
+                                                     (False, False))
+        return origin, observed, occupied
