@@ -9,8 +9,9 @@ keyframe (this process only). ``--threads`` caps OpenCV's and onnxruntime's thre
     scripts/bench_perception.py [--bag data/demo/bag] [--keyframes 10] [--threads 1]
         [--grounding-model G.onnx --sam-encoder E.onnx --sam-decoder D.onnx]
 
-Backends: ``depth/sgbm`` (both matching passes, checks, confidence), ``depth/onnx`` with our model
-without and with the per-keyframe scale or scale/shift fit (sparse stereo matches);
+Backends: ``depth/sgbm`` (matching, checks, confidence) with either left-right check (``mirrored``,
+the default: a second matching pass, or ``ordering``), ``depth/onnx`` with our model without and
+with the per-keyframe scale or scale/shift fit (sparse stereo matches);
 ``segmentation/learned`` and ``segmentation/vegetation`` on the left image (vegetation's SGBM depth
 computed beforehand, not timed).
 ``segmentation/grounded`` only with your Grounding DINO + SAM exports (``--grounding-model
@@ -37,15 +38,19 @@ from osiris_ros.odometry.stereo import StereoCamera  # noqa: E402
 from osiris_ros.perception.depth_data import StereoKeyframe, bag_stereo_keyframes  # noqa: E402
 from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig  # noqa: E402
 from osiris_ros.perception.segmentation.evaluation import segmentation_benchmarks  # noqa: E402
-from osiris_ros.perception.stereo_depth import StereoDepth  # noqa: E402
+from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig  # noqa: E402
 
 Backend = Callable[[StereoKeyframe], object]
 GROUNDED_FLAGS = ("grounding_model", "sam_encoder", "sam_decoder")
 
 
 def depth_backends(camera: StereoCamera, threads: int, onnx_model: str) -> dict[str, Backend]:
-    stereo = StereoDepth(camera.fx, camera.baseline, doffs=camera.doffs)
-    backends: dict[str, Backend] = {"depth/sgbm": lambda k: stereo.compute(k.left, k.right)}
+    backends: dict[str, Backend] = {}
+    for check in ("mirrored", "ordering"):
+        config = StereoDepthConfig(lr_check=check)
+        stereo = StereoDepth(camera.fx, camera.baseline, config, doffs=camera.doffs)
+        name = "depth/sgbm" if check == "mirrored" else f"depth/sgbm lr_check={check}"
+        backends[name] = lambda k, stereo=stereo: stereo.compute(k.left, k.right)
     if Path(onnx_model).is_file():
         config = OnnxDepthConfig(model=onnx_model, threads=max(threads, 1))
         for fit in ("none", "scale", "scale_shift"):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synthetic farm)
 
-from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig
+from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig, _ordering_error
 
 # Calibration of the down-sampled pair (SOURCE.txt): f [px], baseline [m], doffs [px].
 F, BASELINE, DOFFS = 994.978, 0.193001, 31.086
@@ -53,10 +53,11 @@ def _random_dots(shape: tuple[int, int], seed: int) -> np.ndarray:
     return cv2.resize(dots, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
 
 
-def test_silhouette_pixels_never_take_the_other_surface_depth() -> None:
+@pytest.mark.parametrize("lr_check", ["ordering", "mirrored"])
+def test_silhouette_pixels_never_take_the_other_surface_depth(lr_check: str) -> None:
     """Random-dot pair: a near square (24 px disparity) before a far plane (8 px). No pixel may get a
     depth between the two surfaces or the wrong one; the occluded band and the silhouette are unknown;
-    confidence is 0 exactly where depth is unknown."""
+    confidence is 0 exactly where depth is unknown. Either left-right check."""
     h, w, x0, x1, y0, y1 = 160, 320, 140, 220, 40, 120
     far, near = _random_dots((h, w), 1), _random_dots((h, w), 2)
     d_far, d_near = 8, 24
@@ -65,7 +66,8 @@ def test_silhouette_pixels_never_take_the_other_surface_depth() -> None:
     right = np.roll(far, -d_far, axis=1)
     right[y0:y1, x0 - d_near:x1 - d_near] = near[y0:y1, x0:x1]
     fx, baseline = 400.0, 0.1
-    result = StereoDepth(fx, baseline, StereoDepthConfig(min_depth=1.0, max_depth=10.0)).compute(left, right)
+    config = StereoDepthConfig(min_depth=1.0, max_depth=10.0, lr_check=lr_check)
+    result = StereoDepth(fx, baseline, config).compute(left, right)
     z, conf = result.depth, result.confidence
     z_far, z_near = fx * baseline / d_far, fx * baseline / d_near
     square = np.zeros((h, w), bool)
@@ -82,6 +84,42 @@ def test_silhouette_pixels_never_take_the_other_surface_depth() -> None:
     assert not known[occluded].any()
     assert not known[y0 + 5:y1 - 5, x1 - 1:x1 + 1].any()  # the right silhouette itself
     assert np.all(conf[~known] == 0) and np.all((conf[known] > 0) & (conf[known] <= 1))
+
+
+def test_ordering_check_finds_the_pixels_a_nearer_surface_hides() -> None:
+    """One row: background at 4 px, a near patch at 10 px on x = 20..29 (lands on 10..19 in the right
+    image). Background pixels x = 15..19 land on 11..15, right of where the patch starts: hidden
+    by 1..5 px; the rest are visible (0); disparities leading out of the image or unknown are NaN."""
+    disp = np.full((1, 40), 4.0, np.float32)
+    disp[0, 20:30] = 10.0
+    disp[0, 35] = np.nan
+    err = _ordering_error(disp)[0]
+    assert np.isnan(err[:4]).all() and np.isnan(err[35])
+    assert np.allclose(err[15:20], [1, 2, 3, 4, 5])  # (x - 4) - (20 - 10)
+    assert np.allclose(err[4:15], 0) and np.allclose(err[20:35], 0) and np.allclose(err[36:], 0)
+
+
+def test_a_surface_nearer_than_min_depth_is_unknown_not_wrong() -> None:
+    """ZED 2i VGA geometry: a random-dot square at 0.37-0.59 m (56-90 px), nearer than the default
+    min_depth (0.7 m, 48 px searched), before a plane at 4.2 m. Out of the search range, it is
+    unknown (no depth at all, not one within the range); at 0.83 m (40 px) it is found."""
+    h, w, fx, baseline = 376, 672, 277.0, 0.12
+    y0, y1, x0, x1 = 100, 280, 250, 450
+    square = np.zeros((h, w), bool)
+    square[y0:y1, x0:x1] = True
+    far, near = _random_dots((h, w), 3), _random_dots((h, w), 4)
+    stereo = StereoDepth(fx, baseline)
+    assert stereo.num_disp == 48
+    for d_near in (40, 56, 70, 90):
+        left = np.where(square, near, far)
+        right = np.where(np.roll(square, -d_near, axis=1), np.roll(near, -d_near, axis=1),
+                         np.roll(far, -8, axis=1))
+        z = stereo.depth(left, right)[y0 + 5:y1 - 5, x0 + 5:x1 - 5]
+        if d_near <= stereo.num_disp:
+            assert np.isfinite(z).mean() > 0.95
+            assert abs(np.nanmedian(z) - fx * baseline / d_near) < 0.01
+        else:
+            assert not np.isfinite(z).any()
 
 
 def test_plant_pixels_keep_their_depth_on_a_rendered_farm(small_farm) -> None:  # noqa: F811

@@ -8,6 +8,13 @@ on any camera:
    reference); a left disparity d at x survives if the right disparity at x - d agrees within
    ``lr_tolerance_px``. Both images are padded by the disparity range first, so the left image's
    first columns keep the far matches they have. Occluded pixels and mismatches fail this test.
+   ``lr_check="ordering"`` halves the matching cost with a check from the left disparities alone:
+   x - d must land inside the right image and must not be hidden there by a nearer left pixel (one
+   to its right whose x' - d' falls more than ``lr_tolerance_px`` left of x - d). OpenCV's internal
+   ``disp12MaxDiff=1`` check removes no pixel of the demo keyframes; the mirrored pass removes 1 %
+   more of their pixels than the ordering check, mostly near foliage at the image sides, 3 % of
+   whose plant pixels are > 0.3 m off (1.1 % of the rest): without it, plant pixels > 0.3 m off
+   1.08 -> 1.12 %, delta >= 1.25 0.08 -> 0.12 %, and the mapping's produce recall 0.975 -> 0.966.
 2. **Depth discontinuities.** A matching window that straddles a silhouette gives its pixels the
    depth of the other surface (plant pixels thrown onto the background). Pixels where neighbouring
    disparities differ by more than ``discontinuity_jump`` relative (= a relative depth jump), but at
@@ -52,17 +59,25 @@ _INVALID_Q = np.iinfo(np.int16).min  # quantised log-disparity of unknown pixels
 @dataclass(frozen=True)
 class StereoDepthConfig:
     """``max_depth`` [m]: beyond it stereo on a 0.12 m baseline is too coarse to map with.
-    ``min_depth`` [m] sets the disparity search range; ``block_size`` [px] is the matching window;
-    ``uniqueness`` [%] rejects ambiguous matches. The post-processing parameters are described in
-    the module docstring; ``discontinuity_radius_px`` < 0 means half the matching window."""
+    ``min_depth`` [m] sets the disparity search range (the matching cost is proportional to it, as
+    fx B / min_depth): 0.7 m, as the nearest ground a camera 0.7 m up, pitched 10 deg down, sees at
+    the bottom of a ZED 2i's 68 deg vertical view is at z = 0.8 m (0.78 m is the nearest true depth
+    of the demo keyframes); foliage nearer than min_depth is out of the search range (mostly
+    unknown, see the tests). 0.5 m searched 80 disparities at VGA where 48 do. ``block_size`` [px]
+    is the matching window; ``uniqueness`` [%] rejects ambiguous matches. The post-processing
+    parameters are described in the module docstring; ``discontinuity_radius_px`` < 0 means half the
+    matching window."""
 
-    min_depth: float = setting(0.5, "m; nearest depth, sets the disparity search range", lo=0, lo_open=True)
+    min_depth: float = setting(0.7, "m; nearest depth, sets the disparity search range", lo=0, lo_open=True)
     max_depth: float = setting(10.0, "m; farther depth is unknown (NaN)", lo=0, lo_open=True)
     block_size: int = setting(5, "px; SGBM matching window (odd)", lo=1, hi=51)
     uniqueness: int = setting(10, "%; SGBM uniqueness ratio", lo=0, hi=100)
     min_disparity_px: float = setting(1.0, "px; smaller disparities are unknown", lo=0)
     lr_tolerance_px: float = setting(1.0, "px; left-right consistency tolerance", lo=0,
                                      lo_open=True)
+    lr_check: str = setting("mirrored", "left-right check: a mirrored second SGBM pass, or the occlusion "
+                            "ordering of the left disparities (half the matching cost, a little less "
+                            "accurate)", choices=("mirrored", "ordering"))
     discontinuity_jump: float = setting(
         0.1, "relative disparity (= depth) jump between neighbours that marks a silhouette",
         lo=0, lo_open=True)
@@ -122,9 +137,11 @@ class StereoDepth:
             mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
         )
         self._sgbm = cv2.StereoSGBM_create(**self._sgbm_args)
-        # the mirrored pass runs beside the left one (OpenCV releases the GIL): two cores, half the wall time
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sgbm_right")
-        self._sgbm_right = cv2.StereoSGBM_create(**self._sgbm_args)  # one matcher per thread
+        self._sgbm_right = None
+        if c.lr_check == "mirrored":
+            # the mirrored pass runs beside the left one (OpenCV releases the GIL): two cores, half the wall
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sgbm_right")
+            self._sgbm_right = cv2.StereoSGBM_create(**self._sgbm_args)  # one matcher per thread
 
     def _raw(self, reference: np.ndarray, other: np.ndarray,
              matcher: cv2.StereoSGBM | None = None) -> np.ndarray:
@@ -142,12 +159,15 @@ class StereoDepth:
             raise ValueError(f"StereoDepth: left {left.shape} and right {right.shape} images differ in size")
         gray_l, gray_r = (to_gray(i) for i in (left, right))
         c = self.config
-        mirrored = self._pool.submit(
-            self._raw, np.ascontiguousarray(gray_r[:, ::-1]), np.ascontiguousarray(gray_l[:, ::-1]),
-            self._sgbm_right)
-        disp = self._raw(gray_l, gray_r)
-        disp_r = mirrored.result()[:, ::-1]
-        lr_error = _lr_error(disp, disp_r)
+        if self._sgbm_right is None:
+            disp = self._raw(gray_l, gray_r)
+            lr_error = _ordering_error(disp)
+        else:
+            mirrored = self._pool.submit(
+                self._raw, np.ascontiguousarray(gray_r[:, ::-1]), np.ascontiguousarray(gray_l[:, ::-1]),
+                self._sgbm_right)
+            disp = self._raw(gray_l, gray_r)
+            lr_error = _lr_error(disp, mirrored.result()[:, ::-1])
         disp[~(lr_error <= c.lr_tolerance_px)] = np.nan
         edge_distance = _discontinuity_distance(_warp(disp, c.discontinuity_jump, c.disparity_noise_px))
         disp[edge_distance <= c.radius_px] = np.nan
@@ -183,6 +203,19 @@ def _lr_error(disp: np.ndarray, disp_right: np.ndarray) -> np.ndarray:
     cols = np.clip(np.rint(xr).astype(np.intp), 0, w - 1)
     err = np.abs(np.take_along_axis(disp_right, cols, axis=1) - disp)
     err[~inside] = np.nan
+    return err
+
+
+def _ordering_error(disp: np.ndarray) -> np.ndarray:
+    """How far [px] a nearer pixel to the right of each left pixel lands left of it in the right
+    image, max(0, (x - d) - min over x' > x of (x' - d')): > 0 = hidden there (occluded); NaN where
+    d is unknown or x - d leaves the image."""
+    xr = np.arange(disp.shape[1], dtype=np.float32)[None, :] - disp
+    landed = np.where(np.isnan(xr), np.inf, xr)  # unknown pixels hide nothing
+    right_min = np.full_like(landed, np.inf)
+    right_min[:, :-1] = np.minimum.accumulate(landed[:, :0:-1], axis=1)[:, ::-1]
+    err = np.maximum(xr - right_min, 0.0)
+    err[~(xr >= 0)] = np.nan
     return err
 
 
