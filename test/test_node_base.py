@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -80,3 +81,15 @@ def test_composed_without_nodes_prints_usage() -> None:
     )
     assert result.returncode == 2
     assert "composed in one process" in result.stdout
+
+
+@pytest.mark.parametrize(("given", "expected"), [(None, "1"), ("3", "3")])
+def test_nodes_package_makes_blas_single_threaded_unless_told(given: str | None, expected: str) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if given is not None:
+        env["OPENBLAS_NUM_THREADS"] = given
+    result = subprocess.run(
+        [sys.executable, "-c", "import osiris_ros.nodes, os; print(os.environ['OPENBLAS_NUM_THREADS'])"],
+        capture_output=True, text=True, cwd=ROOT, env=env, check=True,
+    )
+    assert result.stdout.strip() == expected
