@@ -322,6 +322,10 @@ def overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
         for node, p in params.items():
             if "keyframes.max_wait" in declared(node):
                 p["keyframes.max_wait"] = LOCKSTEP_MAX_WAIT_S
+        # the graph's places/objects join too: with the node's 10 s, a loaded machine's clustering
+        # fell behind, a keyframe's places went in alone and its objects were then refused (older
+        # than the graph), so the same bag gave another graph (lines 0.92 / 0.95 against 1.00 / 0.80)
+        params["scene_graph_node"]["join_timeout"] = LOCKSTEP_MAX_WAIT_S
     if opts.depth == "ground_truth":
         params["depth_node"]["farm_dir"] = farm
     if opts.semantics == "ground_truth":

@@ -101,7 +101,8 @@ def test_lock_step_never_drops_a_slow_keyframe_and_real_time_keeps_the_nodes_def
     waits = {node: p["keyframes.max_wait"] for node, p in lock.items() if "keyframes.max_wait" in p}
     joins = ("depth_node", "segmentation_node", "mapping_node")
     assert waits == dict.fromkeys(joins, pipeline.LOCKSTEP_MAX_WAIT_S)
-    assert not any("keyframes.max_wait" in p for p in live.values())
+    assert lock["scene_graph_node"]["join_timeout"] == pipeline.LOCKSTEP_MAX_WAIT_S
+    assert not any("keyframes.max_wait" in p or "join_timeout" in p for p in live.values())
 
 
 def test_launcher_command_line_and_launch_arguments_give_the_same_run(tmp_path):
