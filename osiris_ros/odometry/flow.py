@@ -69,16 +69,8 @@ class FlowTracker:
         c = self.cfg
         if self.prev_gray is None or len(self.prev_xy) < c.min_inliers:
             return None
-        lk = dict(winSize=(c.window_px, c.window_px), maxLevel=c.pyramid_levels,
-                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
-        p0 = self.prev_xy.reshape(-1, 1, 2)
-        p1, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, p0, None, **lk)
-        if p1 is None:
-            return None
-        back, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev_gray, p1, None, **lk)
-        fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
-        p1 = p1.reshape(-1, 2)
-        ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < c.max_fb_error_px)
+        p1, ok = track_lk(self.prev_gray, gray, self.prev_xy, c.window_px, c.pyramid_levels,
+                          c.max_fb_error_px)
         ok &= (p1[:, 0] >= 0) & (p1[:, 0] < self.cam.width) & (p1[:, 1] >= 0) & (p1[:, 1] < self.cam.height)
         if ok.sum() < c.min_inliers:
             return None
@@ -93,3 +85,19 @@ class FlowTracker:
         inl = inl[:, 0]
         rvec, tvec = cv2.solvePnPRefineLM(pts[inl], xy[inl], self.K, None, rvec, tvec)
         return FlowEstimate(invert(rt_to_se3(rvec, tvec)), len(inl), xy[inl], pts[inl])
+
+
+def track_lk(src: np.ndarray, dst: np.ndarray, pts: np.ndarray, window_px: int, levels: int,
+             max_fb_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points ``pts`` (N, 2) of grey image ``src`` tracked into ``dst`` by pyramidal Lucas-Kanade, with
+    the forward-backward check: (positions in ``dst`` (N, 2) float32, ok (N,) bool: tracked both ways
+    and back to within ``max_fb_px`` of the start; a match that is not mutual is a mismatch)."""
+    lk = dict(winSize=(window_px, window_px), maxLevel=levels,
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+    p0 = np.asarray(pts, np.float32).reshape(-1, 1, 2)
+    if not len(p0):
+        return np.zeros((0, 2), np.float32), np.zeros(0, bool)
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(src, dst, p0, None, **lk)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(dst, src, p1, None, **lk)
+    fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
+    return p1.reshape(-1, 2), (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < max_fb_px)

@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 
 from osiris_ros.odometry.features import to_gray
+from osiris_ros.odometry.flow import track_lk
 from osiris_ros.odometry.stereo import StereoCamera
 from osiris_ros.perception.onnx_model import OnnxModel
 from osiris_ros.settings import setting
@@ -183,8 +184,7 @@ class OnnxDepth:
         return self._last_fit
 
 
-_LK_WINDOW = (11, 11)
-_LK_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
+_LK_WINDOW_PX = 11
 
 
 def row_matches(left: np.ndarray, right: np.ndarray, min_disp: float, max_disp: float, corners: int,
@@ -200,14 +200,10 @@ def row_matches(left: np.ndarray, right: np.ndarray, min_disp: float, max_disp: 
     if pts is None:
         return np.zeros((0, 2), np.float32), np.zeros(0, np.float32)
     levels = max(1, int(np.ceil(np.log2(max(max_disp, 1.0) / 4))))
-    fwd, ok_f, _ = cv2.calcOpticalFlowPyrLK(left, right, pts, None, winSize=_LK_WINDOW, maxLevel=levels,
-                                            criteria=_LK_CRITERIA)
-    back, ok_b, _ = cv2.calcOpticalFlowPyrLK(right, left, fwd, None, winSize=_LK_WINDOW,
-                                             maxLevel=levels, criteria=_LK_CRITERIA)
-    p, fwd, back = pts[:, 0], fwd[:, 0], back[:, 0]
+    p = pts[:, 0]
+    fwd, ok = track_lk(left, right, p, _LK_WINDOW_PX, levels, back_px)
     disp = p[:, 0] - fwd[:, 0]
-    ok = ((ok_f[:, 0] == 1) & (ok_b[:, 0] == 1) & (np.abs(fwd[:, 1] - p[:, 1]) <= row_px)
-          & (np.linalg.norm(back - p, axis=1) <= back_px) & (disp >= min_disp) & (disp <= max_disp))
+    ok &= (np.abs(fwd[:, 1] - p[:, 1]) <= row_px) & (disp >= min_disp) & (disp <= max_disp)
     return p[ok], disp[ok]
 
 
