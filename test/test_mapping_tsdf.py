@@ -394,7 +394,8 @@ def test_window_masks_and_dense_surface_equal_the_dense_floats(mapped) -> None:
     mapper, _ = mapped
     tsdf, c = mapper.tsdf, mapper.tsdf.config
     position = camera_pose(1.2)[:3, 3]
-    origin, t, w = tsdf.dense_window(position, 8.0)
+    window = tsdf._window_blocks(position, 8.0)
+    origin, t, w = tsdf.dense_region(window.min(axis=0), window.max(axis=0))
     origin_m, observed, occupied = tsdf.window_masks(position, 8.0)
     np.testing.assert_array_equal(origin_m, origin)
     np.testing.assert_array_equal(observed, w > 0)

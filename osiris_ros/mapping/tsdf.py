@@ -501,16 +501,9 @@ class SemanticTsdf:
             blocks = blocks[np.linalg.norm(centres - xy, axis=1) <= radius]
         return blocks
 
-    def dense_window(self, position: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:
-        """:meth:`dense_region` of the active blocks within ``radius`` (xy) of ``position``."""
-        blocks = self._window_blocks(position, radius)
-        if not len(blocks):
-            z = np.zeros((0, 0, 0), np.float32)
-            return np.zeros(3, np.int64), z, z
-        return self.dense_region(blocks.min(axis=0), blocks.max(axis=0))
-
     def window_masks(self, position: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The voxels of :meth:`dense_window` as (origin voxel index, observed (weight > 0), occupied:
+        """The voxels of :meth:`dense_region` over the active blocks within ``radius`` (xy) of ``position``,
+        as (origin voxel index, observed (weight > 0), occupied:
         observed with ``min_weight`` and within half a voxel of the surface), bool (nx, ny, nz), computed
         on the blocks before they are laid out densely (a quarter of the memory traffic of floats)."""
         c = self.config
