@@ -149,7 +149,8 @@ class StereoDepth:
         pad = self.num_disp
         ref = cv2.copyMakeBorder(reference, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
         oth = cv2.copyMakeBorder(other, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
-        disp = (matcher or self._sgbm).compute(ref, oth)[:, pad:].astype(np.float32) / 16.0
+        disp = (matcher or self._sgbm).compute(ref, oth)[:, pad:].astype(np.float32)
+        disp *= 1.0 / 16.0  # exact: a power of two
         disp[disp < self.config.min_disparity_px] = np.nan
         return disp
 
@@ -162,12 +163,15 @@ class StereoDepth:
         if self._sgbm_right is None:
             disp = self._raw(gray_l, gray_r)
             lr_error = _ordering_error(disp)
+            texture = _texture(gray_l, c.block_size, c.noise_grey)
         else:
             mirrored = self._pool.submit(
                 self._raw, np.ascontiguousarray(gray_r[:, ::-1]), np.ascontiguousarray(gray_l[:, ::-1]),
                 self._sgbm_right)
+            later = self._pool.submit(_texture, gray_l, c.block_size, c.noise_grey)  # after it, same thread
             disp = self._raw(gray_l, gray_r)
             lr_error = _lr_error(disp, mirrored.result()[:, ::-1])
+            texture = later.result()
         disp[~(lr_error <= c.lr_tolerance_px)] = np.nan
         edge_distance = _discontinuity_distance(_warp(disp, c.discontinuity_jump, c.disparity_noise_px))
         disp[edge_distance <= c.radius_px] = np.nan
@@ -176,7 +180,7 @@ class StereoDepth:
         confidence = (
             np.clip(1.0 - lr_error / c.lr_tolerance_px, 0.0, 1.0)
             * np.clip(edge_distance / (2 * c.radius_px + 1), 0.0, 1.0)
-            * _texture(gray_l, c.block_size, c.noise_grey)
+            * texture
         ).astype(np.float32)
         disp[confidence < c.min_confidence] = np.nan
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -196,13 +200,14 @@ class StereoDepth:
 
 
 def _lr_error(disp: np.ndarray, disp_right: np.ndarray) -> np.ndarray:
-    """|d_L(x) - d_R(x - d_L(x))| per left pixel (NaN where either is unknown or x - d leaves the image)."""
-    w = disp.shape[1]
+    """|d_L(x) - d_R(x - d_L(x))| per left pixel (NaN where either is unknown or x - d leaves the image).
+    The lookup at the rounded x - d is one nearest-neighbour ``cv2.remap`` (same rounding as np.rint)."""
+    h, w = disp.shape
     xr = np.arange(w, dtype=np.float32)[None, :] - np.nan_to_num(disp, nan=0.0)
-    inside = xr >= 0
-    cols = np.clip(np.rint(xr).astype(np.intp), 0, w - 1)
-    err = np.abs(np.take_along_axis(disp_right, cols, axis=1) - disp)
-    err[~inside] = np.nan
+    rows = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
+    err = np.abs(cv2.remap(np.ascontiguousarray(disp_right), xr, np.ascontiguousarray(rows),
+                           cv2.INTER_NEAREST) - disp)
+    err[xr < 0] = np.nan
     return err
 
 
