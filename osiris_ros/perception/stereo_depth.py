@@ -227,18 +227,25 @@ def _ordering_error(disp: np.ndarray) -> np.ndarray:
 def _warp(disp: np.ndarray, rel: float, min_px: float) -> np.ndarray:
     """Disparity warped so that a unit step is a disparity change of max(rel * d, min_px): relative at
     near range (a jump of depth by a share), absolute where the relative step would fall below the
-    matching noise (far range). f(d) = d / m below d0 = m / rel, d0 / m + log(d / d0) / rel above."""
+    matching noise (far range). f(d) = d / m below d0 = m / rel, d0 / m + log(d / d0) / rel above
+    (computed in place: one temporary, not the two branches of an np.where)."""
     d0 = min_px / rel
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(disp < d0, disp / min_px, d0 / min_px + np.log(disp / d0) / rel)
+        out = np.divide(disp, d0)
+        np.log(out, out=out)
+        out /= rel
+        out += d0 / min_px
+        small = disp < d0
+    out[small] = disp[small] / min_px
+    return out
 
 
 def _discontinuity_distance(warped: np.ndarray) -> np.ndarray:
     """Distance [px] to the nearest silhouette pixel: a 3x3 neighbourhood whose warped disparities
     (:func:`_warp`) span more than one step, or that holds an unknown pixel."""
     kernel = np.ones((3, 3), np.uint8)
-    hi = cv2.dilate(np.nan_to_num(warped, nan=1e6).astype(np.float32), kernel)  # NaN neighbour: huge span
-    lo = cv2.erode(np.nan_to_num(warped, nan=-1e6).astype(np.float32), kernel)
+    hi = cv2.dilate(np.nan_to_num(warped, nan=1e6).astype(np.float32, copy=False), kernel)  # NaN: huge span
+    lo = cv2.erode(np.nan_to_num(warped, nan=-1e6).astype(np.float32, copy=False), kernel)
     smooth = (hi - lo <= 1.0).astype(np.uint8)
     return cv2.distanceTransform(smooth, cv2.DIST_L2, 3)
 
