@@ -107,7 +107,7 @@
       keyframe_right_image: osiris/keyframe/right/image_rect  # topic: right keyframe image (sgbm, onnx)
       keyframe_left_camera_info: osiris/keyframe/left/camera_info  # topic: left keyframe CameraInfo
       keyframe_right_camera_info: osiris/keyframe/right/camera_info  # topic: right keyframe CameraInfo (sgbm)
-      keyframe_pose: osiris/keyframe/pose  # topic: keyframe pose (ground_truth)
+      keyframe_pose: osiris/keyframe/pose  # topic: keyframe pose (ground_truth; sgbm with multiview)
       keyframe_depth: osiris/keyframe/depth  # topic: output: depth image, 32FC1 metres
       keyframe_depth_confidence: osiris/keyframe/depth/confidence  # topic: output: sgbm confidence, 32FC1 in [0, 1] (empty = off)
     min_depth: 0.7  # m; nearest depth, sets the disparity search range (a number > 0)
@@ -137,6 +137,28 @@
       max_depth: 10.0  # m; farther depth is unknown (a number > 0)
       min_matches: 20  # stereo matches a keyframe needs for its own fit (an integer >= 3)
       fit_corners: 400  # corners of the left image tracked into the right one for the fit (an integer >= 3)
+    multiview:
+      enabled: false  # fill far stereo depth by a plane sweep over the previous keyframes (sgbm backend; needs the keyframe pose)
+      min_depth: 4.0  # m; near end of the sweep (where stereo becomes coarse) (a number > 0)
+      max_depth: 10.0  # m; far end of the sweep (a number > 0)
+      sweep_to: 20.0  # m; the planes end here, beyond max_depth, so that a farther surface wins a plane outside the band (a number > 0)
+      sweep_from: 2.5  # m; the planes start here, nearer than min_depth, so that a nearer surface wins a plane outside the band (unknown) instead of a wrong one in it (a number > 0)
+      views: 2  # previous keyframes matched against (an integer >= 1)
+      best_views: 1  # the matching cost of a pixel is the mean of its best views' (occlusion) (an integer >= 1)
+      min_baseline: 0.2  # m; nearer previous keyframes are not used (a number >= 0)
+      max_baseline: 2.5  # m; farther previous keyframes are not used (a number > 0)
+      scale: 0.5  # image scale of the sweep (a number > 0 and <= 1)
+      window: 5  # px at the sweep's scale; ZNCC window (odd) (an integer >= 3 and <= 31)
+      plane_step_px: 1.0  # px; largest image step between neighbouring depth planes (a number > 0)
+      max_planes: 48  # depth planes at most (an integer >= 3)
+      min_parallax_px: 4.0  # px; a view moving the pixel less over the band does not vote (a number >= 0)
+      min_ncc: 0.75  # lowest ZNCC of a match (a number >= -1 and <= 1)
+      uniqueness: 0.2  # next-best cost (outside the winner's neighbours) must exceed the best by this share (a number >= 0)
+      noise_grey: 2.0  # grey levels; image noise of the texture test (a number >= 0)
+      min_texture: 0.5  # var / (var + noise^2) of every 3x3 patch of the reference window at least (a number >= 0 and <= 1)
+      matching_noise_px: 0.5  # px; sub-pixel matching noise (expected error) (a number > 0)
+      max_depth_error: 0.6  # m; pixels whose expected depth error exceeds this are unknown (a number > 0)
+      occluder_jump: 0.15  # relative; a stereo pixel this much nearer within the window drops a swept pixel (a number >= 0)
 /**/segmentation_node:
   ros__parameters:
     backend: learned  # segmentation backend (one of ['learned', 'vegetation', 'grounded', 'ground_truth'])

@@ -10,8 +10,10 @@ keyframe (this process only). ``--threads`` caps OpenCV's and onnxruntime's thre
         [--grounding-model G.onnx --sam-encoder E.onnx --sam-decoder D.onnx]
 
 Backends: ``depth/sgbm`` (matching, checks, confidence) with either left-right check (``mirrored``,
-the default: a second matching pass, or ``ordering``), ``depth/onnx`` with our model without and
-with the per-keyframe scale or scale/shift fit (sparse stereo matches);
+the default: a second matching pass, or ``ordering``), ``depth/sgbm+multiview`` (SGBM filled by the
+plane sweep against the two previous keyframes at their ground-truth poses, ``perception/
+multiview_depth.py``; a simulated run's bag with its ``farm`` beside it), ``depth/onnx`` with our
+model without and with the per-keyframe scale or scale/shift fit (sparse stereo matches);
 ``segmentation/learned`` and ``segmentation/vegetation`` on the left image (vegetation's SGBM depth
 computed beforehand, not timed).
 ``segmentation/grounded`` only with your Grounding DINO + SAM exports (``--grounding-model
@@ -37,6 +39,7 @@ import numpy as np  # noqa: E402
 from osiris_ros.odometry.stereo import StereoCamera  # noqa: E402
 from osiris_ros.perception.depth_data import StereoKeyframe, bag_stereo_keyframes  # noqa: E402
 from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig  # noqa: E402
+from osiris_ros.perception.multiview_depth import MultiViewDepth, stereo_sigma  # noqa: E402
 from osiris_ros.perception.segmentation.evaluation import segmentation_benchmarks  # noqa: E402
 from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig  # noqa: E402
 
@@ -44,13 +47,15 @@ Backend = Callable[[StereoKeyframe], object]
 GROUNDED_FLAGS = ("grounding_model", "sam_encoder", "sam_decoder")
 
 
-def depth_backends(camera: StereoCamera, threads: int, onnx_model: str) -> dict[str, Backend]:
+def depth_backends(camera: StereoCamera, threads: int, onnx_model: str, bag: str = "") -> dict[str, Backend]:
     backends: dict[str, Backend] = {}
     for check in ("mirrored", "ordering"):
         config = StereoDepthConfig(lr_check=check)
         stereo = StereoDepth(camera.fx, camera.baseline, config, doffs=camera.doffs)
         name = "depth/sgbm" if check == "mirrored" else f"depth/sgbm lr_check={check}"
         backends[name] = lambda k, stereo=stereo: stereo.compute(k.left, k.right)
+        if check == "mirrored" and (sweep := multiview_backend(camera, stereo, bag)) is not None:
+            backends["depth/sgbm+multiview"] = sweep
     if Path(onnx_model).is_file():
         config = OnnxDepthConfig(model=onnx_model, threads=max(threads, 1))
         for fit in ("none", "scale", "scale_shift"):
@@ -59,6 +64,26 @@ def depth_backends(camera: StereoCamera, threads: int, onnx_model: str) -> dict[
     else:
         print(f"{onnx_model}: no such model, onnx not timed")
     return backends
+
+
+def multiview_backend(camera: StereoCamera, stereo: StereoDepth, bag: str) -> Backend | None:
+    """SGBM + the sweep, fed the keyframes in order at their true camera poses (needs BAG/../farm)."""
+    farm = Path(bag).resolve().parent / "farm"
+    if not farm.is_dir():
+        print(f"{farm}: no farm model beside the bag, depth/sgbm+multiview not timed")
+        return None
+    from osiris_ros.perception.sim_truth import SimulatorTruth
+
+    T_base_camera = SimulatorTruth(farm).farm.T_base_camera  # noqa: N806
+    K = np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1]])  # noqa: N806
+    sweep = MultiViewDepth(K, camera.width, camera.height, baseline=camera.baseline)
+
+    def run(k: StereoKeyframe) -> np.ndarray:
+        z = stereo.compute(k.left, k.right).depth
+        error = stereo_sigma(z, stereo.fx, stereo.baseline, stereo.config.disparity_noise_px)
+        return sweep.fill(z, error, k.left, k.T_odom_base @ T_base_camera, k.right)
+
+    return run
 
 
 def segmentation_backends(
@@ -105,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"{a.bag}: no stereo keyframes")
     out = {"bag": a.bag, "resolution": [camera.width, camera.height], "keyframes": len(keyframes),
            "threads": a.threads, "backends": {}}
-    backends = {**depth_backends(camera, a.threads, a.onnx_model),
+    backends = {**depth_backends(camera, a.threads, a.onnx_model, a.bag),
                 **segmentation_backends(camera, keyframes, a.threads,
                                         grounded if all(grounded.values()) else None)}
     for name, fn in backends.items():

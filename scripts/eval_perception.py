@@ -7,9 +7,13 @@ translation rule on the true trajectory); the truth at each is rendered from the
 
 Depth (``osiris_ros/eval/depth.py``), per backend, over the pixels whose true depth is within
 ``--max-range``: median absolute relative error, the share with δ = max(z/z*, z*/z) >= 1.25, coverage,
-and the share of plant pixels (true semantics) whose depth is off by more than 0.3 m.
+and the share of plant pixels (true semantics) whose depth is off by more than 0.3 m, and of the plant
+pixels 4.5-8 m away (the far planting lines) the share within 0.3 m. ``sgbm_multiview`` is SGBM filled
+by the plane sweep over the previous keyframes (``perception/multiview_depth.py``), fed the keyframes
+in order at their ground-truth camera poses.
 
-    scripts/eval_perception.py --bag data/demo/bag [--depth sgbm onnx] [--every-m 1.0] [--limit 30]
+    scripts/eval_perception.py --bag data/demo/bag [--depth sgbm sgbm_multiview onnx] [--every-m 1.0]
+        [--limit 30]
         [--onnx-model models/depth_pydnet.onnx] [--onnx-fit none|scale|scale_shift]
 
 Segmentation (``--segmentation [learned vegetation]``, ``osiris_ros/perception/segmentation/
@@ -38,12 +42,13 @@ from osiris_ros.eval.depth import evaluate_depth  # noqa: E402
 from osiris_ros.odometry.stereo import StereoCamera  # noqa: E402
 from osiris_ros.perception.depth_data import StereoKeyframe, bag_stereo_keyframes, render_truth  # noqa: E402
 from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig  # noqa: E402
+from osiris_ros.perception.multiview_depth import MultiViewDepth, MultiViewDepthConfig, stereo_sigma  # noqa: E402
 from osiris_ros.perception.segmentation import evaluation as segmentation_eval  # noqa: E402
 from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig  # noqa: E402
 from osiris_ros.semantics import PRODUCE_IDS  # noqa: E402
 
 PLANT_TOLERANCE_M = 0.3
-DEPTH_BACKENDS = ("sgbm", "onnx")
+DEPTH_BACKENDS = ("sgbm", "sgbm_multiview", "onnx")
 DEFAULT_ONNX = ROOT / "models" / "depth_pydnet.onnx"
 
 DepthFn = Callable[[StereoKeyframe], np.ndarray]
@@ -56,7 +61,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--every-m", type=float, default=1.0, help="m of travel between keyframes")
     p.add_argument("--limit", type=int, default=None, help="at most this many keyframes")
     p.add_argument("--max-range", type=float, default=10.0, help="m; farther true depth is not scored")
-    p.add_argument("--depth", nargs="*", default=list(DEPTH_BACKENDS), choices=DEPTH_BACKENDS,
+    p.add_argument("--depth", nargs="*", default=["sgbm", "onnx"], choices=DEPTH_BACKENDS,
                    help="depth backends to score")
     p.add_argument("--onnx-model", default=str(DEFAULT_ONNX), help="ONNX depth model (backend onnx)")
     p.add_argument("--onnx-fit", default="", help="fit of the onnx backend (default: the model card's)")
@@ -81,10 +86,31 @@ def depth_backend(name: str, camera: StereoCamera, args: argparse.Namespace) -> 
     if name == "sgbm":
         stereo = StereoDepth(camera.fx, camera.baseline, StereoDepthConfig(), doffs=camera.doffs)
         return lambda k: stereo.depth(k.left, k.right)
+    if name == "sgbm_multiview":
+        return _multiview(camera, args)
     if name == "onnx":
         net = OnnxDepth(camera, OnnxDepthConfig(model=args.onnx_model, fit=args.onnx_fit))
         return lambda k: net.depth(k.left, k.right)
     raise ValueError(f"unknown depth backend {name!r}")
+
+
+def _multiview(camera: StereoCamera, args: argparse.Namespace) -> DepthFn:
+    """SGBM + the plane sweep, stateful: the keyframes must come in order (evaluate_depth does)."""
+    from osiris_ros.perception.sim_truth import SimulatorTruth
+
+    stereo = StereoDepth(camera.fx, camera.baseline, StereoDepthConfig(), doffs=camera.doffs)
+    farm = Path(args.farm) if args.farm else Path(args.bag).resolve().parent / "farm"
+    T_base_camera = SimulatorTruth(farm).farm.T_base_camera  # noqa: N806
+    K = np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1]])  # noqa: N806
+    sweep = MultiViewDepth(K, camera.width, camera.height, MultiViewDepthConfig(enabled=True),
+                           baseline=camera.baseline)
+
+    def estimate(k: StereoKeyframe) -> np.ndarray:
+        z = stereo.depth(k.left, k.right)
+        error = stereo_sigma(z, stereo.fx, stereo.baseline, stereo.config.disparity_noise_px)
+        return sweep.fill(z, error, k.left, k.T_odom_base @ T_base_camera, k.right)
+
+    return estimate
 
 
 def eval_depth(args: argparse.Namespace, camera: StereoCamera, keyframes: list[StereoKeyframe],
@@ -96,7 +122,9 @@ def eval_depth(args: argparse.Namespace, camera: StereoCamera, keyframes: list[S
         print(f"depth {name}: median |rel| {f['abs_rel_median'] * 100:.2f} %, "
               f"δ>=1.25 {f['bad_delta'] * 100:.2f} %, coverage {f['coverage'] * 100:.1f} %, "
               f"plant pixels off > {PLANT_TOLERANCE_M} m {f['plant_off'] * 100:.2f} % "
-              f"(plant coverage {f['plant_coverage'] * 100:.1f} %), {f['ms_per_keyframe']} ms", flush=True)
+              f"(plant coverage {f['plant_coverage'] * 100:.1f} %), plant pixels 4.5-8 m within "
+              f"{PLANT_TOLERANCE_M} m {f['far_plant_within'] * 100:.1f} %, {f['ms_per_keyframe']} ms",
+              flush=True)
     return out
 
 

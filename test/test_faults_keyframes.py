@@ -148,23 +148,30 @@ def test_a_stage_without_an_input_says_it_starved(ros_context, spawn_node):
     f.node.destroy_node()
 
 
-def test_depth_node_skips_images_sgbm_cannot_match(ros_context, spawn_node):
+def stereo_feeder(ros_context, pose: bool = False) -> Feeder:
+    """A connected feeder of depth_node's stereo keyframes (and poses), collecting its depth images."""
+    from geometry_msgs.msg import PoseStamped
     from sensor_msgs.msg import CameraInfo, Image
 
     from osiris_ros.nodes.qos import reliable_qos
 
-    proc = spawn_node("osiris_ros.nodes.depth_node", ["--ros-args", "-p", "backend:=sgbm"])
-    f = Feeder(
-        ros_context,
-        {
-            "left": (Image, "/osiris/keyframe/left/image_rect"),
-            "right": (Image, "/osiris/keyframe/right/image_rect"),
-            "info_l": (CameraInfo, "/osiris/keyframe/left/camera_info"),
-            "info_r": (CameraInfo, "/osiris/keyframe/right/camera_info"),
-        },
-    )
+    streams = {
+        "left": (Image, "/osiris/keyframe/left/image_rect"),
+        "right": (Image, "/osiris/keyframe/right/image_rect"),
+        "info_l": (CameraInfo, "/osiris/keyframe/left/camera_info"),
+        "info_r": (CameraInfo, "/osiris/keyframe/right/camera_info"),
+    }
+    if pose:
+        streams["pose"] = (PoseStamped, "/osiris/keyframe/pose")
+    f = Feeder(ros_context, streams)
     f.node.create_subscription(Image, "/osiris/keyframe/depth", f.got.append, reliable_qos(50))
     f.wait_connected()
+    return f
+
+
+def test_depth_node_skips_images_sgbm_cannot_match(ros_context, spawn_node):
+    proc = spawn_node("osiris_ros.nodes.depth_node", ["--ros-args", "-p", "backend:=sgbm"])
+    f = stereo_feeder(ros_context)
     f.info("info_l", camera(), S)
     f.info("info_r", camera(right=True), S)
     rng = np.random.default_rng(0)

@@ -4,7 +4,10 @@ All figures are over the pixels whose true depth is finite and within ``max_rang
 that is NaN there counts against ``coverage`` only, never against the error figures:
 ``abs_rel`` the median of |z - z*| / z*, ``bad_delta`` the share with max(z/z*, z*/z) >= 1.25
 (1 - the δ<1.25 accuracy), ``plant_off`` the share of produce pixels (perfect semantics) whose depth
-is off by more than ``plant_tolerance`` metres -- those are the labels a fusion throws off the plant.
+is off by more than ``plant_tolerance`` metres -- those are the labels a fusion throws off the plant;
+``far_plant_within`` the share of produce pixels whose true depth is within ``FAR_BAND`` (the far
+planting lines seen through the near one's gaps) that have an estimate within ``plant_tolerance``
+(unknown counts as not within).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from typing import Any
 import numpy as np
 
 DELTA = 1.25
+FAR_BAND = (4.5, 8.0)  # m, true depth of the "far plant" pixels
 
 
 @dataclass
@@ -28,15 +32,17 @@ class DepthErrors:
     plant_abs: np.ndarray  # |z - z*| [m] of the produce pixels with both depths
     known: int  # pixels with a true depth within range
     plant_known: int  # produce pixels among them
+    far_plant_abs: np.ndarray | None = None  # |z - z*| [m] of produce pixels in FAR_BAND, inf = unknown
 
     @classmethod
     def concatenate(cls, parts: Iterable[DepthErrors]) -> DepthErrors:
         parts = list(parts)
         if not parts:
             raise ValueError("DepthErrors.concatenate: no depth maps")
+        far = [p.far_plant_abs for p in parts if p.far_plant_abs is not None]
         return cls(np.concatenate([p.abs_rel for p in parts]), np.concatenate([p.ratio for p in parts]),
                    np.concatenate([p.plant_abs for p in parts]), sum(p.known for p in parts),
-                   sum(p.plant_known for p in parts))
+                   sum(p.plant_known for p in parts), np.concatenate(far) if far else None)
 
 
 @dataclass
@@ -47,6 +53,7 @@ class DepthFigures:
     coverage: float  # share of known pixels with an estimate
     plant_off: float  # share of produce pixels with an estimate off by > plant_tolerance
     plant_coverage: float
+    far_plant_within: float  # share of produce pixels in FAR_BAND with an estimate within plant_tolerance
     pixels: int
     plant_pixels: int
 
@@ -65,9 +72,11 @@ def depth_errors(estimate: np.ndarray, truth: np.ndarray, labels: np.ndarray | N
     z, zt = estimate[both].astype(np.float64), truth[both].astype(np.float64)
     plant = np.isin(labels, list(produce_ids)) if labels is not None else np.zeros_like(known)
     pb = plant & both
+    far = plant & known & (truth >= FAR_BAND[0]) & (truth <= FAR_BAND[1])
+    far_abs = np.abs(estimate[far].astype(np.float64) - truth[far])
     return DepthErrors(np.abs(z - zt) / zt, np.maximum(z / zt, zt / z),
                        np.abs(estimate[pb].astype(np.float64) - truth[pb]), int(known.sum()),
-                       int((plant & known).sum()))
+                       int((plant & known).sum()), np.where(np.isfinite(far_abs), far_abs, np.inf))
 
 
 def depth_figures(errors: DepthErrors, plant_tolerance: float = 0.3) -> DepthFigures:
@@ -81,6 +90,8 @@ def depth_figures(errors: DepthErrors, plant_tolerance: float = 0.3) -> DepthFig
         coverage=n / errors.known if errors.known else nan,
         plant_off=float(np.mean(errors.plant_abs > plant_tolerance)) if npl else nan,
         plant_coverage=npl / errors.plant_known if errors.plant_known else nan,
+        far_plant_within=(float(np.mean(errors.far_plant_abs <= plant_tolerance))
+                          if errors.far_plant_abs is not None and len(errors.far_plant_abs) else nan),
         pixels=n, plant_pixels=npl,
     )
 

@@ -1,8 +1,9 @@
 """depth_node: metric depth of every keyframe (paper III-A).
 
 Subscribes
-  ``osiris/keyframe/{left,right}/image_rect`` (Image) and ``.../camera_info`` (backend ``sgbm``), or
-  ``osiris/keyframe/pose`` (PoseStamped) and the left CameraInfo (backend ``ground_truth``).
+  ``osiris/keyframe/{left,right}/image_rect`` (Image) and ``.../camera_info`` (backend ``sgbm``; with
+  ``multiview.enabled`` also ``osiris/keyframe/pose``), or ``osiris/keyframe/pose`` (PoseStamped) and
+  the left CameraInfo (backend ``ground_truth``).
 Publishes
   ``osiris/keyframe/depth`` (Image 32FC1, z-depth in metres, NaN = unknown), keyframe stamp;
   ``osiris/keyframe/depth/confidence`` (Image 32FC1 in [0, 1], backend ``sgbm``; empty topic = off).
@@ -13,6 +14,10 @@ Parameters (:class:`DepthNodeConfig`, ``StereoDepthConfig`` and ``onnx.*`` = ``O
   or a user's own under the contract of ``perception/depth_onnx.py``, with ``onnx.output``,
   ``onnx.fit`` = per-keyframe scale/shift fit to sparse stereo matches, ``onnx.threads``) or
   ``ground_truth`` (exact depth rendered from a simulated farm, ``farm_dir``); ``topics.*``.
+  ``multiview.*`` (:class:`MultiViewDepthConfig`, backend ``sgbm``): ``enabled`` fills the far pixels
+  where stereo is unknown or coarser by a plane sweep of the left image against the previous
+  keyframes' at their poses (``perception/multiview_depth.py``); the confidence stays the stereo one
+  (0 on swept pixels).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from osiris_ros.nodes.topics import topic
 from osiris_ros.odometry.stereo import StereoCamera
 from osiris_ros.paths import share_dir
 from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig
+from osiris_ros.perception.multiview_depth import MultiViewDepth, MultiViewDepthConfig, stereo_sigma
 from osiris_ros.perception.sim_truth import SimulatorTruth
 from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig
 from osiris_ros.settings import setting
@@ -43,7 +49,7 @@ class DepthTopics:
     keyframe_right_image: str = topic("keyframe_right_image", "right keyframe image (sgbm, onnx)")
     keyframe_left_camera_info: str = topic("keyframe_left_camera_info", "left keyframe CameraInfo")
     keyframe_right_camera_info: str = topic("keyframe_right_camera_info", "right keyframe CameraInfo (sgbm)")
-    keyframe_pose: str = topic("keyframe_pose", "keyframe pose (ground_truth)")
+    keyframe_pose: str = topic("keyframe_pose", "keyframe pose (ground_truth; sgbm with multiview)")
     keyframe_depth: str = topic("keyframe_depth", "output: depth image, 32FC1 metres")
     keyframe_depth_confidence: str = topic("keyframe_depth_confidence",
                                            "output: sgbm confidence, 32FC1 in [0, 1] (empty = off)")
@@ -58,7 +64,8 @@ class DepthNodeConfig:
 
 
 class DepthNode(KeyframeConsumer):
-    CONFIGS = ((DepthNodeConfig, ""), (StereoDepthConfig, ""), (OnnxDepthConfig, "onnx."))
+    CONFIGS = ((DepthNodeConfig, ""), (StereoDepthConfig, ""), (OnnxDepthConfig, "onnx."),
+               (MultiViewDepthConfig, "multiview."))
 
     def __init__(self, **kwargs) -> None:
         super().__init__("depth_node", **kwargs)
@@ -67,6 +74,9 @@ class DepthNode(KeyframeConsumer):
         self.config = self.declare_config(StereoDepthConfig)
         onnx = self.declare_config(OnnxDepthConfig, "onnx.")
         self.onnx_config = replace(onnx, model=onnx.model or str(share_dir() / DEFAULT_MODEL))
+        self.multiview_config = self.declare_config(MultiViewDepthConfig, "multiview.")
+        self._multiview: MultiViewDepth | None = None
+        sweep = self.backend == "sgbm" and self.multiview_config.enabled
         self.pub = self.create_publisher(Image, node.topics.keyframe_depth, reliable_qos())
         confidence = node.topics.keyframe_depth_confidence
         self.confidence_pub = (self.create_publisher(Image, confidence, reliable_qos())
@@ -75,11 +85,12 @@ class DepthNode(KeyframeConsumer):
         # the model is loaded (file, sha256 of its card, contract) at start: a bad one stops the node
         self._onnx = OnnxDepth(None, self.onnx_config) if self.backend == "onnx" else None
         if self.backend in ("sgbm", "onnx"):
-            self.subscribe_keyframes(("left", "right"), node.topics, node.keyframes, need_right_camera=True)
+            streams = ("left", "right", "pose") if sweep else ("left", "right")
+            self.subscribe_keyframes(streams, node.topics, node.keyframes, need_right_camera=True)
         else:
             self.truth = SimulatorTruth(node.farm_dir)
             self.subscribe_keyframes(("pose",), node.topics, node.keyframes)
-        self.get_logger().info(f"depth backend: {self.backend}")
+        self.get_logger().info(f"depth backend: {self.backend}" + (" + multi-view sweep" if sweep else ""))
 
     def on_keyframe(self, keyframe: Keyframe) -> None:
         if self.backend == "ground_truth":
@@ -87,8 +98,13 @@ class DepthNode(KeyframeConsumer):
         elif self.backend == "onnx":
             depth = self._network(keyframe).depth(keyframe.data["left"], keyframe.data["right"])
         else:
-            result = self._sgbm(keyframe).compute(keyframe.data["left"], keyframe.data["right"])
+            stereo = self._sgbm(keyframe)
+            result = stereo.compute(keyframe.data["left"], keyframe.data["right"])
             depth = result.depth
+            if "pose" in keyframe.data:
+                error = stereo_sigma(depth, stereo.fx, stereo.baseline, stereo.config.disparity_noise_px)
+                depth = self._sweep(keyframe, stereo).fill(depth, error, keyframe.data["left"],
+                                                           keyframe.data["pose"], keyframe.data["right"])
             if self.confidence_pub is not None:
                 self.confidence_pub.publish(numpy_to_image(result.confidence, "32FC1", keyframe.header))
         self.pub.publish(numpy_to_image(depth, "32FC1", keyframe.header))
@@ -98,6 +114,13 @@ class DepthNode(KeyframeConsumer):
             cam = _stereo_camera(keyframe)
             self._stereo = StereoDepth(cam.fx, cam.baseline, self.config, doffs=cam.doffs)
         return self._stereo
+
+    def _sweep(self, keyframe: Keyframe, stereo: StereoDepth) -> MultiViewDepth:
+        if self._multiview is None:
+            cam = keyframe.left_camera
+            self._multiview = MultiViewDepth(cam.P[:, :3], cam.width, cam.height, self.multiview_config,
+                                             baseline=stereo.baseline)
+        return self._multiview
 
     def _network(self, keyframe: Keyframe) -> OnnxDepth:
         if self._onnx.camera is None:
