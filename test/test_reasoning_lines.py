@@ -176,3 +176,43 @@ def test_lines_do_not_move_with_rounding():
     for k in range(2):
         jitter = np.random.default_rng(k).uniform(-1e-9, 1e-9, pp.positions.shape)
         assert lines_of(pp.positions + jitter) == ref
+
+
+def test_a_line_found_among_unexplained_plants_is_a_change():
+    """Convergence counts the plants whose grouping changed both ways: five plants that were on no
+    line and now form one changed (each new label still falls in one old one)."""
+    from osiris_ros.reasoning.lines import _changed_points
+
+    before, after = np.full(10, -1), np.r_[np.full(5, -1), np.zeros(5, dtype=int)]
+    assert _changed_points(after, before) == 5 and _changed_points(before, after) == 5
+    assert _changed_points(np.r_[np.zeros(5), np.ones(5)], np.r_[np.ones(5), np.zeros(5)]) == 0
+
+
+def test_parallel_hypotheses_where_a_line_fits():
+    """A hypothesis parallel to the nearest found line goes through an unexplained plant only where
+    another line fits (at least ``room`` from every found line): the plant 3 m beside the line at
+    y = 3 gets the line y = 6; the plant between the two found lines gets none."""
+    from osiris_ros.reasoning.hypotheses import parallel_through
+
+    lines = np.array([[0.0, 1.0, 0.0], [0.0, 1.0, 3.0]])
+    ext = np.array([[-20.0, 20.0], [-20.0, 20.0]])
+    pts = np.array([[5.0, 6.0], [5.0, 1.5]])
+    h, mid = parallel_through(pts, np.array([0, 1]), lines, ext, 1.0, 6.0, 0.75 * 3.0)
+    assert h.shape == (1, 3) and np.allclose(np.abs(h[0]), [0.0, 1.0, 6.0]) and np.allclose(mid, [[5.0, 6.0]])
+
+
+def test_riseholme_hard_every_line(real_data):
+    """The Riseholme vineyard (10 lines of 12 vines 1.4 m apart, 2.47 m between lines) at 0.25 m
+    noise, 30 % dropped, 20 % clutter (seed 0, search seed 0): all 10 lines (9 before: a line of 7
+    vines stayed unexplained once the round that found two others counted as no change)."""
+    from test_survey import RISEHOLME
+
+    from osiris_ros.reasoning.survey import read_survey
+    from osiris_ros.reasoning.testbeds import riseholme_truth
+
+    plants = read_survey(real_data / RISEHOLME / "riseholme_vineyard_easting_northing_vines.csv")
+    gt, pp = perturbed_case(riseholme_truth(plants.names, plants.positions), "hard", 0)
+    st = reason(pp.positions, pp.ids, None, SceneConfig(seed=0))
+    m = scored(st, gt, pp)
+    assert len(st.lines) == 10 and m["lines"]["recall"] >= 0.95, m["lines"]
+

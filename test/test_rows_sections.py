@@ -184,19 +184,42 @@ def test_sections_allow_for_missing_plants():
                                                                 SceneConfig().section_config())[0])
 
 
-def test_row_widths_split_sections_beyond_their_uncertainty():
-    """A row width is the difference of two lines' offsets, each known to its scatter / sqrt(plants):
-    on the vineyard profile's hard case (0.25 m noise, 30 % dropped, 20 % clutter; perturbation seed
-    2, search seed 2) two rows sharing a short line of scattered plants differ by more than 25 % in
-    width, within three standard errors: one section, as the truth (the relative change alone split
-    it).  The 3 m and 2 m lanes of test_rows_sections_by_geometry_and_crop still split."""
-    from osiris_ros.reasoning.testbeds import perturbed_case, profile_truth, scored
+def _lines_of(points: np.ndarray, groups: list[np.ndarray]) -> list:
+    """Planting lines (total least squares, ids 0..) of the plant index ``groups`` of ``points``."""
+    from osiris_ros.reasoning.geometry import tls_fit
+    from osiris_ros.reasoning.lines import _chain_line
 
-    gt, pp = perturbed_case(profile_truth(ROOT / "config" / "farms" / "vineyard.yaml"), "hard", 2)
-    st = reason(pp.positions, pp.ids, None, SceneConfig(seed=2))
-    assert scored(st, gt, pp)["sections"]["exact"]
-    old = find_sections(st.lines, st.rows, None, SceneConfig().section_config())[0]  # the relative change
-    assert len(old) > 1 and len(st.sections) == 1
+    out = []
+    for k, idx in enumerate(groups):
+        ln = _chain_line(points, [(tls_fit(points[idx])[0], idx)])
+        ln.id = k
+        out.append(ln)
+    return out
+
+
+@pytest.mark.parametrize("short_scatter, sections", [(0.6, 1), (0.05, 2)])
+def test_row_widths_split_sections_beyond_their_uncertainty(short_scatter, sections):
+    """A row width is the difference of two lines' offsets, each known to its scatter / sqrt(plants).
+    Rows 2.0 m and 2.7 m wide sharing a line (a 29 % change, beyond the 25 % of a new section): when
+    the third line has 6 plants scattered by 0.6 m, the widths are within three standard errors of
+    each other (0.7 m against 3 x 0.25 m): one section; the same line with 0.05 m of scatter splits.
+    Without the plants (the relative change alone) the rows always split.  (This replaces a check on
+    one run of the vineyard profile's hard case where a short scattered line made the case; with the
+    lines found whole there the case no longer arises.)"""
+    rng = np.random.default_rng(0)
+    x = np.arange(30) * 1.0
+    a = np.column_stack([x, rng.normal(0.0, 0.05, 30)])
+    b = np.column_stack([x, 2.0 + rng.normal(0.0, 0.05, 30)])
+    xc = np.arange(6) * 5.0 + 2.0
+    c = np.column_stack([xc, -2.7 + np.resize([1.0, -1.0], 6) * short_scatter])
+    pts = np.vstack([a, b, c])
+    lines = _lines_of(pts, [np.arange(30), np.arange(30, 60), np.arange(60, 66)])
+    rows, _ = find_rows(lines, SceneConfig().row_config())
+    assert sorted(r.lines for r in rows) == [(0, 1), (0, 2)]
+    cfg = SceneConfig().section_config()
+    secs = find_sections(lines, rows, None, cfg, points=pts, sigma=0.05)[0]
+    assert len(secs) == sections
+    assert len(find_sections(lines, rows, None, cfg)[0]) == 2
 
 
 def test_stable_ids_across_keyframes():

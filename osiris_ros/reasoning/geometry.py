@@ -133,3 +133,13 @@ def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Unsigned angle (rad, in [0, pi/2]) between undirected lines; broadcasts over leading axes."""
     cos = np.abs(np.sum(np.asarray(a)[..., :2] * np.asarray(b)[..., :2], axis=-1))
     return np.arccos(np.clip(cos, 0.0, 1.0))
+
+
+def polyline_distances(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """(N,) distance of each point to the polyline through ``vertices`` (K >= 2, (K, 2))."""
+    a, b = vertices[:-1], vertices[1:]
+    ab = b - a
+    den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
+    t = np.clip(((points[:, None, :] - a[None]) * ab[None]).sum(axis=2) / den, 0.0, 1.0)
+    foot = a[None] + t[..., None] * ab[None]
+    return np.sqrt(((points[:, None, :] - foot) ** 2).sum(axis=2)).min(axis=1)

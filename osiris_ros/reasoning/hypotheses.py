@@ -38,6 +38,29 @@ def sample_nearby_pairs(points: np.ndarray, anchors: np.ndarray, rng: np.random.
     return canonical(lines[ok]), mid[ok]
 
 
+def parallel_through(points: np.ndarray, anchors: np.ndarray, lines: np.ndarray, extents: np.ndarray,
+                     margin: float, reach: float, room: float) -> tuple[np.ndarray, np.ndarray]:
+    """One hypothesis per anchor: the line through it parallel to the nearest of ``lines`` (along its
+    support ``extents`` + ``margin``), for the anchors at least ``room`` and at most ``reach``
+    sideways from every line.  The planting lines of a block are parallel, so a line not found yet
+    beside found ones takes their direction: a two-plant sample's direction is rough (two plants one
+    spacing apart, each scattered by sigma, tilt it by ~sigma / spacing rad) and its consensus can
+    drift to a neighbouring line, the found lines' direction is known from all their plants.  A
+    plant nearer a found line than ``room`` (where no other line fits: 3/4 of the spacing between
+    lines) is clutter between lines, and a long straight line through it would cross the
+    neighbouring lines where they bend.  Returns ``(lines, midpoints)``."""
+    anchors = np.asarray(anchors, dtype=np.int64)
+    if not len(lines) or not anchors.size:
+        return np.zeros((0, 3)), np.zeros((0, 2))
+    p = points[anchors]
+    d = local_distances(p, lines, extents, margin)
+    near = np.argmin(d, axis=1)
+    dn = d[np.arange(len(p)), near]
+    ok = (dn <= reach) & (dn >= room)
+    nrm = lines[near[ok], :2]
+    return canonical(np.column_stack([nrm, np.einsum("ij,ij->i", nrm, p[ok])])), p[ok]
+
+
 def sample_within_groups(points: np.ndarray, groups: list[np.ndarray], per_group: int,
                          rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Hypotheses re-sampled around current lines: ``per_group`` lines through random pairs of the

@@ -24,12 +24,19 @@ from .geometry import (
     canonical,
     direction,
     local_distances,
+    polyline_distances,
     support_extents,
     support_midpoints,
     tls_fit,
     tls_lines,
 )
-from .hypotheses import refine_by_consensus, sample_nearby_pairs, sample_within_groups, suppress_duplicates
+from .hypotheses import (
+    parallel_through,
+    refine_by_consensus,
+    sample_nearby_pairs,
+    sample_within_groups,
+    suppress_duplicates,
+)
 from .scale import LineScale, bounded_tolerance, estimate_scale, neighbour_line_spacing, truncated_sigma
 
 
@@ -223,6 +230,10 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     segments: list[tuple[np.ndarray, np.ndarray]] = []
     for rounds in range(1, cfg.max_rounds + 1):
         h_lines, h_mid = sample_nearby_pairs(pts, anchors, rng, cfg.pair_neighbours, tree)
+        # through the anchors on no piece: a line still to find beside the found ones
+        p_lines, p_mid = parallel_through(pts, anchors[labels[anchors] < 0], seg_lines, seg_ext, margin,
+                                          1.5 * cfg.row_spacing_max, _room(scale, cfg))
+        h_lines, h_mid = np.vstack([h_lines, p_lines]), np.vstack([h_mid, p_mid])
         # Lines carried over from the previous call are already refined: re-sample them only
         # after a round that changed the solution.
         per_line = 0 if warm and rounds == 1 else cfg.resample_per_line
@@ -295,6 +306,12 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     if cfg.tolerance <= 0:
         res.state.scale = measure_scale(pts, segments, scale, cfg)
     return res
+
+
+def _room(scale: LineScale, cfg: LineFitConfig) -> float:
+    """Least sideways distance from the found lines at which another planting line fits: 3/4 of the
+    measured spacing between lines (of ``row_spacing_min`` when it is not measured)."""
+    return 0.75 * (scale.line_spacing if scale.line_spacing > 0 else cfg.row_spacing_min)
 
 
 def call_scale(points: np.ndarray, cfg: LineFitConfig, previous: LineFitState | None,
@@ -473,8 +490,8 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
     """Short lines (fewer than 3 x ``min_line_plants`` plants) beside long ones are kept only when they
     run parallel to the nearest long line (planting lines of a block are parallel) and are not a
     stretch of it: across the rows they are a chance alignment of clutter and plants of several
-    lines; on a long line's axis (within twice the tolerance, near its extent) they are a piece of
-    it.  The plants of a dropped line within the tolerance of the long line join it."""
+    lines; on a long line (within twice the tolerance of its polyline, near its extent) they are a
+    piece of it.  The plants of a dropped line within the tolerance of the long line join it."""
     if len(lines) < 2:
         return lines
     sizes = np.array([len(ln.plants) for ln in lines])
@@ -493,7 +510,7 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
             continue
         j = int(long_[np.argmin(dist)])
         pk = points[ln.plants]
-        on = np.abs(pk @ lines[j].line[:2] - lines[j].line[2])
+        on = _line_distances(pk, lines[j])
         t = pk @ lines[j].direction
         dj = lines[j].direction
         lo, hi = sorted((float(lines[j].start @ dj), float(lines[j].end @ dj)))
@@ -569,6 +586,19 @@ def _parallel_short_lines(points: np.ndarray, lines: list[PlantingLine], cfg: Li
         held[inl] = True
         out[k] = new
     return out
+
+
+def _line_distances(p: np.ndarray, line: PlantingLine) -> np.ndarray:
+    """Distances of points ``p`` to a planting line: to its polyline through its pieces (a long line
+    bends away from its one straight axis), beyond its ends to the axis."""
+    d = np.abs(p @ line.line[:2] - line.line[2])
+    if line.vertices is None or len(line.vertices) < 2:
+        return d
+    t = p @ line.direction
+    lo, hi = sorted((float(line.start @ line.direction), float(line.end @ line.direction)))
+    inside = (t >= lo) & (t <= hi)
+    d[inside] = polyline_distances(p[inside], line.vertices)
+    return d
 
 
 def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
@@ -1067,7 +1097,14 @@ def _warm_block(points, hyp, ext, margin, lab0, seed, fresh, graph, outlier_cost
 
 def _changed_points(a: np.ndarray, b: np.ndarray) -> int:
     """Points whose grouping differs between two labelings (label values may differ): each label of
-    ``a`` is matched to the label of ``b`` it shares most points with."""
+    one is matched to the label of the other it shares most points with, both ways (a line found
+    among plants that were on no line, or a line cut in two, changes the points of the new group
+    although each new label maps into one old one)."""
+    return max(_unmatched_points(a, b), _unmatched_points(b, a))
+
+
+def _unmatched_points(a: np.ndarray, b: np.ndarray) -> int:
+    """Points of ``a``'s labels outside the label of ``b`` each shares most points with."""
     if len(a) == 0:
         return 0
     a, b = np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
