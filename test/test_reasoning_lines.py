@@ -216,3 +216,23 @@ def test_riseholme_hard_every_line(real_data):
     m = scored(st, gt, pp)
     assert len(st.lines) == 10 and m["lines"]["recall"] >= 0.95, m["lines"]
 
+
+
+@pytest.mark.parametrize("tilt_deg, kept", [(8.0, True), (30.0, False)])
+def test_short_line_tilted_within_its_direction_uncertainty_is_kept(tilt_deg, kept):
+    """A short line of 4 plants 1.5 m apart beside a long line: at 0.25 m scatter its direction is
+    known to 0.25 / sqrt(11.25) rad (4.3 deg), so at 8 deg to the long line it is a planting line
+    tilted by its few plants' noise (kept; dropped when judged against the 5 deg tolerance alone);
+    at 30 deg it runs across the rows (dropped)."""
+    from osiris_ros.reasoning.geometry import tls_fit
+    from osiris_ros.reasoning.lines import LineFitConfig, _chain_line, _drop_stray_lines
+    from osiris_ros.reasoning.scale import LineScale
+
+    a = np.radians(tilt_deg)
+    t = np.arange(4) * 1.5
+    short = np.column_stack([10.0 + t * np.cos(a), 3.0 + t * np.sin(a)])
+    pts = np.vstack([np.column_stack([np.arange(30.0), np.zeros(30)]), short])
+    lines = [_chain_line(pts, [(tls_fit(pts[idx])[0], idx)]) for idx in (np.arange(30), np.arange(30, 34))]
+    scale = LineScale(sigma=0.25, tolerance=0.75, spacing=1.0, line_spacing=3.0)
+    out = _drop_stray_lines(pts, lines, LineFitConfig(), scale)
+    assert len(out) == (2 if kept else 1)

@@ -488,7 +488,8 @@ def _crossing_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitC
 def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
                       scale: LineScale) -> list[PlantingLine]:
     """Short lines (fewer than 3 x ``min_line_plants`` plants) beside long ones are kept only when they
-    run parallel to the nearest long line (planting lines of a block are parallel) and are not a
+    run parallel to the nearest long line (planting lines of a block are parallel; within the
+    parallel tolerance or 3 standard deviations of the short line's direction) and are not a
     stretch of it: across the rows they are a chance alignment of clutter and plants of several
     lines; on a long line (within twice the tolerance of its polyline, near its extent) they are a
     piece of it.  The plants of a dropped line within the tolerance of the long line join it."""
@@ -515,7 +516,11 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
         dj = lines[j].direction
         lo, hi = sorted((float(lines[j].start @ dj), float(lines[j].end @ dj)))
         inside = (t >= lo - reach_along) & (t <= hi + reach_along)
-        across = angle_between(ln.line, lines[j].line) > np.radians(cfg.match_angle_deg)
+        # across: beyond the parallel tolerance and beyond 3 standard deviations of the short line's
+        # direction (total least squares: scatter / sqrt(S_tt)); a few plants' noise tilts it more
+        tk = pk @ ln.direction
+        sd = max(scale.sigma, ln.rms) / np.sqrt(max(float(np.sum((tk - tk.mean()) ** 2)), 1e-9))
+        across = angle_between(ln.line, lines[j].line) > max(np.radians(cfg.match_angle_deg), 3.0 * sd)
         if across or np.mean((on <= 2.0 * tol) & inside) >= 0.5:
             keep[k] = False
             extra.setdefault(j, []).append(ln.plants[(on <= tol) & inside])
