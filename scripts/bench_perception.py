@@ -37,9 +37,8 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from osiris_ros.odometry.stereo import StereoCamera  # noqa: E402
-from osiris_ros.perception.depth_data import StereoKeyframe, bag_stereo_keyframes  # noqa: E402
+from osiris_ros.perception.depth_data import StereoKeyframe, bag_stereo_keyframes, sgbm_multiview_depth  # noqa: E402
 from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig  # noqa: E402
-from osiris_ros.perception.multiview_depth import MultiViewDepth, stereo_sigma  # noqa: E402
 from osiris_ros.perception.segmentation.evaluation import segmentation_benchmarks  # noqa: E402
 from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig  # noqa: E402
 
@@ -72,18 +71,7 @@ def multiview_backend(camera: StereoCamera, stereo: StereoDepth, bag: str) -> Ba
     if not farm.is_dir():
         print(f"{farm}: no farm model beside the bag, depth/sgbm+multiview not timed")
         return None
-    from osiris_ros.perception.sim_truth import SimulatorTruth
-
-    T_base_camera = SimulatorTruth(farm).farm.T_base_camera  # noqa: N806
-    K = np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1]])  # noqa: N806
-    sweep = MultiViewDepth(K, camera.width, camera.height, baseline=camera.baseline)
-
-    def run(k: StereoKeyframe) -> np.ndarray:
-        z = stereo.compute(k.left, k.right).depth
-        error = stereo_sigma(z, stereo.fx, stereo.baseline, stereo.config.disparity_noise_px)
-        return sweep.fill(z, error, k.left, k.T_odom_base @ T_base_camera, k.right)
-
-    return run
+    return sgbm_multiview_depth(farm, camera, stereo)
 
 
 def segmentation_backends(

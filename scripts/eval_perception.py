@@ -40,9 +40,13 @@ import numpy as np  # noqa: E402
 
 from osiris_ros.eval.depth import evaluate_depth  # noqa: E402
 from osiris_ros.odometry.stereo import StereoCamera  # noqa: E402
-from osiris_ros.perception.depth_data import StereoKeyframe, bag_stereo_keyframes, render_truth  # noqa: E402
+from osiris_ros.perception.depth_data import (  # noqa: E402
+    StereoKeyframe,
+    bag_stereo_keyframes,
+    render_truth,
+    sgbm_multiview_depth,
+)
 from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig  # noqa: E402
-from osiris_ros.perception.multiview_depth import MultiViewDepth, MultiViewDepthConfig, stereo_sigma  # noqa: E402
 from osiris_ros.perception.segmentation import evaluation as segmentation_eval  # noqa: E402
 from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig  # noqa: E402
 from osiris_ros.semantics import PRODUCE_IDS  # noqa: E402
@@ -87,30 +91,13 @@ def depth_backend(name: str, camera: StereoCamera, args: argparse.Namespace) -> 
         stereo = StereoDepth(camera.fx, camera.baseline, StereoDepthConfig(), doffs=camera.doffs)
         return lambda k: stereo.depth(k.left, k.right)
     if name == "sgbm_multiview":
-        return _multiview(camera, args)
+        farm = Path(args.farm) if args.farm else Path(args.bag).resolve().parent / "farm"
+        stereo = StereoDepth(camera.fx, camera.baseline, StereoDepthConfig(), doffs=camera.doffs)
+        return sgbm_multiview_depth(farm, camera, stereo)
     if name == "onnx":
         net = OnnxDepth(camera, OnnxDepthConfig(model=args.onnx_model, fit=args.onnx_fit))
         return lambda k: net.depth(k.left, k.right)
     raise ValueError(f"unknown depth backend {name!r}")
-
-
-def _multiview(camera: StereoCamera, args: argparse.Namespace) -> DepthFn:
-    """SGBM + the plane sweep, stateful: the keyframes must come in order (evaluate_depth does)."""
-    from osiris_ros.perception.sim_truth import SimulatorTruth
-
-    stereo = StereoDepth(camera.fx, camera.baseline, StereoDepthConfig(), doffs=camera.doffs)
-    farm = Path(args.farm) if args.farm else Path(args.bag).resolve().parent / "farm"
-    T_base_camera = SimulatorTruth(farm).farm.T_base_camera  # noqa: N806
-    K = np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1]])  # noqa: N806
-    sweep = MultiViewDepth(K, camera.width, camera.height, MultiViewDepthConfig(enabled=True),
-                           baseline=camera.baseline)
-
-    def estimate(k: StereoKeyframe) -> np.ndarray:
-        z = stereo.depth(k.left, k.right)
-        error = stereo_sigma(z, stereo.fx, stereo.baseline, stereo.config.disparity_noise_px)
-        return sweep.fill(z, error, k.left, k.T_odom_base @ T_base_camera, k.right)
-
-    return estimate
 
 
 def eval_depth(args: argparse.Namespace, camera: StereoCamera, keyframes: list[StereoKeyframe],

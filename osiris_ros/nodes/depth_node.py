@@ -34,7 +34,7 @@ from osiris_ros.nodes.topics import topic
 from osiris_ros.odometry.stereo import StereoCamera
 from osiris_ros.paths import share_dir
 from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig
-from osiris_ros.perception.multiview_depth import MultiViewDepth, MultiViewDepthConfig, stereo_sigma
+from osiris_ros.perception.multiview_depth import MultiViewDepth, MultiViewDepthConfig
 from osiris_ros.perception.sim_truth import SimulatorTruth
 from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig
 from osiris_ros.settings import setting
@@ -102,9 +102,8 @@ class DepthNode(KeyframeConsumer):
             result = stereo.compute(keyframe.data["left"], keyframe.data["right"])
             depth = result.depth
             if "pose" in keyframe.data:
-                error = stereo_sigma(depth, stereo.fx, stereo.baseline, stereo.config.disparity_noise_px)
-                depth = self._sweep(keyframe, stereo).fill(depth, error, keyframe.data["left"],
-                                                           keyframe.data["pose"], keyframe.data["right"])
+                depth = self._sweep(keyframe, stereo).fill_sgbm(stereo, depth, keyframe.data["left"],
+                                                                keyframe.data["pose"], keyframe.data["right"])
             if self.confidence_pub is not None:
                 self.confidence_pub.publish(numpy_to_image(result.confidence, "32FC1", keyframe.header))
         self.pub.publish(numpy_to_image(depth, "32FC1", keyframe.header))

@@ -15,7 +15,7 @@ both views. :func:`stack_pairs` packs either kind for ``scripts/train_depth.py``
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +25,8 @@ import numpy as np
 from osiris_ros.odometry.features import to_gray
 from osiris_ros.odometry.offline import BagTopics, ground_truth, read_camera, stereo_frames
 from osiris_ros.odometry.stereo import StereoCamera
+from osiris_ros.perception.multiview_depth import MultiViewDepth
+from osiris_ros.perception.stereo_depth import StereoDepth
 from osiris_ros.playback.bag_source import BagSource
 
 IMAGE_KEYS = ("left", "right")  # uint8 RGB (3, H, W); the other keys of a pair are float16 (1, H, W)
@@ -85,25 +87,47 @@ def _keyframes(path: Path, topics: BagTopics, truth: dict[int, np.ndarray], ever
 
 
 def render_truth(farm_dir: str | Path, camera: StereoCamera, keyframe: StereoKeyframe,
-                 view: str = "left", _cache: dict = {}) -> tuple[np.ndarray, np.ndarray]:  # noqa: B006
+                 view: str = "left") -> tuple[np.ndarray, np.ndarray]:
     """Exact (z-depth [m] NaN = sky, class ids) of a simulated run at the keyframe's left camera, or
     at its right one (``view="right"``: the left optical frame moved by the baseline along its x)."""
     if view not in ("left", "right"):
         raise ValueError(f"render_truth: view={view!r}: expected 'left' or 'right'")
+    T_odom_cam = true_camera_pose(farm_dir, keyframe)  # noqa: N806
+    if view == "right":
+        T_odom_cam[:3, 3] += T_odom_cam[:3, 0] * camera.baseline
+    return _simulator(farm_dir).render(T_odom_cam, camera)
+
+
+def true_camera_pose(farm_dir: str | Path, keyframe: StereoKeyframe) -> np.ndarray:
+    """The keyframe's true left optical frame in odom (its ground-truth base pose and the farm's mount)."""
+    if keyframe.T_odom_base is None:
+        raise ValueError("the keyframe has no ground-truth pose (a bag without /ground_truth/odom)")
+    return keyframe.T_odom_base @ _simulator(farm_dir).farm.T_base_camera
+
+
+def sgbm_multiview_depth(farm_dir: str | Path, camera: StereoCamera,
+                         stereo: StereoDepth) -> Callable[[StereoKeyframe], np.ndarray]:
+    """SGBM depth filled by the plane sweep over the previous keyframes (``perception/
+    multiview_depth.py``, as depth_node's ``multiview.enabled``), at the keyframes' true camera poses:
+    stateful, so the keyframes must come in order."""
+    K = np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1]])  # noqa: N806
+    sweep = MultiViewDepth(K, camera.width, camera.height, baseline=camera.baseline)
+
+    def estimate(k: StereoKeyframe) -> np.ndarray:
+        return sweep.fill_sgbm(stereo, stereo.depth(k.left, k.right), k.left, true_camera_pose(farm_dir, k),
+                               k.right)
+
+    return estimate
+
+
+def _simulator(farm_dir: str | Path, _cache: dict = {}):  # noqa: B006
+    """The farm's SimulatorTruth, loaded once per directory."""
     from osiris_ros.perception.sim_truth import SimulatorTruth
 
-    if keyframe.T_odom_base is None:
-        raise ValueError("render_truth: the keyframe has no ground-truth pose "
-                         "(a bag without /ground_truth/odom)")
     key = str(Path(farm_dir).resolve())
     if key not in _cache:
         _cache[key] = SimulatorTruth(farm_dir)
-    truth = _cache[key]
-    T_odom_cam = keyframe.T_odom_base @ truth.farm.T_base_camera  # noqa: N806
-    if view == "right":
-        T_odom_cam = T_odom_cam.copy()  # noqa: N806
-        T_odom_cam[:3, 3] += T_odom_cam[:3, 0] * camera.baseline
-    return truth.render(T_odom_cam, camera)
+    return _cache[key]
 
 
 def rgb(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:

@@ -49,6 +49,7 @@ import cv2
 import numpy as np
 
 from osiris_ros.odometry.features import to_gray
+from osiris_ros.perception.stereo_depth import StereoDepth, window_texture
 from osiris_ros.settings import setting
 
 
@@ -163,6 +164,12 @@ class MultiViewDepth:
         (:func:`fuse_with_stereo`); the keyframe is held for the next ones."""
         return fuse_with_stereo(stereo_depth, stereo_error, self.process(image, T_odom_cam, right),
                                 self.config, self.radius_px)
+
+    def fill_sgbm(self, stereo: StereoDepth, depth: np.ndarray, image: np.ndarray, T_odom_cam: np.ndarray,
+                  right: np.ndarray | None = None) -> np.ndarray:  # noqa: N803
+        """:meth:`fill` of ``depth`` from ``stereo`` (SGBM), with that matcher's expected error."""
+        error = stereo_sigma(depth, stereo.fx, stereo.baseline, stereo.config.disparity_noise_px)
+        return self.fill(depth, error, image, T_odom_cam, right)
 
     def _sources(self, T_odom_cam: np.ndarray) -> list[tuple[_View, np.ndarray]]:  # noqa: N803
         """The nearest-in-time held views within the baselines, with T_source_reference."""
@@ -314,10 +321,7 @@ class MultiViewDepth:
 def _texture(gray: np.ndarray, window: int, noise: float) -> np.ndarray:
     """var / (var + noise^2) of the least textured 3x3 patch in each window: a window half on a flat
     region (sky beside a canopy, a painted patch) matches its textured half anywhere along an edge."""
-    mean = cv2.blur(gray, (3, 3))
-    var = np.maximum(cv2.blur(gray * gray, (3, 3)) - mean * mean, 0.0)
-    least = cv2.erode(var, np.ones((window, window), np.uint8))
-    return least / (least + noise * noise + 1e-6)
+    return cv2.erode(window_texture(gray, 3, noise), np.ones((window, window), np.uint8))
 
 
 def stereo_sigma(depth: np.ndarray, fx: float, baseline: float, disparity_noise_px: float) -> np.ndarray:

@@ -163,12 +163,13 @@ class StereoDepth:
         if self._sgbm_right is None:
             disp = self._raw(gray_l, gray_r)
             lr_error = _ordering_error(disp)
-            texture = _texture(gray_l, c.block_size, c.noise_grey)
+            texture = window_texture(gray_l, c.block_size, c.noise_grey)
         else:
             mirrored = self._pool.submit(
                 self._raw, np.ascontiguousarray(gray_r[:, ::-1]), np.ascontiguousarray(gray_l[:, ::-1]),
                 self._sgbm_right)
-            later = self._pool.submit(_texture, gray_l, c.block_size, c.noise_grey)  # after it, same thread
+            # after the mirrored pass, in its thread
+            later = self._pool.submit(window_texture, gray_l, c.block_size, c.noise_grey)
             disp = self._raw(gray_l, gray_r)
             lr_error = _lr_error(disp, mirrored.result()[:, ::-1])
             texture = later.result()
@@ -260,7 +261,7 @@ def _speckles(warped: np.ndarray, max_area: int) -> np.ndarray:
     return (filtered == _INVALID_Q) & (q != _INVALID_Q)
 
 
-def _texture(gray: np.ndarray, block: int, noise: float) -> np.ndarray:
+def window_texture(gray: np.ndarray, block: int, noise: float) -> np.ndarray:
     """var / (var + noise²) of the grey values in the matching window: ~0 where matching is a guess."""
     g = gray.astype(np.float32)
     mean = cv2.blur(g, (block, block))
