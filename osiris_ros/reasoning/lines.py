@@ -607,9 +607,7 @@ def _line_distances(p: np.ndarray, line: PlantingLine) -> np.ndarray:
 
 
 def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    ab = b - a
-    t = float(np.clip((p - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0))
-    return float(np.linalg.norm(p - (a + t * ab)))
+    return float(polyline_distances(p[None, :2], np.stack([a[:2], b[:2]]))[0])
 
 
 def _stray_pieces(points: np.ndarray, segments, chains: list[list[int]], cfg: LineFitConfig,
