@@ -43,10 +43,13 @@ class Feeder:
         }
         self.got: list = []
 
-    def wait_connected(self) -> None:
+    def wait_connected(self, proc) -> None:
+        """Until both sides matched: our publishers see the node's subscriptions, and the node logs that
+        its subscriptions see our publishers (a message sent before the node's side matched is lost)."""
         spin_until(
             self.ex, lambda: all(p.get_subscription_count() for p in self.pubs.values()), 30, "the node"
         )
+        wait_for_log(proc, "every input connected", 30)
 
     def image(self, name: str, arr: np.ndarray, encoding: str, stamp: int) -> None:
         self.pubs[name].publish(numpy_to_image(arr, encoding, make_header(stamp, "cam")))
@@ -84,7 +87,7 @@ def test_mapping_node_skips_bad_semantics_reads_millimetres_and_holds_for_camera
     proc = spawn_node("osiris_ros.nodes.mapping_node")
     f = mapping_feeder(ros_context)
     f.node.create_subscription(PointCloud2, "/osiris/mesh/updated_vertices", f.got.append, reliable_qos(50))
-    f.wait_connected()
+    f.wait_connected(proc)
     depth_mm = np.full((H, W), 2000, np.uint16)  # 16UC1: 2 m
     plant = np.full((H, W), 3, np.uint8)
     # keyframe 1 before any CameraInfo: held, then processed when the CameraInfo comes
@@ -138,7 +141,7 @@ def test_a_stage_without_an_input_says_it_starved(ros_context, spawn_node):
 
     proc = spawn_node("osiris_ros.nodes.mapping_node", ["--ros-args", "-p", "keyframes.starve_after:=3"])
     f = mapping_feeder(ros_context)
-    f.wait_connected()
+    f.wait_connected(proc)
     for k in range(1, 5):  # depth and poses, never any semantics
         f.info("info", camera(), k * S)
         f.pose(k * S)
@@ -148,8 +151,9 @@ def test_a_stage_without_an_input_says_it_starved(ros_context, spawn_node):
     f.node.destroy_node()
 
 
-def stereo_feeder(ros_context, pose: bool = False) -> Feeder:
-    """A connected feeder of depth_node's stereo keyframes (and poses), collecting its depth images."""
+def stereo_feeder(ros_context, proc) -> Feeder:
+    """A connected feeder of depth_node's stereo keyframes and poses (the node subscribes to the poses
+    whatever its backend, to tell a starved input), collecting its depth images."""
     from geometry_msgs.msg import PoseStamped
     from sensor_msgs.msg import CameraInfo, Image
 
@@ -160,18 +164,17 @@ def stereo_feeder(ros_context, pose: bool = False) -> Feeder:
         "right": (Image, "/osiris/keyframe/right/image_rect"),
         "info_l": (CameraInfo, "/osiris/keyframe/left/camera_info"),
         "info_r": (CameraInfo, "/osiris/keyframe/right/camera_info"),
+        "pose": (PoseStamped, "/osiris/keyframe/pose"),
     }
-    if pose:
-        streams["pose"] = (PoseStamped, "/osiris/keyframe/pose")
     f = Feeder(ros_context, streams)
     f.node.create_subscription(Image, "/osiris/keyframe/depth", f.got.append, reliable_qos(50))
-    f.wait_connected()
+    f.wait_connected(proc)
     return f
 
 
 def test_depth_node_skips_images_sgbm_cannot_match(ros_context, spawn_node):
     proc = spawn_node("osiris_ros.nodes.depth_node", ["--ros-args", "-p", "backend:=sgbm"])
-    f = stereo_feeder(ros_context)
+    f = stereo_feeder(ros_context, proc)
     f.info("info_l", camera(), S)
     f.info("info_r", camera(right=True), S)
     rng = np.random.default_rng(0)

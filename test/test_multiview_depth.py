@@ -160,7 +160,7 @@ def test_depth_node_fills_far_depth_from_previous_keyframes_over_dds(ros_context
 
     proc = spawn_node("osiris_ros.nodes.depth_node", ["--ros-args", "-p", "backend:=sgbm",
                                                       "-p", "multiview.enabled:=true"])
-    f = stereo_feeder(ros_context, pose=True)
+    f = stereo_feeder(ros_context, proc)
     P_right = np.hstack([K, [[-F * BASELINE], [0], [0]]])  # noqa: N806
     f.info("info_l", CameraModel(W, H, K, np.hstack([K, np.zeros((3, 1))])), 10**9)
     f.info("info_r", CameraModel(W, H, K, P_right), 10**9)
