@@ -61,14 +61,15 @@ class NodeGroup:
         self.processes: list[NodeProcess] = []
 
     def start(self, module: str, args: list[str] | None = None, name: str | None = None,
-              nice: int = 0) -> NodeProcess:
-        """Run ``python -m module args``, ``nice`` added to its niceness; log in ``log_dir/<name>.log``."""
+              nice: int = 0, env: dict[str, str] | None = None) -> NodeProcess:
+        """Run ``python -m module args``, ``nice`` added to its niceness, ``env`` added to the group's
+        environment; log in ``log_dir/<name>.log``."""
         name = name or f"{module.rsplit('.', 1)[-1]}_{len(self.processes)}"
         log_path = self.log_dir / f"{name}.log"
         with log_path.open("w") as log:
             proc = NodeProcess(
                 [sys.executable, "-m", module, *(args or [])],
-                stdout=log, stderr=subprocess.STDOUT, cwd=self.cwd, env=self.env,
+                stdout=log, stderr=subprocess.STDOUT, cwd=self.cwd, env={**self.env, **(env or {})},
                 preexec_fn=_child_setup(nice),
             )
         proc.log_path = log_path

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import rclpy
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -26,6 +25,7 @@ from std_msgs.msg import Empty
 from std_srvs.srv import Trigger
 
 from osiris_ros.nodes.bag_player import import_msg_type
+from osiris_ros.nodes.executors import make_executor
 from osiris_ros.nodes.qos import LATCHED_QOS, reliable_qos, sensor_qos
 from osiris_ros.pipeline import LATCHED_TOPICS, STAGE_INPUTS, STAGE_OUTPUTS, TOPICS
 from osiris_ros.playback.scheduler import header_stamp_ns
@@ -127,7 +127,7 @@ class PipelineMonitor:
     def __init__(self, context, frames_topic: str = "", frames_type: str = "",
                  frames_reliable: bool = False, record: str | Path | None = None) -> None:
         self.node = rclpy.create_node("osiris_launcher_monitor", context=context)
-        self.executor = SingleThreadedExecutor(context=context)
+        self.executor = make_executor(context=context)
         self.executor.add_node(self.node)
         self.arrivals = Arrivals()
         self.bag = ResultsBag(record) if record else None

@@ -52,7 +52,8 @@ def make_executor(ros_context, node):
     return ex
 
 
-def test_clustering_node_publishes_objects_and_survives_bad_clouds(ros_context, spawn_node):
+@pytest.mark.parametrize("executor", ["events", "single"])
+def test_clustering_node_publishes_objects_and_survives_bad_clouds(ros_context, spawn_node, executor):
     import rclpy
     from sensor_msgs.msg import PointCloud2, PointField
     from std_msgs.msg import String
@@ -61,7 +62,8 @@ def test_clustering_node_publishes_objects_and_survives_bad_clouds(ros_context, 
     from msg_adapters.stamps import make_header
     from osiris_ros.nodes.qos import history_qos, reliable_qos
 
-    proc = spawn_node("osiris_ros.nodes.clustering_node", ["--ros-args", "-p", "cluster_tolerance:=0.22"])
+    proc = spawn_node("osiris_ros.nodes.clustering_node", ["--ros-args", "-p", "cluster_tolerance:=0.22"],
+                      env={"OSIRIS_EXECUTOR": executor})
     node = rclpy.create_node("test_clustering_client", context=ros_context)
     ex = make_executor(ros_context, node)
     got: list[str] = []

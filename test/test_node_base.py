@@ -93,3 +93,32 @@ def test_nodes_package_makes_blas_single_threaded_unless_told(given: str | None,
         capture_output=True, text=True, cwd=ROOT, env=env, check=True,
     )
     assert result.stdout.strip() == expected
+
+
+@pytest.mark.parametrize(("given", "expected"), [(None, "EventsExecutor"), ("events", "EventsExecutor"),
+                                                 ("single", "SingleThreadedExecutor")])
+def test_osiris_executor_chooses_the_executor(given: str | None, expected: str,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    from osiris_ros.nodes.executors import ENV, make_executor
+
+    if given is None:
+        monkeypatch.delenv(ENV, raising=False)
+    else:
+        monkeypatch.setenv(ENV, given)
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        executor = make_executor(context)
+        assert type(executor).__name__ == expected
+        executor.shutdown()
+    finally:
+        context.try_shutdown()
+
+
+def test_a_bad_osiris_executor_is_one_line_and_exit_2() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "osiris_ros.nodes.clustering_node"], capture_output=True, text=True,
+        cwd=ROOT, env={**os.environ, "OSIRIS_EXECUTOR": "multi"}, timeout=60,
+    )
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert result.stderr.strip() == "OSIRIS_EXECUTOR='multi': expected one of events, single"

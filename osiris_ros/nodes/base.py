@@ -31,12 +31,13 @@ from typing import Any, TypeVar
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 
 from osiris_ros import settings
+from osiris_ros.nodes.executors import executor_kind, make_executor
 from osiris_ros.nodes.qos import LATCHED_QOS
 from osiris_ros.nodes.topics import DEFAULTS
 from osiris_ros.settings import SettingError
@@ -308,9 +309,14 @@ def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | No
             module = sys.modules.get(cls.__module__)
             print((module.__doc__ if module else None) or cls.__doc__ or cls.__name__)
         return
+    try:
+        executor_kind()
+    except ValueError as exc:
+        print(exc, file=sys.stderr, flush=True)
+        sys.exit(2)
     rclpy.init(args=argv)
     nodes: list[OsirisNode] = []
-    executors: list[SingleThreadedExecutor] = []
+    executors: list[Executor] = []
     exit_code = 0
     try:
         for cls in node_classes:
@@ -322,7 +328,7 @@ def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | No
                 print(text, file=sys.stderr, flush=True)
                 exit_code = 2
                 break
-            executors.append(SingleThreadedExecutor())
+            executors.append(make_executor())
             executors[-1].add_node(nodes[-1])
             nodes[-1].get_logger().info("ready")
             if nodes[-1].ANNOUNCE_READY:
@@ -367,12 +373,12 @@ def _name_thread(name: str) -> None:
 _PR_SET_NAME = 15
 
 
-def _spin_threads(nodes: Sequence[OsirisNode], executors: Sequence[SingleThreadedExecutor]) -> int:
+def _spin_threads(nodes: Sequence[OsirisNode], executors: Sequence[Executor]) -> int:
     """Spin each node on its executor in a thread of its own until a signal, a stop request or an
     error in one of them (then stop all); the exit code (1 after an error)."""
     stop, errors = threading.Event(), []
 
-    def spin(node: OsirisNode, executor: SingleThreadedExecutor) -> None:
+    def spin(node: OsirisNode, executor: Executor) -> None:
         _name_thread(node.get_name())
         try:
             while rclpy.ok() and not stop.is_set() and not node.stop_requested:
@@ -401,7 +407,7 @@ def _spin_threads(nodes: Sequence[OsirisNode], executors: Sequence[SingleThreade
     return 1 if errors else 0
 
 
-def _shutdown(node: OsirisNode, executor: SingleThreadedExecutor) -> None:
+def _shutdown(node: OsirisNode, executor: Executor) -> None:
     if rclpy.ok():
         node.get_logger().info("shutting down")
     else:  # a signal shut the context down: rosout is gone, stderr is not
