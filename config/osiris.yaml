@@ -24,6 +24,7 @@
       left_camera_info: zed/zed_node/left/camera_info  # topic: left CameraInfo
       right_camera_info: zed/zed_node/right/camera_info  # topic: right CameraInfo (baseline from its P)
       external_odometry: zed/zed_node/odom  # topic: ego-motion source when odometry_source = topic
+      imu: zed/zed_node/imu/data  # topic: IMU, specific force with gravity (optional): the VO's roll/pitch reference
       odometry: osiris/odometry  # topic: output: odometry of base_link in odom, every frame
       keyframe_left_image: osiris/keyframe/left/image_rect  # topic: output: left keyframe image
       keyframe_right_image: osiris/keyframe/right/image_rect  # topic: output: right keyframe image
@@ -90,6 +91,16 @@
       planar_prior: false  # ground robot: keep the base's roll, pitch and height (weak prior)
       planar_sigma_deg: 2.0  # deg; roll/pitch tolerance of that prior (a number > 0)
       planar_sigma_m: 0.05  # m; height tolerance of the planar prior (a number > 0)
+    imu:
+      enabled: true  # use the IMU's gravity as a roll/pitch prior when IMU samples come
+      rotation_rpy_deg: [0.0, 0.0, 0.0]  # deg; roll, pitch, yaw of the IMU frame in the left camera frame (x forward, y left, z up: zed_left_camera_frame); ZED 2i: 0 0 0 (zed_imu_link is aligned with it to a fraction of a degree)
+      window_s: 1.0  # s of IMU samples before a keyframe in its gravity direction (a number >= 0.1 and <= 5)
+      accel_noise_density: 0.0015  # m/s^2/sqrt(Hz); accelerometer white noise (ZED 2i class MEMS: ~150 ug/sqrt(Hz)) (a number >= 0)
+      acceleration_sigma: 0.05  # m/s^2; the robot's acceleration left after removing the VO's (its position noise over the window): with the noise, sets the prior's weight (a number > 0)
+      huber_sigmas: 2.0  # Huber threshold of the gravity prior, in its sigmas (a number > 0)
+      max_gap_s: 0.05  # s; a larger gap between IMU samples leaves the keyframe without prior (a number > 0)
+      max_force_error: 1.0  # m/s^2; a window whose gravity magnitude is this far from 9.81 is not used (bumps, bad IMU) (a number > 0)
+      init_keyframes: 3  # keyframes whose gravity, averaged, fixes it in the VO world (an integer >= 1)
     local_map_keyframes: 5  # keyframes whose points form the local map (an integer >= 1)
     min_stereo_points: 30  # stereo points a keyframe (or a re-initialised map) needs (an integer >= 1)
     constant_velocity: true  # predict with the last inter-frame motion (without odometry)

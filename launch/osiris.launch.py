@@ -2,7 +2,7 @@
 
     ros2 launch osiris_ros osiris.launch.py bag:=/path/to/zed_bag [out:=DIR] [lockstep:=true]
         [rate:=1.0] [depth:=sgbm] [semantics:=...] [farm_dir:=DIR] [compressed:=true]
-        [composed:=true] [params:=FILE]
+        [composed:=true] [imu:=false] [params:=FILE]
 
 The same processes with the same parameters as ``scripts/launch.py`` (both come from
 ``osiris_ros/pipeline.py``; ``test/test_launch_file.py`` keeps them in step): each node its own

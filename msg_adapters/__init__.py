@@ -15,6 +15,7 @@ from msg_adapters.images import (
     image_to_numpy,
     numpy_to_image,
 )
+from msg_adapters.imu import ImuMessageError, imu_to_numpy
 from msg_adapters.poses import (
     matrix_to_odometry,
     matrix_to_pose,
@@ -30,6 +31,7 @@ from msg_adapters.stamps import ns_to_stamp, stamp_to_ns
 __all__ = [
     "CameraModel",
     "ImageEncodingError",
+    "ImuMessageError",
     "UnsupportedCompressionError",
     "array_to_pointcloud2",
     "bgr_to_rgb",
@@ -37,6 +39,7 @@ __all__ = [
     "compressed_to_numpy",
     "depth_as_metres",
     "image_to_numpy",
+    "imu_to_numpy",
     "matrix_to_odometry",
     "matrix_to_pose",
     "matrix_to_pose_stamped",

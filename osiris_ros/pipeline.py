@@ -102,13 +102,14 @@ LAUNCH_ARGUMENTS = {
     "farm_dir": "simulated farm model for the ground_truth backends (default: <bag>/../farm)",
     "compressed": "true: the bag has CompressedImage camera topics (auto in scripts/launch.py)",
     "composed": "true: every node in one process (one executor)",
+    "imu": "false: keyframe_node ignores the IMU (zed/zed_node/imu/data; used when it has samples)",
     "remote": "nodes that run on another host, comma-separated (e.g. depth_node,segmentation_node)",
 }
 # Their defaults, as launch-argument strings.
 LAUNCH_DEFAULTS = {
     "bag": "", "out": "osiris_out", "params": "", "rate": "1.0", "lockstep": "false",
     "depth": DEFAULT_DEPTH, "semantics": DEFAULT_SEMANTICS, "farm_dir": "", "compressed": "false",
-    "composed": "false", "remote": "",
+    "composed": "false", "imu": "true", "remote": "",
 }
 
 # Topics the pipeline publishes, by stream (osiris_ros/nodes/topics.py), with their types; the
@@ -165,6 +166,7 @@ class RunOptions:
     farm_dir: str = ""
     compressed: bool = False
     composed: bool = False
+    imu: bool = True  # keyframe_node's imu.enabled: the IMU's gravity keeps the VO's roll and pitch
     remote: tuple[str, ...] = ()  # pipeline nodes started elsewhere (another host), not by this run
     extra: dict[str, dict[str, Any]] = field(default_factory=dict)  # more per-node parameters
 
@@ -213,7 +215,7 @@ def options_from_arguments(arguments: dict[str, str]) -> RunOptions:
     return RunOptions(bag=a["bag"], out=a["out"], lockstep=_flag(a["lockstep"], "lockstep"), rate=rate,
                       depth=a["depth"], semantics=a["semantics"], farm_dir=a["farm_dir"],
                       compressed=_flag(a["compressed"], "compressed"),
-                      composed=_flag(a["composed"], "composed"),
+                      composed=_flag(a["composed"], "composed"), imu=_flag(a["imu"], "imu"),
                       remote=node_list(a["remote"]))
 
 
@@ -300,7 +302,8 @@ def overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
             f"the ground_truth backends need the simulated farm model (farm_dir); none beside {opts.bag}"
         )
     params: dict[str, dict[str, Any]] = {
-        "keyframe_node": {"compressed": bool(opts.compressed), "reliable_sensors": bool(opts.lockstep)},
+        "keyframe_node": {"compressed": bool(opts.compressed), "reliable_sensors": bool(opts.lockstep),
+                          "imu.enabled": bool(opts.imu)},
         "depth_node": {"backend": opts.depth},
         "segmentation_node": {"backend": opts.semantics},
         "mapping_node": {"mesh_save_path": str(mesh_path(opts.out).resolve())},

@@ -20,7 +20,14 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from osiris_ros.odometry.keyframes import KeyframeConfig  # noqa: E402
-from osiris_ros.odometry.offline import BagTopics, evaluate, ground_truth, mount_from_tf, run_bag  # noqa: E402
+from osiris_ros.odometry.offline import (  # noqa: E402
+    BagTopics,
+    evaluate,
+    ground_truth,
+    imu_rotation_from_tf,
+    mount_from_tf,
+    run_bag,
+)
 from osiris_ros.odometry.vo import VOConfig  # noqa: E402
 from osiris_ros.odometry.world import MountConfig  # noqa: E402
 from osiris_ros.playback.bag_source import BagSource  # noqa: E402
@@ -71,6 +78,9 @@ def main() -> int:
     topics = BagTopics(ground_truth=args.ground_truth_topic)
     with BagSource(Path(args.bag)) as bag:
         mount = mount_from_tf(bag, topics) or MountConfig()
+        imu_rpy = imu_rotation_from_tf(bag, topics)
+    if imu_rpy is not None:  # the camera-IMU rotation from the bag's /tf_static (before --set)
+        cfg.imu.rotation_rpy_deg = imu_rpy
     cfg.mount = MountConfig(
         camera_height=mount.camera_height if args.camera_height is None else args.camera_height,
         camera_pitch_deg=mount.camera_pitch_deg if args.camera_pitch is None else args.camera_pitch,
@@ -88,9 +98,11 @@ def main() -> int:
     with BagSource(Path(args.bag)) as bag:  # frame ids are checked before the (long) VO run
         gt_stamps, gt_poses = ground_truth(bag, topics.ground_truth, treat_as=treat_as)
     t0 = time.perf_counter()
-    results = run_bag(args.bag, cfg, topics)
+    imu: dict = {}
+    results = run_bag(args.bag, cfg, topics, stats=imu)
     wall = time.perf_counter() - t0
     fig = evaluate(results, gt_stamps, gt_poses, rpe_distance_m=args.rpe_distance)
+    fig["imu"] = imu
     fig["wall_ms_per_frame"] = 1e3 * wall / max(len(results), 1)
     m = cfg.mount
     print(f"bag: {args.bag}  (camera mount: {m.camera_height:.3f} m, pitch {m.camera_pitch_deg:.2f} deg, "
@@ -113,6 +125,11 @@ def main() -> int:
         f"RPE per {fig['rpe_distance_m']:g} m            {fig['rpe_distance_trans_rmse_m']:.4f} m = "
         f"{fig['rpe_distance_trans_pct']:.2f} %, {fig['rpe_distance_rot_rmse_deg']:.3f} deg "
         f"({fig['rpe_distance_pairs']} pairs); final yaw error {fig['final_yaw_error_deg']:.2f} deg"
+    )
+    print(
+        f"end roll/pitch error {fig['final_roll_error_deg']:+.2f} / {fig['final_pitch_error_deg']:+.2f} deg, "
+        f"height {fig['final_z_error_m']:+.3f} m (largest tilt {fig['max_tilt_error_deg']:.2f} deg, "
+        f"height {fig['max_abs_z_error_m']:.3f} m); IMU: {fig['imu']}"
     )
     print(
         f"frames lost {fig['tracking_losses']}, longest loss {fig['longest_loss_s']:.2f} s "

@@ -54,6 +54,8 @@ def add_arguments(p: argparse.ArgumentParser, out_default: str | None = None) ->
                    help="pipeline nodes another host runs (not started here; their outputs are awaited)")
     p.add_argument("-p", "--param", action="append", default=[], metavar="NODE:NAME:=VALUE",
                    help="one more parameter of one node, e.g. -p clustering_node:cluster_tolerance:=0.3")
+    p.add_argument("--no-imu", dest="imu", action="store_false",
+                   help="keyframe_node ignores the IMU (else its gravity keeps the VO's roll and pitch)")
     p.add_argument("--no-record", action="store_true", help="do not write OUT/results_bag")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--viz", action="store_true",
@@ -77,7 +79,7 @@ def options_from(args: argparse.Namespace, bag: str) -> pipeline.RunOptions:
         extra.setdefault(node, {})[name] = value
     return pipeline.RunOptions(bag=bag, out=args.out, lockstep=args.lockstep, rate=args.rate,
                                depth=args.depth, semantics=args.semantics, farm_dir=args.farm, extra=extra,
-                               remote=pipeline.node_list(args.remote))
+                               imu=args.imu, remote=pipeline.node_list(args.remote))
 
 
 def launch(args: argparse.Namespace, bag: str) -> RunResult:

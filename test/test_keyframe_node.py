@@ -232,3 +232,50 @@ def test_keyframe_node_fuses_wheel_odometry_as_prior_and_fallback(small_farm, sp
     err = [np.linalg.norm(odometry_to_matrix(o)[:3, 3] - (T0_inv @ gt[s])[:3, 3]) for o, s in pairs]
     assert max(err) < 0.03, err
     assert "tracking lost" not in proc.log()
+
+
+def test_keyframe_node_reads_the_imu_and_skips_a_bad_imu_message(small_farm, spawn_node, harness):  # noqa: F811
+    """The bag's IMU on zed/zed_node/imu/data: each frame waits for the samples up to its stamp, every
+    frame gets its odometry; a NaN message and one with no acceleration are logged with the topic and
+    what was wrong, and skipped, and the node goes on."""
+    from sensor_msgs.msg import Imu
+
+    from osiris_ros.nodes.qos import reliable_qos
+    from osiris_ros.odometry.offline import BagTopics, read_imu
+
+    n = 20
+    frames, linfo, rinfo = read_frames(small_farm.bag, n)
+    with BagSource(small_farm.bag) as bag:
+        samples = read_imu(bag, BagTopics().imu)
+    proc = spawn_node("osiris_ros.nodes.keyframe_node", ros_params(reliable_sensors="true"))
+    pub_imu = harness.node.create_publisher(Imu, f"{ZED}/imu/data", reliable_qos(400))
+    h = harness
+    assert h.wait_connected(), proc.log()
+    assert h.spin_until(lambda: pub_imu.get_subscription_count() > 0, 10.0), proc.log()
+    h.publish_infos(linfo, rinfo, frames[0][0])
+
+    def imu_msg(stamp, accel, gyro):
+        msg = Imu()
+        msg.header = make_header(stamp, "zed_imu_link")
+        acc, rate = msg.linear_acceleration, msg.angular_velocity
+        acc.x, acc.y, acc.z = (float(a) for a in accel)
+        rate.x, rate.y, rate.z = (float(w) for w in gyro)
+        msg.orientation_covariance[0] = -1.0
+        return msg
+
+    i = 0
+    for k, (stamp, f) in enumerate(frames):
+        while i < len(samples) and samples[i][0] <= stamp + 10_000_000:  # up to just past the frame
+            if k == 8 and samples[i][0] > stamp:
+                pub_imu.publish(imu_msg(samples[i][0] - 1, [np.nan, 0.0, 9.8], [0.0, 0.0, 0.0]))
+                pub_imu.publish(imu_msg(samples[i][0] - 2, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]))
+            pub_imu.publish(imu_msg(*samples[i]))
+            i += 1
+        h.publish_pair(stamp, f["left"][..., :3].copy(), f["right"][..., :3].copy())
+        assert h.spin_until(lambda: len(h.odom) >= k + 1, 15.0), proc.log()  # noqa: B023
+    assert proc.poll() is None
+    assert [stamp_to_ns(o.header.stamp) for o in h.odom] == [s for s, _ in frames]
+    log = proc.log()
+    assert "/zed/zed_node/imu/data: linear_acceleration [nan, 0.0, 9.8] is not finite" in log, log
+    assert "/zed/zed_node/imu/data: linear_acceleration has norm 0 m/s^2" in log, log
+    assert "tracking lost" not in log

@@ -15,6 +15,7 @@ from rosbags.typesys import Stores, get_typestore
 from msg_adapters import (
     CameraModel,
     ImageEncodingError,
+    ImuMessageError,
     UnsupportedCompressionError,
     array_to_pointcloud2,
     bgr_to_rgb,
@@ -22,6 +23,7 @@ from msg_adapters import (
     compressed_to_numpy,
     depth_as_metres,
     image_to_numpy,
+    imu_to_numpy,
     matrix_to_odometry,
     matrix_to_pose,
     matrix_to_pose_stamped,
@@ -476,3 +478,48 @@ def test_marker_builders():
         mesh_marker(vertices, [[0, 1, 4]], colors, stamp)
     with pytest.raises(ValueError, match="3 colours for 4 points"):
         sphere_list_marker(vertices, 0.1, colors[:3], stamp)
+
+
+def _imu_message(accel=(0.1, -0.2, 9.8), gyro=(0.01, 0.02, -0.3), stamp_ns=1_700_000_000_123_456_789):
+    from sensor_msgs.msg import Imu
+
+    from msg_adapters.stamps import make_header
+
+    msg = Imu()
+    msg.header = make_header(stamp_ns, "zed_imu_link")
+    msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = accel
+    msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = gyro
+    msg.orientation_covariance[0] = -1.0  # no orientation, as our simulator writes it
+    msg.linear_acceleration_covariance[0] = msg.angular_velocity_covariance[0] = 1e-4
+    return msg
+
+
+def test_imu_adapter_reads_rclpy_and_bag_messages_and_names_what_is_wrong(tmp_path):
+    from sensor_msgs.msg import Imu
+
+    msg = deserialize_message(serialize_message(_imu_message()), Imu)  # a real message over the wire
+    stamp, accel, gyro = imu_to_numpy(msg, "/zed/zed_node/imu/data")
+    assert stamp == 1_700_000_000_123_456_789
+    assert accel.tolist() == pytest.approx([0.1, -0.2, 9.8])
+    assert gyro.tolist() == pytest.approx([0.01, 0.02, -0.3])
+    # the same through rosbags' deserialiser (what the offline evaluation reads)
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    bag_msg = ts.deserialize_cdr(serialize_message(_imu_message()), "sensor_msgs/msg/Imu")
+    assert imu_to_numpy(bag_msg)[1].tolist() == pytest.approx(accel.tolist())
+    bad = {
+        "not finite": _imu_message(accel=(np.nan, 0.0, 9.8)),
+        "norm 0": _imu_message(accel=(0.0, 0.0, 0.0)),
+        "beyond a MEMS IMU's range": _imu_message(gyro=(0.0, 0.0, 100.0)),
+    }
+    no_accel = _imu_message()
+    no_accel.linear_acceleration_covariance[0] = -1.0
+    bad["has no linear_acceleration"] = no_accel
+    for what, m in bad.items():
+        with pytest.raises(ImuMessageError, match=re.escape(what)) as err:
+            imu_to_numpy(m, "/zed/zed_node/imu/data")
+        assert "/zed/zed_node/imu/data" in str(err.value)
+    short = ts.deserialize_cdr(serialize_message(_imu_message()), "sensor_msgs/msg/Imu")
+    short.angular_velocity_covariance = np.zeros(6)  # a ROS 1 conversion gone wrong
+    with pytest.raises(ImuMessageError, match="angular_velocity_covariance has 6 values, expected 9"):
+        imu_to_numpy(short, "imu")
+    assert issubclass(ImuMessageError, ValueError)  # the nodes' guard logs ValueErrors and goes on

@@ -304,3 +304,137 @@ def test_orb_keypoints_of_all_octaves_share_level0_pixel_coordinates():
             assert worst > 0.2  # OpenCV's own coordinates are biased at higher octaves
         else:
             assert worst < bound
+
+
+def _tilt_deg(R_est: np.ndarray, R_true: np.ndarray, up: np.ndarray) -> float:  # noqa: N803
+    """Angle between the world's up seen in the estimated and in the true camera frame."""
+    a, b = R_est.T @ up, R_true.T @ up
+    return float(np.degrees(np.arccos(np.clip(a @ b, -1.0, 1.0))))
+
+
+def _lane_drive(n: int, step: float = 0.35):
+    """Camera poses (VO world = optical frame of the first one: up is -y) driving +z down a 2.5 m lane
+    with slight roll/pitch vibration, and the lane's points: ground, two hedges 1.8 m high."""
+    rng = np.random.default_rng(3)
+    T = np.tile(np.eye(4), (n, 1, 1))
+    for k in range(n):
+        T[k, :3, :3] = rot_x(np.radians(0.3 * np.sin(0.7 * k))) @ rot_y(np.radians(0.2 * np.sin(0.5 * k)))
+        T[k, :3, 3] = [0.05 * np.sin(0.2 * k), 0.0, step * k]
+    m = 60 * n
+    side = rng.choice([-1.25, 1.25], m) + rng.normal(0, 0.2, m)
+    ground = rng.random(m) < 0.4
+    X = np.column_stack([
+        np.where(ground, rng.uniform(-1.2, 1.2, m), side),
+        np.where(ground, 0.7, rng.uniform(-1.1, 0.7, m)),  # y down: the ground 0.7 m below the camera
+        rng.uniform(1.0, step * n + 8.0, m),
+    ])
+    return T, X
+
+
+def test_gravity_prior_brings_a_tilted_vo_back_to_gravity_along_a_lane():
+    """A VO whose world has drifted 1.5 deg in roll/pitch (its map and poses tilted) drives 35
+    keyframes down a vineyard-like lane, each keyframe tracked (exact relative motion), its new points
+    triangulated from its own estimate and the sliding-window BA run, with 0.3 px observations.
+    Without the IMU the tilt stays (the window's gauge holds it); with each keyframe's gravity
+    (truth + 0.15 deg noise, sigma 0.29 deg as gravity.py gives) the tilt at the end is < 0.3 deg."""
+    from osiris_ros.odometry.local_ba import BAConfig, KeyframeObservations, LocalBundleAdjuster
+    from osiris_ros.odometry.world import rot_x as rx
+
+    cam = zed_like_camera()
+    n = 35
+    T_true, X = _lane_drive(n)
+    up = np.array([0.0, -1.0, 0.0])
+    from scipy.spatial.transform import Rotation
+
+    R_err = Rotation.from_euler("xz", [1.1, 1.0], degrees=True).as_matrix()  # pitch and roll: 1.49 deg
+    tilt_end = {}
+    for with_imu in (False, True):
+        rng = np.random.default_rng(5)
+        lm, ids_of = LocalMap(5), {}
+        ba = LocalBundleAdjuster(cam, BAConfig(window_keyframes=5))
+        T_est = np.eye(4)
+        T_est[:3, :3] = R_err  # the drifted start (its position is right)
+        for k in range(n):
+            if k:
+                T_est = T_est @ invert(T_true[k - 1]) @ T_true[k]  # tracked: the true motion
+            pc = transform(invert(T_true[k]), X)
+            uv = cam.project(pc)
+            vis = np.flatnonzero((pc[:, 2] > 0.8) & (pc[:, 2] < 10) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width)
+                                 & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height))
+            new = np.array([i for i in vis if i not in ids_of], np.int64)
+            if len(new):  # triangulated from this keyframe's estimate, 1 % depth noise
+                p_new = pc[new] * (1 + rng.normal(0, 0.01, (len(new), 1)))
+                for i, pid in zip(new, lm.add(transform(T_est, p_new), np.zeros((len(new), 32), np.uint8), k),
+                                  strict=True):
+                    ids_of[i] = pid
+            ids = np.array([ids_of[i] for i in vis])
+            keep = lm.index_of(ids) >= 0
+            vis, ids = vis[keep], ids[keep]
+            lm.touch(lm.index_of(ids), k)
+            xy = uv[vis] + rng.normal(0, 0.3, (len(vis), 2))
+            ur = np.where(np.arange(len(vis)) % 2 == 0, xy[:, 0] - cam.fx * cam.baseline / pc[vis, 2], np.nan)
+            g_up = T_true[k, :3, :3].T @ up  # truth + noise, like a measurement
+            g_up = rx(np.radians(rng.normal(0, 0.1))) @ rot_y(np.radians(rng.normal(0, 0.1))) @ g_up
+            ba.add(KeyframeObservations(k, invert(T_est), ids, xy, np.ones(len(vis)), ur,
+                                        g_up if with_imu else None, np.radians(0.29)))
+            if ba.optimise(lm, None, up if with_imu else None):
+                T_est = invert(ba.window[-1].T_cw)
+            lm.prune(k)
+        tilt_end[with_imu] = _tilt_deg(T_est[:3, :3], T_true[-1, :3, :3], up)
+    assert tilt_end[False] > 1.2, tilt_end  # vision alone keeps the drifted tilt
+    assert tilt_end[True] < 0.3, tilt_end
+
+
+def test_gravity_estimator_removes_the_robots_acceleration_with_the_vo_positions():
+    """IMU samples simulated (sim/imu.py) along a drive that accelerates at 0.5 m/s^2, turns and bounces;
+    the gravity direction measured at keyframes from them and the frame poses is the true up within
+    0.05 deg without noise and bias, within 0.3 deg with the ZED 2i-class noise and bias; a plain
+    mean of the accelerometer over the same window is off by more than 1.5 deg. Bad samples raise."""
+    from dataclasses import replace
+
+    from scipy.spatial.transform import Rotation
+
+    from osiris_ros.odometry.gravity import GravityEstimator, ImuConfig, camera_R_imu
+    from osiris_ros.sim.imu import simulate_imu
+    from osiris_ros.sim.profile import ImuProfile
+
+    fps, n = 15.0, 90
+    t = np.arange(n) / fps
+    s = 0.25 * t**2 + 0.3 * t  # m along the lane, accelerating at 0.5 m/s^2
+    yaw = 0.15 * np.sin(0.8 * t)
+    T_wb = np.tile(np.eye(4), (n, 1, 1))  # base in a gravity-aligned world (z up)
+    for k in range(n):
+        vib = np.radians(0.4) * np.array([np.sin(9 * t[k]), np.cos(7 * t[k])])
+        T_wb[k, :3, :3] = Rotation.from_euler("zyx", [yaw[k], *vib]).as_matrix()
+        T_wb[k, :3, 3] = [s[k] * np.cos(0.1), s[k] * np.sin(0.1), 0.003 * np.sin(20 * t[k])]
+    T_wc = T_wb @ base_T_camera(0.7, 10.0)
+    R_ci = camera_R_imu((0.0, 0.0, 0.0))  # the IMU's axes are the camera's x forward, z up (ZED 2i)
+    T_wi = T_wc.copy()
+    T_wi[:, :3, :3] = T_wc[:, :3, :3] @ R_ci  # the IMU's axes: R_wi = R_wc R_ci
+    stamps = (1_700_000_000 * 10**9 + np.round(t * 1e9)).astype(np.int64)
+    errors = {}
+    for name, prof, noise in (("exact", ImuProfile(), False), ("noisy", ImuProfile(), True)):
+        imu = simulate_imu(t, T_wi, np.array([0, 0, -9.80665]), prof, seed=1, noise=noise)
+        est = GravityEstimator(ImuConfig())
+        err, plain, i = [], [], 0
+        for k in range(20, n, 6):
+            while i < len(imu.times) and imu.times[i] <= t[k] + 1e-9:  # samples up to the frame, in order
+                est.add(int(stamps[0] + round(imu.times[i] * 1e9)), imu.accel[i], imu.gyro[i])
+                i += 1
+            frames = [(int(stamps[j]), T_wc[j]) for j in range(k - 20, k + 1)]
+            g = est.measure(frames, T_wc[k])
+            true_up = T_wc[k, :3, :3].T @ [0, 0, 1.0]
+            err.append(np.degrees(np.arccos(np.clip(g.up_cam @ true_up, -1, 1))))
+            sel = (imu.times > t[k] - 1.0) & (imu.times <= t[k])
+            mean = R_ci @ imu.accel[sel].mean(axis=0)
+            plain.append(np.degrees(np.arccos(np.clip(mean @ true_up / np.linalg.norm(mean), -1, 1))))
+        errors[name] = (max(err), max(plain))
+    assert errors["exact"][0] < 0.05 and errors["noisy"][0] < 0.3, errors
+    assert errors["exact"][1] > 1.5, errors  # without the VO's acceleration: starting, turning, bouncing
+    est = GravityEstimator(replace(ImuConfig(), window_s=1.0))
+    est.add(10, [0, 0, 9.8], [0, 0, 0])
+    with pytest.raises(ValueError, match="not after the previous one"):
+        est.add(10, [0, 0, 9.8], [0, 0, 0])
+    with pytest.raises(ValueError, match="not finite"):
+        est.add(20, [0, np.nan, 9.8], [0, 0, 0])
+    assert len(est) == 1 and est.measure([(10, np.eye(4))], np.eye(4)) is None  # no window yet

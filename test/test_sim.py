@@ -136,19 +136,27 @@ def test_bag_mcap_compressed_contents(small_farm):  # noqa: F811
             f"{ZED}/right/camera_info": ("sensor_msgs/msg/CameraInfo", n),
             "/ground_truth/odom": ("nav_msgs/msg/Odometry", n),
             "/tf_static": ("tf2_msgs/msg/TFMessage", 1),
+            f"{ZED}/imu/data": ("sensor_msgs/msg/Imu", topics[f"{ZED}/imu/data"][1]),
         }
+        assert topics[f"{ZED}/imu/data"][1] == pytest.approx(200 * (n - 1) / 15, abs=2)  # 200 Hz
         stamps: dict[str, list[int]] = {}
         for c, t, raw in r.messages():
             msg = TS.deserialize_cdr(raw, c.msgtype)
-            if c.topic == "/tf_static":  # latched mount: base_link -> left (0.7 m up) -> right (0.12 m)
+            if c.topic == "/tf_static":  # latched, the ZED wrapper's tree: camera 0.7 m up, right 0.12 m
                 assert c.ext.offered_qos_profiles[0].durability == QosDurability.TRANSIENT_LOCAL
-                left, right = msg.transforms
-                assert (left.header.frame_id, left.child_frame_id) == (
-                    "base_link",
-                    "zed_left_camera_optical_frame",
-                )
-                assert left.transform.translation.z == pytest.approx(0.7)
+                camera, left, right, imu = msg.transforms
+                assert [(t.header.frame_id, t.child_frame_id) for t in msg.transforms] == [
+                    ("base_link", "zed_left_camera_frame"),
+                    ("zed_left_camera_frame", "zed_left_camera_optical_frame"),
+                    ("zed_left_camera_optical_frame", "zed_right_camera_optical_frame"),
+                    ("zed_left_camera_frame", "zed_imu_link"),
+                ]
+                assert camera.transform.translation.z == pytest.approx(0.7)
                 assert right.transform.translation.x == pytest.approx(0.12)
+                assert imu.transform.translation.y == pytest.approx(-0.06)  # between the two cameras
+                continue
+            if c.topic.endswith("imu/data"):
+                assert msg.header.frame_id == "zed_imu_link" and msg.orientation_covariance[0] == -1
                 continue
             st = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
             assert st == t
@@ -283,3 +291,60 @@ def test_long_profile_layout_is_the_papers_farm():
     assert len(lay.lines) == 15 and all(ln["x1"] - ln["x0"] == 250.0 for ln in lay.lines)
     per_line = len(lay.plants) / 15
     assert 250 / 1.2 * 0.85 < per_line < 250 / 0.7  # 0.7-1.2 m spacing, a few missing
+
+
+def test_imu_measures_gravity_in_the_camera_frame_and_the_drive_rotation(small_farm):  # noqa: F811
+    """The bag's IMU against the ground truth: its specific force, rotated into the world with the
+    true orientation and averaged over the run, is the mean acceleration minus gravity (within the
+    bias and noise); at rest-like moments it points up in the camera frame; the gyro integrated over
+    the run gives the true rotation."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from osiris_ros.odometry.offline import BagTopics, ground_truth, imu_rotation_from_tf, read_imu
+    from osiris_ros.odometry.world import R_BASE_OPTICAL
+    from osiris_ros.playback.bag_source import BagSource
+    from osiris_ros.sim.farm import load_farm
+    from osiris_ros.sim.imu import T_CAMERA_IMU
+
+    with BagSource(small_farm.bag) as bag:
+        stamps, poses = ground_truth(bag, "/ground_truth/odom")
+        imu = read_imu(bag, BagTopics().imu)
+        assert imu_rotation_from_tf(bag, BagTopics()) == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
+    farm = load_farm(small_farm.farm_dir)
+    g = farm.T_odom_farm[:3, :3] @ [0.0, 0.0, -9.80665]  # gravity in odom (odom = the first base pose)
+    T_optical_camera = np.block([[R_BASE_OPTICAL.T, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]])
+    T_base_imu = farm.T_base_camera @ T_optical_camera @ T_CAMERA_IMU
+    T_wi = np.array(poses) @ T_base_imu
+    t = np.array([s[0] for s in imu])
+    f = np.array([s[1] for s in imu])
+    w = np.array([s[2] for s in imu])
+    assert np.all((t >= stamps[0]) & (t <= stamps[-1])) and np.allclose(np.diff(t), 5e6, atol=1)
+    R_wi = Slerp(stamps * 1e-9, Rotation.from_matrix(T_wi[:, :3, :3]))(t * 1e-9)
+    # the mean of R_wi f over the run = (v_end - v_start) / T - g (the velocities from the positions)
+    p, ts = T_wi[:, :3, 3], stamps * 1e-9
+    v0, v1 = (p[1] - p[0]) / (ts[1] - ts[0]), (p[-1] - p[-2]) / (ts[-1] - ts[-2])
+    mean_f = R_wi.apply(f).mean(axis=0)
+    expected = (v1 - v0) / (ts[-1] - ts[0]) - g
+    assert np.linalg.norm(mean_f - expected) < 0.1  # bias 0.02 m/s^2 rms per axis, noise 0.001 on the mean
+    # gravity in the camera frame at a frame k: the force of the 0.93 s around it, each sample rotated into
+    # the IMU frame at k, hat-weighted, less the hat-weighted acceleration (second difference of the
+    # positions): the true up within the noise and the bias (0.12 deg)
+    R_ci = R_BASE_OPTICAL.T @ T_CAMERA_IMU[:3, :3]
+    up_cam = []
+    for k in (10, 20, 30):
+        h = ts[k + 7] - ts[k]
+        hat = np.clip(1.0 - np.abs(t * 1e-9 - ts[k]) / h, 0.0, None)
+        R_k = Rotation.from_matrix(T_wi[k, :3, :3])
+        m = (hat[:, None] * (R_k.inv() * R_wi).apply(f)).sum(axis=0) / hat.sum()
+        D = (p[k + 7] - 2 * p[k] + p[k - 7]) / h**2
+        fc = R_ci @ (m - R_k.inv().apply(D))
+        true_up = (poses[k] @ farm.T_base_camera)[:3, :3].T @ (-g / 9.80665)
+        up_cam.append(np.degrees(np.arccos(np.clip(fc @ true_up / np.linalg.norm(fc), -1, 1))))
+    assert max(up_cam) < 0.3, up_cam
+    # the gyro integrated from the first to the last frame: the true rotation (bias 0.1 deg/s x 3 s)
+    R = Rotation.identity()
+    for k in range(len(t) - 1):
+        R = R * Rotation.from_rotvec(w[k] * (t[k + 1] - t[k]) * 1e-9)
+    true = Rotation.from_matrix(T_wi[0, :3, :3].T @ T_wi[-1, :3, :3])
+    err = np.degrees((true.inv() * R).magnitude())
+    assert err < 0.6 and np.degrees(true.magnitude()) > 0.3 * err

@@ -27,6 +27,12 @@ def _yaw_error_deg(T_ref: np.ndarray, T_est: np.ndarray) -> float:  # noqa: N803
     return float(np.degrees(np.arctan2(d[1, 0], d[0, 0])))
 
 
+def _roll_pitch_deg(R: np.ndarray) -> np.ndarray:  # noqa: N803
+    """(N, 2) roll and pitch (deg) of base rotations (N, 3, 3) against the world's z axis."""
+    return np.degrees(np.stack([np.arctan2(R[:, 2, 1], R[:, 2, 2]),
+                                np.arcsin(np.clip(-R[:, 2, 0], -1.0, 1.0))], axis=1))
+
+
 def _relative(T: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """(K, 4, 4) motions inv(T_i) T_j."""
     return np.linalg.inv(T[i]) @ T[j]
@@ -100,4 +106,20 @@ def trajectory_errors(est_stamps_ns: np.ndarray, est_poses: list[np.ndarray],
         "rpe_distance_trans_pct": 100.0 * _rmse(dist_t) / rpe_distance_m,
         "rpe_distance_rot_rmse_deg": _rmse(dist_r),
         "final_yaw_error_deg": _yaw_error_deg(R[-1], E[-1]),
+        **_tilt_errors(R, E),
+    }
+
+
+def _tilt_errors(R: np.ndarray, E: np.ndarray) -> dict:  # noqa: N803
+    """Roll/pitch and height errors of the (unaligned) estimate: at the end and the largest."""
+    rp = _roll_pitch_deg(E[:, :3, :3]) - _roll_pitch_deg(R[:, :3, :3])
+    up_r, up_e = R[:, 2, :3], E[:, 2, :3]  # the world's z axis in each base frame
+    tilt = np.degrees(np.arccos(np.clip(np.sum(up_r * up_e, axis=1), -1.0, 1.0)))
+    dz = E[:, 2, 3] - R[:, 2, 3]
+    return {
+        "final_roll_error_deg": float(rp[-1, 0]),
+        "final_pitch_error_deg": float(rp[-1, 1]),
+        "final_z_error_m": float(dz[-1]),
+        "max_tilt_error_deg": float(tilt.max()),
+        "max_abs_z_error_m": float(np.abs(dz).max()),
     }

@@ -28,11 +28,12 @@ from typing import Any
 
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 
 from msg_adapters.camera_info import camera_info_to_model
 from msg_adapters.compressed import compressed_to_numpy
 from msg_adapters.images import image_to_numpy, numpy_to_image
+from msg_adapters.imu import imu_to_numpy
 from msg_adapters.poses import matrix_to_odometry, matrix_to_pose_stamped, odometry_to_matrix
 from msg_adapters.stamps import stamp_to_ns
 from osiris_ros.nodes.base import OsirisNode, run_node
@@ -54,6 +55,7 @@ class KeyframeTopics:
     left_camera_info: str = topic("left_camera_info", "left CameraInfo")
     right_camera_info: str = topic("right_camera_info", "right CameraInfo (baseline from its P)")
     external_odometry: str = topic("external_odometry", "ego-motion source when odometry_source = topic")
+    imu: str = topic("imu", "IMU, specific force with gravity (optional): the VO's roll/pitch reference")
     odometry: str = topic("odometry", "output: odometry of base_link in odom, every frame")
     keyframe_left_image: str = topic("keyframe_left_image", "output: left keyframe image")
     keyframe_right_image: str = topic("keyframe_right_image", "output: right keyframe image")
@@ -102,6 +104,10 @@ class KeyframeNode(OsirisNode):
         self.external: ExternalOdometry | None = None
         self._warned_info = False
         self._last_pose: tuple[int, Any] | None = None  # (stamp ns, pose) of the last odometry, for twist
+        self.waiting: deque = deque(maxlen=30)  # frames waiting for their odometry or IMU samples
+        self.imu_topic: str | None = None
+        self._imu_pending: deque = deque(maxlen=4000)  # IMU samples before the VO starts
+        self._imu_newest: int | None = None
 
         t = cfg.topics
         sqos, out = sensor_qos(cfg.reliable_sensors), reliable_qos()
@@ -116,8 +122,11 @@ class KeyframeNode(OsirisNode):
             if self.source == "topic":
                 self.external = ExternalOdometry(self.mount, self.kf_cfg)
             self.odom_buffer = PoseBuffer(int(cfg.odometry_tolerance_ms * 1e6))
-            self.waiting: deque = deque(maxlen=30)
             self.create_subscription(Odometry, t.external_odometry, self._odom_cb, sqos)
+        if self.vo_cfg.imu.enabled and self.source != "topic":
+            self.imu_topic = t.imu
+            self._imu_resolved = self.resolve_topic_name(t.imu)
+            self.create_subscription(Imu, t.imu, self._imu_cb, sensor_qos(cfg.reliable_sensors, depth=400))
         self.pub_odom = self.create_publisher(Odometry, t.odometry, out)
         self.pub_img = [
             self.create_publisher(Image, name, out)
@@ -159,7 +168,23 @@ class KeyframeNode(OsirisNode):
 
     def _odom_cb(self, msg: Odometry) -> None:
         self.odom_buffer.add(stamp_to_ns(msg.header.stamp), odometry_to_matrix(msg))
-        self._resolve_external()
+        self._resolve_waiting()
+
+    def _imu_cb(self, msg: Imu) -> None:
+        """One IMU sample to the VO (held until it starts); a bad message raises, the guard logs it."""
+        stamp_ns, accel, gyro = imu_to_numpy(msg, self._imu_resolved)
+        if self._imu_newest is not None and stamp_ns <= self._imu_newest:
+            raise ValueError(f"{self._imu_resolved}: IMU stamp {stamp_ns} ns not after the previous one")
+        if self.vo is None:
+            self._imu_pending.append((stamp_ns, accel, gyro))
+        else:
+            self.vo.add_imu(stamp_ns, accel, gyro)
+        self._imu_newest = stamp_ns
+        self._resolve_waiting()
+
+    def unconnected_inputs(self) -> list[str]:
+        """The IMU is optional: a camera without one (or a bag without it) is ready without it."""
+        return [t for t in super().unconnected_inputs() if t != getattr(self, "_imu_resolved", None)]
 
     # -- processing ---------------------------------------------------------------------------
     def _on_pair(self, stamp_ns: int, left: Any, right: Any) -> None:
@@ -168,9 +193,9 @@ class KeyframeNode(OsirisNode):
             # published keyframes): most frames are tracked on the left image alone
             imgs = [self._decode(left, self.image_topics[0]),
                     _Decoded(self._decode, right, self.image_topics[1])]
-            if self.source != "vo":
+            if self.source != "vo" or self._imu_newest is not None:
                 self.waiting.append((stamp_ns, left, right, imgs))
-                self._resolve_external()
+                self._resolve_waiting()
                 return
         except ValueError as exc:  # adapters raise ValueError subclasses naming the input
             self._skip(stamp_ns, left, exc)
@@ -188,6 +213,8 @@ class KeyframeNode(OsirisNode):
         try:
             if self.vo is None:
                 self.vo = self._make_vo()
+                while self._imu_pending:
+                    self.vo.add_imu(*self._imu_pending.popleft())
             result = self.vo.process(stamp_ns, to_gray(imgs[0]), lambda: to_gray(imgs[1].get()), odom_base)
         except ValueError as exc:  # the VO raises ValueError naming the input
             self._skip(stamp_ns, left, exc)
@@ -211,15 +238,24 @@ class KeyframeNode(OsirisNode):
             )
         return img
 
-    def _resolve_external(self) -> None:
-        newest = self.odom_buffer.newest()
+    def _resolve_waiting(self) -> None:
+        """Release the waiting frames whose odometry (topic sources) and IMU samples are there."""
+        newest = self.odom_buffer.newest() if self.source != "vo" else None
         while self.waiting:
             stamp_ns, left, right, imgs = self.waiting[0]
-            T = self.odom_buffer.lookup(stamp_ns)
-            late = self.source == "vo+topic" and len(self.waiting) > 3  # VO does not wait for ever
-            if T is None and (newest is None or newest < stamp_ns) and not late:
-                return  # odometry for this frame not there yet
+            late = self.source != "topic" and len(self.waiting) > 3  # VO does not wait for ever
+            T = None
+            if self.source != "vo":
+                T = self.odom_buffer.lookup(stamp_ns)
+                if T is None and (newest is None or newest < stamp_ns) and not late:
+                    return  # odometry for this frame not there yet
+            if self.imu_topic is not None and self._imu_newest is not None and self._imu_newest < stamp_ns \
+                    and not late:
+                return  # the IMU samples up to this frame not there yet
             self.waiting.popleft()
+            if self.source == "vo":
+                self._run_vo(stamp_ns, left, right, imgs, None)
+                continue
             if self.source == "vo+topic":
                 self._run_vo(stamp_ns, left, right, imgs, T)  # without a prior when T is None
                 continue

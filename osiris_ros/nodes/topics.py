@@ -22,6 +22,7 @@ DEFAULTS = {
     "left_camera_info": f"{ZED}/left/camera_info",
     "right_camera_info": f"{ZED}/right/camera_info",
     "external_odometry": f"{ZED}/odom",
+    "imu": f"{ZED}/imu/data",
     # keyframe_node
     "odometry": "osiris/odometry",
     "keyframe_left_image": "osiris/keyframe/left/image_rect",

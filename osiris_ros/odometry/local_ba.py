@@ -12,6 +12,13 @@ and only the 6(K-1) pose unknowns are solved densely (Triggs et al., section 6).
 least_squares with a sparse Jacobian and LSMR steps converged ~10x slower on these problems.)
 Optional planar-motion prior for ground robots: the base's roll, pitch and height stay those of
 the window's fixed keyframe within `planar_sigma_deg` / `planar_sigma_m`.
+Gravity prior (with an IMU, gravity.py): each keyframe's up direction in its camera frame,
+R_cw up_w, stays the accelerometer's within that measurement's sigma, Huber-robust at
+`huber_sigmas` (a gravity-direction factor as in visual-inertial estimators: OKVIS, Leutenegger et
+al. 2015; VINS-Mono's gravity alignment, Qin et al. 2018), so roll and pitch no longer drift. Gravity
+makes roll and pitch observable, so the gauge is then only the oldest keyframe's position and yaw
+(held by a stiff anchor): its roll and pitch are free too, and the whole window tilts back to
+gravity instead of only the newer keyframes bending away from a drifted oldest one.
 """
 
 from __future__ import annotations
@@ -48,6 +55,8 @@ class KeyframeObservations:
     xy: np.ndarray  # (N, 2) left pixels
     sigma: np.ndarray  # (N,) px, octave scale
     u_right: np.ndarray  # (N,) right image column, NaN without a stereo match
+    up: np.ndarray | None = None  # (3,) measured up (against gravity) in this camera frame (IMU)
+    up_sigma: float = 0.0  # rad, its standard deviation
 
 
 def _sum_by(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
@@ -74,6 +83,49 @@ def planar_residual(T_cw: np.ndarray, T_cb: np.ndarray, B0_inv: np.ndarray, c: B
     """Roll/pitch (base z axis off the reference vertical) and height of a keyframe's base, over sigma."""
     B = B0_inv @ np.linalg.inv(T_cw) @ T_cb
     return np.r_[B[:2, 2] / np.radians(c.planar_sigma_deg), B[2, 3] / c.planar_sigma_m]
+
+
+#: the oldest keyframe's anchor when gravity sets roll and pitch: its camera centre (m) and yaw (rad)
+ANCHOR_SIGMA_M, ANCHOR_SIGMA_RAD = 1e-4, 1e-5
+
+
+def anchor_residual(T_cw: np.ndarray, T0_cw: np.ndarray, up_world: np.ndarray) -> np.ndarray:  # noqa: N803
+    """The oldest keyframe's camera centre and yaw about up_world against where it was, over sigma:
+    the gauge (translation, yaw) when its roll and pitch are left to the gravity prior."""
+    R, R0 = T_cw[:3, :3], T0_cw[:3, :3]
+    c, c0 = -R.T @ T_cw[:3, 3], -R0.T @ T0_cw[:3, 3]
+    yaw = Rotation.from_matrix(R.T @ R0).as_rotvec() @ up_world  # world-frame rotation change, about up
+    return np.r_[(c - c0) / ANCHOR_SIGMA_M, yaw / ANCHOR_SIGMA_RAD]
+
+
+def anchor_jacobian(T_cw: np.ndarray, T0_cw: np.ndarray, up_world: np.ndarray) -> tuple:  # noqa: N803
+    """(residual, 4x6 numeric Jacobian wrt the left pose increment) of :func:`anchor_residual`."""
+    r0 = anchor_residual(T_cw, T0_cw, up_world)
+    J = np.zeros((4, 6))
+    for j in range(6):
+        d = np.zeros((1, 6))
+        d[0, j] = 1e-7
+        J[:, j] = (anchor_residual(_exp_se3(d)[0] @ T_cw, T0_cw, up_world) - r0) / 1e-7
+    return r0, J
+
+
+def gravity_terms(T: np.ndarray, kfs: list, up_world: np.ndarray, huber: float, first: int = 1) -> list:  # noqa: N803
+    """(keyframe, residual, 3x6 Jacobian wrt the left pose increment, Huber IRLS weight, Huber cost) of
+    the gravity prior of each free keyframe (from `first`) with an up measurement:
+    r = (R_cw up_w - up) / sigma."""
+    out = []
+    for k in range(first, len(T)):
+        o = kfs[k]
+        if o.up is None or o.up_sigma <= 0:
+            continue
+        p = T[k, :3, :3] @ up_world
+        r = (p - o.up) / o.up_sigma
+        J = np.zeros((3, 6))
+        J[:, :3] = -skew(p[None])[0] / o.up_sigma  # d(exp(d) R up_w) = d x (R up_w)
+        e = float(np.linalg.norm(r))
+        w = 1.0 if e <= huber else huber / e
+        out.append((k, r, J, w, e**2 if e <= huber else 2 * huber * e - huber**2))
+    return out
 
 
 def planar_jacobians(T: np.ndarray, T_cb: np.ndarray, B0_inv: np.ndarray, c: BAConfig) -> list:  # noqa: N803
@@ -107,15 +159,20 @@ class LocalBundleAdjuster:
     def add(self, obs: KeyframeObservations) -> None:
         self.window.append(obs)
 
-    def optimise(self, local_map: LocalMap, T_base_cam: np.ndarray | None = None) -> bool:
-        """Refine the window's free poses and its multiply-seen map points (updated in place)."""
+    def optimise(self, local_map: LocalMap, T_base_cam: np.ndarray | None = None,
+                 up_world: np.ndarray | None = None, huber_sigmas: float = 2.0) -> bool:
+        """Refine the window's free poses and its multiply-seen map points (updated in place).
+
+        `up_world`: the up direction in the VO world (IMU); with it, keyframes that carry an up
+        measurement get the gravity prior (Huber at `huber_sigmas`)."""
         t0 = time.thread_time()
         try:
-            return self._optimise(local_map, T_base_cam)
+            return self._optimise(local_map, T_base_cam, up_world, huber_sigmas)
         finally:
             self.cpu_seconds += time.thread_time() - t0
 
-    def _optimise(self, local_map: LocalMap, T_base_cam: np.ndarray | None) -> bool:
+    def _optimise(self, local_map: LocalMap, T_base_cam: np.ndarray | None, up_world: np.ndarray | None,
+                  huber_sigmas: float) -> bool:
         c, cam = self.cfg, self.cam
         kfs = list(self.window)
         if not c.enabled or len(kfs) < 3:
@@ -140,7 +197,9 @@ class LocalBundleAdjuster:
         stereo = np.isfinite(ur)
         obs = np.column_stack([xy, np.where(stereo, ur, 0.0)])
         isg = 1.0 / sigma
-        free = kf > 0
+        # with gravity the oldest keyframe is free too, anchored in position and yaw only
+        g0 = 0 if up_world is not None and any(o.up is not None for o in kfs) else 1
+        free = kf >= g0
         kf_free, pt_free = kf[free], pt[free]
         bf = cam.fx * cam.baseline
         T_cb = np.linalg.inv(T_base_cam) if c.planar_prior and T_base_cam is not None else None
@@ -155,10 +214,22 @@ class LocalBundleAdjuster:
             r[~stereo, 2] = 0.0
             return pc, z, r * isg[:, None]
 
-        def robust_cost(r, priors):
+        T0_start = kfs[0].T_cw.copy()
+
+        def gravity(T):
+            if up_world is None:
+                return []
+            terms = gravity_terms(T, kfs, up_world, huber_sigmas, g0)
+            if g0 == 0:
+                ra = anchor_residual(T[0], T0_start, up_world)
+                terms.append((-1, ra, None, 1.0, float(ra @ ra)))
+            return terms
+
+        def robust_cost(r, priors, grav):
             e = np.linalg.norm(r, axis=1)
             h = c.huber_px
-            return float(np.sum(np.where(e <= h, e**2, 2 * h * e - h**2))) + sum(float(p @ p) for p in priors)
+            reprojection = float(np.sum(np.where(e <= h, e**2, 2 * h * e - h**2)))
+            return reprojection + sum(float(p @ p) for p in priors) + sum(g[4] for g in grav)
 
         def prior_terms(T):
             if B0_inv is None:
@@ -167,7 +238,8 @@ class LocalBundleAdjuster:
 
         pc, z, r = project(T, X)
         R_obs = T[kf, :3, :3]
-        cost0 = cost = robust_cost(r, prior_terms(T))
+        grav = gravity(T)
+        cost0 = cost = robust_cost(r, prior_terms(T), grav)
         lam = 1e-3
         for _ in range(c.max_evaluations):
             # Jacobians at the current state: left-multiplied pose increment (rotation, translation).
@@ -196,6 +268,12 @@ class LocalBundleAdjuster:
             for k, (rp, Jk) in enumerate(planar, 1):
                 Hpp[k] += Jk.T @ Jk
                 gp[k] += Jk.T @ rp
+            for k, rg, Jg, wg, _ in grav:  # IRLS Huber weights, like the reprojection terms
+                if k < 0:  # the anchor of the oldest keyframe
+                    rg, Jg = anchor_jacobian(T[0], T0_start, up_world)
+                    k = 0
+                Hpp[k] += wg * Jg.T @ Jg
+                gp[k] += wg * Jg.T @ rg
             Hxx_d = Hxx + lam * (np.einsum("pii->pi", Hxx)[:, :, None] * np.eye(3) + 1e-9 * np.eye(3))
             Hinv = np.linalg.inv(Hxx_d)
             # pose-point blocks W = sum w Jp^T Jx, one per (point, free keyframe) seen, and W Hinv; laid
@@ -205,28 +283,29 @@ class LocalBundleAdjuster:
             B[kf_free, :, pt_free, :] = W_obs
             BH = np.zeros((K, 6, P, 3))
             BH[kf_free, :, pt_free, :] = W_obs @ Hinv[pt_free]
-            m = 6 * (K - 1)  # the oldest keyframe is fixed (gauge)
-            B2, BH2 = B[1:].reshape(m, 3 * P), BH[1:].reshape(m, 3 * P)
-            Hpp, gp = Hpp[1:], gp[1:]
+            m = 6 * (K - g0)  # the oldest keyframe is fixed (gauge) without gravity
+            B2, BH2 = B[g0:].reshape(m, 3 * P), BH[g0:].reshape(m, 3 * P)
+            Hpp, gp = Hpp[g0:], gp[g0:]
             # numpy's own loops, not BLAS: a threaded BLAS call spins its idle threads for far longer
             # than this product takes (~100 ms of CPU against ~3 ms on a loaded 2-core machine)
             S = -np.einsum("ij,kj->ik", BH2, B2)
             Hpp_d = Hpp + lam * np.einsum("kii->ki", Hpp)[:, :, None] * np.eye(6)
-            for k in range(K - 1):
+            for k in range(K - g0):
                 S[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] += Hpp_d[k]
-            bs = gp - np.einsum("ij,j->i", BH2, gx.ravel()).reshape(K - 1, 6)
+            bs = gp - np.einsum("ij,j->i", BH2, gx.ravel()).reshape(K - g0, 6)
             try:
-                dp = np.linalg.solve(S + 1e-9 * np.eye(len(S)), -bs.ravel()).reshape(K - 1, 6)
+                dp = np.linalg.solve(S + 1e-9 * np.eye(len(S)), -bs.ravel()).reshape(K - g0, 6)
             except np.linalg.LinAlgError:
                 break
             dx = -np.einsum("pab,pb->pa", Hinv, gx + np.einsum("ij,i->j", B2, dp.ravel()).reshape(P, 3))
             T_new = T.copy()
-            T_new[1:] = np.einsum("kij,kjl->kil", _exp_se3(dp), T[1:])
+            T_new[g0:] = np.einsum("kij,kjl->kil", _exp_se3(dp), T[g0:])
             X_new = X + dx
             pc_n, z_n, r_n = project(T_new, X_new)
-            cost_n = robust_cost(r_n, prior_terms(T_new))
+            grav_n = gravity(T_new)
+            cost_n = robust_cost(r_n, prior_terms(T_new), grav_n)
             if cost_n < cost:
-                T, X, pc, z, r, cost = T_new, X_new, pc_n, z_n, r_n, cost_n
+                T, X, pc, z, r, cost, grav = T_new, X_new, pc_n, z_n, r_n, cost_n, grav_n
                 R_obs = T[kf, :3, :3]
                 lam = max(lam / 3.0, 1e-7)
                 if np.abs(dp).max() < 1e-7:

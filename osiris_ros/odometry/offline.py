@@ -2,7 +2,8 @@
 
 `stereo_frames` reads a ZED-layout bag (rosbags via BagSource, msg_adapters for
 decoding), pairs left/right images by header stamp and yields grey stereo pairs;
-`run_bag` runs StereoVO over them; `evaluate` compares the estimated base_link
+`run_bag` runs StereoVO over them (with the bag's IMU, when it has one, fed in stamp order up to each
+frame, as keyframe_node does); `evaluate` compares the estimated base_link
 trajectory with /ground_truth/odom (ATE, RPE: ``osiris_ros.eval.trajectory``, evo) and adds
 the tracking and keyframe statistics.
 """
@@ -15,10 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from msg_adapters.camera_info import camera_info_to_model
 from msg_adapters.compressed import compressed_to_numpy
 from msg_adapters.images import image_to_numpy
+from msg_adapters.imu import imu_to_numpy
 from msg_adapters.poses import odometry_to_matrix, transform_stamped_to_matrix
 from msg_adapters.stamps import stamp_to_ns
 from osiris_ros.eval.trajectory import trajectory_errors
@@ -42,6 +45,7 @@ class BagTopics:
     left_info: str = f"{ZED}/left/camera_info"
     right_info: str = f"{ZED}/right/camera_info"
     ground_truth: str = "/ground_truth/odom"
+    imu: str = f"{ZED}/imu/data"
 
 
 @dataclass
@@ -69,25 +73,12 @@ def mount_from_tf(bag: BagSource, topics: BagTopics, base_frame: str = "base_lin
     chain. Only height, pitch and roll enter the VO's world frame (docs/architecture.md); a lateral or forward
     offset or a yaw of the camera is reported and ignored.
     """
-    present = {t.topic for t in bag.topics()}
-    if "/tf_static" not in present:
-        return None
     cam_frame = None
     for m in bag.messages([topics.left_info]):
         cam_frame = str(bag.deserialize(m.cdr, m.msgtype).header.frame_id).lstrip("/")
         break
-    parent_of: dict[str, tuple[str, np.ndarray]] = {}
-    for m in bag.messages(["/tf_static"]):
-        for tf in bag.deserialize(m.cdr, m.msgtype).transforms:
-            child = str(tf.child_frame_id).lstrip("/")
-            parent_of[child] = (str(tf.header.frame_id).lstrip("/"), transform_stamped_to_matrix(tf))
-    T, frame = np.eye(4), cam_frame
-    while frame is not None and frame != base_frame:
-        if frame not in parent_of or len(parent_of) > 1000:
-            return None
-        parent, T_pc = parent_of[frame]
-        T, frame = T_pc @ T, parent
-    if frame is None:
+    T = _static_chain(bag, cam_frame, base_frame)
+    if T is None:
         return None
     M = T[:3, :3] @ R_BASE_OPTICAL.T  # = rot_y(pitch) @ rot_x(roll) for a camera without yaw
     pitch = float(np.degrees(np.arctan2(-M[2, 0], M[0, 0])))
@@ -97,6 +88,44 @@ def mount_from_tf(bag: BagSource, topics: BagTopics, base_frame: str = "base_lin
         log.warning("camera %s has yaw %.1f deg / offset %s m in %s: ignored (only height, pitch, roll)",
                     cam_frame, yaw, np.round(T[:2, 3], 3), base_frame)
     return MountConfig(camera_height=float(T[2, 3]), camera_pitch_deg=pitch, camera_roll_deg=roll)
+
+
+def _static_chain(bag: BagSource, frame: str | None, base_frame: str) -> np.ndarray | None:
+    """Pose of `frame` in `base_frame` from the bag's /tf_static (None without that chain)."""
+    if frame is None or "/tf_static" not in {t.topic for t in bag.topics()}:
+        return None
+    parent_of: dict[str, tuple[str, np.ndarray]] = {}
+    for m in bag.messages(["/tf_static"]):
+        for tf in bag.deserialize(m.cdr, m.msgtype).transforms:
+            child = str(tf.child_frame_id).lstrip("/")
+            parent_of[child] = (str(tf.header.frame_id).lstrip("/"), transform_stamped_to_matrix(tf))
+    T, hops = np.eye(4), 0
+    while frame != base_frame:
+        if frame not in parent_of or hops > len(parent_of):
+            return None
+        parent, T_pc = parent_of[frame]
+        T, frame, hops = T_pc @ T, parent, hops + 1
+    return T
+
+
+def imu_rotation_from_tf(bag: BagSource, topics: BagTopics, base_frame: str = "base_link") -> tuple | None:
+    """The IMU's roll, pitch, yaw (deg) in the left camera frame (x forward, y left, z up), as
+    ``imu.rotation_rpy_deg``, from the bag's /tf_static (the IMU frame is its first Imu message's
+    frame_id); None when the bag has no IMU or no such chain."""
+    if topics.imu not in {t.topic for t in bag.topics()}:
+        return None
+    imu_frame = cam_frame = None
+    for m in bag.messages([topics.imu]):
+        imu_frame = str(bag.deserialize(m.cdr, m.msgtype).header.frame_id).lstrip("/")
+        break
+    for m in bag.messages([topics.left_info]):
+        cam_frame = str(bag.deserialize(m.cdr, m.msgtype).header.frame_id).lstrip("/")
+        break
+    T_bi, T_bc = _static_chain(bag, imu_frame, base_frame), _static_chain(bag, cam_frame, base_frame)
+    if T_bi is None or T_bc is None:
+        return None
+    R_cam_imu = R_BASE_OPTICAL @ T_bc[:3, :3].T @ T_bi[:3, :3]  # optical -> x forward, y left, z up
+    return tuple(float(a) for a in Rotation.from_matrix(R_cam_imu).as_euler("xyz", degrees=True))
 
 
 def stereo_frames(bag: BagSource, topics: BagTopics, tolerance_ns: int = 5_000_000,
@@ -160,12 +189,32 @@ def ground_truth(
     return np.array(stamps, np.int64), poses
 
 
-def run_bag(path: str | Path, cfg: VOConfig | None = None, topics: BagTopics | None = None) -> list[VOResult]:
-    """Run StereoVO over every stereo frame of the bag."""
+def read_imu(bag: BagSource, topic: str) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """Every IMU sample of the bag's `topic` in stamp order ([] without the topic)."""
+    if topic not in {t.topic for t in bag.topics()}:
+        return []
+    samples = [imu_to_numpy(bag.deserialize(m.cdr, m.msgtype), topic) for m in bag.messages([topic])]
+    return sorted(samples, key=lambda s: s[0])
+
+
+def run_bag(path: str | Path, cfg: VOConfig | None = None, topics: BagTopics | None = None,
+            stats: dict | None = None) -> list[VOResult]:
+    """Run StereoVO over every stereo frame of the bag, with its IMU samples up to each frame;
+    `stats` (a dict) gets the IMU figures: samples, keyframes with gravity, gravity fixed or not."""
     topics = topics or BagTopics()
     with BagSource(Path(path)) as bag:
         vo = StereoVO(read_camera(bag, topics), cfg)
-        return [vo.process(f.stamp_ns, f.left, f.right) for f in stereo_frames(bag, topics)]
+        imu = read_imu(bag, topics.imu) if vo.cfg.imu.enabled else []
+        results, i = [], 0
+        for f in stereo_frames(bag, topics):
+            while i < len(imu) and imu[i][0] <= f.stamp_ns:
+                vo.add_imu(*imu[i])
+                i += 1
+            results.append(vo.process(f.stamp_ns, f.left, f.right))
+        if stats is not None:
+            stats.update(imu_samples=len(imu), gravity_keyframes=vo.gravity_keyframes,
+                         gravity_fixed=vo.up_world is not None, gravity_rejected=vo.gravity.rejected)
+        return results
 
 
 def longest_run(flags: np.ndarray) -> tuple[int, int]:

@@ -11,11 +11,16 @@ previous frame ("flow"), else the wheel odometry ("odometry"), else constant-vel
 reckoning for at most `max_dead_reckoning_s`, then the pose holds ("lost": the only status that is
 a loss); the local map is re-initialised from the current frame when it has enough stereo points,
 so the trajectory never jumps and tracking resumes at once.
+With an IMU (`add_imu`: stamped specific force and angular rate, e.g. the ZED 2i's), each keyframe
+gets the gravity direction measured over the window before it (gravity.py), gravity's direction in
+the VO world is fixed from the first `imu.init_keyframes` of them, and the local BA keeps every
+keyframe's roll and pitch to it (local_ba.py): without it stereo VO drifts in roll and pitch.
 """
 
 from __future__ import annotations
 
 import logging
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -25,6 +30,7 @@ from osiris_ros.settings import setting
 
 from .features import FeatureConfig, Features, OrbExtractor
 from .flow import FlowConfig, FlowEstimate, FlowTracker
+from .gravity import GravityEstimator, GravityMeasurement, ImuConfig
 from .keyframes import KeyframeConfig, KeyframeSelector
 from .local_ba import BAConfig, KeyframeObservations, LocalBundleAdjuster
 from .stereo import StereoCamera, StereoConfig, StereoMatcher
@@ -49,6 +55,7 @@ class VOConfig:
     mount: MountConfig = field(default_factory=MountConfig)
     flow: FlowConfig = field(default_factory=FlowConfig)
     ba: BAConfig = field(default_factory=BAConfig)
+    imu: ImuConfig = field(default_factory=ImuConfig)
     local_map_keyframes: int = setting(5, "keyframes whose points form the local map", lo=1)
     min_stereo_points: int = setting(
         30, "stereo points a keyframe (or a re-initialised map) needs", lo=1
@@ -99,6 +106,18 @@ class StereoVO:
         self.kf_tracked: int | None = None  # inliers of the first frame tracked after the last keyframe
         self.last_measured_ns: int | None = None
         self.prev_odom: np.ndarray | None = None  # previous wheel-odometry base pose
+        self.gravity = GravityEstimator(c.imu)
+        self.frames: deque[tuple[int, np.ndarray]] = deque()  # (stamp, T_wc) of the last frames (IMU)
+        self.up_world: np.ndarray | None = None  # up (against gravity) in the VO world, from the IMU
+        self._up_samples: list[np.ndarray] = []  # keyframes' up in the world until up_world is fixed
+        self.gravity_keyframes = 0  # keyframes that got a gravity measurement
+
+    def add_imu(self, stamp_ns: int, accel: np.ndarray, gyro: np.ndarray) -> None:
+        """One IMU sample (IMU frame: specific force m/s^2 with gravity, angular rate rad/s), in stamp
+        order; ignored when imu.enabled is false. A non-finite sample or a stamp not after the previous
+        one raises ValueError and is not kept."""
+        if self.cfg.imu.enabled:
+            self.gravity.add(stamp_ns, accel, gyro)
 
     def process(
         self,
@@ -184,6 +203,10 @@ class StereoVO:
 
     # -- internals ---------------------------------------------------------------------------
     def _result(self, stamp_ns, is_kf, tracked, inliers, status, reason) -> VOResult:
+        if self.cfg.imu.enabled and len(self.gravity):
+            self.frames.append((stamp_ns, self.T_wc.copy()))
+            while stamp_ns - self.frames[0][0] > 2.5 * self.cfg.imu.window_s * 1e9:
+                self.frames.popleft()
         pose_cam = self.T_odom_c0 @ self.T_wc
         return VOResult(
             stamp_ns, pose_cam @ invert(self.T_base_cam), pose_cam, is_kf, tracked, inliers, status, reason
@@ -280,12 +303,30 @@ class StereoVO:
         u_right = np.full(len(feats), np.nan)
         u_right[sm.left_idx] = feats.xy[sm.left_idx, 0] - sm.disparity
         f_all = np.r_[feat_idx, sm.left_idx[new]].astype(np.int64)
+        g = self._gravity_measurement()
         self.ba.add(KeyframeObservations(
             self.kf_id, invert(self.T_wc), np.r_[tracked_ids, new_ids], feats.xy[f_all].astype(float),
             self.orb.scale(feats.octave[f_all]).astype(float), u_right[f_all],
+            None if g is None else g.up_cam, 0.0 if g is None else g.sigma_rad,
         ))
-        if self.ba.optimise(self.map, self.T_base_cam):
+        if self.ba.optimise(self.map, self.T_base_cam, self.up_world, self.cfg.imu.huber_sigmas):
             self.T_wc = invert(self.ba.window[-1].T_cw)
+
+    def _gravity_measurement(self) -> GravityMeasurement | None:
+        """Gravity at this keyframe (prev_ns, T_wc) from the IMU; the first ones fix up_world."""
+        if not self.cfg.imu.enabled or not len(self.gravity) or not self.frames:
+            return None
+        g = self.gravity.measure([*self.frames, (self.prev_ns, self.T_wc)], self.T_wc)
+        if g is None:
+            return None
+        self.gravity_keyframes += 1
+        if self.up_world is None:
+            self._up_samples.append(self.T_wc[:3, :3] @ g.up_cam)
+            if len(self._up_samples) >= self.cfg.imu.init_keyframes:
+                mean = np.mean(self._up_samples, axis=0)
+                self.up_world = mean / np.linalg.norm(mean)
+                log.info("gravity fixed in the VO world from %d keyframes (IMU)", len(self._up_samples))
+        return g
 
     def _lost(self, stamp_ns, feats, left_gray, right_gray, T_pred, n_matches, flow, has_odom) -> VOResult:
         """The map could not be tracked: best remaining pose, then the map restarts from this frame."""

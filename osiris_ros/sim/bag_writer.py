@@ -9,8 +9,13 @@ Topics (ZED ROS 2 wrapper names), all stamped with the frame's capture time:
   /zed/zed_node/left/camera_info    sensor_msgs/msg/CameraInfo, frame zed_left_camera_optical_frame
   /zed/zed_node/right/camera_info   sensor_msgs/msg/CameraInfo, frame zed_right_camera_optical_frame,
                                     P[0,3] = -fx * baseline
+  /zed/zed_node/imu/data            sensor_msgs/msg/Imu, frame zed_imu_link, specific force (gravity
+                                    included) and angular rate, no orientation (covariance[0] = -1);
+                                    at the profile's IMU rate (sim/imu.py), when the profile has an IMU
   /ground_truth/odom                nav_msgs/msg/Odometry, odom -> base_link, twist in base_link
-  /tf_static                        tf2_msgs/msg/TFMessage base_link -> left -> right optical (once)
+  /tf_static                        tf2_msgs/msg/TFMessage (once), the ZED wrapper's tree:
+                                    base_link -> zed_left_camera_frame -> left optical -> right optical,
+                                    zed_left_camera_frame -> zed_imu_link (with an IMU)
 """
 
 from __future__ import annotations
@@ -24,9 +29,12 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation
 
+from osiris_ros.odometry.world import R_BASE_OPTICAL
 from osiris_ros.sim.camera import LEFT_FRAME, RIGHT_FRAME, StereoCamera, T_left_right
+from osiris_ros.sim.imu import CAMERA_FRAME, IMU_FRAME
 
 ZED_PREFIX = "/zed/zed_node"
+IMU_TOPIC = f"{ZED_PREFIX}/imu/data"
 GT_ODOM_TOPIC = "/ground_truth/odom"
 COMPRESSED_FORMAT = "bgra8; jpeg compressed bgr8"
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -79,7 +87,9 @@ class ZedBagWriter:
         storage: str = "mcap",
         compressed: bool = True,
         jpeg_quality: int = 90,
+        T_camera_imu: np.ndarray | None = None,
     ) -> None:
+        """`T_camera_imu`: the IMU in zed_left_camera_frame; with it the bag has an IMU topic."""
         if storage not in STORAGES:
             raise ValueError(f"bag storage {storage!r}: expected one of {sorted(STORAGES)}")
         self.path = Path(path)
@@ -87,6 +97,7 @@ class ZedBagWriter:
         self.T_base_left = T_base_left
         self.compressed = compressed
         self.jpeg_quality = int(jpeg_quality)
+        self.T_camera_imu = T_camera_imu
         self.writer = Writer(self.path, version=9, storage_plugin=STORAGES[storage])
         self.counts: dict[str, int] = {}
 
@@ -103,6 +114,7 @@ class ZedBagWriter:
             (f"{ZED_PREFIX}/right/camera_info", "sensor_msgs/msg/CameraInfo"),
             (GT_ODOM_TOPIC, "nav_msgs/msg/Odometry"),
             ("/tf_static", "tf2_msgs/msg/TFMessage"),
+            *(((IMU_TOPIC, "sensor_msgs/msg/Imu"),) if self.T_camera_imu is not None else ()),
         ):
             qos = (LATCHED,) if topic == "/tf_static" else ()
             self.conn[topic] = self.writer.add_connection(
@@ -157,10 +169,16 @@ class ZedBagWriter:
     def write_static_tf(self, stamp_ns: int) -> None:
         t = self._types
         tfs = []
-        for parent, child, T in (
-            ("base_link", LEFT_FRAME, self.T_base_left),
+        T_camera_optical = np.eye(4)
+        T_camera_optical[:3, :3] = R_BASE_OPTICAL
+        chain = [
+            ("base_link", CAMERA_FRAME, self.T_base_left @ np.linalg.inv(T_camera_optical)),
+            (CAMERA_FRAME, LEFT_FRAME, T_camera_optical),
             (LEFT_FRAME, RIGHT_FRAME, T_left_right(self.camera.baseline)),
-        ):
+        ]
+        if self.T_camera_imu is not None:
+            chain.append((CAMERA_FRAME, IMU_FRAME, self.T_camera_imu))
+        for parent, child, T in chain:
             trans, rot = _pose_msgs(T)
             tfs.append(
                 t["geometry_msgs/msg/TransformStamped"](
@@ -215,3 +233,21 @@ class ZedBagWriter:
             twist=t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov),
         )
         self._write(GT_ODOM_TOPIC, stamp_ns, odom, "nav_msgs/msg/Odometry")
+
+    def write_imu(self, stamp_ns: int, accel: np.ndarray, gyro: np.ndarray, accel_sigma: float,
+                  gyro_sigma: float) -> None:
+        """One IMU sample as the ZED wrapper's sensor_msgs/Imu (no orientation: covariance[0] = -1)."""
+        t = self._types
+        vec = t["geometry_msgs/msg/Vector3"]
+        no_orientation = np.zeros(9)
+        no_orientation[0] = -1.0
+        msg = t["sensor_msgs/msg/Imu"](
+            header=_header(stamp_ns, IMU_FRAME),
+            orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=no_orientation,
+            angular_velocity=vec(x=float(gyro[0]), y=float(gyro[1]), z=float(gyro[2])),
+            angular_velocity_covariance=np.diag([gyro_sigma**2] * 3).ravel(),
+            linear_acceleration=vec(x=float(accel[0]), y=float(accel[1]), z=float(accel[2])),
+            linear_acceleration_covariance=np.diag([accel_sigma**2] * 3).ravel(),
+        )
+        self._write(IMU_TOPIC, stamp_ns, msg, "sensor_msgs/msg/Imu")

@@ -17,13 +17,18 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
+
+from osiris_ros.odometry.world import R_BASE_OPTICAL
 from osiris_ros.sim.bag_writer import ZedBagWriter
 from osiris_ros.sim.camera import StereoCamera, blur_motion, exposure_gains
 from osiris_ros.sim.farm import generate_farm, save_farm
+from osiris_ros.sim.imu import STANDARD_GRAVITY, T_CAMERA_IMU, simulate_imu
 from osiris_ros.sim.profile import load_profile
 from osiris_ros.sim.renderer import StereoRenderer
 
-GENERATOR_VERSION = 4
+#: 5: the IMU (/zed/zed_node/imu/data) and the ZED wrapper's tf tree (zed_left_camera_frame, zed_imu_link)
+GENERATOR_VERSION = 5
 
 
 @dataclass(frozen=True)
@@ -41,6 +46,13 @@ class FarmRun:
         root = Path(root)
         manifest = json.loads((root / "manifest.json").read_text())
         return cls(root, root / "bag", root / "ground_truth.json", root / "farm", manifest)
+
+
+def _T_optical_camera() -> np.ndarray:  # noqa: N802
+    """zed_left_camera_frame in the left optical frame (the inverse of the optical axes' rotation)."""
+    T = np.eye(4)
+    T[:3, :3] = R_BASE_OPTICAL.T
+    return T
 
 
 def _dir_size(path: Path) -> int:
@@ -118,6 +130,12 @@ def make_farm_bag(
     T_base_cam = farm.T_base_camera
     gains = exposure_gains(traj.times, cp.exposure_variation, cp.exposure_period, seed)
     t_start_ns = int(round(profile.camera.start_time * 1e9))
+    imu = None
+    if profile.imu.enabled:
+        T_base_imu = T_base_cam @ _T_optical_camera() @ T_CAMERA_IMU
+        gravity = farm.T_odom_farm[:3, :3] @ [0.0, 0.0, -STANDARD_GRAVITY]  # odom is the first base pose
+        imu = simulate_imu(traj.times[:n_frames], traj.T[:n_frames] @ T_base_imu, gravity, profile.imu, seed)
+    imu_next = 0
     with ZedBagWriter(
         out / "bag",
         camera,
@@ -125,10 +143,16 @@ def make_farm_bag(
         storage=storage,
         compressed=compressed,
         jpeg_quality=profile.camera.jpeg_quality,
+        T_camera_imu=T_CAMERA_IMU if imu is not None else None,
     ) as bag:
         bag.write_static_tf(t_start_ns)
         for k in range(n_frames):
             stamp = t_start_ns + int(round(traj.times[k] * 1e9))
+            while imu is not None and imu_next < len(imu.times) and imu.times[imu_next] <= traj.times[k]:
+                i = imu_next  # IMU samples up to this frame first: the bag stays in stamp order
+                bag.write_imu(t_start_ns + int(round(imu.times[i] * 1e9)), imu.accel[i], imu.gyro[i],
+                              imu.accel_sigma, imu.gyro_sigma)
+                imu_next += 1
             nxt = min(k + 1, len(traj.times) - 1)
             motion = None
             if cp.motion_blur > 0 and nxt > k:  # half the exposure time, as a fraction of the frame step
@@ -150,6 +174,8 @@ def make_farm_bag(
         "total_seconds": round(elapsed, 2),
         "bag_bytes": _dir_size(out / "bag"),
         "counts": bag.counts,
+        "imu": None if imu is None else {"rate": profile.imu.rate, "accel_sigma": imu.accel_sigma,
+                                         "gyro_sigma": imu.gyro_sigma},
     }
     manifest_path.write_text(json.dumps(manifest, indent=1))
     log(f"{out}: {n_frames} frames, {manifest['bag_bytes'] / 1e6:.1f} MB bag, {elapsed:.1f} s")

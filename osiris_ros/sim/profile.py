@@ -122,6 +122,24 @@ class CameraProfile:
 
 
 @dataclass(frozen=True)
+class ImuProfile:
+    """The ZED 2i's IMU (sim/imu.py: where the figures come from)."""
+
+    enabled: bool = True  # write /zed/zed_node/imu/data
+    rate: float = 200.0  # Hz (the ZED 2i publishes up to 400)
+    accel_noise_density: float = 1.47e-3  # m/s^2/sqrt(Hz) (150 ug/sqrt(Hz))
+    gyro_noise_density: float = 2.44e-4  # rad/s/sqrt(Hz) (0.014 deg/s/sqrt(Hz))
+    accel_bias: float = 0.02  # m/s^2 rms per axis, constant per bag
+    gyro_bias: float = 1.75e-3  # rad/s rms per axis (0.1 deg/s), constant per bag
+
+    def __post_init__(self) -> None:
+        if not 10.0 <= self.rate <= 2000.0:
+            raise ValueError(f"ImuProfile.rate = {self.rate}: expected 10 ... 2000 Hz")
+        if min(self.accel_noise_density, self.gyro_noise_density, self.accel_bias, self.gyro_bias) < 0:
+            raise ValueError("ImuProfile: noise densities and biases must be >= 0")
+
+
+@dataclass(frozen=True)
 class SunProfile:
     azimuth_deg: float = 140.0  # from +x towards +y
     elevation_deg: float = 40.0
@@ -144,6 +162,7 @@ class FarmProfile:
     sun: SunProfile = field(default_factory=SunProfile)
     trajectory: TrajectoryProfile = field(default_factory=TrajectoryProfile)
     camera: CameraProfile = field(default_factory=CameraProfile)
+    imu: ImuProfile = field(default_factory=ImuProfile)
 
     def __post_init__(self) -> None:
         for i, s in enumerate(self.sections):
