@@ -244,7 +244,7 @@ def test_keyframe_node_reads_the_imu_and_skips_a_bad_imu_message(small_farm, spa
     from osiris_ros.odometry.offline import BagTopics, read_imu
 
     n = 20
-    frames, linfo, rinfo = read_frames(small_farm.bag, n)
+    frames, linfo, rinfo = read_frames(small_farm.bag, n + 1)
     with BagSource(small_farm.bag) as bag:
         samples = read_imu(bag, BagTopics().imu)
     proc = spawn_node("osiris_ros.nodes.keyframe_node", ros_params(reliable_sensors="true"))
@@ -264,7 +264,7 @@ def test_keyframe_node_reads_the_imu_and_skips_a_bad_imu_message(small_farm, spa
         return msg
 
     i = 0
-    for k, (stamp, f) in enumerate(frames):
+    for k, (stamp, f) in enumerate(frames[:n]):
         while i < len(samples) and samples[i][0] <= stamp + 10_000_000:  # up to just past the frame
             if k == 8 and samples[i][0] > stamp:
                 pub_imu.publish(imu_msg(samples[i][0] - 1, [np.nan, 0.0, 9.8], [0.0, 0.0, 0.0]))
@@ -273,6 +273,10 @@ def test_keyframe_node_reads_the_imu_and_skips_a_bad_imu_message(small_farm, spa
             i += 1
         h.publish_pair(stamp, f["left"][..., :3].copy(), f["right"][..., :3].copy())
         assert h.spin_until(lambda: len(h.odom) >= k + 1, 15.0), proc.log()  # noqa: B023
+    # a last frame no IMU sample passes (the end of a bag): it goes on without them, 0.3 s later
+    stamp, f = frames[n]
+    h.publish_pair(stamp, f["left"][..., :3].copy(), f["right"][..., :3].copy())
+    assert h.spin_until(lambda: len(h.odom) >= n + 1, 15.0), proc.log()
     assert proc.poll() is None
     assert [stamp_to_ns(o.header.stamp) for o in h.odom] == [s for s, _ in frames]
     log = proc.log()

@@ -47,6 +47,9 @@ from osiris_ros.odometry.vo import StereoVO, VOConfig, VOResult
 from osiris_ros.settings import setting
 from osiris_ros.sync import NS_PER_S, StampJoiner
 
+#: s a frame waits for IMU samples up to its stamp before it goes on without them (then 3 frames at most)
+IMU_WAIT_S = 0.3
+
 
 @dataclass(frozen=True)
 class KeyframeTopics:
@@ -108,6 +111,7 @@ class KeyframeNode(OsirisNode):
         self.imu_topic: str | None = None
         self._imu_pending: deque = deque(maxlen=4000)  # IMU samples before the VO starts
         self._imu_newest: int | None = None
+        self._waiting_since: dict[int, float] = {}  # monotonic s at which a waiting frame came
 
         t = cfg.topics
         sqos, out = sensor_qos(cfg.reliable_sensors), reliable_qos()
@@ -127,6 +131,8 @@ class KeyframeNode(OsirisNode):
             self.imu_topic = t.imu
             self._imu_resolved = self.resolve_topic_name(t.imu)
             self.create_subscription(Imu, t.imu, self._imu_cb, sensor_qos(cfg.reliable_sensors, depth=400))
+            # a frame the IMU never passes (the end of a bag, an IMU that stopped) goes on without it
+            self.create_timer(IMU_WAIT_S / 2, self._release_stale)
         self.pub_odom = self.create_publisher(Odometry, t.odometry, out)
         self.pub_img = [
             self.create_publisher(Image, name, out)
@@ -182,6 +188,10 @@ class KeyframeNode(OsirisNode):
         self._imu_newest = stamp_ns
         self._resolve_waiting()
 
+    def _release_stale(self) -> None:
+        if self.waiting and time.monotonic() - self._waiting_since.get(self.waiting[0][0], 0.0) > IMU_WAIT_S:
+            self._resolve_waiting(stale=True)
+
     def unconnected_inputs(self) -> list[str]:
         """The IMU is optional: a camera without one (or a bag without it) is ready without it."""
         return [t for t in super().unconnected_inputs() if t != getattr(self, "_imu_resolved", None)]
@@ -195,6 +205,7 @@ class KeyframeNode(OsirisNode):
                     _Decoded(self._decode, right, self.image_topics[1])]
             if self.source != "vo" or self._imu_newest is not None:
                 self.waiting.append((stamp_ns, left, right, imgs))
+                self._waiting_since[stamp_ns] = time.monotonic()
                 self._resolve_waiting()
                 return
         except ValueError as exc:  # adapters raise ValueError subclasses naming the input
@@ -238,8 +249,9 @@ class KeyframeNode(OsirisNode):
             )
         return img
 
-    def _resolve_waiting(self) -> None:
-        """Release the waiting frames whose odometry (topic sources) and IMU samples are there."""
+    def _resolve_waiting(self, stale: bool = False) -> None:
+        """Release the waiting frames whose odometry (topic sources) and IMU samples are there; with
+        `stale`, the first frame goes on without the IMU samples it waited IMU_WAIT_S for."""
         newest = self.odom_buffer.newest() if self.source != "vo" else None
         while self.waiting:
             stamp_ns, left, right, imgs = self.waiting[0]
@@ -250,9 +262,11 @@ class KeyframeNode(OsirisNode):
                 if T is None and (newest is None or newest < stamp_ns) and not late:
                     return  # odometry for this frame not there yet
             if self.imu_topic is not None and self._imu_newest is not None and self._imu_newest < stamp_ns \
-                    and not late:
+                    and not (late or stale):
                 return  # the IMU samples up to this frame not there yet
+            stale = False
             self.waiting.popleft()
+            self._waiting_since.pop(stamp_ns, None)
             if self.source == "vo":
                 self._run_vo(stamp_ns, left, right, imgs, None)
                 continue

@@ -189,6 +189,8 @@ class LocalBundleAdjuster:
         use = (midx >= 0) & (n_kf[inv] >= 2)
         if use.sum() < 30:
             return False
+        single = (midx >= 0) & (n_kf[inv] == 1)  # points only one keyframe of the window sees
+        single_kf, single_idx = kf[single], midx[single]
         kf, ids, xy, sigma, ur, midx = kf[use], ids[use], xy[use], sigma[use], ur[use], midx[use]
         pts_idx, pt = np.unique(midx, return_inverse=True)
         X = local_map.points[pts_idx].copy()
@@ -313,6 +315,12 @@ class LocalBundleAdjuster:
             else:
                 lam *= 5.0
         self.last_cost = (cost0, cost)
+        if g0 == 0:  # the whole window may tilt: points seen by one keyframe only move with it
+            for k in range(K):
+                sel = single_idx[single_kf == k]
+                if len(sel):
+                    M = np.linalg.inv(T[k]) @ kfs[k].T_cw
+                    local_map.points[sel] = local_map.points[sel] @ M[:3, :3].T + M[:3, 3]
         for k, o in enumerate(kfs):
             o.T_cw = T[k].copy()
         local_map.points[pts_idx] = X
