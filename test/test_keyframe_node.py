@@ -273,7 +273,7 @@ def test_keyframe_node_reads_the_imu_and_skips_a_bad_imu_message(small_farm, spa
             i += 1
         h.publish_pair(stamp, f["left"][..., :3].copy(), f["right"][..., :3].copy())
         assert h.spin_until(lambda: len(h.odom) >= k + 1, 15.0), proc.log()  # noqa: B023
-    # a last frame no IMU sample passes (the end of a bag): it goes on without them, 0.3 s later
+    # a last frame no IMU sample passes (the end of a bag): it goes on without them, 5 s later (lock-step)
     stamp, f = frames[n]
     h.publish_pair(stamp, f["left"][..., :3].copy(), f["right"][..., :3].copy())
     assert h.spin_until(lambda: len(h.odom) >= n + 1, 15.0), proc.log()

@@ -47,8 +47,10 @@ from osiris_ros.odometry.vo import StereoVO, VOConfig, VOResult
 from osiris_ros.settings import setting
 from osiris_ros.sync import NS_PER_S, StampJoiner
 
-#: s a frame waits for IMU samples up to its stamp before it goes on without them (then 3 frames at most)
-IMU_WAIT_S = 0.3
+#: s a frame waits for IMU samples past its stamp before it goes on without them (and 3 frames at most):
+#: live, and with RELIABLE sensors (lock-step replay, where only the bag's last frame has none after it
+#: and a loaded machine must not change the result)
+IMU_WAIT_S, IMU_WAIT_RELIABLE_S = 0.3, 5.0
 
 
 @dataclass(frozen=True)
@@ -132,7 +134,8 @@ class KeyframeNode(OsirisNode):
             self._imu_resolved = self.resolve_topic_name(t.imu)
             self.create_subscription(Imu, t.imu, self._imu_cb, sensor_qos(cfg.reliable_sensors, depth=400))
             # a frame the IMU never passes (the end of a bag, an IMU that stopped) goes on without it
-            self.create_timer(IMU_WAIT_S / 2, self._release_stale)
+            self._imu_wait_s = IMU_WAIT_RELIABLE_S if cfg.reliable_sensors else IMU_WAIT_S
+            self.create_timer(0.1, self._release_stale)
         self.pub_odom = self.create_publisher(Odometry, t.odometry, out)
         self.pub_img = [
             self.create_publisher(Image, name, out)
@@ -189,7 +192,8 @@ class KeyframeNode(OsirisNode):
         self._resolve_waiting()
 
     def _release_stale(self) -> None:
-        if self.waiting and time.monotonic() - self._waiting_since.get(self.waiting[0][0], 0.0) > IMU_WAIT_S:
+        since = self._waiting_since.get(self.waiting[0][0], 0.0) if self.waiting else None
+        if since is not None and time.monotonic() - since > self._imu_wait_s:
             self._resolve_waiting(stale=True)
 
     def unconnected_inputs(self) -> list[str]:
@@ -251,7 +255,7 @@ class KeyframeNode(OsirisNode):
 
     def _resolve_waiting(self, stale: bool = False) -> None:
         """Release the waiting frames whose odometry (topic sources) and IMU samples are there; with
-        `stale`, the first frame goes on without the IMU samples it waited IMU_WAIT_S for."""
+        `stale`, the first frame goes on without the IMU samples it waited for (_imu_wait_s)."""
         newest = self.odom_buffer.newest() if self.source != "vo" else None
         while self.waiting:
             stamp_ns, left, right, imgs = self.waiting[0]
