@@ -236,3 +236,46 @@ def test_short_line_tilted_within_its_direction_uncertainty_is_kept(tilt_deg, ke
     scale = LineScale(sigma=0.25, tolerance=0.75, spacing=1.0, line_spacing=3.0)
     out = _drop_stray_lines(pts, lines, LineFitConfig(), scale)
     assert len(out) == (2 if kept else 1)
+
+
+def test_scale_of_bending_lines_is_their_scatter_not_their_bend():
+    """The vineyard profile's 40 m lines bend by about a metre: the scatter about straight local lines
+    takes in the bend (0.21-0.25 m, a 0.6 m tolerance for the straight pieces), the scatter about a
+    local parabola along each line is the plants' 0.1 m noise (the tolerance of a plant from its
+    line's curve: 0.3 m, which keeps out the clutter beside the lines)."""
+    doc = profile_truth(ROOT / "config" / "farms" / "vineyard.yaml")
+    for seed in (0, 1):
+        _, pp = perturbed_case(doc, "noisy", seed)
+        s = estimate_scale(pp.positions[:, :2], np.random.default_rng(0))
+        assert s.sigma > 0.18, seed
+        assert s.plant_sigma == pytest.approx(0.1, rel=0.25), seed
+        assert s.plant_tolerance == pytest.approx(3.0 * s.plant_sigma)
+
+
+def test_bending_vineyard_lines_hold_their_plants_and_little_clutter():
+    """Vineyard profile, noisy case (0.1 m, 10 % dropped, 5 % clutter): each bending line holds its
+    plants, also the end plants off the straight pieces' bands, and the clutter beside the line
+    (within the tolerance, but between two plants one in-row step apart) stays out: lines P/R >=
+    0.99 (P was 0.967 with the bend-inflated tolerance)."""
+    doc = profile_truth(ROOT / "config" / "farms" / "vineyard.yaml")
+    gt, pp = perturbed_case(doc, "noisy", 0)
+    m = scored(reason(pp.positions, pp.ids, None, SceneConfig()), gt, pp)
+    assert m["lines"]["precision"] >= 0.99 and m["lines"]["recall"] >= 0.99, m["lines"]
+    assert m["sections"]["exact"]
+
+
+def test_a_stray_plant_one_step_from_a_plant_of_the_line_stays_out():
+    """Plants 1.2 m apart in each of 4 lines 3 m apart (0.05 m noise); beside 6 of them a stray plant
+    0.25-0.4 m along the line and 0.1 m off it, inside the line's band: a line holds one plant per
+    step, so the stray ones stay on no line and the lines hold the plants they hold without them."""
+    rng = np.random.default_rng(3)
+    lines = [np.column_stack([np.arange(30) * 1.2, np.full(30, 3.0 * k)]) for k in range(4)]
+    pts = np.vstack(lines) + rng.normal(0.0, 0.05, (120, 2))
+    host = np.array([5, 12, 20, 37, 66, 95])
+    stray = pts[host] + np.column_stack([rng.uniform(0.25, 0.4, 6), np.full(6, 0.1)])
+    alone = {int(i) for ln in reason(pts, None, None, SceneConfig()).lines for i in ln.plants}
+    assert len(alone) >= 118
+    st = reason(np.vstack([pts, stray]), None, None, SceneConfig())
+    on = {int(i) for ln in st.lines for i in ln.plants}
+    assert len(st.lines) == 4
+    assert on == alone, (sorted(on - alone), sorted(alone - on))

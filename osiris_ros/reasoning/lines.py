@@ -304,7 +304,7 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     res.state.segments = np.array([ln for ln, _ in segments]).reshape(-1, 3)
     res.state.segment_of_point = labels
     if cfg.tolerance <= 0:
-        res.state.scale = measure_scale(pts, segments, scale, cfg)
+        res.state.scale = measure_scale(pts, segments, scale, cfg, lines)
     return res
 
 
@@ -325,16 +325,20 @@ def call_scale(points: np.ndarray, cfg: LineFitConfig, previous: LineFitState | 
         scale = estimate_scale(points, rng, cfg.tolerance_sigmas, cfg.tolerance_min, cfg.row_spacing_max,
                                cfg.min_line_plants, tree=tree)
     if cfg.tolerance > 0:
-        scale = replace(scale, tolerance=cfg.tolerance, sigma=cfg.tolerance / cfg.tolerance_sigmas)
+        scale = replace(scale, tolerance=cfg.tolerance, sigma=cfg.tolerance / cfg.tolerance_sigmas,
+                        curve_sigma=0.0, curve_tolerance=0.0)
     return scale
 
 
-def measure_scale(points: np.ndarray, segments, scale: LineScale, cfg: LineFitConfig) -> LineScale:
+def measure_scale(points: np.ndarray, segments, scale: LineScale, cfg: LineFitConfig,
+                  lines: list[PlantingLine] | None = None) -> LineScale:
     """The scale re-measured on fitted pieces: scatter of all plants within 1.6 x the tolerance of
     their nearest piece (along its support) (a band wider than the one that selected them), distance between
-    neighbouring pieces.  Falls back to ``scale`` with too few plants."""
+    neighbouring pieces; the scatter about the curves of the long planting ``lines`` (their plants,
+    within the plant tolerance that selected them).  Falls back to ``scale`` with too few plants."""
     if not segments:
         return scale
+    res_c = _curve_offsets(points, lines or [], cfg, scale)
     lines = np.array([ln for ln, _ in segments])
     band = 1.6 * scale.tolerance
     # distance to the nearest piece along its support (an infinite line of a slightly tilted piece
@@ -348,8 +352,31 @@ def measure_scale(points: np.ndarray, segments, scale: LineScale, cfg: LineFitCo
                                 np.radians(cfg.match_angle_deg))
     ls = ls if ls > 0 else scale.line_spacing
     tol = bounded_tolerance(sigma, cfg.tolerance_sigmas, cfg.tolerance_min, ls, cfg.row_spacing_max)
+    sigma_c, tol_c = scale.curve_sigma, min(scale.curve_tolerance, tol)
+    if res_c.size >= 10 and scale.plant_tolerance > 0:
+        sigma_c = truncated_sigma(res_c, scale.plant_tolerance * (1.0 + 1e-9))
+        tol_c = min(bounded_tolerance(sigma_c, cfg.tolerance_sigmas, cfg.tolerance_min, ls,
+                                      cfg.row_spacing_max), tol)
     return LineScale(sigma=sigma, tolerance=tol, spacing=scale.spacing, line_spacing=ls,
-                     residuals=int(np.sum(d < band)))
+                     residuals=int(np.sum(d < band)), curve_sigma=sigma_c, curve_tolerance=tol_c)
+
+
+def _curve_offsets(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig, scale: LineScale,
+                   enough: int = 1000) -> np.ndarray:
+    """Absolute offsets of the plants of the long lines (at least 3 x ``min_line_plants``) from their
+    curves (:func:`line_curve`), the longest lines first until ``enough`` offsets; scaled by
+    sqrt(m / (m - 3)) for the curve's three coefficients fitted to the m plants of its window."""
+    out, n = [], 0
+    half = CURVE_WINDOW_SPACINGS * scale.spacing
+    for ln in sorted(lines, key=lambda x: -len(x.plants)):
+        if len(ln.plants) < 3 * cfg.min_line_plants or n >= enough:
+            break
+        p = points[ln.plants]
+        t, r = p @ ln.direction, p @ ln.line[:2] - ln.line[2]
+        m = len(t) * min(1.0, 2.0 * half / max(float(np.ptp(t)), 1e-9))
+        out.append(np.abs(r - line_curve(t, r, t, half)) * np.sqrt(m / max(m - 3.0, 1.0)))
+        n += len(t)
+    return np.concatenate(out) if out else np.zeros(0)
 
 
 def lines_from_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: LineScale,
@@ -376,6 +403,7 @@ def lines_from_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale:
         lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
     lines = _drop_stray_lines(points, lines, cfg, scale)
     lines = _parallel_short_lines(points, lines, cfg, scale)
+    lines = _curve_members(points, lines, cfg, scale)
     labels = np.full(len(points), -1, dtype=np.int64)
     for k, ln in enumerate(lines):
         labels[ln.plants] = k
@@ -591,6 +619,186 @@ def _parallel_short_lines(points: np.ndarray, lines: list[PlantingLine], cfg: Li
         held[inl] = True
         out[k] = new
     return out
+
+
+CURVE_WINDOW_SPACINGS = 24.0
+"""Half-width (in-row spacings) of the local quadratic a long line's curve is fitted with: the window
+the scale is measured over (:func:`osiris_ros.reasoning.scale.estimate_scale`, a parabola there)."""
+
+
+def line_curve(t: np.ndarray, r: np.ndarray, tq: np.ndarray, half_width: float) -> np.ndarray:
+    """Lateral offset at ``tq`` of the smooth curve through plants at ``(t, r)`` (coordinate along a
+    line, signed offset from it): local quadratic regression with tricube weights over
+    ``half_width``, evaluated at knots an eighth of that apart and interpolated linearly between
+    them; beyond the plants' ends the curve goes on along its tangent at the end."""
+    o = np.argsort(t, kind="stable")
+    t, r = t[o], r[o]
+    t_lo, t_hi = float(t[0]), float(t[-1])
+    n_knots = int(np.ceil((t_hi - t_lo) / max(half_width / 8.0, 1e-6))) + 1
+    knots = np.linspace(t_lo, t_hi, max(n_knots, 2))
+    # each knot's window of plants (K, B): a long line's knots see a few tens of its plants each
+    lo = np.searchsorted(t, knots - half_width)
+    width = np.searchsorted(t, knots + half_width, side="right") - lo
+    idx = lo[:, None] + np.arange(int(width.max()))[None, :]
+    inside = idx < (lo + width)[:, None]
+    idx = np.minimum(idx, len(t) - 1)
+    dt = t[idx] - knots[:, None]
+    rw = r[idx]
+    u = np.abs(dt) * (1.0 / half_width)
+    w = np.maximum(1.0 - u * u * u, 0.0) * inside
+    w = w * w * w  # tricube (products: a float power costs ~20x more)
+    w1 = w * dt
+    w2 = w1 * dt
+    m = [w.sum(axis=1), w1.sum(axis=1), w2.sum(axis=1), (w2 * dt).sum(axis=1), (w2 * dt * dt).sum(axis=1)]
+    b = [(w * rw).sum(axis=1), (w1 * rw).sum(axis=1), (w2 * rw).sum(axis=1)]
+    # the symmetric 3 x 3 normal equations of every knot at once (Cramer's rule): value c0, slope c1;
+    # where the plants in the window do not determine a parabola (det small against its terms), a
+    # line, else their weighted mean
+    m0, m1, m2, m3, m4 = m
+    m0 = m0 + 1e-12
+    c00, c01, c02 = m2 * m4 - m3 * m3, m2 * m3 - m1 * m4, m1 * m3 - m2 * m2
+    det = m0 * c00 + m1 * c01 + m2 * c02
+    quad = det > 1e-3 * m0 * m2 * m4
+    det = np.where(quad, det, 1.0)
+    c0 = (b[0] * c00 + b[1] * c01 + b[2] * c02) / det
+    c1 = (b[0] * c01 + b[1] * (m0 * m4 - m2 * m2) + b[2] * (m1 * m2 - m0 * m3)) / det
+    det2 = m0 * m2 - m1 * m1
+    lin = det2 > 1e-3 * m0 * m2
+    det2 = np.where(lin, det2, 1.0)
+    c0 = np.where(quad, c0, np.where(lin, (b[0] * m2 - b[1] * m1) / det2, b[0] / m0))
+    c1 = np.where(quad, c1, np.where(lin, (m0 * b[1] - m1 * b[0]) / det2, 0.0))
+    out = np.interp(tq, knots, c0)
+    out = np.where(tq < t_lo, c0[0] + c1[0] * (tq - t_lo), out)
+    return np.where(tq > t_hi, c0[-1] + c1[-1] * (tq - t_hi), out)
+
+
+def _curve_members(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
+                   scale: LineScale) -> list[PlantingLine]:
+    """The plants of each planting line: those of its straight pieces and the free plants near its
+    own smooth curve (:func:`_follow_curves`), then one plant per in-row step
+    (:func:`_too_close_plants`)."""
+    if not lines:
+        return lines
+    members = _follow_curves(points, lines, cfg, scale)
+    steps = np.concatenate([np.diff(t) for _, t, _ in members])
+    short, med, var_j = _short_step(steps, scale.plant_sigma)
+    out = []
+    for ln, (idx, t, r) in zip(lines, members, strict=True):
+        keep = _too_close_plants(t, r, short, max(scale.plant_sigma, 1e-3), med, var_j) \
+            if short > 0 else np.ones(len(idx), dtype=bool)
+        if keep.all() and len(idx) == len(ln.plants) and np.array_equal(np.sort(idx), np.sort(ln.plants)):
+            out.append(ln)
+            continue
+        verts = ln.vertices
+        new = _chain_line(points, [(ln.line, idx[keep])])
+        new.vertices = verts
+        out.append(new)
+    return out
+
+
+def _follow_curves(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
+                   scale: LineScale) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """A planting line is a smooth curve, not a chain of straight pieces: a long line (at least 3 x
+    ``min_line_plants`` plants) takes the free plants within the plant tolerance of its curve (a
+    local quadratic along it, :func:`line_curve`, fitted to its plants and again to those within the
+    tolerance of the first fit; within ``gap_spacings`` in-row spacings beyond its ends, along its
+    end tangent) that no other line is nearer to: the plants of a bending line that its straight
+    pieces' bands left out, where the bend is largest, at its ends.  (Its plants off the curve stay:
+    at 0.25 m noise a curve fitted through a line's plants and the clutter among them moves with
+    them, and dropping the plants beyond its tolerance cost recall as much as it gained precision.)
+    Returns per line its plants, their coordinates along it and offsets from its curve (a short
+    line's: from its axis), in order along it."""
+    tol = scale.plant_tolerance
+    reach = cfg.gap_spacings * scale.spacing
+    half = CURVE_WINDOW_SPACINGS * scale.spacing
+    held = np.zeros(len(points), dtype=bool)
+    held[np.concatenate([ln.plants for ln in lines])] = True
+    free = np.flatnonzero(~held)
+    dist = np.full((len(free), len(lines)), np.inf)
+    off_free = np.zeros((len(free), len(lines)))
+    t_free = np.zeros((len(free), len(lines)))
+    kept = []
+    for k, ln in enumerate(lines):
+        d, nrm = ln.direction, ln.line[:2]
+        p = points[ln.plants]
+        t, r = p @ d, p @ nrm - ln.line[2]
+        kept.append((ln.plants, t, r))
+        if len(t) < 3 * cfg.min_line_plants:
+            continue
+        on = np.abs(r - line_curve(t, r, t, half)) <= tol
+        if on.sum() < 2 * cfg.min_line_plants:
+            continue
+        tf = points[free] @ d
+        wide = tol + 2.0 * float(np.abs(r).max())  # the curve stays within its plants' offsets
+        near = np.flatnonzero((tf >= t.min() - reach) & (tf <= t.max() + reach)
+                              & (np.abs(points[free] @ nrm - ln.line[2]) <= wide))
+        fit = line_curve(t[on], r[on], np.r_[t, tf[near]], half)
+        kept[k] = (ln.plants, t, r - fit[: len(t)])
+        off_free[near, k] = points[free[near]] @ nrm - ln.line[2] - fit[len(t):]
+        t_free[near, k] = tf[near]
+        dist[near, k] = np.abs(off_free[near, k])
+    out = []
+    if free.size:
+        best = np.argmin(dist, axis=1)
+        ok = dist[np.arange(len(free)), best] <= tol
+    for k, (idx, t, r) in enumerate(kept):
+        if free.size:
+            j = np.flatnonzero(ok & (best == k))
+            idx, t, r = np.r_[idx, free[j]], np.r_[t, t_free[j, k]], np.r_[r, off_free[j, k]]
+        o = np.argsort(t, kind="stable")
+        out.append((idx[o], t[o], r[o]))
+    return out
+
+
+def _short_step(steps: np.ndarray, sigma: float) -> tuple[float, float, float]:
+    """``(short, spacing, step variance)`` of the planting lines' consecutive-plant steps: the median
+    step of about one spacing, the spread of a step (from the upper quartile, so that the short
+    steps clutter makes do not widen it; at least what two positions scattered by ``sigma`` give
+    and 5 % of the spacing, for an exact grid) less the positions' part, and ``short`` = the median
+    less 3 standard deviations: a step shorter than that is not between two plants of the line (0
+    with fewer than 10 steps)."""
+    if steps.size < 10:
+        return 0.0, 0.0, 0.0
+    med = float(np.median(steps))
+    one = steps[steps <= 1.5 * med]
+    med = float(np.median(one))
+    sd = max((float(np.percentile(one, 75)) - med) / 0.6745, np.sqrt(2.0) * sigma, 0.05 * med)
+    return med - 3.0 * sd, med, max(sd * sd - 2.0 * sigma * sigma, 0.0)
+
+
+def _too_close_plants(t: np.ndarray, r: np.ndarray, short: float, sig: float, spacing: float,
+                      var_step: float) -> np.ndarray:
+    """A planting line holds one plant per in-row step: of two consecutive plants (coordinates ``t``
+    along the line, in order, offsets ``r`` from its curve) closer than ``short``, one is a stray
+    plant; the one less likely a plant of the line goes (:func:`_plant_log_likelihood`: its offset
+    and the steps to its neighbours; the stray one is uniform over the band, alike for both), the
+    closest pair first.  Returns the mask of the plants kept."""
+    keep = np.ones(len(t), dtype=bool)
+    while True:
+        kk = np.flatnonzero(keep)
+        st = np.diff(t[kk])
+        if not st.size or st.min() >= short:
+            return keep
+        a = int(np.argmin(st))
+        nb = kk[max(a - 1, 0): a + 3]  # the pair and its neighbours along the line
+        pair = kk[a: a + 2]
+        ll = [_plant_log_likelihood(t, r, x, nb[nb != y], sig, spacing, var_step)
+              for x, y in (pair, pair[::-1])]
+        keep[pair[1] if ll[0] >= ll[1] else pair[0]] = False
+
+
+def _plant_log_likelihood(t: np.ndarray, r: np.ndarray, x: int, seq: np.ndarray, sig: float, spacing: float,
+                          var_step: float) -> float:
+    """Log-likelihood of plant ``x`` of a line (coordinates ``t`` along it, offsets ``r`` from its
+    curve) as a plant of the line between its neighbours ``seq`` (indices in order along the line,
+    ``x`` among them): its offset, Gaussian of ``sig``, and the steps to its neighbours, each ``k``
+    in-row spacings (``k`` the nearest whole number, at least 1) with variance ``2 sig^2 + k
+    var_step``."""
+    st = np.abs(np.diff(t[seq]))
+    k = np.maximum(np.round(st / spacing), 1.0)
+    var = 2.0 * sig * sig + k * var_step
+    steps = float(np.sum(-0.5 * (st - k * spacing) ** 2 / var - 0.5 * np.log(var)))
+    return -0.5 * (r[x] / sig) ** 2 + steps
 
 
 def _line_distances(p: np.ndarray, line: PlantingLine) -> np.ndarray:

@@ -38,6 +38,45 @@ class LineScale:
     """Median distance between neighbouring parallel lines (0 = not measured)."""
     residuals: int = 0
     """Number of residuals the estimate rests on."""
+    curve_sigma: float = 0.0
+    """Scatter of the plants about a local parabola along each line (0 = not measured, as ``sigma``)."""
+    curve_tolerance: float = 0.0
+    """The tolerance about a line's own smooth curve (``k`` x the plants' scatter about a local
+    parabola along each line, within the same bounds; at most ``tolerance``): a straight piece of a
+    bending line holds plants within ``tolerance`` of its axis, which takes in the bend; a plant is on
+    a long line within ``curve_tolerance`` of its curve.  0 = ``tolerance``."""
+
+    @property
+    def plant_tolerance(self) -> float:
+        """Largest distance of a plant from its line's curve (``curve_tolerance``, else ``tolerance``)."""
+        return self.curve_tolerance if self.curve_tolerance > 0 else self.tolerance
+
+    @property
+    def plant_sigma(self) -> float:
+        """Scatter of a plant about its line's curve (``curve_sigma``, else ``sigma``)."""
+        return self.curve_sigma if self.curve_sigma > 0 else self.sigma
+
+
+def curve_residuals(p: np.ndarray, line: np.ndarray, band: float, iterations: int = 2) -> np.ndarray:
+    """Absolute residuals of plants ``p`` about the smooth curve of a line that may bend gently: the
+    signed distances to ``line`` less a quadratic in the coordinate along it, fitted (least squares)
+    to the plants within ``band`` of the last curve (of the line first).  A planting line is a smooth
+    curve, over a window of a few tens of plants a parabola to second order, so its bend does not
+    count as scatter.  Scaled by sqrt(n / (n - 3)) for the three coefficients fitted to n plants;
+    the distances to ``line`` with fewer than 6 plants in the band."""
+    r = p @ line[:2] - line[2]
+    t = p @ np.array([line[1], -line[0]])
+    t = t - (t.mean() if len(t) else 0.0)
+    fit = np.zeros(len(r))
+    for _ in range(iterations):
+        on = np.abs(r - fit) < band
+        if on.sum() < 6:
+            return np.abs(r)
+        coef = np.linalg.lstsq(np.column_stack([np.ones(int(on.sum())), t[on], t[on] ** 2]), r[on],
+                               rcond=None)[0]
+        fit = coef[0] + coef[1] * t + coef[2] * t * t
+    n = int(np.sum(np.abs(r - fit) < band))
+    return np.abs(r - fit) * np.sqrt(n / max(n - 3, 1))
 
 
 def truncated_sigma(residuals: np.ndarray, band: float, iterations: int = 40) -> float:
@@ -139,7 +178,7 @@ def estimate_scale(points: np.ndarray, rng: np.random.Generator, k: float = 3.0,
     band = float(np.clip(0.5 * spacing, tolerance_min, 0.25 * row_spacing_max))
     anchors = rng.choice(n, size=min(samples, n), replace=False)
     h, mid = sample_nearby_pairs(pts, anchors, rng, 3, tree)
-    sigma, line_spacing, used = 0.0, 0.0, 0
+    sigma, sigma_c, line_spacing, used = 0.0, 0.0, 0.0, 0
     window = 3.0 * spacing
     for _ in range(2):
         lines, centre, cnt, ext = refine_by_consensus(pts, h, mid, band, window, 4, max(min_plants + 2, 6))
@@ -154,24 +193,29 @@ def estimate_scale(points: np.ndarray, rng: np.random.Generator, k: float = 3.0,
         keep = keep[along_dominant(lines[keep], density, np.radians(dominant_deg))]
         lines, centre = lines[keep], centre[keep]
         # residuals of each kept line's own inliers (inside its band and last consensus window)
-        res, groups = [], []
+        res, groups, res_c = [], [], []
         for ln, c in zip(lines, centre, strict=True):
-            idx = tree.query_ball_point(c, 8.0 * window)
+            idx = np.asarray(tree.query_ball_point(c, 8.0 * window), dtype=np.int64)
             r = np.abs(pts[idx] @ ln[:2] - ln[2])
-            groups.append(np.asarray(idx, dtype=np.int64)[r < band])
+            groups.append(idx[r < band])
             res.append(r[r < band])
+            rc = curve_residuals(pts[idx], ln, band)
+            res_c.append(rc[rc < band])
         res = np.concatenate(res)
         used = len(res)
         sigma = truncated_sigma(res, band)
+        sigma_c = truncated_sigma(np.concatenate(res_c), band)
         line_spacing = neighbour_line_spacing(pts, lines, groups, 4.0 * max(sigma, 0.02),
                                               np.radians(dominant_deg))
         band = bounded_tolerance(sigma, 1.6 * k, max(tolerance_min, 0.25 * spacing), line_spacing,
                                  row_spacing_max)
     if used < 10:  # too few plants on lines to measure: the nearest-neighbour prior
-        sigma = band / k
+        sigma = sigma_c = band / k
     tol = bounded_tolerance(sigma, k, tolerance_min, line_spacing, row_spacing_max)
+    tol_c = min(bounded_tolerance(sigma_c, k, tolerance_min, line_spacing, row_spacing_max), tol)
     return LineScale(sigma=float(sigma), tolerance=tol, spacing=spacing, line_spacing=line_spacing,
-                     residuals=used)
+                     residuals=used, curve_sigma=float(sigma_c) if sigma_c > 0 else 0.0,
+                     curve_tolerance=tol_c if sigma_c > 0 else 0.0)
 
 
 def spacing_likelihood(t: np.ndarray, sigma: float, grid: np.ndarray, jitter: float = 0.1,
