@@ -94,7 +94,8 @@ def anchor_residual(T_cw: np.ndarray, T0_cw: np.ndarray, up_world: np.ndarray) -
     the gauge (translation, yaw) when its roll and pitch are left to the gravity prior."""
     R, R0 = T_cw[:3, :3], T0_cw[:3, :3]
     c, c0 = -R.T @ T_cw[:3, 3], -R0.T @ T0_cw[:3, 3]
-    yaw = Rotation.from_matrix(R.T @ R0).as_rotvec() @ up_world  # world-frame rotation change, about up
+    M = R.T @ R0  # the world-frame rotation change: its (small) rotation vector from the skew part
+    yaw = 0.5 * np.array([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]]) @ up_world
     return np.r_[(c - c0) / ANCHOR_SIGMA_M, yaw / ANCHOR_SIGMA_RAD]
 
 
