@@ -11,6 +11,7 @@ IMU measures (16 g, 2000 deg/s).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -30,13 +31,14 @@ def _vector(v: Any) -> np.ndarray:
     return np.array([float(v.x), float(v.y), float(v.z)])
 
 
-def _covariance(msg: Any, name: str, topic: str) -> np.ndarray:
-    cov = np.asarray(getattr(msg, name), dtype=np.float64).ravel()
-    if cov.shape != (9,):
-        raise ImuMessageError(f"{topic}: {name} has {cov.size} values, expected 9 (3x3 row-major)")
-    if not np.all(np.isfinite(cov)):
+def _covariance(msg: Any, name: str, topic: str) -> float:
+    """The first entry of a checked 3x3 covariance (plain floats: this runs at the IMU's 200-400 Hz)."""
+    cov = getattr(msg, name)
+    if len(cov) != 9:
+        raise ImuMessageError(f"{topic}: {name} has {len(cov)} values, expected 9 (3x3 row-major)")
+    if not all(math.isfinite(c) for c in cov):
         raise ImuMessageError(f"{topic}: {name} is not finite")
-    return cov
+    return float(cov[0])
 
 
 def imu_to_numpy(msg: Any, topic: str = "imu") -> tuple[int, np.ndarray, np.ndarray]:
@@ -45,7 +47,7 @@ def imu_to_numpy(msg: Any, topic: str = "imu") -> tuple[int, np.ndarray, np.ndar
     for name, vec in (("linear_acceleration", accel), ("angular_velocity", gyro)):
         if not np.all(np.isfinite(vec)):
             raise ImuMessageError(f"{topic}: {name} {vec.tolist()} is not finite")
-        if _covariance(msg, f"{name}_covariance", topic)[0] == -1:
+        if _covariance(msg, f"{name}_covariance", topic) == -1:
             raise ImuMessageError(f"{topic}: {name}_covariance[0] = -1: the message has no {name}")
     _covariance(msg, "orientation_covariance", topic)
     norm = float(np.linalg.norm(accel))
