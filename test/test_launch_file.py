@@ -117,6 +117,7 @@ def test_launcher_command_line_and_launch_arguments_give_the_same_run(tmp_path):
         (["--remote", "depth_node,segmentation_node"], {"remote": "depth_node, segmentation_node"}),
         (["--depth", "ground_truth", "--farm", str(tmp_path / "farm")],
          {"depth": "ground_truth", "farm_dir": str(tmp_path / "farm")}),
+        (["--no-imu"], {"imu": "false"}),
     ]
     for cli, launch_args in cases:
         parser = argparse.ArgumentParser()
@@ -127,6 +128,8 @@ def test_launcher_command_line_and_launch_arguments_give_the_same_run(tmp_path):
         from_launch = pipeline.options_from_arguments({"bag": bag, "out": out, **launch_args})
         assert from_cli == from_launch, cli
         assert pipeline.params_document(from_cli) == pipeline.params_document(from_launch)
+        imu = pipeline.overrides(from_cli)["keyframe_node"]["imu.enabled"]
+        assert imu is ("--no-imu" not in cli), cli  # the IMU is read unless turned off
     assert set(pipeline.LAUNCH_ARGUMENTS) == set(pipeline.LAUNCH_DEFAULTS)
 
 
