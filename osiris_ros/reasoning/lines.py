@@ -725,14 +725,17 @@ def _follow_curves(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitCo
         kept.append((ln.plants, t, r))
         if len(t) < 3 * cfg.min_line_plants:
             continue
-        on = np.abs(r - line_curve(t, r, t, half)) <= tol
-        if on.sum() < 2 * cfg.min_line_plants:
-            continue
         tf = points[free] @ d
         wide = tol + 2.0 * float(np.abs(r).max())  # the curve stays within its plants' offsets
         near = np.flatnonzero((tf >= t.min() - reach) & (tf <= t.max() + reach)
                               & (np.abs(points[free] @ nrm - ln.line[2]) <= wide))
-        fit = line_curve(t[on], r[on], np.r_[t, tf[near]], half)
+        tq = np.r_[t, tf[near]]
+        fit = line_curve(t, r, tq, half)
+        on = np.abs(r - fit[: len(t)]) <= tol
+        if on.sum() < 2 * cfg.min_line_plants:
+            continue
+        if not on.all():  # refitted to the plants within the tolerance (else that is the same fit)
+            fit = line_curve(t[on], r[on], tq, half)
         kept[k] = (ln.plants, t, r - fit[: len(t)])
         off_free[near, k] = points[free[near]] @ nrm - ln.line[2] - fit[len(t):]
         t_free[near, k] = tf[near]
