@@ -220,19 +220,19 @@ class LocalBundleAdjuster:
         T0_start = kfs[0].T_cw.copy()
 
         def gravity(T):
+            """The gravity terms and the oldest keyframe's anchor residual (None when it is fixed)."""
             if up_world is None:
-                return []
-            terms = gravity_terms(T, kfs, up_world, huber_sigmas, g0)
-            if g0 == 0:
-                ra = anchor_residual(T[0], T0_start, up_world)
-                terms.append((-1, ra, None, 1.0, float(ra @ ra)))
-            return terms
+                return [], None
+            anchor = anchor_residual(T[0], T0_start, up_world) if g0 == 0 else None
+            return gravity_terms(T, kfs, up_world, huber_sigmas, g0), anchor
 
         def robust_cost(r, priors, grav):
+            terms, anchor = grav
             e = np.linalg.norm(r, axis=1)
             h = c.huber_px
             reprojection = float(np.sum(np.where(e <= h, e**2, 2 * h * e - h**2)))
-            return reprojection + sum(float(p @ p) for p in priors) + sum(g[4] for g in grav)
+            gravity_cost = sum(g[4] for g in terms) + (0.0 if anchor is None else float(anchor @ anchor))
+            return reprojection + sum(float(p @ p) for p in priors) + gravity_cost
 
         def prior_terms(T):
             if B0_inv is None:
@@ -271,12 +271,13 @@ class LocalBundleAdjuster:
             for k, (rp, Jk) in enumerate(planar, 1):
                 Hpp[k] += Jk.T @ Jk
                 gp[k] += Jk.T @ rp
-            for k, rg, Jg, wg, _ in grav:  # IRLS Huber weights, like the reprojection terms
-                if k < 0:  # the anchor of the oldest keyframe
-                    rg, Jg = anchor_jacobian(T[0], T0_start, up_world)
-                    k = 0
+            for k, rg, Jg, wg, _ in grav[0]:  # IRLS Huber weights, like the reprojection terms
                 Hpp[k] += wg * Jg.T @ Jg
                 gp[k] += wg * Jg.T @ rg
+            if grav[1] is not None:  # the oldest keyframe's anchor (position, yaw)
+                ra, Ja = anchor_jacobian(T[0], T0_start, up_world)
+                Hpp[0] += Ja.T @ Ja
+                gp[0] += Ja.T @ ra
             Hxx_d = Hxx + lam * (np.einsum("pii->pi", Hxx)[:, :, None] * np.eye(3) + 1e-9 * np.eye(3))
             Hinv = np.linalg.inv(Hxx_d)
             # pose-point blocks W = sum w Jp^T Jx, one per (point, free keyframe) seen, and W Hinv; laid
