@@ -352,6 +352,40 @@ def test_index_in_sorted_matches_a_binary_search() -> None:
         np.testing.assert_array_equal(table[got], ids)
 
 
+def test_isin_sorted_and_compact_indices_match_numpy() -> None:
+    from osiris_ros.mapping.mesh import compact_indices, isin_sorted
+
+    rng = np.random.default_rng(7)
+    table = np.unique(rng.integers(-2**40, 2**40, 300))  # packed block keys: sparse, signed
+    values = np.concatenate([rng.choice(table, 2000), rng.integers(-2**40, 2**40, 2000)])
+    got = isin_sorted(values, table)
+    np.testing.assert_array_equal(got, np.isin(values, table))
+    assert 2000 <= got.sum() < 2100
+    assert not isin_sorted(values, table[:0]).any()
+    faces = rng.integers(0, 5000, (3000, 3))
+    used, renumbered = compact_indices(faces, 5000)
+    want_used, want_faces = np.unique(faces, return_inverse=True)
+    np.testing.assert_array_equal(used, want_used)
+    np.testing.assert_array_equal(renumbered, want_faces.reshape(faces.shape))
+    np.testing.assert_array_equal(used[renumbered], faces)
+
+
+def test_region_votes_equal_the_hash_lookups(mapped) -> None:
+    mapper, _ = mapped
+    tsdf = mapper.tsdf
+    blocks, _ = tsdf.active_blocks()
+    r = tsdf.config.block_resolution
+    origin = (blocks.min(axis=0).astype(np.int64) + 1) * r  # cells on both sides of it: negative too
+    rng = np.random.default_rng(2)
+    voxels = np.concatenate([blocks[rng.choice(len(blocks), 400)].astype(np.int64) * r
+                             + rng.integers(0, r, (400, 3)), [[10**4, 0, 0]]])
+    _, _, want, found = tsdf.voxel_values(voxels)
+    got = tsdf.region_votes(origin, voxels - origin)
+    np.testing.assert_array_equal(got, want)
+    assert found[:-1].all() and not found[-1] and (got.sum(axis=1) > 0).sum() > 50
+    assert ((voxels - origin) < 0).any()
+
+
 def test_observation_weights_fall_with_depth_and_drop_bad_pixels() -> None:
     from osiris_ros.mapping.tsdf import observation_weights
 

@@ -9,7 +9,7 @@ from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synth
 
 from osiris_ros.eval.paths import path_metrics
 from osiris_ros.mapping.esdf import EsdfConfig, OccupancyWindow, compute_esdf
-from osiris_ros.mapping.gvd import GvdConfig, extract_gvd
+from osiris_ros.mapping.gvd import GvdConfig, candidate_cells, extract_gvd
 from osiris_ros.mapping.oracle_occupancy import run_on_truth
 from osiris_ros.mapping.path_graph import PathGraph, segment_clear
 from osiris_ros.sim.occupancy import PATH, PLANT, RowBlock, make_world, observe, truth, window
@@ -223,6 +223,28 @@ def test_no_edge_squeezes_between_a_lines_last_bush_and_its_end_post():
     assert not segment_clear(e, *across, config.edge_min_clearance)
     assert segment_clear(e, *beside, config.edge_min_clearance)
     assert config.edge_min_clearance >= config.gvd.min_clearance
+
+
+def test_count_basis_by_the_lower_pairs_equals_all_pairs(world):
+    """count_basis computes the symmetric distinct-obstacle test for the pairs (k, j < k) of a cell's
+    9 neighbourhood cells only: the same counts as the full 9 x 9 test."""
+    from osiris_ros.mapping.gvd import _RING, _distinct, count_basis
+
+    e = compute_esdf(window(world, (6.0, 3.0), 30.0, np.ones(world.occupied.shape[:2], bool)))
+    config = GvdConfig()
+    cells = np.argwhere(candidate_cells(e, config))
+    got = count_basis(e, cells, config)
+    nx, ny = e.shape
+    nb = np.concatenate([cells[:, None, :], cells[:, None, :] + _RING[None]], axis=1)
+    valid = (nb[..., 0] >= 0) & (nb[..., 0] < nx) & (nb[..., 1] >= 0) & (nb[..., 1] < ny)
+    par = e.nearest[np.where(valid, nb[..., 0], 0), np.where(valid, nb[..., 1], 0)].astype(np.int64)
+    valid &= par[..., 0] >= 0
+    distinct = _distinct(cells[:, None, None, :], par[:, :, None, :], par[:, None, :, :], config)
+    rep = np.zeros(valid.shape, bool)
+    for k in range(9):
+        rep[:, k] = valid[:, k] & ~(rep[:, :k] & ~distinct[:, k, :k]).any(axis=1)
+    np.testing.assert_array_equal(got, rep.sum(axis=1))
+    assert (got >= 2).sum() > 20 and got.max() >= 3
 
 
 def test_distance_transform_equals_scipys() -> None:

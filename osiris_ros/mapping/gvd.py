@@ -27,6 +27,7 @@ from osiris_ros.mapping.esdf import Esdf
 from osiris_ros.settings import setting
 
 _RING = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)], dtype=np.int64)
+_LOWER_K, _LOWER_J = np.tril_indices(9, -1)  # the pairs (k, j < k) of a cell and its 8 neighbours
 
 
 @dataclass(frozen=True)
@@ -130,9 +131,12 @@ def count_basis(esdf: Esdf, cells: np.ndarray, config: GvdConfig) -> np.ndarray:
     nbc = np.where(valid[..., None], nb, 0)
     par = esdf.nearest[nbc[..., 0], nbc[..., 1]].astype(np.int64)
     valid &= par[..., 0] >= 0
-    # neighbour k is a new basis point unless it is not distinct from an earlier one that was
-    distinct = _distinct(cells[:, None, None, :], par[:, :, None, :], par[:, None, :, :], config)  # (N, 9, 9)
+    # neighbour k is a new basis point unless it is not distinct from an earlier one that was; the
+    # test is symmetric, so only the pairs (k, j < k) are computed: (N, 36), row k at k (k - 1) / 2
+    distinct = _distinct(cells[:, None, :], par[:, _LOWER_K], par[:, _LOWER_J], config)
     rep = np.zeros((n, 9), dtype=bool)
-    for k in range(9):
-        rep[:, k] = valid[:, k] & ~(rep[:, :k] & ~distinct[:, k, :k]).any(axis=1)
+    rep[:, 0] = valid[:, 0]
+    for k in range(1, 9):
+        earlier = distinct[:, k * (k - 1) // 2: k * (k + 1) // 2]
+        rep[:, k] = valid[:, k] & ~(rep[:, :k] & ~earlier).any(axis=1)
     return rep.sum(axis=1).astype(np.uint8)

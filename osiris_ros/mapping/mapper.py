@@ -169,7 +169,8 @@ class Mapper:
         """Each path node -> its nearest active mesh vertex (layer 1 <-> 2 edge)."""
         if not places.nodes or not len(self.mesh):
             return places
-        tree = cKDTree(self.mesh.vertices)
+        # exact nearest neighbours either way; a sliding-midpoint tree builds in ~60 % of the time
+        tree = cKDTree(self.mesh.vertices, balanced_tree=False, compact_nodes=False)
         _, nearest = tree.query(np.array([n.position for n in places.nodes]), k=1)
         nodes = []
         for n, k in zip(places.nodes, nearest.tolist(), strict=True):

@@ -312,7 +312,7 @@ class BlockMesher:
         if not len(keys):
             return
         tri_ids, owner, ids, pos, lab, blk = self._march(unpack_block_keys(keys), keys)
-        keep = ~np.isin(self.tri_owner, keys)
+        keep = ~isin_sorted(self.tri_owner, keys)
         self.tri_ids = np.concatenate([self.tri_ids[keep], tri_ids])
         self.tri_owner = np.concatenate([self.tri_owner[keep], owner])
         self._set_vertices(ids, pos, lab, blk)
@@ -347,8 +347,10 @@ class BlockMesher:
         lo = blocks.min(axis=0)
         owned = np.zeros(tuple(blocks.max(axis=0) - lo + 2), bool)
         owned[tuple((blocks - lo).T)] = True
-        ok &= owned[np.ix_(*(np.arange(n) // r for n in ok.shape))]
-        if not ok.any() or not (tsdf[valid].min() < 0 < tsdf[valid].max()):
+        nx, ny, nz = ok.shape
+        ok &= owned.repeat(r, axis=0)[:nx].repeat(r, axis=1)[:, :ny].repeat(r, axis=2)[:, :, :nz]
+        seen = tsdf[valid]
+        if not ok.any() or not (seen.min() < 0 < seen.max()):
             return empty
         # scikit-image marches the cube of lower corner (i, j, k) where mask[i + 1, j + 1, k + 1]:
         # only those cubes, so no time goes into triangles that would be dropped below
@@ -362,22 +364,24 @@ class BlockMesher:
         if not len(faces):
             return empty
         faces = faces.astype(np.int64)
-        cube = np.floor(verts[faces].mean(axis=1)).astype(np.int64)
+        centre = verts[faces[:, 0]] + verts[faces[:, 1]]  # = verts[faces].mean(axis=1), half the time
+        centre += verts[faces[:, 2]]
+        centre /= 3
+        cube = np.floor(centre).astype(np.int64)
         cube = np.minimum(cube, np.array(ok.shape) - 1)
         cube_ok = ok[tuple(cube.T)]
         owner = pack_block_keys(np.floor_divide(cube + origin, r))
-        keep = cube_ok & np.isin(owner, keys)
+        keep = cube_ok & isin_sorted(owner, keys)
         faces, owner = faces[keep], owner[keep]
         if not len(faces):
             return empty
-        used, faces = np.unique(faces, return_inverse=True)
-        faces = faces.reshape(-1, 3)
+        used, faces = compact_indices(faces, len(verts))
         world = (verts[used].astype(np.float64) + origin) * c.voxel_size
         lower, axis, t = edge_of_vertices(world, c.voxel_size)
         upper = lower.copy()
         upper[np.arange(len(lower)), axis] += 1
         # label: the class votes of the edge's two voxels, each weighted by its nearness
-        _, _, both, _ = self.tsdf.voxel_values(np.concatenate([lower, upper]))  # one lookup
+        both = self.tsdf.region_votes(origin, np.concatenate([lower, upper]) - origin)  # one lookup
         votes = both[: len(lower)] * (1.0 - t)[:, None] + both[len(lower):] * t[:, None]
         labels = majority(votes)
         ids = self.ids.ids_of(edge_keys(lower, axis))
@@ -385,7 +389,7 @@ class BlockMesher:
 
     def pop(self, blocks: np.ndarray) -> Mesh:
         """Remove the triangles ``blocks`` (N,3) own and return them as a mesh (for the archive)."""
-        gone = np.isin(self.tri_owner, pack_block_keys(blocks))
+        gone = isin_sorted(self.tri_owner, np.unique(pack_block_keys(blocks)))
         out = self._as_mesh(self.tri_ids[gone])
         self.tri_ids, self.tri_owner = self.tri_ids[~gone], self.tri_owner[~gone]
         used = isin_ids(self.v_ids, self.tri_ids.reshape(-1))
@@ -417,6 +421,24 @@ def isin_ids(ids: np.ndarray, among: np.ndarray) -> np.ndarray:
     member = np.zeros(span, bool)
     member[among.astype(np.int64) - lo] = True
     return member[ids.astype(np.int64) - lo]
+
+
+def compact_indices(index: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(index, return_inverse=True)`` of indices into ``n`` items (the vertices triangles
+    use, and the triangles renumbered onto them), by a used-mask over the items instead of a sort."""
+    used = np.zeros(n, bool)
+    used[index.reshape(-1)] = True
+    return np.flatnonzero(used), (np.cumsum(used) - 1)[index]
+
+
+def isin_sorted(values: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """``np.isin(values, table)`` for a sorted, unique ``table`` (block keys): a binary search per value,
+    O(n log m), where ``np.isin`` sorts both arrays together (the active triangles' owners are ~100x
+    more than a keyframe's blocks)."""
+    if not len(table):
+        return np.zeros(np.shape(values), bool)
+    pos = np.minimum(np.searchsorted(table, values), len(table) - 1)
+    return table[pos] == values
 
 
 def index_in_sorted(table: np.ndarray, ids: np.ndarray) -> np.ndarray:

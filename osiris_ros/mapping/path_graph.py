@@ -144,7 +144,8 @@ def _prune_spurs(skel: np.ndarray, max_cells: int) -> np.ndarray:
     def neighbours(c: tuple[int, int]) -> list[tuple[int, int]]:
         return [n for n in ((c[0] + di, c[1] + dj) for di, dj in ring) if n in on]
 
-    ends = [c for c in sorted(on) if len(neighbours(c)) == 1]
+    # the end points, in row-major order (= sorted(on)), from the neighbour counts of the whole mask
+    ends = [(int(i), int(j)) for i, j in np.argwhere(skel & (_ring(skel).sum(axis=0) == 1))]
     for start in ends:
         if start not in on:
             continue
@@ -178,12 +179,17 @@ def _neighbour_pairs(cells: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, 
     return np.concatenate(us), np.concatenate(vs), np.concatenate(ws)
 
 
+def _ring(skel: np.ndarray) -> np.ndarray:
+    """(8, nx, ny) bool: each cell's 8 neighbours in ``skel``, in the cyclic order of ``_CYCLE``."""
+    padded = np.pad(skel, 1)
+    nx, ny = skel.shape
+    return np.stack([padded[1 + di: 1 + di + nx, 1 + dj: 1 + dj + ny] for di, dj in _CYCLE])
+
+
 def _template_vertices(skel: np.ndarray) -> np.ndarray:
     """End points (one skeleton neighbour) and junctions (>= 3 branches: 0->1 transitions around the
     cyclic 8-ring), as a bool mask."""
-    padded = np.pad(skel, 1)
-    nx, ny = skel.shape
-    ring = np.stack([padded[1 + di: 1 + di + nx, 1 + dj: 1 + dj + ny] for di, dj in _CYCLE])
+    ring = _ring(skel)
     degree = ring.sum(axis=0)
     crossings = (ring & ~np.roll(ring, 1, axis=0)).sum(axis=0)
     return skel & ((degree == 1) | (crossings >= 3))

@@ -470,25 +470,30 @@ class SemanticTsdf:
 
     def region_labels(self, origin: np.ndarray, cells: np.ndarray) -> np.ndarray:
         """:meth:`labels_at` of the voxels ``origin + cells`` (``origin``: the block-aligned voxel index of
-        a :meth:`dense_region`, ``cells`` (N,3) >= 0 its array indices), by a dense table of the region's
-        blocks instead of hash lookups; voxels of unallocated blocks get 0."""
+        a :meth:`dense_region`, ``cells`` (N,3) its array indices), by :meth:`region_votes`; voxels of
+        unallocated blocks get 0."""
+        return majority(self.region_votes(origin, cells))
+
+    def region_votes(self, origin: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """The class votes (N,C) of the voxels ``origin + cells`` (``origin`` block-aligned), 0 where not
+        allocated: :meth:`voxel_values`' votes by a dense table of the blocks the cells span instead of
+        a sort and hash lookups (the cells of one region share few blocks)."""
         r = self.config.block_resolution
         cells = np.asarray(cells, dtype=np.int64).reshape(-1, 3)
+        out = np.zeros((len(cells), self.config.num_classes), np.float32)
         if not len(cells):
-            return np.zeros(0, np.uint8)
-        lo = np.asarray(origin, np.int64) // r
+            return out
         cell_block = cells // r
-        table = np.full(tuple(cell_block.max(axis=0) + 1), -1, np.int64)
+        first = cell_block.min(axis=0)
+        table = np.full(tuple(cell_block.max(axis=0) - first + 1), -1, np.int64)
         blocks, buf = self.active_blocks()
-        b = blocks.astype(np.int64) - lo
+        b = blocks.astype(np.int64) - (np.asarray(origin, np.int64) // r + first)
         inside = np.all((b >= 0) & (b < table.shape), axis=1)
         table[tuple(b[inside].T)] = buf[inside]
-        where = table[tuple(cell_block.T)]
+        where = table[tuple((cell_block - first).T)]
         local = cells - cell_block * r
         found = where >= 0
-        out = np.zeros(len(cells), np.uint8)
-        votes = self.arrays()[2]
-        out[found] = majority(votes[where[found], local[found, 2], local[found, 1], local[found, 0]])
+        out[found] = self.arrays()[2][where[found], local[found, 2], local[found, 1], local[found, 0]]
         return out
 
     def _window_blocks(self, position: np.ndarray, radius: float) -> np.ndarray:
