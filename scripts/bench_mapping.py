@@ -14,7 +14,8 @@ degrees of the drive, keyframe_node's thresholds), so rendering is not timed:
     scripts/bench_mapping.py --run DIR --depth sgbm            # SGBM depth of a run's bag
 
 ``--profile`` generates the profile's farm model and drive (no bag) into ``data/tsdf-<name>/`` on
-first use, with a VGA camera like the demo. The last line printed is the JSON summary.
+first use, with a VGA camera like the demo. OpenBLAS runs one thread, as in mapping_node. The last line
+printed is the JSON summary.
 """
 
 from __future__ import annotations
@@ -26,6 +27,11 @@ import resource
 import sys
 import time
 from pathlib import Path
+
+# OpenBLAS single-threaded unless the environment says otherwise, as in mapping_node (osiris_ros/nodes/
+# __init__.py), before numpy loads: the bench times what the node runs (with two threads the TSDF's
+# (N, 3) @ (3, 3) voxel projection took ~5x the CPU of one thread on this 2-core VM)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
