@@ -336,7 +336,7 @@ def test_window_labels_by_the_region_table_equal_the_hash_lookups(mapped) -> Non
     assert set(np.unique(by_hash)) >= {SOIL, PLANT}
     # cells of blocks that are not allocated read 0, as labels_at does
     outside = np.array([[10**4, 0, 0], [0, 10**3, 5]])
-    np.testing.assert_array_equal(mapper.tsdf.region_labels(origin, outside), [0, 0])
+    np.testing.assert_array_equal(mapper.tsdf.region_votes(origin, outside), 0.0)
     np.testing.assert_array_equal(mapper.tsdf.labels_at(outside + origin), [0, 0])
 
 
@@ -430,8 +430,11 @@ def test_window_masks_and_dense_surface_equal_the_dense_floats(mapped) -> None:
     position = camera_pose(1.2)[:3, 3]
     window = tsdf._window_blocks(position, 8.0)
     origin, t, w = tsdf.dense_region(window.min(axis=0), window.max(axis=0))
-    origin_m, observed, occupied = tsdf.window_masks(position, 8.0)
+    origin_m, observed, occupied, labels = tsdf.window_masks(position, 8.0)
     np.testing.assert_array_equal(origin_m, origin)
+    cells = np.argwhere(occupied)
+    np.testing.assert_array_equal(labels[tuple(cells.T)], tsdf.labels_at(cells + origin))
+    assert not labels[~occupied].any() and set(np.unique(labels[occupied])) >= {SOIL, PLANT}
     np.testing.assert_array_equal(observed, w > 0)
     np.testing.assert_array_equal(occupied, (w > 0) & (w >= c.min_weight) & (np.abs(t) * c.truncation < 0.05))
     assert occupied.sum() > 100 and observed.sum() > 5 * occupied.sum()

@@ -183,10 +183,7 @@ class Mapper:
     def occupancy_window(self, position: np.ndarray) -> OccupancyWindow:
         """The ``OccupancyWindow`` (mapping/esdf.py) of the active TSDF around ``position``."""
         c = self.config.tsdf
-        origin_idx, observed, occupied = self.tsdf.window_masks(position, self.config.window_radius)
-        labels = np.zeros(occupied.shape, np.uint8)
-        cells = np.argwhere(occupied)
-        labels[tuple(cells.T)] = self.tsdf.region_labels(origin_idx, cells)
+        origin_idx, observed, occupied, labels = self.tsdf.window_masks(position, self.config.window_radius)
         return OccupancyWindow(
             origin=origin_idx.astype(np.float64) * c.voxel_size,
             voxel_size=float(c.voxel_size),

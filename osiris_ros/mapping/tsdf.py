@@ -356,7 +356,9 @@ class SemanticTsdf:
         r3 = c.block_resolution**3
         h, w = z_img.shape
         # voxel world positions (block-major, z, y, x order inside a block, as the grid stores them)
-        vox = (blocks.astype(np.int64)[:, None, :] * c.block_resolution + self._local[None]).reshape(-1, 3)
+        # (int32: exact for any block key, half the memory traffic of int64)
+        r = np.int32(c.block_resolution)
+        vox = (blocks.astype(np.int32)[:, None, :] * r + self._local[None]).reshape(-1, 3)
         p = vox.astype(np.float32) * np.float32(c.voxel_size)
         R = extrinsic[:3, :3].astype(np.float32)  # noqa: N806
         pc = p @ R.T + extrinsic[:3, 3].astype(np.float32)
@@ -468,16 +470,11 @@ class SemanticTsdf:
         _, _, votes, _ = self.voxel_values(voxels)
         return majority(votes)
 
-    def region_labels(self, origin: np.ndarray, cells: np.ndarray) -> np.ndarray:
-        """:meth:`labels_at` of the voxels ``origin + cells`` (``origin``: the block-aligned voxel index of
-        a :meth:`dense_region`, ``cells`` (N,3) its array indices), by :meth:`region_votes`; voxels of
-        unallocated blocks get 0."""
-        return majority(self.region_votes(origin, cells))
-
     def region_votes(self, origin: np.ndarray, cells: np.ndarray) -> np.ndarray:
-        """The class votes (N,C) of the voxels ``origin + cells`` (``origin`` block-aligned), 0 where not
-        allocated: :meth:`voxel_values`' votes by a dense table of the blocks the cells span instead of
-        a sort and hash lookups (the cells of one region share few blocks)."""
+        """The class votes (N,C) of the voxels ``origin + cells`` (``origin``: the block-aligned voxel index
+        of a :meth:`dense_region`, ``cells`` (N,3) its array indices), 0 where not allocated:
+        :meth:`voxel_values`' votes by a dense table of the blocks the cells span instead of a sort and
+        hash lookups (the cells of one region share few blocks)."""
         r = self.config.block_resolution
         cells = np.asarray(cells, dtype=np.int64).reshape(-1, 3)
         out = np.zeros((len(cells), self.config.num_classes), np.float32)
@@ -493,7 +490,9 @@ class SemanticTsdf:
         where = table[tuple((cell_block - first).T)]
         local = cells - cell_block * r
         found = where >= 0
-        out[found] = self.arrays()[2][where[found], local[found, 2], local[found, 1], local[found, 0]]
+        # one flat row index into the (B r^3, C) votes (buffer, z, y, x order), not four fancy indices
+        row = ((where[found] * r + local[found, 2]) * r + local[found, 1]) * r + local[found, 0]
+        out[found] = np.take(self.arrays()[2].reshape(-1, self.config.num_classes), row, axis=0)
         return out
 
     def _window_blocks(self, position: np.ndarray, radius: float) -> np.ndarray:
@@ -506,23 +505,30 @@ class SemanticTsdf:
             blocks = blocks[np.linalg.norm(centres - xy, axis=1) <= radius]
         return blocks
 
-    def window_masks(self, position: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def window_masks(self, position: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:
         """The voxels of :meth:`dense_region` over the active blocks within ``radius`` (xy) of ``position``,
-        as (origin voxel index, observed (weight > 0), occupied:
-        observed with ``min_weight`` and within half a voxel of the surface), bool (nx, ny, nz), computed
-        on the blocks before they are laid out densely (a quarter of the memory traffic of floats)."""
+        as (origin voxel index, observed (weight > 0), occupied: observed with ``min_weight`` and within
+        half a voxel of the surface, bool (nx, ny, nz); the occupied voxels' majority class, 0
+        elsewhere, uint8), computed on the blocks before they are laid out densely (a quarter of the
+        memory traffic of floats; the class only where occupied)."""
         c = self.config
         blocks = self._window_blocks(position, radius)
         if not len(blocks):
             z = np.zeros((0, 0, 0), bool)
-            return np.zeros(3, np.int64), z, z
-        tsdf, weight, _ = self.arrays()
+            return np.zeros(3, np.int64), z, z, z.astype(np.uint8)
+        tsdf, weight, votes = self.arrays()
+        rows = votes.reshape(-1, c.num_classes)
 
-        def masks(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        def masks(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             t, w = tsdf[buf], weight[buf]
             observed = w > 0
-            return observed, observed & (w >= c.min_weight) & (np.abs(t) * c.truncation < 0.5 * c.voxel_size)
+            occupied = observed & (w >= c.min_weight) & (np.abs(t) * c.truncation < 0.5 * c.voxel_size)
+            labels = np.zeros(occupied.shape, np.uint8)
+            k = np.flatnonzero(occupied)  # (block, z, y, x) order: row = buffer * r^3 + offset in the block
+            r3 = c.block_resolution**3
+            labels.reshape(-1)[k] = majority(np.take(rows, buf[k // r3] * r3 + k % r3, axis=0))
+            return observed, occupied, labels
 
-        origin, (observed, occupied) = self._densify(blocks.min(axis=0), blocks.max(axis=0), masks,
-                                                     (False, False))
-        return origin, observed, occupied
+        origin, (observed, occupied, labels) = self._densify(blocks.min(axis=0), blocks.max(axis=0), masks,
+                                                             (False, False, np.uint8(0)))
+        return origin, observed, occupied, labels
