@@ -14,7 +14,8 @@ degrees of the drive, keyframe_node's thresholds), so rendering is not timed:
     scripts/bench_mapping.py --run DIR --depth sgbm            # SGBM depth of a run's bag
 
 ``--profile`` generates the profile's farm model and drive (no bag) into ``data/tsdf-<name>/`` on
-first use, with a VGA camera like the demo. OpenBLAS runs one thread, as in mapping_node. The last line
+first use, with a VGA camera like the demo. OpenBLAS runs one thread, as in mapping_node. Wall and
+this process's CPU time per keyframe (CPU is what ranks code on a shared machine). The last line
 printed is the JSON summary.
 """
 
@@ -102,14 +103,15 @@ def main() -> int:
     camera = truth.farm.camera
     mapper = Mapper(MapperConfig(tsdf=TsdfConfig(voxel_size=args.voxel_size), build_paths=not args.no_paths))
     times: dict[str, list[float]] = {s: [] for s in STAGES}
-    totals, rss, blocks, travelled, stamps = [], [], [], [], []
+    totals, cpu, rss, blocks, travelled, stamps = [], [], [], [], [], []
     last = None
     dist = 0.0
     rss0 = rss_mb()
     for stamp, T, depth, labels in source:  # noqa: N806
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         update = mapper.process(depth, labels, camera.K, T, stamp)
         totals.append(1e3 * (time.perf_counter() - t0))
+        cpu.append(1e3 * (time.process_time() - c0))
         for s in STAGES:
             times[s].append(update.timings_ms.get(s, 0.0))
         if last is not None:
@@ -136,6 +138,7 @@ def main() -> int:
         "run": name, "keyframes": n, "distance_m": round(dist, 1), "voxel_size": args.voxel_size,
         "ms_per_keyframe": {s: stats(v) for s, v in times.items()},
         "ms_per_keyframe_layers_1_2": stats(totals),
+        "cpu_ms_per_keyframe_layers_1_2": stats(cpu),  # this process's CPU: what ranks code on a shared VM
         "rss_mb": {"start": round(rss0, 1),
                    "peak": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
                    "at_25_50_75_100_pct": [round(rss[i], 1) for i in quarters],
@@ -145,9 +148,11 @@ def main() -> int:
         "active_mesh_vertices": len(mapper.mesh),
         "load_average": [round(x, 2) for x in os.getloadavg()],  # timings on a loaded machine say little
     }
-    l12, mem = summary["ms_per_keyframe_layers_1_2"], summary["rss_mb"]
+    l12, c12, mem = (summary[k] for k in ("ms_per_keyframe_layers_1_2", "cpu_ms_per_keyframe_layers_1_2",
+                                           "rss_mb"))
     print(f"{name}: {n} keyframes over {dist:.0f} m; layers 1-2 {l12['median']} ms/keyframe median, "
-          f"{l12['mean']} mean, {l12['p95']} p95; RSS {mem['at_25_50_75_100_pct']} MB at 25/50/75/100 %, "
+          f"{l12['mean']} mean, {l12['p95']} p95 (CPU {c12['median']} / {c12['mean']} / {c12['p95']}); "
+          f"RSS {mem['at_25_50_75_100_pct']} MB at 25/50/75/100 %, "
           f"{mem['second_half_mb_per_drive_min']} MB per minute of drive over the second half; "
           f"load average {summary['load_average']}")
     print(json.dumps(summary))
