@@ -88,27 +88,81 @@ def mesh_marker(
     marker_id: int = 0,
 ) -> Any:
     """TRIANGLE_LIST of a triangle mesh; ``colors`` per vertex (N x 3/4) or one colour."""
+    msg, vertices, corners, rgba = _mesh_shell(vertices, triangles, colors, stamp, frame_id, ns, marker_id)
+    corners = corners.tolist()
+    # one message object per vertex, referenced by every triangle corner that uses it
+    vertex_points = _points(vertices)
+    msg.points = [vertex_points[i] for i in corners]
+    if rgba.ndim == 2:
+        vertex_colors = _color_msgs(rgba)
+        msg.colors = [vertex_colors[i] for i in corners]
+    return msg
+
+
+def mesh_marker_cdr(
+    vertices: np.ndarray,
+    triangles: np.ndarray,
+    colors: Color,
+    stamp: Any,
+    frame_id: str = "odom",
+    ns: str = "mesh",
+    marker_id: int = 0,
+) -> bytes:
+    """:func:`mesh_marker` serialised (CDR, what a publisher accepts as ``bytes``), the same bytes made
+    without 10^5 ``Point`` and ``ColorRGBA`` objects: rclpy serialises the marker without its corner
+    arrays and numpy's float64 corners and float32 colours are spliced in (a 10^5-corner mesh took
+    ~0.3 CPU-s to build and serialise)."""
+    from rclpy.serialization import serialize_message
+
+    msg, vertices, corners, rgba = _mesh_shell(vertices, triangles, colors, stamp, frame_id, ns, marker_id)
+    if not np.all(np.isfinite(vertices)):
+        raise ValueError("marker points must be finite")
+    shell = serialize_message(msg)
+    if shell[:2] != b"\x00\x01":  # CDR little-endian: numpy's byte order below
+        raise ValueError(f"mesh_marker_cdr: unexpected CDR encapsulation {shell[:2]!r}")
+    at, pad = _points_slot(msg, shell)
+    points = np.ascontiguousarray(vertices[corners], dtype="<f8").tobytes()
+    per_corner = rgba.ndim == 2
+    colours = np.ascontiguousarray(rgba[corners], dtype="<f4").tobytes() if per_corner else b""
+    count = np.array([len(corners), len(corners) if per_corner else 0], "<u4")
+    return b"".join((shell[:at], count[:1].tobytes(), b"\x00" * pad if len(corners) else b"", points,
+                     count[1:].tobytes(), colours, shell[at + 8:]))
+
+
+def _mesh_shell(vertices, triangles, colors: Color, stamp: Any, frame_id: str, ns: str,
+                marker_id: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray]:
+    """(TRIANGLE_LIST marker without points and colours, vertices (N,3) float64, corner vertex indices,
+    RGBA (4,) or (N,4)), the inputs checked."""
     from visualization_msgs.msg import Marker
 
     vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
     triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
     if triangles.size and (triangles.min() < 0 or triangles.max() >= len(vertices)):
         raise ValueError(f"mesh_marker: triangle indices outside [0, {len(vertices)})")
-    corners = triangles.reshape(-1).tolist()
     msg = _marker(Marker.TRIANGLE_LIST, stamp, frame_id, ns, marker_id)
-    # one message object per vertex, referenced by every triangle corner that uses it
-    vertex_points = _points(vertices)
-    msg.points = [vertex_points[i] for i in corners]
     rgba = _rgba(colors)
     if rgba.ndim == 1:
         msg.color = _color_msg(rgba)
     elif rgba.shape[0] != len(vertices):
         raise ValueError(f"mesh_marker: {rgba.shape[0]} colours for {len(vertices)} vertices")
     else:
-        vertex_colors = _color_msgs(rgba)
         msg.color = _color_msg(np.ones(4))
-        msg.colors = [vertex_colors[i] for i in corners]
-    return msg
+    return msg, vertices, triangles.reshape(-1), rgba
+
+
+def _points_slot(shell_msg: Any, shell: bytes) -> tuple[int, int]:
+    """(offset of the ``points`` count in the CDR ``shell`` of a marker without points and colours (the
+    ``colors`` count follows it), padding before a first point): from the same marker serialised with
+    one sentinel point, found by its bytes (padding bytes are not initialised: no byte-wise diff)."""
+    from geometry_msgs.msg import Point
+    from rclpy.serialization import serialize_message
+
+    sentinel = np.array([1.2345678901234567e-300, -9.87654321e300, 3.3e-200], "<f8")
+    shell_msg.points = [Point(x=float(sentinel[0]), y=float(sentinel[1]), z=float(sentinel[2]))]
+    one = serialize_message(shell_msg)
+    shell_msg.points = []
+    pad = len(one) - len(shell) - 24
+    return one.index(sentinel.tobytes()) - 4 - pad, pad
 
 
 def sphere_list_marker(

@@ -47,6 +47,7 @@ from msg_adapters.markers import (
     line_list_marker,
     marker_array,
     mesh_marker,
+    mesh_marker_cdr,
     sphere_list_marker,
     text_marker,
 )
@@ -442,6 +443,29 @@ def test_pointcloud2_honours_point_step_row_step_and_big_endian():
 
 
 # -- markers ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("ns", ["mesh", "m", "abcdefg"])  # the corner arrays' CDR offsets and padding vary
+@pytest.mark.parametrize("per_vertex", [True, False])
+def test_mesh_marker_cdr_is_the_serialised_mesh_marker(ns, per_vertex):
+    from visualization_msgs.msg import Marker
+
+    rng = np.random.default_rng(4)
+    vertices = rng.normal(0.0, 5.0, (500, 3))
+    triangles = rng.integers(0, 500, (900, 3))
+    colors = rng.integers(0, 256, (500, 3)).astype(np.uint8) if per_vertex else (0.1, 0.2, 0.3)
+    want = deserialize_message(serialize_message(mesh_marker(vertices, triangles, colors, 7, "odom", ns, 2)),
+                               Marker)
+    got = deserialize_message(mesh_marker_cdr(vertices, triangles, colors, 7, "odom", ns, 2), Marker)
+    assert got == want and len(got.points) == 2700 and len(got.colors) == (2700 if per_vertex else 0)
+    assert (got.points[5].x, got.points[5].z) == (vertices[triangles[1, 2], 0], vertices[triangles[1, 2], 2])
+    assert got.ns == ns and got.header.frame_id == "odom" and got.type == Marker.TRIANGLE_LIST
+    empty = deserialize_message(mesh_marker_cdr(vertices[:0], triangles[:0], colors if not per_vertex
+                                                else colors[:0], 7), Marker)
+    assert not empty.points and not empty.colors
+    vertices[3, 1] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        mesh_marker_cdr(vertices, triangles, colors, 7)
+
+
 def test_marker_builders():
     from visualization_msgs.msg import Marker, MarkerArray
 
@@ -474,6 +498,8 @@ def test_marker_builders():
     assert stamp_to_ns(array.markers[1].header.stamp) == stamp
     with pytest.raises(ValueError, match="3 colours for 4 vertices"):
         mesh_marker(vertices, triangles, colors[:3], stamp)
+    with pytest.raises(ValueError, match="3 colours for 4 vertices"):
+        mesh_marker_cdr(vertices, triangles, colors[:3], stamp)
     with pytest.raises(ValueError, match="outside"):
         mesh_marker(vertices, [[0, 1, 4]], colors, stamp)
     with pytest.raises(ValueError, match="3 colours for 4 points"):

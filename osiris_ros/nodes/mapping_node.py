@@ -34,7 +34,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
 from msg_adapters.clouds import array_to_pointcloud2
-from msg_adapters.markers import mesh_marker
+from msg_adapters.markers import mesh_marker_cdr
 from msg_adapters.stamps import make_header
 from osiris_ros.mapping.mapper import Mapper, MapperConfig, VertexBatch
 from osiris_ros.mapping.mesh import class_colors
@@ -65,7 +65,7 @@ class MappingTopics:
 class MappingNodeConfig:
     frame_id: str = setting("odom", "world frame of the published vertices, mesh and places")
     mesh_every: int = setting(5, "publish the active mesh Marker every n-th keyframe, when subscribed "
-                                 "(0 = never; a Marker of 10^5 corners costs ~0.1 s to build)", lo=0)
+                                 "(0 = never; a Marker of 10^5 corners costs ~15 ms to serialise)", lo=0)
     mesh_save_path: str = setting("", "PLY of the whole run's mesh, written on ~/save_mesh and at shutdown "
                                       "('' = none)")
     keyframes: KeyframeInputConfig = field(default_factory=KeyframeInputConfig)
@@ -112,8 +112,8 @@ class MappingNode(KeyframeConsumer):
         due = self.mesh_every > 0 and (self.mapper.keyframes - 1) % self.mesh_every == 0
         if due and len(update.mesh.triangles) and self.mesh_pub.get_subscription_count() > 0:
             mesh = update.mesh
-            self.mesh_pub.publish(mesh_marker(mesh.vertices, mesh.triangles, class_colors(mesh.labels),
-                                              keyframe.header.stamp, self.frame_id, "mesh"))
+            self.mesh_pub.publish(mesh_marker_cdr(mesh.vertices, mesh.triangles, class_colors(mesh.labels),
+                                                  keyframe.header.stamp, self.frame_id, "mesh"))
         t = " ".join(f"{k} {v:.0f}" for k, v in update.timings_ms.items())
         self.get_logger().debug(f"keyframe {keyframe.stamp_ns}: {len(update.vertices)} vertices updated, "
                                 f"{len(update.mesh)} active, {len(update.places.nodes)} places; ms: {t}")
