@@ -99,16 +99,9 @@ def mesh_marker(
     return msg
 
 
-def mesh_marker_cdr(
-    vertices: np.ndarray,
-    triangles: np.ndarray,
-    colors: Color,
-    stamp: Any,
-    frame_id: str = "odom",
-    ns: str = "mesh",
-    marker_id: int = 0,
-) -> bytes:
-    """:func:`mesh_marker` serialised (CDR, what a publisher accepts as ``bytes``), the same bytes made
+def mesh_marker_cdr(vertices: np.ndarray, triangles: np.ndarray, colors: Color, stamp: Any,
+                    frame_id: str = "odom", ns: str = "mesh", marker_id: int = 0) -> bytes:
+    """:func:`mesh_marker` serialised (CDR, what a publisher accepts as ``bytes``), the same message made
     without 10^5 ``Point`` and ``ColorRGBA`` objects: rclpy serialises the marker without its corner
     arrays and numpy's float64 corners and float32 colours are spliced in (a 10^5-corner mesh took
     ~0.3 CPU-s to build and serialise)."""
