@@ -225,6 +225,28 @@ def test_no_edge_squeezes_between_a_lines_last_bush_and_its_end_post():
     assert config.edge_min_clearance >= config.gvd.min_clearance
 
 
+def test_group_best_takes_the_highest_score_and_the_first_cell_on_ties():
+    from scipy import ndimage
+
+    from osiris_ros.mapping.path_graph import _EIGHT, _group_best
+
+    rng = np.random.default_rng(8)
+    mask = rng.random((60, 50)) < 0.3
+    score = rng.random((60, 50))  # no ties: scipy's maximum_position is the reference
+    lab, n = ndimage.label(mask, _EIGHT)
+    want = np.array(ndimage.maximum_position(np.where(mask, score, -np.inf), lab, np.arange(1, n + 1)))
+    np.testing.assert_array_equal(_group_best(mask, score), want)
+    assert n > 50
+    tied = np.zeros((5, 8), bool)
+    tied[1, 2:7] = tied[3, 0] = True
+    flat = np.where(tied, 2.0, 0.0)
+    flat[1, 5] = 3.0  # the best of the first group; the second group is one cell
+    np.testing.assert_array_equal(_group_best(tied, flat), [[1, 5], [3, 0]])
+    flat[1, 5] = 2.0  # all equal: the first in row-major order
+    np.testing.assert_array_equal(_group_best(tied, flat), [[1, 2], [3, 0]])
+    assert _group_best(np.zeros((4, 4), bool), flat[:4, :4]).shape == (0, 2)
+
+
 def test_count_basis_by_the_lower_pairs_equals_all_pairs(world):
     """count_basis computes the symmetric distinct-obstacle test for the pairs (k, j < k) of a cell's
     9 neighbourhood cells only: the same counts as the full 9 x 9 test."""

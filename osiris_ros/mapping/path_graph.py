@@ -196,12 +196,17 @@ def _template_vertices(skel: np.ndarray) -> np.ndarray:
 
 
 def _group_best(mask: np.ndarray, score: np.ndarray) -> np.ndarray:
-    """One cell per 8-connected group of ``mask``: the one of highest ``score``; (K, 2)."""
+    """One cell per 8-connected group of ``mask`` (in label order): the one of highest ``score``, the
+    first in row-major order among equal scores (ESDF clearances tie often; ``ndimage.maximum_position``
+    broke ties by an unstable sort of the whole grid, which depends on numpy's SIMD sort); (K, 2)."""
     lab, n = ndimage.label(mask, _EIGHT)
     if n == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    best = ndimage.maximum_position(np.where(mask, score, -np.inf), lab, np.arange(1, n + 1))
-    return np.asarray(best, dtype=np.int64).reshape(-1, 2)
+    cells = np.flatnonzero(lab)  # row-major
+    group = lab.reshape(-1)[cells]
+    order = np.lexsort((-score.reshape(-1)[cells], group))  # stable: row-major among ties
+    first = order[np.r_[True, group[order][1:] != group[order][:-1]]]
+    return np.column_stack(np.unravel_index(cells[first], mask.shape)).astype(np.int64)
 
 
 def _lattice_vertices(skel: np.ndarray, esdf: Esdf, pitch: float) -> np.ndarray:
