@@ -44,6 +44,7 @@ seen through the near one's gaps at 6-8 m, which the mapping fuses over several 
 
 from __future__ import annotations
 
+import functools
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -204,12 +205,18 @@ def _lr_error(disp: np.ndarray, disp_right: np.ndarray) -> np.ndarray:
     """|d_L(x) - d_R(x - d_L(x))| per left pixel (NaN where either is unknown or x - d leaves the image).
     The lookup at the rounded x - d is one nearest-neighbour ``cv2.remap`` (same rounding as np.rint)."""
     h, w = disp.shape
-    xr = np.arange(w, dtype=np.float32)[None, :] - np.nan_to_num(disp, nan=0.0)
-    rows = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
-    err = np.abs(cv2.remap(np.ascontiguousarray(disp_right), xr, np.ascontiguousarray(rows),
-                           cv2.INTER_NEAREST) - disp)
+    xr = np.arange(w, dtype=np.float32)[None, :] - np.where(np.isnan(disp), np.float32(0.0), disp)
+    err = np.abs(cv2.remap(np.ascontiguousarray(disp_right), xr, _row_map(h, w), cv2.INTER_NEAREST) - disp)
     err[xr < 0] = np.nan
     return err
+
+
+@functools.cache
+def _row_map(h: int, w: int) -> np.ndarray:
+    """The y map of a remap along rows (float32 (h, w)), made once per image size (read-only)."""
+    rows = np.ascontiguousarray(np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)))
+    rows.flags.writeable = False
+    return rows
 
 
 def _ordering_error(disp: np.ndarray) -> np.ndarray:
@@ -245,8 +252,9 @@ def _discontinuity_distance(warped: np.ndarray) -> np.ndarray:
     """Distance [px] to the nearest silhouette pixel: a 3x3 neighbourhood whose warped disparities
     (:func:`_warp`) span more than one step, or that holds an unknown pixel."""
     kernel = np.ones((3, 3), np.uint8)
-    hi = cv2.dilate(np.nan_to_num(warped, nan=1e6).astype(np.float32, copy=False), kernel)  # NaN: huge span
-    lo = cv2.erode(np.nan_to_num(warped, nan=-1e6).astype(np.float32, copy=False), kernel)
+    unknown = np.isnan(warped)  # (warped disparities are finite or NaN: one mask, not nan_to_num's four)
+    hi = cv2.dilate(np.where(unknown, np.float32(1e6), warped), kernel)  # NaN: huge span
+    lo = cv2.erode(np.where(unknown, np.float32(-1e6), warped), kernel)
     smooth = (hi - lo <= 1.0).astype(np.uint8)
     return cv2.distanceTransform(smooth, cv2.DIST_L2, 3)
 
