@@ -83,6 +83,9 @@
       reproj_px: 2.0  # px; PnP RANSAC inlier threshold of the flow pose (a number > 0)
       min_inliers: 20  # fewer PnP inliers: no flow pose (an integer >= 4)
       max_points: 400  # previous-frame points followed (evenly subsampled) (an integer >= 1)
+      track_frames: false  # a frame that makes no keyframe takes its pose from the flow alone (no ORB on it): about 40 % less VO CPU; off by default (keyframes then fall elsewhere, see flow.py)
+      track_min_inliers: 60  # PnP inliers a frame tracked by flow alone needs; fewer: ORB tracking against the map (an integer >= 4)
+      track_levels: 2  # LK pyramid levels when the flow starts at the predicted projections (a few px off) (an integer >= 0 and <= 8)
     ba:
       enabled: true  # run the local bundle adjustment at each keyframe
       window_keyframes: 5  # keyframes of the sliding window (the oldest is fixed) (an integer >= 2)

@@ -481,3 +481,73 @@ def test_row_search_adds_correct_stereo_points_where_orb_finds_few(real_data: Pa
     known = np.isfinite(err)
     assert known.sum() > 100
     assert np.median(np.abs(err[known])) < 0.3 and np.mean(np.abs(err[known]) < 1.0) >= 0.85
+
+
+def _flow_pair(small_farm, k: int):  # noqa: F811
+    """Frames k and k+1 of the small farm, frame k's stereo points in its camera frame (the world
+    here), and the true pose of camera k+1 in that world."""
+    from osiris_ros.odometry.features import OrbExtractor
+    from osiris_ros.odometry.offline import BagTopics, ground_truth, read_camera, stereo_frames
+    from osiris_ros.odometry.stereo import StereoMatcher
+    from osiris_ros.odometry.world import base_T_camera
+    from osiris_ros.playback.bag_source import BagSource
+
+    with BagSource(small_farm.bag) as bag:
+        cam = read_camera(bag, BagTopics())
+        frames = list(stereo_frames(bag, BagTopics()))[k:k + 2]
+        gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
+    gt = dict(zip(gt_stamps.tolist(), gt_poses, strict=True))
+    orb = OrbExtractor()
+    left, right = orb.detect(frames[0].left), orb.detect(frames[0].right)
+    sm = StereoMatcher(cam).match(left, right, frames[0].left, frames[0].right)
+    T_bc = base_T_camera(0.7, 10.0)
+    cam0, cam1 = gt[frames[0].stamp_ns] @ T_bc, gt[frames[1].stamp_ns] @ T_bc
+    return cam, frames, left.xy[sm.left_idx], sm.points, np.linalg.inv(cam0) @ cam1
+
+
+def test_flow_follows_the_next_frame_from_a_rough_prediction(small_farm):  # noqa: F811
+    """A frame between keyframes tracked by flow alone (no ORB on it): from a prediction 3 cm and
+    0.5 deg off, the pose of the next frame comes within 2 mm and 0.03 deg of the truth, from most
+    of the points; a prediction 1 m off gives no pose (the caller then matches ORB), not a wrong one."""
+    from scipy.spatial.transform import Rotation
+
+    from osiris_ros.odometry.flow import FlowTracker
+    from osiris_ros.odometry.keyframes import relative_motion
+
+    cam, frames, xy, points, T_true = _flow_pair(small_farm, 20)
+    assert len(points) > 200
+    flow = FlowTracker(cam)
+    off = np.eye(4)
+    off[:3, :3] = Rotation.from_euler("y", 0.5, degrees=True).as_matrix()
+    off[:3, 3] = [0.03, 0.0, 0.0]
+    flow.remember(frames[0].left, xy, points)
+    est = flow.follow(frames[1].left, T_true @ off)
+    assert est is not None and est.n_inliers >= 0.7 * min(len(points), flow.cfg.max_points)
+    dt, dr = relative_motion(T_true, est.T_wc)
+    assert dt < 0.002 and dr < 0.03
+    far = np.eye(4)
+    far[:3, 3] = [1.0, 0.0, 0.0]
+    assert flow.follow(frames[1].left, T_true @ far) is None
+
+
+def test_frames_between_keyframes_follow_by_flow_as_well_as_by_orb(small_farm):  # noqa: F811
+    """The whole small farm with flow tracking between keyframes (flow.track_frames) and without: every
+    frame tracked, ATE and per-frame RPE within the same bounds, the same keyframe spacing rule."""
+    from osiris_ros.odometry.flow import FlowConfig
+    from osiris_ros.odometry.offline import BagTopics, evaluate, ground_truth, read_camera, stereo_frames
+    from osiris_ros.odometry.vo import StereoVO, VOConfig
+    from osiris_ros.playback.bag_source import BagSource
+
+    with BagSource(small_farm.bag) as bag:
+        cam = read_camera(bag, BagTopics())
+        frames = list(stereo_frames(bag, BagTopics()))
+        gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
+    figs = {}
+    for track in (True, False):
+        vo = StereoVO(cam, VOConfig(flow=FlowConfig(track_frames=track)))
+        figs[track] = evaluate([vo.process(f.stamp_ns, f.left, f.right) for f in frames], gt_stamps, gt_poses)
+    for fig in figs.values():
+        assert fig["tracking_losses"] == 0
+        assert fig["ate_rmse_m"] <= 0.005 * fig["distance_m"] + 0.01
+        assert fig["rpe_frame_trans_rmse_m"] < 0.005 and fig["keyframe_spacing_max_m"] < 0.5
+    assert figs[True]["rpe_frame_rot_rmse_deg"] < 1.5 * figs[False]["rpe_frame_rot_rmse_deg"] + 0.02

@@ -5,6 +5,18 @@ image by pyramidal Lucas-Kanade optical flow (Bouguet 2000) with a forward-backw
 check (Kalal et al. 2010); the camera pose then follows from PnP RANSAC on those 2-D/3-D pairs.
 Unlike the guided map search it needs no motion prediction (the pyramid handles shifts of tens of
 pixels), so it seeds the local-map tracking when the constant-velocity model is wrong.
+
+With ``track_frames`` it is also the tracker of the frames between keyframes: following a few
+hundred points costs a fraction of detecting and describing ORB on the whole image, and between two
+keyframes (a few frames, the map points fixed) nothing else is needed; the front ends of VINS-Mono
+(Qin et al. 2018) and OKVIS track this way. A keyframe is still matched by ORB against the local map
+(stereo.py, tracking.py), which re-finds points the flow lost and bounds its drift. It is off by
+default: the flow keeps following points that ORB matching would have lost, so the tracked-points
+keyframe rule fires less and keyframes fall at other moments (on the demo bag 71 instead of 86), and
+the VO's yaw is sensitive to where they fall -- measured on our bags: the demo, the car bag and the
+hard U-turn track better with it, the vineyard lane drifts 0.3-0.4 deg more in yaw (unaligned ATE
+0.18 against 0.03 m) and the U-turn a little more. Turn it on where CPU is short (a 2-core robot
+at 15 Hz) and check the trajectory on your own bags.
 """
 
 from __future__ import annotations
@@ -17,7 +29,7 @@ import numpy as np
 from osiris_ros.settings import setting
 
 from .stereo import StereoCamera
-from .tracking import invert, rt_to_se3, se3_to_rt
+from .tracking import invert, reprojection_errors, rt_to_se3, se3_to_rt, transform
 
 
 @dataclass
@@ -28,6 +40,16 @@ class FlowConfig:
     reproj_px: float = setting(2.0, "px; PnP RANSAC inlier threshold of the flow pose", lo=0, lo_open=True)
     min_inliers: int = setting(20, "fewer PnP inliers: no flow pose", lo=4)
     max_points: int = setting(400, "previous-frame points followed (evenly subsampled)", lo=1)
+    track_frames: bool = setting(
+        False, "a frame that makes no keyframe takes its pose from the flow alone (no ORB on it): "
+        "about 40 % less VO CPU; off by default (keyframes then fall elsewhere, see flow.py)"
+    )
+    track_min_inliers: int = setting(
+        60, "PnP inliers a frame tracked by flow alone needs; fewer: ORB tracking against the map", lo=4
+    )
+    track_levels: int = setting(
+        2, "LK pyramid levels when the flow starts at the predicted projections (a few px off)", lo=0, hi=8
+    )
 
 
 @dataclass
@@ -85,6 +107,46 @@ class FlowTracker:
         inl = inl[:, 0]
         rvec, tvec = cv2.solvePnPRefineLM(pts[inl], xy[inl], self.K, None, rvec, tvec)
         return FlowEstimate(invert(rt_to_se3(rvec, tvec)), len(inl), xy[inl], pts[inl])
+
+    def follow(self, gray: np.ndarray, T_wc_pred: np.ndarray) -> FlowEstimate | None:
+        """Pose of the next frame between keyframes from the remembered points and a motion prediction,
+        or None (too few inliers: the caller tracks the frame by ORB against the map).
+
+        Each point's flow starts at its map point's projection at the predicted pose, so a shallow
+        pyramid suffices and no backward pass is needed: the map point, not the flow's symmetry,
+        rejects a bad track. The pose is refined from the prediction by Levenberg-Marquardt with
+        inlier gates shrinking from 4 to 1 times ``reproj_px`` (a prediction a few px off is pulled in,
+        a track that slid onto other texture is left out).
+        """
+        c = self.cfg
+        if self.prev_gray is None or len(self.prev_xy) < c.track_min_inliers:
+            return None
+        T_cw = invert(T_wc_pred)
+        pc = transform(T_cw, self.prev_pts)
+        front = pc[:, 2] > 0.1
+        guess = self.prev_xy.copy()
+        guess[front] = self.cam.project(pc[front])
+        lk = dict(winSize=(c.window_px, c.window_px), maxLevel=c.track_levels,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03),
+                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, self.prev_xy.reshape(-1, 1, 2),
+                                             guess.reshape(-1, 1, 2), **lk)
+        p1 = p1.reshape(-1, 2)
+        ok = (st.ravel() == 1) & front & (p1[:, 0] >= 0) & (p1[:, 0] < self.cam.width) \
+            & (p1[:, 1] >= 0) & (p1[:, 1] < self.cam.height)
+        pts, xy = self.prev_pts[ok], p1[ok].astype(np.float64)
+        inl = np.zeros(len(pts), bool)
+        for gate in (4.0, 2.0, 1.0):
+            inl = reprojection_errors(self.cam, T_cw, pts, xy) < gate * c.reproj_px
+            if inl.sum() < c.track_min_inliers:
+                return None
+            rvec, tvec = se3_to_rt(T_cw)
+            rvec, tvec = cv2.solvePnPRefineLM(pts[inl], xy[inl], self.K, None, rvec, tvec)
+            T_cw = rt_to_se3(rvec, tvec)
+        inl = reprojection_errors(self.cam, T_cw, pts, xy) < c.reproj_px
+        if inl.sum() < c.track_min_inliers:
+            return None
+        return FlowEstimate(invert(T_cw), int(inl.sum()), xy[inl], pts[inl])
 
 
 def track_lk(src: np.ndarray, dst: np.ndarray, pts: np.ndarray, window_px: int, levels: int,

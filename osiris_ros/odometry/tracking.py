@@ -79,6 +79,15 @@ def transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ T[:3, :3].T + T[:3, 3]
 
 
+def reprojection_errors(cam: StereoCamera, T_cw: np.ndarray, pts_w: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Reprojection error (px) of each world point against its pixel; inf behind the camera."""
+    pc = transform(T_cw, pts_w)
+    err = np.full(len(pc), np.inf)
+    front = pc[:, 2] > 0.1
+    err[front] = np.linalg.norm(cam.project(pc[front]) - xy[front], axis=1)
+    return err
+
+
 def invert(T: np.ndarray) -> np.ndarray:
     Ti = np.eye(4)
     Ti[:3, :3] = T[:3, :3].T
@@ -315,12 +324,7 @@ class Tracker:
         return bool(mask.sum() >= c.min_inliers), T_cw, mask
 
     def _errors(self, T_cw: np.ndarray, pts_w: np.ndarray, xy: np.ndarray) -> np.ndarray:
-        """Reprojection error (px) of each match; inf behind the camera."""
-        pc = transform(T_cw, pts_w)
-        err = np.full(len(pc), np.inf)
-        front = pc[:, 2] > 0.1
-        err[front] = np.linalg.norm(self.cam.project(pc[front]) - xy[front], axis=1)
-        return err
+        return reprojection_errors(self.cam, T_cw, pts_w, xy)
 
     def refine(
         self, pts_w: np.ndarray, feats: Features, f_idx: np.ndarray, T_cw: np.ndarray

@@ -2,10 +2,12 @@
 
 Per frame: ORB on the rectified left image, tracking against the local map (tracking.py) from a
 motion prior (wheel odometry when given, else constant velocity, scaled to the stamp gap when frames
-were dropped); when the guided search fails
-the prior is re-seeded by frame-to-frame optical flow (flow.py), then by global matching. When the
-keyframe selector fires, ORB on the right image, row-constrained stereo matching and triangulation
-(stereo.py) add the keyframe's new points to the local map.
+were dropped); when the guided search fails the prior is re-seeded by frame-to-frame optical flow
+(flow.py), then by global matching. With ``flow.track_frames`` a frame is first followed by optical
+flow from the previous one, and if that tracks it and it makes no keyframe, that is its pose (no
+ORB on it); a keyframe is then tracked by ORB from the flow's pose. When the keyframe selector fires, ORB on
+the right image, row-constrained stereo matching and triangulation (stereo.py) add the keyframe's
+new points to the local map.
 If the map cannot be tracked, the pose takes the best remaining estimate: optical flow from the
 previous frame ("flow"), else the wheel odometry ("odometry"), else constant-velocity dead
 reckoning for at most `max_dead_reckoning_s`, then the pose holds ("lost": the only status that is
@@ -104,6 +106,7 @@ class StereoVO:
         self.prev_ns: int | None = None  # stamp of the frame T_wc belongs to
         self.kf_id = -1
         self.kf_tracked: int | None = None  # inliers of the first frame tracked after the last keyframe
+        self.kf_flow_tracked: int | None = None  # the same for the first frame tracked by flow alone
         self.last_measured_ns: int | None = None
         self.prev_odom: np.ndarray | None = None  # previous wheel-odometry base pose
         self.gravity = GravityEstimator(c.imu)
@@ -162,9 +165,8 @@ class StereoVO:
     def _process(self, stamp_ns: int, left_gray: np.ndarray, right: Callable[[], np.ndarray],
                  odom_base: np.ndarray | None) -> VOResult:
         odom_motion = self._odom_motion(odom_base)
-        feats = self.orb.detect(left_gray)
         if self.T_wc is None:
-            return self._initialise(stamp_ns, feats, left_gray, right())
+            return self._initialise(stamp_ns, self.orb.detect(left_gray), left_gray, right())
         if odom_motion is not None:
             T_pred = self.T_wc @ odom_motion
         elif self.cfg.constant_velocity:
@@ -178,16 +180,28 @@ class StereoVO:
                 flow_cache.append(self.flow.estimate(left_gray, T_pred))
             return flow_cache[0]
 
+        reason = None
+        if self.cfg.flow.track_frames:
+            est = self.flow.follow(left_gray, T_pred)
+            if est is not None:
+                flow_ref = est.n_inliers if self.kf_flow_tracked is None else self.kf_flow_tracked
+                reason = self.selector.decide(est.T_wc, est.n_inliers / flow_ref)
+                if reason is None:
+                    return self._flow_tracked(stamp_ns, left_gray, est, flow_ref)
+                T_pred = est.T_wc  # a keyframe: ORB against the map, from the flow's pose
+
         def flow_pose() -> np.ndarray | None:
             est = flow_estimate()
             return None if est is None else est.T_wc
 
+        feats = self.orb.detect(left_gray)
         tr = self.tracker.track(feats, self.map, T_pred, flow_pose)
         if not tr.ok:
             return self._lost(stamp_ns, feats, left_gray, right(), T_pred, tr.n_matches,
                               flow_estimate(), odom_motion is not None)
         kf_tracked = len(tr.map_idx) if self.kf_tracked is None else self.kf_tracked
-        reason = self.selector.decide(tr.T_wc, len(tr.map_idx) / max(kf_tracked, 1))
+        if reason is None:
+            reason = self.selector.decide(tr.T_wc, len(tr.map_idx) / max(kf_tracked, 1))
         right_gray = right() if reason is not None else None  # before the state changes
         self._measured_motion(stamp_ns, tr.T_wc)
         self.T_wc, self.prev_ns = tr.T_wc, stamp_ns
@@ -200,6 +214,16 @@ class StereoVO:
             self.flow.remember(left_gray, feats.xy[tr.feat_idx], self.map.points[tr.map_idx])
         status = "ok" if tr.guided else "recovered"
         return self._result(stamp_ns, is_kf, tr.n_matches, len(tr.map_idx), status, reason if is_kf else None)
+
+    def _flow_tracked(self, stamp_ns: int, gray: np.ndarray, est: FlowEstimate, flow_ref: int) -> VOResult:
+        """A frame between keyframes, tracked by optical flow alone: its pose, and its inliers as the
+        points the next frame follows."""
+        self._measured_motion(stamp_ns, est.T_wc)
+        self.T_wc, self.prev_ns = est.T_wc, stamp_ns
+        self.last_measured_ns = stamp_ns
+        self.kf_flow_tracked = flow_ref
+        self.flow.remember(gray, est.xy, est.points_w)
+        return self._result(stamp_ns, False, est.n_inliers, est.n_inliers, "ok", None)
 
     # -- internals ---------------------------------------------------------------------------
     def _result(self, stamp_ns, is_kf, tracked, inliers, status, reason) -> VOResult:
@@ -291,7 +315,7 @@ class StereoVO:
             self._bundle_adjust(feats, sm, feat_idx, tracked_ids, new, new_ids)
             tracked_w = self.map.points[self.map.index_of(tracked_ids)]
             pts_w = self.map.points[self.map.index_of(new_ids)]
-        self.kf_tracked = None
+        self.kf_tracked = self.kf_flow_tracked = None
         self.selector.accept(self.T_wc)
         # flow memory: this frame's keypoints with a world point (tracked ones and the new ones)
         xy = np.vstack([feats.xy[feat_idx], feats.xy[sm.left_idx[new]]])
