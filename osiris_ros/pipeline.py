@@ -193,6 +193,18 @@ def node_list(text: str) -> tuple[str, ...]:
     return tuple(n.strip() for n in text.split(",") if n.strip())
 
 
+def parse_params(texts: list[str]) -> dict[str, dict[str, Any]]:
+    """``-p NODE:NAME:=VALUE`` arguments (values parsed as YAML) -> ``RunOptions.extra``."""
+    extra: dict[str, dict[str, Any]] = {}
+    for text in texts:
+        head, sep, value = text.partition(":=")
+        node, colon, name = head.partition(":")
+        if not sep or not colon or not node or not name:
+            raise ValueError(f"-p {text!r}: expected NODE:NAME:=VALUE")
+        extra.setdefault(node, {})[name] = yaml.safe_load(value)
+    return extra
+
+
 def _flag(text: str, name: str) -> bool:
     value = str(text).strip().lower()
     if value not in ("true", "false", "1", "0"):

@@ -192,7 +192,8 @@ def worse_than(acc: dict | None, ref: dict | None, tolerance: float) -> list[str
 def one_run(args, bag: str, out: Path, lockstep: bool, rate: float, composed: bool,
             truth: Path | None) -> dict:
     opts = pipeline.RunOptions(bag=bag, out=str(out), lockstep=lockstep, rate=rate, depth=args.depth,
-                               semantics=args.semantics, imu=not args.no_imu)
+                               semantics=args.semantics, imu=not args.no_imu,
+                               extra=pipeline.parse_params(args.param))
     sampler = Sampler()
     t0 = time.monotonic()
     result = run_pipeline(opts, composed=composed, record=False, progress=False, on_started=sampler.start,
@@ -417,6 +418,9 @@ def main() -> int:
                    help="run directory of the long drive (made if missing)")
     p.add_argument("--no-long", action="store_true", help="skip the long drive")
     p.add_argument("--no-imu", action="store_true", help="keyframe_node ignores the bag's IMU (vision only)")
+    p.add_argument("-p", "--param", action="append", default=[], metavar="NODE:NAME:=VALUE",
+                   help="one more parameter of one node in every run "
+                        "(e.g. keyframe_node:flow.track_frames:=true)")
     p.add_argument("--no-lockstep", action="store_true", help="skip the lock-step reference run")
     p.add_argument("--two-hosts", action="store_true", help="also the latency across a veth link (root)")
     p.add_argument("--budget", type=float, default=720.0,

@@ -28,8 +28,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import yaml  # noqa: E402
-
 from osiris_ros import pipeline  # noqa: E402
 from osiris_ros.launching import PipelineError, RunResult, run_pipeline  # noqa: E402
 from osiris_ros.run_report import format_table  # noqa: E402
@@ -63,20 +61,8 @@ def add_arguments(p: argparse.ArgumentParser, out_default: str | None = None) ->
     p.add_argument("--timeout", type=float, default=1800.0, help="s before the run is abandoned")
 
 
-def parse_param(text: str) -> tuple[str, str, object]:
-    """``node:name:=value`` -> (node, name, value parsed as YAML)."""
-    head, sep, value = text.partition(":=")
-    node, colon, name = head.partition(":")
-    if not sep or not colon or not node or not name:
-        raise ValueError(f"-p {text!r}: expected NODE:NAME:=VALUE")
-    return node, name, yaml.safe_load(value)
-
-
 def options_from(args: argparse.Namespace, bag: str) -> pipeline.RunOptions:
-    extra: dict[str, dict] = {}
-    for text in args.param:
-        node, name, value = parse_param(text)
-        extra.setdefault(node, {})[name] = value
+    extra = pipeline.parse_params(args.param)
     return pipeline.RunOptions(bag=bag, out=args.out, lockstep=args.lockstep, rate=args.rate,
                                depth=args.depth, semantics=args.semantics, farm_dir=args.farm, extra=extra,
                                imu=args.imu, remote=pipeline.node_list(args.remote))

@@ -142,3 +142,12 @@ def test_bad_launch_arguments_say_which():
         pipeline.options_from_arguments({"bag": "b", "depth": "x"})
     with pytest.raises(ValueError, match="unknown launch arguments"):
         pipeline.options_from_arguments({"bag": "b", "speed": "2"})
+
+
+def test_node_parameters_from_the_command_line_parse_as_yaml_and_bad_ones_say_which():
+    extra = pipeline.parse_params(["keyframe_node:flow.track_frames:=true", "clustering_node:min_vertices:=9",
+                                   "keyframe_node:topics.imu:=/imu/data"])
+    assert extra == {"keyframe_node": {"flow.track_frames": True, "topics.imu": "/imu/data"},
+                     "clustering_node": {"min_vertices": 9}}
+    with pytest.raises(ValueError, match="'keyframe_node:flow.track_frames=true': expected NODE:NAME:=VALUE"):
+        pipeline.parse_params(["keyframe_node:flow.track_frames=true"])
