@@ -204,7 +204,7 @@
 /**/mapping_node:
   ros__parameters:
     frame_id: odom  # world frame of the published vertices, mesh and places
-    mesh_every: 5  # publish the active mesh Marker every n-th keyframe, when subscribed (0 = never; a Marker of 10^5 corners costs ~0.1 s to build) (an integer >= 0)
+    mesh_every: 5  # publish the active mesh Marker every n-th keyframe, when subscribed (0 = never; a Marker of 10^5 corners costs ~15 ms to serialise) (an integer >= 0)
     mesh_save_path: ''  # PLY of the whole run's mesh, written on ~/save_mesh and at shutdown ('' = none)
     keyframes:
       max_pending: 50  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
