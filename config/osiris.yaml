@@ -18,6 +18,7 @@
     base_frame: base_link  # robot frame of the odometry
     sync_tolerance_ms: 5.0  # ms; left and right image stamps paired within it (a number >= 0)
     odometry_tolerance_ms: 50.0  # ms; stamp tolerance of the external odometry (a number >= 0)
+    catch_up_lag_ms: 150.0  # ms; a frame the VO reaches this much later than it could (a busy CPU) is tracked by optical flow alone when it makes no keyframe, so the VO catches up instead of dropping frames (0 = never; never with reliable_sensors, a replay that drops nothing) (a number >= 0)
     topics:
       left_image: zed/zed_node/left/image_rect_color  # topic: left rectified image (+ /compressed when compressed)
       right_image: zed/zed_node/right/image_rect_color  # topic: right rectified image (+ /compressed when compressed)

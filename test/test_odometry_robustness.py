@@ -532,7 +532,8 @@ def test_flow_follows_the_next_frame_from_a_rough_prediction(small_farm):  # noq
 
 def test_frames_between_keyframes_follow_by_flow_as_well_as_by_orb(small_farm):  # noqa: F811
     """The whole small farm with flow tracking between keyframes (flow.track_frames) and without: every
-    frame tracked, ATE and per-frame RPE within the same bounds, the same keyframe spacing rule."""
+    frame tracked, ATE and per-frame RPE within the same bounds, the same keyframe spacing rule; asked
+    per frame (``flow_only``), the VO does what the setting does."""
     from osiris_ros.odometry.flow import FlowConfig
     from osiris_ros.odometry.offline import BagTopics, evaluate, ground_truth, read_camera, stereo_frames
     from osiris_ros.odometry.vo import StereoVO, VOConfig
@@ -542,10 +543,15 @@ def test_frames_between_keyframes_follow_by_flow_as_well_as_by_orb(small_farm): 
         cam = read_camera(bag, BagTopics())
         frames = list(stereo_frames(bag, BagTopics()))
         gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
-    figs = {}
+    figs, runs = {}, {}
     for track in (True, False):
         vo = StereoVO(cam, VOConfig(flow=FlowConfig(track_frames=track)))
-        figs[track] = evaluate([vo.process(f.stamp_ns, f.left, f.right) for f in frames], gt_stamps, gt_poses)
+        runs[track] = [vo.process(f.stamp_ns, f.left, f.right) for f in frames]
+        figs[track] = evaluate(runs[track], gt_stamps, gt_poses)
+    # per frame (keyframe_node when it is behind a live camera): the same as the setting
+    vo = StereoVO(cam)
+    behind = [vo.process(f.stamp_ns, f.left, f.right, flow_only=True) for f in frames]
+    assert all(np.array_equal(a.pose_base, b.pose_base) for a, b in zip(behind, runs[True], strict=True))
     for fig in figs.values():
         assert fig["tracking_losses"] == 0
         assert fig["ate_rmse_m"] <= 0.005 * fig["distance_m"] + 0.01

@@ -36,6 +36,7 @@ from msg_adapters.images import image_to_numpy, numpy_to_image
 from msg_adapters.imu import imu_to_numpy
 from msg_adapters.poses import matrix_to_odometry, matrix_to_pose_stamped, odometry_to_matrix
 from msg_adapters.stamps import stamp_to_ns
+from osiris_ros.lag import LagMeter
 from osiris_ros.nodes.base import OsirisNode, run_node
 from osiris_ros.nodes.qos import reliable_qos, sensor_qos
 from osiris_ros.nodes.topics import topic
@@ -83,6 +84,10 @@ class KeyframeNodeConfig:
     base_frame: str = setting("base_link", "robot frame of the odometry")
     sync_tolerance_ms: float = setting(5.0, "ms; left and right image stamps paired within it", lo=0)
     odometry_tolerance_ms: float = setting(50.0, "ms; stamp tolerance of the external odometry", lo=0)
+    catch_up_lag_ms: float = setting(
+        150.0, "ms; a frame the VO reaches this much later than it could (a busy CPU) is tracked by "
+        "optical flow alone when it makes no keyframe, so the VO catches up instead of dropping "
+        "frames (0 = never; never with reliable_sensors, a replay that drops nothing)", lo=0)
     topics: KeyframeTopics = field(default_factory=KeyframeTopics)
 
 
@@ -114,6 +119,9 @@ class KeyframeNode(OsirisNode):
         self._imu_pending: deque = deque(maxlen=4000)  # IMU samples before the VO starts
         self._imu_newest: int | None = None
         self._waiting_since: dict[int, float] = {}  # monotonic s at which a waiting frame came
+        self.catch_up_s = 0.0 if cfg.reliable_sensors else cfg.catch_up_lag_ms / 1e3
+        self.lag = LagMeter()
+        self.caught_up = 0  # frames tracked by flow alone because the VO was behind
 
         t = cfg.topics
         sqos, out = sensor_qos(cfg.reliable_sensors), reliable_qos()
@@ -230,10 +238,18 @@ class KeyframeNode(OsirisNode):
                 self.vo = self._make_vo()
                 while self._imu_pending:
                     self.vo.add_imu(*self._imu_pending.popleft())
-            result = self.vo.process(stamp_ns, to_gray(imgs[0]), lambda: to_gray(imgs[1].get()), odom_base)
+            behind = self.catch_up_s > 0 and self.lag.update(stamp_ns, time.monotonic_ns()) > self.catch_up_s
+            result = self.vo.process(stamp_ns, to_gray(imgs[0]), lambda: to_gray(imgs[1].get()), odom_base,
+                                     flow_only=behind)
         except ValueError as exc:  # the VO raises ValueError naming the input
             self._skip(stamp_ns, left, exc)
             return
+        if behind and result.status == "ok" and not result.is_keyframe:
+            self.caught_up += 1
+            if self.caught_up in (1, 10, 100) or self.caught_up % 1000 == 0:
+                self.get_logger().warning(
+                    f"VO behind the camera by more than {self.catch_up_s * 1e3:.0f} ms: {self.caught_up} "
+                    "frames tracked by optical flow alone so far (CPU short for ORB on every frame)")
         self._publish(result, left, right, imgs)
 
     def _make_vo(self) -> StereoVO:

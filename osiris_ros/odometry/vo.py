@@ -128,6 +128,7 @@ class StereoVO:
         left_gray: np.ndarray,
         right_gray: np.ndarray | Callable[[], np.ndarray],
         odom_base: np.ndarray | None = None,
+        flow_only: bool = False,
     ) -> VOResult:
         """Track one rectified stereo pair (8-bit grey, the CameraInfo size).
 
@@ -137,6 +138,8 @@ class StereoVO:
         ValueError before the VO's state changes (the right one only on a frame that needs it).
         `odom_base`: optional 4x4 base_link pose from wheel odometry at this stamp (any fixed world);
         its motion since the previous frame is the motion prior and the fallback when vision fails.
+        `flow_only`: this frame as with ``flow.track_frames`` (tracked by optical flow alone unless it
+        makes a keyframe), e.g. while the caller is behind a live camera.
         """
         self._check_image("left", left_gray)
         cache: list[np.ndarray] = []
@@ -150,7 +153,7 @@ class StereoVO:
 
         prev_odom = self.prev_odom
         try:
-            return self._process(stamp_ns, left_gray, right, odom_base)
+            return self._process(stamp_ns, left_gray, right, odom_base, flow_only)
         except ValueError:
             self.prev_odom = prev_odom  # the frame is skipped: as if it had not come
             raise
@@ -163,7 +166,7 @@ class StereoVO:
             )
 
     def _process(self, stamp_ns: int, left_gray: np.ndarray, right: Callable[[], np.ndarray],
-                 odom_base: np.ndarray | None) -> VOResult:
+                 odom_base: np.ndarray | None, flow_only: bool) -> VOResult:
         odom_motion = self._odom_motion(odom_base)
         if self.T_wc is None:
             return self._initialise(stamp_ns, self.orb.detect(left_gray), left_gray, right())
@@ -181,7 +184,7 @@ class StereoVO:
             return flow_cache[0]
 
         reason = None
-        if self.cfg.flow.track_frames:
+        if self.cfg.flow.track_frames or flow_only:
             est = self.flow.follow(left_gray, T_pred)
             if est is not None:
                 flow_ref = est.n_inliers if self.kf_flow_tracked is None else self.kf_flow_tracked
