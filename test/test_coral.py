@@ -137,3 +137,52 @@ def test_warm_start_of_primal_and_dual_variables():
     warm = coral.solve(prob, cfg, u0=cold.u, p0=cold.p, q0=cold.q)
     assert cold.iterations > cfg.check_every and warm.iterations == cfg.check_every
     assert warm.energy == pytest.approx(cold.energy, rel=cfg.tolerance)
+
+
+def _shared_line_solution(prob, weight):
+    """A relaxed solution holding every point on hypothesis 0 at ``weight``, the rest on the outlier
+    label (the argmax: outliers whenever ``weight`` < 1/2)."""
+    n, s = prob.shape
+    u = np.zeros((n, s))
+    on = prob.slot_label[:, 0] == 0
+    u[on, 0], u[on, -1] = weight, 1.0 - weight
+    u[~on, -1] = 1.0
+    labels = np.where(on & (weight > 0.5), 0, -1)
+    return coral.CoralSolution(u=u, p=np.zeros(prob.K.shape[0]), q=np.zeros((n, s)), labels=labels,
+                               energy=prob.energy(u), gap=0.0, iterations=0)
+
+
+def test_rounding_keeps_a_line_the_relaxation_holds_fractionally():
+    """Eight plants 1.4 m apart on y = 0 (offsets 0.2 m), one hypothesis through them, outlier cost
+    0.6, label cost 1.6 (beta), lambda 0.24: Eq. 1 at the labelling is 8 x 0.2 + beta = 3.2 with the
+    line and 8 x 0.6 = 4.8 without it (their kNN edges stay within the line either way).  Held at
+    0.45 by the relaxation, the argmax calls them all clutter; the rounding puts them on the line.
+    With a label cost of 4.0 (more than the 3.2 the line saves) they stay clutter, and a group of
+    fewer points than ``min_points`` (a line's fewest plants) does not move."""
+    x = np.arange(8) * 1.4
+    pts = np.column_stack([x, np.where(np.arange(8) % 2, 0.2, -0.2)])
+    hyp = np.array([[0.0, 1.0, 0.0]])
+    for beta, expect, e_line in ((1.6, 0, 3.2), (4.0, -1, 5.6)):
+        cfg = coral.CoralConfig(outlier_cost=0.6, lam=0.24, beta=beta, neighbours=2)
+        prob = coral.build_problem(pts, hyp, cfg)
+        sol = _shared_line_solution(prob, 0.45)
+        assert np.all(sol.labels == -1)
+        out = coral.round_outliers(prob, sol)
+        assert np.all(out == expect)
+        assert np.all(coral.round_outliers(prob, sol, min_points=9) == -1)  # fewer than a line's plants
+        assert coral.discrete_energy(prob, np.zeros(8, dtype=int)) == pytest.approx(e_line)
+        assert coral.discrete_energy(prob, np.full(8, -1)) == pytest.approx(4.8)
+
+
+def test_rounding_leaves_held_points_and_far_points():
+    """Held (block-coordinate) points keep their label, and a point farther than the outlier cost
+    from the line stays an outlier although its largest line weight is on it."""
+    x = np.arange(8) * 1.4
+    pts = np.column_stack([x, np.r_[np.zeros(7), 0.7]])
+    hyp = np.array([[0.0, 1.0, 0.0]])
+    cfg = coral.CoralConfig(outlier_cost=0.6, lam=0.24, beta=1.0, neighbours=2)
+    fixed = np.zeros(8, dtype=bool)
+    fixed[0] = True
+    prob = coral.build_problem(pts, hyp, cfg, fixed=fixed)
+    out = coral.round_outliers(prob, _shared_line_solution(prob, 0.45))
+    assert out.tolist() == [-1, 0, 0, 0, 0, 0, 0, -1]

@@ -279,3 +279,45 @@ def test_a_stray_plant_one_step_from_a_plant_of_the_line_stays_out():
     on = {int(i) for ln in st.lines for i in ln.plants}
     assert len(st.lines) == 4
     assert on == alone, (sorted(on - alone), sorted(alone - on))
+
+
+def test_short_line_across_its_block_is_refit_or_dropped():
+    """Three lines of 8 plants 1.4 m apart, 2.5 m between lines, and a short line of 5 plants in the
+    lane between two of them at 13 deg to the block (its direction known to 3 sd = 2.6 deg at 0.1 m
+    scatter): a chance alignment of clutter, not a planting line.  Refit with the block's direction
+    through its plants it holds 2 (fewer than min_line_plants), so it goes (it was kept: the refit
+    held fewer plants than it).  Tilted by 4 deg (within 5 deg) it stays."""
+    from osiris_ros.reasoning.geometry import tls_fit
+    from osiris_ros.reasoning.lines import LineFitConfig, _chain_line, _parallel_short_lines
+    from osiris_ros.reasoning.scale import LineScale
+
+    t = np.arange(8) * 1.4 + 12.0
+    rows = [np.column_stack([t, np.full(8, 2.5 * k)]) for k in range(3)]
+    x = 12.0 + 2.05 * np.arange(5)
+    for tilt, kept in ((13.0, 3), (4.0, 4)):
+        cross = np.column_stack([x, 0.45 + (x - 12.0) * np.tan(np.radians(tilt))])
+        pts = np.vstack([*rows, cross])
+        idx = [np.arange(8 * k, 8 * k + 8) for k in range(3)] + [np.arange(24, 29)]
+        lines = [_chain_line(pts, [(tls_fit(pts[i])[0], i)]) for i in idx]
+        scale = LineScale(sigma=0.1, tolerance=0.3, spacing=1.4, line_spacing=2.5)
+        out = _parallel_short_lines(pts, lines, LineFitConfig(), scale)
+        assert len(out) == kept and sorted(len(ln.plants) for ln in out) == [5] * (kept - 3) + [8, 8, 8]
+
+
+def test_riseholme_hard_two_lines_the_relaxation_shared(real_data):
+    """Riseholme at 0.25 m noise, 30 % dropped, 20 % clutter, perturbation seed 1, search seed 0: two
+    neighbouring lines of 8 and 7 vines were left on no line (8 lines, recall 0.789) -- a consensus
+    hypothesis held 7 of a line's 8 but the relaxation shared their weight (0.3-0.45 on
+    it) and the argmax called them clutter, although Eq. 1 at the labelling is lower with them on
+    it.  Now both are found (recall 0.94)."""
+    from test_survey import RISEHOLME
+
+    from osiris_ros.reasoning.survey import read_survey
+    from osiris_ros.reasoning.testbeds import riseholme_truth
+
+    plants = read_survey(real_data / RISEHOLME / "riseholme_vineyard_easting_northing_vines.csv")
+    gt, pp = perturbed_case(riseholme_truth(plants.names, plants.positions), "hard", 1)
+    st = reason(pp.positions, pp.ids, None, SceneConfig(seed=0))
+    m = scored(st, gt, pp)
+    lines = m["lines"]
+    assert len(st.lines) >= 10 and lines["recall"] >= 0.93 and lines["precision"] >= 0.85, lines

@@ -357,3 +357,84 @@ def build_problem(points: np.ndarray, lines: np.ndarray, config: CoralConfig,
         graph = knn_graph(points, config.neighbours)
     return CoralProblem(costs=costs, slot_label=slot_label, n_labels=n_lines, graph=graph,
                         lam=config.lam, beta=config.beta if beta is None else beta, fixed=fixed)
+
+
+def discrete_energy(problem: CoralProblem, labels: np.ndarray) -> float:
+    """Eq. 1 at a labelling (global label per point, -1 = outlier; each point's label among its
+    slots): data cost + lam w sqrt(2) per kNN edge between two labels + beta per label used."""
+    n = problem.shape[0]
+    slot = _label_slots(problem, labels)
+    data = float(problem.costs[np.arange(n), slot].sum())
+    g = problem.graph
+    lab = np.where(labels < 0, problem.n_labels, labels)
+    tv = float(np.sum(problem.lam * np.sqrt(2.0) * g.w[lab[g.i] != lab[g.j]]))
+    used = np.unique(lab[lab < problem.n_labels])
+    return data + tv + float(problem.beta_l[used].sum())
+
+
+def _label_slots(problem: CoralProblem, labels: np.ndarray) -> np.ndarray:
+    """(N,) slot of each point's global label (-1 = the outlier slot, the last one)."""
+    lab = np.where(labels < 0, problem.n_labels, labels)
+    hit = problem.slot_label == lab[:, None]
+    if not hit.any(axis=1).all():
+        raise ValueError("a label outside its point's candidate slots")
+    return np.argmax(hit, axis=1)
+
+
+def round_outliers(problem: CoralProblem, sol: CoralSolution, min_points: int = 1,
+                   passes: int = 3) -> np.ndarray:
+    """Labels from the relaxed solution that do not lose a line the relaxation holds fractionally.
+
+    The argmax of the relaxed weights sends a point to the outlier label whenever its weight is
+    shared (a few hypotheses through one planting line share its weight; the relaxation pays a
+    label's cost at its largest weight, so a line held at 0.45 everywhere costs 0.45 beta): a whole
+    line the discrete energy prefers can come out as clutter.  Here, for each label, the points the
+    argmax calls outliers but whose largest line weight is on that label (and within the outlier
+    cost of it) move to it together when that lowers Eq. 1 at the labelling (:func:`discrete_energy`:
+    their data costs, their kNN edges, the label's cost if it was unused); the labels are visited
+    by the energy they save, the best first, and again while any moves.  Only groups of at least
+    ``min_points`` move (a line's fewest plants: a lost line, not a stray point or two beside a
+    line, whose kNN edges to it can make Eq. 1 prefer it there although it is clutter).  Held
+    (``fixed``) points keep their labels.  Returns the (N,) labels (-1 = outlier)."""
+    labels = sol.labels.copy()
+    n, s = problem.shape
+    if problem.n_labels == 0 or n == 0:
+        return labels
+    u = np.where(problem.valid[:, :-1], sol.u[:, :-1], -1.0)
+    best = np.argmax(u, axis=1)
+    cand_label = problem.slot_label[np.arange(n), best]
+    ok = (labels < 0) & ~problem.fixed_mask & (u[np.arange(n), best] > 0.0) & (cand_label >= 0)
+    ok &= problem.costs[np.arange(n), best] < problem.costs[:, -1]
+    if not ok.any():
+        return labels
+    g = problem.graph
+    c_edge = problem.lam * np.sqrt(2.0) * g.w
+    adj = sp.csr_matrix((np.r_[c_edge, c_edge], (np.r_[g.i, g.j], np.r_[g.j, g.i])), shape=(n, n))
+    gain = problem.costs[np.arange(n), best] - problem.costs[:, -1]  # < 0 where ok
+    groups = {int(lb): np.flatnonzero(ok & (cand_label == lb)) for lb in np.unique(cand_label[ok])}
+
+    def delta(lb: int, idx: np.ndarray) -> float:
+        lab = np.where(labels < 0, problem.n_labels, labels)
+        sub = adj[idx]
+        nb_lab = lab[sub.indices]
+        w = sub.data
+        inside = np.isin(sub.indices, idx)
+        # an edge inside the moved set: both ends outlier before and lb after, no change
+        before = np.sum(w[(nb_lab != problem.n_labels) & ~inside])
+        after = np.sum(w[(nb_lab != lb) & ~inside])
+        paid = np.any(labels == lb)
+        return float(gain[idx].sum() + after - before + (0.0 if paid else problem.beta_l[lb]))
+
+    for _ in range(passes):
+        moved = False
+        order = sorted(groups, key=lambda lb: delta(lb, groups[lb]))
+        for lb in order:
+            idx = groups[lb][labels[groups[lb]] < 0]
+            if idx.size >= min_points and delta(lb, idx) < 0.0:
+                labels[idx] = lb
+                moved = True
+        if not moved:
+            break
+        groups = {lb: idx[labels[idx] < 0] for lb, idx in groups.items()}
+        groups = {lb: idx for lb, idx in groups.items() if idx.size}
+    return labels

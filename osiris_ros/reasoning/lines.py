@@ -17,7 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .coral import CoralConfig, build_problem, knn_graph, solve
+from .coral import CoralConfig, build_problem, knn_graph, round_outliers, solve
 from .geometry import (
     angle_between,
     as_points2d,
@@ -268,14 +268,14 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         if block is None:
             problem = build_problem(pts, hyp, cc, graph, ext, margin)
             sol = solve(problem, cc, u0=_initial_primal(problem, lab0))
-            sol_labels = sol.labels
+            sol_labels = round_outliers(problem, sol, cfg.min_line_plants)
         else:  # block-coordinate step: only the plants around what is new are free
             sub, free, beta_l, sub_graph = block
             problem = build_problem(pts[sub], hyp, cc, sub_graph, ext, margin, beta=cc.beta * beta_l,
                                     fixed=~free)
             sol = solve(problem, cc, u0=_initial_primal(problem, lab0[sub], held=~free))
             sol_labels = lab0.copy()
-            sol_labels[sub[free]] = sol.labels[free]
+            sol_labels[sub[free]] = round_outliers(problem, sol, cfg.min_line_plants)[free]
         total_it += sol.iterations
         energy = sol.energy
         new_segments = segments_from_labels(pts, sol_labels, len(hyp), cfg, scale)
@@ -571,7 +571,10 @@ def _parallel_short_lines(points: np.ndarray, lines: list[PlantingLine], cfg: Li
     ``row_spacing_max``; their plant-weighted direction) was tilted by its few plants' scatter and the
     clutter its tilted axis picked up; a line of the neighbours' direction through its plants and the
     free plants there (the offset holding most of them within the tolerance) that holds at least as
-    many plants replaces it (the plants it leaves are free)."""
+    many plants replaces it (the plants it leaves are free).  Tilted beyond 3 standard deviations of
+    its own direction too (TLS: scatter / sqrt(S_tt)), it runs across the block -- a chance alignment
+    of clutter and plants of two lines (7 plants 13-24 deg off, direction known to ~1 deg): the refit
+    replaces it when it holds ``min_line_plants`` plants, else it goes."""
     if len(lines) < 2:
         return lines
     tol = scale.tolerance
@@ -584,6 +587,7 @@ def _parallel_short_lines(points: np.ndarray, lines: list[PlantingLine], cfg: Li
     reach = 1.5 * cfg.row_spacing_max
     min_ang = np.radians(cfg.match_angle_deg)
     out = list(lines)
+    drop: set[int] = set()
     for k in np.flatnonzero(sizes < 3 * cfg.min_line_plants):
         ln = out[k]
         near = np.array([j != k and _segment_distance(ln.midpoint, lines[j].start, lines[j].end) <= reach
@@ -594,8 +598,12 @@ def _parallel_short_lines(points: np.ndarray, lines: list[PlantingLine], cfg: Li
         dn = dirs[near] * np.sign(dirs[near] @ dirs[k])[:, None]
         d = (w[:, None] * dn).sum(axis=0)
         d /= np.linalg.norm(d)
-        if angle_between(np.r_[-d[1], d[0], 0.0], ln.line) <= min_ang:
+        tilt = float(angle_between(np.r_[-d[1], d[0], 0.0], ln.line))
+        if tilt <= min_ang:
             continue
+        t_own = points[ln.plants] @ ln.direction
+        sd = max(scale.sigma, ln.rms) / np.sqrt(max(float(np.sum((t_own - t_own.mean()) ** 2)), 1e-9))
+        across = tilt > max(min_ang, 3.0 * sd)
         nrm = np.array([-d[1], d[0]])
         t_k = points[ln.plants] @ d
         cand = np.r_[ln.plants, np.flatnonzero(~held)]
@@ -603,6 +611,9 @@ def _parallel_short_lines(points: np.ndarray, lines: list[PlantingLine], cfg: Li
         cand = cand[(tc >= t_k.min() - cfg.gap_spacings * scale.spacing)
                     & (tc <= t_k.max() + cfg.gap_spacings * scale.spacing)]
         if len(cand) < cfg.min_line_plants:
+            if across:
+                drop.add(k)
+                held[ln.plants] = False
             continue
         off = points[cand] @ nrm
         srt = np.sort(off)
@@ -612,13 +623,16 @@ def _parallel_short_lines(points: np.ndarray, lines: list[PlantingLine], cfg: Li
         inl = cand[(off >= lo) & (off <= lo + 2.0 * tol)]
         c = float(np.mean(points[inl] @ nrm))
         inl = cand[np.abs(off - c) <= tol]
-        if len(inl) < len(ln.plants):
+        if len(inl) < (cfg.min_line_plants if across else len(ln.plants)):
+            if across:
+                drop.add(k)
+                held[ln.plants] = False
             continue
         new = _chain_line(points, [(np.r_[nrm, c], inl)])
         held[ln.plants] = False
         held[inl] = True
         out[k] = new
-    return out
+    return [ln for k, ln in enumerate(out) if k not in drop]
 
 
 CURVE_WINDOW_SPACINGS = 24.0
