@@ -256,9 +256,13 @@ def run_pipeline(opts, params_file: str | Path | None = None, composed: bool = F
             play_s = time.monotonic() - (t_play or t0)
 
             def drained() -> bool:
-                a = monitor.arrivals  # every keyframe in the graph, or nothing moving any more
+                # every keyframe in the graph and the last camera frame's odometry out (a frame may
+                # wait a moment for the IMU samples past it), or nothing moving any more
+                a = monitor.arrivals
                 kf, graph = a.stamps("/osiris/keyframe/pose"), a.stamps("/osiris/scene_graph")
-                return (bool(kf) and bool(graph) and max(kf) <= max(graph)) \
+                frame, odom = a.last_stamp(FRAMES), a.last_stamp(run_report.ODOMETRY)
+                odometry_out = frame is None or (odom is not None and odom >= frame)
+                return (bool(kf) and bool(graph) and max(kf) <= max(graph) and odometry_out) \
                     or time.monotonic() - a.last_change > quiet_s
 
             _wait(monitor, group, drained, drain_s, "the last keyframe to reach the graph",

@@ -327,10 +327,11 @@ def overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
             "rate": float(opts.rate),
             # lock-step needs every frame delivered; real time plays like the ZED driver (best effort)
             "reliable": bool(opts.lockstep),
-            # lock-step waits (bounded) until every node announced itself ready (osiris/ready): loading
-            # and DDS discovery take long on a loaded machine
+            # the bag starts (bounded wait) once every node announced itself ready (osiris/ready): loading
+            # and DDS discovery take long on a loaded machine, and a replay at a rate that started
+            # before the pipeline's own topics matched lost its first keyframes downstream
             "wait_for_subscribers": 180.0 if opts.lockstep else 30.0,
-            "wait_for_nodes": [n.name for n in PIPELINE] if opts.lockstep else [""],
+            "wait_for_nodes": [n.name for n in PIPELINE],
         },
     }
     if opts.lockstep:  # nothing may be lost to slowness: a keyframe waits for its parts as long as it takes
