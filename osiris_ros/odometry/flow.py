@@ -126,9 +126,7 @@ class FlowTracker:
         front = pc[:, 2] > 0.1
         guess = self.prev_xy.copy()
         guess[front] = self.cam.project(pc[front])
-        lk = dict(winSize=(c.window_px, c.window_px), maxLevel=c.track_levels,
-                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03),
-                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        lk = dict(lk_params(c.window_px, c.track_levels), flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
         p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, self.prev_xy.reshape(-1, 1, 2),
                                              guess.reshape(-1, 1, 2), **lk)
         p1 = p1.reshape(-1, 2)
@@ -149,13 +147,18 @@ class FlowTracker:
         return FlowEstimate(invert(T_cw), int(inl.sum()), xy[inl], pts[inl])
 
 
+def lk_params(window_px: int, levels: int) -> dict:
+    """calcOpticalFlowPyrLK's window, pyramid depth and stopping rule (20 iterations or 0.03 px)."""
+    return dict(winSize=(window_px, window_px), maxLevel=levels,
+                criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+
+
 def track_lk(src: np.ndarray, dst: np.ndarray, pts: np.ndarray, window_px: int, levels: int,
              max_fb_px: float) -> tuple[np.ndarray, np.ndarray]:
     """Points ``pts`` (N, 2) of grey image ``src`` tracked into ``dst`` by pyramidal Lucas-Kanade, with
     the forward-backward check: (positions in ``dst`` (N, 2) float32, ok (N,) bool: tracked both ways
     and back to within ``max_fb_px`` of the start; a match that is not mutual is a mismatch)."""
-    lk = dict(winSize=(window_px, window_px), maxLevel=levels,
-              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+    lk = lk_params(window_px, levels)
     p0 = np.asarray(pts, np.float32).reshape(-1, 1, 2)
     if not len(p0):
         return np.zeros((0, 2), np.float32), np.zeros(0, bool)

@@ -206,9 +206,7 @@ class StereoVO:
         if reason is None:
             reason = self.selector.decide(tr.T_wc, len(tr.map_idx) / max(kf_tracked, 1))
         right_gray = right() if reason is not None else None  # before the state changes
-        self._measured_motion(stamp_ns, tr.T_wc)
-        self.T_wc, self.prev_ns = tr.T_wc, stamp_ns
-        self.last_measured_ns = stamp_ns
+        self._take_measured(stamp_ns, tr.T_wc)
         self.kf_tracked = kf_tracked
         is_kf = False
         if reason is not None:
@@ -221,9 +219,7 @@ class StereoVO:
     def _flow_tracked(self, stamp_ns: int, gray: np.ndarray, est: FlowEstimate, flow_ref: int) -> VOResult:
         """A frame between keyframes, tracked by optical flow alone: its pose, and its inliers as the
         points the next frame follows."""
-        self._measured_motion(stamp_ns, est.T_wc)
-        self.T_wc, self.prev_ns = est.T_wc, stamp_ns
-        self.last_measured_ns = stamp_ns
+        self._take_measured(stamp_ns, est.T_wc)
         self.kf_flow_tracked = flow_ref
         self.flow.remember(gray, est.xy, est.points_w)
         return self._result(stamp_ns, False, est.n_inliers, est.n_inliers, "ok", None)
@@ -238,6 +234,12 @@ class StereoVO:
         return VOResult(
             stamp_ns, pose_cam @ invert(self.T_base_cam), pose_cam, is_kf, tracked, inliers, status, reason
         )
+
+    def _take_measured(self, stamp_ns: int, T_wc: np.ndarray) -> None:
+        """This frame's measured pose becomes the VO's: the motion prior, the pose, the stamp."""
+        self._measured_motion(stamp_ns, T_wc)
+        self.T_wc, self.prev_ns = T_wc, stamp_ns
+        self.last_measured_ns = stamp_ns
 
     def _measured_motion(self, stamp_ns: int, T_wc: np.ndarray) -> None:
         """The constant-velocity prior: the motion from the previous frame to this one, and its gap."""
