@@ -35,7 +35,6 @@ from osiris_ros.odometry.stereo import StereoCamera
 from osiris_ros.paths import share_dir
 from osiris_ros.perception.depth_onnx import OnnxDepth, OnnxDepthConfig
 from osiris_ros.perception.multiview_depth import MultiViewDepth, MultiViewDepthConfig
-from osiris_ros.perception.sim_truth import SimulatorTruth
 from osiris_ros.perception.stereo_depth import StereoDepth, StereoDepthConfig
 from osiris_ros.settings import setting
 
@@ -87,7 +86,9 @@ class DepthNode(KeyframeConsumer):
         if self.backend in ("sgbm", "onnx"):
             streams = ("left", "right", "pose") if sweep else ("left", "right")
             self.subscribe_keyframes(streams, node.topics, node.keyframes, need_right_camera=True)
-        else:
+        else:  # (imported here: the simulator's renderer loads open3d, ~2 CPU-s the other backends never use)
+            from osiris_ros.perception.sim_truth import SimulatorTruth
+
             self.truth = SimulatorTruth(node.farm_dir)
             self.subscribe_keyframes(("pose",), node.topics, node.keyframes)
         self.get_logger().info(f"depth backend: {self.backend}" + (" + multi-view sweep" if sweep else ""))
