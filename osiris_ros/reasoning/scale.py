@@ -291,6 +291,7 @@ def spacings_differ(t1: np.ndarray, t2: np.ndarray, sigma: float, change: float,
 def bound_sigmas(sigmas: float, tests: int) -> float:
     """The two-sided level, in standard deviations, of one of ``tests`` tests that together keep the
     chance of any false alarm at that of one test at ``sigmas`` (Bonferroni)."""
-    from scipy.stats import norm
-
-    return float(norm.isf(norm.sf(sigmas) / max(tests, 1)))
+    # scipy.stats.norm's own sf and isf (ndtr(-x), -ndtri(q)), called directly: the same numbers
+    # without importing scipy.stats (~1 CPU-s, paid by the first keyframe of a live run) or its
+    # ~0.4 ms of argument handling per call
+    return float(-ndtri(ndtr(-sigmas) / max(tests, 1)))
