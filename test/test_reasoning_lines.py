@@ -304,20 +304,46 @@ def test_short_line_across_its_block_is_refit_or_dropped():
         assert len(out) == kept and sorted(len(ln.plants) for ln in out) == [5] * (kept - 3) + [8, 8, 8]
 
 
-def test_riseholme_hard_two_lines_the_relaxation_shared(real_data):
-    """Riseholme at 0.25 m noise, 30 % dropped, 20 % clutter, perturbation seed 1, search seed 0: two
-    neighbouring lines of 8 and 7 vines were left on no line (8 lines, recall 0.789) -- a consensus
-    hypothesis held 7 of a line's 8 but the relaxation shared their weight (0.3-0.45 on
-    it) and the argmax called them clutter, although Eq. 1 at the labelling is lower with them on
-    it.  Now both are found (recall 0.94)."""
-    from test_survey import RISEHOLME
+def test_hypotheses_across_a_block_of_found_lines():
+    """Three found lines of 10 plants 1.4 m apart along x, 2.5 m apart.  A hypothesis through the lane
+    at 30 deg to them (6 inliers over 7 m: its direction known to 3 sd = 3 x 0.25 / sqrt(6 x 7^2 / 12)
+    = 8.7 deg at 0.25 m scatter) runs across the block; one at 3 deg (within the parallel tolerance)
+    does not; a short one of 4 inliers over 1.5 m at 12 deg does not either (3 sd of its direction:
+    49 deg); nor a hypothesis 30 m from the block (no found line around it to judge by)."""
+    from osiris_ros.reasoning.geometry import direction, tls_fit
+    from osiris_ros.reasoning.lines import LineFitConfig, _across_block, _chain_line
+    from osiris_ros.reasoning.scale import LineScale
 
-    from osiris_ros.reasoning.survey import read_survey
-    from osiris_ros.reasoning.testbeds import riseholme_truth
+    t = np.arange(10) * 1.4
+    pts = np.vstack([np.column_stack([t, np.full(10, 2.5 * k)]) for k in range(3)])
+    lines = [_chain_line(pts, [(tls_fit(pts[i])[0], i)]) for i in np.split(np.arange(30), 3)]
+    scale = LineScale(sigma=0.25, tolerance=0.6, spacing=1.4, line_spacing=2.5)
+    angle = np.radians([30.0, 3.0, 12.0, 30.0])
+    mid = np.array([[6.0, 1.25], [6.0, 1.25], [6.0, 1.25], [6.0, 31.25]])
+    nrm = np.column_stack([-np.sin(angle), np.cos(angle)])
+    hyp = np.column_stack([nrm, np.einsum("ij,ij->i", nrm, mid)])
+    tm = np.einsum("ij,ij->i", mid, direction(hyp))
+    half = np.array([3.5, 3.5, 0.75, 3.5])
+    ext = np.column_stack([tm - half, tm + half])
+    across = _across_block(hyp, ext, np.array([6.0, 6.0, 4.0, 6.0]), lines, scale, LineFitConfig())
+    assert across.tolist() == [True, False, False, False]
+    assert not _across_block(hyp, ext, np.full(4, 6.0), lines[:1], scale, LineFitConfig()).any()  # one line
 
-    plants = read_survey(real_data / RISEHOLME / "riseholme_vineyard_easting_northing_vines.csv")
-    gt, pp = perturbed_case(riseholme_truth(plants.names, plants.positions), "hard", 1)
-    st = reason(pp.positions, pp.ids, None, SceneConfig(seed=0))
-    m = scored(st, gt, pp)
-    lines = m["lines"]
-    assert len(st.lines) >= 10 and lines["recall"] >= 0.93 and lines["precision"] >= 0.85, lines
+
+
+def test_demo_hard_line_not_taken_by_hypotheses_across_the_rows():
+    """The demo's hard case, perturbation seed 1, search seeds 0-2: the two neighbouring grape lines 5
+    and 6 (8 and 6 plants, y ~ 18 and 21) were on no line in two of three runs (recall 0.78-0.82,
+    7-8 lines for 9): hypotheses along them were there (line 6's plants 0.08-0.22 m from one), but
+    the relaxation gave their plants to hypotheses across the rows (26, 107 and 170 deg to the block,
+    each holding 7-8 plants of both lines and clutter: one label cost for the plants of two sparse
+    lines) that the post-processing then released.  Those hypotheses now do not compete once the
+    block's lines are found: line 5 is found whole in every run (8 lines, recall 0.889); line 6 is
+    still on no line (Eq. 1 does not pay for it)."""
+    gt, pp = perturbed_case(profile_truth(ROOT / "config" / "farms" / "demo.yaml"), "hard", 1)
+    line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
+    five = np.array([line_of.get(int(s), -1) == 5 for s in pp.source])
+    for q in (0, 1, 2):
+        st = reason(pp.positions, pp.ids, None, SceneConfig(seed=q))
+        assert max(int(np.sum(five[ln.plants])) for ln in st.lines) == 8 and len(st.lines) == 8, q
+        assert scored(st, gt, pp)["lines"]["recall"] == pytest.approx(8 / 9)

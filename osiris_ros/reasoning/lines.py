@@ -256,6 +256,8 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         # in the order of their supports' midpoints, not of their sampling: the labels, and every
         # greedy step after them, then do not depend on the order the hypotheses were drawn in
         keep = keep[np.lexsort(support_midpoints(hyp[keep], ext[keep]).T[::-1])]
+        # hypotheses across the block of the lines found so far do not compete for their plants
+        keep = keep[~_across_block(hyp[keep], ext[keep], score[keep], lines, scale, cfg)]
         remap = np.full(len(hyp), -1, dtype=np.int64)
         remap[keep] = np.arange(len(keep))
         fresh = keep >= len(seg_lines)
@@ -306,6 +308,42 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     if cfg.tolerance <= 0:
         res.state.scale = measure_scale(pts, segments, scale, cfg, lines)
     return res
+
+
+def _across_block(hyp: np.ndarray, ext: np.ndarray, count: np.ndarray, lines: list[PlantingLine],
+                  scale: LineScale, cfg: LineFitConfig) -> np.ndarray:
+    """(H,) mask of the hypotheses (supports ``ext``, ``count`` inliers) that run across the block of
+    the planting lines found so far.  The lines of a block are parallel: a hypothesis tilted from the
+    plant-weighted direction of the found lines around its support's midpoint (within 1.5 x
+    ``row_spacing_max`` of their extents; at least two lines, within 15 deg of that direction) by
+    more than twice the parallel tolerance (the turn allowed where two pieces of a bending line
+    meet) and 3 standard deviations of its own direction (``sigma / sqrt(S_tt)``, its inliers spread
+    evenly over its support) takes a few plants of each line it crosses, and the clutter between
+    them, from the hypotheses along those lines -- in the relaxation such a hypothesis is cheap (one
+    label cost for the plants of two sparse lines), and the post-processing releases the line it
+    makes (:func:`_crossing_lines`, :func:`_drop_stray_lines`), leaving those plants on no line."""
+    out = np.zeros(len(hyp), dtype=bool)
+    if len(lines) < 2 or not len(hyp):
+        return out
+    arr = np.array([ln.line for ln in lines])
+    size = np.array([len(ln.plants) for ln in lines], dtype=float)
+    a = np.array([ln.start for ln in lines])[None]
+    ab = np.array([ln.end for ln in lines])[None] - a
+    mid = support_midpoints(hyp, ext)[:, None, :]
+    u = np.clip(np.sum((mid - a) * ab, axis=2) / np.maximum(np.sum(ab * ab, axis=2), 1e-12), 0.0, 1.0)
+    near = np.linalg.norm(mid - (a + u[..., None] * ab), axis=2) <= 1.5 * cfg.row_spacing_max
+    # plant-weighted mean direction of the lines near each hypothesis (doubled angles: undirected)
+    dirs = direction(arr)
+    ang2 = 2.0 * np.arctan2(dirs[:, 1], dirs[:, 0])
+    w = near * size[None]
+    block = 0.5 * np.arctan2(w @ np.sin(ang2), w @ np.cos(ang2))
+    nrm = np.column_stack([-np.sin(block), np.cos(block)])
+    spread = angle_between(nrm[:, None, :], arr[None, :, :])
+    agree = (near.sum(axis=1) >= 2) & np.all(~near | (spread <= np.radians(15.0)), axis=1)
+    tilt = angle_between(nrm, hyp)
+    length = np.maximum(ext[:, 1] - ext[:, 0], 1e-6)
+    sd = max(scale.sigma, 1e-3) / np.sqrt(np.maximum(count, 2.0) * length ** 2 / 12.0)
+    return agree & (tilt > np.maximum(2.0 * np.radians(cfg.match_angle_deg), 3.0 * sd))
 
 
 def _room(scale: LineScale, cfg: LineFitConfig) -> float:
