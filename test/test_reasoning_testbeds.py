@@ -88,3 +88,23 @@ def test_compare_line_methods_averages_search_seeds_and_pairs_runs(tmp_path, cap
     change = json.loads(out[-1])[0]["coral"]["change"]
     assert change["pairs"] == 3 and change["lines_r"] == 0.0 and change["lines_r_se"] == 0.0
     assert any(line.split()[0] == "change" for line in out)
+
+
+def test_line_precision_bound_at_the_target_recall(capsys):
+    """scripts/line_precision_bound.py on the Riseholme hard case (seeds 0-2): the 3-sigma oracle of
+    compare_line_methods has recall 1; at recall 0.95 a band about the true lines reaches less than
+    0.95 precision (20 % clutter inside the band counts against each line), knowing every planting
+    site more, and one detection per known site the most; every grouping reaches the recall."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("line_precision_bound",
+                                                  ROOT / "scripts" / "line_precision_bound.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--farms", "riseholme", "--seeds", "0", "1", "2"]) == 0
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])[0]
+    assert row["3sig"][1] == 1.0
+    assert all(row[k][1] >= 0.95 for k in ("band", "disc", "site1"))
+    assert row["3sig"][0] < row["band"][0] < 0.95
+    assert row["band"][0] <= row["disc"][0] < row["site1"][0]
+    assert 0.4 <= row["band"][2] <= 0.6  # ~2 sigma of the 0.25 m noise
