@@ -15,8 +15,12 @@ default: the flow keeps following points that ORB matching would have lost, so t
 keyframe rule fires less and keyframes fall at other moments (on the demo bag 71 instead of 86), and
 the VO's yaw is sensitive to where they fall -- measured on our bags: the demo, the car bag and the
 hard U-turn track better with it, the vineyard lane drifts 0.3-0.4 deg more in yaw (unaligned ATE
-0.18 against 0.03 m) and the U-turn a little more. Turn it on where CPU is short (a 2-core robot
-at 15 Hz) and check the trajectory on your own bags.
+0.18 against 0.03 m) and the U-turn a little more. That sensitivity is the VO's, not the flow's: the
+flow's pose of a frame is the ORB pose of the same frame against the same map within 0.04 deg (no
+bias), and moving the ORB-only VO's own keyframe rule by 10 % (min_tracked_ratio 0.45 / 0.55) moves
+its vineyard ATE from 0.03 to 0.11 / 0.17 m unaligned, while the flow's at min_translation_m 0.44
+gives 0.03 (README, "Less VO CPU"). Turn it on where CPU is short (a 2-core robot at 15 Hz) and
+check the trajectory on your own bags.
 """
 
 from __future__ import annotations
