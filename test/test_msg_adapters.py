@@ -549,3 +549,58 @@ def test_imu_adapter_reads_rclpy_and_bag_messages_and_names_what_is_wrong(tmp_pa
     with pytest.raises(ImuMessageError, match="angular_velocity_covariance has 6 values, expected 9"):
         imu_to_numpy(short, "imu")
     assert issubclass(ImuMessageError, ValueError)  # the nodes' guard logs ValueErrors and goes on
+
+
+def _imu_result(read, *args):
+    try:
+        stamp, accel, gyro = read(*args)
+    except ImuMessageError as err:
+        return str(err)
+    return stamp, accel.dtype, accel.tolist(), gyro.dtype, gyro.tolist()
+
+
+def test_imu_from_cdr_bytes_is_the_adapter_of_the_deserialised_message():
+    """keyframe_node's raw IMU subscription: the same samples and the same refusals as imu_to_numpy of
+    the message rclpy would have built, for every frame_id length (the doubles' CDR alignment)."""
+    from sensor_msgs.msg import Imu
+
+    from msg_adapters.imu import imu_cdr_to_numpy
+
+    messages = []
+    for n in range(17):
+        m = _imu_message(accel=(0.1 * n, -0.2, 9.8), gyro=(0.01, 0.02 * n, -0.3),
+                         stamp_ns=1_700_000_000_000_000_007 + n)
+        m.header.frame_id = "f" * n
+        m.orientation.w, m.orientation_covariance[4] = 0.5, 0.25 * n
+        messages.append(m)
+    messages += [_imu_message(accel=(np.nan, 0.0, 9.8)), _imu_message(accel=(0.0, 0.0, 0.0)),
+                 _imu_message(gyro=(0.0, 0.0, 100.0)), _imu_message(gyro=(np.inf, 0.0, 0.0))]
+    for field in ("linear_acceleration_covariance", "angular_velocity_covariance", "orientation_covariance"):
+        for value in (-1.0, np.nan):
+            m = _imu_message()
+            getattr(m, field)[0 if value == -1.0 else 5] = value
+            messages.append(m)
+    results = []
+    for m in messages:
+        cdr = serialize_message(m)
+        expected = _imu_result(imu_to_numpy, deserialize_message(cdr, Imu), "/imu")
+        assert _imu_result(imu_cdr_to_numpy, cdr, "/imu") == expected
+        results.append(expected)
+    assert results[3] == (1_700_000_000_000_000_010, np.float64, [0.1 * 3, -0.2, 9.8],
+                          np.float64, [0.01, 0.02 * 3, -0.3])
+    refused = [r for r in results if isinstance(r, str)]
+    assert len(refused) == 4 + 5  # every bad message; an orientation_covariance[0] of -1 is fine
+    assert any("has no angular_velocity" in r for r in refused)
+    # the same message in big-endian CDR (encapsulation 0x0000): every number byte-swapped
+    le = serialize_message(messages[5])
+    assert le[:2] == b"\x00\x01"
+    be = bytearray(le)
+    be[1] = 0x00
+    frame_end = 16 + int.from_bytes(le[12:16], "little")
+    for lo, hi in ((4, 8), (8, 12), (12, 16)):  # sec, nanosec, the string's length
+        be[lo:hi] = le[lo:hi][::-1]
+    start = 4 + ((frame_end - 4 + 7) & ~7)
+    for k in range(37):
+        at = start + 8 * k
+        be[at:at + 8] = le[at:at + 8][::-1]
+    assert _imu_result(imu_cdr_to_numpy, bytes(be), "/imu") == results[5]

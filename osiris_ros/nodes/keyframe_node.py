@@ -33,7 +33,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 from msg_adapters.camera_info import camera_info_to_model
 from msg_adapters.compressed import compressed_to_numpy
 from msg_adapters.images import image_to_numpy, numpy_to_image
-from msg_adapters.imu import imu_to_numpy
+from msg_adapters.imu import imu_cdr_to_numpy
 from msg_adapters.poses import matrix_to_odometry, matrix_to_pose_stamped, odometry_to_matrix
 from msg_adapters.stamps import stamp_to_ns
 from osiris_ros.lag import LagMeter
@@ -140,7 +140,10 @@ class KeyframeNode(OsirisNode):
         if self.vo_cfg.imu.enabled and self.source != "topic":
             self.imu_topic = t.imu
             self._imu_resolved = self.resolve_topic_name(t.imu)
-            self.create_subscription(Imu, t.imu, self._imu_cb, sensor_qos(cfg.reliable_sensors, depth=400))
+            # raw: the 200-400 samples a second are read from their CDR bytes (msg_adapters.imu), not
+            # built into rclpy messages first (~0.2 CPU-ms each on this project's 2-core machine)
+            self.create_subscription(Imu, t.imu, self._imu_cb, sensor_qos(cfg.reliable_sensors, depth=400),
+                                     raw=True)
             # a frame the IMU never passes (the end of a bag, an IMU that stopped) goes on without it
             self._imu_wait_s = IMU_WAIT_RELIABLE_S if cfg.reliable_sensors else IMU_WAIT_S
             self.create_timer(0.1, self._release_stale)
@@ -187,9 +190,10 @@ class KeyframeNode(OsirisNode):
         self.odom_buffer.add(stamp_to_ns(msg.header.stamp), odometry_to_matrix(msg))
         self._resolve_waiting()
 
-    def _imu_cb(self, msg: Imu) -> None:
-        """One IMU sample to the VO (held until it starts); a bad message raises, the guard logs it."""
-        stamp_ns, accel, gyro = imu_to_numpy(msg, self._imu_resolved)
+    def _imu_cb(self, cdr: bytes) -> None:
+        """One IMU sample (serialised) to the VO (held until it starts); a bad message raises, the guard
+        logs it."""
+        stamp_ns, accel, gyro = imu_cdr_to_numpy(cdr, self._imu_resolved)
         if self._imu_newest is not None and stamp_ns <= self._imu_newest:
             raise ValueError(f"{self._imu_resolved}: IMU stamp {stamp_ns} ns not after the previous one")
         if self.vo is None:
