@@ -28,9 +28,10 @@ about 4). In order:
    robot side; the same on one host (shared memory) is the baseline.
 
 CPU per node: psutil, sampled every 0.5 s; composed, per node thread (threads are named after their
-node). Load average is printed at the start and the end: figures on a loaded machine say little
-about an idle one. A readable table first, then the JSON of every figure as the last line (also in
-OUT/bench.json). Run under ``nice`` on a shared machine.
+node); the launcher's (this process: its monitor node) from the start of each run. Load average is
+printed at the start and the end: figures on a loaded machine say little about an idle one. A
+readable table first, then the JSON of every figure as the last line (also in OUT/bench.json). Run
+under ``nice`` on a shared machine.
 """
 
 from __future__ import annotations
@@ -64,6 +65,9 @@ ACCURACY = (("objects", "found", 0.01), ("objects", "correct", 0.01), ("lines", 
 
 
 # ------------------------------------------------------------------------------ sampling processes
+LAUNCHER = "launcher (monitor)"
+
+
 class Sampler:
     """CPU time and resident memory of the run's processes (and, composed, of each node's thread),
     sampled in a thread until stopped; the memory series is kept for the flatness figure."""
@@ -75,6 +79,7 @@ class Sampler:
         self.series: dict[str, list[tuple[float, float]]] = {}  # name -> [(s since start, MB)]
         self.play_end: float | None = None  # when the bag player ended (the end of the bag)
         self._threads: dict[int, tuple[str, float]] = {}  # composed: thread id -> (node, CPU s)
+        self._launcher_before = 0.0
         self._procs: list[tuple[str, psutil.Process]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -82,7 +87,12 @@ class Sampler:
 
     def start(self, group) -> None:
         self._procs = [(p.log_path.stem, psutil.Process(p.pid)) for p in group.processes]
-        self._procs.append(("launcher (monitor)", psutil.Process()))
+        launcher = psutil.Process()
+        self._procs.append((LAUNCHER, launcher))
+        # the launcher is this benchmark's process: its CPU so far (imports, the runs before this
+        # one, their evaluations and samplers) is not this run's
+        t = launcher.cpu_times()
+        self._launcher_before = t.user + t.system
         self.t0 = time.monotonic()
         self._thread.start()
 
@@ -94,9 +104,9 @@ class Sampler:
                     with proc.oneshot():
                         t = proc.cpu_times()
                         rss = proc.memory_info().rss
-                    if name == "launcher (monitor)":
+                    if name == LAUNCHER:
                         t = _main_thread_cpu(proc, t)
-                    self.cpu[name] = t.user + t.system
+                    self.cpu[name] = t.user + t.system - (self._launcher_before if name == LAUNCHER else 0.0)
                     self.peak_rss[name] = max(self.peak_rss.get(name, 0), rss)
                     if rss and proc.status() != psutil.STATUS_ZOMBIE:  # not an ended process
                         self.series.setdefault(name, []).append((now, rss / 2**20))
