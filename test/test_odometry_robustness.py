@@ -552,6 +552,11 @@ def test_frames_between_keyframes_follow_by_flow_as_well_as_by_orb(small_farm): 
     vo = StereoVO(cam)
     behind = [vo.process(f.stamp_ns, f.left, f.right, flow_only=True) for f in frames]
     assert all(np.array_equal(a.pose_base, b.pose_base) for a, b in zip(behind, runs[True], strict=True))
+    # a frame says whether the flow alone tracked it: never a keyframe, never without the setting
+    assert [r.flow_only for r in behind] == [r.flow_only for r in runs[True]]
+    assert 0 < sum(r.flow_only for r in runs[True]) < len(frames)
+    assert not any(r.flow_only for r in runs[False])
+    assert not any(r.flow_only and r.is_keyframe for r in runs[True])
     for fig in figs.values():
         assert fig["tracking_losses"] == 0
         assert fig["ate_rmse_m"] <= 0.005 * fig["distance_m"] + 0.01

@@ -248,7 +248,7 @@ class KeyframeNode(OsirisNode):
         except ValueError as exc:  # the VO raises ValueError naming the input
             self._skip(stamp_ns, left, exc)
             return
-        if behind and result.status == "ok" and not result.is_keyframe:
+        if behind and result.flow_only:
             self.caught_up += 1
             if self.caught_up in (1, 10, 100) or self.caught_up % 1000 == 0:
                 self.get_logger().warning(

@@ -80,6 +80,7 @@ class VOResult:
     # | "flow" (frame-to-frame flow, map re-initialised) | "odometry" (wheel odometry) | "lost"
     status: str
     keyframe_reason: str | None = None
+    flow_only: bool = False  # tracked by optical flow alone (no ORB on this frame: flow.track_frames)
 
 
 class StereoVO:
@@ -222,17 +223,18 @@ class StereoVO:
         self._take_measured(stamp_ns, est.T_wc)
         self.kf_flow_tracked = flow_ref
         self.flow.remember(gray, est.xy, est.points_w)
-        return self._result(stamp_ns, False, est.n_inliers, est.n_inliers, "ok", None)
+        return self._result(stamp_ns, False, est.n_inliers, est.n_inliers, "ok", None, flow_only=True)
 
     # -- internals ---------------------------------------------------------------------------
-    def _result(self, stamp_ns, is_kf, tracked, inliers, status, reason) -> VOResult:
+    def _result(self, stamp_ns, is_kf, tracked, inliers, status, reason, flow_only=False) -> VOResult:
         if self.cfg.imu.enabled and len(self.gravity):
             self.frames.append((stamp_ns, self.T_wc.copy()))
             while stamp_ns - self.frames[0][0] > 2.5 * self.cfg.imu.window_s * 1e9:
                 self.frames.popleft()
         pose_cam = self.T_odom_c0 @ self.T_wc
         return VOResult(
-            stamp_ns, pose_cam @ invert(self.T_base_cam), pose_cam, is_kf, tracked, inliers, status, reason
+            stamp_ns, pose_cam @ invert(self.T_base_cam), pose_cam, is_kf, tracked, inliers, status, reason,
+            flow_only,
         )
 
     def _take_measured(self, stamp_ns: int, T_wc: np.ndarray) -> None:
