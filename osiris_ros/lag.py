@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from collections import deque
 
-NS_PER_S = 1_000_000_000
+from msg_adapters.stamps import NS_PER_S
 
 
 class LagMeter:

@@ -584,8 +584,7 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
         inside = (t >= lo - reach_along) & (t <= hi + reach_along)
         # across: beyond the parallel tolerance and beyond 3 standard deviations of the short line's
         # direction (total least squares: scatter / sqrt(S_tt)); a few plants' noise tilts it more
-        tk = pk @ ln.direction
-        sd = max(scale.sigma, ln.rms) / np.sqrt(max(float(np.sum((tk - tk.mean()) ** 2)), 1e-9))
+        sd = _direction_sd(pk, ln, scale)
         across = angle_between(ln.line, lines[j].line) > max(np.radians(cfg.match_angle_deg), 3.0 * sd)
         if across or np.mean((on <= 2.0 * tol) & inside) >= 0.5:
             keep[k] = False
@@ -600,6 +599,13 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
             ln.vertices = verts
         out.append(ln)
     return out
+
+
+def _direction_sd(plants: np.ndarray, ln: PlantingLine, scale: LineScale) -> float:
+    """Standard deviation (rad) of a line's direction fitted to its plants (total least squares:
+    scatter / sqrt(S_tt), the scatter at least the farm's ``sigma``)."""
+    t = plants @ ln.direction
+    return max(scale.sigma, ln.rms) / np.sqrt(max(float(np.sum((t - t.mean()) ** 2)), 1e-9))
 
 
 def _parallel_short_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
@@ -639,8 +645,7 @@ def _parallel_short_lines(points: np.ndarray, lines: list[PlantingLine], cfg: Li
         tilt = float(angle_between(np.r_[-d[1], d[0], 0.0], ln.line))
         if tilt <= min_ang:
             continue
-        t_own = points[ln.plants] @ ln.direction
-        sd = max(scale.sigma, ln.rms) / np.sqrt(max(float(np.sum((t_own - t_own.mean()) ** 2)), 1e-9))
+        sd = _direction_sd(points[ln.plants], ln, scale)
         across = tilt > max(min_ang, 3.0 * sd)
         nrm = np.array([-d[1], d[0]])
         t_k = points[ln.plants] @ d
