@@ -8,6 +8,7 @@ import pytest
 
 from osiris_ros.reasoning import coral
 from osiris_ros.reasoning.coral_reference import solve_reference
+from osiris_ros.reasoning.geometry import direction, local_distances
 from osiris_ros.reasoning.hypotheses import sample_nearby_pairs
 from osiris_ros.reasoning.lines import LineFitConfig, fit_lines
 
@@ -53,6 +54,27 @@ def test_grouped_l1_ball_projection():
         x = cp.Variable(int((g == k).sum()))
         cp.Problem(cp.Minimize(cp.sum_squares(x - v[g == k])), [cp.norm1(x) <= 1.5]).solve()
         np.testing.assert_allclose(out[g == k], x.value, atol=1e-5)
+
+
+def test_candidates_are_each_plants_nearest_hypotheses_within_the_gate():
+    """build_problem's slots against a sort of every plant's distances to every hypothesis segment."""
+    rng = np.random.default_rng(4)
+    pts, _ = grid_farm(rng)
+    hyp, mid = sample_nearby_pairs(pts, rng.choice(len(pts), 40, replace=False), rng, 3)
+    t_mid = np.einsum("ij,ij->i", mid, direction(hyp))
+    ext = np.column_stack([t_mid - 5.0, t_mid + 5.0])  # segments 10 m long about their samples
+    cfg = coral.CoralConfig(candidates=4)
+    prob = coral.build_problem(pts, hyp, cfg, extents=ext, margin=1.0)
+    d = local_distances(pts, hyp, ext, 1.0)
+    gate = cfg.gate * cfg.outlier_cost
+    for i in range(len(pts)):
+        order = np.argsort(d[i], kind="stable")
+        want = [int(k) for k in order[:4] if d[i, k] <= gate]
+        got = prob.slot_label[i, :4]
+        assert list(got[got >= 0]) == want and np.all(got[len(want):] == -1)
+        np.testing.assert_array_equal(prob.costs[i, :len(want)], d[i, want])
+        assert prob.slot_label[i, -1] == len(hyp) and prob.costs[i, -1] == cfg.outlier_cost
+    assert 0 < np.mean(prob.slot_label[:, 1] >= 0) < 1  # plants with one and with several candidates
 
 
 @pytest.mark.parametrize("seed,candidates", [(0, 20), (1, 20), (2, 4)])

@@ -10,6 +10,14 @@ import numpy as np
 import pytest
 
 from osiris_ros.eval.ground_truth import from_dict
+from osiris_ros.reasoning.geometry import (
+    direction,
+    distances,
+    local_distances,
+    local_inliers,
+    median,
+    tls_lines,
+)
 from osiris_ros.reasoning.scale import estimate_scale, truncated_sigma
 from osiris_ros.reasoning.scene import SceneConfig, reason
 from osiris_ros.reasoning.testbeds import (
@@ -347,3 +355,18 @@ def test_demo_hard_line_not_taken_by_hypotheses_across_the_rows():
         st = reason(pp.positions, pp.ids, None, SceneConfig(seed=q))
         assert max(int(np.sum(five[ln.plants])) for ln in st.lines) == 8 and len(st.lines) == 8, q
         assert scored(st, gt, pp)["lines"]["recall"] == pytest.approx(8 / 9)
+
+
+def test_median_and_local_inliers_are_the_numpy_expressions_they_replace():
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 5, 6, 255, 256):
+        x = np.round(rng.normal(0.0, 2.0, n), 1)  # ties too
+        assert median(x) == float(np.median(x))
+    pts = rng.uniform(0.0, 20.0, (300, 2))
+    lines = tls_lines(rng.uniform(0.0, 20.0, (12, 3, 2)))[0]
+    t = pts[:40] @ direction(lines).T
+    ext = np.column_stack([t.min(axis=0), t.max(axis=0)])
+    inl = local_inliers(pts, lines, ext, 0.5, 1.0)
+    np.testing.assert_array_equal(inl, local_distances(pts, lines, ext, 0.5) < 1.0)
+    assert 0 < inl.sum() < inl.size
+    np.testing.assert_array_equal(local_inliers(pts, lines, None, 0.0, 1.0), distances(pts, lines) < 1.0)

@@ -36,6 +36,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from .geometry import median
+
 _INVALID = -1e9  # value given to padded slots before the simplex projection (never in the support)
 
 
@@ -92,7 +94,7 @@ def knn_graph(points: np.ndarray, k: int, tree: cKDTree | None = None) -> Neighb
     key = lo.astype(np.int64) * n + hi
     _, first = np.unique(key, return_index=True)
     lo, hi, d = lo[first], hi[first], d[first]
-    nearest = float(np.median(dist[:, 0]))
+    nearest = median(dist[:, 0])
     s = max(nearest, 1e-6)
     return NeighbourGraph(lo.astype(np.int64), hi.astype(np.int64), np.exp(-0.5 * (d / s) ** 2), nearest)
 
@@ -287,19 +289,39 @@ def solve(problem: CoralProblem, config: CoralConfig, u0: np.ndarray | None = No
     q[mask_other] = 0.0
     u_bar = u.copy()
     tau = problem.tau[:, None]
+    # a label of cost 0 (paid by held plants) projects its duals onto 0 every step: they stay 0
+    paying = problem.beta_l[problem.lab_group] > 0
+    lab_cols, lab_group = problem.lab_cols[paying], problem.lab_group[paying]
+    costs = problem.costs.ravel()
+    free = np.flatnonzero(~problem.fixed_mask) if problem.fixed_mask.any() else None
+    if free is not None:
+        tau_free, valid_free = tau[free], valid[free]
     energy = problem.energy(u)
     gap = np.inf
     it = 0
     for it in range(1, config.max_iterations + 1):
         ub = u_bar.ravel()
-        p = _project_ball(problem, p + problem.sigma_p * (problem.K @ ub))
-        if problem.lab_cols.size:
-            q[problem.lab_cols] = project_l1_groups(q[problem.lab_cols] + ub[problem.lab_cols],
-                                                    problem.lab_group, problem.beta_l, problem.n_labels)
-        grad = problem.costs + (problem.KT @ p).reshape(n, s) + q.reshape(n, s)
+        step = problem.K @ ub
+        step *= problem.sigma_p
+        step += p
+        p = _project_ball(problem, step)
+        if lab_cols.size:
+            q[lab_cols] = project_l1_groups(q[lab_cols] + ub[lab_cols], lab_group, problem.beta_l,
+                                            problem.n_labels)
+        grad = problem.KT @ p  # rho + K^T p + q, summed in place
+        grad += costs
+        grad += q
+        grad = grad.reshape(n, s)
         u_old = u
-        u = project_simplex_rows(u - tau * grad, valid)
-        u_bar = 2.0 * u - u_old
+        if free is None:
+            v = tau * grad
+            u = project_simplex_rows(np.subtract(u, v, out=v), valid)
+        else:  # held points keep their weights (tau 0): only the free rows move
+            v = tau_free * grad[free]
+            u = u.copy()
+            u[free] = project_simplex_rows(np.subtract(u_old[free], v, out=v), valid_free)
+        u_bar = u * 2.0
+        u_bar -= u_old
         if it % config.check_every == 0 or it == config.max_iterations:
             energy = problem.energy(u)
             gap = energy - problem.dual_energy(p, q.reshape(n, s), u, g=grad)  # grad: rho + K^T p + q
@@ -314,8 +336,8 @@ def solve(problem: CoralProblem, config: CoralConfig, u0: np.ndarray | None = No
 
 def _project_ball(problem: CoralProblem, p: np.ndarray) -> np.ndarray:
     """Project the smoothness dual onto the unit L2 ball of each edge (isotropic over labels)."""
-    norm = np.sqrt(np.bincount(problem.row_edge, p * p, minlength=problem.n_edges))
-    return p / np.maximum(norm, 1.0)[problem.row_edge]
+    norm = np.sqrt(np.bincount(problem.row_edge, np.square(p), minlength=problem.n_edges))
+    return p / np.maximum(norm, 1.0, out=norm)[problem.row_edge]
 
 
 def build_problem(points: np.ndarray, lines: np.ndarray, config: CoralConfig,
@@ -339,24 +361,29 @@ def build_problem(points: np.ndarray, lines: np.ndarray, config: CoralConfig,
     slot_label = np.full((n, s), -1, dtype=np.int64)
     costs = np.zeros((n, s))
     if k:
-        d = local_distances(points, lines, extents, margin)
-        if k < n_lines:
-            near = np.argpartition(d, k - 1, axis=1)[:, :k]
-        else:
-            near = np.tile(np.arange(n_lines), (n, 1))
-        dn = np.take_along_axis(d, near, axis=1)
-        order = np.argsort(dn, axis=1)
-        near = np.take_along_axis(near, order, axis=1)
-        dn = np.take_along_axis(dn, order, axis=1)
-        ok = np.isfinite(dn) & (dn <= config.gate * config.outlier_cost)
-        slot_label[:, :k] = np.where(ok, near, -1)
-        costs[:, :k] = np.where(ok, dn, 0.0)
+        pt, line, dist, rank = _nearest_within(local_distances(points, lines, extents, margin),
+                                               config.gate * config.outlier_cost)
+        keep = rank < k
+        slot_label[pt[keep], rank[keep]] = line[keep]
+        costs[pt[keep], rank[keep]] = dist[keep]
     slot_label[:, -1] = n_lines
     costs[:, -1] = config.outlier_cost
     if graph is None:
         graph = knn_graph(points, config.neighbours)
     return CoralProblem(costs=costs, slot_label=slot_label, n_labels=n_lines, graph=graph,
                         lam=config.lam, beta=config.beta if beta is None else beta, fixed=fixed)
+
+
+def _nearest_within(d: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The entries of the (N, L) distances ``d`` within ``gate``, each point's nearest first: ``(point,
+    line, distance, rank of the line among the point's)``.  A point has a few lines within the gate
+    among many hypotheses, so this sorts those few (a partition of every row costs ~10x more)."""
+    pt, line = np.nonzero(d <= gate)
+    dist = d[pt, line]
+    order = np.lexsort((dist, pt))
+    pt, line, dist = pt[order], line[order], dist[order]
+    rank = np.arange(len(pt)) - np.searchsorted(pt, pt)
+    return pt, line, dist, rank
 
 
 def discrete_energy(problem: CoralProblem, labels: np.ndarray) -> float:

@@ -27,6 +27,19 @@ def as_points2d(points: np.ndarray, name: str = "points") -> np.ndarray:
     return arr[:, :2]
 
 
+def median(values: np.ndarray) -> float:
+    """``np.median`` of a 1-D array of finite values (the same number), without its any-axis
+    machinery: ~30 us a call, and the line loop takes medians of a few hundred values many times."""
+    v = np.asarray(values, dtype=float).ravel()
+    m = len(v) // 2
+    if not len(v):
+        return float("nan")
+    if len(v) % 2:
+        return float(np.partition(v, m)[m])
+    part = np.partition(v, (m - 1, m))
+    return float((part[m - 1] + part[m]) / 2.0)
+
+
 def line_through(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Lines through point pairs ``p[k], q[k]`` ((K, 2) each) as (K, 3) normal-form rows.
 
@@ -51,7 +64,19 @@ def canonical(lines: np.ndarray) -> np.ndarray:
 
 def distances(points: np.ndarray, lines: np.ndarray) -> np.ndarray:
     """Absolute point-to-line distances, (N, L)."""
-    return np.abs(points @ lines[:, :2].T - lines[:, 2])
+    d = points @ lines[:, :2].T
+    d -= lines[:, 2]  # in place: an (N, L) temporary less on the hot path (same values)
+    return np.abs(d, out=d)
+
+
+def _beyond_support(points: np.ndarray, lines: np.ndarray, extents: np.ndarray, margin: float) -> np.ndarray:
+    """(N, L) mask of the points beyond each line's support ``extents`` by more than ``margin`` (+
+    ``SUPPORT_SLACK``)."""
+    t = points @ direction(lines).T
+    reach = margin + SUPPORT_SLACK
+    out = t < extents[:, 0] - reach
+    out |= t > extents[:, 1] + reach
+    return out
 
 
 def local_distances(points: np.ndarray, lines: np.ndarray, extents: np.ndarray | None,
@@ -62,11 +87,18 @@ def local_distances(points: np.ndarray, lines: np.ndarray, extents: np.ndarray |
     d = distances(points, lines)
     if extents is None or len(lines) == 0:
         return d
-    t = points @ direction(lines).T
-    reach = margin + SUPPORT_SLACK
-    out = (t < extents[:, 0] - reach) | (t > extents[:, 1] + reach)
-    d[out] = np.inf
+    np.putmask(d, _beyond_support(points, lines, extents, margin), np.inf)
     return d
+
+
+def local_inliers(points: np.ndarray, lines: np.ndarray, extents: np.ndarray | None, margin: float,
+                  band: float) -> np.ndarray:
+    """(N, L) mask ``local_distances(points, lines, extents, margin) < band``, without the (N, L)
+    distances at infinity (the mask alone is what a consensus count needs)."""
+    inl = distances(points, lines) < band
+    if extents is not None and len(lines):
+        inl &= ~_beyond_support(points, lines, extents, margin)
+    return inl
 
 
 def support_extents(points: np.ndarray, lines: np.ndarray, members: list[np.ndarray]) -> np.ndarray:
@@ -97,6 +129,11 @@ def direction(lines: np.ndarray) -> np.ndarray:
     out[:, 0] = -lines[:, 1]
     out[:, 1] = lines[:, 0]
     return out
+
+
+def line_direction(line: np.ndarray) -> np.ndarray:
+    """Unit direction (2,) of one normal-form line (:func:`direction` of a single line)."""
+    return np.array([-line[1], line[0]], dtype=float)
 
 
 def tls_lines(groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

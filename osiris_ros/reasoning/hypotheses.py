@@ -11,7 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .geometry import canonical, direction, line_through, local_distances
+from .geometry import canonical, direction, line_through, local_distances, local_inliers
 
 
 def sample_nearby_pairs(points: np.ndarray, anchors: np.ndarray, rng: np.random.Generator,
@@ -97,7 +97,10 @@ def suppress_duplicates(points: np.ndarray, lines: np.ndarray, score: np.ndarray
     indices kept (in score order)."""
     if len(lines) == 0:
         return np.zeros(0, dtype=np.int64)
-    inl = sp.csc_matrix(local_distances(points, lines, extents, margin) < band, dtype=np.float32)
+    # the inliers as a sparse (N, H) matrix straight from the mask's nonzeros (~1 % of it): a dense
+    # matrix's conversion scans every entry
+    rows, cols = np.nonzero(local_inliers(points, lines, extents, margin, band))
+    inl = sp.csc_matrix((np.ones(len(rows), dtype=np.float32), (rows, cols)), shape=(len(points), len(lines)))
     shared = (inl.T @ inl).tocsr()
     support = np.asarray(inl.sum(axis=0)).ravel()
     ptr, cols, vals = shared.indptr, shared.indices, shared.data  # rows by hand: getrow costs ~0.3 ms
@@ -147,7 +150,10 @@ def refine_by_consensus(points: np.ndarray, lines: np.ndarray, anchors: np.ndarr
         d2 = q2 - 2.0 * q @ an.T + np.sum(an * an, axis=1)[None, :]
         for it in range(iterations):
             b_it = max(band, coarse_band * max(0.0, 1.0 - 0.5 * it))
-            m = (np.abs(q @ h[:, :2].T - h[:, 2]) < b_it) & (d2 < (window * 2.0 ** it) ** 2)
+            r = q @ h[:, :2].T  # (N, L) offsets, in place
+            r -= h[:, 2]
+            m = np.abs(r, out=r) < b_it
+            m &= d2 < (window * 2.0 ** it) ** 2
             s = feats.T @ m.astype(np.float32)  # (6, L): count, sums, second moments
             cnt = np.maximum(s[0], 1.0)
             mx, my = s[1] / cnt, s[2] / cnt

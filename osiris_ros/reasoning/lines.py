@@ -23,7 +23,10 @@ from .geometry import (
     as_points2d,
     canonical,
     direction,
+    line_direction,
     local_distances,
+    local_inliers,
+    median,
     polyline_distances,
     support_extents,
     support_midpoints,
@@ -130,7 +133,7 @@ class PlantingLine:
 
     @property
     def direction(self) -> np.ndarray:
-        return direction(self.line[None])[0]
+        return line_direction(self.line)
 
     @property
     def length(self) -> float:
@@ -250,7 +253,7 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         if warm and rounds == 1:  # the previous call's lines are kept (warm start, stable ids)
             seg_score = np.full(len(seg_lines), n + 1.0)
         else:  # a longer hypothesis through a current piece and its unexplained plants may replace it
-            seg_score = np.sum(local_distances(pts, seg_lines, seg_ext, 0.0) < cc.outlier_cost, axis=0) + 0.5
+            seg_score = np.sum(local_inliers(pts, seg_lines, seg_ext, 0.0, cc.outlier_cost), axis=0) + 0.5
         score = np.r_[seg_score, new_cnt]
         keep = suppress_duplicates(pts, hyp, score, cc.outlier_cost, cfg.duplicate_shared, ext, 0.0)
         # in the order of their supports' midpoints, not of their sampling: the labels, and every
@@ -464,22 +467,24 @@ def _extend_over_gaps(points: np.ndarray, segments, chains: list[list[int]], cfg
     lines = np.array([p.line for p in pcs])
     reach = cfg.gap_spacings * scale.spacing
     changed = False
+    free = np.flatnonzero(~taken)
+    p_free = points[free]
     for chain in chains:
-        d0 = direction(lines[chain[0]][None])[0]
+        d0 = line_direction(lines[chain[0]])
         t_of = {k: points[segments[k][1]] @ d0 for k in chain}
         first = min(chain, key=lambda k: t_of[k].min())
         last = max(chain, key=lambda k: t_of[k].max())
         ends = [(first, -1.0), (last, 1.0)]
         for k, sgn in ends:
             ln, idx = segments[k]
-            d = direction(ln[None])[0] * (sgn if d0 @ direction(ln[None])[0] >= 0 else -sgn)
+            d_ln = line_direction(ln)
+            d = d_ln * (sgn if d0 @ d_ln >= 0 else -sgn)
             nrm = np.array([-d[1], d[0]])
             t_end = float(np.max(points[idx] @ d))
-            free = np.flatnonzero(~taken)
             if not free.size:
                 return changed
-            t = points[free] @ d - t_end
-            on = np.abs(points[free] @ ln[:2] - ln[2]) <= scale.tolerance
+            t = p_free @ d - t_end
+            on = np.abs(p_free @ ln[:2] - ln[2]) <= scale.tolerance
             on &= (t > reach) & (t <= cfg.line_gap_max)
             if on.sum() < 2:
                 continue
@@ -500,8 +505,10 @@ def _extend_over_gaps(points: np.ndarray, segments, chains: list[list[int]], cfg
                             cfg):
                 continue
             new = np.r_[idx, run]
-            segments[k] = (ln, new[np.argsort(points[new] @ direction(ln[None])[0])])
+            segments[k] = (ln, new[np.argsort(points[new] @ d_ln)])
             taken[run] = True
+            free = np.flatnonzero(~taken)
+            p_free = points[free]
             changed = True
     return changed
 
@@ -701,13 +708,21 @@ def line_curve(t: np.ndarray, r: np.ndarray, tq: np.ndarray, half_width: float) 
     idx = np.minimum(idx, len(t) - 1)
     dt = t[idx] - knots[:, None]
     rw = r[idx]
-    u = np.abs(dt) * (1.0 / half_width)
-    w = np.maximum(1.0 - u * u * u, 0.0) * inside
-    w = w * w * w  # tricube (products: a float power costs ~20x more)
+    u = np.abs(dt)
+    u *= 1.0 / half_width
+    c = u * u  # tricube weights, in place (products: a float power costs ~20x more)
+    c *= u
+    np.subtract(1.0, c, out=c)
+    np.maximum(c, 0.0, out=c)
+    c *= inside
+    w = c * c
+    w *= c
     w1 = w * dt
     w2 = w1 * dt
-    m = [w.sum(axis=1), w1.sum(axis=1), w2.sum(axis=1), (w2 * dt).sum(axis=1), (w2 * dt * dt).sum(axis=1)]
-    b = [(w * rw).sum(axis=1), (w1 * rw).sum(axis=1), (w2 * rw).sum(axis=1)]
+    w3 = w2 * dt
+    m = [w.sum(axis=1), w1.sum(axis=1), w2.sum(axis=1), w3.sum(axis=1),
+         np.multiply(w3, dt, out=w3).sum(axis=1)]
+    b = [np.multiply(w, rw, out=c).sum(axis=1), np.multiply(w1, rw, out=u).sum(axis=1), (w2 * rw).sum(axis=1)]
     # the symmetric 3 x 3 normal equations of every knot at once (Cramer's rule): value c0, slope c1;
     # where the plants in the window do not determine a parabola (det small against its terms), a
     # line, else their weighted mean
@@ -771,6 +786,7 @@ def _follow_curves(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitCo
     held = np.zeros(len(points), dtype=bool)
     held[np.concatenate([ln.plants for ln in lines])] = True
     free = np.flatnonzero(~held)
+    p_free = points[free]
     dist = np.full((len(free), len(lines)), np.inf)
     off_free = np.zeros((len(free), len(lines)))
     t_free = np.zeros((len(free), len(lines)))
@@ -782,10 +798,10 @@ def _follow_curves(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitCo
         kept.append((ln.plants, t, r))
         if len(t) < 3 * cfg.min_line_plants:
             continue
-        tf = points[free] @ d
+        tf = p_free @ d
         wide = tol + 2.0 * float(np.abs(r).max())  # the curve stays within its plants' offsets
         near = np.flatnonzero((tf >= t.min() - reach) & (tf <= t.max() + reach)
-                              & (np.abs(points[free] @ nrm - ln.line[2]) <= wide))
+                              & (np.abs(p_free @ nrm - ln.line[2]) <= wide))
         tq = np.r_[t, tf[near]]
         fit = line_curve(t, r, tq, half)
         on = np.abs(r - fit[: len(t)]) <= tol
@@ -819,9 +835,9 @@ def _short_step(steps: np.ndarray, sigma: float) -> tuple[float, float, float]:
     with fewer than 10 steps)."""
     if steps.size < 10:
         return 0.0, 0.0, 0.0
-    med = float(np.median(steps))
+    med = median(steps)
     one = steps[steps <= 1.5 * med]
-    med = float(np.median(one))
+    med = median(one)
     sd = max((float(np.percentile(one, 75)) - med) / 0.6745, np.sqrt(2.0) * sigma, 0.05 * med)
     return med - 3.0 * sd, med, max(sd * sd - 2.0 * sigma * sigma, 0.0)
 
@@ -1224,7 +1240,7 @@ def _chain_line(points: np.ndarray, pieces) -> PlantingLine:
     idx = np.concatenate([i for _, i in pieces])
     pts = points[idx]
     line, _ = tls_fit(pts)
-    d = direction(line[None])[0]
+    d = line_direction(line)
     t = pts @ d
     srt = np.argsort(t)
     idx, t, pts = idx[srt], t[srt], pts[srt]
@@ -1233,13 +1249,13 @@ def _chain_line(points: np.ndarray, pieces) -> PlantingLine:
     if len(pieces) > 1:
         pieces = sorted(pieces, key=lambda p: float(np.mean(points[p[1]] @ d)))
     for pl, pi in pieces:
-        pd = direction(pl[None])[0]
+        pd = line_direction(pl)
         pf = pl[:2] * pl[2]
         tt = points[pi] @ pd
-        ends = [pf + pd * tt.min(), pf + pd * tt.max()]
-        verts.extend(sorted(ends, key=lambda e: float(e @ d)))
+        lo, hi = pf + pd * tt.min(), pf + pd * tt.max()
+        verts.extend((hi, lo) if float(hi @ d) < float(lo @ d) else (lo, hi))  # along the line
     rms = float(np.sqrt(np.mean((pts @ line[:2] - line[2]) ** 2)))
-    spacing = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    spacing = median(np.diff(t)) if len(t) > 1 else 0.0
     return PlantingLine(id=-1, line=line, start=foot + d * t[0], end=foot + d * t[-1], plants=idx, rms=rms,
                         plant_spacing=spacing, vertices=np.array(verts))
 
@@ -1281,8 +1297,8 @@ def segments_from_labels(points: np.ndarray, labels: np.ndarray, n_labels: int, 
         allsteps = np.concatenate(steps)
         # in-row spacing: median step, ignoring gaps of several spacings
         if allsteps.size:
-            med = float(np.median(allsteps))
-            scale.spacing = float(np.median(allsteps[allsteps < 3.0 * med])) if med > 0 else scale.spacing
+            med = median(allsteps)
+            scale.spacing = median(allsteps[allsteps < 3.0 * med]) if med > 0 else scale.spacing
     gap = cfg.gap_spacings * scale.spacing
     out = []
     for line, idx, t in fitted:

@@ -19,7 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.special import ndtr, ndtri
 
-from .geometry import distances
+from .geometry import distances, median
 from .hypotheses import refine_by_consensus, sample_nearby_pairs, suppress_duplicates
 
 
@@ -87,7 +87,7 @@ def truncated_sigma(residuals: np.ndarray, band: float, iterations: int = 40) ->
     r = r[r < band]
     if r.size < 3:
         return 0.0
-    med = float(np.median(r))
+    med = median(r)
     if med <= 1e-9:
         return 0.0
     s = min(1.4826 * med, band)
@@ -99,16 +99,25 @@ def truncated_sigma(residuals: np.ndarray, band: float, iterations: int = 40) ->
             if done:
                 break
     w = 0.9
+    half_norm, norm = np.sqrt(2.0 / np.pi), np.sqrt(2.0 * np.pi)
     for _ in range(iterations):
         c = band / s
         mass = max(2.0 * float(ndtr(c)) - 1.0, 1e-9)
-        g = w * np.sqrt(2.0 / np.pi) / s * np.exp(-0.5 * (r / s) ** 2) / mass
+        # responsibilities of the Gaussian part, in place (one buffer per step)
+        g = r / s
+        np.square(g, out=g)
+        g *= -0.5
+        np.exp(g, out=g)
+        g *= w * half_norm / s
+        g /= mass
         u = (1.0 - w) / band
-        gam = g / (g + u)
+        gam = np.divide(g, g + u)
         w = float(np.clip(gam.mean(), 0.05, 0.999))
         # variance of a normal truncated at +-c, as a fraction of s^2
-        frac = max(1.0 - 2.0 * c * np.exp(-0.5 * c * c) / np.sqrt(2.0 * np.pi) / mass, 1e-3)
-        s_new = float(np.sqrt(np.sum(gam * r * r) / max(gam.sum(), 1e-9) / frac))
+        frac = max(1.0 - 2.0 * c * np.exp(-0.5 * c * c) / norm / mass, 1e-3)
+        g = np.multiply(gam, r, out=g)
+        g *= r
+        s_new = float(np.sqrt(np.sum(g) / max(gam.sum(), 1e-9) / frac))
         s_new = min(max(s_new, 1e-4), band)
         if abs(s_new - s) < 1e-5 * s:
             s = s_new
@@ -232,7 +241,7 @@ def spacing_likelihood(t: np.ndarray, sigma: float, grid: np.ndarray, jitter: fl
     grid = np.asarray(grid, float)
     if len(d) < 2:
         return np.zeros(len(grid))
-    d = d[d <= 4.0 * float(np.median(d))]
+    d = d[d <= 4.0 * median(d)]
     if len(d) > max_steps:
         d = d[np.linspace(0, len(d) - 1, max_steps).round().astype(int)]
     s = grid[:, None, None]  # (G, 1, 1)
@@ -277,7 +286,7 @@ def spacings_differ(t1: np.ndarray, t2: np.ndarray, sigma: float, change: float,
     that of one test at ``sigmas``).  On rough maps a short line's spacing is too uncertain to say.
     Lines whose median steps differ by less than ``change`` do not differ (as when the median steps
     were compared; the likelihoods are then not computed)."""
-    m1, m2 = (float(np.median(np.diff(np.sort(t)))) if len(t) > 2 else 0.0 for t in (t1, t2))
+    m1, m2 = (median(np.diff(np.sort(t))) if len(t) > 2 else 0.0 for t in (t1, t2))
     if m1 <= 0 or m2 <= 0 or rel_change(m1, m2) <= change:
         return False
     grid = spacing_grid(m1, m2, points=96)
