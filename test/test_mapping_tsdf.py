@@ -21,7 +21,7 @@ from osiris_ros.mapping.places_msg import (
     places_from_json,
     places_to_json,
 )
-from osiris_ros.mapping.tsdf import TsdfConfig
+from osiris_ros.mapping.tsdf import TsdfConfig, _view_pixels
 
 SOIL, PLANT = 1, 3
 W, H = 160, 120
@@ -185,8 +185,9 @@ def test_a_long_drive_keeps_the_archive_on_disk_and_ids_stable(tmp_path) -> None
     assert x.min() < 1.5 and x.max() > 40.0
 
 
-def test_one_bad_keyframe_makes_no_surface() -> None:
-    mapper = Mapper(MapperConfig(tsdf=TsdfConfig(voxel_size=VOXEL, max_depth=6.0)))
+@pytest.mark.parametrize("views", [0, 2])
+def test_one_bad_keyframe_makes_no_surface(views) -> None:
+    mapper = Mapper(MapperConfig(tsdf=TsdfConfig(voxel_size=VOXEL, max_depth=6.0, surface_views=views)))
     drive(mapper, [0.0, 0.2, 0.4])
     before = len(mapper.mesh)
     depth, labels = render(camera_pose(0.4))
@@ -288,7 +289,7 @@ def test_wall_seen_through_a_fence_is_mapped(fill, plant_vertices) -> None:
     """A voxel of the wall whose centre ray meets the fence reads the pixel of its footprint that
     sees the wall (at 5 m the half footprint is 3 px, the gaps 3 px apart); with centre rays only,
     few voxels are seen by both keyframes and hardly any cube is surface."""
-    config = TsdfConfig(voxel_size=VOXEL, footprint_fill=fill)
+    config = TsdfConfig(voxel_size=VOXEL, footprint_fill=fill, surface_views=0)  # centre rays and footprints
     mapper = Mapper(MapperConfig(tsdf=config, build_paths=False))
     for stamp, (depth, labels, k, T) in enumerate(_fence_keyframes(5.0, 3)):  # noqa: N806
         mapper.process(depth, labels, k, T, stamp)
@@ -311,7 +312,8 @@ def test_wall_seen_through_a_fence_is_mapped(fill, plant_vertices) -> None:
     (2.0, 1, 1.0, 6.0, True),
 ])
 def test_far_sparse_surface_seen_twice_is_mapped(distance, every, fill, full_weight_depth, surface) -> None:
-    config = TsdfConfig(voxel_size=VOXEL, footprint_fill=fill, full_weight_depth=full_weight_depth)
+    config = TsdfConfig(voxel_size=VOXEL, footprint_fill=fill, full_weight_depth=full_weight_depth,
+                        surface_views=0)  # the voxels' own rays only
     mapper = Mapper(MapperConfig(tsdf=config, build_paths=False))
     for stamp, (depth, labels, k, T) in enumerate(_wall_keyframes(distance, every)):  # noqa: N806
         mapper.process(depth, labels, k, T, stamp)
@@ -322,6 +324,44 @@ def test_far_sparse_surface_seen_twice_is_mapped(distance, every, fill, full_wei
     one = Mapper(MapperConfig(tsdf=config, build_paths=False))  # one keyframe alone: never surface
     one.process(*_wall_keyframes(distance, every)[0], 0)
     assert len(one.mesh) == 0
+
+
+@pytest.mark.parametrize(("views", "second_every", "surface"), [
+    (0, 3, False),  # by centre rays, the second keyframe's scattered depth misses most voxels
+    (2, 3, True),  # its depth points fall in every voxel of the wall: two keyframes saw it
+    (2, 0, False),  # a second keyframe without depth there: seen once, never surface
+])
+def test_far_wall_seen_by_the_points_of_two_keyframes_is_mapped(views, second_every, surface) -> None:
+    """A wall at 6.5 m seen densely by one keyframe (weight 6 / 6.5 < min_weight) and by depth at
+    every third pixel only (2 cm apart on the wall, 10 cm voxels) by the next, footprints not read."""
+    config = TsdfConfig(voxel_size=VOXEL, footprint_fill=0.0, surface_views=views)
+    mapper = Mapper(MapperConfig(tsdf=config, build_paths=False))
+    (first, labels, k, T0), (_, _, _, T1) = _wall_keyframes(6.5, 1)  # noqa: N806
+    second = np.full_like(first, np.nan)
+    if second_every:
+        second[::second_every, ::second_every] = 6.5
+    mapper.process(first, labels, k, T0, 0)
+    assert len(mapper.mesh) == 0  # one keyframe alone: never surface
+    mapper.process(second, labels, k, T1, 1)
+    on_wall = np.abs(mapper.mesh.vertices[:, 0] - 6.5) < VOXEL
+    if surface:
+        assert on_wall.sum() > 500 and np.all(on_wall) and np.all(mapper.mesh.labels == PLANT)
+    else:
+        assert len(mapper.mesh) == 0, f"{len(mapper.mesh)} vertices"
+
+
+def test_view_pixels_are_a_quarter_voxel_apart_at_most() -> None:
+    f = 300.0
+    z = np.full((96, 128), 1.0, np.float32)  # near: every 2^k-th pixel with 2^k z / f <= VOXEL / 4
+    z[:, 64:] = 8.0  # far: every pixel
+    z[::5, :] = 0.0  # no depth: never
+    v, u = _view_pixels(z, f * VOXEL)
+    near = u < 64
+    stride = 4  # 4 x 1 m / 300 px = 1.3 cm <= 2.5 cm < 8 x 1 m / 300 px
+    assert np.all(u[near] % stride == 0) and np.all(v[near] % stride == 0)
+    rows = np.arange(96)
+    assert near.sum() == np.sum((rows % stride == 0) & (rows % 5 != 0)) * 64 // stride
+    assert (~near).sum() == np.count_nonzero(z[:, 64:])
 
 
 def test_window_labels_by_the_region_table_equal_the_hash_lookups(mapped) -> None:
@@ -444,4 +484,5 @@ def test_window_masks_and_dense_surface_equal_the_dense_floats(mapped) -> None:
     origin_r, t_r, w_r = tsdf.dense_region(lo, hi)
     np.testing.assert_array_equal(origin_s, origin_r)
     np.testing.assert_array_equal(t_s, t_r)
-    np.testing.assert_array_equal(valid, w_r >= c.min_weight)
+    # surface where the weight is enough, or observed beside a voxel enough keyframes' points fell in
+    assert np.all(valid[w_r >= c.min_weight]) and not np.any(valid[w_r == 0])

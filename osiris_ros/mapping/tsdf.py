@@ -30,6 +30,14 @@ Weights, so that one bad keyframe does not make surface:
   the reads of voxels inside near bushes off their sides thickened the mesh by 0.15-0.2 m);
 * a voxel is surface only once its weight reaches ``min_weight`` (more than one full observation by
   default), which :class:`~osiris_ros.mapping.mesh.BlockMesher` checks at all eight corners of a cube;
+  with ``surface_views`` > 0 (off by default) also an observed voxel within one voxel of one that the
+  depth points of that many keyframes fell in (each voxel counts the keyframes whose pixels' 3D points
+  land in it, as the evaluation's ``VisiblePlants`` counts a voxel seen: by its footprint). Through the
+  moving gaps of a near line a far voxel's centre ray meets the far plant in one keyframe where its
+  footprint sees it in two or more; one keyframe alone still never makes surface. Demo replays: plants
+  found exact 90.6 -> 100 %, sgbm 78.1 -> 81.2 %, but the observed-part precision falls (exact 96.1 ->
+  87.4 %: real plants of the far line that the truth's own keyframes saw too little; sgbm 96.9 -> 94.4 %),
+  so it stays off;
 * class votes are weighted by the observation weight, by a tent ``1 - |sdf| / truncation`` (a voxel
   votes for the class of the surface it is on, not of one behind it) and by ``edge_vote_weight``
   within ``edge_margin_px`` of a depth discontinuity or a class boundary of the image, where stereo
@@ -42,6 +50,7 @@ bounded by the active region however long the run.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -74,6 +83,9 @@ class TsdfConfig:
     footprint_fill: float = setting(1.0, "a voxel without depth at its centre pixel reads the nearest depth "
                                     "within this share of its half footprint, f s / 2z px, and one hidden at "
                                     "its centre a surface there within a voxel of it (0: off)", lo=0, hi=1)
+    surface_views: int = setting(0, "an observed voxel next to one the depth points of this many keyframes "
+                                 "fell in (footprint, not centre ray) is surface below min_weight (0: off)",
+                                 lo=0, hi=255)
     edge_margin_px: int = setting(3, "px; class votes near depth/class edges are down-weighted", lo=0)
     edge_vote_weight: float = setting(0.1, "vote weight near those edges", lo=0, hi=1)
     depth_edge_ratio: float = setting(0.08, "local depth range / depth that marks a discontinuity", lo=0,
@@ -154,6 +166,47 @@ def majority(votes: np.ndarray) -> np.ndarray:
     return np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), 0).astype(np.uint8)
 
 
+_VIEW_SPACING = 0.25
+"""Largest spacing, in voxels, of the pixels :func:`_view_pixels` takes on a surface: a quarter, so that
+a surface stereo left holes in still puts a point in every voxel it crosses."""
+
+
+def _view_pixels(z_img: np.ndarray, f_voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, columns) of the pixels with depth (``z_img`` > 0) on a grid of stride 2^k (k <= 5) no more
+    than :data:`_VIEW_SPACING` voxels apart on the surface at their depth (``f_voxel``: focal length [px]
+    x voxel size [m]): all pixels of far surfaces, few of near ones."""
+    return np.nonzero(z_img > _view_depths(z_img.shape, float(f_voxel) * _VIEW_SPACING))
+
+
+@functools.lru_cache(maxsize=4)
+def _view_depths(shape: tuple[int, int], f_spacing: float) -> np.ndarray:
+    """Per pixel, the depth beyond which :func:`_view_pixels` takes it (``f_spacing``: focal length [px] x
+    the spacing [m]): a pixel on the grid of stride 2^L (L: the fewer trailing zero bits of its row and
+    column, at most 5) is taken where a stride of 2^(L+1) would space points more than that apart,
+    z > f d / 2^(L+1) (any depth at L = 5)."""
+    v, u = np.indices(shape)
+    level = np.full(shape, 5, np.int64)
+    for k in range(5, 0, -1):
+        level[(u % (1 << k) != 0) | (v % (1 << k) != 0)] = k - 1
+    depth = f_spacing / np.left_shift(2, level).astype(np.float64)
+    depth[level == 5] = 0.0
+    return depth.astype(np.float32)
+
+
+def _dilate(mask: np.ndarray) -> np.ndarray:
+    """``mask`` (3-D bool) dilated by its 26-neighbourhood (separable: one voxel along each axis)."""
+    out = mask.copy()
+    for axis in range(3):
+        grown = out.copy()
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+        grown[tuple(lo)] |= out[tuple(hi)]
+        grown[tuple(hi)] |= out[tuple(lo)]
+        out = grown
+    return out
+
+
 def _nearest_valid(valid: np.ndarray) -> tuple[np.ndarray, Callable[[np.ndarray], np.ndarray]]:
     """Per pixel (flat): the distance [px] to the nearest ``valid`` pixel, and a function from flat
     pixel indices to the flat index of their nearest valid pixel (only the pixels asked for are
@@ -217,9 +270,9 @@ class SemanticTsdf:
         self.config = c = config or TsdfConfig()
         self.device = o3c.Device("CPU:0")
         self.grid = o3d.t.geometry.VoxelBlockGrid(
-            attr_names=("tsdf", "weight", "votes"),
-            attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
-            attr_channels=((1), (1), (c.num_classes)),
+            attr_names=("tsdf", "weight", "votes", "views"),
+            attr_dtypes=(o3c.float32, o3c.float32, o3c.float32, o3c.uint8),
+            attr_channels=((1), (1), (c.num_classes), (1)),
             voxel_size=c.voxel_size,
             block_resolution=c.block_resolution,
             block_count=c.initial_blocks,
@@ -253,6 +306,10 @@ class SemanticTsdf:
         g = self.grid
         return (g.attribute("tsdf").numpy()[..., 0], g.attribute("weight").numpy()[..., 0],
                 g.attribute("votes").numpy())
+
+    def views(self) -> np.ndarray:
+        """View of the per-voxel keyframe count (B,r,r,r) uint8 (see :meth:`_count_views`)."""
+        return self.grid.attribute("views").numpy()[..., 0]
 
     def find(self, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Buffer indices (N,) and found mask (N,) of block coordinates (N,3)."""
@@ -313,7 +370,34 @@ class SemanticTsdf:
             return IntegrationStats(np.zeros((0, 3), np.int32), 0, pixels)
         source = _nearest_valid(w_pix > 0) if c.footprint_fill > 0 else None
         updated = self._update_voxels(blocks, buf, z_img, w_pix, vote_pix, labels, K, extrinsic, source)
-        return IntegrationStats(blocks[updated], int(updated.sum()), pixels)
+        changed = blocks[updated]
+        if c.surface_views > 0:
+            viewed = self._count_views(z_img, K, T)
+            changed = np.unique(np.concatenate([changed, viewed]), axis=0)
+        return IntegrationStats(changed, int(updated.sum()), pixels)
+
+    def _count_views(self, z_img: np.ndarray, K: np.ndarray, T: np.ndarray) -> np.ndarray:  # noqa: N803
+        """Count this keyframe once in every allocated voxel that one of its depth pixels (``z_img`` > 0)
+        falls in (the nearest voxel centre of its 3D point), as :class:`~osiris_ros.eval.mapping.
+        VisiblePlants` counts a voxel seen: by its footprint, not its centre ray. Pixels are taken on a
+        grid at most half a voxel apart on the surface (:func:`_view_pixels`); returns the blocks (N,3)
+        counted in."""
+        c = self.config
+        v, u = _view_pixels(z_img, K[0, 0] * c.voxel_size)
+        z = z_img[v, u].astype(np.float64)
+        cam = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
+        vox = np.rint((cam @ T[:3, :3].T + T[:3, 3]) / c.voxel_size).astype(np.int64)
+        r = c.block_resolution
+        blocks = np.floor_divide(vox, r)
+        keys, inv = np.unique(pack_block_keys(blocks), return_inverse=True)
+        buf_u, found_u = self.find(unpack_block_keys(keys).astype(np.int32))
+        buf, found = buf_u[inv.reshape(-1)], found_u[inv.reshape(-1)]
+        local = vox[found] - blocks[found] * r
+        mem = buf[found] * r**3 + (local[:, 2] * r + local[:, 1]) * r + local[:, 0]  # (buffer, z, y, x)
+        views = self.views().reshape(-1)
+        # a voxel several pixels fall in is written several times with the same value: counted once
+        views[mem] = np.minimum(views[mem], 254) + 1
+        return unpack_block_keys(keys[found_u]).astype(np.int32)
 
     def _activate(self, blocks: o3c.Tensor) -> None:
         """Allocate ``blocks``; new ones start empty (a buffer freed by ``erase_blocks`` keeps old data)."""
@@ -325,6 +409,7 @@ class SemanticTsdf:
             tsdf[fresh_buf] = 1.0
             weight[fresh_buf] = 0.0
             votes[fresh_buf] = 0.0
+            self.views()[fresh_buf] = 0
 
     def _in_view(self, blocks: np.ndarray, buf: np.ndarray, K: np.ndarray, extrinsic: np.ndarray,  # noqa: N803
                  shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -437,14 +522,26 @@ class SemanticTsdf:
         return origin, out_t, out_w
 
     def dense_surface(self, lo_block: np.ndarray, hi_block: np.ndarray) -> tuple[np.ndarray, ...]:
-        """:meth:`dense_region`'s (origin, tsdf) and, instead of the weight, where it reaches
-        ``min_weight`` (bool): what marching cubes needs."""
+        """:meth:`dense_region`'s (origin, tsdf) and, instead of the weight, where a voxel may be surface
+        (bool): its weight reaches ``min_weight``, or it is observed within one voxel of one that
+        ``surface_views`` keyframes' depth points fell in: what marching cubes needs."""
+        c = self.config
         tsdf, weight, _ = self.arrays()
-        w_min = self.config.min_weight
-        origin, (out_t, valid) = self._densify(lo_block, hi_block,
-                                               lambda buf: (tsdf[buf], weight[buf] >= w_min),
-                                               (np.float32(1.0), bool(0.0 >= w_min)))  # unallocated: weight 0
-        return origin, out_t, valid
+        if not c.surface_views:  # (unallocated: tsdf 1, weight 0)
+            origin, (out_t, valid) = self._densify(lo_block, hi_block,
+                                                   lambda buf: (tsdf[buf], weight[buf] >= c.min_weight),
+                                                   (np.float32(1.0), bool(0.0 >= c.min_weight)))
+            return origin, out_t, valid
+        views = self.views()
+
+        def masks(buf: np.ndarray) -> tuple[np.ndarray, ...]:
+            w = weight[buf]
+            return tsdf[buf], w >= c.min_weight, w > 0, views[buf] >= c.surface_views
+
+        origin, (out_t, enough, seen, viewed) = self._densify(
+            lo_block, hi_block, masks, (np.float32(1.0), bool(0.0 >= c.min_weight), False, False))
+        # the eight corners of a cube the surface crosses lie within one voxel of it
+        return origin, out_t, enough | (seen & _dilate(viewed)) if viewed.any() else enough
 
     def _densify(self, lo_block: np.ndarray, hi_block: np.ndarray, values: Callable,
                  fills: tuple) -> tuple[np.ndarray, list[np.ndarray]]:
