@@ -230,7 +230,7 @@
       min_weight: 1.2  # accumulated weight a voxel needs to be surface (> 1: never one keyframe) (a number >= 0)
       max_weight: 50.0  # cap of the accumulated weight (the map can still change) (a number >= 1)
       footprint_fill: 1.0  # a voxel without depth at its centre pixel reads the nearest depth within this share of its half footprint, f s / 2z px, and one hidden at its centre a surface there within a voxel of it (0: off) (a number >= 0 and <= 1)
-      surface_views: 0  # an observed voxel next to one the depth points of this many keyframes fell in (footprint, not centre ray) is surface below min_weight (0: off) (an integer >= 0 and <= 255)
+      surface_views: 2  # an observed voxel next to one the depth points of this many keyframes fell in (footprint, not centre ray) is surface below min_weight (0: off) (an integer >= 0 and <= 255)
       edge_margin_px: 3  # px; class votes near depth/class edges are down-weighted (an integer >= 0)
       edge_vote_weight: 0.1  # vote weight near those edges (a number >= 0 and <= 1)
       depth_edge_ratio: 0.08  # local depth range / depth that marks a discontinuity (a number > 0)

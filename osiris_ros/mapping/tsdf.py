@@ -30,14 +30,17 @@ Weights, so that one bad keyframe does not make surface:
   the reads of voxels inside near bushes off their sides thickened the mesh by 0.15-0.2 m);
 * a voxel is surface only once its weight reaches ``min_weight`` (more than one full observation by
   default), which :class:`~osiris_ros.mapping.mesh.BlockMesher` checks at all eight corners of a cube;
-  with ``surface_views`` > 0 (off by default) also an observed voxel within one voxel of one that the
+  with ``surface_views`` > 0 (2 by default) also an observed voxel within one voxel of one that the
   depth points of that many keyframes fell in (each voxel counts the keyframes whose pixels' 3D points
   land in it, as the evaluation's ``VisiblePlants`` counts a voxel seen: by its footprint). Through the
   moving gaps of a near line a far voxel's centre ray meets the far plant in one keyframe where its
-  footprint sees it in two or more; one keyframe alone still never makes surface. Demo replays: plants
-  found exact 90.6 -> 100 %, sgbm 78.1 -> 81.2 %, but the observed-part precision falls (exact 96.1 ->
-  87.4 %: real plants of the far line that the truth's own keyframes saw too little; sgbm 96.9 -> 94.4 %),
-  so it stays off;
+  footprint sees it in two or more; one keyframe alone still never makes surface. Lock-step runs,
+  0 -> 2: demo product (sgbm + learned) plants 78.1 / 96.9 -> 81.2 / 94.4 % found / correct, lines
+  0.93 / 0.57 -> 0.94 / 0.57; vineyard product 73.4 / 98.3 -> 81.0 / 93.4 %, lines 0.99 / 0.82 ->
+  0.94 / 1.00, rows 0.99 / 0.80 -> 0.95 / 1.00 (its new wrong plants are 0.5-0.9 m from wide vines seen
+  in part); with exact inputs every estimate is within 0.5 m of a true plant, but the observed part's
+  precision falls (96.1 -> 87.2 %: far-line plants that the truth's keyframes, chosen on the true
+  trajectory, saw too little to count as observed); +15 CPU-ms per keyframe;
 * class votes are weighted by the observation weight, by a tent ``1 - |sdf| / truncation`` (a voxel
   votes for the class of the surface it is on, not of one behind it) and by ``edge_vote_weight``
   within ``edge_margin_px`` of a depth discontinuity or a class boundary of the image, where stereo
@@ -83,7 +86,7 @@ class TsdfConfig:
     footprint_fill: float = setting(1.0, "a voxel without depth at its centre pixel reads the nearest depth "
                                     "within this share of its half footprint, f s / 2z px, and one hidden at "
                                     "its centre a surface there within a voxel of it (0: off)", lo=0, hi=1)
-    surface_views: int = setting(0, "an observed voxel next to one the depth points of this many keyframes "
+    surface_views: int = setting(2, "an observed voxel next to one the depth points of this many keyframes "
                                  "fell in (footprint, not centre ray) is surface below min_weight (0: off)",
                                  lo=0, hi=255)
     edge_margin_px: int = setting(3, "px; class votes near depth/class edges are down-weighted", lo=0)
