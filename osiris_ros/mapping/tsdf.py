@@ -61,6 +61,7 @@ import cv2
 import numpy as np
 import open3d as o3d
 import open3d.core as o3c
+from scipy import ndimage
 
 from osiris_ros.semantics import CLASSES
 from osiris_ros.settings import setting, validate
@@ -169,6 +170,9 @@ def majority(votes: np.ndarray) -> np.ndarray:
     return np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), 0).astype(np.uint8)
 
 
+_CUBE = np.ones((3, 3, 3), bool)
+"""A voxel and its 26 neighbours: the structuring element that grows a mask by one voxel."""
+
 _VIEW_SPACING = 0.25
 """Largest spacing, in voxels, of the pixels :func:`_view_pixels` takes on a surface: a quarter, so that
 a surface stereo left holes in still puts a point in every voxel it crosses."""
@@ -194,20 +198,6 @@ def _view_depths(shape: tuple[int, int], f_spacing: float) -> np.ndarray:
     depth = f_spacing / np.left_shift(2, level).astype(np.float64)
     depth[level == 5] = 0.0
     return depth.astype(np.float32)
-
-
-def _dilate(mask: np.ndarray) -> np.ndarray:
-    """``mask`` (3-D bool) dilated by its 26-neighbourhood (separable: one voxel along each axis)."""
-    out = mask.copy()
-    for axis in range(3):
-        grown = out.copy()
-        lo = [slice(None)] * 3
-        hi = [slice(None)] * 3
-        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
-        grown[tuple(lo)] |= out[tuple(hi)]
-        grown[tuple(hi)] |= out[tuple(lo)]
-        out = grown
-    return out
 
 
 def _nearest_valid(valid: np.ndarray) -> tuple[np.ndarray, Callable[[np.ndarray], np.ndarray]]:
@@ -383,7 +373,7 @@ class SemanticTsdf:
         """Count this keyframe once in every allocated voxel that one of its depth pixels (``z_img`` > 0)
         falls in (the nearest voxel centre of its 3D point), as :class:`~osiris_ros.eval.mapping.
         VisiblePlants` counts a voxel seen: by its footprint, not its centre ray. Pixels are taken on a
-        grid at most half a voxel apart on the surface (:func:`_view_pixels`); returns the blocks (N,3)
+        grid at most a quarter voxel apart on the surface (:func:`_view_pixels`); returns the blocks (N,3)
         counted in."""
         c = self.config
         v, u = _view_pixels(z_img, K[0, 0] * c.voxel_size)
@@ -544,7 +534,9 @@ class SemanticTsdf:
         origin, (out_t, enough, seen, viewed) = self._densify(
             lo_block, hi_block, masks, (np.float32(1.0), bool(0.0 >= c.min_weight), False, False))
         # the eight corners of a cube the surface crosses lie within one voxel of it
-        return origin, out_t, enough | (seen & _dilate(viewed)) if viewed.any() else enough
+        if viewed.any():
+            enough |= seen & ndimage.binary_dilation(viewed, _CUBE)
+        return origin, out_t, enough
 
     def _densify(self, lo_block: np.ndarray, hi_block: np.ndarray, values: Callable,
                  fills: tuple) -> tuple[np.ndarray, list[np.ndarray]]:
