@@ -21,7 +21,7 @@ from osiris_ros.mapping.places_msg import (
     places_from_json,
     places_to_json,
 )
-from osiris_ros.mapping.tsdf import TsdfConfig, _view_pixels
+from osiris_ros.mapping.tsdf import TsdfConfig, _view_pixels, grow_by_one_voxel
 
 SOIL, PLANT = 1, 3
 W, H = 160, 120
@@ -348,6 +348,20 @@ def test_far_wall_seen_by_the_points_of_two_keyframes_is_mapped(views, second_ev
         assert on_wall.sum() > 500 and np.all(on_wall) and np.all(mapper.mesh.labels == PLANT)
     else:
         assert len(mapper.mesh) == 0, f"{len(mapper.mesh)} vertices"
+
+
+@pytest.mark.parametrize("shape", [(1, 1, 1), (2, 5, 3), (17, 9, 6)])
+def test_growing_by_one_voxel_is_the_3x3x3_binary_dilation(shape) -> None:
+    from scipy import ndimage
+
+    rng = np.random.default_rng(sum(shape))
+    for density in (0.0, 0.03, 0.3, 1.0):
+        mask = rng.random(shape) < density
+        mask.flat[0] = density > 0  # a voxel on the corner: nothing wraps around
+        want = ndimage.binary_dilation(mask, np.ones((3, 3, 3), bool))
+        got = grow_by_one_voxel(mask)
+        assert got.dtype == bool and np.array_equal(got, want)
+        assert not np.shares_memory(got, mask)
 
 
 def test_view_pixels_are_a_quarter_voxel_apart_at_most() -> None:

@@ -61,7 +61,6 @@ import cv2
 import numpy as np
 import open3d as o3d
 import open3d.core as o3c
-from scipy import ndimage
 
 from osiris_ros.semantics import CLASSES
 from osiris_ros.settings import setting, validate
@@ -170,8 +169,19 @@ def majority(votes: np.ndarray) -> np.ndarray:
     return np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), 0).astype(np.uint8)
 
 
-_CUBE = np.ones((3, 3, 3), bool)
-"""A voxel and its 26 neighbours: the structuring element that grows a mask by one voxel."""
+def grow_by_one_voxel(mask: np.ndarray) -> np.ndarray:
+    """``mask`` (3-D bool) grown by one voxel into its 26 neighbours: ``ndimage.binary_dilation(mask,
+    np.ones((3, 3, 3)))`` (outside the array is False), done as the cube is, a product of three 1-D
+    steps, each an OR of shifted slices. scipy's dilation tests the 27 offsets of every voxel: ~15x the
+    time here (a U-turn keyframe's region, 0.9 M voxels: ~30 ms of the mesher's)."""
+    out = mask.copy()
+    for axis in range(3):
+        step = out.copy()
+        lo = tuple(slice(None, -1) if a == axis else slice(None) for a in range(3))
+        hi = tuple(slice(1, None) if a == axis else slice(None) for a in range(3))
+        out[hi] |= step[lo]
+        out[lo] |= step[hi]
+    return out
 
 _VIEW_SPACING = 0.25
 """Largest spacing, in voxels, of the pixels :func:`_view_pixels` takes on a surface: a quarter, so that
@@ -535,7 +545,7 @@ class SemanticTsdf:
             lo_block, hi_block, masks, (np.float32(1.0), bool(0.0 >= c.min_weight), False, False))
         # the eight corners of a cube the surface crosses lie within one voxel of it
         if viewed.any():
-            enough |= seen & ndimage.binary_dilation(viewed, _CUBE)
+            enough |= seen & grow_by_one_voxel(viewed)
         return origin, out_t, enough
 
     def _densify(self, lo_block: np.ndarray, hi_block: np.ndarray, values: Callable,
