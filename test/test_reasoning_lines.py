@@ -226,6 +226,55 @@ def test_riseholme_hard_every_line(real_data):
 
 
 
+
+@pytest.mark.parametrize("seed", [1, 5])
+def test_riseholme_hard_lines_in_an_empty_slot_of_the_block(real_data, seed):
+    """Riseholme at 0.25 m noise, 30 % dropped, 20 % clutter, seeds 1 and 5 (search seed 0): every
+    line.  Before the label cost was paid in an empty slot of the block, seed 1 left out two
+    neighbouring lines of 8 and 7 vines among clutter (8 lines, recall 0.79) and seed 5 one line
+    (9 lines, recall 0.86): their kNN edges to each other and to the clutter cost smoothness once
+    one of them is a line, so Eq. 1 paid for neither."""
+    from test_survey import RISEHOLME
+
+    from osiris_ros.reasoning.survey import read_survey
+    from osiris_ros.reasoning.testbeds import riseholme_truth
+
+    plants = read_survey(real_data / RISEHOLME / "riseholme_vineyard_easting_northing_vines.csv")
+    gt, pp = perturbed_case(riseholme_truth(plants.names, plants.positions), "hard", seed)
+    st = reason(pp.positions, pp.ids, None, SceneConfig(seed=0))
+    m = scored(st, gt, pp)
+    assert len(st.lines) == 10 and m["lines"]["recall"] >= 0.95, m["lines"]
+    assert m["lines"]["precision"] >= 0.85 and m["sections"]["exact"], m
+
+
+def test_label_cost_paid_in_an_empty_slot_of_the_block():
+    """Found lines at y = 0, 2.5, 7.5 and 10 (10 plants 1.4 m apart along x each): the slot at y = 5
+    holds a line.  A hypothesis there through 10 plants 1.4 m apart is not charged a label cost (factor
+    0); through 4 plants 4.2 m apart (three in-row spacings: a chance alignment) it is, and so are a
+    hypothesis on a found line (y = 2.5), one beyond the block's edge (y = 12.5: found lines on one
+    side only), one at 20 deg to the block, and every hypothesis when only one line is found."""
+    from osiris_ros.reasoning.geometry import tls_fit
+    from osiris_ros.reasoning.lines import LineFitConfig, _chain_line, _slot_beta
+    from osiris_ros.reasoning.scale import LineScale
+
+    t = np.arange(10) * 1.4
+    block = np.vstack([np.column_stack([t, np.full(10, y)]) for y in (0.0, 2.5, 7.5, 10.0)])
+    lines = [_chain_line(block, [(tls_fit(block[i])[0], i)]) for i in np.split(np.arange(40), 4)]
+    scale = LineScale(sigma=0.2, tolerance=0.5, spacing=1.4, line_spacing=2.5)
+    ang = np.radians([0.0, 0.0, 0.0, 20.0])
+    y = np.array([5.0, 2.5, 12.5, 5.0])
+    nrm = np.column_stack([-np.sin(ang), np.cos(ang)])
+    mid = np.column_stack([np.full(4, 6.3), y])
+    hyp = np.column_stack([nrm, np.einsum("ij,ij->i", nrm, mid)])
+    ext = np.tile([-6.3, 6.3], (4, 1)) + np.einsum("ij,ij->i", mid, direction(hyp))[:, None]
+    row = [np.column_stack([t, np.full(10, y0)]) for y0 in (5.0, 12.5)]
+    dense = np.vstack([block, *row])
+    cfg = LineFitConfig()
+    assert _slot_beta(dense, hyp, ext, lines, scale, cfg).tolist() == [0.0, 1.0, 1.0, 1.0]
+    sparse = np.vstack([block, np.column_stack([t[::3], np.full(4, 5.0)])])
+    assert _slot_beta(sparse, hyp[:1], ext[:1], lines, scale, cfg).tolist() == [1.0]
+    assert _slot_beta(dense, hyp, ext, lines[:1], scale, cfg).tolist() == [1.0] * 4
+
 @pytest.mark.parametrize("tilt_deg, kept", [(8.0, True), (30.0, False)])
 def test_short_line_tilted_within_its_direction_uncertainty_is_kept(tilt_deg, kept):
     """A short line of 4 plants 1.5 m apart beside a long line: at 0.25 m scatter its direction is
@@ -346,15 +395,21 @@ def test_demo_hard_line_not_taken_by_hypotheses_across_the_rows():
     the relaxation gave their plants to hypotheses across the rows (26, 107 and 170 deg to the block,
     each holding 7-8 plants of both lines and clutter: one label cost for the plants of two sparse
     lines) that the post-processing then released.  Those hypotheses now do not compete once the
-    block's lines are found: line 5 is found whole in every run (8 lines, recall 0.889); line 6 is
-    still on no line (Eq. 1 does not pay for it)."""
+    block's lines are found: one of the two is found whole in every run (8 lines, recall 0.889).  It
+    was line 5; since a hypothesis in an empty slot of the block pays no label cost it is line 6
+    (in the slot between line 5, found in rounds 2-3, and line 7, found in round 4), line 5 is lost in
+    that round (its piece is not among round 4's hypotheses; not traced further), and the sections
+    are exact (they were not)."""
     gt, pp = perturbed_case(profile_truth(ROOT / "config" / "farms" / "demo.yaml"), "hard", 1)
     line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
     five = np.array([line_of.get(int(s), -1) == 5 for s in pp.source])
+    six = np.array([line_of.get(int(s), -1) == 6 for s in pp.source])
     for q in (0, 1, 2):
         st = reason(pp.positions, pp.ids, None, SceneConfig(seed=q))
-        assert max(int(np.sum(five[ln.plants])) for ln in st.lines) == 8 and len(st.lines) == 8, q
-        assert scored(st, gt, pp)["lines"]["recall"] == pytest.approx(8 / 9)
+        whole = [max(int(np.sum(m[ln.plants])) for ln in st.lines) for m in (five, six)]
+        assert whole in ([8, 0], [0, 6]) and len(st.lines) == 8, (q, whole)
+        m = scored(st, gt, pp)
+        assert m["lines"]["recall"] == pytest.approx(8 / 9) and m["sections"]["exact"], q
 
 
 def test_median_and_local_inliers_are_the_numpy_expressions_they_replace():

@@ -266,17 +266,18 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         fresh = keep >= len(seg_lines)
         hyp, ext = hyp[keep], ext[keep]
         lab0 = _remapped(labels, remap)
+        beta_h = _slot_beta(pts, hyp, ext, lines, scale, cfg)
         block = None
         if warm and rounds == 1:
             block = _warm_block(pts, hyp, ext, margin, lab0, ~found | ((labels >= 0) & (lab0 < 0)),
                                 fresh, graph, cc.outlier_cost, cfg.block_hops)
         if block is None:
-            problem = build_problem(pts, hyp, cc, graph, ext, margin)
+            problem = build_problem(pts, hyp, cc, graph, ext, margin, beta=cc.beta * beta_h)
             sol = solve(problem, cc, u0=_initial_primal(problem, lab0))
             sol_labels = round_outliers(problem, sol, cfg.min_line_plants)
         else:  # block-coordinate step: only the plants around what is new are free
             sub, free, beta_l, sub_graph = block
-            problem = build_problem(pts[sub], hyp, cc, sub_graph, ext, margin, beta=cc.beta * beta_l,
+            problem = build_problem(pts[sub], hyp, cc, sub_graph, ext, margin, beta=cc.beta * beta_l * beta_h,
                                     fixed=~free)
             sol = solve(problem, cc, u0=_initial_primal(problem, lab0[sub], held=~free))
             sol_labels = lab0.copy()
@@ -347,6 +348,62 @@ def _across_block(hyp: np.ndarray, ext: np.ndarray, count: np.ndarray, lines: li
     length = np.maximum(ext[:, 1] - ext[:, 0], 1e-6)
     sd = max(scale.sigma, 1e-3) / np.sqrt(np.maximum(count, 2.0) * length ** 2 / 12.0)
     return agree & (tilt > np.maximum(2.0 * np.radians(cfg.match_angle_deg), 3.0 * sd))
+
+
+SLOT_STEP_SPACINGS = 2.0
+"""A hypothesis in an empty slot of the block is a planting line there when the median step between
+its plants is at most this many in-row spacings (at most every other plant missing); a chance
+alignment of clutter in a lane or between two blocks is sparser."""
+
+
+def _slot_beta(points: np.ndarray, hyp: np.ndarray, ext: np.ndarray, lines: list[PlantingLine],
+               scale: LineScale, cfg: LineFitConfig) -> np.ndarray:
+    """(H,) factor of the label cost of each hypothesis (supports ``ext``): 0 for a hypothesis in an
+    empty slot of the block of the lines found so far, else 1.  The planting lines of a block are
+    parallel and evenly spaced, so where the found lines leave a slot that holds another line (the
+    nearest found line on each side at least :func:`_room` away and at most 1.5 x
+    ``row_spacing_max``, at the support's midpoint and at both its ends, beside the line's extent
+    and parallel to it), the block already predicts a line; a line there whose plants follow one
+    another at the in-row spacing (median step at most ``SLOT_STEP_SPACINGS`` in-row spacings, at
+    least ``min_line_plants`` within the tolerance) is not charged the cost of a new line.  A short,
+    sparse line between two such lines is otherwise not paid for: its plants' kNN edges to the
+    clutter and to the line beside it cost smoothness, which they do not as outliers (Riseholme:
+    two neighbouring lines of 7-8 vines left out)."""
+    out = np.ones(len(hyp))
+    if len(lines) < 2 or not len(hyp):
+        return out
+    room = _room(scale, cfg)
+    reach = 1.5 * cfg.row_spacing_max
+    along = cfg.gap_spacings * scale.spacing
+    min_ang = np.radians(cfg.match_angle_deg)
+    dh = direction(hyp)
+    foot = hyp[:, :2] * hyp[:, 2:3]
+    slot = np.arange(len(hyp))
+    for at in (ext.mean(axis=1), ext[:, 0], ext[:, 1]):  # the midpoint first: it rules out most
+        p = foot[slot] + dh[slot] * at[slot, None]
+        pos = np.full(len(slot), np.inf)
+        neg = np.full(len(slot), np.inf)
+        for ln in lines:
+            dj = ln.direction
+            t = p @ dj
+            lo, hi = sorted((float(ln.start @ dj), float(ln.end @ dj)))
+            beside = np.flatnonzero((t >= lo - along) & (t <= hi + along)
+                                    & (angle_between(hyp[slot], ln.line) <= min_ang))
+            if not beside.size:
+                continue
+            side = (p[beside] @ ln.line[:2] - ln.line[2]) * np.sign(hyp[slot[beside], :2] @ ln.line[:2])
+            dist = _line_distances(p[beside], ln)
+            pos[beside] = np.where(side < 0, np.minimum(pos[beside], dist), pos[beside])
+            neg[beside] = np.where(side >= 0, np.minimum(neg[beside], dist), neg[beside])
+        slot = slot[(pos >= room) & (neg >= room) & (pos <= reach) & (neg <= reach)]
+        if not slot.size:
+            return out
+    inl = local_inliers(points, hyp[slot], ext[slot], 0.0, scale.tolerance)
+    for k, h in enumerate(slot):
+        t = np.sort(points[inl[:, k]] @ dh[h])
+        if len(t) >= cfg.min_line_plants and median(np.diff(t)) <= SLOT_STEP_SPACINGS * scale.spacing:
+            out[h] = 0.0
+    return out
 
 
 def _room(scale: LineScale, cfg: LineFitConfig) -> float:
