@@ -275,6 +275,36 @@ def test_label_cost_paid_in_an_empty_slot_of_the_block():
     assert _slot_beta(sparse, hyp[:1], ext[:1], lines, scale, cfg).tolist() == [1.0]
     assert _slot_beta(dense, hyp, ext, lines[:1], scale, cfg).tolist() == [1.0] * 4
 
+
+def test_two_lines_meeting_at_a_bend_are_joined_when_one_curve_holds_both():
+    """A 40 m line bending 1 m (a parabola), its plants 1.3 m apart with 5 cm scatter, cut at a 3 m gap
+    into two lines whose axes are more than 5 deg apart: one local quadratic holds both (likelihood ratio
+    within the 99 % chi-square quantile), so they are joined.  The right half moved 1 m sideways (a
+    step no curve makes) is not joined, nor is the right half beyond a 12 m gap (more than
+    ``gap_spacings`` in-row spacings)."""
+    from osiris_ros.reasoning.geometry import tls_fit
+    from osiris_ros.reasoning.lines import LineFitConfig, _chain_line, _join_bends
+    from osiris_ros.reasoning.scale import LineScale
+
+    rng = np.random.default_rng(3)
+
+    def half(x0, x1, dy=0.0):
+        x = np.arange(x0, x1, 1.3)
+        return np.column_stack([x, -((x - 20.0) ** 2) / 400.0 + dy + rng.normal(0.0, 0.05, len(x))])
+
+    scale = LineScale(sigma=0.05, tolerance=0.15, spacing=1.3, line_spacing=2.5)
+    left = half(0.0, 18.5)
+    cases = ((half(21.5, 40.0), True), (half(21.5, 40.0, 1.0), False), (half(30.5, 40.0), False))
+    for right, joined in cases:
+        pts = np.vstack([left, right])
+        idx = [np.arange(len(left)), len(left) + np.arange(len(right))]
+        lines = [_chain_line(pts, [(tls_fit(pts[i])[0], i)]) for i in idx]
+        chains = [[0], [1]]
+        if joined:  # the two axes turn by more than the parallel tolerance
+            assert np.degrees(np.arccos(abs(lines[0].line[:2] @ lines[1].line[:2]))) > 5.0
+        assert _join_bends(pts, lines, chains, LineFitConfig(), scale) is joined
+        assert sorted(map(sorted, chains)) == ([[0, 1]] if joined else [[0], [1]])
+
 @pytest.mark.parametrize("tilt_deg, kept", [(8.0, True), (30.0, False)])
 def test_short_line_tilted_within_its_direction_uncertainty_is_kept(tilt_deg, kept):
     """A short line of 4 plants 1.5 m apart beside a long line: at 0.25 m scatter its direction is

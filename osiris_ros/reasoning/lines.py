@@ -499,6 +499,8 @@ def lines_from_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale:
         lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
     if _extend_over_gaps(points, segments, chains, cfg, scale):
         lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
+    if _join_bends(points, lines, chains, cfg, scale):
+        lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
     lines = _drop_stray_lines(points, lines, cfg, scale)
     lines = _parallel_short_lines(points, lines, cfg, scale)
     lines = _curve_members(points, lines, cfg, scale)
@@ -506,6 +508,96 @@ def lines_from_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale:
     for k, ln in enumerate(lines):
         labels[ln.plants] = k
     return lines, labels
+
+
+CHI2_3DOF_99 = 11.34
+"""99 % quantile of the chi-square distribution with 3 degrees of freedom (a quadratic's coefficients)."""
+
+
+def _join_bends(points: np.ndarray, lines: list[PlantingLine], chains: list[list[int]], cfg: LineFitConfig,
+                scale: LineScale) -> bool:
+    """Two planting lines that meet end to end (their ends at most ``gap_spacings`` in-row spacings
+    apart along the first one, overlapping by at most two spacings, within 15 deg and half a line
+    spacing sideways) are one bending line when one smooth curve explains their plants near the
+    junction as well as two curves do: a local quadratic (the curve model of :func:`line_curve`, over
+    ``CURVE_WINDOW_SPACINGS`` in-row spacings either side of the junction) through the plants of both
+    raises the residual sum of squares by less than the 99 % chi-square quantile with 3 degrees of
+    freedom (the second curve's coefficients), in units of the farm's ``sigma`` squared: a likelihood
+    ratio test.  On a bending row at 0.25 m noise the straight pieces either side of a turn are
+    tilted by their scatter beyond what the junction test of :func:`chain_segments` allows (a 7-plant
+    piece at +5 deg and a 10-plant one at -5 deg 3 m apart on the vineyard profile's 40 m rows, which
+    bend 1 m); two lines side by side do not fit one curve.  Joins the lowest ratio first, each end
+    once; edits ``chains`` in place; True if any joined."""
+    if len(lines) < 2:
+        return False
+    sig2 = max(scale.sigma, 1e-3) ** 2
+    g_in = cfg.gap_spacings * scale.spacing
+    side_max = 0.5 * (scale.line_spacing if scale.line_spacing > 0 else cfg.row_spacing_max)
+    window = CURVE_WINDOW_SPACINGS * scale.spacing
+    arr = np.array([ln.line for ln in lines])
+    ends = np.array([[ln.start, ln.end] for ln in lines])  # (L, 2 ends, 2)
+    a, b = np.nonzero(np.triu(angle_between(arr[:, None, :], arr[None, :, :]) <= np.radians(15.0), k=1))
+    # the two ends nearest each other, and a's direction towards its end ea
+    dd = np.linalg.norm(ends[a][:, :, None, :] - ends[b][:, None, :, :], axis=3).reshape(len(a), 4)
+    ea, eb = np.divmod(np.argmin(dd, axis=1), 2)
+    d = direction(arr[a]) * np.where(ea == 1, 1.0, -1.0)[:, None]
+    nrm = np.column_stack([-d[:, 1], d[:, 0]])
+    pa_end, pb_end = ends[a, ea], ends[b, eb]
+    t_a = np.einsum("ij,ij->i", pa_end, d)
+    tb = np.einsum("ikj,ij->ik", ends[b], d)  # b's ends along d (its extreme plants, nearly)
+    gap = tb.min(axis=1) - t_a
+    ok = (gap >= -2.0 * scale.spacing - side_max) & (gap <= g_in + side_max)
+    ok &= np.abs(np.einsum("ij,ij->i", pb_end - pa_end, nrm)) <= side_max
+    size = np.array([len(ln.plants) for ln in lines])
+    ok &= np.maximum(size[a], size[b]) >= 3 * cfg.min_line_plants  # one of them a long line
+    cands = []
+    for k in np.flatnonzero(ok):
+        pa, pb = points[lines[a[k]].plants], points[lines[b[k]].plants]
+        ta, tbk = pa @ d[k], pb @ d[k]
+        gap_k = float(tbk.min() - t_a[k])
+        if gap_k < -2.0 * scale.spacing or gap_k > g_in or tbk.max() <= t_a[k]:
+            continue
+        near_a = pa[ta >= t_a[k] - window]
+        near_b = pb[tbk <= tbk.min() + window]
+        lr = (_quad_rss(np.vstack([near_a, near_b])) - _quad_rss(near_a) - _quad_rss(near_b)) / sig2
+        if lr <= CHI2_3DOF_99:
+            cands.append((lr, int(a[k]), int(ea[k]), int(b[k]), int(eb[k])))
+    if not cands:
+        return False
+    parent = list(range(len(lines)))
+
+    def root(x: int) -> int:
+        while parent[x] != x:
+            x = parent[x]
+        return x
+
+    used: set[tuple[int, int]] = set()
+    joined = False
+    for _lr, i, ei, j, ej in sorted(cands):
+        if (i, ei) in used or (j, ej) in used or root(i) == root(j):
+            continue
+        used.update({(i, ei), (j, ej)})
+        parent[root(j)] = root(i)
+        joined = True
+    if joined:
+        groups: dict[int, list[int]] = {}
+        for k in range(len(lines)):
+            groups.setdefault(root(k), []).extend(chains[k])
+        chains[:] = list(groups.values())
+    return joined
+
+
+def _quad_rss(p: np.ndarray) -> float:
+    """Residual sum of squares of the least-squares quadratic offset r(t) of plants ``p`` in the frame
+    of their TLS line (0 for fewer than 4 plants)."""
+    if len(p) < 4:
+        return 0.0
+    ln, _ = tls_fit(p)
+    t, r = p @ line_direction(ln), p @ ln[:2] - ln[2]
+    t = t - t.mean()
+    basis = np.column_stack([np.ones_like(t), t, t * t])
+    coef, *_ = np.linalg.lstsq(basis, r, rcond=None)
+    return float(np.sum((r - basis @ coef) ** 2))
 
 
 def _extend_over_gaps(points: np.ndarray, segments, chains: list[list[int]], cfg: LineFitConfig,
