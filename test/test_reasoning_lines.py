@@ -425,21 +425,24 @@ def test_demo_hard_line_not_taken_by_hypotheses_across_the_rows():
     the relaxation gave their plants to hypotheses across the rows (26, 107 and 170 deg to the block,
     each holding 7-8 plants of both lines and clutter: one label cost for the plants of two sparse
     lines) that the post-processing then released.  Those hypotheses now do not compete once the
-    block's lines are found: one of the two is found whole in every run (8 lines, recall 0.889).  It
-    was line 5; since a hypothesis in an empty slot of the block pays no label cost it is line 6
-    (in the slot between line 5, found in rounds 2-3, and line 7, found in round 4), line 5 is lost in
-    that round (its piece is not among round 4's hypotheses; not traced further), and the sections
-    are exact (they were not)."""
+    block's lines are found, nor suppress the hypotheses sharing their inliers: line 6 is found whole
+    in every run, line 5 too in one of three (9 lines, recall 1), else it is on no line (8 lines,
+    recall 0.889); the sections are exact.  (It was line 5 in every run and line 6 on no line, then
+    line 6 alone once a hypothesis in an empty slot of the block paid no label cost: line 5, found in
+    rounds 2-3, was lost in round 4, where its piece was not among the hypotheses.)"""
     gt, pp = perturbed_case(profile_truth(ROOT / "config" / "farms" / "demo.yaml"), "hard", 1)
     line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
     five = np.array([line_of.get(int(s), -1) == 5 for s in pp.source])
     six = np.array([line_of.get(int(s), -1) == 6 for s in pp.source])
+    found = []
     for q in (0, 1, 2):
         st = reason(pp.positions, pp.ids, None, SceneConfig(seed=q))
         whole = [max(int(np.sum(m[ln.plants])) for ln in st.lines) for m in (five, six)]
-        assert whole in ([8, 0], [0, 6]) and len(st.lines) == 8, (q, whole)
+        assert whole in ([8, 6], [0, 6]) and len(st.lines) == 8 + (whole[0] > 0), (q, whole)
         m = scored(st, gt, pp)
-        assert m["lines"]["recall"] == pytest.approx(8 / 9) and m["sections"]["exact"], q
+        assert m["lines"]["recall"] == pytest.approx((8 + (whole[0] > 0)) / 9) and m["sections"]["exact"], q
+        found.append(whole[0] > 0)
+    assert found == [True, False, False]
 
 
 def test_median_and_local_inliers_are_the_numpy_expressions_they_replace():

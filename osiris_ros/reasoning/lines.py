@@ -255,12 +255,14 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         else:  # a longer hypothesis through a current piece and its unexplained plants may replace it
             seg_score = np.sum(local_inliers(pts, seg_lines, seg_ext, 0.0, cc.outlier_cost), axis=0) + 0.5
         score = np.r_[seg_score, new_cnt]
-        keep = suppress_duplicates(pts, hyp, score, cc.outlier_cost, cfg.duplicate_shared, ext, 0.0)
+        # hypotheses across the block of the lines found so far do not compete for their plants, nor
+        # suppress the hypotheses that share their inliers
+        cand = np.flatnonzero(~_across_block(hyp, ext, score, lines, scale, cfg))
+        keep = cand[suppress_duplicates(pts, hyp[cand], score[cand], cc.outlier_cost, cfg.duplicate_shared,
+                                        ext[cand], 0.0)]
         # in the order of their supports' midpoints, not of their sampling: the labels, and every
         # greedy step after them, then do not depend on the order the hypotheses were drawn in
         keep = keep[np.lexsort(support_midpoints(hyp[keep], ext[keep]).T[::-1])]
-        # hypotheses across the block of the lines found so far do not compete for their plants
-        keep = keep[~_across_block(hyp[keep], ext[keep], score[keep], lines, scale, cfg)]
         remap = np.full(len(hyp), -1, dtype=np.int64)
         remap[keep] = np.arange(len(keep))
         fresh = keep >= len(seg_lines)
