@@ -19,6 +19,10 @@
     sync_tolerance_ms: 5.0  # ms; left and right image stamps paired within it (a number >= 0)
     odometry_tolerance_ms: 50.0  # ms; stamp tolerance of the external odometry (a number >= 0)
     catch_up_lag_ms: 150.0  # ms; a frame the VO reaches this much later than it could (a busy CPU) is tracked by optical flow alone when it makes no keyframe, so the VO catches up instead of dropping frames (0 = never; never with reliable_sensors, a replay that drops nothing) (a number >= 0)
+    views:
+      min_translation_m: 0.2  # m; camera travel since the last keyframe or view that makes a frame a view for the mapping (0 = keyframes only) (a number >= 0)
+      min_rotation_deg: 6.0  # deg; camera rotation since the last keyframe or view (a number >= 0 and <= 180)
+      wait_for_pipeline: true  # live: a view goes out only once the pipeline finished the last keyframe or view (topics.pipeline_done, when something publishes it), so views use idle CPU and never queue up
     topics:
       left_image: zed/zed_node/left/image_rect_color  # topic: left rectified image (+ /compressed when compressed)
       right_image: zed/zed_node/right/image_rect_color  # topic: right rectified image (+ /compressed when compressed)
@@ -32,6 +36,7 @@
       keyframe_left_camera_info: osiris/keyframe/left/camera_info  # topic: output: left keyframe CameraInfo
       keyframe_right_camera_info: osiris/keyframe/right/camera_info  # topic: output: right keyframe CameraInfo
       keyframe_pose: osiris/keyframe/pose  # topic: output: keyframe pose (left optical frame in odom)
+      pipeline_done: osiris/scene_graph/updated  # topic: stamp of each keyframe bundle the whole pipeline finished (views wait for it when live)
     features:
       n_features: 1200  # ORB keypoints kept per image after bucketing (an integer >= 1)
       scale_factor: 1.2  # pyramid scale between ORB levels (a number > 1 and <= 2)

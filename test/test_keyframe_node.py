@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import signal
+
 import numpy as np
 import pytest
 from ros_harness import TopicHarness, ros_params
@@ -179,6 +181,41 @@ def test_keyframe_node_odometry_every_frame_and_keyframe_bundles(small_farm, spa
         T_cam = pose_stamped_to_matrix(p)
         expected = odom_by_stamp[stamp_to_ns(p.header.stamp)] @ base_T_camera(0.7, 10.0)
         assert p.header.frame_id == "odom" and np.allclose(T_cam, expected, atol=1e-6)
+
+
+def run_frames(frames, linfo, rinfo, spawn_node, harness, params):
+    """keyframe_node with ``params`` over ``frames`` in lock-step: the keyframe poses it published."""
+    proc = spawn_node("osiris_ros.nodes.keyframe_node", ros_params(reliable_sensors="true", **params))
+    assert harness.wait_connected(), proc.log()
+    harness.publish_infos(linfo, rinfo, frames[0][0])
+    harness.spin_until(lambda: False, 0.5)
+    for n, (stamp, f) in enumerate(frames, start=1):
+        harness.publish_pair(stamp, f["left"][..., :3].copy(), f["right"][..., :3].copy())
+        assert harness.spin_until(lambda: len(harness.odom) >= n, 15.0), proc.log()  # noqa: B023
+    harness.spin_until(lambda: False, 0.5)
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=20)
+    poses = {stamp_to_ns(p.header.stamp): pose_stamped_to_matrix(p) for p in harness.kf_pose}
+    harness.odom.clear()
+    harness.kf_pose.clear()
+    return poses
+
+
+def test_keyframe_node_publishes_views_between_keyframes(small_farm, spawn_node, harness):  # noqa: F811
+    frames, linfo, rinfo = read_frames(small_farm.bag, N_FRAMES)
+    keyframes = run_frames(frames, linfo, rinfo, spawn_node, harness, {"views.min_translation_m": "0.0"})
+    bundles = run_frames(frames, linfo, rinfo, spawn_node, harness, {"views.min_translation_m": "0.2"})
+    # the VO's keyframes are all there (views do not change the VO), and views between them
+    assert set(keyframes) < set(bundles)
+    assert all(np.allclose(bundles[s], T, atol=1e-9) for s, T in keyframes.items())
+    # consecutive bundles at most the view spacing plus one frame's travel (1 m/s, 15 Hz) apart
+    stamps = sorted(bundles)
+    centres = np.array([bundles[s][:3, 3] for s in stamps])
+    gaps = np.linalg.norm(np.diff(centres, axis=0), axis=1)
+    assert max(gaps) <= 0.2 + 0.07 and len(stamps) >= 0.8 / 0.27
+    views = [s for s in stamps if s not in keyframes]
+    assert all(np.linalg.norm(bundles[v][:3, 3] - bundles[max(s for s in stamps if s < v)][:3, 3]) >= 0.2
+               for v in views)
 
 
 def test_keyframe_node_takes_ego_motion_from_an_odometry_topic(small_farm, spawn_node, harness):  # noqa: F811

@@ -12,7 +12,13 @@ from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synth
 
 from osiris_ros.odometry.external import ExternalOdometry, PoseBuffer
 from osiris_ros.odometry.features import Features, OrbExtractor, to_gray
-from osiris_ros.odometry.keyframes import KeyframeConfig, KeyframeSelector, relative_motion
+from osiris_ros.odometry.keyframes import (
+    KeyframeConfig,
+    KeyframeSelector,
+    ViewConfig,
+    ViewSelector,
+    relative_motion,
+)
 from osiris_ros.odometry.stereo import StereoCamera, StereoMatcher
 from osiris_ros.odometry.tracking import LocalMap, Tracker, invert, transform
 from osiris_ros.odometry.world import (
@@ -170,6 +176,38 @@ def test_keyframe_selector_thresholds():
     T2[:3, :3] = rot_y(np.radians(12.5))
     assert sel.decide(T2, 0.9) == "rotation"
     assert sel.decide(np.eye(4), 0.45) == "tracked_ratio"
+
+
+def test_view_selector_spacing_and_waiting_for_the_pipeline():
+    def at(x=0.0, yaw_deg=0.0):
+        T = np.eye(4)
+        T[:3, :3] = rot_y(np.radians(yaw_deg))
+        T[2, 3] = x
+        return T
+
+    sel = ViewSelector(ViewConfig(min_translation_m=0.2, min_rotation_deg=6.0, wait_for_pipeline=True))
+    assert not sel.due(at())  # nothing out yet: the first frame is a keyframe anyway
+    sel.published(100, at())
+    assert not sel.due(at(0.19)) and sel.due(at(0.21)) and sel.due(at(0.0, 6.5)) and not sel.due(at(0.0, 5.5))
+    # lock-step (the player waits for every bundle) or no pipeline end to hear from: no waiting
+    assert sel.ready(pipeline_waits=False)
+    # live: only once the pipeline finished the last bundle out
+    assert not sel.ready(pipeline_waits=True)
+    sel.finished(99)
+    assert not sel.ready(pipeline_waits=True)
+    sel.finished(100)
+    assert sel.ready(pipeline_waits=True)
+    sel.published(200, at(0.21))  # spacing counts from the last bundle out
+    assert not sel.due(at(0.3)) and sel.due(at(0.42)) and not sel.ready(pipeline_waits=True)
+    sel.finished(150)  # an older stamp never moves the acknowledgement back
+    sel.finished(200)
+    assert sel.done_stamp == 200 and sel.ready(pipeline_waits=True)
+    never = ViewSelector(ViewConfig(min_translation_m=0.0))
+    never.published(0, at())
+    assert not never.due(at(5.0, 90.0))
+    patient = ViewSelector(ViewConfig(min_translation_m=0.2, wait_for_pipeline=False))
+    patient.published(0, at())
+    assert patient.ready(pipeline_waits=True)
 
 
 def test_mount_transform_follows_conventions():

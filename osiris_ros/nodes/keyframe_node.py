@@ -12,6 +12,9 @@ Publishes (every message carries the original left image stamp)
                                      base_link from the motion since the previous frame)
   osiris/keyframe/{left,right}/image_rect, osiris/keyframe/{left,right}/camera_info
   osiris/keyframe/pose               geometry_msgs/PoseStamped of the left optical frame in odom
+  (keyframe bundles: the VO's keyframes and, between them, views for the mapping every
+  ``views.min_translation_m`` / ``views.min_rotation_deg``; live, a view waits until the pipeline
+  finished the last bundle, heard on topics.pipeline_done: odometry/keyframes.py ViewSelector)
 Parameters: :class:`KeyframeNodeConfig` and the stage's ``VOConfig`` (features.*, stereo.*,
 tracking.*, keyframes.*, mount.*); config/osiris.yaml lists them with their meaning.
 Left/right images are paired by stamp within `sync_tolerance_ms`. Until both CameraInfo
@@ -29,6 +32,7 @@ from typing import Any
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
+from std_msgs.msg import Header
 
 from msg_adapters.camera_info import camera_info_to_model
 from msg_adapters.compressed import compressed_to_numpy
@@ -42,7 +46,7 @@ from osiris_ros.nodes.qos import reliable_qos, sensor_qos
 from osiris_ros.nodes.topics import topic
 from osiris_ros.odometry.external import ExternalOdometry, PoseBuffer
 from osiris_ros.odometry.features import to_gray
-from osiris_ros.odometry.keyframes import body_twist
+from osiris_ros.odometry.keyframes import ViewConfig, ViewSelector, body_twist
 from osiris_ros.odometry.stereo import StereoCamera
 from osiris_ros.odometry.vo import StereoVO, VOConfig, VOResult
 from osiris_ros.settings import setting
@@ -68,6 +72,8 @@ class KeyframeTopics:
     keyframe_left_camera_info: str = topic("keyframe_left_camera_info", "output: left keyframe CameraInfo")
     keyframe_right_camera_info: str = topic("keyframe_right_camera_info", "output: right keyframe CameraInfo")
     keyframe_pose: str = topic("keyframe_pose", "output: keyframe pose (left optical frame in odom)")
+    pipeline_done: str = topic("scene_graph_updated", "stamp of each keyframe bundle the whole pipeline "
+                               "finished (views wait for it when live)")
 
 
 @dataclass(frozen=True)
@@ -88,6 +94,7 @@ class KeyframeNodeConfig:
         150.0, "ms; a frame the VO reaches this much later than it could (a busy CPU) is tracked by "
         "optical flow alone when it makes no keyframe, so the VO catches up instead of dropping "
         "frames (0 = never; never with reliable_sensors, a replay that drops nothing)", lo=0)
+    views: ViewConfig = field(default_factory=ViewConfig)
     topics: KeyframeTopics = field(default_factory=KeyframeTopics)
 
 
@@ -122,6 +129,8 @@ class KeyframeNode(OsirisNode):
         self.catch_up_s = 0.0 if cfg.reliable_sensors else cfg.catch_up_lag_ms / 1e3
         self.lag = LagMeter()
         self.caught_up = 0  # frames tracked by flow alone because the VO was behind
+        self.views = ViewSelector(cfg.views)
+        self.views_live = not cfg.reliable_sensors  # lock-step: the player waits for every bundle
 
         t = cfg.topics
         sqos, out = sensor_qos(cfg.reliable_sensors), reliable_qos()
@@ -157,6 +166,10 @@ class KeyframeNode(OsirisNode):
             for name in (t.keyframe_left_camera_info, t.keyframe_right_camera_info)
         ]
         self.pub_pose = self.create_publisher(PoseStamped, t.keyframe_pose, out)
+        if cfg.views.min_translation_m > 0:
+            self._pipeline_done = self.resolve_topic_name(t.pipeline_done)
+            self.create_subscription(Header, t.pipeline_done,
+                                     lambda msg: self.views.finished(stamp_to_ns(msg.stamp)), out)
 
     # -- callbacks ----------------------------------------------------------------------------
     def _info_cb(self, side: int):
@@ -313,10 +326,16 @@ class KeyframeNode(OsirisNode):
             lin.x, lin.y, lin.z = (float(x) for x in v)
             ang.x, ang.y, ang.z = (float(x) for x in w)
         self._last_pose = (r.stamp_ns, r.pose_base)
-        if r.is_keyframe:
+        if r.is_keyframe or (r.status in ("ok", "recovered") and self.views.due(r.pose_cam)
+                             and self.views.ready(self.views_live and self._pipeline_listens())):
             self._publish_keyframe(r, left, right, imgs, stamp)
+            self.views.published(r.stamp_ns, r.pose_cam)
         # odometry last: it is the lock-step acknowledgement, so the keyframe (if any) is out first
         self.pub_odom.publish(odom)
+
+    def _pipeline_listens(self) -> bool:
+        """Whether something publishes topics.pipeline_done (the pipeline's end, scene_graph_node)."""
+        return self.count_publishers(self._pipeline_done) > 0
 
     def _publish_keyframe(self, r: VOResult, left: Any, right: Any, imgs: list, stamp: Any) -> None:
         if self.compressed:  # both decoded before any part of the keyframe goes out
