@@ -1,9 +1,11 @@
 #!/usr/bin/env python3
 """Accuracy of the mapping stage (layers 1-2) on a simulated farm run, offline (no DDS).
 
-Replays the run's keyframes (ground-truth poses selected with keyframe_node's thresholds) with
-exact or SGBM depth and the simulator's semantics through the mapping stage object
-(``osiris_ros.mapping.mapper.Mapper``, what mapping_node runs), then scores:
+Replays the run's keyframes and views (ground-truth poses selected with keyframe_node's thresholds:
+``views.*`` between the keyframes, as keyframe_node publishes them for the mapping) with exact or
+SGBM depth and the simulator's semantics through the mapping stage object
+(``osiris_ros.mapping.mapper.Mapper``, what mapping_node runs), then scores against what the
+keyframes alone saw (the visible surface and the observed plants, as ``scripts/run_demo.py``):
 
 * the whole run's mesh against the farm model: vertex distance to the true surfaces (median, in
   voxels too), label accuracy against the class of the nearest true face, produce-label precision
@@ -45,6 +47,7 @@ from osiris_ros.mapping.mapper import Mapper, MapperConfig  # noqa: E402
 from osiris_ros.mapping.tsdf import TsdfConfig  # noqa: E402
 from osiris_ros.objects import messages  # noqa: E402
 from osiris_ros.objects.clustering import ClusteringConfig, ObjectSegmenter  # noqa: E402
+from osiris_ros.odometry.keyframes import ViewConfig  # noqa: E402
 from osiris_ros.perception.sim_truth import SimulatorTruth  # noqa: E402
 from osiris_ros.semantics import CLASSES  # noqa: E402
 
@@ -60,6 +63,10 @@ def parse_args() -> argparse.Namespace:
                    help="class images (only the simulator's truth for now)")
     p.add_argument("--keyframe-distance", type=float, default=0.4, help="m (keyframe_node's threshold)")
     p.add_argument("--keyframe-rotation", type=float, default=12.0, help="deg (keyframe_node's threshold)")
+    p.add_argument("--view-distance", type=float, default=ViewConfig.min_translation_m,
+                   help="m between the views the mapping also integrates (keyframe_node's views.*; "
+                        "0 = keyframes only)")
+    p.add_argument("--view-rotation", type=float, default=ViewConfig.min_rotation_deg, help="deg (views.*)")
     p.add_argument("--limit", type=int, help="first N keyframes only")
     p.add_argument("--voxel-size", type=float, default=TsdfConfig.voxel_size)
     p.add_argument("--no-paths", action="store_true", help="skip layer 2 (ESDF, GVD, path graph)")
@@ -101,9 +108,19 @@ def main() -> int:
     n = 0
     t0 = time.monotonic()
     last_stamp = 0
-    for kf in keyframes(run, truth, args.depth, args.keyframe_distance, args.keyframe_rotation, args.limit):
-        update = mapper.process(kf.depth, kf.labels, farm.camera.K, kf.T_odom_cam, kf.stamp_ns)
+    last_keyframe, visible_stamps = None, []
+    seen_at = (args.keyframe_distance, args.keyframe_rotation, args.limit)
+    for kf in keyframes(run, truth, "ground_truth", *seen_at):
         visible.add(kf, farm.camera)
+        visible_stamps.append(kf.stamp_ns)
+        last_keyframe = kf.stamp_ns
+    views = args.view_distance > 0 and args.view_distance < args.keyframe_distance
+    spacing = (args.view_distance, args.view_rotation) if views else (args.keyframe_distance,
+                                                                       args.keyframe_rotation)
+    for kf in keyframes(run, truth, args.depth, *spacing):
+        if args.limit and kf.stamp_ns > last_keyframe:  # (the first N keyframes' stretch of the run)
+            break
+        update = mapper.process(kf.depth, kf.labels, farm.camera.K, kf.T_odom_cam, kf.stamp_ns)
         for k, v in update.timings_ms.items():
             times.setdefault(k, []).append(v)
         places.extend(update.places.nodes)
@@ -119,7 +136,8 @@ def main() -> int:
         n += 1
     mesh = mapper.full_mesh()
     summary = {
-        "run": str(run), "depth": args.depth, "semantics": args.semantics, "keyframes": n,
+        "run": str(run), "depth": args.depth, "semantics": args.semantics,
+        "keyframes": len(visible_stamps), "depth_views": n,
         "voxel_size": config.tsdf.voxel_size, "seconds": round(time.monotonic() - t0, 1),
         "mesh": mesh_accuracy(farm, truth_doc, mesh.vertices, mesh.labels, visible.points(),
                               config.tsdf.voxel_size),
@@ -145,7 +163,8 @@ def main() -> int:
     if args.mesh_out:
         summary["mesh_ply"] = str(mapper.save_mesh(args.mesh_out))
     m = summary["mesh"]
-    print(f"{n} keyframes, {m['vertices']} mesh vertices: median distance {m['distance_m']['median']} m "
+    print(f"{len(visible_stamps)} keyframes ({n} depth views), {m['vertices']} mesh vertices: "
+          f"median distance {m['distance_m']['median']} m "
           f"({m['distance_voxels_median']} voxels), labels {m['label_accuracy']}, produce precision "
           f"{m['produce_precision']} recall {m['produce_recall']}, visible plants covered "
           f"{m.get('visible_plants_covered')} of {m.get('visible_plants')}")
