@@ -109,8 +109,8 @@ def start_with_odometry_topic(small_farm, spawn_node, harness, source: str):  # 
     with BagSource(small_farm.bag) as bag:
         gt_stamps, gt_poses = ground_truth(bag, "/ground_truth/odom")
     gt = dict(zip(gt_stamps.tolist(), gt_poses, strict=True))
-    params = ros_params(reliable_sensors="true", odometry_source=source,
-                        **{"topics.external_odometry": "/test/odom"})
+    params = ros_params(reliable_sensors="true", odometry_source=source,  # keyframes only (no views)
+                        **{"topics.external_odometry": "/test/odom", "views.min_translation_m": "0.0"})
     proc = spawn_node("osiris_ros.nodes.keyframe_node", params)
     pub_odom = harness.node.create_publisher(Odometry, "/test/odom", reliable_qos())
     assert harness.wait_connected(), proc.log()

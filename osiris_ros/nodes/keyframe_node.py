@@ -48,7 +48,7 @@ from osiris_ros.odometry.external import ExternalOdometry, PoseBuffer
 from osiris_ros.odometry.features import to_gray
 from osiris_ros.odometry.keyframes import ViewConfig, ViewSelector, body_twist
 from osiris_ros.odometry.stereo import StereoCamera
-from osiris_ros.odometry.vo import StereoVO, VOConfig, VOResult
+from osiris_ros.odometry.vo import MEASURED, StereoVO, VOConfig, VOResult
 from osiris_ros.settings import setting
 from osiris_ros.sync import NS_PER_S, StampJoiner
 
@@ -56,6 +56,8 @@ from osiris_ros.sync import NS_PER_S, StampJoiner
 #: live, and with RELIABLE sensors (lock-step replay, where only the bag's last frame has none after it
 #: and a loaded machine must not change the result)
 IMU_WAIT_S, IMU_WAIT_RELIABLE_S = 0.3, 5.0
+#: poses a view may be taken at: measured by the VO (not dead reckoning) or by the odometry topic
+VIEW_STATUSES = (*MEASURED, "external")
 
 
 @dataclass(frozen=True)
@@ -326,7 +328,7 @@ class KeyframeNode(OsirisNode):
             lin.x, lin.y, lin.z = (float(x) for x in v)
             ang.x, ang.y, ang.z = (float(x) for x in w)
         self._last_pose = (r.stamp_ns, r.pose_base)
-        if r.is_keyframe or (r.status in ("ok", "recovered") and self.views.due(r.pose_cam)
+        if r.is_keyframe or (r.status in VIEW_STATUSES and self.views.due(r.pose_cam)
                              and self.views.ready(self.views_live and self._pipeline_listens())):
             self._publish_keyframe(r, left, right, imgs, stamp)
             self.views.published(r.stamp_ns, r.pose_cam)
