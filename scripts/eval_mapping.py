@@ -108,17 +108,16 @@ def main() -> int:
     n = 0
     t0 = time.monotonic()
     last_stamp = 0
-    last_keyframe, visible_stamps = None, []
+    visible_stamps = []  # the keyframes: what the camera saw is scored at them
     seen_at = (args.keyframe_distance, args.keyframe_rotation, args.limit)
     for kf in keyframes(run, truth, "ground_truth", *seen_at):
         visible.add(kf, farm.camera)
         visible_stamps.append(kf.stamp_ns)
-        last_keyframe = kf.stamp_ns
-    views = args.view_distance > 0 and args.view_distance < args.keyframe_distance
+    views = 0 < args.view_distance < args.keyframe_distance
     spacing = (args.view_distance, args.view_rotation) if views else (args.keyframe_distance,
                                                                        args.keyframe_rotation)
     for kf in keyframes(run, truth, args.depth, *spacing):
-        if args.limit and kf.stamp_ns > last_keyframe:  # (the first N keyframes' stretch of the run)
+        if args.limit and kf.stamp_ns > visible_stamps[-1]:  # (the first N keyframes' stretch of the run)
             break
         update = mapper.process(kf.depth, kf.labels, farm.camera.K, kf.T_odom_cam, kf.stamp_ns)
         for k, v in update.timings_ms.items():

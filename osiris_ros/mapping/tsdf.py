@@ -183,6 +183,7 @@ def grow_by_one_voxel(mask: np.ndarray) -> np.ndarray:
         out[lo] |= step[hi]
     return out
 
+
 _VIEW_SPACING = 0.25
 """Largest spacing, in voxels, of the pixels :func:`_view_pixels` takes on a surface: a quarter, so that
 a surface stereo left holes in still puts a point in every voxel it crosses."""

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.cluster.hierarchy import DisjointSet
 from scipy.spatial import cKDTree
 
 from .coral import CoralConfig, build_problem, knn_graph, round_outliers, solve
@@ -566,25 +567,19 @@ def _join_bends(points: np.ndarray, lines: list[PlantingLine], chains: list[list
             cands.append((lr, int(a[k]), int(ea[k]), int(b[k]), int(eb[k])))
     if not cands:
         return False
-    parent = list(range(len(lines)))
-
-    def root(x: int) -> int:
-        while parent[x] != x:
-            x = parent[x]
-        return x
-
+    joins = DisjointSet(range(len(lines)))
     used: set[tuple[int, int]] = set()
     joined = False
     for _lr, i, ei, j, ej in sorted(cands):
-        if (i, ei) in used or (j, ej) in used or root(i) == root(j):
+        if (i, ei) in used or (j, ej) in used or joins.connected(i, j):
             continue
         used.update({(i, ei), (j, ej)})
-        parent[root(j)] = root(i)
+        joins.merge(i, j)
         joined = True
     if joined:
         groups: dict[int, list[int]] = {}
         for k in range(len(lines)):
-            groups.setdefault(root(k), []).extend(chains[k])
+            groups.setdefault(joins[k], []).extend(chains[k])
         chains[:] = list(groups.values())
     return joined
 
