@@ -13,8 +13,9 @@ keyframes alone saw (the visible surface and the observed plants, as ``scripts/r
   (per visible plant: covered when half of its seen surface has a produce vertex within 1.5 voxels);
 * with ``--scene`` (default on), the layers above as the pipeline builds them from the mapper's
   vertex updates: plant clustering (``objects/clustering.py``) and the scene-graph updater with
-  planting lines and rows, with the paper's metrics over the observed part of the farm, as
-  ``scripts/run_demo.py`` reports them;
+  planting lines and rows, with the paper's metrics as ``scripts/run_demo.py`` reports them (found
+  and recall of the observed part, correct and precision against the whole farm:
+  ``eval/observed.py`` headline_metrics; ``scene_observed`` all of the observed part);
 * the path graph (layer 2, unless ``--no-paths``): nodes with clearance >= the minimum, inside the
   traversable lanes, edges crossing a planting line, coverage of each driven lane by one connected
   chain (``osiris_ros/eval/paths.py``).
@@ -39,7 +40,7 @@ import numpy as np  # noqa: E402
 
 from osiris_ros.eval import metrics  # noqa: E402
 from osiris_ros.eval.mapping import DEPTH_SOURCES, VisiblePlants, keyframes, mesh_accuracy  # noqa: E402
-from osiris_ros.eval.observed import observed_truth  # noqa: E402
+from osiris_ros.eval.observed import headline_metrics, observed_truth  # noqa: E402
 from osiris_ros.eval.paths import path_metrics  # noqa: E402
 from osiris_ros.graph import json_io  # noqa: E402
 from osiris_ros.graph.updater import SceneGraphUpdater  # noqa: E402
@@ -157,6 +158,8 @@ def main() -> int:
                                   updater.config.farm.min_line_plants)
         scores = metrics.evaluate(graph_doc, observed, RADIUS_M)
         summary["scene_observed"] = {k: scores[k] for k in ("objects", "lines", "rows")}
+        scores = headline_metrics(scores, metrics.evaluate(graph_doc, truth_doc, RADIUS_M))
+        summary["scene"] = {k: scores[k] for k in ("objects", "lines", "rows")}
         summary["observed_plants"] = len(observed["plants"])
         summary["scene_errors"] = {"count": len(scene_errors), "first": scene_errors[:1]}
     if args.mesh_out:
@@ -167,8 +170,8 @@ def main() -> int:
           f"({m['distance_voxels_median']} voxels), labels {m['label_accuracy']}, produce precision "
           f"{m['produce_precision']} recall {m['produce_recall']}, visible plants covered "
           f"{m.get('visible_plants_covered')} of {m.get('visible_plants')}")
-    if "scene_observed" in summary:
-        o = summary["scene_observed"]
+    if "scene" in summary:  # found and recall of the observed part, correct and precision of the farm
+        o = summary["scene"]
         print(f"plants found {o['objects']['found']:.1f} % correct {o['objects']['correct']:.1f} % "
               f"({o['objects']['n_est']} estimated, {o['objects']['n_gt']} observed); lines {o['lines']}; "
               f"rows {o['rows']}")

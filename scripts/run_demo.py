@@ -36,7 +36,7 @@ from msg_adapters.stamps import stamp_to_ns  # noqa: E402
 from osiris_ros import pipeline, settings  # noqa: E402
 from osiris_ros.eval import metrics  # noqa: E402
 from osiris_ros.eval.mapping import VisiblePlants, keyframes  # noqa: E402
-from osiris_ros.eval.observed import observed_truth  # noqa: E402
+from osiris_ros.eval.observed import headline_metrics, observed_truth  # noqa: E402
 from osiris_ros.eval.trajectory import trajectory_errors  # noqa: E402
 from osiris_ros.graph.scene_graph import Layer  # noqa: E402
 from osiris_ros.graph.updater import UpdaterConfig  # noqa: E402
@@ -206,7 +206,8 @@ def evaluation_text(summary: dict) -> str:
     """The evaluation as a few lines a person reads."""
     lines = [f"evaluation ({summary['depth_backend']} depth, {summary['semantics_backend']} semantics, "
              f"{summary['mode']}):"]
-    for key, what in (("metrics_observed", "observed part"), ("metrics_whole_farm", "whole farm")):
+    for key, what in (("metrics", "scored"), ("metrics_observed", "observed part"),
+                      ("metrics_whole_farm", "whole farm")):
         m = summary[key]
         o, ln, r, s = m["objects"], m["lines"], m["rows"], m["sections"]
         lines.append(
@@ -214,6 +215,8 @@ def evaluation_text(summary: dict) -> str:
             f"({o['n_est']} est, {o['n_gt']} true); lines P {ln['precision']:.2f} R {ln['recall']:.2f}; "
             f"rows P {r['precision']:.2f} R {r['recall']:.2f}; "
             f"sections {'exact' if s['exact'] else 'NOT exact'}")
+    lines.append("  (scored: found and recall of the observed part, correct and precision against the whole "
+                 "farm; eval/observed.py headline_metrics)")
     odo = summary["odometry"]
     lines.append(f"  odometry      {summary['odometry_frames']} of {summary['frames']} frames; ATE "
                  f"{odo['ate_rmse_m']:.3f} m aligned ({odo['ate_pct_distance']:.2f} % of the distance), "
@@ -239,12 +242,14 @@ def evaluate(graph_path: Path, data: Path, results_bag: Path, params_files: list
     with BagSource(data / "bag") as bag:
         gt_stamps, gt_poses = ground_truth_trajectory(bag, "/ground_truth/odom")
     stamps = np.array([s for s, _ in odometry], np.int64)
+    scores = {"metrics_observed": metrics.evaluate(graph_doc, observed, RADIUS_M),
+              "metrics_whole_farm": metrics.evaluate(graph_doc, truth, RADIUS_M)}
     return {
         "layers": counts,
         "observed_plants": len(observed["plants"]),
         "farm_plants": len(truth["plants"]),
-        "metrics_observed": metrics.evaluate(graph_doc, observed, RADIUS_M),
-        "metrics_whole_farm": metrics.evaluate(graph_doc, truth, RADIUS_M),
+        "metrics": headline_metrics(scores["metrics_observed"], scores["metrics_whole_farm"]),
+        **scores,
         "odometry": trajectory_errors(stamps, [T for _, T in odometry], gt_stamps, gt_poses),
     }
 

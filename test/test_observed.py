@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from osiris_ros.eval.observed import FinalVertices, observed_truth
+from osiris_ros.eval.ground_truth import from_dict
+from osiris_ros.eval.metrics import EstimatedStructure, structure_metrics
+from osiris_ros.eval.observed import FinalVertices, headline_metrics, observed_truth
 
 
 def _truth() -> dict:
@@ -42,6 +45,24 @@ def test_a_plant_of_an_unobserved_line_is_on_no_line() -> None:
     lines = metrics_lines(observed)
     assert lines == {0: {0, 1, 2, 3, 4}}
     assert [p["line"] for p in observed["plants"]] == [0, 0, 0, 0, 0, None]
+
+
+def test_headline_counts_a_real_plant_outside_the_observed_part_as_correct() -> None:
+    # plants 0..4 observed; the graph has them on one line, plus plant 6 (real, glimpsed) and a
+    # phantom at y = 5: correct counts 6 of 7 (the paper's: estimates that are real plants), found
+    # counts 5 of the 5 observed; the line's precision is against the farm's line, its recall the
+    # observed line's
+    truth = _truth()
+    observed = observed_truth(truth, np.concatenate([np.tile([i, 0.0, 0.5], (50, 1)) for i in range(5)]),
+                              min_vertices=40, min_line_plants=4)
+    pos = np.array([[x, y, 0.5] for x, y in ((0, 0), (1, 0), (2, 0), (3, 0), (4, 0), (6, 0), (3, 5))])
+    est = EstimatedStructure(np.arange(7), pos, None, {0: {0, 1, 2, 3, 4}}, {}, {})
+    seen = structure_metrics(est, from_dict(observed))
+    m = headline_metrics(seen, structure_metrics(est, from_dict(truth)))
+    assert m["objects"]["found"] == 100.0
+    assert m["objects"]["correct"] == pytest.approx(100 * 6 / 7)
+    assert (m["lines"]["precision"], m["lines"]["recall"]) == (1.0, 1.0)
+    assert seen["objects"]["correct"] == pytest.approx(100 * 5 / 7)
 
 
 def metrics_lines(doc: dict) -> dict:

@@ -75,3 +75,18 @@ def observed_truth(truth: dict, produce_points: np.ndarray, min_vertices: int, m
         if line_ids & set(s["lines"])
     ]
     return {**truth, "plants": plants, "lines": lines, "rows": rows, "sections": sections}
+
+
+def headline_metrics(observed: dict, whole_farm: dict) -> dict:
+    """A run's figures, each against the truth it can be asked of (both :func:`metrics.evaluate`
+    results of one graph): what it *found* -- plants found, lines and rows recall, sections -- of the
+    observed part, since no run finds what the camera did not see; what it got *right* -- plants
+    correct, lines and rows precision -- against the whole farm, since an estimate of a real plant is
+    right whether or not the observed part holds it (the paper's % correct: estimates that are real
+    objects). The observed part is computed at the keyframes' spacing and the mapping also integrates
+    the views between keyframes, which see plants that part leaves out."""
+    out = {"objects": {**observed["objects"], "correct": whole_farm["objects"]["correct"]}}
+    for key in ("lines", "rows"):
+        out[key] = {**observed[key], "precision": whole_farm[key]["precision"]}
+    out["sections"] = observed["sections"]
+    return out
