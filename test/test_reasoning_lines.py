@@ -276,6 +276,42 @@ def test_label_cost_paid_in_an_empty_slot_of_the_block():
     assert _slot_beta(dense, hyp, ext, lines[:1], scale, cfg).tolist() == [1.0] * 4
 
 
+def test_gap_cuts_keep_a_sparse_line_whole_within_the_line_gap():
+    """Steps over ``gap`` split a line, but not into pieces too short to keep when the step is one the
+    chaining bridges anyway (at most ``line_gap``): the demo's far line seen through the near one's
+    gaps (6 plants, steps up to 4.7 m against a 3.4 m gap) stays one piece; a step over ``line_gap``
+    still splits, and so does a long gap between two pieces long enough on their own."""
+    from osiris_ros.reasoning.lines import _gap_cuts
+
+    far = np.array([4.25, 8.97, 9.5, 11.74, 15.8, 17.28])
+    assert _gap_cuts(far, 3.35, 5.0, 4).tolist() == []
+    assert _gap_cuts(np.r_[far[:4], far[4:] + 2.0], 3.35, 5.0, 4).tolist() == [4]  # a 6.1 m step
+    two = np.r_[np.arange(5.0), 9.0 + np.arange(5.0)]  # 5 plants, a 5 m step, 5 plants
+    assert _gap_cuts(two, 3.0, 5.0, 4).tolist() == [5]
+
+
+def test_sparse_far_line_stands_out_of_empty_ground_not_out_of_clutter():
+    """Three lines 3 m apart, 20 plants 0.9 m apart each, and 6 plants 3 m beyond the last one, ~3 m
+    apart (a far line seen through the gaps of the near one): that line is kept though its plants are
+    farther apart than ``sparse_spacings`` in-row spacings, since nothing lies beside it.  The same 6
+    plants amid clutter as dense beside them as in their band are a chance alignment."""
+    rng = np.random.default_rng(1)
+    t = np.arange(20) * 0.9
+    block = np.vstack([np.column_stack([t, np.full(20, y)]) for y in (0.0, 3.0, 6.0)])
+    block += rng.normal(0.0, 0.08, block.shape)
+    far = np.column_stack([[2.0, 4.9, 7.9, 10.8, 13.9, 17.0], [-3.05, -2.95, -3.1, -3.0, -2.95, -3.0]])
+
+    def far_line(st) -> list[int]:
+        return [len(ln.plants) for ln in st.lines if abs(ln.midpoint[1] + 3.0) < 0.3]
+
+    st = reason(np.vstack([block, far]), None, None, SceneConfig())
+    assert far_line(st) == [6] and len(st.lines) == 4
+    clutter = np.column_stack([rng.uniform(0, 18, 40), rng.uniform(-4.5, -1.5, 40)])
+    clutter = clutter[np.abs(clutter[:, 1] + 3.0) > 0.5]
+    st = reason(np.vstack([block, far, clutter]), None, None, SceneConfig())
+    assert far_line(st) == [] and len(st.lines) == 3
+
+
 def test_two_lines_meeting_at_a_bend_are_joined_when_one_curve_holds_both():
     """A 40 m line bending 1 m (a parabola), its plants 1.3 m apart with 5 cm scatter, cut at a 3 m gap
     into two lines whose axes are more than 5 deg apart: one local quadratic holds both (likelihood ratio

@@ -17,6 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.cluster.hierarchy import DisjointSet
 from scipy.spatial import cKDTree
+from scipy.stats import poisson
 
 from .coral import CoralConfig, build_problem, knn_graph, round_outliers, solve
 from .geometry import (
@@ -679,6 +680,8 @@ def _crossing_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitC
     length = np.array([ln.length for ln in lines])
     ang = angle_between(arr[:, None, :], arr[None, :, :])
     sparse = (step > cfg.sparse_spacings * scale.spacing) & (sizes < 6 * cfg.min_line_plants)
+    for k in np.flatnonzero(sparse):
+        sparse[k] = not _stands_out(points, lines[k], scale, cfg)
     # [k, j]: line j is as dense as line k (only such a line outranks k)
     denser = step[None, :] <= 1.25 * step[:, None]
     # across the block: the lines around k (with more plants, as dense) run in another direction
@@ -702,6 +705,31 @@ def _crossing_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitC
     for rank, k in enumerate(order):
         bad[k] = sparse[k] or across[k] or bool(np.any(crosses[k, order[:rank]] & ~bad[order[:rank]]))
     return {int(k) for k in np.flatnonzero(bad)}
+
+
+STANDS_OUT_P = 1e-4
+"""Chance of so many points in a sparse line's band, at the density of the points beside it, below
+which the line is not a chance alignment (:func:`_stands_out`)."""
+
+
+def _stands_out(points: np.ndarray, ln: PlantingLine, scale: LineScale, cfg: LineFitConfig) -> bool:
+    """Whether a sparse line's plants are far denser along it than the points beside it: a scan
+    statistic (Kulldorff 1997) with a Poisson background.  Beside the line (from the tolerance out to
+    half the spacing between lines, along its extent) lie ``m`` points over ``(w - tol) / tol`` times
+    the band's area; its ``n`` plants are a chance alignment when Poisson((m + 1) tol / (w - tol))
+    reaches ``n`` with probability above :data:`STANDS_OUT_P`.  A far line seen only through the
+    gaps of a near one holds a few plants metres apart with nothing around them; clutter aligned by
+    chance, or plants of several lines, have as many points around as in the band."""
+    tol = scale.tolerance
+    w = 0.5 * (scale.line_spacing if scale.line_spacing > 0 else cfg.row_spacing_min)
+    if w <= 2.0 * tol:
+        return False
+    t = points @ ln.direction
+    lo, hi = sorted((float(ln.start @ ln.direction), float(ln.end @ ln.direction)))
+    r = np.abs(points @ ln.line[:2] - ln.line[2])
+    beside = int(np.count_nonzero((t >= lo) & (t <= hi) & (r > tol) & (r <= w)))
+    expected = (beside + 1) * tol / (w - tol)
+    return float(poisson.sf(len(ln.plants) - 1, expected)) < STANDS_OUT_P
 
 
 def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
@@ -1448,11 +1476,28 @@ def segments_from_labels(points: np.ndarray, labels: np.ndarray, n_labels: int, 
     gap = cfg.gap_spacings * scale.spacing
     out = []
     for line, idx, t in fitted:
-        cuts = np.flatnonzero(np.diff(t) > gap) + 1
+        cuts = _gap_cuts(t, gap, cfg.line_gap, cfg.min_line_plants)
         for piece in np.split(idx, cuts):
             if len(piece) >= cfg.min_line_plants:
                 out.append((tls_fit(points[piece])[0] if len(cuts) else line, piece))
     return out
+
+
+def _gap_cuts(t: np.ndarray, gap: float, line_gap: float, min_plants: int) -> np.ndarray:
+    """Where to split plants at sorted positions ``t`` along one line: at steps longer than ``gap``,
+    but not where a piece of fewer than ``min_plants`` would result and the step is at most
+    ``line_gap`` (a gap the chaining bridges without neighbours to compare with): a sparse line,
+    seen a few plants at a time, stays one piece instead of pieces too short to keep."""
+    cuts = list(np.flatnonzero(np.diff(t) > gap) + 1)
+    while True:
+        bounds = [0, *cuts, len(t)]
+        short = [k for k in range(len(bounds) - 1) if bounds[k + 1] - bounds[k] < min_plants]
+        # the short pieces' cuts that may go, narrowest step first
+        free = sorted({c for k in short for c in (bounds[k], bounds[k + 1]) if c in cuts
+                       and t[c] - t[c - 1] <= line_gap}, key=lambda c: t[c] - t[c - 1])
+        if not free:
+            return np.array(cuts, dtype=np.int64)
+        cuts.remove(free[0])
 
 
 def _label_lines(points: np.ndarray, labels: np.ndarray, n_labels: int) -> np.ndarray:
