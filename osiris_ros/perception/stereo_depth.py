@@ -18,9 +18,14 @@ on any camera:
 2. **Depth discontinuities.** A matching window that straddles a silhouette gives its pixels the
    depth of the other surface (plant pixels thrown onto the background). Pixels where neighbouring
    disparities differ by more than ``discontinuity_jump`` relative (= a relative depth jump), but at
-   least ``disparity_noise_px`` (the sub-pixel matching noise), or border an unknown pixel are
-   silhouette pixels; everything within half the matching window of one is invalidated
-   (``discontinuity_radius_px``, default ``block_size // 2``).
+   least ``disparity_noise_px`` (the sub-pixel matching noise), or that are the nearer side of a hole
+   (the pixels beyond its run of unknown pixels, along the row or the column, are farther by more than
+   that jump; or the run reaches the image border) are silhouette pixels; everything within half the
+   matching window of one is invalidated (``discontinuity_radius_px``, default ``block_size // 2``).
+   The far side of an occlusion hole is kept: a far plant seen through a gap of the near line borders
+   the holes the near bushes leave in the other view, and invalidating every pixel beside an unknown
+   one removed three quarters of its pixels (the demo's far line: 8 of its 19 plants without any
+   surface in the map).
 3. **Speckles.** Connected regions of similar depth (neighbours within ``speckle_rel_range``
    relative, at least ``disparity_noise_px``) smaller than ``speckle_max_area`` of the image are
    removed (``cv2.filterSpeckles`` on a warped disparity whose unit step is that range). The default,
@@ -174,7 +179,7 @@ class StereoDepth:
             disp = self._raw(gray_l, gray_r)
             lr_error = _lr_error(disp, mirrored.result()[:, ::-1])
             texture = later.result()
-        disp[~(lr_error <= c.lr_tolerance_px)] = np.nan
+        disp[~(lr_error < c.lr_tolerance_px)] = np.nan  # (strict: confidence > 0 where known)
         edge_distance = _discontinuity_distance(_warp(disp, c.discontinuity_jump, c.disparity_noise_px))
         disp[edge_distance <= c.radius_px] = np.nan
         warped = _warp(disp, c.speckle_rel_range, c.disparity_noise_px)
@@ -249,14 +254,49 @@ def _warp(disp: np.ndarray, rel: float, min_px: float) -> np.ndarray:
 
 
 def _discontinuity_distance(warped: np.ndarray) -> np.ndarray:
-    """Distance [px] to the nearest silhouette pixel: a 3x3 neighbourhood whose warped disparities
-    (:func:`_warp`) span more than one step, or that holds an unknown pixel."""
+    """Distance [px] to the nearest silhouette pixel: a known pixel whose 3x3 neighbourhood's known
+    warped disparities (:func:`_warp`) span more than one step, or that is the nearer side of a hole
+    (:func:`_hole_borders`)."""
     kernel = np.ones((3, 3), np.uint8)
     unknown = np.isnan(warped)  # (warped disparities are finite or NaN: one mask, not nan_to_num's four)
-    hi = cv2.dilate(np.where(unknown, np.float32(1e6), warped), kernel)  # NaN: huge span
-    lo = cv2.erode(np.where(unknown, np.float32(-1e6), warped), kernel)
-    smooth = (hi - lo <= 1.0).astype(np.uint8)
-    return cv2.distanceTransform(smooth, cv2.DIST_L2, 3)
+    hi = cv2.dilate(np.where(unknown, np.float32(-1e6), warped), kernel)  # NaN: no span
+    lo = cv2.erode(np.where(unknown, np.float32(1e6), warped), kernel)
+    silhouette = (~unknown & (hi - lo > 1.0)) | _hole_borders(warped)
+    return cv2.distanceTransform((~silhouette).astype(np.uint8), cv2.DIST_L2, 3)
+
+
+def _hole_borders(warped: np.ndarray) -> np.ndarray:
+    """Known pixels beside a run of unknown ones (along a row or a column) that are more than one
+    warped step nearer than the first known pixel beyond the run, or whose run reaches the image
+    border.  A hole next to a silhouette is the background the foreground hides from the other view
+    (occlusion): the foreground's border pixels may carry its disparity onto the background
+    (fattening) and go, while the background's border pixels, a far plant seen through a gap of the
+    near line, are measured as well as the rest of it.  A hole inside one surface (a failed match)
+    marks nothing."""
+    return _row_hole_borders(warped) | _row_hole_borders(np.ascontiguousarray(warped.T)).T
+
+
+def _row_hole_borders(a: np.ndarray) -> np.ndarray:
+    """:func:`_hole_borders` along the rows of ``a`` alone, from the known pixels in row-major order:
+    two consecutive ones more than a pixel apart bound a hole (the same row) or are each the end of
+    a run reaching the border (two rows)."""
+    h, n = a.shape
+    v = a.ravel()
+    k = np.flatnonzero(np.isfinite(v))
+    out = np.zeros(h * n, bool)
+    if not k.size:
+        return out.reshape(h, n)
+    col = k % n
+    cur, nxt = k[:-1], k[1:]
+    same_row = (nxt - col[1:]) == (cur - col[:-1])
+    hole = nxt - cur > 1
+    with np.errstate(invalid="ignore"):
+        step = v[cur] - v[nxt]  # > 0: the left pixel is nearer
+    out[cur[hole & (col[:-1] < n - 1) & (~same_row | (step > 1.0))]] = True
+    out[nxt[hole & (col[1:] > 0) & (~same_row | (-step > 1.0))]] = True
+    out[k[0]] |= col[0] > 0  # the first and last known pixels face runs that reach the border
+    out[k[-1]] |= col[-1] < n - 1
+    return out.reshape(h, n)
 
 
 def _speckles(warped: np.ndarray, max_area: int) -> np.ndarray:
