@@ -134,6 +134,28 @@ def test_demo_plant_maps_far_line_seen_in_part(name):
         assert len(far.plants) == 5
 
 
+def test_warm_start_keeps_a_sparse_far_line_when_one_plant_goes():
+    """The demo's last two plant maps of a product run (test/data/demo_plant_maps): the farthest line
+    (y ~ 7.3, 8 plants scattered by the far range's depth error) is found on the first; on the next
+    one plant of it is merged away and the rest move a little.  Warm-started, it stays a line (the
+    label cost it pays to stay is KEEP_BETA of a new line's); at the full cost it was dropped, and
+    came back a keyframe later: lines that come and go between keyframes."""
+    from osiris_ros.reasoning import lines as lines_mod
+
+    def plants(name: str) -> tuple[np.ndarray, np.ndarray]:
+        a = np.loadtxt(ROOT / "test" / "data" / "demo_plant_maps" / f"demo_warm_{name}.csv", delimiter=",",
+                       skiprows=1)
+        return a[:, :2], a[:, 2].astype(np.int64)
+
+    cfg = SceneConfig().line_config()
+    (p0, k0), (p1, k1) = plants("before"), plants("after")
+    first = lines_mod.fit_lines(p0, cfg, None, k0)
+    assert [len(ln.plants) for ln in first.lines if ln.midpoint[1] > 6.5] == [8]
+    second = lines_mod.fit_lines(p1, cfg, first.state, k1)
+    assert [len(ln.plants) for ln in second.lines if ln.midpoint[1] > 6.5] == [7]
+    assert len(second.lines) == 5
+
+
 def test_short_line_tilted_by_clutter_is_refit_parallel_to_its_block():
     """The demo's hard case (0.25 m noise, 30 % dropped, 20 % clutter; perturbation and search seed
     0): a grape line keeps 7 plants, a 4-plant piece tilted 7 degrees by its noise grows along its

@@ -273,6 +273,10 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         beta_h = _slot_beta(pts, hyp, ext, lines, scale, cfg)
         block = None
         if warm and rounds == 1:
+            # hysteresis: a line of the previous call keeps its label at KEEP_BETA of the cost a new
+            # line pays, so that a line near the break-even (a sparse far line) does not come and go
+            # as its plants are merged, split or nudged from one keyframe to the next
+            beta_h = beta_h * np.where(fresh, 1.0, KEEP_BETA)
             block = _warm_block(pts, hyp, ext, margin, lab0, ~found | ((labels >= 0) & (lab0 < 0)),
                                 fresh, graph, cc.outlier_cost, cfg.block_hops)
         if block is None:
@@ -316,6 +320,10 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     if cfg.tolerance <= 0:
         res.state.scale = measure_scale(pts, segments, scale, cfg, lines)
     return res
+
+
+KEEP_BETA = 0.5
+"""Share of the label cost a line carried over from the previous call pays to stay (warm start)."""
 
 
 def _across_block(hyp: np.ndarray, ext: np.ndarray, count: np.ndarray, lines: list[PlantingLine],
