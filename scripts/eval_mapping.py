@@ -170,7 +170,7 @@ def main() -> int:
           f"({m['distance_voxels_median']} voxels), labels {m['label_accuracy']}, produce precision "
           f"{m['produce_precision']} recall {m['produce_recall']}, visible plants covered "
           f"{m.get('visible_plants_covered')} of {m.get('visible_plants')}")
-    if "scene" in summary:  # found and recall of the observed part, correct and precision of the farm
+    if "scene" in summary:  # found and recall of the observed part, correct and precision of the whole farm
         o = summary["scene"]
         print(f"plants found {o['objects']['found']:.1f} % correct {o['objects']['correct']:.1f} % "
               f"({o['objects']['n_est']} estimated, {o['objects']['n_gt']} observed); lines {o['lines']}; "
