@@ -156,10 +156,10 @@ def main() -> int:
         graph_doc = json_io.to_json(updater.graph, stamp_ns=last_stamp)
         observed = observed_truth(truth_doc, visible.points(), segmenter.config.min_vertices,
                                   updater.config.farm.min_line_plants)
-        scores = metrics.evaluate(graph_doc, observed, RADIUS_M)
-        summary["scene_observed"] = {k: scores[k] for k in ("objects", "lines", "rows")}
-        scores = headline_metrics(scores, metrics.evaluate(graph_doc, truth_doc, RADIUS_M))
-        summary["scene"] = {k: scores[k] for k in ("objects", "lines", "rows")}
+        seen = metrics.evaluate(graph_doc, observed, RADIUS_M)
+        headline = headline_metrics(seen, metrics.evaluate(graph_doc, truth_doc, RADIUS_M))
+        summary["scene_observed"] = {k: seen[k] for k in ("objects", "lines", "rows")}
+        summary["scene"] = {k: headline[k] for k in ("objects", "lines", "rows")}
         summary["observed_plants"] = len(observed["plants"])
         summary["scene_errors"] = {"count": len(scene_errors), "first": scene_errors[:1]}
     if args.mesh_out:

@@ -168,8 +168,8 @@ class KeyframeNode(OsirisNode):
             for name in (t.keyframe_left_camera_info, t.keyframe_right_camera_info)
         ]
         self.pub_pose = self.create_publisher(PoseStamped, t.keyframe_pose, out)
+        self._pipeline_done = self.resolve_topic_name(t.pipeline_done)
         if cfg.views.min_translation_m > 0:
-            self._pipeline_done = self.resolve_topic_name(t.pipeline_done)
             self.create_subscription(Header, t.pipeline_done,
                                      lambda msg: self.views.finished(stamp_to_ns(msg.stamp)), out)
 
