@@ -284,6 +284,7 @@
     max_plant_area: 0.0  # m²; larger clusters are dropped (0 = no limit) (a number >= 0)
     produce_labels: [3, 4]  # class ids clustered into plants (a list, each an integer >= 0 and <= 255)
     plant_separation: 0.35  # m; least distance between plant tops (0 = no split) (a number >= 0)
+    min_plant_spacing: 0.5  # m; parts of a split whose centres lie closer are one plant (0 = never joined) (a number >= 0)
     height_map_resolution: 0.1  # m; canopy height model cell (a number > 0)
     crown_smoothing: 0.1  # m; Gaussian sigma of the canopy height model (0 = none) (a number >= 0)
     ground_labels: [1, 2, 7]  # class ids of the ground (a list, each an integer >= 0 and <= 255)

@@ -211,12 +211,14 @@ def evaluation_text(summary: dict) -> str:
         m = summary[key]
         o, ln, r, s = m["objects"], m["lines"], m["rows"], m["sections"]
         lines.append(
-            f"  {what:<13} plants {o['found']:5.1f} % found / {o['correct']:5.1f} % correct "
-            f"({o['n_est']} est, {o['n_gt']} true); lines P {ln['precision']:.2f} R {ln['recall']:.2f}; "
+            f"  {what:<13} plants {o['found']:5.1f} % found / {o['correct']:5.1f} % correct / "
+            f"{o['distinct']:5.1f} % distinct ({o['n_est']} est, {o['n_gt']} true); "
+            f"lines P {ln['precision']:.2f} R {ln['recall']:.2f}; "
             f"rows P {r['precision']:.2f} R {r['recall']:.2f}; "
             f"sections {'exact' if s['exact'] else 'NOT exact'}")
-    lines.append("  (scored: found and recall of the observed part, correct and precision against the whole "
-                 "farm; eval/observed.py headline_metrics)")
+    lines.append("  (scored: found and recall of the observed part, correct, distinct and precision against "
+                 "the whole farm; eval/observed.py headline_metrics; distinct: estimates paired one-to-one "
+                 "with a true plant)")
     odo = summary["odometry"]
     lines.append(f"  odometry      {summary['odometry_frames']} of {summary['frames']} frames; ATE "
                  f"{odo['ate_rmse_m']:.3f} m aligned ({odo['ate_pct_distance']:.2f} % of the distance), "

@@ -12,6 +12,7 @@ from osiris_ros.objects.clustering import (
     ObjectSegmenter,
     euclidean_cluster_labels,
     extract_clusters,
+    join_close,
     split_plants,
     vertices_for_area,
 )
@@ -190,50 +191,106 @@ def test_touching_canopies_are_split_at_their_tops(tops, smoothing):
     u = ObjectSegmenter(cfg).process(pts, lab, ids, stamp_ns=1)
     xs = sorted(float(o.position[0]) for o in u.updated)
     np.testing.assert_allclose(xs, [0.0, 0.8, 1.7], atol=0.12)
+    # joining parts closer than 0.5 m keeps the three plants 0.8-0.9 m apart (seen twice: a part
+    # first seen in a keyframe is joined from the next one on)
+    joined = ObjectSegmenter(replace(cfg, min_plant_spacing=0.5))
+    joined.process(pts, lab, ids, stamp_ns=1)
+    u = joined.process(pts, lab, ids, stamp_ns=2)
+    np.testing.assert_allclose(sorted(float(o.position[0]) for o in u.updated), [0.0, 0.8, 1.7], atol=0.12)
     # a lone lumpy canopy is not split; splitting disabled keeps the touching ones together
     assert np.unique(split_plants(parts[1], cfg)).tolist() == [0]
     off = ClusteringConfig(plant_separation=0.0)
     assert len(ObjectSegmenter(off).process(pts, lab, ids, stamp_ns=1).updated) == 1
 
 
-def test_a_noisy_lumpy_crown_stays_one_plant():
-    # one 1 m bush with two 10 cm lumps 0.45 m apart and 5 cm of height noise (stereo): the smoothed
-    # height model keeps it whole in every draw, the raw one splits it in some
+def lumpy_crowns(draws: int = 10):
+    """One 1 m bush with two 10 cm lumps 0.45 m apart, under ``draws`` draws of 5 cm height noise
+    (stereo)."""
     base = canopy(0.0, 1.3, half_width=0.5, n=3000, seed=4)
-    parts = {0.0: [], ClusteringConfig().crown_smoothing: []}
-    for seed in range(10):
+    for seed in range(draws):
         rng = np.random.default_rng(seed)
         p = base + np.c_[np.zeros((len(base), 2)), rng.normal(0, 0.05, len(base))]
         for c in ([0.0, -0.22], [0.0, 0.23]):
             p[:, 2] += 0.1 * np.exp(-((np.linalg.norm(p[:, :2] - c, axis=1) / 0.1) ** 2))
+        yield p
+
+
+def test_a_noisy_lumpy_crown_stays_one_plant():
+    # the smoothed height model keeps the lumpy bush whole in every draw, the raw one splits it in some
+    parts = {0.0: [], ClusteringConfig().crown_smoothing: []}
+    for p in lumpy_crowns():
         for sigma, counts in parts.items():
             counts.append(len(np.unique(split_plants(p, ClusteringConfig(crown_smoothing=sigma)))))
     assert parts[ClusteringConfig().crown_smoothing] == [1] * 10
     assert max(parts[0.0]) > 1
 
 
-def test_hedge_seen_in_sliding_windows_keeps_plant_ids():
+def test_join_close_joins_closest_first_by_weighted_centres():
+    # centres at x = 0, 0.3, 0.5 and 2.0: 1 and 2 join first (0.2 apart), then 0 with them (0 to
+    # their joint centre 0.4 < 0.6); 3 stays apart. Weights move the joint centre: with item 2 four
+    # times item 1's weight the pair's centre is at 0.46, beyond 0.45 from item 0.
+    xy = np.array([[0.0, 0.0], [0.3, 0.0], [0.5, 0.0], [2.0, 0.0]])
+    ones = np.ones(4)
+    np.testing.assert_array_equal(join_close(xy, ones, 0.6), [0, 0, 0, 1])
+    np.testing.assert_array_equal(join_close(xy, ones, 0.25), [0, 1, 1, 2])
+    np.testing.assert_array_equal(join_close(xy, np.array([1.0, 1.0, 4.0, 1.0]), 0.45), [0, 1, 1, 2])
+    np.testing.assert_array_equal(join_close(xy, ones, 0.0), [0, 1, 2, 3])
+
+
+@pytest.mark.parametrize("spacing", [0.0, 0.5])
+def test_hedge_seen_in_sliding_windows_keeps_plant_ids(spacing):
+    # the plants as consumers see them (the published updates), with and without joining parts
+    # closer than a plant spacing: the next plant first glimpsed at the edge of the view must not
+    # take its neighbour's place or id
     xs = [0.0, 0.85, 1.75, 2.6, 3.5, 4.3]
     parts = hedge(xs, [1.2, 1.5, 1.1, 1.4, 1.2, 1.45], azimuth=(-np.pi, 0.0))
     pts, lab, ids = stack(parts)
-    seg = ObjectSegmenter(ClusteringConfig(plant_separation=0.35))
+    seg = ObjectSegmenter(ClusteringConfig(plant_separation=0.35, min_plant_spacing=spacing))
+    reported: dict[int, float] = {}
     ids_by_plant: dict[int, int] = {}
     for k, x0 in enumerate(np.arange(-1.0, 4.5, 0.5)):  # a 2 m view advancing 0.5 m per keyframe
         sel = (pts[:, 0] >= x0) & (pts[:, 0] < x0 + 2.0)
-        seg.process(pts[sel], lab[sel], ids[sel], stamp_ns=k + 1)
+        u = seg.process(pts[sel], lab[sel], ids[sel], stamp_ns=k + 1)
+        for oid in u.removed:
+            del reported[oid]
+        reported.update({o.id: float(o.position[0]) for o in u.updated})
         for plant, x in enumerate(xs):
             if (
                 parts[plant][:, 0].min() >= x0
                 and parts[plant][:, 0].max() < x0 + 2.0
                 or plant in ids_by_plant
             ):
-                # from the first full view on, one object within 0.15 m of the plant, always the same id
-                (oid,) = [o.id for o in seg.objects if abs(o.position[0] - x) < 0.15]
+                # from the first full view on, one plant within 0.15 m of the plant, always the same id
+                (oid,) = [i for i, px in reported.items() if abs(px - x) < 0.15]
                 assert ids_by_plant.setdefault(plant, oid) == oid, (k, plant)
-    assert len(seg.objects) == 6
-    found = sorted(float(o.position[0]) for o in seg.objects)
-    np.testing.assert_allclose(found, xs, atol=0.12)
+    assert len(reported) == 6
+    np.testing.assert_allclose(sorted(reported.values()), xs, atol=0.12)
     assert len(ids_by_plant) == 6
+
+
+def test_parts_of_one_crown_are_reported_as_one_plant():
+    # a lumpy bush that the raw height model cuts into parts: with min_plant_spacing they are one
+    # plant from the second keyframe on, under the oldest part's id, the others merged into it
+    raw = ClusteringConfig(crown_smoothing=0.0, min_plant_spacing=0.0)
+    for p in lumpy_crowns():
+        if len(np.unique(split_plants(p, raw))) > 1:
+            break
+    else:
+        pytest.fail("no draw that the raw height model splits")
+    lab, ids = np.full(len(p), 3), np.arange(len(p))
+    apart, joined = ObjectSegmenter(raw), ObjectSegmenter(replace(raw, min_plant_spacing=0.5))
+    n = len(apart.process(p, lab, ids, stamp_ns=1).updated)
+    assert n > 1 and len(apart.process(p, lab, ids, stamp_ns=2).updated) == n
+    first = joined.process(p, lab, ids, stamp_ns=1)
+    assert len(first.updated) == n  # parts first seen now stay apart for one keyframe
+    second = joined.process(p, lab, ids, stamp_ns=2)
+    (plant,) = second.updated
+    oldest = min(o.id for o in first.updated)
+    assert plant.id == oldest and len(plant.vertices) == len(p)
+    assert second.removed == sorted(o.id for o in first.updated if o.id != oldest)
+    assert second.merged == dict.fromkeys(second.removed, oldest)
+    np.testing.assert_allclose(plant.position[:2], [0.0, 0.0], atol=0.1)
+    assert len(joined.process(p, lab, ids, stamp_ns=3).updated) == 1  # and stays one
 
 
 def test_relabelled_vertices_leave_their_object():

@@ -11,6 +11,7 @@ from osiris_ros.eval.metrics import (
     evaluate,
     match_plants,
     object_metrics,
+    one_to_one,
     set_precision_recall,
     structure_metrics,
 )
@@ -47,6 +48,18 @@ def test_objects_found_and_correct_label_aware():
     assert (m["found"], m["correct"]) == (50.0, 50.0)
     m = object_metrics(est, gt, 0.5, ["grape", "berry", "grape", "grape"], ["grape"] * 4)
     assert (m["found"], m["correct"]) == (25.0, 25.0)
+
+
+def test_distinct_counts_a_plant_estimated_twice_once():
+    # plant 0 estimated twice (0.1 and 0.3 m off), plant 1 once, a phantom: correct 3 of 4, distinct
+    # 2 of 4; greedy one-to-one pairs the nearest first, so the 0.3 m estimate is the one left over
+    gt = np.array([[0, 0, 0], [2, 0, 0], [4, 0, 0]], float)
+    est = np.array([[0.1, 0, 0], [-0.3, 0, 0], [2.2, 0, 0], [9, 0, 0]], float)
+    m = object_metrics(est, gt, 0.5)
+    assert (m["found"], m["correct"], m["distinct"], m["n_one_to_one"]) == (
+        pytest.approx(200 / 3), 75.0, 50.0, 2)
+    assert one_to_one(est[[1, 0]], gt[:1], 0.5) == 1
+    assert object_metrics(est[:0], gt, 0.5)["distinct"] == 0.0
 
 
 def test_matching_nearest_true_plant_within_radius():

@@ -60,7 +60,7 @@ def test_headline_counts_a_real_plant_outside_the_observed_part_as_correct() -> 
     seen = structure_metrics(est, from_dict(observed))
     m = headline_metrics(seen, structure_metrics(est, from_dict(truth)))
     assert m["objects"]["found"] == 100.0
-    assert m["objects"]["correct"] == pytest.approx(100 * 6 / 7)
+    assert m["objects"]["correct"] == m["objects"]["distinct"] == pytest.approx(100 * 6 / 7)
     assert (m["lines"]["precision"], m["lines"]["recall"]) == (1.0, 1.0)
     assert seen["objects"]["correct"] == pytest.approx(100 * 5 / 7)
 

@@ -2,7 +2,10 @@
 
 Objects (IV-B-1, after Hydra): "% found" is the share of ground-truth objects that have an estimated
 object with the same label within ``radius``; "% correct" the share of estimated objects that have
-a ground-truth object with the same label within ``radius``.
+a ground-truth object with the same label within ``radius``. Both count a plant estimated twice
+(a bush split in two objects) as found once and correct twice, so "% distinct" adds the share of
+estimated objects that a one-to-one matching within ``radius`` pairs with a true object
+(:func:`one_to_one`): 100 % when every estimate is a different real plant.
 
 Lines, rows, sections (IV-B-2/3, Eq. 2, adapted from room detection): every structure is a set of
 plants.  An estimated line is the set of plants assigned to it; an estimated row is the union of its
@@ -106,9 +109,27 @@ def object_metrics(est_pos: np.ndarray, gt_pos: np.ndarray, radius: float,
         return 100.0 * float(np.mean([any(ok_pair(i, j) for j in h) for i, h in enumerate(hits)]))
 
     labelled = est_labels is not None and gt_labels is not None
+    unique = one_to_one(est_pos, gt_pos, radius)
     return {"found": share(gt_pos, est_pos, lambda g, e: not labelled or same(est_labels[e], gt_labels[g])),
             "correct": share(est_pos, gt_pos, lambda e, g: not labelled or same(est_labels[e], gt_labels[g])),
-            "n_gt": len(gt_pos), "n_est": len(est_pos), "radius": radius}
+            "distinct": 100.0 * unique / len(est_pos) if len(est_pos) else 0.0,
+            "n_gt": len(gt_pos), "n_est": len(est_pos), "n_one_to_one": unique, "radius": radius}
+
+
+def one_to_one(est_pos: np.ndarray, gt_pos: np.ndarray, radius: float) -> int:
+    """Pairs of a one-to-one matching of estimates to true objects within ``radius``, nearest pairs
+    first (greedy). % correct counts a plant estimated twice (a bush split in two objects) twice;
+    ``distinct`` = this count over the estimates counts it once, so it also measures over-splitting."""
+    if len(est_pos) == 0 or len(gt_pos) == 0:
+        return 0
+    pairs = cKDTree(est_pos).sparse_distance_matrix(cKDTree(gt_pos), radius, output_type="ndarray")
+    used_est, used_gt = set(), set()
+    for k in np.argsort(pairs["v"], kind="stable"):
+        i, j = int(pairs["i"][k]), int(pairs["j"][k])
+        if i not in used_est and j not in used_gt:
+            used_est.add(i)
+            used_gt.add(j)
+    return len(used_est)
 
 
 def match_plants(est_pos: np.ndarray, gt_pos: np.ndarray, radius: float) -> dict[int, int]:

@@ -81,11 +81,12 @@ def headline_metrics(observed: dict, whole_farm: dict) -> dict:
     """A run's figures, each against the truth it can be asked of (both :func:`metrics.evaluate`
     results of one graph): what it *found* -- plants found, lines and rows recall, sections -- of the
     observed part, since no run finds what the camera did not see; what it got *right* -- plants
-    correct, lines and rows precision -- against the whole farm, since an estimate of a real plant is
-    right whether or not the observed part holds it (the paper's % correct: estimates that are real
-    objects). The observed part is computed at the keyframes' spacing and the mapping also integrates
-    the views between keyframes, which see plants that part leaves out."""
-    out = {"objects": {**observed["objects"], "correct": whole_farm["objects"]["correct"]}}
+    correct and distinct, lines and rows precision -- against the whole farm, since an estimate of a
+    real plant is right whether or not the observed part holds it (the paper's % correct: estimates
+    that are real objects). The observed part is computed at the keyframes' spacing and the mapping
+    also integrates the views between keyframes, which see plants that part leaves out."""
+    right = ("correct", "distinct", "n_one_to_one")
+    out = {"objects": {**observed["objects"], **{k: whole_farm["objects"][k] for k in right}}}
     for key in ("lines", "rows"):
         out[key] = {**observed[key], "precision": whole_farm[key]["precision"]}
     out["sections"] = observed["sections"]

@@ -10,7 +10,8 @@ Parameters (``topics.*`` and the stage's ``ClusteringConfig``)
   ``topics.mesh_vertices``, ``topics.objects``; ``cluster_tolerance`` [m] (0.22); ``vertex_spacing`` [m]
   (the mesh's voxel size, 0.1), ``min_plant_area`` [m²] (0.1), ``min_segment_area`` [m²] (0.25),
   ``max_plant_area`` [m², 0 = no limit]; ``produce_labels`` (class ids clustered, default plant, fruit);
-  ``plant_separation`` [m] (0.35), ``height_map_resolution`` [m] (0.1): splitting touching canopies;
+  ``plant_separation`` [m] (0.35), ``min_plant_spacing`` [m] (0.5), ``height_map_resolution`` [m] (0.1):
+  splitting touching canopies;
   ``ground_labels`` (soil, path, grass), ``ground_cell`` [m] (0.5), ``ground_search_radius`` [m] (5):
   plant boxes reach down to the ground (see ``osiris_ros/objects/clustering.py``).
 """

@@ -69,6 +69,9 @@ class ClusteringConfig:
     as in PCL and Hydra.
     ``plant_separation``: least distance between the tops of two neighbouring plants (about half
     the closest plant spacing of the crop), used to split touching canopies (0 disables);
+    ``min_plant_spacing``: least distance between the centres of two neighbouring plants' visible
+    surfaces (somewhat under the crop's closest in-row spacing): parts of a split closer than it are
+    lobes of one canopy, reported as one plant (0 disables; ``ObjectSegmenter._regroup``);
     ``height_map_resolution``: cell of the canopy height model.
     ``ground_labels`` (soil, path, grass): classes whose vertices give the ground height, averaged
     per ``ground_cell``; a plant's box reaches down to the ground found within
@@ -84,6 +87,8 @@ class ClusteringConfig:
     max_plant_area: float = setting(0.0, "m²; larger clusters are dropped (0 = no limit)", lo=0)
     produce_labels: frozenset[int] = setting(PRODUCE_IDS, "class ids clustered into plants", lo=0, hi=255)
     plant_separation: float = setting(0.35, "m; least distance between plant tops (0 = no split)", lo=0)
+    min_plant_spacing: float = setting(
+        0.5, "m; parts of a split whose centres lie closer are one plant (0 = never joined)", lo=0)
     height_map_resolution: float = setting(0.1, "m; canopy height model cell", lo=0, lo_open=True)
     crown_smoothing: float = setting(0.1, "m; Gaussian sigma of the canopy height model (0 = none)", lo=0)
     ground_labels: frozenset[int] = setting(frozenset({1, 2, 7}), "class ids of the ground", lo=0, hi=255)
@@ -124,10 +129,11 @@ class ClusteringConfig:
                 f"need ground_search_radius >= 0 m (got {self.ground_search_radius}) and ground_cell > 0 m "
                 f"(got {self.ground_cell})"
             )
-        if self.plant_separation < 0 or not self.height_map_resolution > 0:
+        if self.plant_separation < 0 or self.min_plant_spacing < 0 or not self.height_map_resolution > 0:
             raise ValueError(
-                f"need plant_separation >= 0 m (got {self.plant_separation}) and height_map_resolution "
-                f"> 0 m (got {self.height_map_resolution})"
+                f"need plant_separation >= 0 m (got {self.plant_separation}), min_plant_spacing >= 0 m "
+                f"(got {self.min_plant_spacing}) and height_map_resolution > 0 m (got "
+                f"{self.height_map_resolution})"
             )
 
 
@@ -238,6 +244,32 @@ def split_plants(points: np.ndarray, config: ClusteringConfig) -> np.ndarray:
     return seg.reshape(-1)
 
 
+def join_close(centres: np.ndarray, weights: np.ndarray, spacing: float) -> np.ndarray:
+    """Group index (0..g-1, in order of each group's first item) of items at bird's-eye ``centres``
+    (k, 2) of ``weights`` (k,): the two groups whose weighted centres lie closest are joined, again
+    and again while that distance is under ``spacing`` (agglomerative, centroid linkage)."""
+    k = len(centres)
+    parent = np.arange(k)
+    if k <= 1 or spacing <= 0:
+        return parent
+    weight = np.asarray(weights, dtype=np.float64).copy()
+    total = np.asarray(centres, dtype=np.float64)[:, :2] * weight[:, None]
+    alive = np.ones(k, dtype=bool)
+    while alive.sum() > 1:
+        centre = total / np.maximum(weight, 1e-12)[:, None]
+        dist = np.linalg.norm(centre[:, None] - centre[None], axis=2)
+        dist[~(alive[:, None] & alive[None])] = np.inf
+        np.fill_diagonal(dist, np.inf)
+        a, b = sorted(np.unravel_index(int(np.argmin(dist)), dist.shape))
+        if not dist[a, b] < spacing:
+            break
+        weight[a] += weight[b]
+        total[a] += total[b]
+        alive[b] = False
+        parent[parent == b] = a
+    return np.unique(parent, return_inverse=True)[1]
+
+
 class ObjectSegmenter:
     """Turns each keyframe's updated mesh vertices into plant-object updates of an ``ObjectMap``."""
 
@@ -246,6 +278,10 @@ class ObjectSegmenter:
         self.objects = objects if objects is not None else ObjectMap()
         self.ground = GroundHeights(self.config.ground_cell)
         self._reported: set[int] = set()  # ids consumers know (published at least once, not removed)
+        # objects (segments) grouped into plants (``min_plant_spacing``): object -> its plant's id
+        # (the group's oldest object), and plant id -> the objects of the group
+        self._plant_of: dict[int, int] = {}
+        self._members: dict[int, list[int]] = {}
 
     def process(
         self, points: np.ndarray, labels: np.ndarray, vertex_ids: np.ndarray, stamp_ns: int
@@ -275,24 +311,79 @@ class ObjectSegmenter:
         for oid in touched:
             if oid in self.objects:
                 self.objects.set_ground(oid, self._ground_below(self.objects[oid].vertices.position))
-        return self._report(update, touched)
+        affected = self._regroup(touched | set(update.removed), stamp_ns)
+        return self._report(update, affected)
 
-    def _report(self, internal: ObjectUpdate, touched: set[int]) -> ObjectUpdate:
-        """The update as consumers see it: objects count once they hold ``min_vertices`` vertices
-        (``min_plant_area``); an object reported before that shrinks below it (or vanishes) is removed."""
-        big = {
-            i
-            for i in touched
-            if i in self.objects and len(self.objects[i].vertices) >= self.config.min_vertices
-        }
-        gone = [i for i in internal.removed if i in self._reported]
-        gone += sorted(i for i in touched if i in self._reported and i in self.objects and i not in big)
+    def _regroup(self, touched: set[int], stamp_ns: int) -> set[int]:
+        """Group the objects around ``touched`` into plants and return every object id concerned.
+
+        The crown split cuts a lobed canopy, or the noisy stereo surface of its side, into parts; the
+        centres of neighbouring plants lie a spacing apart, so parts whose centres are closer than
+        ``min_plant_spacing`` are one plant (:func:`join_close`). The parts stay objects of their own,
+        with the ids the overlap of vertices gives them, and only the reported plant is their union
+        under the id of its oldest part: a plant's id then survives its parts being cut, joined and
+        re-cut as more of it is seen. A part first seen in this keyframe stays alone until the next
+        one that touches it (it is often the first glimpse of the next plant at the edge of the
+        view, whose centre lies too near its neighbour's)."""
+        near = {i for i in touched if i in self.objects}
+        spacing = self.config.min_plant_spacing
+        if spacing > 0:
+            reach = np.array([spacing, spacing, np.inf])
+            for i in list(near):
+                c = self.objects[i].centroid
+                near.update(self.objects.overlapping(c - reach, c + reach))
+        for i in list(near | touched):  # whole groups, members removed from the map included
+            near.update(self._members.get(self._plant_of.get(i, i), ()))
+        for i in near:
+            plant = self._plant_of.pop(i, i)
+            members = self._members.get(plant)
+            if members is not None and i in members:
+                members.remove(i)
+                if not members:
+                    del self._members[plant]
+        ids = sorted(i for i in near if i in self.objects)
+        old = [i for i in ids if self.objects[i].first_seen_ns < stamp_ns]
+        groups: list[list[int]] = [[i] for i in ids if i not in old]
+        if old:
+            objs = [self.objects[i] for i in old]
+            centres = np.array([o.centroid[:2] for o in objs])
+            which = join_close(centres, np.array([len(o.vertices) for o in objs]), spacing)
+            groups += [[old[j] for j in np.flatnonzero(which == g)] for g in range(int(which.max()) + 1)]
+        for members in groups:
+            plant = min(members, key=lambda i: (self.objects[i].first_seen_ns, i))
+            self._members[plant] = members
+            for i in members:
+                self._plant_of[i] = plant
+        return near
+
+    def _plant(self, plant: int) -> PlantObject:
+        """The reported plant ``plant``: its object, or the union of its group's objects."""
+        members = self._members.get(plant, [plant])
+        if len(members) == 1:
+            return self.objects[plant]
+        objs = [self.objects[i] for i in members]
+        vertices = VertexSet.empty()
+        for o in objs:
+            vertices = vertices.union(o.vertices)
+        return PlantObject(plant, vertices, min(o.first_seen_ns for o in objs),
+                           max(o.last_seen_ns for o in objs), self._ground_below(vertices.position))
+
+    def _report(self, internal: ObjectUpdate, affected: set[int]) -> ObjectUpdate:
+        """The update as consumers see it: one plant per group of objects (``_regroup``), counted once
+        it holds ``min_vertices`` vertices (``min_plant_area``); a plant reported before that shrinks
+        below it, vanishes or joins another is removed (joined: merged into that one)."""
+        plants = {self._plant_of[i]: self._plant(self._plant_of[i]) for i in affected if i in self.objects}
+        big = {i for i, o in plants.items() if len(o.vertices) >= self.config.min_vertices}
+        gone = {i for i in affected if i in self._reported and i not in big}
+        merged = {a: b for a, b in internal.merged.items() if a in self._reported}
+        merged.update({i: self._plant_of[i] for i in gone if i in self._plant_of and self._plant_of[i] != i})
+        merged = {a: self._plant_of.get(b, b) for a, b in merged.items()}
         out = ObjectUpdate(
-            updated=[self.objects[i] for i in sorted(big)],
-            removed=gone,
-            merged={a: b for a, b in internal.merged.items() if a in self._reported and b in big},
+            updated=[plants[i] for i in sorted(big)],
+            removed=sorted(gone),
+            merged={a: b for a, b in sorted(merged.items()) if a in gone and b in big},
         )
-        self._reported = (self._reported - set(gone)) | big
+        self._reported = (self._reported - gone) | big
         return out
 
     def _ground_below(self, position: np.ndarray) -> float | None:
