@@ -128,6 +128,7 @@
       keyframe_left_camera_info: osiris/keyframe/left/camera_info  # topic: left keyframe CameraInfo
       keyframe_right_camera_info: osiris/keyframe/right/camera_info  # topic: right keyframe CameraInfo (sgbm)
       keyframe_pose: osiris/keyframe/pose  # topic: keyframe pose (ground_truth; sgbm with multiview)
+      ground_truth_odometry: ground_truth/odom  # topic: the simulator's true odometry, odom -> base (ground_truth)
       keyframe_depth: osiris/keyframe/depth  # topic: output: depth image, 32FC1 metres
       keyframe_depth_confidence: osiris/keyframe/depth/confidence  # topic: output: sgbm confidence, 32FC1 in [0, 1] (empty = off)
     min_depth: 0.7  # m; nearest depth, sets the disparity search range (a number > 0)
@@ -205,6 +206,7 @@
       keyframe_left_image: osiris/keyframe/left/image_rect  # topic: left keyframe image (all but ground_truth)
       keyframe_depth: osiris/keyframe/depth  # topic: keyframe depth (vegetation)
       keyframe_pose: osiris/keyframe/pose  # topic: keyframe pose (ground_truth)
+      ground_truth_odometry: ground_truth/odom  # topic: the simulator's true odometry, odom -> base (ground_truth)
       keyframe_left_camera_info: osiris/keyframe/left/camera_info  # topic: left keyframe CameraInfo
       keyframe_semantics: osiris/keyframe/semantics  # topic: output: class ids, mono8
 /**/mapping_node:

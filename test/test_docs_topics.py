@@ -15,7 +15,8 @@ from osiris_ros.nodes.topics import DEFAULTS
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 # a pipeline topic: optional leading slash (and namespace), then one of our topic roots
-TOPIC = re.compile(r"(?<![\w.~-])((?:/[A-Za-z]\w*)*/?(?:osiris|zed/zed_node|bag_player)/[\w/{},*\[\]]*)")
+ROOTS = "osiris|zed/zed_node|bag_player|ground_truth"
+TOPIC = re.compile(r"(?<![\w.~-])((?:/[A-Za-z]\w*)*/?(?:" + ROOTS + r")/[\w/{},*\[\]]*)")
 
 
 def _expand(name: str) -> list[str]:

@@ -109,6 +109,60 @@ def test_vegetation_node_uses_the_depth(frames, spawn_node, harness):
     assert proc.poll() is None
 
 
+def test_ground_truth_node_labels_where_the_camera_really_was(small_farm, spawn_node, ros_context):  # noqa: F811
+    # the keyframe pose is the VO's estimate, 0.3 m beside the true pose on /ground_truth/odom: the
+    # labels must be the truth of the image (rendered at the true pose), not of the estimate; a
+    # keyframe with no true pose at its stamp is skipped with a line naming the topic
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import CameraInfo, Image
+
+    from msg_adapters.poses import matrix_to_odometry, matrix_to_pose_stamped
+    from osiris_ros.nodes.qos import reliable_qos, sensor_qos
+    from osiris_ros.perception.sim_truth import SimulatorTruth
+
+    truth = SimulatorTruth(small_farm.farm_dir)
+    traj = load_trajectory(small_farm.farm_dir)
+    cam = truth.farm.camera
+    camera = CameraModel(cam.width, cam.height, cam.K, cam.P(), np.zeros(5),
+                         frame_id="zed_left_camera_optical_frame")
+    drift = np.eye(4)
+    drift[1, 3] = 0.3
+    proc = spawn_node("osiris_ros.nodes.segmentation_node",
+                      ["--ros-args", "-p", "backend:=ground_truth", "-p", f"farm_dir:={small_farm.farm_dir}"])
+    h = TopicHarness(ros_context, "segmentation_truth_test")
+    try:
+        q = reliable_qos()
+        pub_pose = h.node.create_publisher(PoseStamped, f"{KF}/pose", q)
+        pub_info = h.node.create_publisher(CameraInfo, f"{KF}/left/camera_info", q)
+        pub_true = h.node.create_publisher(Odometry, "/ground_truth/odom", sensor_qos(reliable=True))
+        out = []
+        h.node.create_subscription(Image, f"{KF}/semantics", out.append, q)
+        pubs = (pub_pose, pub_info, pub_true)
+        assert h.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs), 60.0), proc.log()
+        stamps = [1_700_000_000_000_000_000 + k * 66_666_667 for k in (5, 35, 36)]
+        pub_info.publish(model_to_camera_info(camera, make_header(stamps[0], camera.frame_id)))
+        h.spin_until(lambda: False, 1.0)  # both ends matched (a best-effort reader misses earlier ones)
+        for stamp, k in zip(stamps[:2], (5, 35), strict=True):
+            pub_true.publish(matrix_to_odometry(traj.T[k], stamp))
+        h.spin_until(lambda: False, 0.5)
+        for stamp, k in zip(stamps, (5, 35, 36), strict=True):
+            pub_pose.publish(matrix_to_pose_stamped(drift @ traj.T[k] @ truth.T_base_camera, stamp, "odom"))
+        assert h.spin_until(lambda: len(out) >= 2 and "no true pose" in proc.log(), 60.0), proc.log()
+        h.spin_until(lambda: False, 0.5)
+        assert [stamp_to_ns(m.header.stamp) for m in out] == stamps[:2]  # the third had no true pose
+        for msg, k in zip(out, (5, 35), strict=True):
+            labels = image_to_numpy(msg)
+            at_true = truth.render(traj.T[k] @ truth.T_base_camera, camera)[1]
+            at_estimate = truth.render(drift @ traj.T[k] @ truth.T_base_camera, camera)[1]
+            assert np.mean(labels == at_true) == 1.0
+            assert np.mean(labels == at_estimate) < 0.97  # the check can tell the two poses apart
+        assert "ground_truth/odom: no true pose at the keyframe stamp" in proc.log()
+        assert proc.poll() is None
+    finally:
+        h.close()
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

@@ -2,8 +2,9 @@
 
 Subscribes
   ``osiris/keyframe/{left,right}/image_rect`` (Image) and ``.../camera_info`` (backend ``sgbm``; with
-  ``multiview.enabled`` also ``osiris/keyframe/pose``), or ``osiris/keyframe/pose`` (PoseStamped) and
-  the left CameraInfo (backend ``ground_truth``).
+  ``multiview.enabled`` also ``osiris/keyframe/pose``), or ``osiris/keyframe/pose`` (PoseStamped), the
+  left CameraInfo and the simulator's ``ground_truth/odom`` (backend ``ground_truth``: the depth where
+  the camera really was at the keyframe's stamp).
 Publishes
   ``osiris/keyframe/depth`` (Image 32FC1, z-depth in metres, NaN = unknown), keyframe stamp;
   ``osiris/keyframe/depth/confidence`` (Image 32FC1 in [0, 1], backend ``sgbm``; empty topic = off).
@@ -49,6 +50,8 @@ class DepthTopics:
     keyframe_left_camera_info: str = topic("keyframe_left_camera_info", "left keyframe CameraInfo")
     keyframe_right_camera_info: str = topic("keyframe_right_camera_info", "right keyframe CameraInfo (sgbm)")
     keyframe_pose: str = topic("keyframe_pose", "keyframe pose (ground_truth; sgbm with multiview)")
+    ground_truth_odometry: str = topic("ground_truth_odometry",
+                                       "the simulator's true odometry, odom -> base (ground_truth)")
     keyframe_depth: str = topic("keyframe_depth", "output: depth image, 32FC1 metres")
     keyframe_depth_confidence: str = topic("keyframe_depth_confidence",
                                            "output: sgbm confidence, 32FC1 in [0, 1] (empty = off)")
@@ -90,12 +93,15 @@ class DepthNode(KeyframeConsumer):
             from osiris_ros.perception.sim_truth import SimulatorTruth
 
             self.truth = SimulatorTruth(node.farm_dir)
+            self._true_topic = node.topics.ground_truth_odometry
+            self.true_poses = self.subscribe_true_poses(self._true_topic, self.truth.T_base_camera)
             self.subscribe_keyframes(("pose",), node.topics, node.keyframes)
         self.get_logger().info(f"depth backend: {self.backend}" + (" + multi-view sweep" if sweep else ""))
 
     def on_keyframe(self, keyframe: Keyframe) -> None:
         if self.backend == "ground_truth":
-            depth, _ = self.truth.render(keyframe.data["pose"], keyframe.left_camera)
+            pose = self.true_poses.camera_at(keyframe.stamp_ns, self._true_topic)
+            depth, _ = self.truth.render(pose, keyframe.left_camera)
         elif self.backend == "onnx":
             depth = self._network(keyframe).depth(keyframe.data["left"], keyframe.data["right"])
         else:

@@ -24,14 +24,16 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image
 
 from msg_adapters.camera_info import CameraModel, camera_info_to_model
-from msg_adapters.poses import pose_stamped_to_matrix
+from msg_adapters.poses import odometry_to_matrix, pose_stamped_to_matrix
 from msg_adapters.stamps import stamp_to_ns
 from osiris_ros import validation
 from osiris_ros.nodes.base import OsirisNode
-from osiris_ros.nodes.qos import reliable_qos
+from osiris_ros.nodes.qos import reliable_qos, sensor_qos
+from osiris_ros.perception.true_poses import TruePoses
 from osiris_ros.settings import setting
 from osiris_ros.sync import NS_PER_S, StampJoiner
 
@@ -104,6 +106,18 @@ class KeyframeConsumer(OsirisNode):
         self.create_timer(0.5, self._release)  # expiry of keyframes whose parts never came
         inputs = [*self._topics.values(), *self._info_topics.values()]
         self.watch_inputs(inputs, topics.keyframe_pose, cfg.starve_after)
+
+    def subscribe_true_poses(self, topic: str, T_base_camera: np.ndarray) -> TruePoses:  # noqa: N803
+        """The simulator's true poses on ``topic`` (nav_msgs/Odometry, odom -> base), kept by stamp for
+        a ``ground_truth`` backend (``perception/true_poses.py``). Best effort, so that it matches the
+        bag player's publisher whether lock-step (reliable) or not."""
+        poses = TruePoses(T_base_camera)
+
+        def callback(msg: Odometry) -> None:
+            poses.add(stamp_to_ns(msg.header.stamp), odometry_to_matrix(msg))
+
+        self.create_subscription(Odometry, topic, callback, sensor_qos())
+        return poses
 
     def _make_info_callback(self, side: str) -> Callable[[CameraInfo], None]:
         def callback(msg: CameraInfo) -> None:

@@ -2,7 +2,8 @@
 
 Subscribes
   ``osiris/keyframe/left/image_rect`` (learned, grounded, vegetation), ``osiris/keyframe/depth``
-  (vegetation), ``osiris/keyframe/pose`` (ground_truth), ``osiris/keyframe/left/camera_info``.
+  (vegetation), ``osiris/keyframe/pose`` and ``ground_truth/odom`` (ground_truth: the simulator's
+  classes where the camera really was), ``osiris/keyframe/left/camera_info``.
 Publishes
   ``osiris/keyframe/semantics`` (Image mono8 class ids of ``osiris_ros/semantics.py``), keyframe stamp.
 Parameters (``perception/segmentation/base.py``: SegmentationConfig; ``topics.*``)
@@ -28,7 +29,12 @@ from osiris_ros.nodes.base import run_node
 from osiris_ros.nodes.keyframe_inputs import Keyframe, KeyframeConsumer, KeyframeInputConfig
 from osiris_ros.nodes.qos import reliable_qos
 from osiris_ros.nodes.topics import topic
-from osiris_ros.perception.segmentation import SegmentationConfig, SegmentationInput, make_segmenter
+from osiris_ros.perception.segmentation import (
+    GroundTruthSegmenter,
+    SegmentationConfig,
+    SegmentationInput,
+    make_segmenter,
+)
 
 
 @dataclass(frozen=True)
@@ -36,6 +42,8 @@ class SegmentationTopics:
     keyframe_left_image: str = topic("keyframe_left_image", "left keyframe image (all but ground_truth)")
     keyframe_depth: str = topic("keyframe_depth", "keyframe depth (vegetation)")
     keyframe_pose: str = topic("keyframe_pose", "keyframe pose (ground_truth)")
+    ground_truth_odometry: str = topic("ground_truth_odometry",
+                                       "the simulator's true odometry, odom -> base (ground_truth)")
     keyframe_left_camera_info: str = topic("keyframe_left_camera_info", "left keyframe CameraInfo")
     keyframe_semantics: str = topic("keyframe_semantics", "output: class ids, mono8")
 
@@ -61,11 +69,16 @@ class SegmentationNode(KeyframeConsumer):
             f"traversable {sorted(traversable)}"
         )
         self.pub = self.create_publisher(Image, node.topics.keyframe_semantics, reliable_qos())
+        self._true_topic = node.topics.ground_truth_odometry
+        self.true_poses = (self.subscribe_true_poses(self._true_topic, self.segmenter.truth.T_base_camera)
+                           if isinstance(self.segmenter, GroundTruthSegmenter) else None)
         self.subscribe_keyframes(self.segmenter.streams, node.topics, node.keyframes)
 
     def on_keyframe(self, keyframe: Keyframe) -> None:
         d = keyframe.data
-        frame = SegmentationInput(keyframe.left_camera, d.get("left"), d.get("depth"), d.get("pose"))
+        pose = (d.get("pose") if self.true_poses is None
+                else self.true_poses.camera_at(keyframe.stamp_ns, self._true_topic))
+        frame = SegmentationInput(keyframe.left_camera, d.get("left"), d.get("depth"), pose)
         labels = self.segmenter.segment(frame)
         self.pub.publish(numpy_to_image(np.ascontiguousarray(labels, np.uint8), "mono8", keyframe.header))
 

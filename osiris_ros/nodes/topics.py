@@ -23,6 +23,8 @@ DEFAULTS = {
     "right_camera_info": f"{ZED}/right/camera_info",
     "external_odometry": f"{ZED}/odom",
     "imu": f"{ZED}/imu/data",
+    # a simulator's truth (ground_truth perception backends)
+    "ground_truth_odometry": "ground_truth/odom",
     # keyframe_node
     "odometry": "osiris/odometry",
     "keyframe_left_image": "osiris/keyframe/left/image_rect",

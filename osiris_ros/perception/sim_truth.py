@@ -1,8 +1,12 @@
 """The ``ground_truth`` perception backend: exact depth and semantics of a simulated farm.
 
-The simulator writes its farm model beside each bag (``OUT/farm``); rendering it at a keyframe's
-camera pose gives the depth and class images a perfect depth network and segmenter would give, so
-that mapping and reasoning can be tested on perfect inputs (issue 3).
+The simulator writes its farm model beside each bag (``OUT/farm``); rendering it where the camera
+was when it took a keyframe gives the depth and class images a perfect depth network and segmenter
+would give for that keyframe's image, so that mapping and reasoning can be tested on perfect inputs
+(issue 3). Where the camera was is the simulator's true pose (its ``/ground_truth/odom``, kept by
+``perception/true_poses.py``), not the VO's estimate: at the estimate, the truth would describe a scene
+displaced from the image by the VO's drift, and labels rendered there would miss the plants that a
+real depth image of the same keyframe shows.
 """
 
 from __future__ import annotations
@@ -27,6 +31,11 @@ class SimulatorTruth:
                 "scripts/make_farm_bag.py writes beside the bag (OUT/farm)"
             )
         self.farm = load_farm(path)
+
+    @property
+    def T_base_camera(self) -> np.ndarray:  # noqa: N802
+        """4x4 left optical frame in the robot's base frame (the simulated rig)."""
+        return self.farm.T_base_camera
 
     def render(self, T_odom_cam: np.ndarray, camera: Any) -> tuple[np.ndarray, np.ndarray]:  # noqa: N803
         """``camera``: anything with width, height and K (e.g. ``msg_adapters.camera_info.CameraModel``)."""

@@ -26,6 +26,7 @@ from osiris_ros.perception.segmentation.prompts import PromptTable, match_prompt
 
 __all__ = [
     "BACKENDS",
+    "GroundTruthSegmenter",
     "SegmentationConfig",
     "SegmentationInput",
     "Segmenter",
@@ -35,7 +36,8 @@ __all__ = [
 
 
 class GroundTruthSegmenter:
-    """The simulator's exact class image at the keyframe's pose (``perception/sim_truth.py``)."""
+    """The simulator's exact class image at ``frame.pose``, which the node sets to the camera's true
+    pose (``perception/sim_truth.py``)."""
 
     streams = ("pose",)
 
