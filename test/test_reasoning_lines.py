@@ -273,8 +273,10 @@ def test_label_cost_paid_in_an_empty_slot_of_the_block():
     """Found lines at y = 0, 2.5, 7.5 and 10 (10 plants 1.4 m apart along x each): the slot at y = 5
     holds a line.  A hypothesis there through 10 plants 1.4 m apart is not charged a label cost (factor
     0); through 4 plants 4.2 m apart (three in-row spacings: a chance alignment) it is, and so are a
-    hypothesis on a found line (y = 2.5), one beyond the block's edge (y = 12.5: found lines on one
-    side only), one at 20 deg to the block, and every hypothesis when only one line is found."""
+    hypothesis on a found line inside the block (y = 2.5), one at 20 deg to the block, and every
+    hypothesis when only one line is found.  The slot beyond the block's edge (y = 12.5, one line
+    spacing out) is predicted too when its plants stand out of the ground beside them; 1.6 spacings
+    out (y = 14) it is not a slot, nor is y = 12.5 when clutter beside it is as dense as its band."""
     from osiris_ros.reasoning.geometry import tls_fit
     from osiris_ros.reasoning.lines import LineFitConfig, _chain_line, _slot_beta
     from osiris_ros.reasoning.scale import LineScale
@@ -292,10 +294,17 @@ def test_label_cost_paid_in_an_empty_slot_of_the_block():
     row = [np.column_stack([t, np.full(10, y0)]) for y0 in (5.0, 12.5)]
     dense = np.vstack([block, *row])
     cfg = LineFitConfig()
-    assert _slot_beta(dense, hyp, ext, lines, scale, cfg).tolist() == [0.0, 1.0, 1.0, 1.0]
+    assert _slot_beta(dense, hyp, ext, lines, scale, cfg).tolist() == [0.0, 1.0, 0.0, 1.0]
     sparse = np.vstack([block, np.column_stack([t[::3], np.full(4, 5.0)])])
     assert _slot_beta(sparse, hyp[:1], ext[:1], lines, scale, cfg).tolist() == [1.0]
     assert _slot_beta(dense, hyp, ext, lines[:1], scale, cfg).tolist() == [1.0] * 4
+    far_out = hyp[2] + np.array([0.0, 0.0, 1.5 * np.sign(hyp[2, 1])])  # y = 14
+    beyond = np.vstack([block, np.column_stack([t, np.full(10, 14.0)])])
+    assert _slot_beta(beyond, far_out[None], ext[2:3], lines, scale, cfg).tolist() == [1.0]
+    rng = np.random.default_rng(0)
+    cluttered = np.vstack([dense, np.column_stack([rng.uniform(0, 12.6, 30), 12.5 + rng.choice([-1, 1], 30)
+                                                   * rng.uniform(0.55, 1.2, 30)])])
+    assert _slot_beta(cluttered, hyp[2:3], ext[2:3], lines, scale, cfg).tolist() == [1.0]
 
 
 def test_gap_cuts_keep_a_sparse_line_whole_within_the_line_gap():
@@ -516,3 +525,21 @@ def test_median_and_local_inliers_are_the_numpy_expressions_they_replace():
     np.testing.assert_array_equal(inl, local_distances(pts, lines, ext, 0.5) < 1.0)
     assert 0 < inl.sum() < inl.size
     np.testing.assert_array_equal(local_inliers(pts, lines, None, 0.0, 1.0), distances(pts, lines) < 1.0)
+
+
+def test_a_sparse_line_beyond_the_blocks_edge_is_found():
+    """Four lines of 12 plants 1 m apart, 3 m apart, and beyond the last one, one line spacing out,
+    a sparse line of 5 plants 0.9-2.2 m apart (a far line seen through the gaps of a near one):
+    with every search seed it is one planting line of its 5 plants.  It needs the slot beyond the
+    edge (the block predicts it) and the round-1 hypothesis through it kept for the next round,
+    where that slot exists (before: found with 8 of these 10 seeds)."""
+    from osiris_ros.reasoning.lines import LineFitConfig, fit_lines
+
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        block = [np.column_stack([np.arange(12) + rng.normal(0, 0.05, 12), y + rng.normal(0, 0.08, 12)])
+                 for y in (0.0, 3.0, 6.0, 9.0)]
+        edge = np.column_stack([4.0 + np.cumsum([0.0, 1.2, 2.2, 0.9, 1.0]), 12.0 + rng.normal(0, 0.1, 5)])
+        res = fit_lines(np.vstack([*block, edge]), LineFitConfig(seed=seed))
+        assert len(res.lines) == 5, seed
+        assert any(set(ln.plants.tolist()) == set(range(48, 53)) for ln in res.lines), seed

@@ -233,6 +233,7 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
 
     total_it, energy, rounds = 0, 0.0, 0
     segments: list[tuple[np.ndarray, np.ndarray]] = []
+    pool = (np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))  # hypotheses carried to the next round
     for rounds in range(1, cfg.max_rounds + 1):
         h_lines, h_mid = sample_nearby_pairs(pts, anchors, rng, cfg.pair_neighbours, tree)
         # through the anchors on no piece: a line still to find beside the found ones
@@ -250,6 +251,8 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
             pts, np.vstack([r_seg[0], r_line[0], h_lines]), np.vstack([r_seg[1], r_line[1], h_mid]),
             cc.outlier_cost,
             cfg.refine_window * spacing, cfg.refine_iterations, cfg.min_line_plants, coarse_band=coarse)
+        new_lines, new_ext = np.vstack([pool[0], new_lines]), np.vstack([pool[1], new_ext])
+        new_cnt = np.r_[pool[2], new_cnt]
         hyp = np.vstack([seg_lines, new_lines])
         ext = np.vstack([seg_ext, new_ext])
         if warm and rounds == 1:  # the previous call's lines are kept (warm start, stable ids)
@@ -309,6 +312,7 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         seg_lines = np.array([ln for ln, _ in segments]).reshape(-1, 3)
         groups = [idx for _, idx in segments]
         seg_ext = support_extents(pts, seg_lines, groups)
+        pool = _slot_pool(pts, hyp[fresh], ext[fresh], labels, lines, scale, cfg)
         anchors = np.flatnonzero(labels < 0)
         cap = max(int(np.ceil(cfg.resample_fraction * n)), 20)
         priority = rng.random(n)  # one draw per plant: the subsample below keeps its other anchors
@@ -320,6 +324,28 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     if cfg.tolerance <= 0:
         res.state.scale = measure_scale(pts, segments, scale, cfg, lines)
     return res
+
+
+def _slot_pool(points: np.ndarray, hyp: np.ndarray, ext: np.ndarray, labels: np.ndarray,
+               lines: list[PlantingLine], scale: LineScale, cfg: LineFitConfig,
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fresh hypotheses of a round (lines, supports, unexplained inlier counts) that the round
+    left unexplained (at least ``min_line_plants`` inliers on no line) and that lie in a slot the
+    lines found in it predict (:func:`_slot_beta`): they compete again in the next round. The next
+    round samples only from the unexplained plants, and pairs of a sparse line's few plants,
+    scattered about it, tilt and drift to the next line in their consensus refit, so a sparse line a
+    round's random samples found before any block was there to predict it (the first round) would
+    otherwise not be proposed again (the demo's farthest line: 5 plants at the block's edge)."""
+    empty = (np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))
+    if not len(hyp):
+        return empty
+    inl = local_inliers(points, hyp, ext, 0.0, scale.tolerance)
+    free = np.sum(inl & (labels < 0)[:, None], axis=0)
+    keep = np.flatnonzero(free >= cfg.min_line_plants)
+    if not keep.size:
+        return empty
+    keep = keep[_slot_beta(points, hyp[keep], ext[keep], lines, scale, cfg) == 0.0]
+    return hyp[keep], ext[keep], free[keep].astype(np.float64)
 
 
 KEEP_BETA = 0.5
@@ -366,6 +392,15 @@ SLOT_STEP_SPACINGS = 2.0
 """A hypothesis in an empty slot of the block is a planting line there when the median step between
 its plants is at most this many in-row spacings (at most every other plant missing); a chance
 alignment of clutter in a lane or between two blocks is sparser."""
+EDGE_SLOT_SPACINGS = 1.25
+"""Beyond the outermost line of a block, the slot its regular spacing predicts: at most this many
+measured line spacings from that line (and at least :func:`_room`), nothing on the other side within
+reach (:func:`_slot_beta`)."""
+EDGE_SLOT_P = 0.01
+"""A hypothesis in the slot beyond the block's edge is free only where its plants stand out of the
+ground beside them (:func:`_scan_p` below this): the block predicts a line there, but clutter along a
+long edge aligns by chance somewhere (a weaker test than :data:`STANDS_OUT_P`, which alone must tell
+a sparse line from clutter)."""
 
 
 def _slot_beta(points: np.ndarray, hyp: np.ndarray, ext: np.ndarray, lines: list[PlantingLine],
@@ -380,7 +415,11 @@ def _slot_beta(points: np.ndarray, hyp: np.ndarray, ext: np.ndarray, lines: list
     least ``min_line_plants`` within the tolerance) is not charged the cost of a new line.  A short,
     sparse line between two such lines is otherwise not paid for: its plants' kNN edges to the
     clutter and to the line beside it cost smoothness, which they do not as outliers (Riseholme:
-    two neighbouring lines of 7-8 vines left out)."""
+    two neighbouring lines of 7-8 vines left out).  The slot just beyond the block's outermost line
+    (one line spacing out, :data:`EDGE_SLOT_SPACINGS`, nothing further out within reach) is
+    predicted too (the demo's farthest line: 5 plants seen 6-7 m away); a hypothesis on a found
+    line is judged by the lines beside it, so a line found in an edge slot stays free in the next
+    round, while one inside the block pays, as before."""
     out = np.ones(len(hyp))
     if len(lines) < 2 or not len(hyp):
         return out
@@ -391,6 +430,8 @@ def _slot_beta(points: np.ndarray, hyp: np.ndarray, ext: np.ndarray, lines: list
     dh = direction(hyp)
     foot = hyp[:, :2] * hyp[:, 2:3]
     slot = np.arange(len(hyp))
+    on_line = np.zeros(len(hyp), dtype=bool)  # lies on a found line (it is that line)
+    at_edge = np.zeros(len(hyp), dtype=bool)  # in the slot beyond the block's edge
     for at in (ext.mean(axis=1), ext[:, 0], ext[:, 1]):  # the midpoint first: it rules out most
         p = foot[slot] + dh[slot] * at[slot, None]
         pos = np.full(len(slot), np.inf)
@@ -405,15 +446,25 @@ def _slot_beta(points: np.ndarray, hyp: np.ndarray, ext: np.ndarray, lines: list
                 continue
             side = (p[beside] @ ln.line[:2] - ln.line[2]) * np.sign(hyp[slot[beside], :2] @ ln.line[:2])
             dist = _line_distances(p[beside], ln)
+            on = dist < 0.5 * room
+            on_line[slot[beside]] |= on
+            dist = np.where(on, np.inf, dist)  # its own line is not a neighbour
             pos[beside] = np.where(side < 0, np.minimum(pos[beside], dist), pos[beside])
             neg[beside] = np.where(side >= 0, np.minimum(neg[beside], dist), neg[beside])
-        slot = slot[(pos >= room) & (neg >= room) & (pos <= reach) & (neg <= reach)]
+        inner = (pos >= room) & (neg >= room) & (pos <= reach) & (neg <= reach) & ~on_line[slot]
+        near, far = np.minimum(pos, neg), np.maximum(pos, neg)
+        edge = (near >= room) & (near <= EDGE_SLOT_SPACINGS * scale.line_spacing) & (far > reach)
+        at_edge[slot[edge & ~inner]] = True
+        slot = slot[inner | edge]
         if not slot.size:
             return out
     inl = local_inliers(points, hyp[slot], ext[slot], 0.0, scale.tolerance)
     for k, h in enumerate(slot):
         t = np.sort(points[inl[:, k]] @ dh[h])
-        if len(t) >= cfg.min_line_plants and median(np.diff(t)) <= SLOT_STEP_SPACINGS * scale.spacing:
+        if len(t) < cfg.min_line_plants or median(np.diff(t)) > SLOT_STEP_SPACINGS * scale.spacing:
+            continue
+        # beyond the edge no line on the far side bounds the slot: its plants must stand out too
+        if not at_edge[h] or _scan_p(points, hyp[h], dh[h], t[0], t[-1], len(t), scale, cfg) < EDGE_SLOT_P:
             out[h] = 0.0
     return out
 
@@ -728,16 +779,24 @@ def _stands_out(points: np.ndarray, ln: PlantingLine, scale: LineScale, cfg: Lin
     reaches ``n`` with probability above :data:`STANDS_OUT_P`.  A far line seen only through the
     gaps of a near one holds a few plants metres apart with nothing around them; clutter aligned by
     chance, or plants of several lines, have as many points around as in the band."""
+    lo, hi = sorted((float(ln.start @ ln.direction), float(ln.end @ ln.direction)))
+    return _scan_p(points, ln.line, ln.direction, lo, hi, len(ln.plants), scale, cfg) < STANDS_OUT_P
+
+
+def _scan_p(points: np.ndarray, line: np.ndarray, d: np.ndarray, lo: float, hi: float, n: int,
+            scale: LineScale, cfg: LineFitConfig) -> float:
+    """Chance of ``n`` points in the band of ``line`` (normal form, direction ``d``, from ``lo`` to
+    ``hi`` along it) at the density of the points beside it (:func:`_stands_out`); 1 where the lines
+    are too close for a band beside."""
     tol = scale.tolerance
     w = 0.5 * (scale.line_spacing if scale.line_spacing > 0 else cfg.row_spacing_min)
     if w <= 2.0 * tol:
-        return False
-    t = points @ ln.direction
-    lo, hi = sorted((float(ln.start @ ln.direction), float(ln.end @ ln.direction)))
-    r = np.abs(points @ ln.line[:2] - ln.line[2])
+        return 1.0
+    t = points @ d
+    r = np.abs(points @ line[:2] - line[2])
     beside = int(np.count_nonzero((t >= lo) & (t <= hi) & (r > tol) & (r <= w)))
     expected = (beside + 1) * tol / (w - tol)
-    return float(poisson.sf(len(ln.plants) - 1, expected)) < STANDS_OUT_P
+    return float(poisson.sf(n - 1, expected))
 
 
 def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
