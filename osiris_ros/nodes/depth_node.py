@@ -93,15 +93,14 @@ class DepthNode(KeyframeConsumer):
             from osiris_ros.perception.sim_truth import SimulatorTruth
 
             self.truth = SimulatorTruth(node.farm_dir)
-            self._true_topic = node.topics.ground_truth_odometry
-            self.true_poses = self.subscribe_true_poses(self._true_topic, self.truth.T_base_camera)
+            self.true_poses = self.subscribe_true_poses(node.topics.ground_truth_odometry,
+                                                        self.truth.T_base_camera)
             self.subscribe_keyframes(("pose",), node.topics, node.keyframes)
         self.get_logger().info(f"depth backend: {self.backend}" + (" + multi-view sweep" if sweep else ""))
 
     def on_keyframe(self, keyframe: Keyframe) -> None:
         if self.backend == "ground_truth":
-            pose = self.true_poses.camera_at(keyframe.stamp_ns, self._true_topic)
-            depth, _ = self.truth.render(pose, keyframe.left_camera)
+            depth, _ = self.truth.render(self.true_poses.camera_at(keyframe.stamp_ns), keyframe.left_camera)
         elif self.backend == "onnx":
             depth = self._network(keyframe).depth(keyframe.data["left"], keyframe.data["right"])
         else:

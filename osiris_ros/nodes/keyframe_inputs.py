@@ -111,7 +111,7 @@ class KeyframeConsumer(OsirisNode):
         """The simulator's true poses on ``topic`` (nav_msgs/Odometry, odom -> base), kept by stamp for
         a ``ground_truth`` backend (``perception/true_poses.py``). Best effort, so that it matches the
         bag player's publisher whether lock-step (reliable) or not."""
-        poses = TruePoses(T_base_camera)
+        poses = TruePoses(T_base_camera, topic)
 
         def callback(msg: Odometry) -> None:
             poses.add(stamp_to_ns(msg.header.stamp), odometry_to_matrix(msg))

@@ -69,15 +69,14 @@ class SegmentationNode(KeyframeConsumer):
             f"traversable {sorted(traversable)}"
         )
         self.pub = self.create_publisher(Image, node.topics.keyframe_semantics, reliable_qos())
-        self._true_topic = node.topics.ground_truth_odometry
-        self.true_poses = (self.subscribe_true_poses(self._true_topic, self.segmenter.truth.T_base_camera)
+        self.true_poses = (self.subscribe_true_poses(node.topics.ground_truth_odometry,
+                                                     self.segmenter.truth.T_base_camera)
                            if isinstance(self.segmenter, GroundTruthSegmenter) else None)
         self.subscribe_keyframes(self.segmenter.streams, node.topics, node.keyframes)
 
     def on_keyframe(self, keyframe: Keyframe) -> None:
         d = keyframe.data
-        pose = (d.get("pose") if self.true_poses is None
-                else self.true_poses.camera_at(keyframe.stamp_ns, self._true_topic))
+        pose = d.get("pose") if self.true_poses is None else self.true_poses.camera_at(keyframe.stamp_ns)
         frame = SegmentationInput(keyframe.left_camera, d.get("left"), d.get("depth"), pose)
         labels = self.segmenter.segment(frame)
         self.pub.publish(numpy_to_image(np.ascontiguousarray(labels, np.uint8), "mono8", keyframe.header))

@@ -334,13 +334,8 @@ class ObjectSegmenter:
                 near.update(self.objects.overlapping(c - reach, c + reach))
         for i in list(near | touched):  # whole groups, members removed from the map included
             near.update(self._members.get(self._plant_of.get(i, i), ()))
-        for i in near:
-            plant = self._plant_of.pop(i, i)
-            members = self._members.get(plant)
-            if members is not None and i in members:
-                members.remove(i)
-                if not members:
-                    del self._members[plant]
+        for plant in {self._plant_of.pop(i, i) for i in near}:  # whole groups: dissolve them
+            self._members.pop(plant, None)
         ids = sorted(i for i in near if i in self.objects)
         old = [i for i in ids if self.objects[i].first_seen_ns < stamp_ns]
         groups: list[list[int]] = [[i] for i in ids if i not in old]
@@ -375,13 +370,13 @@ class ObjectSegmenter:
         plants = {self._plant_of[i]: self._plant(self._plant_of[i]) for i in affected if i in self.objects}
         big = {i for i, o in plants.items() if len(o.vertices) >= self.config.min_vertices}
         gone = {i for i in affected if i in self._reported and i not in big}
-        merged = {a: b for a, b in internal.merged.items() if a in self._reported}
-        merged.update({i: self._plant_of[i] for i in gone if i in self._plant_of and self._plant_of[i] != i})
-        merged = {a: self._plant_of.get(b, b) for a, b in merged.items()}
+        # into: the object a removed one was merged into, or the plant a joined one now belongs to
+        into = {**internal.merged, **{i: self._plant_of[i] for i in gone if self._plant_of.get(i, i) != i}}
+        merged = {a: self._plant_of.get(b, b) for a, b in sorted(into.items()) if a in gone}
         out = ObjectUpdate(
             updated=[plants[i] for i in sorted(big)],
             removed=sorted(gone),
-            merged={a: b for a, b in sorted(merged.items()) if a in gone and b in big},
+            merged={a: b for a, b in merged.items() if b in big},
         )
         self._reported = (self._reported - gone) | big
         return out

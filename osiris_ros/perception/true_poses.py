@@ -16,13 +16,15 @@ import numpy as np
 class TruePoses:
     """The simulator's true base poses by stamp, as the camera pose of each stamp.
 
-    ``T_base_camera``: the left optical frame in the base frame. Holds the ``keep`` latest stamps
-    (a minute of a 15 Hz camera by default: keyframes reach a stage well within that)."""
+    ``T_base_camera``: the left optical frame in the base frame; ``source``: where the poses come
+    from (the topic), named by the error of a missing one. Holds the ``keep`` latest stamps (a
+    minute of a 15 Hz camera by default: keyframes reach a stage well within that)."""
 
-    def __init__(self, T_base_camera: np.ndarray, keep: int = 900) -> None:  # noqa: N803
+    def __init__(self, T_base_camera: np.ndarray, source: str, keep: int = 900) -> None:  # noqa: N803
         if keep < 1:
             raise ValueError(f"keep must be >= 1 stamp, got {keep}")
         self._T_base_camera = np.asarray(T_base_camera, dtype=np.float64)
+        self.source = source
         self._keep = keep
         self._poses: OrderedDict[int, np.ndarray] = OrderedDict()
 
@@ -35,13 +37,13 @@ class TruePoses:
         while len(self._poses) > self._keep:
             self._poses.popitem(last=False)
 
-    def camera_at(self, stamp_ns: int, source: str) -> np.ndarray:
-        """4x4 true left optical frame in odom at ``stamp_ns`` (ValueError naming ``source``, the
-        topic of the true poses, when it gave none at that stamp)."""
+    def camera_at(self, stamp_ns: int) -> np.ndarray:
+        """4x4 true left optical frame in odom at ``stamp_ns`` (ValueError naming the source when it
+        gave none at that stamp)."""
         pose = self._poses.get(int(stamp_ns))
         if pose is None:
             span = (f"it holds {min(self._poses)}..{max(self._poses)}" if self._poses
                     else "nothing came on it yet")
-            raise ValueError(f"{source}: no true pose at the keyframe stamp {stamp_ns} ns ({span}); the "
+            raise ValueError(f"{self.source}: no true pose at the keyframe stamp {stamp_ns} ns ({span}); the "
                              "ground_truth backend renders where the camera really was")
         return pose @ self._T_base_camera
