@@ -485,6 +485,48 @@ def test_hypotheses_across_a_block_of_found_lines():
 
 
 
+def test_hypotheses_drifting_from_one_bending_line_to_the_next():
+    """Four lines 2.5 m apart bowing 0.5 m over 40 m, plants 1.3 m apart; lines 0, 2 and 3 found.  A
+    straight hypothesis from the left half of line 1 to the right half of line 2 (3.6 deg to the
+    block, within the parallel tolerance) holds plants of both: their offsets from the found lines'
+    curves change by a line spacing along it, so it drifts; the chord of line 1 (its plants within
+    0.25 m of it) keeps its offset and competes; so does any hypothesis beside a single found line
+    (no block to judge by)."""
+    from osiris_ros.reasoning.geometry import direction, line_through, tls_fit
+    from osiris_ros.reasoning.lines import LineFitConfig, _chain_line, _drifting_hypotheses
+    from osiris_ros.reasoning.scale import LineScale
+
+    x = np.arange(0.0, 40.0, 1.3)
+    rows = [np.column_stack([x, 2.5 * k + 0.5 * np.sin(np.pi * x / 40.0)]) for k in range(4)]
+    pts = np.vstack(rows)
+    n = len(x)
+    lines = [_chain_line(pts, [(tls_fit(rows[k])[0], np.arange(n) + k * n)]) for k in (0, 2, 3)]
+    scale = LineScale(sigma=0.1, tolerance=0.6, spacing=1.3, line_spacing=2.5)
+    across = line_through(np.array([[0.0, 2.5]]), np.array([[40.0, 5.0]]))
+    hyp = np.vstack([across, tls_fit(rows[1])[0][None]])
+    t = np.stack([pts @ d for d in direction(hyp)], axis=1)
+    ext = np.array([[t[:, 0].min(), t[:, 0].max()], [t[:, 1].min(), t[:, 1].max()]])
+    cfg = LineFitConfig()
+    assert _drifting_hypotheses(pts, hyp, ext, lines, cfg, scale).tolist() == [True, False]
+    assert not _drifting_hypotheses(pts, hyp, ext, lines[:1], cfg, scale).any()
+
+
+def test_vineyard_hard_no_line_runs_into_the_next():
+    """The vineyard profile (7 lines 2.5 m apart, 40 m rows bowing ~1 m), hard case: before the
+    drift test, 10 of these 24 runs had a line holding 4 or more plants of a second planting line --
+    a straight line from the end of one row into the next, each of the two rows left in halves;
+    now none does."""
+    doc = profile_truth(ROOT / "config" / "farms" / "vineyard.yaml")
+    for seed in range(8):
+        gt, pp = perturbed_case(doc, "hard", seed)
+        line_of = np.array([{p: lid for lid, ps in gt.lines.items() for p in ps}.get(int(s), -1) for s in pp.source])
+        for q in (0, 1, 2):
+            st = reason(pp.positions, pp.ids, None, SceneConfig(seed=q))
+            for ln in st.lines:
+                counts = np.sort(np.bincount(line_of[ln.plants][line_of[ln.plants] >= 0], minlength=2))
+                assert counts[-2] < 4, (seed, q, ln.id, counts[-2:])
+
+
 def test_demo_hard_line_not_taken_by_hypotheses_across_the_rows():
     """The demo's hard case, perturbation seed 1, search seeds 0-2: the two neighbouring grape lines 5
     and 6 (8 and 6 plants, y ~ 18 and 21) were on no line in two of three runs (recall 0.78-0.82,

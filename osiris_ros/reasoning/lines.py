@@ -260,9 +260,10 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         else:  # a longer hypothesis through a current piece and its unexplained plants may replace it
             seg_score = np.sum(local_inliers(pts, seg_lines, seg_ext, 0.0, cc.outlier_cost), axis=0) + 0.5
         score = np.r_[seg_score, new_cnt]
-        # hypotheses across the block of the lines found so far do not compete for their plants, nor
-        # suppress the hypotheses that share their inliers
-        cand = np.flatnonzero(~_across_block(hyp, ext, score, lines, scale, cfg))
+        # hypotheses across the block of the lines found so far, or drifting from one of its lines to
+        # the next, do not compete for their plants, nor suppress the hypotheses that share their inliers
+        cand = np.flatnonzero(~_across_block(hyp, ext, score, lines, scale, cfg)
+                              & ~_drifting_hypotheses(pts, hyp, ext, lines, cfg, scale))
         keep = cand[suppress_duplicates(pts, hyp[cand], score[cand], cc.outlier_cost, cfg.duplicate_shared,
                                         ext[cand], 0.0)]
         # in the order of their supports' midpoints, not of their sampling: the labels, and every
@@ -764,6 +765,81 @@ def _crossing_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitC
     for rank, k in enumerate(order):
         bad[k] = sparse[k] or across[k] or bool(np.any(crosses[k, order[:rank]] & ~bad[order[:rank]]))
     return {int(k) for k in np.flatnonzero(bad)}
+
+
+DRIFT_REACH_SPACINGS = 3.5
+"""The lines around a hypothesis, for its drift: within this many measured line spacings of it."""
+
+
+def _drifting_hypotheses(points: np.ndarray, hyp: np.ndarray, ext: np.ndarray, lines: list[PlantingLine],
+                         cfg: LineFitConfig, scale: LineScale) -> np.ndarray:
+    """(H,) mask of the hypotheses (supports ``ext``) that drift from one planting line to the next.
+
+    The planting lines of a block are parallel curves, so the plants of one line keep their offset
+    from the curve of each line around it.  A straight hypothesis from the end of one planting line
+    into the next -- where the rows bend and are sparse (the vineyard profile's 40 m rows, bowing
+    1 m, with 30 % of the vines dropped), at an angle within the parallel tolerance that
+    :func:`_across_block` cannot tell from a bend -- explains as many plants as a piece of either;
+    CORAL takes it, and each row is left in two halves on two lines.  A hypothesis whose inliers
+    drift against the found lines around it (:func:`_drift_votes`) -- against at least two of them,
+    and against more of their plants than it keeps its offset to -- does not compete."""
+    if len(lines) < 2 or scale.line_spacing <= 0 or not len(hyp):
+        return np.zeros(len(hyp), dtype=bool)
+    idx, owner = np.nonzero(local_inliers(points, hyp, ext, 0.0, scale.tolerance))
+    vote, drift = _drift_votes(points, idx, owner, np.bincount(owner, minlength=len(hyp)), hyp, lines,
+                               cfg, scale)
+    sizes = np.array([len(ln.plants) for ln in lines], dtype=float)
+    against = (vote & drift) @ sizes
+    return ((vote & drift).sum(axis=1) >= 2) & (against > (vote & ~drift) @ sizes)
+
+
+def _drift_votes(points: np.ndarray, idx: np.ndarray, owner: np.ndarray, count: np.ndarray,
+                 axes: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
+                 scale: LineScale) -> tuple[np.ndarray, np.ndarray]:
+    """``(vote, drift)``, (K, L) each, of K hypotheses (inliers ``points[idx]`` of hypothesis
+    ``owner``, ``count`` inliers each; ``axes`` their (K, 3) lines) against the found ``lines``.
+    ``vote[k, j]``: line j is around hypothesis k (within 15 deg, its curve within
+    ``DRIFT_REACH_SPACINGS`` measured line spacings of k's inliers on average, beside at least half of
+    them and ``min_line_plants``).  ``drift[k, j]``: the offsets of k's inliers from j's curve
+    (:func:`line_curve`) change along k -- least-squares slope times the inliers' spread along it
+    (sqrt(12 var): the span of an even spread) -- by more than half the measured line spacing and
+    3 standard errors of that change (scatter ``sigma``).  A piece of a planting line keeps its
+    offset, to within the noise; one that runs into the next line changes it by that line's
+    offset, less the hypothesis's width."""
+    k_ = len(axes)
+    vote = np.zeros((k_, len(lines)), dtype=bool)
+    drift = np.zeros_like(vote)
+    if not len(idx):
+        return vote, drift
+    limit = 0.5 * scale.line_spacing
+    reach = DRIFT_REACH_SPACINGS * scale.line_spacing
+    half = CURVE_WINDOW_SPACINGS * scale.spacing
+    sigma = max(scale.sigma, 1e-3)
+    p = points[idx]
+    for j, other in enumerate(lines):
+        near = angle_between(axes, other.line) <= np.radians(15.0)
+        if not near.any():
+            continue
+        dj = other.direction
+        own = points[other.plants]
+        t_j = own @ dj
+        t = p @ dj
+        inside = near[owner] & (t >= t_j.min()) & (t <= t_j.max())
+        if not inside.any():
+            continue
+        t, w = t[inside], owner[inside]
+        o = p[inside] @ other.line[:2] - other.line[2]
+        o -= line_curve(t_j, own @ other.line[:2] - other.line[2], t, half)
+        n = np.bincount(w, minlength=k_)
+        nn = np.maximum(n, 1)
+        mt, mo = np.bincount(w, t, k_) / nn, np.bincount(w, o, k_) / nn
+        dt = t - mt[w]
+        stt = np.maximum(np.bincount(w, dt * dt, k_), 1e-12)
+        span = np.sqrt(12.0 * stt / nn)
+        change = np.abs(np.bincount(w, dt * (o - mo[w]), k_) / stt) * span
+        vote[:, j] = (n >= np.maximum(cfg.min_line_plants, 0.5 * count)) & (np.abs(mo) <= reach)
+        drift[:, j] = vote[:, j] & (change > np.maximum(limit, 3.0 * sigma * span / np.sqrt(stt)))
+    return vote, drift
 
 
 STANDS_OUT_P = 1e-4
