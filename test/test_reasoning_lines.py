@@ -65,6 +65,20 @@ def test_vineyard_gaps_bridged_and_the_alley_splits_sections(case):
         assert m["rows"]["precision"] >= 0.99 and m["rows"]["recall"] >= 0.97, (method, m["rows"])
 
 
+@pytest.mark.parametrize(("seed", "search"), [(1, 0), (1, 1), (1, 2), (3, 0), (4, 1), (5, 1)])
+def test_vineyard_hard_alley_cuts_the_rows_run_through_it(seed, search):
+    """The surveyed vineyard's layout, hard case: a row or two ran through the 13 m cross alley over its
+    clutter (11-13 lines for 14, one section), the nearest pieces beside it having grown over the
+    clutter too; the chained lines are cut where most lines beside them leave the stretch empty,
+    and the two sections come out exact.  (None of these runs had them before.)"""
+    doc = vineyard_truth(np.random.default_rng(1000 + seed))
+    gt, pp = perturbed_case(doc, "hard", seed)
+    st = reason(pp.positions, pp.ids, None, SceneConfig(seed=search))
+    m = scored(st, gt, pp)
+    assert m["sections"]["exact"] and 14 <= len(st.lines) <= 15, len(st.lines)
+    assert m["lines"]["recall"] >= 0.97, m["lines"]
+
+
 def test_blueberry_hard_one_line_per_planting_line():
     """0.25 m noise, 30 % dropped, 20 % clutter, rows bent 1 m: each of the 10 planting lines (133-222
     bushes) is found as one line holding nearly all of its plants."""
@@ -519,7 +533,8 @@ def test_vineyard_hard_no_line_runs_into_the_next():
     doc = profile_truth(ROOT / "config" / "farms" / "vineyard.yaml")
     for seed in range(8):
         gt, pp = perturbed_case(doc, "hard", seed)
-        line_of = np.array([{p: lid for lid, ps in gt.lines.items() for p in ps}.get(int(s), -1) for s in pp.source])
+        of = {p: lid for lid, ps in gt.lines.items() for p in ps}
+        line_of = np.array([of.get(int(s), -1) for s in pp.source])
         for q in (0, 1, 2):
             st = reason(pp.positions, pp.ids, None, SceneConfig(seed=q))
             for ln in st.lines:

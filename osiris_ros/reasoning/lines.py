@@ -565,6 +565,9 @@ def lines_from_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale:
         lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
     if _join_bends(points, lines, chains, cfg, scale):
         lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
+    pieces = _cut_at_alleys(points, segments, chains, lines, cfg, scale)
+    if pieces is not None:
+        lines = [_chain_line(points, chain) for chain in pieces]
     lines = _drop_stray_lines(points, lines, cfg, scale)
     lines = _parallel_short_lines(points, lines, cfg, scale)
     lines = _curve_members(points, lines, cfg, scale)
@@ -718,6 +721,113 @@ def _extend_over_gaps(points: np.ndarray, segments, chains: list[list[int]], cfg
             p_free = points[free]
             changed = True
     return changed
+
+
+ALLEY_P = 0.01
+"""A stretch of a planting line is empty when so few of its plants lie in it that, at the line's median
+step, fewer would be seen by chance with at most this probability (Poisson; :func:`_empty_stretches`)."""
+
+
+def _cut_at_alleys(points: np.ndarray, segments, chains: list[list[int]], lines: list[PlantingLine],
+                   cfg: LineFitConfig, scale: LineScale) -> list[list[tuple[np.ndarray, np.ndarray]]] | None:
+    """The lines (``lines[c]`` chains pieces ``chains[c]`` of ``segments``) cut where an alley crosses
+    the block: the pieces of each line, ``[(piece line, plant indices)]``, or None where no alley cuts.
+
+    An alley is a stretch that the lines of a block share empty: a stretch of a line longer than
+    ``gap_spacings`` in-row spacings (the line's median step, if longer) and empty
+    (:func:`_empty_stretches`: a few clutter plants at most), which the lines around it leave empty
+    too (:func:`_alley_around`: parallel within 15 deg, most of the levels beside it).
+    :func:`chain_segments` compares a gap with the nearest pieces only, and a piece grown over the
+    clutter of the alley bridges it (the vineyard's 13 m cross alley, 20 % clutter: most runs had a
+    row or two through it, and one section), so the test is made again on the chained lines, with
+    two levels on each side.  The plants
+    in the stretch leave the line; a part with fewer than ``min_line_plants`` plants goes."""
+    if len(lines) < 3 or scale.line_spacing <= 0:
+        return None
+    arr = np.array([ln.line for ln in lines])
+    ang = angle_between(arr[:, None, :], arr[None, :, :]) <= np.radians(15.0)
+    cut = False
+    out = []
+    for c, ln in enumerate(lines):
+        d = ln.direction
+        nrm = np.array([-d[1], d[0]])
+        step = max(scale.spacing, ln.plant_spacing)
+        least = cfg.gap_spacings * step
+        gaps = [g for g in _empty_stretches(points[ln.plants] @ d, step, least)
+                if _alley_around(points, lines, c, np.flatnonzero(ang[c]), d, nrm, g, least, scale)]
+        pieces = [segments[k] for k in chains[c]]
+        if not gaps:
+            out.append(pieces)
+            continue
+        cut = True
+        edges = [-np.inf, *(x for g in gaps for x in g), np.inf]
+        for lo, hi in zip(edges[::2], edges[1::2], strict=True):
+            part = [(pl, idx[(points[idx] @ d >= lo) & (points[idx] @ d <= hi)]) for pl, idx in pieces]
+            part = [(pl, idx) for pl, idx in part if len(idx)]
+            if sum(len(idx) for _, idx in part) >= cfg.min_line_plants:
+                out.append(part)
+    return out if cut else None
+
+
+def _empty_stretches(t: np.ndarray, step: float, least: float) -> list[tuple[float, float]]:
+    """The empty stretches along a line with plants at ``t`` (sorted) and median ``step``: from a plant
+    to one up to three plants on, longer than ``least``, and holding so few plants that a line at that
+    step would show as few with probability below ``ALLEY_P`` (Poisson) -- overlapping ones merged;
+    each stretch ends at the plants that bound it."""
+    found = []
+    for m in range(3):  # plants inside the stretch
+        if len(t) < m + 2:
+            break
+        lo, hi = t[: len(t) - m - 1], t[m + 1:]
+        keep = (hi - lo > least) & (poisson.cdf(m, (hi - lo) / step) < ALLEY_P)
+        found += list(zip(lo[keep].tolist(), hi[keep].tolist(), strict=True))
+    merged: list[list[float]] = []
+    for a, b in sorted(found):
+        if merged and a < merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    return [(a, b) for a, b in merged]
+
+
+def _alley_around(points: np.ndarray, lines: list[PlantingLine], c: int, near: np.ndarray, d: np.ndarray,
+                  nrm: np.ndarray, gap: tuple[float, float], least: float, scale: LineScale) -> bool:
+    """Whether the lines ``near`` line ``c`` (parallel to it) leave its empty stretch ``(g0, g1)`` along
+    ``d`` empty too (:func:`_cut_at_alleys`).  The lines at one offset from line ``c`` (within twice
+    the tolerance, or a quarter of the offset) are one level; of the two nearest levels on each side
+    (within 2.5 line spacings) with plants on both sides of the stretch, at least two and more than
+    half have an empty stretch of their own (:func:`_empty_stretches`) overlapping it by more than
+    ``least``."""
+    g0, g1 = gap
+    mid = 0.5 * (g0 + g1)
+    own = _lateral(lines[c].line, d, nrm, mid)
+    sides: dict[int, list[tuple[float, int]]] = {1: [], -1: []}
+    for k in near:
+        off = _lateral(lines[k].line, d, nrm, mid) - own
+        if k != c and 2.0 * scale.tolerance < abs(off) <= 2.5 * scale.line_spacing:
+            sides[1 if off > 0 else -1].append((abs(off), int(k)))
+    shared, levels = 0, 0
+    for level in (lv for cands in sides.values() for lv in _side_levels(cands, scale.tolerance)):
+        t = np.sort(np.concatenate([points[lines[k].plants] @ d for k in level]))
+        if t[0] >= g0 or t[-1] <= g1:
+            continue  # not beside the stretch on both of its sides
+        levels += 1
+        step = max(scale.spacing, median(np.diff(t)))
+        shared += any(min(b, g1) - max(a, g0) > least for a, b in _empty_stretches(t, step, least))
+    return shared >= 2 and 2 * shared > levels
+
+
+def _side_levels(cands: list[tuple[float, int]], tol: float) -> list[list[int]]:
+    """The two nearest levels of the lines on one side of a line (``(offset, line)`` pairs): the lines
+    within twice the tolerance, or a quarter of the offset, of the nearest one, then of the next."""
+    cands = sorted(cands)
+    out = []
+    while cands and len(out) < 2:
+        near = cands[0][0]
+        band = [k for o, k in cands if o <= near + max(2.0 * tol, 0.25 * near)]
+        out.append(band)
+        cands = [c for c in cands if c[1] not in band]
+    return out
 
 
 def _crossing_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
@@ -1528,15 +1638,8 @@ def _bridged(points, pcs, held, pair, lines, d, nrm, t0, t1, scale: LineScale, c
 
     levels = []
     for cands in sides.values():
-        cands = sorted(c for c in cands if c[0] <= 1.25 * cfg.row_spacing_max or
-                       c[0] <= 2.5 * min(o for o, _ in cands))
-        side_levels = []
-        while cands and len(side_levels) < 2:
-            near = cands[0][0]
-            band = [k for o, k in cands if o <= near + max(2.0 * tol, 0.25 * near)]
-            side_levels.append(band)
-            cands = [c for c in cands if c[1] not in band]
-        levels.append(side_levels)
+        reach = max(1.25 * cfg.row_spacing_max, 2.5 * min((o for o, _ in cands), default=0.0))
+        levels.append(_side_levels([c for c in cands if c[0] <= reach], tol))
     levels = [lv for lv in levels if lv]
     if not levels:
         return gap <= cfg.line_gap
