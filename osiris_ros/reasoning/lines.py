@@ -740,8 +740,8 @@ def _cut_at_alleys(points: np.ndarray, segments, chains: list[list[int]], lines:
     :func:`chain_segments` compares a gap with the nearest pieces only, and a piece grown over the
     clutter of the alley bridges it (the vineyard's 13 m cross alley, 20 % clutter: most runs had a
     row or two through it, and one section), so the test is made again on the chained lines, with
-    two levels on each side.  The plants
-    in the stretch leave the line; a part with fewer than ``min_line_plants`` plants goes."""
+    two levels on each side.  The plants in the stretch leave the line; a part with fewer than
+    ``min_line_plants`` plants goes."""
     if len(lines) < 3 or scale.line_spacing <= 0:
         return None
     arr = np.array([ln.line for ln in lines])
