@@ -65,6 +65,18 @@ def test_vineyard_gaps_bridged_and_the_alley_splits_sections(case):
         assert m["rows"]["precision"] >= 0.99 and m["rows"]["recall"] >= 0.97, (method, m["rows"])
 
 
+@pytest.mark.parametrize(("seed", "search"), [(0, 1), (2, 0), (2, 1), (3, 1)])
+def test_vineyard_hard_bending_rows_one_section(seed, search):
+    """The vineyard profile's hard case (one block, rows 2.5 m apart bowing ~1 m over 40 m): its rows
+    measured between straight axes came out 2.2 and 2.9 m wide, a 30 % change beyond three standard
+    errors of each line's offset (scatter / sqrt(plants)), and the block split in two sections in
+    these runs.  A line's offset at a point is also off by its plants' bend about its axis (rms^2 -
+    sigma^2), so the widths now agree within their errors: one section."""
+    gt, pp = perturbed_case(profile_truth(ROOT / "config" / "farms" / "vineyard.yaml"), "hard", seed)
+    st = reason(pp.positions, pp.ids, None, SceneConfig(seed=search))
+    assert len(st.sections) == 1 and scored(st, gt, pp)["sections"]["exact"], [s.lines for s in st.sections]
+
+
 @pytest.mark.parametrize(("seed", "search"), [(1, 0), (1, 1), (1, 2), (3, 0), (4, 1), (5, 1)])
 def test_vineyard_hard_alley_cuts_the_rows_run_through_it(seed, search):
     """The surveyed vineyard's layout, hard case: a row or two ran through the 13 m cross alley over its

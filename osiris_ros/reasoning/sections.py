@@ -4,7 +4,7 @@ Two rows sharing a planting line belong to the same section unless the crop chan
 crop of the lines is known) or the geometry changes: their directions differ by more than the
 parallel tolerance, their widths (line spacings) differ by more than ``spacing_change`` (given the
 plants' positions, also by more than the level of the spacing test in standard errors of the widths'
-difference, each line's offset known to its scatter / sqrt(plants)), or the in-row
+difference, each line's offset known to its scatter / sqrt(plants) and its bend), or the in-row
 spacings of their lines differ by more than ``plant_spacing_change`` (relative; compared only for lines
 of ``spacing_min_plants`` plants or more; given the plants' positions, the spacings allowing for
 missing plants and only where the difference is significant over all the pairs compared,
@@ -133,12 +133,16 @@ class _Spacings:
     def widths_differ(self, change: float, shared: int, a: int, b: int) -> bool:
         """Whether the widths of the rows (``shared``, ``a``) and (``shared``, ``b``), ``change`` apart,
         differ significantly: by more than the level of :meth:`differ` in standard errors of their
-        difference, each line's offset known to its scatter / sqrt(plants) (the shared line's
-        counts twice in each width's difference).  Without plant positions, any change differs."""
+        difference, each line's offset known to its scatter / sqrt(plants) and to the bend of its
+        plants about its straight axis (rms^2 - sigma^2: a width is measured between axes, which a
+        bending line's plants leave by that much; the vineyard profile's rows, bowing 1 m, came out
+        2.2 and 2.9 m wide for 2.5 m), the shared line's counting twice in each width's difference.
+        So on rows bowing 1 m over 40 m a change of width under ~1.4 m does not start a section.
+        Without plant positions, any change differs."""
         if self.points is None:
             return True
-        var = [max(self.sigma, ln.rms) ** 2 / max(len(ln.plants), 1)
-               for ln in (self.lines[shared], self.lines[a], self.lines[b])]
+        var = [max(self.sigma, ln.rms) ** 2 / max(len(ln.plants), 1) + max(ln.rms ** 2 - self.sigma ** 2, 0.0)
+               for ln in (self.lines[shared], self.lines[a], self.lines[b])]  # scatter / sqrt(n), bend
         return bool(abs(change) > self.level * np.sqrt(4.0 * var[0] + var[1] + var[2]))
 
 
