@@ -247,7 +247,8 @@ def split_plants(points: np.ndarray, config: ClusteringConfig) -> np.ndarray:
 def join_close(centres: np.ndarray, weights: np.ndarray, spacing: float) -> np.ndarray:
     """Group index (0..g-1, in order of each group's first item) of items at bird's-eye ``centres``
     (k, 2) of ``weights`` (k,): the two groups whose weighted centres lie closest are joined, again
-    and again while that distance is under ``spacing`` (agglomerative, centroid linkage)."""
+    and again while that distance is under ``spacing`` (agglomerative, centroid linkage; weighted by
+    the parts' vertex counts, which scipy's ``linkage(method="centroid")`` cannot take)."""
     k = len(centres)
     parent = np.arange(k)
     if k <= 1 or spacing <= 0:

@@ -779,8 +779,10 @@ def _empty_stretches(t: np.ndarray, step: float, least: float) -> list[tuple[flo
         if len(t) < m + 2:
             break
         lo, hi = t[: len(t) - m - 1], t[m + 1:]
-        keep = (hi - lo > least) & (poisson.cdf(m, (hi - lo) / step) < ALLEY_P)
-        found += list(zip(lo[keep].tolist(), hi[keep].tolist(), strict=True))
+        long_ = np.flatnonzero(hi - lo > least)  # most lines have none: no Poisson call
+        if long_.size:
+            keep = long_[poisson.cdf(m, (hi[long_] - lo[long_]) / step) < ALLEY_P]
+            found += list(zip(lo[keep].tolist(), hi[keep].tolist(), strict=True))
     merged: list[list[float]] = []
     for a, b in sorted(found):
         if merged and a < merged[-1][1]:
