@@ -511,6 +511,31 @@ def test_hypotheses_across_a_block_of_found_lines():
 
 
 
+def test_line_across_a_sparse_block_loses_to_the_line_it_crosses():
+    """Three lines of 14 plants 1.4 m apart along x, 3 m apart, and a sparse fourth line beyond them
+    (8 plants 2.4 m apart), crossed at 20 deg by a chance alignment of 13 points 1.5 m apart (clutter
+    and plants of the lines it crosses).  The alignment has more plants and is denser, but it runs
+    across the block and the sparse line along it: the alignment is the one released, and it is no
+    reference that drops the sparse line as a short line across its nearest long one."""
+    from osiris_ros.reasoning.geometry import tls_fit
+    from osiris_ros.reasoning.lines import LineFitConfig, _chain_line, _crossing_lines, _drop_stray_lines
+    from osiris_ros.reasoning.scale import LineScale
+
+    block = [np.column_stack([np.arange(14) * 1.4, np.full(14, 3.0 * k)]) for k in range(3)]
+    sparse = np.column_stack([0.5 + np.arange(8) * 2.4, np.full(8, 9.0)])
+    a = np.radians(20.0)
+    diagonal = np.array([9.0, 9.0]) + np.outer(np.arange(-6, 7) * 1.5, [np.cos(a), np.sin(a)])
+    groups = [*block, sparse, diagonal]
+    pts = np.vstack(groups)
+    first = np.cumsum([0] + [len(g) for g in groups])
+    lines = [_chain_line(pts, [(tls_fit(pts[i:j])[0], np.arange(i, j))])
+             for i, j in zip(first[:-1], first[1:], strict=True)]
+    scale = LineScale(sigma=0.1, tolerance=0.3, spacing=1.4, line_spacing=3.0)
+    assert _crossing_lines(pts, lines, LineFitConfig(), scale) == {4}
+    kept = _drop_stray_lines(pts, lines, LineFitConfig(), scale)
+    assert sorted(len(ln.plants) for ln in kept) == [8, 13, 14, 14, 14]
+
+
 def test_hypotheses_drifting_from_one_bending_line_to_the_next():
     """Four lines 2.5 m apart bowing 0.5 m over 40 m, plants 1.3 m apart; lines 0, 2 and 3 found.  A
     straight hypothesis from the left half of line 1 to the right half of line 2 (3.6 deg to the
@@ -579,6 +604,27 @@ def test_demo_hard_line_not_taken_by_hypotheses_across_the_rows():
         assert m["lines"]["recall"] == pytest.approx((8 + (whole[0] > 0)) / 9) and m["sections"]["exact"], q
         found.append(whole[0] > 0)
     assert found == [True, False, False]
+
+
+def test_demo_hard_sparse_block_not_taken_by_a_line_across_it():
+    """The demo's hard case, perturbation seed 5: the second block's lines 5, 6 and 7 (7, 6 and 12
+    plants seen; line 8 has 3, too few for a line) were on no line in one of three search seeds
+    (recall 0.64, 6 lines): a chance alignment at 20 deg to the block (7 clutter points and 2 plants
+    of each of three lines) outnumbered line 7 where they crossed, so line 7 was released, then lines 5
+    and 6 were dropped as short lines across their nearest long line, that alignment.  Now the line
+    along the block wins the crossing: each of the three is held whole by one line in every run, no
+    line holds plants of two lines (8 lines, recall 8/9), and the sections are exact."""
+    gt, pp = perturbed_case(profile_truth(ROOT / "config" / "farms" / "demo.yaml"), "hard", 5)
+    line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
+    src = np.array([line_of.get(int(s), -1) for s in pp.source])
+    for q in (0, 1, 2):
+        st = reason(pp.positions, pp.ids, None, SceneConfig(seed=q))
+        for k in (5, 6, 7):
+            assert max(int(np.sum(src[ln.plants] == k)) for ln in st.lines) == int(np.sum(src == k)), (q, k)
+        assert all(np.sum(np.bincount(src[ln.plants][src[ln.plants] >= 0]) >= 2) == 1 for ln in st.lines), q
+        m = scored(st, gt, pp)
+        assert len(st.lines) == 8 and m["lines"]["recall"] == pytest.approx(8 / 9), q
+        assert m["sections"]["exact"], q
 
 
 def test_median_and_local_inliers_are_the_numpy_expressions_they_replace():

@@ -375,18 +375,23 @@ def _across_block(hyp: np.ndarray, ext: np.ndarray, count: np.ndarray, lines: li
     mid = support_midpoints(hyp, ext)[:, None, :]
     u = np.clip(np.sum((mid - a) * ab, axis=2) / np.maximum(np.sum(ab * ab, axis=2), 1e-12), 0.0, 1.0)
     near = np.linalg.norm(mid - (a + u[..., None] * ab), axis=2) <= 1.5 * cfg.row_spacing_max
-    # plant-weighted mean direction of the lines near each hypothesis (doubled angles: undirected)
-    dirs = direction(arr)
-    ang2 = 2.0 * np.arctan2(dirs[:, 1], dirs[:, 0])
-    w = near * size[None]
-    block = 0.5 * np.arctan2(w @ np.sin(ang2), w @ np.cos(ang2))
-    nrm = np.column_stack([-np.sin(block), np.cos(block)])
+    nrm = _block_normals(arr, near * size[None])
     spread = angle_between(nrm[:, None, :], arr[None, :, :])
     agree = (near.sum(axis=1) >= 2) & np.all(~near | (spread <= np.radians(15.0)), axis=1)
     tilt = angle_between(nrm, hyp)
     length = np.maximum(ext[:, 1] - ext[:, 0], 1e-6)
     sd = max(scale.sigma, 1e-3) / np.sqrt(np.maximum(count, 2.0) * length ** 2 / 12.0)
     return agree & (tilt > np.maximum(2.0 * np.radians(cfg.match_angle_deg), 3.0 * sd))
+
+
+def _block_normals(lines: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """(H, 2) unit normals of the weighted mean direction of the ``lines`` (L, 3), one per row of
+    ``weight`` (H, L): the direction of the block around each of H places (doubled angles: lines are
+    undirected)."""
+    dirs = direction(lines)
+    ang2 = 2.0 * np.arctan2(dirs[:, 1], dirs[:, 0])
+    block = 0.5 * np.arctan2(weight @ np.sin(ang2), weight @ np.cos(ang2))
+    return np.column_stack([-np.sin(block), np.cos(block)])
 
 
 SLOT_STEP_SPACINGS = 2.0
@@ -844,7 +849,6 @@ def _crossing_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitC
     if not lines:
         return set()
     sizes = np.array([len(ln.plants) for ln in lines])
-    order = np.argsort(-sizes, kind="stable")
     arr = np.array([ln.line for ln in lines])
     dirs = direction(arr)
     mids = np.array([ln.midpoint for ln in lines])
@@ -872,11 +876,34 @@ def _crossing_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitC
     side = pts @ arr[:, :2].T - arr[:, 2]
     crosses = (np.add.reduceat((inside & (side > tol)).astype(np.int64), first, axis=0) > 0) & \
         (np.add.reduceat((inside & (side < -tol)).astype(np.int64), first, axis=0) > 0)
-    crosses &= denser & (ang > np.radians(cfg.match_angle_deg))
+    # of two lines that cross, the one along the block around them is the planting line, whatever
+    # their plants and density: a chance alignment of clutter across a sparse block holds a few
+    # plants of each line it crosses, and the clutter between them, and can outnumber one of them
+    off = _off_block(lines, cfg, scale)
+    crosses &= (denser | (off[:, None] & ~off[None, :])) & (ang > np.radians(cfg.match_angle_deg))
+    order = np.lexsort((-sizes, off))
     bad = np.zeros(len(lines), dtype=bool)
     for rank, k in enumerate(order):
         bad[k] = sparse[k] or across[k] or bool(np.any(crosses[k, order[:rank]] & ~bad[order[:rank]]))
     return {int(k) for k in np.flatnonzero(bad)}
+
+
+def _off_block(lines: list[PlantingLine], cfg: LineFitConfig, scale: LineScale) -> np.ndarray:
+    """(L,) mask of the lines that run across the block around them: tilted from the plant-weighted
+    direction of the other lines within their length and twice ``row_spacing_max`` of their midpoint
+    (at least two) by more than twice the parallel tolerance (the turn allowed where two pieces of a
+    bending line meet) and 3 standard deviations of their own direction (``sigma / sqrt(S_tt)``, the
+    plants spread evenly over the line)."""
+    sizes = np.array([len(ln.plants) for ln in lines], dtype=float)
+    arr = np.array([ln.line for ln in lines]).reshape(-1, 3)
+    mids = np.array([ln.midpoint for ln in lines]).reshape(-1, 2)
+    length = np.array([ln.length for ln in lines])
+    reach = length[:, None] + 2.0 * cfg.row_spacing_max
+    others = np.linalg.norm(mids[None, :] - mids[:, None], axis=2) <= reach
+    np.fill_diagonal(others, False)
+    tilt = angle_between(_block_normals(arr, others * sizes[None, :]), arr)
+    sd = max(scale.sigma, 1e-3) / np.sqrt(np.maximum(sizes, 2.0) * np.maximum(length, 1e-6) ** 2 / 12.0)
+    return (others.sum(axis=1) >= 2) & (tilt > np.maximum(2.0 * np.radians(cfg.match_angle_deg), 3.0 * sd))
 
 
 DRIFT_REACH_SPACINGS = 3.5
@@ -998,7 +1025,8 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
     if len(lines) < 2:
         return lines
     sizes = np.array([len(ln.plants) for ln in lines])
-    long_ = np.flatnonzero(sizes >= 3 * cfg.min_line_plants)
+    # a long line across the block (clutter aligned with plants of several lines) is no reference
+    long_ = np.flatnonzero((sizes >= 3 * cfg.min_line_plants) & ~_off_block(lines, cfg, scale))
     if not len(long_):
         return lines
     tol = scale.tolerance
