@@ -77,12 +77,16 @@ def test_vineyard_hard_bending_rows_one_section(seed, search):
     assert len(st.sections) == 1 and scored(st, gt, pp)["sections"]["exact"], [s.lines for s in st.sections]
 
 
-@pytest.mark.parametrize(("seed", "search"), [(1, 0), (1, 1), (1, 2), (3, 0), (4, 1), (5, 1)])
+@pytest.mark.parametrize(("seed", "search"), [(1, 0), (1, 1), (1, 2), (2, 0), (2, 1), (2, 2), (3, 0), (4, 1),
+                                              (5, 1)])
 def test_vineyard_hard_alley_cuts_the_rows_run_through_it(seed, search):
     """The surveyed vineyard's layout, hard case: a row or two ran through the 13 m cross alley over its
     clutter (11-13 lines for 14, one section), the nearest pieces beside it having grown over the
     clutter too; the chained lines are cut where most lines beside them leave the stretch empty,
-    and the two sections come out exact.  (None of these runs had them before.)"""
+    and the two sections come out exact.  (None of these runs had them before.)  Seed 2: a piece
+    grown over the alley took 5 clutter points there, 0.4-2 m off its axis (each steering the end line
+    that took the next), so the row's stretch across the alley held too many plants to be empty;
+    only the plants on the axes of a line's pieces count now."""
     doc = vineyard_truth(np.random.default_rng(1000 + seed))
     gt, pp = perturbed_case(doc, "hard", seed)
     st = reason(pp.positions, pp.ids, None, SceneConfig(seed=search))

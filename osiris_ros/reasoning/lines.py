@@ -758,7 +758,7 @@ def _cut_at_alleys(points: np.ndarray, segments, chains: list[list[int]], lines:
         nrm = np.array([-d[1], d[0]])
         step = max(scale.spacing, ln.plant_spacing)
         least = cfg.gap_spacings * step
-        gaps = [g for g in _empty_stretches(points[ln.plants] @ d, step, least)
+        gaps = [g for g in _empty_stretches(np.sort(_on_axis(points, ln, scale) @ d), step, least)
                 if _alley_around(points, lines, c, np.flatnonzero(ang[c]), d, nrm, g, least, scale)]
         pieces = [segments[k] for k in chains[c]]
         if not gaps:
@@ -815,13 +815,21 @@ def _alley_around(points: np.ndarray, lines: list[PlantingLine], c: int, near: n
             sides[1 if off > 0 else -1].append((abs(off), int(k)))
     shared, levels = 0, 0
     for level in (lv for cands in sides.values() for lv in _side_levels(cands, scale.tolerance)):
-        t = np.sort(np.concatenate([points[lines[k].plants] @ d for k in level]))
+        t = np.sort(np.concatenate([_on_axis(points, lines[k], scale) @ d for k in level]))
         if t[0] >= g0 or t[-1] <= g1:
             continue  # not beside the stretch on both of its sides
         levels += 1
         step = max(scale.spacing, median(np.diff(t)))
         shared += any(min(b, g1) - max(a, g0) > least for a, b in _empty_stretches(t, step, least))
     return shared >= 2 and 2 * shared > levels
+
+
+def _on_axis(points: np.ndarray, ln: PlantingLine, scale: LineScale) -> np.ndarray:
+    """The plants of line ``ln`` within the tolerance of its polyline (the axes of its straight
+    pieces): a piece grown over an alley walks over the clutter there, each point steering the end
+    line that takes the next, and that clutter lies off the axis of the piece."""
+    p = points[ln.plants]
+    return p[_line_distances(p, ln) <= scale.tolerance]
 
 
 def _side_levels(cands: list[tuple[float, int]], tol: float) -> list[list[int]]:
