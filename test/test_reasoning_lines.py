@@ -65,6 +65,24 @@ def test_vineyard_gaps_bridged_and_the_alley_splits_sections(case):
         assert m["rows"]["precision"] >= 0.99 and m["rows"]["recall"] >= 0.97, (method, m["rows"])
 
 
+def test_gaps_of_missing_plants_beside_a_longer_one_are_no_alley():
+    """The vineyard's layout, clean, seed 2: the edge line has a 14.3 m gap (two runs of missing vines,
+    one vine between); the next two lines each have a 6.1 m gap inside it, at 79.6-85.7 m and
+    73.9-80.0 m.  Each overlapped it by more than the least alley, so the line was cut there (15
+    lines, recall 0.964); an alley is one stretch that the lines leave empty together, and these two
+    share 0.4 m.  The line is whole: 14 lines, two sections, lines and rows 1.0 / 1.0."""
+    from osiris_ros.reasoning.lines import _shared_stretch
+
+    assert _shared_stretch([[(79.6, 85.7)], [(73.9, 80.0)]], 2) == pytest.approx(0.4)
+    assert _shared_stretch([[(70.0, 84.0)], [(72.0, 90.0)], [(60.0, 65.0)]], 2) == pytest.approx(12.0)
+    doc = vineyard_truth(np.random.default_rng(1002))
+    gt, pp = perturbed_case(doc, "clean", 2)
+    st = reason(pp.positions, pp.ids, None, SceneConfig())
+    m = scored(st, gt, pp)
+    assert len(st.lines) == 14 and m["sections"]["exact"], len(st.lines)
+    assert m["lines"]["precision"] == m["lines"]["recall"] == m["rows"]["recall"] == 1.0
+
+
 @pytest.mark.parametrize(("seed", "search"), [(0, 1), (2, 0), (2, 1), (3, 1)])
 def test_vineyard_hard_bending_rows_one_section(seed, search):
     """The vineyard profile's hard case (one block, rows 2.5 m apart bowing ~1 m over 40 m): its rows

@@ -803,8 +803,8 @@ def _alley_around(points: np.ndarray, lines: list[PlantingLine], c: int, near: n
     ``d`` empty too (:func:`_cut_at_alleys`).  The lines at one offset from line ``c`` (within twice
     the tolerance, or a quarter of the offset) are one level; of the two nearest levels on each side
     (within 2.5 line spacings) with plants on both sides of the stretch, at least two and more than
-    half have an empty stretch of their own (:func:`_empty_stretches`) overlapping it by more than
-    ``least``."""
+    half leave one stretch of it longer than ``least`` empty, the same for all of them
+    (:func:`_empty_stretches`, :func:`_shared_stretch`)."""
     g0, g1 = gap
     mid = 0.5 * (g0 + g1)
     own = _lateral(lines[c].line, d, nrm, mid)
@@ -813,15 +813,31 @@ def _alley_around(points: np.ndarray, lines: list[PlantingLine], c: int, near: n
         off = _lateral(lines[k].line, d, nrm, mid) - own
         if k != c and 2.0 * scale.tolerance < abs(off) <= 2.5 * scale.line_spacing:
             sides[1 if off > 0 else -1].append((abs(off), int(k)))
-    shared, levels = 0, 0
+    empty = []
     for level in (lv for cands in sides.values() for lv in _side_levels(cands, scale.tolerance)):
         t = np.sort(np.concatenate([_on_axis(points, lines[k], scale) @ d for k in level]))
         if t[0] >= g0 or t[-1] <= g1:
             continue  # not beside the stretch on both of its sides
-        levels += 1
         step = max(scale.spacing, median(np.diff(t)))
-        shared += any(min(b, g1) - max(a, g0) > least for a, b in _empty_stretches(t, step, least))
-    return shared >= 2 and 2 * shared > levels
+        empty.append([(max(a, g0), min(b, g1)) for a, b in _empty_stretches(t, step, least)
+                      if b > g0 and a < g1])
+    return _shared_stretch(empty, max(2, len(empty) // 2 + 1)) > least
+
+
+def _shared_stretch(stretches: list[list[tuple[float, float]]], need: int) -> float:
+    """The longest stretch that at least ``need`` of the lines (each its list of disjoint stretches)
+    leave empty together: an alley is one place across the rows, not a gap here in one line and
+    there in the next."""
+    ends = sorted({x for own in stretches for ab in own for x in ab})
+    best, run = 0.0, 0.0
+    for a, b in zip(ends[:-1], ends[1:], strict=True):
+        m = 0.5 * (a + b)
+        if sum(any(lo <= m <= hi for lo, hi in own) for own in stretches) >= need:
+            run += b - a
+            best = max(best, run)
+        else:
+            run = 0.0
+    return best
 
 
 def _on_axis(points: np.ndarray, ln: PlantingLine, scale: LineScale) -> np.ndarray:
@@ -1634,9 +1650,10 @@ def _bridged(points, pcs, held, pair, lines, d, nrm, t0, t1, scale: LineScale, c
     """Whether the gap (t0, t1) along ``d`` between pieces ``pair`` lies inside a planting line: the
     nearest neighbouring pieces on each side (parallel, within ``row_spacing_max`` sideways, reaching
     the gap's surroundings) do not both have a gap of their own (longer than ``gap_spacings`` in-row
-    spacings) overlapping it; a line at the edge of a block compares with the next two lines on its
-    side; with no neighbour at all, the gap is bridged up to ``line_gap``.  ``held``: (N,) mask of
-    the plants the pieces ``pcs`` hold."""
+    spacings) over one stretch of it (at least half ``gap_spacings`` spacings and 30 % of it, the
+    same stretch for both: :func:`_shared_stretch`); a line at the edge of a block compares with the
+    next two lines on its side; with no neighbour at all, the gap is bridged up to ``line_gap``.
+    ``held``: (N,) mask of the plants the pieces ``pcs`` hold."""
     a, b = pair
     gap = t1 - t0
     ref = lines[a]
@@ -1656,7 +1673,7 @@ def _bridged(points, pcs, held, pair, lines, d, nrm, t0, t1, scale: LineScale, c
             sides[1 if off > 0 else -1].append((abs(off), k))
     g_in = cfg.gap_spacings * scale.spacing
 
-    def level_shares(ks: list[int]) -> bool:
+    def level_gaps(ks: list[int]) -> list[tuple[float, float]]:
         # the plants near these neighbours' lines count, also those no piece holds, but not a lone
         # one (no other plant within 1.5 in-row spacings along the line): clutter in an alley
         dk = local_distances(points, lines[ks], support_extents(points, lines[ks], [pcs[k].idx for k in ks]),
@@ -1668,11 +1685,11 @@ def _bridged(points, pcs, held, pair, lines, d, nrm, t0, t1, scale: LineScale, c
         step = np.diff(t_near)
         close = np.r_[step <= 1.5 * scale.spacing, False] | np.r_[False, step <= 1.5 * scale.spacing]
         tk = t_near[held[near] | close]
-        # their own gaps (their ends count as gaps to infinity) overlapping this one
+        # their own gaps (their ends count as gaps to infinity), within this one
         edges = np.r_[-np.inf, tk, np.inf]
         g0, g1 = edges[:-1], edges[1:]
-        overlap = np.minimum(g1, t1) - np.maximum(g0, t0)
-        return bool(np.any(((g1 - g0) > g_in) & (overlap >= max(0.5 * g_in, 0.3 * gap))))
+        own = (g1 - g0 > g_in) & (g1 > t0) & (g0 < t1)
+        return [(max(float(a), t0), min(float(b), t1)) for a, b in zip(g0[own], g1[own], strict=True)]
 
     levels = []
     for cands in sides.values():
@@ -1681,10 +1698,12 @@ def _bridged(points, pcs, held, pair, lines, d, nrm, t0, t1, scale: LineScale, c
     levels = [lv for lv in levels if lv]
     if not levels:
         return gap <= cfg.line_gap
-    # an alley: the nearest neighbours on both sides share the gap (for a line at the edge of the
-    # block, the next two lines on its one side)
+    # an alley: the nearest neighbours on both sides (for a line at the edge of the block, the next
+    # two lines on its one side) leave a stretch of the gap empty, the same stretch for all: gaps of
+    # missing plants, one here and one there beside a longer one, are not an alley
     check = [lv[0] for lv in levels] if len(levels) == 2 else levels[0]
-    return not all(level_shares(ks) for ks in check)
+    shared = _shared_stretch([level_gaps(ks) for ks in check], len(check))
+    return shared < max(0.5 * g_in, 0.3 * gap)
 
 
 def _lateral(line: np.ndarray, d: np.ndarray, nrm: np.ndarray, t: float) -> float:
