@@ -558,6 +558,34 @@ def test_line_across_a_sparse_block_loses_to_the_line_it_crosses():
     assert sorted(len(ln.plants) for ln in kept) == [8, 13, 14, 14, 14]
 
 
+def test_short_line_in_a_headland_is_kept_along_the_block_or_where_it_stands_out():
+    """Three lines of 14 plants 1.4 m apart along x, 3 m apart, among scattered clutter, and short
+    lines of 6 points 1 m apart beyond their ends (farther than 1.5 x ``row_spacing_max`` from
+    them): one along the block (a sparse planting line there) stays; one at 40 deg to it, a chance
+    alignment in the clutter of a headland (blueberry hard: 4-5 clutter points, a line in one run of
+    two), goes; the same points at 40 deg with nothing around them stand out and stay."""
+    from osiris_ros.reasoning.geometry import tls_fit
+    from osiris_ros.reasoning.lines import LineFitConfig, _chain_line, _drop_stray_lines
+    from osiris_ros.reasoning.scale import LineScale
+
+    block = [np.column_stack([np.arange(14) * 1.4, np.full(14, 3.0 * k)]) for k in range(3)]
+    a = np.radians(40.0)
+    along = np.column_stack([30.0 + np.arange(6), np.full(6, 3.0)])
+    tilted = np.array([33.0, 3.0]) + np.outer(np.arange(6) - 2.5, [np.cos(a), np.sin(a)])
+    rng = np.random.default_rng(0)
+    clutter = rng.uniform([22.0, -4.0], [44.0, 10.0], size=(60, 2))
+    scale = LineScale(sigma=0.15, tolerance=0.45, spacing=1.4, line_spacing=3.0)
+    cases = ((along, clutter, True), (tilted, clutter, False), (tilted, clutter[:0], True))
+    for short, ground, kept in cases:
+        groups = [*block, short]
+        pts = np.vstack([*groups, ground])
+        first = np.cumsum([0] + [len(g) for g in groups])
+        lines = [_chain_line(pts, [(tls_fit(pts[i:j])[0], np.arange(i, j))])
+                 for i, j in zip(first[:-1], first[1:], strict=True)]
+        out = _drop_stray_lines(pts, lines, LineFitConfig(), scale)
+        assert len(out) == 3 + kept, (short[0], len(ground))
+
+
 def test_hypotheses_drifting_from_one_bending_line_to_the_next():
     """Four lines 2.5 m apart bowing 0.5 m over 40 m, plants 1.3 m apart; lines 0, 2 and 3 found.  A
     straight hypothesis from the left half of line 1 to the right half of line 2 (3.6 deg to the
@@ -612,7 +640,11 @@ def test_demo_hard_line_not_taken_by_hypotheses_across_the_rows():
     in every run, line 5 too in one of three (9 lines, recall 1), else it is on no line (8 lines,
     recall 0.889); the sections are exact.  (It was line 5 in every run and line 6 on no line, then
     line 6 alone once a hypothesis in an empty slot of the block paid no label cost: line 5, found in
-    rounds 2-3, was lost in round 4, where its piece was not among the hypotheses.)"""
+    rounds 2-3, was lost in round 4, where its piece was not among the hypotheses.)  In run 2 line 6
+    is lost again (7 lines, recall 7/9): a short line of 4 plants of line 5, 3 of line 6 and 2
+    clutter points, 11.6 deg to the block and more than 6 m from its long lines, held them until a
+    short line beyond the blocks had to run along them or stand out; dropped, it leaves line 6's six
+    scattered plants to hypotheses that hold 3 of them."""
     gt, pp = perturbed_case(profile_truth(ROOT / "config" / "farms" / "demo.yaml"), "hard", 1)
     line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
     five = np.array([line_of.get(int(s), -1) == 5 for s in pp.source])
@@ -621,11 +653,12 @@ def test_demo_hard_line_not_taken_by_hypotheses_across_the_rows():
     for q in (0, 1, 2):
         st = reason(pp.positions, pp.ids, None, SceneConfig(seed=q))
         whole = [max(int(np.sum(m[ln.plants])) for ln in st.lines) for m in (five, six)]
-        assert whole in ([8, 6], [0, 6]) and len(st.lines) == 8 + (whole[0] > 0), (q, whole)
+        n = 7 + sum(w > 0 for w in whole)
+        assert whole in ([8, 6], [0, 6], [0, 0]) and len(st.lines) == n, (q, whole)
         m = scored(st, gt, pp)
-        assert m["lines"]["recall"] == pytest.approx((8 + (whole[0] > 0)) / 9) and m["sections"]["exact"], q
-        found.append(whole[0] > 0)
-    assert found == [True, False, False]
+        assert m["lines"]["recall"] == pytest.approx(n / 9) and m["sections"]["exact"], q
+        found.append(whole)
+    assert found == [[8, 6], [0, 6], [0, 0]]
 
 
 def test_demo_hard_sparse_block_not_taken_by_a_line_across_it():

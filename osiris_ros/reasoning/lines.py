@@ -1061,19 +1061,23 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
     for k in np.flatnonzero(sizes < 3 * cfg.min_line_plants):
         ln = lines[k]
         dist = np.array([_segment_distance(ln.midpoint, lines[j].start, lines[j].end) for j in long_])
-        if dist.min() > reach:
-            continue
         j = int(long_[np.argmin(dist)])
         pk = points[ln.plants]
+        # across: beyond the parallel tolerance and beyond 3 standard deviations of the short line's
+        # direction (total least squares: scatter / sqrt(S_tt)); a few plants' noise tilts it more
+        sd = _direction_sd(pk, ln, scale)
+        across = angle_between(ln.line, lines[j].line) > max(np.radians(cfg.match_angle_deg), 3.0 * sd)
+        if dist.min() > reach:
+            # beyond the blocks (a headland, the ground between two blocks): a line along the nearest
+            # block may be a sparse planting line there; across it, only if it stands out of the
+            # ground beside it (clutter aligns by chance somewhere over a large headland)
+            keep[k] = not across or _stands_out(points, ln, scale, cfg)
+            continue
         on = _line_distances(pk, lines[j])
         t = pk @ lines[j].direction
         dj = lines[j].direction
         lo, hi = sorted((float(lines[j].start @ dj), float(lines[j].end @ dj)))
         inside = (t >= lo - reach_along) & (t <= hi + reach_along)
-        # across: beyond the parallel tolerance and beyond 3 standard deviations of the short line's
-        # direction (total least squares: scatter / sqrt(S_tt)); a few plants' noise tilts it more
-        sd = _direction_sd(pk, ln, scale)
-        across = angle_between(ln.line, lines[j].line) > max(np.radians(cfg.match_angle_deg), 3.0 * sd)
         if across or np.mean((on <= 2.0 * tol) & inside) >= 0.5:
             keep[k] = False
             extra.setdefault(j, []).append(ln.plants[(on <= tol) & inside])
