@@ -875,9 +875,7 @@ def _crossing_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitC
     sizes = np.array([len(ln.plants) for ln in lines])
     arr = np.array([ln.line for ln in lines])
     dirs = direction(arr)
-    mids = np.array([ln.midpoint for ln in lines])
     step = np.array([ln.plant_spacing for ln in lines])
-    length = np.array([ln.length for ln in lines])
     ang = angle_between(arr[:, None, :], arr[None, :, :])
     sparse = (step > cfg.sparse_spacings * scale.spacing) & (sizes < 6 * cfg.min_line_plants)
     for k in np.flatnonzero(sparse):
@@ -885,8 +883,7 @@ def _crossing_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitC
     # [k, j]: line j is as dense as line k (only such a line outranks k)
     denser = step[None, :] <= 1.25 * step[:, None]
     # across the block: the lines around k (with more plants, as dense) run in another direction
-    reach = length[:, None] + 2.0 * cfg.row_spacing_max
-    close = np.linalg.norm(mids[None, :] - mids[:, None], axis=2) <= reach
+    close = _around(lines, cfg)
     around = close & (sizes[None, :] > sizes[:, None]) & denser
     w = around * sizes[None, :]
     across = (around.sum(axis=1) >= 2) & (np.sum(w * (ang > np.radians(30.0)), axis=1) > 0.5 * w.sum(axis=1))
@@ -920,14 +917,20 @@ def _off_block(lines: list[PlantingLine], cfg: LineFitConfig, scale: LineScale) 
     plants spread evenly over the line)."""
     sizes = np.array([len(ln.plants) for ln in lines], dtype=float)
     arr = np.array([ln.line for ln in lines]).reshape(-1, 3)
-    mids = np.array([ln.midpoint for ln in lines]).reshape(-1, 2)
     length = np.array([ln.length for ln in lines])
-    reach = length[:, None] + 2.0 * cfg.row_spacing_max
-    others = np.linalg.norm(mids[None, :] - mids[:, None], axis=2) <= reach
+    others = _around(lines, cfg)
     np.fill_diagonal(others, False)
     tilt = angle_between(_block_normals(arr, others * sizes[None, :]), arr)
     sd = max(scale.sigma, 1e-3) / np.sqrt(np.maximum(sizes, 2.0) * np.maximum(length, 1e-6) ** 2 / 12.0)
     return (others.sum(axis=1) >= 2) & (tilt > np.maximum(2.0 * np.radians(cfg.match_angle_deg), 3.0 * sd))
+
+
+def _around(lines: list[PlantingLine], cfg: LineFitConfig) -> np.ndarray:
+    """(L, L) mask: line ``j`` is around line ``k`` (midpoints within ``k``'s length and twice
+    ``row_spacing_max``)."""
+    mids = np.array([ln.midpoint for ln in lines]).reshape(-1, 2)
+    reach = np.array([ln.length for ln in lines])[:, None] + 2.0 * cfg.row_spacing_max
+    return np.linalg.norm(mids[None, :] - mids[:, None], axis=2) <= reach
 
 
 DRIFT_REACH_SPACINGS = 3.5
