@@ -141,6 +141,37 @@ def test_long_bending_rows_stay_one_line():
     assert m["lines"]["precision"] >= 0.98 and m["lines"]["recall"] >= 0.97, m["lines"]
 
 
+def test_a_straight_piece_over_a_curving_row_is_split_into_chords():
+    """200 plants over 250 m at 0.1 m noise: on a straight row the piece stays whole; on a row that
+    wanders 0.75 m either side over a 100 m period it is split (at most 3 levels deep, 8 pieces) into
+    chords of at least 4 x ``min_line_plants`` plants each."""
+    from osiris_ros.reasoning.geometry import tls_fit
+    from osiris_ros.reasoning.lines import LineFitConfig, _split_curved
+
+    rng = np.random.default_rng(0)
+    x = np.sort(rng.uniform(0.0, 250.0, 200))
+    for amp, pieces in ((0.0, 1), (0.75, 8)):
+        p = np.column_stack([x, amp * np.sin(2.0 * np.pi * x / 100.0) + rng.normal(0.0, 0.1, 200)])
+        out = _split_curved(p, tls_fit(p)[0], np.arange(200), LineFitConfig())
+        assert len(out) == pieces and min(len(i) for _, i in out) >= 16, [len(i) for _, i in out]
+        assert sorted(np.concatenate([i for _, i in out]).tolist()) == list(range(200))
+
+
+def test_long_hard_wandering_rows_stay_one_line_each():
+    """The `long` profile's hard case, seed 0: its 250 m rows wander by up to 1.5 m over 50 m, and
+    four of the 15 came out as two lines each, straight pieces 100 m long 0.6-0.8 m off the row that
+    overlap the next piece 1 m apart sideways (19 lines, recall 0.86).  Split into chords that follow
+    the row, each row is one line holding at least 99 % of its plants: 15 lines, recall 0.999."""
+    gt, pp = perturbed_case(profile_truth(ROOT / "config" / "farms" / "long.yaml"), "hard", 0)
+    line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
+    src = np.array([line_of.get(int(s), -1) for s in pp.source])
+    st = reason(pp.positions, pp.ids, None, SceneConfig(seed=0))
+    m = scored(st, gt, pp)
+    assert len(st.lines) == 15 and m["lines"]["recall"] >= 0.99 and m["sections"]["exact"], m["lines"]
+    for k in gt.lines:
+        assert max(np.sum(src[ln.plants] == k) for ln in st.lines) >= 0.99 * np.sum(src == k), k
+
+
 def test_plants_without_any_line_then_a_line():
     """A map where no hypothesis gathers ``min_line_plants`` inliers (the first keyframes of a drive:
     a few scattered plants) has no line; it used to raise IndexError (the label remap of an empty

@@ -17,6 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.cluster.hierarchy import DisjointSet
 from scipy.spatial import cKDTree
+from scipy.special import fdtri
 from scipy.stats import poisson
 
 from .coral import CoralConfig, build_problem, knn_graph, round_outliers, solve
@@ -1789,8 +1790,45 @@ def segments_from_labels(points: np.ndarray, labels: np.ndarray, n_labels: int, 
         cuts = _gap_cuts(t, gap, cfg.line_gap, cfg.min_line_plants)
         for piece in np.split(idx, cuts):
             if len(piece) >= cfg.min_line_plants:
-                out.append((tls_fit(points[piece])[0] if len(cuts) else line, piece))
+                out += _split_curved(points, tls_fit(points[piece])[0] if len(cuts) else line, piece, cfg)
     return out
+
+
+CURVED_P = 0.01
+"""Level of the F-test by which a straight piece's plants follow a parabola rather than its line
+(:func:`_split_curved`)."""
+
+
+def _split_curved(points: np.ndarray, line: np.ndarray, idx: np.ndarray, cfg: LineFitConfig,
+                  depth: int = 3) -> list[tuple[np.ndarray, np.ndarray]]:
+    """A straight piece (``line``, plants ``idx``) over a curving row, as pieces that follow it: split
+    in two at the vertex of the least-squares parabola of its plants' offsets while that parabola
+    explains them significantly better than a line (an F-test of the nested models at
+    :data:`CURVED_P`) and each half keeps ``4 x min_line_plants`` plants, at most ``depth`` times
+    deep.  A chord of a curving row leaves it by its sagitta: on the ``long`` profile, whose 250 m
+    rows wander by 1.5 m over 50 m, a 100 m piece ran 0.6-0.8 m off its row and overlapped the next
+    piece 1 m apart sideways, which no chaining test joins; chords that meet end to end are chained
+    across their turn (:func:`chain_segments`, :func:`_join_bends`).  Each half is a long piece
+    (:func:`grow_segments` extends it along the line of its end plants, which follows the curve; a
+    short piece extends along its own axis, and a short chord's axis leaves the curve beyond it)."""
+    n = len(idx)
+    if depth == 0 or n < 8 * cfg.min_line_plants:
+        return [(line, idx)]
+    p = points[idx]
+    t = p @ line_direction(line)
+    t = t - t.mean()
+    r = p @ line[:2] - line[2]
+    basis = np.column_stack([np.ones_like(t), t, t * t])
+    coef, *_ = np.linalg.lstsq(basis, r, rcond=None)
+    rss_q = float(np.sum((r - basis @ coef) ** 2))
+    rss_l = float(np.sum((r - np.polyval(np.polyfit(t, r, 1), t)) ** 2))
+    if abs(coef[2]) < 1e-12 or rss_l - rss_q <= fdtri(1, n - 3, 1.0 - CURVED_P) * rss_q / (n - 3):
+        return [(line, idx)]
+    order = np.argsort(t, kind="stable")
+    m = 4 * cfg.min_line_plants
+    k = int(np.clip(np.searchsorted(t[order], -coef[1] / (2.0 * coef[2])), m, n - m))
+    halves = (idx[order[:k]], idx[order[k:]])
+    return [sg for h in halves for sg in _split_curved(points, tls_fit(points[h])[0], h, cfg, depth - 1)]
 
 
 def _gap_cuts(t: np.ndarray, gap: float, line_gap: float, min_plants: int) -> np.ndarray:
