@@ -78,7 +78,7 @@ def test_corrupted_chunk_is_skipped_and_done_is_signalled(tmp_path, ros_context,
     spin_until(ex, lambda: done, 90, "the done signal")
     spin_until(ex, lambda: len(got) >= 8, 10, "the images of the good chunks")
     assert got == [1, 2, 3, 4, 9, 10, 11, 12]  # the middle chunk (frames 5-8) skipped, the rest played
-    assert proc.wait(timeout=30) == 0
+    assert proc.wait(timeout=30) == 0, proc.log()
     assert f"skipped a corrupted chunk at byte offset {middle.chunk_start_offset}" in proc.log()
     node.destroy_node()
 

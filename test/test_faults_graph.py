@@ -107,7 +107,7 @@ def test_restart_reloads_the_saved_graph_and_never_empties_it(ros_context, spawn
     assert json_io.from_json(json.loads(got[-1])) == updater.graph  # same ids, attributes, edges
     wait_for_log(proc, f"from {save}, stamp 7000000000", 10)
     proc.send_signal(signal.SIGINT)  # stopped before any input
-    assert proc.wait(timeout=30) == 0
+    assert proc.wait(timeout=30) == 0, proc.log()
     assert json_io.load(save) == updater.graph and json.loads(save.read_text()) == json.loads(saved)
     node.destroy_node()
 

@@ -96,7 +96,7 @@ def test_sigkill_and_restart_keep_every_plant(ros_context, spawn_node, tmp_path)
         d.keyframe(k)
     for proc in (graph, clustering):
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 0
+        assert proc.wait(timeout=30) == 0, proc.log()
     d.close()
     plants_a = plants(save_a)
     assert len(plants_a) == 3 * KEYFRAMES
