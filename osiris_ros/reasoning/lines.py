@@ -659,12 +659,18 @@ def _quad_rss(p: np.ndarray) -> float:
     of their TLS line (0 for fewer than 4 plants)."""
     if len(p) < 4:
         return 0.0
-    ln, _ = tls_fit(p)
-    t, r = p @ line_direction(ln), p @ ln[:2] - ln[2]
+    return _parabola(p, tls_fit(p)[0])[2]
+
+
+def _parabola(p: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Least-squares quadratic offset r(t) of plants ``p`` in the frame of ``line``: their coordinates
+    ``t`` along it (centred), the coefficients ``(c0, c1, c2)`` and the residual sum of squares."""
+    t = p @ line_direction(line)
     t = t - t.mean()
+    r = p @ line[:2] - line[2]
     basis = np.column_stack([np.ones_like(t), t, t * t])
     coef, *_ = np.linalg.lstsq(basis, r, rcond=None)
-    return float(np.sum((r - basis @ coef) ** 2))
+    return t, coef, float(np.sum((r - basis @ coef) ** 2))
 
 
 def _extend_over_gaps(points: np.ndarray, segments, chains: list[list[int]], cfg: LineFitConfig,
@@ -752,6 +758,7 @@ def _cut_at_alleys(points: np.ndarray, segments, chains: list[list[int]], lines:
         return None
     arr = np.array([ln.line for ln in lines])
     ang = angle_between(arr[:, None, :], arr[None, :, :]) <= np.radians(15.0)
+    on_axis = [_on_axis(points, ln, scale) for ln in lines]
     cut = False
     out = []
     for c, ln in enumerate(lines):
@@ -759,8 +766,8 @@ def _cut_at_alleys(points: np.ndarray, segments, chains: list[list[int]], lines:
         nrm = np.array([-d[1], d[0]])
         step = max(scale.spacing, ln.plant_spacing)
         least = cfg.gap_spacings * step
-        gaps = [g for g in _empty_stretches(np.sort(_on_axis(points, ln, scale) @ d), step, least)
-                if _alley_around(points, lines, c, np.flatnonzero(ang[c]), d, nrm, g, least, scale)]
+        gaps = [g for g in _empty_stretches(np.sort(on_axis[c] @ d), step, least)
+                if _alley_around(on_axis, lines, c, np.flatnonzero(ang[c]), d, nrm, g, least, scale)]
         pieces = [segments[k] for k in chains[c]]
         if not gaps:
             out.append(pieces)
@@ -798,10 +805,12 @@ def _empty_stretches(t: np.ndarray, step: float, least: float) -> list[tuple[flo
     return [(a, b) for a, b in merged]
 
 
-def _alley_around(points: np.ndarray, lines: list[PlantingLine], c: int, near: np.ndarray, d: np.ndarray,
-                  nrm: np.ndarray, gap: tuple[float, float], least: float, scale: LineScale) -> bool:
-    """Whether the lines ``near`` line ``c`` (parallel to it) leave its empty stretch ``(g0, g1)`` along
-    ``d`` empty too (:func:`_cut_at_alleys`).  The lines at one offset from line ``c`` (within twice
+def _alley_around(on_axis: list[np.ndarray], lines: list[PlantingLine], c: int, near: np.ndarray,
+                  d: np.ndarray, nrm: np.ndarray, gap: tuple[float, float], least: float,
+                  scale: LineScale) -> bool:
+    """Whether the lines ``near`` line ``c`` (parallel to it; ``on_axis[k]``: the plants on line k's
+    axes, :func:`_on_axis`) leave its empty stretch ``(g0, g1)`` along ``d`` empty too
+    (:func:`_cut_at_alleys`).  The lines at one offset from line ``c`` (within twice
     the tolerance, or a quarter of the offset) are one level; of the two nearest levels on each side
     (within 2.5 line spacings) with plants on both sides of the stretch, at least two and more than
     half leave one stretch of it longer than ``least`` empty, the same for all of them
@@ -816,7 +825,7 @@ def _alley_around(points: np.ndarray, lines: list[PlantingLine], c: int, near: n
             sides[1 if off > 0 else -1].append((abs(off), int(k)))
     empty = []
     for level in (lv for cands in sides.values() for lv in _side_levels(cands, scale.tolerance)):
-        t = np.sort(np.concatenate([_on_axis(points, lines[k], scale) @ d for k in level]))
+        t = np.sort(np.concatenate([on_axis[k] @ d for k in level]))
         if t[0] >= g0 or t[-1] <= g1:
             continue  # not beside the stretch on both of its sides
         step = max(scale.spacing, median(np.diff(t)))
@@ -1815,12 +1824,8 @@ def _split_curved(points: np.ndarray, line: np.ndarray, idx: np.ndarray, cfg: Li
     if depth == 0 or n < 8 * cfg.min_line_plants:
         return [(line, idx)]
     p = points[idx]
-    t = p @ line_direction(line)
-    t = t - t.mean()
+    t, coef, rss_q = _parabola(p, line)
     r = p @ line[:2] - line[2]
-    basis = np.column_stack([np.ones_like(t), t, t * t])
-    coef, *_ = np.linalg.lstsq(basis, r, rcond=None)
-    rss_q = float(np.sum((r - basis @ coef) ** 2))
     rss_l = float(np.sum((r - np.polyval(np.polyfit(t, r, 1), t)) ** 2))
     if abs(coef[2]) < 1e-12 or rss_l - rss_q <= fdtri(1, n - 3, 1.0 - CURVED_P) * rss_q / (n - 3):
         return [(line, idx)]
