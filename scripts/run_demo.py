@@ -42,6 +42,7 @@ from osiris_ros.graph.scene_graph import Layer  # noqa: E402
 from osiris_ros.graph.updater import UpdaterConfig  # noqa: E402
 from osiris_ros.launching import PipelineError  # noqa: E402
 from osiris_ros.mapping.mapper import MapperConfig  # noqa: E402
+from osiris_ros.nodes.keyframe_node import KeyframeNodeConfig  # noqa: E402
 from osiris_ros.objects.clustering import ClusteringConfig  # noqa: E402
 from osiris_ros.odometry.offline import ground_truth as ground_truth_trajectory  # noqa: E402
 from osiris_ros.odometry.vo import VOConfig  # noqa: E402
@@ -50,9 +51,11 @@ from osiris_ros.playback.bag_source import BagSource  # noqa: E402
 from osiris_ros.viz.run_outputs import make_outputs  # noqa: E402
 
 RADIUS_M = 0.5  # the paper's match radius for plants
+OBSERVED_AT = ("keyframes", "views")
 # The observed part is what the camera saw, the same for every run of the bag whatever its
 # perception: the truth's produce surface in view of the keyframes (exact depth, within
-# mapping_node's tsdf.max_depth, seen from two keyframes: eval/mapping.py VisiblePlants), a plant
+# mapping_node's tsdf.max_depth, seen from two keyframes: eval/mapping.py VisiblePlants; with
+# --observed-at views, of the frames at the views' spacing, which the mapping integrates too), a plant
 # once that surface covers clustering_node's smallest plant, a line once it has
 # scene_graph_node's farm.min_line_plants of them (eval/observed.py). All from the run's params files.
 
@@ -69,6 +72,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--exact", action="store_true",
                    help="depth and semantics from the simulator's truth (perfect inputs), not the product's")
     p.add_argument("--no-rrd", action="store_true", help="skip the rerun recording (the slowest output)")
+    p.add_argument("--observed-at", choices=OBSERVED_AT, default="keyframes",
+                   help="the observed part is what frames this far apart saw: keyframes (keyframe_node's "
+                        "keyframes.* spacing) or views (its views.* spacing: every frame the mapping "
+                        "integrates)")
     launch.add_arguments(p, out_default=str(ROOT / "out"))
     p.set_defaults(rate=None, semantics=pipeline.DEFAULT_SEMANTICS)
     args = p.parse_args(argv)
@@ -111,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
                "mode": "lock-step" if args.lockstep else f"rate {args.rate:g}", "composed": args.composed,
                "odometry_frames": result.odometry_frames, "frames": result.frames_in_bag}
     params = [Path(args.params or pipeline.default_params_file()), out / "launch_params.yaml"]
-    summary.update(evaluate(result.graph_path, data, result.results_bag, params))
+    summary.update(evaluate(result.graph_path, data, result.results_bag, params, args.observed_at))
     summary["timing_s"] = {"demo_data": round(t_data, 1), "pipeline": round(result.wall_s, 1),
                            "bag_played": round(result.play_s, 1),
                            "evaluation": round(time.monotonic() - t_eval, 1),
@@ -142,15 +149,19 @@ def odometry_from_bag(bag_path: Path) -> list[tuple[int, np.ndarray]]:
     return odometry
 
 
-def seen_produce(data: Path, params_files: list[Path]) -> np.ndarray:
-    """The produce surface the camera saw (voxel centres), with the run's keyframe and mapping
-    parameters: exact depth at the true keyframe poses, so the same for every perception."""
-    kf = node_config(VOConfig, "keyframe_node", params_files).keyframes
+def seen_produce(data: Path, params_files: list[Path], at: str = "keyframes") -> np.ndarray:
+    """The produce surface the camera saw (voxel centres), with the run's keyframe (``at`` views: view)
+    and mapping parameters: exact depth at the true poses of frames that far apart, so the same for
+    every perception."""
+    spacing = node_config(VOConfig, "keyframe_node", params_files).keyframes
+    if at == "views":
+        views = node_config(KeyframeNodeConfig, "keyframe_node", params_files).views
+        spacing = views if views.min_translation_m > 0 else spacing
     tsdf = node_config(MapperConfig, "mapping_node", params_files).tsdf
     truth = SimulatorTruth(data / "farm")
     camera = truth.farm.camera
     visible = VisiblePlants(tsdf.voxel_size, tsdf.max_depth)
-    for frame in keyframes(data, truth, "ground_truth", kf.min_translation_m, kf.min_rotation_deg):
+    for frame in keyframes(data, truth, "ground_truth", spacing.min_translation_m, spacing.min_rotation_deg):
         visible.add(frame, camera)
     return visible.points()
 
@@ -206,12 +217,14 @@ def evaluation_text(summary: dict) -> str:
     """The evaluation as a few lines a person reads."""
     lines = [f"evaluation ({summary['depth_backend']} depth, {summary['semantics_backend']} semantics, "
              f"{summary['mode']}):"]
-    for key, what in (("metrics", "scored"), ("metrics_observed", "observed part"),
+    observed = f"observed ({summary['observed_at']})"
+    width = max(13, len(observed))
+    for key, what in (("metrics", "scored"), ("metrics_observed", observed),
                       ("metrics_whole_farm", "whole farm")):
         m = summary[key]
         o, ln, r, s = m["objects"], m["lines"], m["rows"], m["sections"]
         lines.append(
-            f"  {what:<13} plants {o['found']:5.1f} % found / {o['correct']:5.1f} % correct / "
+            f"  {what:<{width}} plants {o['found']:5.1f} % found / {o['correct']:5.1f} % correct / "
             f"{o['distinct']:5.1f} % distinct ({o['n_est']} est, {o['n_gt']} true); "
             f"lines P {ln['precision']:.2f} R {ln['recall']:.2f}; "
             f"rows P {r['precision']:.2f} R {r['recall']:.2f}; "
@@ -220,7 +233,7 @@ def evaluation_text(summary: dict) -> str:
                  "the whole farm; eval/observed.py headline_metrics; distinct: estimates paired one-to-one "
                  "with a true plant)")
     odo = summary["odometry"]
-    lines.append(f"  odometry      {summary['odometry_frames']} of {summary['frames']} frames; ATE "
+    lines.append(f"  {'odometry':<{width}} {summary['odometry_frames']} of {summary['frames']} frames; ATE "
                  f"{odo['ate_rmse_m']:.3f} m aligned ({odo['ate_pct_distance']:.2f} % of the distance), "
                  f"{odo['ate_rmse_unaligned_m']:.3f} m unaligned")
     t = summary["timing_s"]
@@ -230,14 +243,16 @@ def evaluation_text(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def evaluate(graph_path: Path, data: Path, results_bag: Path, params_files: list[Path]) -> dict:
-    """The paper's metrics over the observed plants and the whole farm, and the odometry's ATE."""
+def evaluate(graph_path: Path, data: Path, results_bag: Path, params_files: list[Path],
+             observed_at: str = "keyframes") -> dict:
+    """The paper's metrics over the observed plants (what the frames ``observed_at`` saw) and the
+    whole farm, and the odometry's ATE."""
     odometry = odometry_from_bag(results_bag)
     graph_doc = json.loads(graph_path.read_text())
     truth = json.loads((data / "ground_truth.json").read_text())
     clustering = node_config(ClusteringConfig, "clustering_node", params_files)
     farm = node_config(UpdaterConfig, "scene_graph_node", params_files).farm
-    observed = observed_truth(truth, seen_produce(data, params_files), clustering.min_vertices,
+    observed = observed_truth(truth, seen_produce(data, params_files, observed_at), clustering.min_vertices,
                               farm.min_line_plants)
     layers = [n["layer"] for n in graph_doc["nodes"]]
     counts = {layer.name.lower(): layers.count(int(layer)) for layer in Layer}
@@ -248,6 +263,7 @@ def evaluate(graph_path: Path, data: Path, results_bag: Path, params_files: list
               "metrics_whole_farm": metrics.evaluate(graph_doc, truth, RADIUS_M)}
     return {
         "layers": counts,
+        "observed_at": observed_at,
         "observed_plants": len(observed["plants"]),
         "farm_plants": len(truth["plants"]),
         "metrics": headline_metrics(scores["metrics_observed"], scores["metrics_whole_farm"]),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sim_fixtures import small_farm  # noqa: F401  (session fixture of the synthetic farm)
 
 from osiris_ros.eval.ground_truth import from_dict
 from osiris_ros.eval.metrics import EstimatedStructure, structure_metrics
@@ -95,21 +96,43 @@ def test_observed_rule_is_the_clustering_minimum_at_any_voxel_size() -> None:
             assert [p["id"] for p in observed["plants"]] == seen, (voxel, area)
 
 
-def test_demo_scores_with_the_clustering_minimum_the_run_used(tmp_path) -> None:
-    # scripts/run_demo.py reads the run's params files (main, then the run's overrides) for the rule
+def _run_demo():
+    """``scripts/run_demo.py`` as a module."""
     import importlib.util
     from pathlib import Path
-
-    from osiris_ros import paths
-    from osiris_ros.objects.clustering import ClusteringConfig
 
     root = Path(__file__).resolve().parents[1]
     spec = importlib.util.spec_from_file_location("run_demo_script", root / "scripts" / "run_demo.py")
     run_demo = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(run_demo)
+    return run_demo
+
+
+def test_demo_scores_with_the_clustering_minimum_the_run_used(tmp_path) -> None:
+    # scripts/run_demo.py reads the run's params files (main, then the run's overrides) for the rule
+    from osiris_ros import paths
+    from osiris_ros.objects.clustering import ClusteringConfig
+
+    run_demo = _run_demo()
     override = tmp_path / "launch_params.yaml"
     override.write_text("/**/clustering_node:\n  ros__parameters:\n    min_plant_area: 0.3\n")
     main = paths.config_path("osiris.yaml")
     assert run_demo.node_config(ClusteringConfig, "clustering_node", [main]) == ClusteringConfig()
     cfg = run_demo.node_config(ClusteringConfig, "clustering_node", [main, override])
     assert cfg.min_plant_area == 0.3 and cfg.min_vertices == 45
+
+
+def test_demo_observed_part_at_the_views_spacing_is_what_the_views_saw(small_farm, tmp_path) -> None:  # noqa: F811
+    # --observed-at views: the frames at keyframe_node's views.* spacing (0.2 m, half the keyframes'),
+    # which the mapping integrates too, see more of the produce from two frames; with views off
+    # (views.min_translation_m 0) they are the keyframes
+    from osiris_ros import paths
+
+    run_demo = _run_demo()
+    main = paths.config_path("osiris.yaml")
+    at_keyframes = run_demo.seen_produce(small_farm.root, [main], "keyframes")
+    at_views = run_demo.seen_produce(small_farm.root, [main], "views")
+    assert len(at_keyframes) > 0 and len(at_views) > 1.2 * len(at_keyframes)
+    off = tmp_path / "launch_params.yaml"
+    off.write_text("/**/keyframe_node:\n  ros__parameters:\n    views:\n      min_translation_m: 0.0\n")
+    np.testing.assert_array_equal(run_demo.seen_produce(small_farm.root, [main, off], "views"), at_keyframes)
