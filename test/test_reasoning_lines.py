@@ -95,8 +95,8 @@ def test_vineyard_hard_bending_rows_one_section(seed, search):
     assert len(st.sections) == 1 and scored(st, gt, pp)["sections"]["exact"], [s.lines for s in st.sections]
 
 
-@pytest.mark.parametrize(("seed", "search"), [(1, 0), (1, 1), (1, 2), (2, 0), (2, 1), (2, 2), (3, 0), (4, 1),
-                                              (5, 1)])
+@pytest.mark.parametrize(("seed", "search"), [(1, 0), (1, 1), (1, 2), (2, 0), (2, 1), (2, 2), (3, 0), (3, 1),
+                                              (3, 2), (4, 1), (5, 1)])
 def test_vineyard_hard_alley_cuts_the_rows_run_through_it(seed, search):
     """The surveyed vineyard's layout, hard case: a row or two ran through the 13 m cross alley over its
     clutter (11-13 lines for 14, one section), the nearest pieces beside it having grown over the
@@ -104,7 +104,12 @@ def test_vineyard_hard_alley_cuts_the_rows_run_through_it(seed, search):
     and the two sections come out exact.  (None of these runs had them before.)  Seed 2: a piece
     grown over the alley took 5 clutter points there, 0.4-2 m off its axis (each steering the end line
     that took the next), so the row's stretch across the alley held too many plants to be empty;
-    only the plants on the axes of a line's pieces count now."""
+    only the plants on the axes of a line's pieces count now.  Seed 3, search 1 and 2: the three lines
+    at the block's edge ran through; the middle one held 2-3 clutter plants on its axis across the
+    alley, too many for its stretch there to be empty by ``ALLEY_P`` alone, and each of the others saw
+    a line through the alley beside it.  Where the lines beside a line leave an
+    alley empty, its own stretch needs less evidence (``SHARED_ALLEY_P``), and a line cut at the alley
+    leaves it empty for the line beside it to see."""
     doc = vineyard_truth(np.random.default_rng(1000 + seed))
     gt, pp = perturbed_case(doc, "hard", seed)
     st = reason(pp.positions, pp.ids, None, SceneConfig(seed=search))

@@ -571,9 +571,14 @@ def lines_from_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale:
         lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
     if _join_bends(points, lines, chains, cfg, scale):
         lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
-    pieces = _cut_at_alleys(points, segments, chains, lines, cfg, scale)
-    if pieces is not None:
+    for _ in range(3):  # a line cut at an alley leaves it empty for the line beside it to see
+        pieces = _cut_at_alleys(points, segments, chains, lines, cfg, scale)
+        if pieces is None:
+            break
         lines = [_chain_line(points, chain) for chain in pieces]
+        segments = [pc for chain in pieces for pc in chain]
+        ends = np.cumsum([len(chain) for chain in pieces])
+        chains = [list(range(e - len(chain), e)) for chain, e in zip(pieces, ends, strict=True)]
     lines = _drop_stray_lines(points, lines, cfg, scale)
     lines = _parallel_short_lines(points, lines, cfg, scale)
     lines = _curve_members(points, lines, cfg, scale)
@@ -766,8 +771,10 @@ def _cut_at_alleys(points: np.ndarray, segments, chains: list[list[int]], lines:
         nrm = np.array([-d[1], d[0]])
         step = max(scale.spacing, ln.plant_spacing)
         least = cfg.gap_spacings * step
+        near = np.flatnonzero(ang[c])
         gaps = [g for g in _empty_stretches(np.sort(on_axis[c] @ d), step, least)
-                if _alley_around(on_axis, lines, c, np.flatnonzero(ang[c]), d, nrm, g, least, scale)]
+                if _alley_around(on_axis, lines, c, near, d, nrm, g, least, scale)] \
+            or _alleys_around(on_axis, lines, c, near, d, nrm, step, least, scale)
         pieces = [segments[k] for k in chains[c]]
         if not gaps:
             out.append(pieces)
@@ -780,6 +787,40 @@ def _cut_at_alleys(points: np.ndarray, segments, chains: list[list[int]], lines:
             if sum(len(idx) for _, idx in part) >= cfg.min_line_plants:
                 out.append(part)
     return out if cut else None
+
+
+SHARED_ALLEY_P = 0.05
+"""Where the lines around a line share an alley (:func:`_alleys_around`), the line's own stretch there
+is empty when a line at its median step would show as few plants with at most this probability."""
+
+
+def _alleys_around(on_axis: list[np.ndarray], lines: list[PlantingLine], c: int, near: np.ndarray,
+                   d: np.ndarray, nrm: np.ndarray, step: float, least: float,
+                   scale: LineScale) -> list[tuple[float, float]]:
+    """The alleys of the lines around line ``c`` that its own plants do not rule out: each empty
+    stretch of a line beside it (:func:`_empty_stretches`) that the lines around leave empty together
+    (:func:`_alley_around`), and where line ``c`` holds so few plants that a line at its ``step`` would
+    show as few with probability under ``SHARED_ALLEY_P`` -- overlapping ones merged.  A line grown
+    through the alley over two or three clutter plants on its axis leaves no stretch empty enough by
+    itself (:data:`ALLEY_P`), so the rows either side of it decide."""
+    t = np.sort(on_axis[c] @ d)
+    mid = 0.5 * float(t[0] + t[-1])
+    own = _lateral(lines[c].line, d, nrm, mid)
+    reach = 2.5 * scale.line_spacing  # the lines _alley_around compares
+    found = []
+    for k in near:
+        tk = np.sort(on_axis[k] @ d)
+        if k == c or len(tk) < 2 or abs(_lateral(lines[k].line, d, nrm, mid) - own) > reach:
+            continue
+        for a, b in _empty_stretches(tk, max(scale.spacing, lines[k].plant_spacing), least):
+            a, b = max(a, float(t[0])), min(b, float(t[-1]))
+            if b - a <= least:
+                continue
+            m = int(np.count_nonzero((t > a) & (t < b)))
+            if poisson.cdf(m, (b - a) / step) < SHARED_ALLEY_P and \
+                    _alley_around(on_axis, lines, c, near, d, nrm, (a, b), least, scale):
+                found.append((a, b))
+    return _merged(found)
 
 
 def _empty_stretches(t: np.ndarray, step: float, least: float) -> list[tuple[float, float]]:
@@ -796,13 +837,18 @@ def _empty_stretches(t: np.ndarray, step: float, least: float) -> list[tuple[flo
         if long_.size:
             keep = long_[poisson.cdf(m, (hi[long_] - lo[long_]) / step) < ALLEY_P]
             found += list(zip(lo[keep].tolist(), hi[keep].tolist(), strict=True))
-    merged: list[list[float]] = []
-    for a, b in sorted(found):
-        if merged and a < merged[-1][1]:
-            merged[-1][1] = max(merged[-1][1], b)
+    return _merged(found)
+
+
+def _merged(stretches: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """``stretches`` (start, end) in order, overlapping ones merged into one."""
+    out: list[list[float]] = []
+    for a, b in sorted(stretches):
+        if out and a < out[-1][1]:
+            out[-1][1] = max(out[-1][1], b)
         else:
-            merged.append([a, b])
-    return [(a, b) for a, b in merged]
+            out.append([a, b])
+    return [(a, b) for a, b in out]
 
 
 def _alley_around(on_axis: list[np.ndarray], lines: list[PlantingLine], c: int, near: np.ndarray,
