@@ -594,14 +594,24 @@ def test_line_across_a_sparse_block_loses_to_the_line_it_crosses():
     assert sorted(len(ln.plants) for ln in kept) == [8, 13, 14, 14, 14]
 
 
+def _one_line_each(groups: list[np.ndarray], ground: np.ndarray):
+    """(points, lines): ``groups`` and then ``ground`` stacked, one straight line through each group."""
+    from osiris_ros.reasoning.geometry import tls_fit
+    from osiris_ros.reasoning.lines import _chain_line
+
+    pts = np.vstack([*groups, ground])
+    first = np.cumsum([0] + [len(g) for g in groups])
+    return pts, [_chain_line(pts, [(tls_fit(pts[i:j])[0], np.arange(i, j))])
+                 for i, j in zip(first[:-1], first[1:], strict=True)]
+
+
 def test_short_line_in_a_headland_is_kept_along_the_block_or_where_it_stands_out():
     """Three lines of 14 plants 1.4 m apart along x, 3 m apart, among scattered clutter, and short
     lines of 6 points 1 m apart beyond their ends (farther than 1.5 x ``row_spacing_max`` from
     them): one along the block (a sparse planting line there) stays; one at 40 deg to it, a chance
     alignment in the clutter of a headland (blueberry hard: 4-5 clutter points, a line in one run of
     two), goes; the same points at 40 deg with nothing around them stand out and stay."""
-    from osiris_ros.reasoning.geometry import tls_fit
-    from osiris_ros.reasoning.lines import LineFitConfig, _chain_line, _drop_stray_lines
+    from osiris_ros.reasoning.lines import LineFitConfig, _drop_stray_lines
     from osiris_ros.reasoning.scale import LineScale
 
     block = [np.column_stack([np.arange(14) * 1.4, np.full(14, 3.0 * k)]) for k in range(3)]
@@ -613,13 +623,34 @@ def test_short_line_in_a_headland_is_kept_along_the_block_or_where_it_stands_out
     scale = LineScale(sigma=0.15, tolerance=0.45, spacing=1.4, line_spacing=3.0)
     cases = ((along, clutter, True), (tilted, clutter, False), (tilted, clutter[:0], True))
     for short, ground, kept in cases:
-        groups = [*block, short]
-        pts = np.vstack([*groups, ground])
-        first = np.cumsum([0] + [len(g) for g in groups])
-        lines = [_chain_line(pts, [(tls_fit(pts[i:j])[0], np.arange(i, j))])
-                 for i, j in zip(first[:-1], first[1:], strict=True)]
+        pts, lines = _one_line_each([*block, short], ground)
         out = _drop_stray_lines(pts, lines, LineFitConfig(), scale)
         assert len(out) == 3 + kept, (short[0], len(ground))
+
+
+def test_a_few_points_between_two_long_lines_are_kept_only_where_they_stand_out():
+    """Two lines of 40 plants 1 m apart along x, 7 m apart (two blocks' edge lines), clutter between
+    them, and 5 points 1 m apart halfway between them (blueberry hard: 4-5 clutter points between
+    the two blocks made a line of their own in 4 runs of 18, lines P -0.08 each): among clutter they
+    are a chance alignment and go; with nothing around them (a line seen in part) they stand out and
+    stay; beside lines of fewer than 4 times their plants (a block of short lines, as Riseholme's)
+    the test does not apply and they stay; on one of the long lines they join it."""
+    from osiris_ros.reasoning.lines import LineFitConfig, _drop_stray_lines
+    from osiris_ros.reasoning.scale import LineScale
+
+    rng = np.random.default_rng(0)
+    scale = LineScale(sigma=0.15, tolerance=0.45, spacing=1.0, line_spacing=3.2)
+    short = np.column_stack([20.0 + np.arange(5), np.full(5, 3.5)])
+    clutter = rng.uniform([10.0, 0.8], [30.0, 6.2], size=(40, 2))
+    on_line = np.column_stack([20.5 + np.arange(5), np.full(5, 0.1)])
+    cases = ((40, short, clutter, 2), (40, short, clutter[:0], 3), (18, short, clutter, 3),
+             (40, on_line, clutter, 2))
+    for n, few, ground, n_out in cases:
+        long_ = [np.column_stack([np.arange(n) * 40.0 / n, np.full(n, y)]) for y in (0.0, 7.0)]
+        pts, lines = _one_line_each([*long_, few], ground)
+        out = _drop_stray_lines(pts, lines, LineFitConfig(), scale)
+        assert len(out) == n_out, (n, few[0], len(ground))
+        assert sum(len(ln.plants) for ln in out) == 2 * n + 5 * (n_out == 3 or few is on_line)
 
 
 def test_hypotheses_drifting_from_one_bending_line_to_the_next():

@@ -1104,7 +1104,9 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
     parallel tolerance or 3 standard deviations of the short line's direction) and are not a
     stretch of it: across the rows they are a chance alignment of clutter and plants of several
     lines; on a long line (within twice the tolerance of its polyline, near its extent) they are a
-    piece of it.  The plants of a dropped line within the tolerance of the long line join it."""
+    piece of it; between two far longer lines (:func:`_fragment_between`) they are kept only where
+    they stand out of the ground beside them (:func:`_stands_out`).  The plants of a dropped line
+    within the tolerance of the long line join it."""
     if len(lines) < 2:
         return lines
     sizes = np.array([len(ln.plants) for ln in lines])
@@ -1140,6 +1142,8 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
         if across or np.mean((on <= 2.0 * tol) & inside) >= 0.5:
             keep[k] = False
             extra.setdefault(j, []).append(ln.plants[(on <= tol) & inside])
+        elif _fragment_between(points, lines, k, j, long_, sizes, scale, reach_along):
+            keep[k] = _stands_out(points, ln, scale, cfg)
     out = []
     for k, ln in enumerate(lines):
         if not keep[k]:
@@ -1150,6 +1154,36 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
             ln.vertices = verts
         out.append(ln)
     return out
+
+
+FRAGMENT_RATIO = 4.0
+"""A short line between two long lines holding at least this many times its plants each is a
+fragment of a line there (:func:`_fragment_between`)."""
+
+
+def _fragment_between(points: np.ndarray, lines: list[PlantingLine], k: int, j: int, long_: np.ndarray,
+                      sizes: np.ndarray, scale: LineScale, reach_along: float) -> bool:
+    """Whether short line ``k`` lies between two long lines (``long_``; ``j`` the nearest), the nearest
+    on each side within 1.5 measured line spacings and along its plants, each with
+    ``FRAGMENT_RATIO`` times its plants: a planting line between two lines of a block runs along them,
+    so a few plants there are a line seen in part (standing out of the ground beside it) or clutter
+    aligned by chance.  Offsets and extents are along line ``j`` (a few plants' own direction is
+    uncertain)."""
+    d = lines[j].direction
+    nrm = np.array([-d[1], d[0]])
+    p = points[lines[k].plants]
+    t, r = p @ d, p @ nrm
+    lo, hi, mid, own = float(t.min()), float(t.max()), float(np.mean(t)), float(np.mean(r))
+    sides = set()
+    for i in long_:
+        a, b = sorted((float(lines[i].start @ d), float(lines[i].end @ d)))
+        if b < lo - reach_along or a > hi + reach_along or sizes[i] < FRAGMENT_RATIO * sizes[k] \
+                or abs(lines[i].direction @ d) < np.cos(np.radians(15.0)):
+            continue
+        off = _lateral(lines[i].line, d, nrm, mid) - own
+        if 2.0 * scale.tolerance < abs(off) <= 1.5 * scale.line_spacing:
+            sides.add(np.sign(off))
+    return len(sides) == 2
 
 
 def _direction_sd(plants: np.ndarray, ln: PlantingLine, scale: LineScale) -> float:
