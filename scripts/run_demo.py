@@ -217,7 +217,7 @@ def evaluation_text(summary: dict) -> str:
     """The evaluation as a few lines a person reads."""
     lines = [f"evaluation ({summary['depth_backend']} depth, {summary['semantics_backend']} semantics, "
              f"{summary['mode']}):"]
-    observed = f"observed ({summary['observed_at']})"
+    observed = f"observed ({summary.get('observed_at', 'keyframes')})"
     width = max(13, len(observed))
     for key, what in (("metrics", "scored"), ("metrics_observed", observed),
                       ("metrics_whole_farm", "whole farm")):

@@ -773,8 +773,9 @@ def _cut_at_alleys(points: np.ndarray, segments, chains: list[list[int]], lines:
         least = cfg.gap_spacings * step
         near = np.flatnonzero(ang[c])
         gaps = [g for g in _empty_stretches(np.sort(on_axis[c] @ d), step, least)
-                if _alley_around(on_axis, lines, c, near, d, nrm, g, least, scale)] \
-            or _alleys_around(on_axis, lines, c, near, d, nrm, step, least, scale)
+                if _alley_around(on_axis, lines, c, near, d, nrm, g, least, scale)]
+        if not gaps:  # none empty enough by itself: an alley the lines beside it show
+            gaps = _alleys_around(on_axis, lines, c, near, d, nrm, step, least, scale)
         pieces = [segments[k] for k in chains[c]]
         if not gaps:
             out.append(pieces)
