@@ -71,10 +71,10 @@ def test_gaps_of_missing_plants_beside_a_longer_one_are_no_alley():
     73.9-80.0 m.  Each overlapped it by more than the least alley, so the line was cut there (15
     lines, recall 0.964); an alley is one stretch that the lines leave empty together, and these two
     share 0.4 m.  The line is whole: 14 lines, two sections, lines and rows 1.0 / 1.0."""
-    from osiris_ros.reasoning.lines import _shared_stretch
+    from osiris_ros.reasoning.alleys import shared_stretch
 
-    assert _shared_stretch([[(79.6, 85.7)], [(73.9, 80.0)]], 2) == pytest.approx(0.4)
-    assert _shared_stretch([[(70.0, 84.0)], [(72.0, 90.0)], [(60.0, 65.0)]], 2) == pytest.approx(12.0)
+    assert shared_stretch([[(79.6, 85.7)], [(73.9, 80.0)]], 2) == pytest.approx(0.4)
+    assert shared_stretch([[(70.0, 84.0)], [(72.0, 90.0)], [(60.0, 65.0)]], 2) == pytest.approx(12.0)
     doc = vineyard_truth(np.random.default_rng(1002))
     gt, pp = perturbed_case(doc, "clean", 2)
     st = reason(pp.positions, pp.ids, None, SceneConfig())

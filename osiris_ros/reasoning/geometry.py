@@ -7,8 +7,12 @@ A line is kept in Hessian normal form ``n . p = c`` with a unit normal ``n``; it
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .lines import PlantingLine
 
 SUPPORT_SLACK = 1e-4
 """Slack (m) of a support's ends, far below any plant spacing: ``t`` of a support's end plant computed
@@ -180,3 +184,22 @@ def polyline_distances(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     t = np.clip(((points[:, None, :] - a[None]) * ab[None]).sum(axis=2) / den, 0.0, 1.0)
     foot = a[None] + t[..., None] * ab[None]
     return np.sqrt(((points[:, None, :] - foot) ** 2).sum(axis=2)).min(axis=1)
+
+
+def lateral(line: np.ndarray, d: np.ndarray, nrm: np.ndarray, t: float) -> float:
+    """Coordinate along ``nrm`` of the point of ``line`` whose coordinate along ``d`` is ``t``."""
+    denom = float(line[:2] @ nrm)
+    return float((line[2] - t * (line[:2] @ d)) / (denom if abs(denom) > 1e-9 else 1e-9))
+
+
+def planting_line_distances(p: np.ndarray, line: PlantingLine) -> np.ndarray:
+    """Distances of points ``p`` to a planting line: to its polyline through its pieces (a long line
+    bends away from its one straight axis), beyond its ends to the axis."""
+    d = np.abs(p @ line.line[:2] - line.line[2])
+    if line.vertices is None or len(line.vertices) < 2:
+        return d
+    t = p @ line.direction
+    lo, hi = sorted((float(line.start @ line.direction), float(line.end @ line.direction)))
+    inside = (t >= lo) & (t <= hi)
+    d[inside] = polyline_distances(p[inside], line.vertices)
+    return d

@@ -20,16 +20,19 @@ from scipy.spatial import cKDTree
 from scipy.special import fdtri
 from scipy.stats import poisson
 
+from .alleys import cut_at_alleys, shared_stretch, side_levels
 from .coral import CoralConfig, build_problem, knn_graph, round_outliers, solve
 from .geometry import (
     angle_between,
     as_points2d,
     canonical,
     direction,
+    lateral,
     line_direction,
     local_distances,
     local_inliers,
     median,
+    planting_line_distances,
     polyline_distances,
     support_extents,
     support_midpoints,
@@ -452,7 +455,7 @@ def _slot_beta(points: np.ndarray, hyp: np.ndarray, ext: np.ndarray, lines: list
             if not beside.size:
                 continue
             side = (p[beside] @ ln.line[:2] - ln.line[2]) * np.sign(hyp[slot[beside], :2] @ ln.line[:2])
-            dist = _line_distances(p[beside], ln)
+            dist = planting_line_distances(p[beside], ln)
             on = dist < 0.5 * room
             on_line[slot[beside]] |= on
             dist = np.where(on, np.inf, dist)  # its own line is not a neighbour
@@ -572,7 +575,7 @@ def lines_from_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale:
     if _join_bends(points, lines, chains, cfg, scale):
         lines = [_chain_line(points, [segments[i] for i in chain]) for chain in chains]
     for _ in range(3):  # a line cut at an alley leaves it empty for the line beside it to see
-        pieces = _cut_at_alleys(points, segments, chains, lines, cfg, scale)
+        pieces = cut_at_alleys(points, segments, chains, lines, cfg, scale)
         if pieces is None:
             break
         lines = [_chain_line(points, chain) for chain in pieces]
@@ -738,184 +741,6 @@ def _extend_over_gaps(points: np.ndarray, segments, chains: list[list[int]], cfg
             p_free = points[free]
             changed = True
     return changed
-
-
-ALLEY_P = 0.01
-"""A stretch of a planting line is empty when so few of its plants lie in it that, at the line's median
-step, fewer would be seen by chance with at most this probability (Poisson; :func:`_empty_stretches`)."""
-
-
-def _cut_at_alleys(points: np.ndarray, segments, chains: list[list[int]], lines: list[PlantingLine],
-                   cfg: LineFitConfig, scale: LineScale) -> list[list[tuple[np.ndarray, np.ndarray]]] | None:
-    """The lines (``lines[c]`` chains pieces ``chains[c]`` of ``segments``) cut where an alley crosses
-    the block: the pieces of each line, ``[(piece line, plant indices)]``, or None where no alley cuts.
-
-    An alley is a stretch that the lines of a block share empty: a stretch of a line longer than
-    ``gap_spacings`` in-row spacings (the line's median step, if longer) and empty
-    (:func:`_empty_stretches`: a few clutter plants at most), which the lines around it leave empty
-    too (:func:`_alley_around`: parallel within 15 deg, most of the levels beside it).
-    :func:`chain_segments` compares a gap with the nearest pieces only, and a piece grown over the
-    clutter of the alley bridges it (the vineyard's 13 m cross alley, 20 % clutter: most runs had a
-    row or two through it, and one section), so the test is made again on the chained lines, with
-    two levels on each side.  The plants in the stretch leave the line; a part with fewer than
-    ``min_line_plants`` plants goes."""
-    if len(lines) < 3 or scale.line_spacing <= 0:
-        return None
-    arr = np.array([ln.line for ln in lines])
-    ang = angle_between(arr[:, None, :], arr[None, :, :]) <= np.radians(15.0)
-    on_axis = [_on_axis(points, ln, scale) for ln in lines]
-    cut = False
-    out = []
-    for c, ln in enumerate(lines):
-        d = ln.direction
-        nrm = np.array([-d[1], d[0]])
-        step = max(scale.spacing, ln.plant_spacing)
-        least = cfg.gap_spacings * step
-        near = np.flatnonzero(ang[c])
-        gaps = [g for g in _empty_stretches(np.sort(on_axis[c] @ d), step, least)
-                if _alley_around(on_axis, lines, c, near, d, nrm, g, least, scale)]
-        if not gaps:  # none empty enough by itself: an alley the lines beside it show
-            gaps = _alleys_around(on_axis, lines, c, near, d, nrm, step, least, scale)
-        pieces = [segments[k] for k in chains[c]]
-        if not gaps:
-            out.append(pieces)
-            continue
-        cut = True
-        edges = [-np.inf, *(x for g in gaps for x in g), np.inf]
-        for lo, hi in zip(edges[::2], edges[1::2], strict=True):
-            part = [(pl, idx[(points[idx] @ d >= lo) & (points[idx] @ d <= hi)]) for pl, idx in pieces]
-            part = [(pl, idx) for pl, idx in part if len(idx)]
-            if sum(len(idx) for _, idx in part) >= cfg.min_line_plants:
-                out.append(part)
-    return out if cut else None
-
-
-SHARED_ALLEY_P = 0.05
-"""Where the lines around a line share an alley (:func:`_alleys_around`), the line's own stretch there
-is empty when a line at its median step would show as few plants with at most this probability."""
-
-
-def _alleys_around(on_axis: list[np.ndarray], lines: list[PlantingLine], c: int, near: np.ndarray,
-                   d: np.ndarray, nrm: np.ndarray, step: float, least: float,
-                   scale: LineScale) -> list[tuple[float, float]]:
-    """The alleys of the lines around line ``c`` that its own plants do not rule out: each empty
-    stretch of a line beside it (:func:`_empty_stretches`) that the lines around leave empty together
-    (:func:`_alley_around`), and where line ``c`` holds so few plants that a line at its ``step`` would
-    show as few with probability under ``SHARED_ALLEY_P`` -- overlapping ones merged.  A line grown
-    through the alley over two or three clutter plants on its axis leaves no stretch empty enough by
-    itself (:data:`ALLEY_P`), so the rows either side of it decide."""
-    t = np.sort(on_axis[c] @ d)
-    mid = 0.5 * float(t[0] + t[-1])
-    own = _lateral(lines[c].line, d, nrm, mid)
-    reach = 2.5 * scale.line_spacing  # the lines _alley_around compares
-    found = []
-    for k in near:
-        tk = np.sort(on_axis[k] @ d)
-        if k == c or len(tk) < 2 or abs(_lateral(lines[k].line, d, nrm, mid) - own) > reach:
-            continue
-        for a, b in _empty_stretches(tk, max(scale.spacing, lines[k].plant_spacing), least):
-            a, b = max(a, float(t[0])), min(b, float(t[-1]))
-            if b - a <= least:
-                continue
-            m = int(np.count_nonzero((t > a) & (t < b)))
-            if poisson.cdf(m, (b - a) / step) < SHARED_ALLEY_P and \
-                    _alley_around(on_axis, lines, c, near, d, nrm, (a, b), least, scale):
-                found.append((a, b))
-    return _merged(found)
-
-
-def _empty_stretches(t: np.ndarray, step: float, least: float) -> list[tuple[float, float]]:
-    """The empty stretches along a line with plants at ``t`` (sorted) and median ``step``: from a plant
-    to one up to three plants on, longer than ``least``, and holding so few plants that a line at that
-    step would show as few with probability below ``ALLEY_P`` (Poisson) -- overlapping ones merged;
-    each stretch ends at the plants that bound it."""
-    found = []
-    for m in range(3):  # plants inside the stretch
-        if len(t) < m + 2:
-            break
-        lo, hi = t[: len(t) - m - 1], t[m + 1:]
-        long_ = np.flatnonzero(hi - lo > least)  # most lines have none: no Poisson call
-        if long_.size:
-            keep = long_[poisson.cdf(m, (hi[long_] - lo[long_]) / step) < ALLEY_P]
-            found += list(zip(lo[keep].tolist(), hi[keep].tolist(), strict=True))
-    return _merged(found)
-
-
-def _merged(stretches: list[tuple[float, float]]) -> list[tuple[float, float]]:
-    """``stretches`` (start, end) in order, overlapping ones merged into one."""
-    out: list[list[float]] = []
-    for a, b in sorted(stretches):
-        if out and a < out[-1][1]:
-            out[-1][1] = max(out[-1][1], b)
-        else:
-            out.append([a, b])
-    return [(a, b) for a, b in out]
-
-
-def _alley_around(on_axis: list[np.ndarray], lines: list[PlantingLine], c: int, near: np.ndarray,
-                  d: np.ndarray, nrm: np.ndarray, gap: tuple[float, float], least: float,
-                  scale: LineScale) -> bool:
-    """Whether the lines ``near`` line ``c`` (parallel to it; ``on_axis[k]``: the plants on line k's
-    axes, :func:`_on_axis`) leave its empty stretch ``(g0, g1)`` along ``d`` empty too
-    (:func:`_cut_at_alleys`).  The lines at one offset from line ``c`` (within twice
-    the tolerance, or a quarter of the offset) are one level; of the two nearest levels on each side
-    (within 2.5 line spacings) with plants on both sides of the stretch, at least two and more than
-    half leave one stretch of it longer than ``least`` empty, the same for all of them
-    (:func:`_empty_stretches`, :func:`_shared_stretch`)."""
-    g0, g1 = gap
-    mid = 0.5 * (g0 + g1)
-    own = _lateral(lines[c].line, d, nrm, mid)
-    sides: dict[int, list[tuple[float, int]]] = {1: [], -1: []}
-    for k in near:
-        off = _lateral(lines[k].line, d, nrm, mid) - own
-        if k != c and 2.0 * scale.tolerance < abs(off) <= 2.5 * scale.line_spacing:
-            sides[1 if off > 0 else -1].append((abs(off), int(k)))
-    empty = []
-    for level in (lv for cands in sides.values() for lv in _side_levels(cands, scale.tolerance)):
-        t = np.sort(np.concatenate([on_axis[k] @ d for k in level]))
-        if t[0] >= g0 or t[-1] <= g1:
-            continue  # not beside the stretch on both of its sides
-        step = max(scale.spacing, median(np.diff(t)))
-        empty.append([(max(a, g0), min(b, g1)) for a, b in _empty_stretches(t, step, least)
-                      if b > g0 and a < g1])
-    return _shared_stretch(empty, max(2, len(empty) // 2 + 1)) > least
-
-
-def _shared_stretch(stretches: list[list[tuple[float, float]]], need: int) -> float:
-    """The longest stretch that at least ``need`` of the lines (each its list of disjoint stretches)
-    leave empty together: an alley is one place across the rows, not a gap here in one line and
-    there in the next."""
-    ends = sorted({x for own in stretches for ab in own for x in ab})
-    best, run = 0.0, 0.0
-    for a, b in zip(ends[:-1], ends[1:], strict=True):
-        m = 0.5 * (a + b)
-        if sum(any(lo <= m <= hi for lo, hi in own) for own in stretches) >= need:
-            run += b - a
-            best = max(best, run)
-        else:
-            run = 0.0
-    return best
-
-
-def _on_axis(points: np.ndarray, ln: PlantingLine, scale: LineScale) -> np.ndarray:
-    """The plants of line ``ln`` within the tolerance of its polyline (the axes of its straight
-    pieces): a piece grown over an alley walks over the clutter there, each point steering the end
-    line that takes the next, and that clutter lies off the axis of the piece."""
-    p = points[ln.plants]
-    return p[_line_distances(p, ln) <= scale.tolerance]
-
-
-def _side_levels(cands: list[tuple[float, int]], tol: float) -> list[list[int]]:
-    """The two nearest levels of the lines on one side of a line (``(offset, line)`` pairs): the lines
-    within twice the tolerance, or a quarter of the offset, of the nearest one, then of the next."""
-    cands = sorted(cands)
-    out = []
-    while cands and len(out) < 2:
-        near = cands[0][0]
-        band = [k for o, k in cands if o <= near + max(2.0 * tol, 0.25 * near)]
-        out.append(band)
-        cands = [c for c in cands if c[1] not in band]
-    return out
 
 
 def _crossing_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig,
@@ -1135,7 +960,7 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
             # ground beside it (clutter aligns by chance somewhere over a large headland)
             keep[k] = not across or _stands_out(points, ln, scale, cfg)
             continue
-        on = _line_distances(pk, lines[j])
+        on = planting_line_distances(pk, lines[j])
         t = pk @ lines[j].direction
         dj = lines[j].direction
         lo, hi = sorted((float(lines[j].start @ dj), float(lines[j].end @ dj)))
@@ -1181,7 +1006,7 @@ def _fragment_between(points: np.ndarray, lines: list[PlantingLine], k: int, j: 
         if b < lo - reach_along or a > hi + reach_along or sizes[i] < FRAGMENT_RATIO * sizes[k] \
                 or abs(lines[i].direction @ d) < np.cos(np.radians(15.0)):
             continue
-        off = _lateral(lines[i].line, d, nrm, mid) - own
+        off = lateral(lines[i].line, d, nrm, mid) - own
         if 2.0 * scale.tolerance < abs(off) <= 1.5 * scale.line_spacing:
             sides.add(np.sign(off))
     return len(sides) == 2
@@ -1456,19 +1281,6 @@ def _plant_log_likelihood(t: np.ndarray, r: np.ndarray, x: int, seq: np.ndarray,
     return -0.5 * (r[x] / sig) ** 2 + steps
 
 
-def _line_distances(p: np.ndarray, line: PlantingLine) -> np.ndarray:
-    """Distances of points ``p`` to a planting line: to its polyline through its pieces (a long line
-    bends away from its one straight axis), beyond its ends to the axis."""
-    d = np.abs(p @ line.line[:2] - line.line[2])
-    if line.vertices is None or len(line.vertices) < 2:
-        return d
-    t = p @ line.direction
-    lo, hi = sorted((float(line.start @ line.direction), float(line.end @ line.direction)))
-    inside = (t >= lo) & (t <= hi)
-    d[inside] = polyline_distances(p[inside], line.vertices)
-    return d
-
-
 def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     return float(polyline_distances(p[None, :2], np.stack([a[:2], b[:2]]))[0])
 
@@ -1674,7 +1486,7 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
         gap = lo_b - hi_a
         o_lo, o_hi = np.maximum(lo_a, lo_b), np.minimum(hi_a, hi_b)
 
-        def lateral(k, t):  # _lateral of pieces k at t along dij, vectorised
+        def offsets_at(k, t):  # geometry.lateral of pieces k at t along dij, vectorised
             n = lines[k, :2]
             den = np.einsum("pk,pk->p", n, nrm)
             den = np.where(np.abs(den) > 1e-9, den, 1e-9)
@@ -1682,11 +1494,11 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
 
         over = o_hi - o_lo > 2.0 * scale.spacing
         t_o = 0.5 * (o_lo + o_hi)
-        side_o = np.abs(lateral(a, t_o) - lateral(b, t_o))
+        side_o = np.abs(offsets_at(a, t_o) - offsets_at(b, t_o))
         clash = over & (side_o > max(2.0 * tol, min(cap_side, 3.0 * tol)))
         conflict[i[clash], j[clash]] = conflict[j[clash], i[clash]] = True
         t_mid = 0.5 * (hi_a + lo_b)
-        side = np.abs(lateral(a, t_mid) - lateral(b, t_mid))
+        side = np.abs(offsets_at(a, t_mid) - offsets_at(b, t_mid))
         s2 = np.maximum(sig, np.array([p.rms for p in pcs])) ** 2
         sxx = np.maximum(np.array([p.s_tt for p in pcs]), 1e-6)
         var = s2[a] / sizes[a] + (t_mid - mu_a) ** 2 * s2[a] / sxx[a] \
@@ -1749,14 +1561,14 @@ def _bridged(points, pcs, held, pair, lines, d, nrm, t0, t1, scale: LineScale, c
     nearest neighbouring pieces on each side (parallel, within ``row_spacing_max`` sideways, reaching
     the gap's surroundings) do not both have a gap of their own (longer than ``gap_spacings`` in-row
     spacings) over one stretch of it (at least half ``gap_spacings`` spacings and 30 % of it, the
-    same stretch for both: :func:`_shared_stretch`); a line at the edge of a block compares with the
-    next two lines on its side; with no neighbour at all, the gap is bridged up to ``line_gap``.
+    same stretch for both: :func:`.alleys.shared_stretch`); a line at the edge of a block compares
+    with the next two lines on its side; with no neighbour at all, the gap is bridged up to ``line_gap``.
     ``held``: (N,) mask of the plants the pieces ``pcs`` hold."""
     a, b = pair
     gap = t1 - t0
     ref = lines[a]
     t_mid = 0.5 * (t0 + t1)
-    off_ref = _lateral(ref, d, nrm, t_mid)
+    off_ref = lateral(ref, d, nrm, t_mid)
     cos = np.abs(lines[:, :2] @ ref[:2])
     tol = scale.tolerance
     sides: dict[int, list[tuple[float, int]]] = {1: [], -1: []}
@@ -1766,7 +1578,7 @@ def _bridged(points, pcs, held, pair, lines, d, nrm, t0, t1, scale: LineScale, c
         tk = points[p.idx] @ d
         if tk.max() < t0 - gap or tk.min() > t1 + gap:
             continue  # not beside the gap
-        off = _lateral(lines[k], d, nrm, t_mid) - off_ref
+        off = lateral(lines[k], d, nrm, t_mid) - off_ref
         if 2.0 * tol < abs(off) <= 2.5 * cfg.row_spacing_max:
             sides[1 if off > 0 else -1].append((abs(off), k))
     g_in = cfg.gap_spacings * scale.spacing
@@ -1792,7 +1604,7 @@ def _bridged(points, pcs, held, pair, lines, d, nrm, t0, t1, scale: LineScale, c
     levels = []
     for cands in sides.values():
         reach = max(1.25 * cfg.row_spacing_max, 2.5 * min((o for o, _ in cands), default=0.0))
-        levels.append(_side_levels([c for c in cands if c[0] <= reach], tol))
+        levels.append(side_levels([c for c in cands if c[0] <= reach], tol))
     levels = [lv for lv in levels if lv]
     if not levels:
         return gap <= cfg.line_gap
@@ -1800,14 +1612,8 @@ def _bridged(points, pcs, held, pair, lines, d, nrm, t0, t1, scale: LineScale, c
     # two lines on its one side) leave a stretch of the gap empty, the same stretch for all: gaps of
     # missing plants, one here and one there beside a longer one, are not an alley
     check = [lv[0] for lv in levels] if len(levels) == 2 else levels[0]
-    shared = _shared_stretch([level_gaps(ks) for ks in check], len(check))
+    shared = shared_stretch([level_gaps(ks) for ks in check], len(check))
     return shared < max(0.5 * g_in, 0.3 * gap)
-
-
-def _lateral(line: np.ndarray, d: np.ndarray, nrm: np.ndarray, t: float) -> float:
-    """Coordinate along ``nrm`` of the point of ``line`` whose coordinate along ``d`` is ``t``."""
-    denom = float(line[:2] @ nrm)
-    return float((line[2] - t * (line[:2] @ d)) / (denom if abs(denom) > 1e-9 else 1e-9))
 
 
 def _chain_line(points: np.ndarray, pieces) -> PlantingLine:
