@@ -28,7 +28,7 @@ step, fewer would be seen by chance with at most this probability (Poisson; :fun
 
 
 def cut_at_alleys(points: np.ndarray, segments, chains: list[list[int]], lines: list[PlantingLine],
-                   cfg: LineFitConfig, scale: LineScale) -> list[list[tuple[np.ndarray, np.ndarray]]] | None:
+                  cfg: LineFitConfig, scale: LineScale) -> list[list[tuple[np.ndarray, np.ndarray]]] | None:
     """The lines (``lines[c]`` chains pieces ``chains[c]`` of ``segments``) cut where an alley crosses
     the block: the pieces of each line, ``[(piece line, plant indices)]``, or None where no alley cuts.
 

@@ -667,18 +667,19 @@ def _quad_rss(p: np.ndarray) -> float:
     of their TLS line (0 for fewer than 4 plants)."""
     if len(p) < 4:
         return 0.0
-    return _parabola(p, tls_fit(p)[0])[2]
+    return _parabola(p, tls_fit(p)[0])[3]
 
 
-def _parabola(p: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+def _parabola(p: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Least-squares quadratic offset r(t) of plants ``p`` in the frame of ``line``: their coordinates
-    ``t`` along it (centred), the coefficients ``(c0, c1, c2)`` and the residual sum of squares."""
+    ``t`` along it (centred) and offsets ``r`` from it, the coefficients ``(c0, c1, c2)`` and the
+    residual sum of squares."""
     t = p @ line_direction(line)
     t = t - t.mean()
     r = p @ line[:2] - line[2]
     basis = np.column_stack([np.ones_like(t), t, t * t])
     coef, *_ = np.linalg.lstsq(basis, r, rcond=None)
-    return t, coef, float(np.sum((r - basis @ coef) ** 2))
+    return t, r, coef, float(np.sum((r - basis @ coef) ** 2))
 
 
 def _extend_over_gaps(points: np.ndarray, segments, chains: list[list[int]], cfg: LineFitConfig,
@@ -1711,8 +1712,7 @@ def _split_curved(points: np.ndarray, line: np.ndarray, idx: np.ndarray, cfg: Li
     if depth == 0 or n < 8 * cfg.min_line_plants:
         return [(line, idx)]
     p = points[idx]
-    t, coef, rss_q = _parabola(p, line)
-    r = p @ line[:2] - line[2]
+    t, r, coef, rss_q = _parabola(p, line)
     rss_l = float(np.sum((r - np.polyval(np.polyfit(t, r, 1), t)) ** 2))
     if abs(coef[2]) < 1e-12 or rss_l - rss_q <= fdtri(1, n - 3, 1.0 - CURVED_P) * rss_q / (n - 3):
         return [(line, idx)]
