@@ -186,10 +186,14 @@ def polyline_distances(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     return np.sqrt(((points[:, None, :] - foot) ** 2).sum(axis=2)).min(axis=1)
 
 
-def lateral(line: np.ndarray, d: np.ndarray, nrm: np.ndarray, t: float) -> float:
-    """Coordinate along ``nrm`` of the point of ``line`` whose coordinate along ``d`` is ``t``."""
-    denom = float(line[:2] @ nrm)
-    return float((line[2] - t * (line[:2] @ d)) / (denom if abs(denom) > 1e-9 else 1e-9))
+def lateral(line: np.ndarray, d: np.ndarray, nrm: np.ndarray, t: float | np.ndarray) -> float | np.ndarray:
+    """Coordinate along ``nrm`` of the point of ``line`` whose coordinate along ``d`` is ``t``; for
+    (P, 3) lines, (P, 2) directions and normals and (P,) ``t``, one coordinate per row."""
+    n = np.asarray(line)[..., :2]
+    denom = np.einsum("...k,...k->...", n, nrm)
+    denom = np.where(np.abs(denom) > 1e-9, denom, 1e-9)
+    out = (np.asarray(line)[..., 2] - t * np.einsum("...k,...k->...", n, d)) / denom
+    return out if out.ndim else float(out)
 
 
 def planting_line_distances(p: np.ndarray, line: PlantingLine) -> np.ndarray:

@@ -1487,19 +1487,13 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
         gap = lo_b - hi_a
         o_lo, o_hi = np.maximum(lo_a, lo_b), np.minimum(hi_a, hi_b)
 
-        def offsets_at(k, t):  # geometry.lateral of pieces k at t along dij, vectorised
-            n = lines[k, :2]
-            den = np.einsum("pk,pk->p", n, nrm)
-            den = np.where(np.abs(den) > 1e-9, den, 1e-9)
-            return (lines[k, 2] - t * np.einsum("pk,pk->p", n, dij)) / den
-
         over = o_hi - o_lo > 2.0 * scale.spacing
         t_o = 0.5 * (o_lo + o_hi)
-        side_o = np.abs(offsets_at(a, t_o) - offsets_at(b, t_o))
+        side_o = np.abs(lateral(lines[a], dij, nrm, t_o) - lateral(lines[b], dij, nrm, t_o))
         clash = over & (side_o > max(2.0 * tol, min(cap_side, 3.0 * tol)))
         conflict[i[clash], j[clash]] = conflict[j[clash], i[clash]] = True
         t_mid = 0.5 * (hi_a + lo_b)
-        side = np.abs(offsets_at(a, t_mid) - offsets_at(b, t_mid))
+        side = np.abs(lateral(lines[a], dij, nrm, t_mid) - lateral(lines[b], dij, nrm, t_mid))
         s2 = np.maximum(sig, np.array([p.rms for p in pcs])) ** 2
         sxx = np.maximum(np.array([p.s_tt for p in pcs]), 1e-6)
         var = s2[a] / sizes[a] + (t_mid - mu_a) ** 2 * s2[a] / sxx[a] \
