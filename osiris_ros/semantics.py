@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class SemanticClass:
@@ -59,8 +61,17 @@ CLASS_BY_NAME: dict[str, SemanticClass] = {c.name: c for c in CLASSES}
 PRODUCE_IDS: frozenset[int] = frozenset(c.id for c in CLASSES if c.produce)
 TRAVERSABLE_IDS: frozenset[int] = frozenset(c.id for c in CLASSES if c.traversable)
 
-#: display colour (BGR) of each class id, for overlays (scripts/segment_images.py)
-CLASS_COLOURS_BGR: dict[int, tuple[int, int, int]] = {
-    0: (0, 0, 0), 1: (40, 80, 140), 2: (150, 190, 220), 3: (40, 200, 40),
-    4: (200, 40, 200), 5: (0, 200, 255), 6: (235, 180, 90), 7: (80, 140, 0),
+#: display colour (RGB) of each class id, the same everywhere a class is drawn: the mesh (PLY and the
+#: RViz marker), the rerun recording, segmentation overlays (scripts/segment_images.py)
+CLASS_COLOURS: dict[int, tuple[int, int, int]] = {
+    0: (0, 0, 0), 1: (140, 100, 60), 2: (200, 180, 120), 3: (40, 170, 40),
+    4: (200, 30, 90), 5: (120, 120, 120), 6: (120, 180, 250), 7: (110, 200, 90),
 }
+
+
+def class_palette() -> np.ndarray:
+    """(256, 3) uint8 RGB per mono8 class id: :data:`CLASS_COLOURS`, grey for ids without a colour."""
+    palette = np.full((256, 3), 128, dtype=np.uint8)
+    for cid, rgb in CLASS_COLOURS.items():
+        palette[cid] = rgb
+    return palette

@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from osiris_ros.perception.segmentation import SegmentationConfig, SegmentationInput, make_segmenter  # noqa: E402
 from osiris_ros.perception.segmentation.base import DEFAULT_PROMPTS  # noqa: E402
-from osiris_ros.semantics import CLASS_COLOURS_BGR, CLASSES  # noqa: E402
+from osiris_ros.semantics import CLASSES, class_palette  # noqa: E402
 
 SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
 
@@ -47,9 +47,7 @@ class PhotoCamera:
 
 
 def overlay(image: np.ndarray, labels: np.ndarray, alpha: float = 0.45) -> np.ndarray:
-    lut = np.zeros((256, 3), np.uint8)
-    for cid, bgr in CLASS_COLOURS_BGR.items():
-        lut[cid] = bgr
+    lut = class_palette()[:, ::-1]  # BGR, as the image
     return cv2.addWeighted(image, 1.0 - alpha, lut[labels], alpha, 0.0)
 
 

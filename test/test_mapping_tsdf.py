@@ -22,6 +22,7 @@ from osiris_ros.mapping.places_msg import (
     places_to_json,
 )
 from osiris_ros.mapping.tsdf import TsdfConfig, _view_pixels, grow_by_one_voxel
+from osiris_ros.semantics import CLASS_COLOURS
 
 SOIL, PLANT = 1, 3
 W, H = 160, 120
@@ -228,6 +229,10 @@ def test_far_blocks_are_archived_and_the_whole_mesh_saved(tmp_path) -> None:
     path = mapper.save_mesh(tmp_path / "mesh.ply")
     ply = o3d.io.read_triangle_mesh(str(path))
     assert len(ply.vertices) == len(full) and len(ply.triangles) == len(full.triangles)
+    # each vertex in its class's colour, the one palette every view of the classes draws with
+    want = np.array([CLASS_COLOURS[int(k)] for k in full.labels]) / 255.0
+    np.testing.assert_allclose(np.asarray(ply.vertex_colors), want, atol=0.5 / 255)
+    assert {int(k) for k in full.labels} >= {1, 3}  # soil and plant: two colours at least
 
 
 def test_bad_inputs_are_named() -> None:

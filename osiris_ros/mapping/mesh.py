@@ -27,21 +27,16 @@ import open3d as o3d
 from skimage.measure import marching_cubes
 
 from osiris_ros.mapping.tsdf import SemanticTsdf, majority, pack_block_keys, unpack_block_keys
+from osiris_ros.semantics import class_palette
 
 EDGE_KEY_BITS = 20  # per axis, signed voxel index: +-52 km at 0.1 m
 
-# RGB per class id (osiris_ros.semantics): unknown, soil, path, plant, fruit, post, sky, grass
-CLASS_COLORS = np.array(
-    [[0.5, 0.5, 0.5], [0.55, 0.4, 0.25], [0.85, 0.8, 0.6], [0.1, 0.65, 0.15], [0.85, 0.1, 0.45],
-     [0.45, 0.3, 0.2], [0.5, 0.75, 1.0], [0.45, 0.8, 0.3]])
-
-
 def class_colors(labels: np.ndarray) -> np.ndarray:
-    """(N,3) RGB in [0, 1] of class ids (grey beyond the table)."""
+    """(N,3) RGB in [0, 1] of class ids (``semantics.CLASS_COLOURS``; grey beyond the table)."""
     lab = np.asarray(labels, dtype=np.int64).reshape(-1)
     out = np.full((len(lab), 3), 0.5)
-    ok = (lab >= 0) & (lab < len(CLASS_COLORS))
-    out[ok] = CLASS_COLORS[lab[ok]]
+    ok = (lab >= 0) & (lab < 256)
+    out[ok] = class_palette()[lab[ok]] / 255.0
     return out
 
 

@@ -23,11 +23,8 @@ from msg_adapters.poses import pose_stamped_to_matrix
 from msg_adapters.stamps import stamp_to_ns
 from osiris_ros.graph.reader import GraphReader
 from osiris_ros.playback.bag_source import BagSource
-from osiris_ros.semantics import CLASSES
+from osiris_ros.semantics import CLASS_COLOURS, CLASSES, class_palette
 
-# RGB per class id, for the semantic images and the vertices
-CLASS_COLORS = {0: (0, 0, 0), 1: (140, 100, 60), 2: (200, 180, 120), 3: (40, 170, 40), 4: (200, 30, 90),
-                5: (120, 120, 120), 6: (120, 180, 250), 7: (110, 200, 90)}
 LINE_COLORS = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
                         (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)])
 PATH_COLOR = (255, 205, 0)  # yellow: apart from the lines' tab10 colours, the magenta rows, white sections
@@ -92,7 +89,7 @@ def export_rrd(results_bag: str | Path, out_rrd: str | Path, map_every: int = 5,
     rec.save(str(out_rrd))
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     rec.log("world/camera/image", rr.AnnotationContext(
-        [(c.id, c.name, CLASS_COLORS.get(c.id, (255, 255, 255))) for c in CLASSES]), static=True)
+        [(c.id, c.name, CLASS_COLOURS[c.id]) for c in CLASSES]), static=True)
     vertices: list[np.ndarray] = []  # per update: id, x, y, z, label
     trajectory: list[tuple[float, float, float]] = []
     t0: int | None = None
@@ -194,8 +191,7 @@ def _log_vertices(rr, rec, updates: list[np.ndarray]) -> None:
     arr = np.concatenate(updates)[::-1]
     _, last = np.unique(arr[:, 0], return_index=True)
     arr = arr[last]
-    palette = np.array([CLASS_COLORS.get(i, (255, 255, 255)) for i in range(256)], np.uint8)
-    colors = palette[arr[:, 4].astype(np.uint8)]
+    colors = class_palette()[arr[:, 4].astype(np.uint8)]
     rec.log("world/map/vertices", rr.Points3D(arr[:, 1:4], colors=colors, radii=0.025))
 
 
