@@ -62,10 +62,10 @@ PRODUCE_IDS: frozenset[int] = frozenset(c.id for c in CLASSES if c.produce)
 TRAVERSABLE_IDS: frozenset[int] = frozenset(c.id for c in CLASSES if c.traversable)
 
 #: display colour (RGB) of each class id, the same everywhere a class is drawn: the mesh (PLY and the
-#: RViz marker), the rerun recording, segmentation overlays (scripts/segment_images.py)
+#: RViz marker), the rerun recording, segmentation overlays (scripts/segment_images.py); unknown grey
 CLASS_COLOURS: dict[int, tuple[int, int, int]] = {
-    0: (0, 0, 0), 1: (140, 100, 60), 2: (200, 180, 120), 3: (40, 170, 40),
-    4: (200, 30, 90), 5: (120, 120, 120), 6: (120, 180, 250), 7: (110, 200, 90),
+    0: (128, 128, 128), 1: (140, 100, 60), 2: (200, 180, 120), 3: (40, 170, 40),
+    4: (200, 30, 90), 5: (230, 120, 30), 6: (120, 180, 250), 7: (110, 200, 90),
 }
 
 

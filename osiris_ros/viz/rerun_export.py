@@ -23,7 +23,7 @@ from msg_adapters.poses import pose_stamped_to_matrix
 from msg_adapters.stamps import stamp_to_ns
 from osiris_ros.graph.reader import GraphReader
 from osiris_ros.playback.bag_source import BagSource
-from osiris_ros.semantics import CLASS_COLOURS, CLASSES, class_palette
+from osiris_ros.semantics import CLASSES, class_palette
 
 LINE_COLORS = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
                         (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)])
@@ -88,8 +88,9 @@ def export_rrd(results_bag: str | Path, out_rrd: str | Path, map_every: int = 5,
     rec = rr.RecordingStream(application_id)
     rec.save(str(out_rrd))
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    palette = class_palette()
     rec.log("world/camera/image", rr.AnnotationContext(
-        [(c.id, c.name, CLASS_COLOURS[c.id]) for c in CLASSES]), static=True)
+        [(c.id, c.name, tuple(int(v) for v in palette[c.id])) for c in CLASSES]), static=True)
     vertices: list[np.ndarray] = []  # per update: id, x, y, z, label
     trajectory: list[tuple[float, float, float]] = []
     t0: int | None = None
