@@ -323,6 +323,7 @@
       min_row_overlap: 0.3  # Overlap of the two lines of a row, as a fraction of the shorter one. (a number >= 0 and <= 1)
       section_spacing_change: 0.25  # Relative change of row width that starts a new section. (a number > 0)
       section_plant_spacing_change: 0.5  # Relative change of plant spacing along the lines that starts a new section. (a number > 0)
+      bent_blocks: true  # Measure the bow the planting lines of a block share (rows planted side by side bend together) and fit the lines with it taken out (reasoning/bow.py).
       seed: 0  # Seed of the random choices of the line search (repeatable runs). (an integer >= 0)
     reason_every: 1  # keyframes between two runs of the scene-level reasoning (an integer >= 1)
 /**/bag_player:

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 
 from osiris_ros.settings import setting
 
+from .bow import BOW_REFITS, BlockBow, bent_structure, estimate_bow, moved_line
 from .coral import CoralConfig
 from .lines import LineFitConfig, LineFitState, PlantingLine, fit_lines
 from .rows import Row, RowConfig, find_rows
@@ -81,6 +82,10 @@ class SceneConfig:
     section_plant_spacing_change: float = setting(
         0.5, 'Relative change of plant spacing along the lines that starts a new section.', lo=0, lo_open=True
     )
+    bent_blocks: bool = setting(
+        True, "Measure the bow the planting lines of a block share (rows planted side by side bend "
+        "together) and fit the lines with it taken out (reasoning/bow.py)."
+    )
     seed: int = setting(
         0, 'Seed of the random choices of the line search (repeatable runs).', lo=0
     )
@@ -140,6 +145,8 @@ class SceneState:
     sections: list[Section]
     next_row_id: int
     next_section_id: int
+    bow: BlockBow | None = None
+    """The block's common bow, once measured: later passes fit the plants with it taken out."""
 
 
 @dataclass
@@ -196,12 +203,32 @@ def reason(positions: np.ndarray, ids: np.ndarray | None = None, crops: list | N
         raise ValueError(f"crops: expected {n} entries, got {len(crops)}")
     t0 = time.perf_counter()
     if method == "coral":
-        fit = fit_lines(pos[:, :2], cfg.line_config(), previous.lines if previous else None, point_keys=ids)
+        fitter = fit_lines
     else:
         from .baselines import hough_lines, sequential_ransac
 
-        peer = sequential_ransac if method == "ransac" else hough_lines
-        fit = peer(pos[:, :2], cfg.line_config(), previous.lines if previous else None, point_keys=ids)
+        fitter = sequential_ransac if method == "ransac" else hough_lines
+    # lines, rows and sections are found on the plants with the block's bow taken out (``flat``); the
+    # structure returned is put back on it, the state kept flat for the next pass
+    bow = previous.bow if previous is not None else None
+    before = previous.lines if previous is not None else None
+    if bow is not None and not bow.covers(pos):  # the block grew past where its bow was measured
+        bow, before = None, _cold(before, n, bow, None)
+    flat = bow.straighten(pos) if bow is not None else pos
+    fit = fitter(flat[:, :2], cfg.line_config(), before, point_keys=ids)
+    for _ in range(BOW_REFITS if bow is None and cfg.bent_blocks else 0):
+        # the bow left in the lines of the last fit (all of it at first; what a first fit's pieces
+        # did not show after): fit again, cold (the pieces change frame), keeping the line ids
+        if fit.state.scale is None:
+            break
+        more = estimate_bow(flat[:, :2], fit.lines, 3 * cfg.min_line_plants, fit.state.scale.tolerance)
+        if more is None:
+            break
+        last, bow = bow, more if bow is None else replace(bow, c=bow.c + more.c)
+        flat = bow.straighten(pos)
+        fit = fitter(flat[:, :2], cfg.line_config(), _cold(fit.state, n, last, bow), point_keys=ids)
+    if previous is not None and bow is not previous.bow:  # a new frame: ids by shared plants
+        _keep_line_ids(fit.state, previous.lines)
     t1 = time.perf_counter()
     lines = fit.lines
     rows, next_row = find_rows(lines, cfg.row_config(), previous.rows if previous else None,
@@ -212,7 +239,7 @@ def reason(positions: np.ndarray, ids: np.ndarray | None = None, crops: list | N
         line_crops.append(Counter(known).most_common(1)[0][0] if known else None)
     sections, next_sec = find_sections(lines, rows, line_crops, cfg.section_config(),
                                        previous.sections if previous else None,
-                                       previous.next_section_id if previous else 0, pos,
+                                       previous.next_section_id if previous else 0, flat,
                                        fit.state.scale.sigma if fit.state.scale is not None else 0.0)
     t2 = time.perf_counter()
     line_pos = {ln.id: pos[ln.plants].mean(axis=0) for ln in lines}
@@ -225,7 +252,9 @@ def reason(positions: np.ndarray, ids: np.ndarray | None = None, crops: list | N
     line_ids = np.repeat([ln.id for ln in lines], [len(ln.plants) for ln in lines]).astype(np.int64)
     plant_to_line = dict(zip(ids[on_line].tolist(), line_ids.tolist(), strict=True))
     state = SceneState(lines=fit.state, rows=rows, sections=sections, next_row_id=next_row,
-                       next_section_id=next_sec)
+                       next_section_id=next_sec, bow=bow)
+    if bow is not None:
+        lines, rows, sections = bent_structure(lines, rows, sections, pos[:, :2], bow)
     stats = {"plants": n, "lines": len(lines), "rows": len(rows), "sections": len(sections),
              "rounds": fit.rounds, "coral_iterations": fit.iterations, "energy": fit.energy,
              "time_lines_s": t1 - t0, "time_rows_sections_s": t2 - t1}
@@ -233,6 +262,47 @@ def reason(positions: np.ndarray, ids: np.ndarray | None = None, crops: list | N
                           line_position=line_pos, line_crop={ln.id: c for ln, c in zip(lines, line_crops,
                                                                                         strict=True)},
                           row_position=row_pos, section_position=sec_pos, state=state, stats=stats)
+
+
+def _cold(state: LineFitState | None, n: int, source: BlockBow | None,
+          target: BlockBow | None) -> LineFitState | None:
+    """``state`` for a cold start on ``n`` plants in the frame ``target`` straightens (it was in the
+    one ``source`` straightens): its lines moved there (a fit matches its line ids against them), no
+    pieces and no scale (both were measured in the old frame)."""
+    if state is None:
+        return None
+    return replace(state, lines=[moved_line(ln, source, target) for ln in state.lines],
+                   segments=np.zeros((0, 3)), segment_of_point=np.full(n, -1, dtype=np.int64), scale=None)
+
+
+def _keep_line_ids(state: LineFitState, old: LineFitState) -> None:
+    """Give the lines of ``state`` the ids of the lines of ``old`` that held most of their plants (by
+    plant key; at least half of the smaller of the two), one to one, the most shared first; the other lines
+    keep their ids unless one of those went to a line here, then they get new ones.  After the frame
+    changes (the bow measured again) a line's axis moves by up to the bow's sagitta, more than the
+    axis-based matching of a fit allows; its plants do not."""
+    was = dict(zip(np.asarray(old.point_keys).tolist(), np.asarray(old.line_of_point).tolist(), strict=True))
+    keys = np.asarray(state.point_keys).tolist()
+    present = Counter(was.get(key, -1) for key in keys)  # each old line's plants still here
+    votes = []
+    for k, ln in enumerate(state.lines):
+        held = Counter(was.get(keys[i], -1) for i in ln.plants)
+        held.pop(-1, None)
+        votes += [(m, k, lid) for lid, m in held.items() if m >= 0.5 * min(len(ln.plants), present[lid])]
+    given: dict[int, int] = {}
+    for _, k, lid in sorted(votes, key=lambda v: (-v[0], v[1], v[2])):
+        if k not in given and lid not in given.values():
+            given[k] = lid
+    next_id = max([state.next_id, old.next_id, *(ln.id + 1 for ln in state.lines)])
+    for k, ln in enumerate(state.lines):
+        if k in given:
+            ln.id = given[k]
+        elif ln.id in given.values():
+            ln.id, next_id = next_id, next_id + 1
+    state.next_id = next_id
+    state.line_of_point = np.full(len(state.point_keys), -1, dtype=np.int64)
+    for ln in state.lines:
+        state.line_of_point[ln.plants] = ln.id
 
 
 class SceneReasoner:
