@@ -11,8 +11,9 @@ taken out, then puts the lines it found back on the bow.
 
 The bow is the inverse-variance weighted mean of the lines' own quadratic coefficients (least squares
 of each long line's plants, an iteration dropping plants beyond 2.5 of its residual scatter), its
-standard error widened by the lines' overdispersion about it (a random-effects mean: a first fit's
-pieces scatter more than their own errors say). It is used when it differs from 0 by more than
+standard error widened by the lines' overdispersion about it (a random-effects mean, as DerSimonian
+and Laird's, Controlled Clinical Trials 1986: a first fit's pieces scatter more than their own errors
+say). It is used when it differs from 0 by more than
 ``BOW_SIGMAS`` of that error, when ``BOW_AGREE`` of the lines bend its way, and when it moves a plant
 by more than half the line tolerance over the block (its sagitta). It holds over the stretch of the
 block it was measured on; beyond, the curve goes on along its tangent (a parabola extrapolated grows
