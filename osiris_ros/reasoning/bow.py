@@ -139,22 +139,9 @@ def bent_line(line, points: np.ndarray, bow: BlockBow, step: float = BENT_STEP):
     """``line`` (a PlantingLine fitted to straightened points) put back on the bow: its polyline
     sampled every ``step`` metres and bent, its ends bent, its axis the TLS line of its plants at
     their own positions ``points`` (N, 2)."""
-    axis, _ = tls_fit(points[line.plants])
     ends = bow.bend(np.array([line.start, line.end]))
-    return replace(line, line=axis, start=ends[0], end=ends[1], vertices=bow.bend(_dense(line, step)))
-
-
-def moved_line(line, source: BlockBow | None, target: BlockBow | None, step: float = BENT_STEP):
-    """``line`` from the frame straightened by ``source`` to the one straightened by ``target`` (None:
-    the plants' own frame), its axis the TLS line of its moved polyline: what a fit in the new frame
-    matches its lines' ids against."""
-    def move(p: np.ndarray) -> np.ndarray:
-        p = source.bend(p) if source is not None else p
-        return target.straighten(p) if target is not None else p
-
-    dense = move(_dense(line, step))
-    ends = move(np.array([line.start, line.end]))
-    return replace(line, line=tls_fit(dense)[0], start=ends[0], end=ends[1], vertices=dense)
+    return replace(line, line=tls_fit(points[line.plants])[0], start=ends[0], end=ends[1],
+                   vertices=bow.bend(_dense(line, step)))
 
 
 def bent_structure(lines, rows, sections, points: np.ndarray, bow: BlockBow):

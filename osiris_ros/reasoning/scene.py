@@ -17,7 +17,7 @@ import numpy as np
 
 from osiris_ros.settings import setting
 
-from .bow import BOW_REFITS, BlockBow, bent_structure, estimate_bow, moved_line
+from .bow import BOW_REFITS, BlockBow, bent_structure, estimate_bow
 from .coral import CoralConfig
 from .lines import LineFitConfig, LineFitState, PlantingLine, fit_lines
 from .rows import Row, RowConfig, find_rows
@@ -211,11 +211,14 @@ def reason(positions: np.ndarray, ids: np.ndarray | None = None, crops: list | N
     # lines, rows and sections are found on the plants with the block's bow taken out (``flat``); the
     # structure returned is put back on it, the state kept flat for the next pass
     bow = previous.bow if previous is not None else None
-    before = previous.lines if previous is not None else None
-    if bow is not None and not bow.covers(pos):  # the block grew past where its bow was measured
-        bow, before = None, _cold(before, n, bow, None)
+    remeasure = bow is not None and not bow.covers(pos)  # the block grew past where it was measured
+    if remeasure:
+        bow = None
     flat = bow.straighten(pos) if bow is not None else pos
+    before = _cold(previous.lines, n) if remeasure else previous.lines if previous else None
     fit = fitter(flat[:, :2], cfg.line_config(), before, point_keys=ids)
+    if remeasure:
+        _keep_line_ids(fit.state, previous.lines)
     for _ in range(BOW_REFITS if bow is None and cfg.bent_blocks else 0):
         # the bow left in the lines of the last fit (all of it at first; what a first fit's pieces
         # did not show after): fit again, cold (the pieces change frame), keeping the line ids
@@ -224,11 +227,11 @@ def reason(positions: np.ndarray, ids: np.ndarray | None = None, crops: list | N
         more = estimate_bow(flat[:, :2], fit.lines, 3 * cfg.min_line_plants, fit.state.scale.tolerance)
         if more is None:
             break
-        last, bow = bow, more if bow is None else replace(bow, c=bow.c + more.c)
+        bow = more if bow is None else replace(bow, c=bow.c + more.c)
         flat = bow.straighten(pos)
-        fit = fitter(flat[:, :2], cfg.line_config(), _cold(fit.state, n, last, bow), point_keys=ids)
-    if previous is not None and bow is not previous.bow:  # a new frame: ids by shared plants
-        _keep_line_ids(fit.state, previous.lines)
+        refit = fitter(flat[:, :2], cfg.line_config(), _cold(fit.state, n), point_keys=ids)
+        _keep_line_ids(refit.state, fit.state)
+        fit = refit
     t1 = time.perf_counter()
     lines = fit.lines
     rows, next_row = find_rows(lines, cfg.row_config(), previous.rows if previous else None,
@@ -264,23 +267,20 @@ def reason(positions: np.ndarray, ids: np.ndarray | None = None, crops: list | N
                           row_position=row_pos, section_position=sec_pos, state=state, stats=stats)
 
 
-def _cold(state: LineFitState | None, n: int, source: BlockBow | None,
-          target: BlockBow | None) -> LineFitState | None:
-    """``state`` for a cold start on ``n`` plants in the frame ``target`` straightens (it was in the
-    one ``source`` straightens): its lines moved there (a fit matches its line ids against them), no
-    pieces and no scale (both were measured in the old frame)."""
-    if state is None:
-        return None
-    return replace(state, lines=[moved_line(ln, source, target) for ln in state.lines],
-                   segments=np.zeros((0, 3)), segment_of_point=np.full(n, -1, dtype=np.int64), scale=None)
+def _cold(state: LineFitState, n: int) -> LineFitState:
+    """``state`` for a cold start on ``n`` plants in another frame: only its id counter (the ids are
+    then kept by shared plants, :func:`_keep_line_ids`); its lines, pieces and scale were in the old
+    frame."""
+    return replace(state, lines=[], segments=np.zeros((0, 3)),
+                   segment_of_point=np.full(n, -1, dtype=np.int64), scale=None)
 
 
 def _keep_line_ids(state: LineFitState, old: LineFitState) -> None:
     """Give the lines of ``state`` the ids of the lines of ``old`` that held most of their plants (by
     plant key; at least half of the smaller of the two), one to one, the most shared first; the other lines
-    keep their ids unless one of those went to a line here, then they get new ones.  After the frame
-    changes (the bow measured again) a line's axis moves by up to the bow's sagitta, more than the
-    axis-based matching of a fit allows; its plants do not."""
+    keep their ids unless one of those went to a line here, then they get new ones.  When the frame
+    changes (the bow taken out or measured again) a line's axis moves by up to the bow's sagitta, more
+    than the axis-based matching of a fit allows; its plants do not."""
     was = dict(zip(np.asarray(old.point_keys).tolist(), np.asarray(old.line_of_point).tolist(), strict=True))
     keys = np.asarray(state.point_keys).tolist()
     present = Counter(was.get(key, -1) for key in keys)  # each old line's plants still here
