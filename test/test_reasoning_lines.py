@@ -73,8 +73,8 @@ def test_gaps_of_missing_plants_beside_a_longer_one_are_no_alley():
     share 0.4 m.  The line is whole: 14 lines, two sections, lines and rows 1.0 / 1.0."""
     from osiris_ros.reasoning.alleys import shared_stretch
 
-    assert shared_stretch([[(79.6, 85.7)], [(73.9, 80.0)]], 2) == pytest.approx(0.4)
-    assert shared_stretch([[(70.0, 84.0)], [(72.0, 90.0)], [(60.0, 65.0)]], 2) == pytest.approx(12.0)
+    assert shared_stretch([[(79.6, 85.7)], [(73.9, 80.0)]], 2) == pytest.approx((79.6, 80.0))
+    assert shared_stretch([[(70.0, 84.0)], [(72.0, 90.0)], [(60.0, 65.0)]], 2) == pytest.approx((72.0, 84.0))
     doc = vineyard_truth(np.random.default_rng(1002))
     gt, pp = perturbed_case(doc, "clean", 2)
     st = reason(pp.positions, pp.ids, None, SceneConfig())
@@ -96,7 +96,7 @@ def test_vineyard_hard_bending_rows_one_section(seed, search):
 
 
 @pytest.mark.parametrize(("seed", "search"), [(1, 0), (1, 1), (1, 2), (2, 0), (2, 1), (2, 2), (3, 0), (3, 1),
-                                              (3, 2), (4, 1), (5, 1)])
+                                              (3, 2), (4, 1), (5, 1), (5, 2)])
 def test_vineyard_hard_alley_cuts_the_rows_run_through_it(seed, search):
     """The surveyed vineyard's layout, hard case: a row or two ran through the 13 m cross alley over its
     clutter (11-13 lines for 14, one section), the nearest pieces beside it having grown over the
@@ -109,7 +109,11 @@ def test_vineyard_hard_alley_cuts_the_rows_run_through_it(seed, search):
     alley, too many for its stretch there to be empty by ``ALLEY_P`` alone, and each of the others saw
     a line through the alley beside it.  Where the lines beside a line leave an
     alley empty, its own stretch needs less evidence (``SHARED_ALLEY_P``), and a line cut at the alley
-    leaves it empty for the line beside it to see."""
+    leaves it empty for the line beside it to see.  Seed 5, search 2: a row through the alley held
+    6-8 plants in its neighbours' gap -- clutter its polyline bent to, and its own first plants where
+    its neighbours' gaps ran on to their next plants.  Only the part of the gap the neighbours share
+    is the alley, and only the plants on the straight line across it count
+    (``alleys._on_bridge``)."""
     doc = vineyard_truth(np.random.default_rng(1000 + seed))
     gt, pp = perturbed_case(doc, "hard", seed)
     st = reason(pp.positions, pp.ids, None, SceneConfig(seed=search))
@@ -544,6 +548,32 @@ def test_short_line_across_its_block_is_refit_or_dropped():
         scale = LineScale(sigma=0.1, tolerance=0.3, spacing=1.4, line_spacing=2.5)
         out = _parallel_short_lines(pts, lines, LineFitConfig(), scale)
         assert len(out) == kept and sorted(len(ln.plants) for ln in out) == [5] * (kept - 3) + [8, 8, 8]
+
+
+def test_short_line_refit_stays_where_its_plants_are():
+    """Riseholme, hard case, seed 7: a line of 6 vines and 3 clutter plants, 5 deg off its block, was
+    refit with the block's direction at the offset holding most of the free plants along it -- those
+    of a line not yet found, 10 m across the block -- so it went, and its vines with it.  Here: two
+    lines of 10 plants 2.5 m apart, a short line of 6 plants beyond them tilted 6 deg, and 8 free
+    plants on a line 2.5 m farther.  The refit holds the short line's plants, not the free line's."""
+    from osiris_ros.reasoning.geometry import tls_fit
+    from osiris_ros.reasoning.lines import LineFitConfig, _chain_line, _parallel_short_lines
+    from osiris_ros.reasoning.scale import LineScale
+
+    t = np.arange(10) * 1.4
+    rows = [np.column_stack([t, np.full(10, 2.5 * k)]) for k in range(2)]
+    x = 3.5 + 1.4 * np.arange(6)
+    short = np.column_stack([x, 5.0 + (x - x.mean()) * np.tan(np.radians(6.0))])
+    free = np.column_stack([np.arange(8) * 1.4 + 1.0, np.full(8, 7.5)])
+    pts = np.vstack([*rows, short, free])
+    idx = [np.arange(10), np.arange(10, 20), np.arange(20, 26)]
+    lines = [_chain_line(pts, [(tls_fit(pts[i])[0], i)]) for i in idx]
+    scale = LineScale(sigma=0.1, tolerance=0.3, spacing=1.4, line_spacing=2.5)
+    out = _parallel_short_lines(pts, lines, LineFitConfig(), scale)
+    assert len(out) == 3
+    refit = out[2].plants
+    assert set(refit.tolist()) <= set(range(20, 26)) and len(refit) >= 4, refit
+    assert abs(float(pts[refit, 1].mean()) - 5.0) < 0.3
 
 
 def test_hypotheses_across_a_block_of_found_lines():

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.stats import poisson
 
-from .geometry import angle_between, lateral, median, planting_line_distances
+from .geometry import angle_between, distances, lateral, median, planting_line_distances, tls_fit
 
 if TYPE_CHECKING:
     from .lines import LineFitConfig, PlantingLine
@@ -55,7 +55,7 @@ def cut_at_alleys(points: np.ndarray, segments, chains: list[list[int]], lines: 
         least = cfg.gap_spacings * step
         near = np.flatnonzero(ang[c])
         gaps = [g for g in _empty_stretches(np.sort(on_axis[c] @ d), step, least)
-                if _alley_around(on_axis, lines, c, near, d, nrm, g, least, scale)]
+                if _alley_around(on_axis, lines, c, near, d, nrm, g, least, scale) is not None]
         if not gaps:  # none empty enough by itself: an alley the lines beside it show
             gaps = _alleys_around(on_axis, lines, c, near, d, nrm, step, least, scale)
         pieces = [segments[k] for k in chains[c]]
@@ -86,7 +86,8 @@ def _alleys_around(on_axis: list[np.ndarray], lines: list[PlantingLine], c: int,
     show as few with probability under ``SHARED_ALLEY_P`` -- overlapping ones merged.  A line grown
     through the alley over two or three clutter plants on its axis leaves no stretch empty enough by
     itself (:data:`ALLEY_P`), so the rows either side of it decide."""
-    t = np.sort(on_axis[c] @ d)
+    own_pts = on_axis[c]
+    t = np.sort(own_pts @ d)
     mid = 0.5 * float(t[0] + t[-1])
     own = lateral(lines[c].line, d, nrm, mid)
     reach = 2.5 * scale.line_spacing  # the lines _alley_around compares
@@ -99,11 +100,34 @@ def _alleys_around(on_axis: list[np.ndarray], lines: list[PlantingLine], c: int,
             a, b = max(a, float(t[0])), min(b, float(t[-1]))
             if b - a <= least:
                 continue
-            m = int(np.count_nonzero((t > a) & (t < b)))
-            if poisson.cdf(m, (b - a) / step) < SHARED_ALLEY_P and \
-                    _alley_around(on_axis, lines, c, near, d, nrm, (a, b), least, scale):
-                found.append((a, b))
+            shared = _alley_around(on_axis, lines, c, near, d, nrm, (a, b), least, scale)
+            if shared is None:
+                continue
+            m = _on_bridge(own_pts, d, *shared, scale.tolerance)
+            if poisson.cdf(m, (shared[1] - shared[0]) / step) < SHARED_ALLEY_P:
+                found.append(shared)
     return _merged(found)
+
+
+BRIDGE_PLANTS = 3
+"""Plants on each side of a stretch that the line across it is fitted to (:func:`_on_bridge`)."""
+
+
+def _on_bridge(p: np.ndarray, d: np.ndarray, a: float, b: float, tol: float) -> int:
+    """How many of a line's plants ``p`` lie in its stretch ``(a, b)`` along ``d`` and within ``tol`` of
+    the straight line through its ``BRIDGE_PLANTS`` nearest plants on each side: the line the row would
+    follow across the stretch.  A line's polyline bends to pass through the clutter it was grown over
+    (the vineyard's cross alley: clutter 0.5-1.5 m off the row on the axis of a line through it), so
+    counting the plants on its axis there would see a row where the rows beside it show an alley.
+    With fewer than two plants on either side, every plant in the stretch counts."""
+    t = p @ d
+    inside = (t > a) & (t < b)
+    before, after = np.flatnonzero(t <= a), np.flatnonzero(t >= b)
+    if len(before) < 2 or len(after) < 2:
+        return int(np.count_nonzero(inside))
+    ends = np.r_[before[np.argsort(t[before])[-BRIDGE_PLANTS:]], after[np.argsort(t[after])[:BRIDGE_PLANTS]]]
+    bridge, _ = tls_fit(p[ends])
+    return int(np.count_nonzero(distances(p[inside], bridge[None])[:, 0] <= tol))
 
 
 def _empty_stretches(t: np.ndarray, step: float, least: float) -> list[tuple[float, float]]:
@@ -136,14 +160,15 @@ def _merged(stretches: list[tuple[float, float]]) -> list[tuple[float, float]]:
 
 def _alley_around(on_axis: list[np.ndarray], lines: list[PlantingLine], c: int, near: np.ndarray,
                   d: np.ndarray, nrm: np.ndarray, gap: tuple[float, float], least: float,
-                  scale: LineScale) -> bool:
-    """Whether the lines ``near`` line ``c`` (parallel to it; ``on_axis[k]``: the plants on line k's
-    axes, :func:`_on_axis`) leave its empty stretch ``(g0, g1)`` along ``d`` empty too
-    (:func:`cut_at_alleys`).  The lines at one offset from line ``c`` (within twice
-    the tolerance, or a quarter of the offset) are one level; of the two nearest levels on each side
-    (within 2.5 line spacings) with plants on both sides of the stretch, at least two and more than
-    half leave one stretch of it longer than ``least`` empty, the same for all of them
-    (:func:`_empty_stretches`, :func:`shared_stretch`)."""
+                  scale: LineScale) -> tuple[float, float] | None:
+    """The part of the stretch ``(g0, g1)`` along ``d`` of line ``c`` that the lines ``near`` it
+    (parallel to it; ``on_axis[k]``: the plants on line k's axes, :func:`_on_axis`) leave empty
+    together, or None where they do not (:func:`cut_at_alleys`).  The lines at one offset from
+    line ``c`` (within twice the tolerance, or a quarter of the offset) are one level; of the two
+    nearest levels on each side (within 2.5 line spacings) with plants on both sides of the
+    stretch, at least two and more than half leave one stretch of it longer than ``least`` empty,
+    the same for all of them (:func:`_empty_stretches`, :func:`shared_stretch`): that is the alley,
+    narrower than the gap of any one line (which runs on to its next plant, and 30 % may be missing)."""
     g0, g1 = gap
     mid = 0.5 * (g0 + g1)
     own = lateral(lines[c].line, d, nrm, mid)
@@ -160,22 +185,24 @@ def _alley_around(on_axis: list[np.ndarray], lines: list[PlantingLine], c: int, 
         step = max(scale.spacing, median(np.diff(t)))
         empty.append([(max(a, g0), min(b, g1)) for a, b in _empty_stretches(t, step, least)
                       if b > g0 and a < g1])
-    return shared_stretch(empty, max(2, len(empty) // 2 + 1)) > least
+    lo, hi = shared_stretch(empty, max(2, len(empty) // 2 + 1))
+    return (lo, hi) if hi - lo > least else None
 
 
-def shared_stretch(stretches: list[list[tuple[float, float]]], need: int) -> float:
-    """The longest stretch that at least ``need`` of the lines (each its list of disjoint stretches)
-    leave empty together: an alley is one place across the rows, not a gap here in one line and
-    there in the next."""
+def shared_stretch(stretches: list[list[tuple[float, float]]], need: int) -> tuple[float, float]:
+    """(start, end) of the longest stretch that at least ``need`` of the lines (each its list of
+    disjoint stretches) leave empty together, (0, 0) where there is none: an alley is one place
+    across the rows, not a gap here in one line and there in the next."""
     ends = sorted({x for own in stretches for ab in own for x in ab})
-    best, run = 0.0, 0.0
+    best, start = (0.0, 0.0), None
     for a, b in zip(ends[:-1], ends[1:], strict=True):
         m = 0.5 * (a + b)
         if sum(any(lo <= m <= hi for lo, hi in own) for own in stretches) >= need:
-            run += b - a
-            best = max(best, run)
+            start = a if start is None else start
+            if b - start > best[1] - best[0]:
+                best = (start, b)
         else:
-            run = 0.0
+            start = None
     return best
 
 

@@ -1061,10 +1061,14 @@ def _parallel_short_lines(points: np.ndarray, lines: list[PlantingLine], cfg: Li
         across = tilt > max(min_ang, 3.0 * sd)
         nrm = np.array([-d[1], d[0]])
         t_k = points[ln.plants] @ d
+        r_k = points[ln.plants] @ nrm
         cand = np.r_[ln.plants, np.flatnonzero(~held)]
-        tc = points[cand] @ d
+        tc, rc = points[cand] @ d, points[cand] @ nrm
+        # the free plants there: along its plants, and across no farther than they spread (a line
+        # that another stretch of free plants holds is that line's, not this one's refit)
         cand = cand[(tc >= t_k.min() - cfg.gap_spacings * scale.spacing)
-                    & (tc <= t_k.max() + cfg.gap_spacings * scale.spacing)]
+                    & (tc <= t_k.max() + cfg.gap_spacings * scale.spacing)
+                    & (rc >= r_k.min() - tol) & (rc <= r_k.max() + tol)]
         if len(cand) < cfg.min_line_plants:
             if across:
                 drop.add(k)
@@ -1607,8 +1611,8 @@ def _bridged(points, pcs, held, pair, lines, d, nrm, t0, t1, scale: LineScale, c
     # two lines on its one side) leave a stretch of the gap empty, the same stretch for all: gaps of
     # missing plants, one here and one there beside a longer one, are not an alley
     check = [lv[0] for lv in levels] if len(levels) == 2 else levels[0]
-    shared = shared_stretch([level_gaps(ks) for ks in check], len(check))
-    return shared < max(0.5 * g_in, 0.3 * gap)
+    lo, hi = shared_stretch([level_gaps(ks) for ks in check], len(check))
+    return hi - lo < max(0.5 * g_in, 0.3 * gap)
 
 
 def _chain_line(points: np.ndarray, pieces) -> PlantingLine:
