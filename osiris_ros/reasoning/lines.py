@@ -236,6 +236,7 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     lines: list[PlantingLine] = []
 
     total_it, energy, rounds = 0, 0.0, 0
+    released = False  # the last round converged but for pieces dropped whole, released for one more
     segments: list[tuple[np.ndarray, np.ndarray]] = []
     pool = (np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))  # hypotheses carried to the next round
     for rounds in range(1, cfg.max_rounds + 1):
@@ -312,8 +313,19 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         converged = changed <= frac * max(int(known.sum()), 1) and (rounds > 1 or warm)
         segments, labels = new_segments, new_labels
         lines, line_labels = new_lines, new_line_labels
-        if converged:
+        # pieces the post-processing dropped whole (a line tilted by a few plants' scatter, in a slot
+        # of the block where it costs nothing) would be carried into every round unchanged: their
+        # plants are unexplained, to be sampled again
+        dropped = [s for s, (_, idx) in enumerate(segments) if np.all(line_labels[idx] < 0)]
+        dropped = [s for s in dropped if len(segments[s][1]) >= cfg.min_line_plants]
+        if converged and (not dropped or rounds == cfg.max_rounds or released):
             break
+        released = converged
+        if dropped:
+            segments = [sg for s, sg in enumerate(segments) if s not in dropped]
+            labels = np.full(n, -1, dtype=np.int64)
+            for s, (_, idx) in enumerate(segments):
+                labels[idx] = s
         seg_lines = np.array([ln for ln, _ in segments]).reshape(-1, 3)
         groups = [idx for _, idx in segments]
         seg_ext = support_extents(pts, seg_lines, groups)
@@ -354,7 +366,8 @@ def _slot_pool(points: np.ndarray, hyp: np.ndarray, ext: np.ndarray, labels: np.
 
 
 KEEP_BETA = 0.5
-"""Share of the label cost a line carried over from the previous call pays to stay (warm start)."""
+"""Share of the label cost a line carried over from the previous call pays to stay (warm start), and
+a line found in a slot of its block pays in the rounds after (:func:`_slot_beta`)."""
 
 
 def _across_block(hyp: np.ndarray, ext: np.ndarray, count: np.ndarray, lines: list[PlantingLine],
@@ -429,7 +442,10 @@ def _slot_beta(points: np.ndarray, hyp: np.ndarray, ext: np.ndarray, lines: list
     (one line spacing out, :data:`EDGE_SLOT_SPACINGS`, nothing further out within reach) is
     predicted too (the demo's farthest line: 5 plants seen 6-7 m away); a hypothesis on a found
     line is judged by the lines beside it, so a line found in an edge slot stays free in the next
-    round, while one inside the block pays, as before."""
+    round, and one inside the block pays ``KEEP_BETA`` of the cost (the warm start's hysteresis).
+    Paying it in full, a sparse line found in an empty slot was dropped in the next round, found
+    again in the one after, and was out or in wherever the rounds stopped (Riseholme, hard case:
+    lines of 6-9 vines; 4 runs of 18 with a section split at the missing line)."""
     out = np.ones(len(hyp))
     if len(lines) < 2 or not len(hyp):
         return out
@@ -461,7 +477,7 @@ def _slot_beta(points: np.ndarray, hyp: np.ndarray, ext: np.ndarray, lines: list
             dist = np.where(on, np.inf, dist)  # its own line is not a neighbour
             pos[beside] = np.where(side < 0, np.minimum(pos[beside], dist), pos[beside])
             neg[beside] = np.where(side >= 0, np.minimum(neg[beside], dist), neg[beside])
-        inner = (pos >= room) & (neg >= room) & (pos <= reach) & (neg <= reach) & ~on_line[slot]
+        inner = (pos >= room) & (neg >= room) & (pos <= reach) & (neg <= reach)
         near, far = np.minimum(pos, neg), np.maximum(pos, neg)
         edge = (near >= room) & (near <= EDGE_SLOT_SPACINGS * scale.line_spacing) & (far > reach)
         at_edge[slot[edge & ~inner]] = True
@@ -475,7 +491,7 @@ def _slot_beta(points: np.ndarray, hyp: np.ndarray, ext: np.ndarray, lines: list
             continue
         # beyond the edge no line on the far side bounds the slot: its plants must stand out too
         if not at_edge[h] or _scan_p(points, hyp[h], dh[h], t[0], t[-1], len(t), scale, cfg) < EDGE_SLOT_P:
-            out[h] = 0.0
+            out[h] = KEEP_BETA if on_line[h] and not at_edge[h] else 0.0
     return out
 
 
