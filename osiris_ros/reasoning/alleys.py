@@ -80,10 +80,11 @@ is empty when a line at its median step would show as few plants with at most th
 def _alleys_around(on_axis: list[np.ndarray], lines: list[PlantingLine], c: int, near: np.ndarray,
                    d: np.ndarray, nrm: np.ndarray, step: float, least: float,
                    scale: LineScale) -> list[tuple[float, float]]:
-    """The alleys of the lines around line ``c`` that its own plants do not rule out: each empty
-    stretch of a line beside it (:func:`_empty_stretches`) that the lines around leave empty together
-    (:func:`_alley_around`), and where line ``c`` holds so few plants that a line at its ``step`` would
-    show as few with probability under ``SHARED_ALLEY_P`` -- overlapping ones merged.  A line grown
+    """The alleys of the lines around line ``c`` that its own plants do not rule out: the part of each
+    empty stretch of a line beside it (:func:`_empty_stretches`) that the lines around leave empty
+    together (:func:`_alley_around`), where line ``c`` holds so few plants on the straight line
+    across it (:func:`_on_bridge`) that a line at its ``step`` would show as few with probability
+    under ``SHARED_ALLEY_P`` -- overlapping ones merged.  A line grown
     through the alley over two or three clutter plants on its axis leaves no stretch empty enough by
     itself (:data:`ALLEY_P`), so the rows either side of it decide."""
     own_pts = on_axis[c]

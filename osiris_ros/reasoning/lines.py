@@ -302,9 +302,7 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         total_it += sol.iterations
         energy = sol.energy
         new_segments = segments_from_labels(pts, sol_labels, len(hyp), cfg, scale)
-        new_labels = np.full(n, -1, dtype=np.int64)
-        for s, (_, idx) in enumerate(new_segments):
-            new_labels[idx] = s
+        new_labels = _piece_labels(n, new_segments)
         new_lines, new_line_labels = lines_from_segments(pts, new_segments, cfg, scale, sticky)
         known = labels >= 0 if warm and rounds == 1 else np.ones(n, dtype=bool)
         changed = _changed_points(new_line_labels[known], line_labels[known])
@@ -313,19 +311,18 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         converged = changed <= frac * max(int(known.sum()), 1) and (rounds > 1 or warm)
         segments, labels = new_segments, new_labels
         lines, line_labels = new_lines, new_line_labels
-        # pieces the post-processing dropped whole (a line tilted by a few plants' scatter, in a slot
-        # of the block where it costs nothing) would be carried into every round unchanged: their
-        # plants are unexplained, to be sampled again
-        dropped = [s for s, (_, idx) in enumerate(segments) if np.all(line_labels[idx] < 0)]
-        dropped = [s for s in dropped if len(segments[s][1]) >= cfg.min_line_plants]
-        if converged and (not dropped or rounds == cfg.max_rounds or released):
+        # a piece the post-processing dropped whole (a line tilted by a few plants' scatter, free in
+        # a slot of its block) would be carried unchanged into every round, and the rounds would
+        # converge without the line: it goes, its plants unexplained and sampled again, and a round
+        # that converged with such pieces gets one more
+        dropped = {s for s, (_, idx) in enumerate(segments)
+                   if len(idx) >= cfg.min_line_plants and np.all(line_labels[idx] < 0)}
+        if converged and (not dropped or released or rounds == cfg.max_rounds):
             break
         released = converged
         if dropped:
             segments = [sg for s, sg in enumerate(segments) if s not in dropped]
-            labels = np.full(n, -1, dtype=np.int64)
-            for s, (_, idx) in enumerate(segments):
-                labels[idx] = s
+            labels = _piece_labels(n, segments)
         seg_lines = np.array([ln for ln, _ in segments]).reshape(-1, 3)
         groups = [idx for _, idx in segments]
         seg_ext = support_extents(pts, seg_lines, groups)
@@ -341,6 +338,14 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     if cfg.tolerance <= 0:
         res.state.scale = measure_scale(pts, segments, scale, cfg, lines)
     return res
+
+
+def _piece_labels(n: int, segments) -> np.ndarray:
+    """(n,) index of its piece per plant (-1 = none) for pieces ``[(line, plant indices)]``."""
+    labels = np.full(n, -1, dtype=np.int64)
+    for s, (_, idx) in enumerate(segments):
+        labels[idx] = s
+    return labels
 
 
 def _slot_pool(points: np.ndarray, hyp: np.ndarray, ext: np.ndarray, labels: np.ndarray,
