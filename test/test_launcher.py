@@ -54,8 +54,10 @@ def test_launcher_runs_every_node_and_every_keyframe_reaches_the_saved_graph(sma
     assert result.produced and result.graph_path.is_file()
     assert result.frames_in_bag == N_FRAMES and result.odometry_frames == N_FRAMES
     stages = {s.stage: s for s in result.stages}
-    assert all(s.lost == 0 for s in result.stages), [f"{s.stage}: {s.n_in} in, {s.n_out} out, {s.lost} lost"
-                                                     for s in result.stages]
+    # a loss says whether the stage logged an error on it (failed) or a queue dropped it
+    report = [f"{s.stage}: {s.n_in} in, {s.n_out} out, {s.lost} lost ({s.failed} on an error it logged)"
+              for s in result.stages]
+    assert all(s.lost == 0 for s in result.stages), (report, result.verdict)
     keyframes = stages["depth_node"].n_in
     assert keyframes >= 3 and stages["scene_graph_node"].n_out == keyframes
     assert "no stage lost a keyframe" in result.verdict
