@@ -302,7 +302,7 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         total_it += sol.iterations
         energy = sol.energy
         new_segments = segments_from_labels(pts, sol_labels, len(hyp), cfg, scale)
-        new_labels = _piece_labels(n, new_segments)
+        new_labels = _member_labels(n, [idx for _, idx in new_segments])
         new_lines, new_line_labels = lines_from_segments(pts, new_segments, cfg, scale, sticky)
         known = labels >= 0 if warm and rounds == 1 else np.ones(n, dtype=bool)
         changed = _changed_points(new_line_labels[known], line_labels[known])
@@ -322,7 +322,7 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         released = converged
         if dropped:
             segments = [sg for s, sg in enumerate(segments) if s not in dropped]
-            labels = _piece_labels(n, segments)
+            labels = _member_labels(n, [idx for _, idx in segments])
         seg_lines = np.array([ln for ln, _ in segments]).reshape(-1, 3)
         groups = [idx for _, idx in segments]
         seg_ext = support_extents(pts, seg_lines, groups)
@@ -340,11 +340,12 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     return res
 
 
-def _piece_labels(n: int, segments) -> np.ndarray:
-    """(n,) index of its piece per plant (-1 = none) for pieces ``[(line, plant indices)]``."""
+def _member_labels(n: int, groups: list[np.ndarray]) -> np.ndarray:
+    """(n,) index of its group per plant (-1 = none) for groups of plant indices (a round's pieces,
+    the planting lines)."""
     labels = np.full(n, -1, dtype=np.int64)
-    for s, (_, idx) in enumerate(segments):
-        labels[idx] = s
+    for k, idx in enumerate(groups):
+        labels[idx] = k
     return labels
 
 
@@ -606,10 +607,7 @@ def lines_from_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale:
     lines = _drop_stray_lines(points, lines, cfg, scale)
     lines = _parallel_short_lines(points, lines, cfg, scale)
     lines = _curve_members(points, lines, cfg, scale)
-    labels = np.full(len(points), -1, dtype=np.int64)
-    for k, ln in enumerate(lines):
-        labels[ln.plants] = k
-    return lines, labels
+    return lines, _member_labels(len(points), [ln.plants for ln in lines])
 
 
 CHI2_3DOF_99 = 11.34
