@@ -319,6 +319,26 @@ def test_parallel_hypotheses_where_a_line_fits():
     assert h.shape == (1, 3) and np.allclose(np.abs(h[0]), [0.0, 1.0, 6.0]) and np.allclose(mid, [[5.0, 6.0]])
 
 
+def test_consensus_refit_along_a_fixed_direction_moves_only_the_offset():
+    """Eight plants of a line y = 0.2 (every other one at y = 0.5, the rest at -0.1) and two clutter
+    plants above its right end: the free refit of the hypothesis y = 0 through them tilts by 2.2 deg
+    (the clutter pulls that end up); the refit that keeps the direction stays parallel, at the offset
+    of the mean of its inliers."""
+    from osiris_ros.reasoning.geometry import angle_between
+    from osiris_ros.reasoning.hypotheses import refine_by_consensus
+
+    x = np.arange(8) * 2.0
+    pts = np.r_[np.column_stack([x, np.where(np.arange(8) % 2, 0.5, -0.1)]), [[14.5, 0.8], [13.0, 0.9]]]
+    hyp = np.array([[0.0, 1.0, 0.0]])
+    args = dict(band=0.7, window=4.0, iterations=5, min_inliers=4)
+    free = refine_by_consensus(pts, hyp, np.array([[7.0, 0.0]]), **args)
+    held = refine_by_consensus(pts, hyp, np.array([[7.0, 0.0]]), fixed=True, **args)
+    assert np.degrees(angle_between(free[0][0], hyp[0])) > 1.0
+    assert angle_between(held[0][0], hyp[0]) < 1e-6
+    inl = np.abs(pts[:, 1] - held[0][0, 2] * np.sign(held[0][0, 1])) < 0.7
+    assert held[2][0] == inl.sum() and np.isclose(abs(held[0][0, 2]), pts[inl, 1].mean(), atol=1e-4)
+
+
 def test_riseholme_hard_every_line(real_data):
     """The Riseholme vineyard (10 lines of 12 vines 1.4 m apart, 2.47 m between lines) at 0.25 m
     noise, 30 % dropped, 20 % clutter (seed 0, search seed 0): all 10 lines (9 before: a line of 7
@@ -753,7 +773,11 @@ def test_demo_hard_line_not_taken_by_hypotheses_across_the_rows():
     scattered plants to hypotheses that hold 3 of them.  Since a line found in a slot of its block
     pays ``KEEP_BETA`` in the rounds after, and a piece dropped whole is released for one more
     round: line 6 is whole in all three runs and line 5 on no line (8 lines, recall 0.889 each: the
-    same mean)."""
+    same mean).  Line 5 was missed because no hypothesis reached its slot: its few plants, 0.25 m
+    scattered, and two clutter points beside them turned the free refit of a hypothesis parallel to
+    the block 10 deg out of it.  Refit along the block's direction (``_refine_parallel``), it lies in
+    the slot the block predicts: line 5 is found with 7 of its 8 plants in every run (9 lines,
+    recall 0.986); its 8th plant, 0.5 m off, is left out."""
     gt, pp = perturbed_case(profile_truth(ROOT / "config" / "farms" / "demo.yaml"), "hard", 1)
     line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
     five = np.array([line_of.get(int(s), -1) == 5 for s in pp.source])
@@ -762,12 +786,11 @@ def test_demo_hard_line_not_taken_by_hypotheses_across_the_rows():
     for q in (0, 1, 2):
         st = reason(pp.positions, pp.ids, None, SceneConfig(seed=q))
         whole = [max(int(np.sum(m[ln.plants])) for ln in st.lines) for m in (five, six)]
-        n = 7 + sum(w > 0 for w in whole)
-        assert whole in ([8, 6], [0, 6], [0, 0]) and len(st.lines) == n, (q, whole)
+        assert len(st.lines) == 9, (q, whole)
         m = scored(st, gt, pp)
-        assert m["lines"]["recall"] == pytest.approx(n / 9) and m["sections"]["exact"], q
+        assert m["lines"]["recall"] > 0.98 and m["sections"]["exact"], q
         found.append(whole)
-    assert found == [[0, 6], [0, 6], [0, 6]]
+    assert found == [[7, 6], [7, 6], [7, 6]]
 
 
 def test_demo_hard_sparse_block_not_taken_by_a_line_across_it():

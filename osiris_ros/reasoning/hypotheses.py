@@ -117,7 +117,7 @@ def suppress_duplicates(points: np.ndarray, lines: np.ndarray, score: np.ndarray
 
 def refine_by_consensus(points: np.ndarray, lines: np.ndarray, anchors: np.ndarray, band: float,
                         window: float, iterations: int = 5, min_inliers: int = 3,
-                        chunk: int = 256, coarse_band: float = 0.0,
+                        chunk: int = 256, coarse_band: float = 0.0, fixed: bool = False,
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Local optimisation of sampled hypotheses (as in LO-RANSAC) with a growing window: refit each
     line by total least squares on the plants within ``band`` of it and within a radius of its
@@ -125,7 +125,8 @@ def refine_by_consensus(points: np.ndarray, lines: np.ndarray, anchors: np.ndarr
     two-plant sample grows into the planting line it lies on instead of drifting across lines.
 
     The first refits use the wider ``coarse_band`` (when larger than ``band``), narrowing to ``band``
-    from the third on: a two-plant sample's direction is rough.
+    from the third on: a two-plant sample's direction is rough. ``fixed``: the lines keep their
+    direction and refit only their offset (the mean offset of their inliers).
 
     Returns ``(lines, centroids of their inliers, inlier counts, extents)`` (extents: (L, 2) span of
     the last inliers along each line's direction); hypotheses that keep fewer than ``min_inliers``
@@ -159,7 +160,7 @@ def refine_by_consensus(points: np.ndarray, lines: np.ndarray, anchors: np.ndarr
             mx, my = s[1] / cnt, s[2] / cnt
             cxx, cxy, cyy = s[3] / cnt - mx * mx, s[4] / cnt - mx * my, s[5] / cnt - my * my
             theta = 0.5 * np.arctan2(2 * cxy, cxx - cyy)  # major axis of the inliers
-            nx, ny = -np.sin(theta), np.cos(theta)
+            nx, ny = (h[:, 0], h[:, 1]) if fixed else (-np.sin(theta), np.cos(theta))
             h = np.where((s[0] >= 2)[:, None], np.column_stack([nx, ny, nx * mx + ny * my]), h)
         out_mid[a:a + chunk] = np.column_stack([mx, my]) + centre
         out_cnt[a:a + chunk] = s[0]

@@ -244,7 +244,6 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         # through the anchors on no piece: a line still to find beside the found ones
         p_lines, p_mid = parallel_through(pts, anchors[labels[anchors] < 0], seg_lines, seg_ext, margin,
                                           1.5 * cfg.row_spacing_max, _room(scale, cfg))
-        h_lines, h_mid = np.vstack([h_lines, p_lines]), np.vstack([h_mid, p_mid])
         # Lines carried over from the previous call are already refined: re-sample them only
         # after a round that changed the solution.
         per_line = 0 if warm and rounds == 1 else cfg.resample_per_line
@@ -252,12 +251,15 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
         # hypothesis along a whole line can replace the pieces a noisy row was cut into)
         r_seg = sample_within_groups(pts, groups, per_line, rng)
         r_line = sample_within_groups(pts, [ln.plants for ln in lines], per_line, rng)
+        refine = dict(band=cc.outlier_cost, window=cfg.refine_window * spacing,
+                      iterations=cfg.refine_iterations, coarse_band=coarse)
         new_lines, _, new_cnt, new_ext = refine_by_consensus(
             pts, np.vstack([r_seg[0], r_line[0], h_lines]), np.vstack([r_seg[1], r_line[1], h_mid]),
-            cc.outlier_cost,
-            cfg.refine_window * spacing, cfg.refine_iterations, cfg.min_line_plants, coarse_band=coarse)
-        new_lines, new_ext = np.vstack([pool[0], new_lines]), np.vstack([pool[1], new_ext])
-        new_cnt = np.r_[pool[2], new_cnt]
+            min_inliers=cfg.min_line_plants, **refine)
+        par_lines, par_cnt, par_ext = _refine_parallel(pts, p_lines, p_mid, refine, lines, scale, cfg)
+        new_lines = np.vstack([pool[0], new_lines, par_lines])
+        new_ext = np.vstack([pool[1], new_ext, par_ext])
+        new_cnt = np.r_[pool[2], new_cnt, par_cnt]
         hyp = np.vstack([seg_lines, new_lines])
         ext = np.vstack([seg_ext, new_ext])
         if warm and rounds == 1:  # the previous call's lines are kept (warm start, stable ids)
@@ -338,6 +340,27 @@ def fit_lines(points: np.ndarray, config: LineFitConfig | None = None,
     if cfg.tolerance <= 0:
         res.state.scale = measure_scale(pts, segments, scale, cfg, lines)
     return res
+
+
+def _refine_parallel(points: np.ndarray, hyp: np.ndarray, anchors: np.ndarray, refine: dict,
+                     lines: list[PlantingLine], scale: LineScale, cfg: LineFitConfig,
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The consensus refits (lines, inlier counts, supports) of the hypotheses ``hyp`` parallel to
+    the found ``lines`` (:func:`parallel_through`): each refit free, and where that refit turned it
+    by more than the parallel tolerance from its block's direction, or kept too few plants, refit
+    along that direction too (:func:`refine_by_consensus` ``fixed``) when it then lies in an empty
+    slot of the block (:func:`_slot_beta`). The direction of a block comes from all its lines'
+    plants; a free refit of a sparse line's few plants, scattered about it, and the clutter beside
+    them tilts it out of its slot (the demo's block-edge line, 8 plants over 14 m: 10 degrees),
+    where a dense line's refit stays parallel by itself."""
+    free = refine_by_consensus(points, hyp, anchors, min_inliers=0, **refine)
+    held = refine_by_consensus(points, hyp, anchors, min_inliers=0, fixed=True, **refine)
+    ok = free[2] >= cfg.min_line_plants
+    turned = ~ok | (angle_between(free[0], hyp) > np.radians(cfg.match_angle_deg))
+    also = np.flatnonzero(turned & (held[2] >= cfg.min_line_plants))
+    also = also[_slot_beta(points, held[0][also], held[3][also], lines, scale, cfg) == 0.0]
+    return (np.vstack([free[0][ok], held[0][also]]), np.r_[free[2][ok], held[2][also]],
+            np.vstack([free[3][ok], held[3][also]]))
 
 
 def _member_labels(n: int, groups: list[np.ndarray]) -> np.ndarray:
