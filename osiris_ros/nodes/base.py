@@ -350,7 +350,6 @@ def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | No
     finally:
         for node, executor in zip(nodes, executors, strict=False):
             _shutdown(node, executor)
-            executor.shutdown()
         rclpy.try_shutdown()
     exit_code = max([exit_code, *(n.exit_code for n in nodes)])
     if exit_code:
@@ -408,6 +407,12 @@ def _spin_threads(nodes: Sequence[OsirisNode], executors: Sequence[Executor]) ->
 
 
 def _shutdown(node: OsirisNode, executor: Executor) -> None:
+    """Stop ``executor`` first, then save (``on_shutdown``) and destroy ``node``: the EventsExecutor
+    sets an rcl callback on each of the node's subscriptions, timers and events, and clears them only in
+    ``shutdown`` (``remove_node`` posts the update to its queue, which runs only while it spins), so
+    destroying the node before the executor leaves them set on entities being destroyed. The usual
+    order is spin, ``executor.shutdown()``, ``node.destroy_node()``."""
+    executor.shutdown()
     if rclpy.ok():
         node.get_logger().info("shutting down")
     else:  # a signal shut the context down: rosout is gone, stderr is not
@@ -423,5 +428,4 @@ def _shutdown(node: OsirisNode, executor: Executor) -> None:
         print(f"[{node.get_name()}] shutdown failed:\n{traceback.format_exc()}", file=sys.stderr)
         node.exit_code = max(node.exit_code, 1)
     finally:
-        executor.remove_node(node)
         node.destroy_node()
