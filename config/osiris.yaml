@@ -118,6 +118,7 @@
   ros__parameters:
     backend: sgbm  # depth backend (one of ['sgbm', 'onnx', 'ground_truth'])
     farm_dir: ''  # simulated farm directory (farm model), ground_truth backend
+    reliable_truth: false  # RELIABLE QoS on ground_truth/odom (lock-step bag replay; the ground_truth backend)
     keyframes:
       max_pending: 50  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
       max_wait: 30.0  # s a keyframe waits for its missing parts (and CameraInfo) before it is dropped (a number >= 0)
@@ -198,6 +199,7 @@
     ground_tolerance: 0.15  # vegetation: m above the RANSAC ground plane still ground (a number > 0)
     min_exg: 0.03  # vegetation: floor of the Otsu excess-green threshold (a number >= -1 and <= 2)
     max_range: 20.0  # vegetation: m; farther depth is not used (a number > 0)
+    reliable_truth: false  # RELIABLE QoS on ground_truth/odom (lock-step bag replay; the ground_truth backend)
     keyframes:
       max_pending: 50  # incomplete keyframes held at most (oldest dropped first) (an integer >= 1)
       max_wait: 30.0  # s a keyframe waits for its missing parts (and CameraInfo) before it is dropped (a number >= 0)

@@ -316,8 +316,9 @@ def overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
     params: dict[str, dict[str, Any]] = {
         "keyframe_node": {"compressed": bool(opts.compressed), "reliable_sensors": bool(opts.lockstep),
                           "imu.enabled": bool(opts.imu)},
-        "depth_node": {"backend": opts.depth},
-        "segmentation_node": {"backend": opts.semantics},
+        # the ground_truth backends' true poses come from the player, reliable in lock-step as it plays them
+        "depth_node": {"backend": opts.depth, "reliable_truth": bool(opts.lockstep)},
+        "segmentation_node": {"backend": opts.semantics, "reliable_truth": bool(opts.lockstep)},
         "mapping_node": {"mesh_save_path": str(mesh_path(opts.out).resolve())},
         "clustering_node": {},
         "scene_graph_node": {"save_path": str(scene_graph_path(opts.out).resolve())},

@@ -109,12 +109,16 @@ def test_vegetation_node_uses_the_depth(frames, spawn_node, harness):
     assert proc.poll() is None
 
 
-def test_ground_truth_node_labels_where_the_camera_really_was(small_farm, spawn_node, ros_context):  # noqa: F811
+@pytest.mark.parametrize("reliable", ["false", "true"])
+def test_ground_truth_node_labels_where_the_camera_really_was(small_farm, spawn_node, ros_context,  # noqa: F811
+                                                              reliable):
     # the keyframe pose is the VO's estimate, 0.3 m beside the true pose on /ground_truth/odom: the
     # labels must be the truth of the image (rendered at the true pose), not of the estimate; a
-    # keyframe with no true pose at its stamp is skipped with a line naming the topic
+    # keyframe with no true pose at its stamp is skipped with a line naming the topic. The node reads
+    # the true poses best effort, or reliable with reliable_truth (as lock-step sets it)
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
+    from rclpy.qos import ReliabilityPolicy
     from sensor_msgs.msg import CameraInfo, Image
 
     from msg_adapters.poses import matrix_to_odometry, matrix_to_pose_stamped
@@ -129,7 +133,8 @@ def test_ground_truth_node_labels_where_the_camera_really_was(small_farm, spawn_
     drift = np.eye(4)
     drift[1, 3] = 0.3
     proc = spawn_node("osiris_ros.nodes.segmentation_node",
-                      ["--ros-args", "-p", "backend:=ground_truth", "-p", f"farm_dir:={small_farm.farm_dir}"])
+                      ["--ros-args", "-p", "backend:=ground_truth", "-p", f"farm_dir:={small_farm.farm_dir}",
+                       "-p", f"reliable_truth:={reliable}"])
     h = TopicHarness(ros_context, "segmentation_truth_test")
     try:
         q = reliable_qos()
@@ -140,6 +145,9 @@ def test_ground_truth_node_labels_where_the_camera_really_was(small_farm, spawn_
         h.node.create_subscription(Image, f"{KF}/semantics", out.append, q)
         pubs = (pub_pose, pub_info, pub_true)
         assert h.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs), 60.0), proc.log()
+        readers = h.node.get_subscriptions_info_by_topic("/ground_truth/odom")
+        wanted = ReliabilityPolicy.RELIABLE if reliable == "true" else ReliabilityPolicy.BEST_EFFORT
+        assert [r.qos_profile.reliability for r in readers] == [wanted]
         stamps = [1_700_000_000_000_000_000 + k * 66_666_667 for k in (5, 35, 36)]
         pub_info.publish(model_to_camera_info(camera, make_header(stamps[0], camera.frame_id)))
         h.spin_until(lambda: False, 1.0)  # both ends matched (a best-effort reader misses earlier ones)

@@ -14,7 +14,8 @@ Parameters (:class:`DepthNodeConfig`, ``StereoDepthConfig`` and ``onnx.*`` = ``O
   (a monocular depth network in onnxruntime: ``onnx.model``, empty = our ``models/depth_pydnet.onnx``,
   or a user's own under the contract of ``perception/depth_onnx.py``, with ``onnx.output``,
   ``onnx.fit`` = per-keyframe scale/shift fit to sparse stereo matches, ``onnx.threads``) or
-  ``ground_truth`` (exact depth rendered from a simulated farm, ``farm_dir``); ``topics.*``.
+  ``ground_truth`` (exact depth rendered from a simulated farm, ``farm_dir``; ``reliable_truth``: RELIABLE
+  QoS on ``ground_truth/odom``, for a lock-step replay, which publishes it reliably); ``topics.*``.
   ``multiview.*`` (:class:`MultiViewDepthConfig`, backend ``sgbm``): ``enabled`` fills the far pixels
   where stereo is unknown or coarser by a plane sweep of the left image against the previous
   keyframes' at their poses (``perception/multiview_depth.py``); the confidence stays the stereo one
@@ -61,6 +62,8 @@ class DepthTopics:
 class DepthNodeConfig:
     backend: str = setting("sgbm", "depth backend", choices=BACKENDS)
     farm_dir: str = setting("", "simulated farm directory (farm model), ground_truth backend")
+    reliable_truth: bool = setting(False, "RELIABLE QoS on ground_truth/odom (lock-step bag replay; "
+                                   "the ground_truth backend)")
     keyframes: KeyframeInputConfig = field(default_factory=KeyframeInputConfig)
     topics: DepthTopics = field(default_factory=DepthTopics)
 
@@ -94,7 +97,7 @@ class DepthNode(KeyframeConsumer):
 
             self.truth = SimulatorTruth(node.farm_dir)
             self.true_poses = self.subscribe_true_poses(node.topics.ground_truth_odometry,
-                                                        self.truth.T_base_camera)
+                                                        self.truth.T_base_camera, node.reliable_truth)
             self.subscribe_keyframes(("pose",), node.topics, node.keyframes)
         self.get_logger().info(f"depth backend: {self.backend}" + (" + multi-view sweep" if sweep else ""))
 

@@ -107,16 +107,18 @@ class KeyframeConsumer(OsirisNode):
         inputs = [*self._topics.values(), *self._info_topics.values()]
         self.watch_inputs(inputs, topics.keyframe_pose, cfg.starve_after)
 
-    def subscribe_true_poses(self, topic: str, T_base_camera: np.ndarray) -> TruePoses:  # noqa: N803
+    def subscribe_true_poses(self, topic: str, T_base_camera: np.ndarray,  # noqa: N803
+                             reliable: bool = False) -> TruePoses:
         """The simulator's true poses on ``topic`` (nav_msgs/Odometry, odom -> base), kept by stamp for
-        a ``ground_truth`` backend (``perception/true_poses.py``). Best effort, so that it matches the
-        bag player's publisher whether lock-step (reliable) or not."""
+        a ``ground_truth`` backend (``perception/true_poses.py``). Best effort unless ``reliable``, as
+        the bag player publishes it: reliable in lock-step, where a pose lost to a full receive
+        buffer (best effort beside the images' bursts) would lose its keyframe."""
         poses = TruePoses(T_base_camera, topic)
 
         def callback(msg: Odometry) -> None:
             poses.add(stamp_to_ns(msg.header.stamp), odometry_to_matrix(msg))
 
-        self.create_subscription(Odometry, topic, callback, sensor_qos())
+        self.create_subscription(Odometry, topic, callback, sensor_qos(reliable))
         return poses
 
     def _make_info_callback(self, side: str) -> Callable[[CameraInfo], None]:

@@ -10,7 +10,8 @@ Parameters (``perception/segmentation/base.py``: SegmentationConfig; ``topics.*`
   ``backend``: ``learned`` (default: our U-Net, ONNX, ``models/segmentation_unet.onnx``), ``grounded``
   (Grounding DINO + SAM ONNX exports: ``grounding_model``, ``sam_encoder``, ``sam_decoder``),
   ``vegetation`` (no model: excess green + Otsu + RANSAC ground plane from the depth), ``ground_truth``
-  (the simulator's classes, ``farm_dir``).
+  (the simulator's classes, ``farm_dir``; ``reliable_truth``: RELIABLE QoS on ``ground_truth/odom``, for
+  a lock-step replay).
   ``prompts``: the user's words for what to label ("blueberry bush", "dirt track", ...); each is matched
   to a class by sentence embeddings, one that matches none stops the node at start (exit 2).
   ``produce`` / ``traversable``: which prompts are produce (clustered into plants) / drivable ground.
@@ -35,6 +36,7 @@ from osiris_ros.perception.segmentation import (
     SegmentationInput,
     make_segmenter,
 )
+from osiris_ros.settings import setting
 
 
 @dataclass(frozen=True)
@@ -50,6 +52,8 @@ class SegmentationTopics:
 
 @dataclass(frozen=True)
 class SegmentationNodeConfig:
+    reliable_truth: bool = setting(False, "RELIABLE QoS on ground_truth/odom (lock-step bag replay; "
+                                   "the ground_truth backend)")
     keyframes: KeyframeInputConfig = field(default_factory=KeyframeInputConfig)
     topics: SegmentationTopics = field(default_factory=SegmentationTopics)
 
@@ -70,7 +74,7 @@ class SegmentationNode(KeyframeConsumer):
         )
         self.pub = self.create_publisher(Image, node.topics.keyframe_semantics, reliable_qos())
         self.true_poses = (self.subscribe_true_poses(node.topics.ground_truth_odometry,
-                                                     self.segmenter.truth.T_base_camera)
+                                                     self.segmenter.truth.T_base_camera, node.reliable_truth)
                            if isinstance(self.segmenter, GroundTruthSegmenter) else None)
         self.subscribe_keyframes(self.segmenter.streams, node.topics, node.keyframes)
 
