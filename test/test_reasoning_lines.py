@@ -135,6 +135,23 @@ def test_blueberry_hard_one_line_per_planting_line():
     assert 0.15 <= st.state.lines.scale.sigma <= 0.35
 
 
+def test_blueberry_hard_row_end_not_cut_off_by_a_clutter_piece():
+    """Blueberry hard, seed 9, search seed 2: a piece of 9 plants (2 of line 3) ran across the
+    end of line 3, between its last long piece (ending at x 201 m) and its last 9 bushes (x 207-215),
+    and the chaining joins mutually nearest pieces, so the end stayed a line of its own, in no row:
+    a third section. The piece is dropped later as a short line across the block; it is now released
+    before the chaining (``_stray_line_verdicts``), its plants free for the row's end piece to grow
+    over, and the row is one line to its end; sections exact."""
+    doc = blueberry_truth(np.random.default_rng(1000 + 9))
+    gt, pp = perturbed_case(doc, "hard", 9)
+    st = reason(pp.positions, pp.ids, None, SceneConfig(seed=2))
+    line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
+    three = np.array([line_of.get(int(s), -1) == 3 for s in pp.source])
+    holding = sorted((int(three[ln.plants].sum()) for ln in st.lines if three[ln.plants].any()), reverse=True)
+    assert holding[0] >= 0.95 * three.sum() and holding[1:] == [], (holding, int(three.sum()))
+    assert scored(st, gt, pp)["sections"]["exact"]
+
+
 def test_long_bending_rows_stay_one_line():
     """Five 250 m lines of the `long` profile (bending 0.8 m over 200 m): one line each."""
     doc = profile_truth(ROOT / "config" / "farms" / "long.yaml")

@@ -608,6 +608,10 @@ def lines_from_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale:
         released = _stray_pieces(points, segments, chains, cfg, scale)
         for c in _crossing_lines(points, lines, cfg, scale):
             released.update(chains[c])
+        # a short line across the block that the drop below would remove: between a row's pieces it
+        # keeps them apart (they chain with the mutually nearest piece), so it goes before the chaining
+        for c in np.flatnonzero(_stray_line_verdicts(points, lines, cfg, scale)[2]):
+            released.update(chains[c])
         if not released:
             break
         # the released pieces go; their plants are free for the others to grow over
@@ -976,18 +980,37 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
     piece of it; between two far longer lines (:func:`_fragment_between`) they are kept only where
     they stand out of the ground beside them (:func:`_stands_out`).  The plants of a dropped line
     within the tolerance of the long line join it."""
+    keep, extra, _ = _stray_line_verdicts(points, lines, cfg, scale)
+    out = []
+    for k, ln in enumerate(lines):
+        if not keep[k]:
+            continue
+        if k in extra:
+            verts = ln.vertices
+            ln = _chain_line(points, [(ln.line, np.concatenate([ln.plants, *extra[k]]))])
+            ln.vertices = verts
+        out.append(ln)
+    return out
+
+
+def _stray_line_verdicts(points: np.ndarray, lines: list[PlantingLine], cfg: LineFitConfig, scale: LineScale,
+                         ) -> tuple[np.ndarray, dict[int, list[np.ndarray]], np.ndarray]:
+    """:func:`_drop_stray_lines`' verdicts: (L,) mask of the lines kept, per long line the plants of
+    the dropped lines that join it, and (L,) mask of the lines dropped for running across the
+    nearest long line's block (within reach of it)."""
+    keep = np.ones(len(lines), dtype=bool)
+    tilted = np.zeros(len(lines), dtype=bool)
+    extra: dict[int, list[np.ndarray]] = {}
     if len(lines) < 2:
-        return lines
+        return keep, extra, tilted
     sizes = np.array([len(ln.plants) for ln in lines])
     # a long line across the block (clutter aligned with plants of several lines) is no reference
     long_ = np.flatnonzero((sizes >= 3 * cfg.min_line_plants) & ~_off_block(lines, cfg, scale))
     if not len(long_):
-        return lines
+        return keep, extra, tilted
     tol = scale.tolerance
     reach = 1.5 * cfg.row_spacing_max
     reach_along = cfg.gap_spacings * scale.spacing
-    keep = np.ones(len(lines), dtype=bool)
-    extra: dict[int, list[np.ndarray]] = {}
     for k in np.flatnonzero(sizes < 3 * cfg.min_line_plants):
         ln = lines[k]
         dist = np.array([_segment_distance(ln.midpoint, lines[j].start, lines[j].end) for j in long_])
@@ -1009,20 +1032,11 @@ def _drop_stray_lines(points: np.ndarray, lines: list[PlantingLine], cfg: LineFi
         lo, hi = sorted((float(lines[j].start @ dj), float(lines[j].end @ dj)))
         inside = (t >= lo - reach_along) & (t <= hi + reach_along)
         if across or np.mean((on <= 2.0 * tol) & inside) >= 0.5:
-            keep[k] = False
+            keep[k], tilted[k] = False, across
             extra.setdefault(j, []).append(ln.plants[(on <= tol) & inside])
         elif _fragment_between(points, lines, k, j, long_, sizes, scale, reach_along):
             keep[k] = _stands_out(points, ln, scale, cfg)
-    out = []
-    for k, ln in enumerate(lines):
-        if not keep[k]:
-            continue
-        if k in extra:
-            verts = ln.vertices
-            ln = _chain_line(points, [(ln.line, np.concatenate([ln.plants, *extra[k]]))])
-            ln.vertices = verts
-        out.append(ln)
-    return out
+    return keep, extra, tilted
 
 
 FRAGMENT_RATIO = 4.0
