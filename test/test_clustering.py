@@ -293,6 +293,22 @@ def test_parts_of_one_crown_are_reported_as_one_plant():
     assert len(joined.process(p, lab, ids, stamp_ns=3).updated) == 1  # and stays one
 
 
+def test_parts_first_seen_last_are_joined_by_the_next_keyframe_whatever_it_sees():
+    # the camera has moved on: the next keyframe sees only another bush 5 m away, yet the crown's
+    # parts, kept apart as new in the keyframe that saw them, are joined into one plant by it
+    raw = ClusteringConfig(crown_smoothing=0.0, min_plant_spacing=0.5)
+    p = next(p for p in lumpy_crowns() if len(np.unique(split_plants(p, raw))) > 1)
+    other = canopy(5.0, 1.3, half_width=0.5, n=3000, seed=5)
+    seg = ObjectSegmenter(raw)
+    first = seg.process(p, np.full(len(p), 3), np.arange(len(p)), stamp_ns=1)
+    assert len(first.updated) > 1
+    second = seg.process(other, np.full(len(other), 3), len(p) + np.arange(len(other)), stamp_ns=2)
+    oldest = min(o.id for o in first.updated)
+    crown = [o for o in second.updated if abs(o.position[0]) < 1.0]
+    assert [o.id for o in crown] == [oldest] and len(crown[0].vertices) == len(p)
+    assert second.removed == sorted(o.id for o in first.updated if o.id != oldest)
+
+
 def test_relabelled_vertices_leave_their_object():
     seg = ObjectSegmenter(ClusteringConfig(vertex_spacing=0.05, min_plant_area=20 * 0.0025 / 1.5))
     pts, lab, ids = stack(line_of_bushes(2))

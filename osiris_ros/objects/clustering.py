@@ -283,6 +283,7 @@ class ObjectSegmenter:
         # (the group's oldest object), and plant id -> the objects of the group
         self._plant_of: dict[int, int] = {}
         self._members: dict[int, list[int]] = {}
+        self._held: set[int] = set()  # parts kept alone as new in the last update (``_regroup``)
 
     def process(
         self, points: np.ndarray, labels: np.ndarray, vertex_ids: np.ndarray, stamp_ns: int
@@ -312,7 +313,7 @@ class ObjectSegmenter:
         for oid in touched:
             if oid in self.objects:
                 self.objects.set_ground(oid, self._ground_below(self.objects[oid].vertices.position))
-        affected = self._regroup(touched | set(update.removed), stamp_ns)
+        affected = self._regroup(touched | set(update.removed) | self._held, stamp_ns)
         return self._report(update, affected)
 
     def _regroup(self, touched: set[int], stamp_ns: int) -> set[int]:
@@ -324,8 +325,10 @@ class ObjectSegmenter:
         with the ids the overlap of vertices gives them, and only the reported plant is their union
         under the id of its oldest part: a plant's id then survives its parts being cut, joined and
         re-cut as more of it is seen. A part first seen in this keyframe stays alone until the next
-        one that touches it (it is often the first glimpse of the next plant at the edge of the
-        view, whose centre lies too near its neighbour's)."""
+        update (it is often the first glimpse of the next plant at the edge of the view, whose centre
+        lies too near its neighbour's), which groups it again whether or not it sees more of it: a
+        part no later keyframe touches would otherwise stay a plant of its own however near its
+        neighbour (on the demo's near lines, 3 of the 10 estimates too many)."""
         near = {i for i in touched if i in self.objects}
         spacing = self.config.min_plant_spacing
         if spacing > 0:
@@ -339,7 +342,8 @@ class ObjectSegmenter:
             self._members.pop(plant, None)
         ids = sorted(i for i in near if i in self.objects)
         old = [i for i in ids if self.objects[i].first_seen_ns < stamp_ns]
-        groups: list[list[int]] = [[i] for i in ids if i not in old]
+        self._held = {i for i in ids if i not in old}
+        groups: list[list[int]] = [[i] for i in sorted(self._held)]
         if old:
             objs = [self.objects[i] for i in old]
             centres = np.array([o.centroid[:2] for o in objs])
