@@ -152,6 +152,23 @@ def test_blueberry_hard_row_end_not_cut_off_by_a_clutter_piece():
     assert scored(st, gt, pp)["sections"]["exact"]
 
 
+def test_alley_vineyard_row_not_cut_by_a_piece_turned_by_clutter():
+    """Alley vineyard hard, seed 4, search seed 0: line 2's plants at x 24-27 m and three clutter
+    points trending away (to 1.4 m off the row at x 15 m) made a 6-plant piece turned 7 deg from the
+    block, well fitted (rms 0.1 m), so its direction passed as known.  Chained first, it was the
+    nearest piece after the row's piece ending at x 17 m and cut the row at its 7 m in-row gap: two
+    lines for one (recall 0.954, 15 lines).  A piece turned from its block is no anchor of the first
+    chaining pass now (``_off_block_pieces``): the row is one line, holding nearly all its plants."""
+    gt, pp = perturbed_case(vineyard_truth(np.random.default_rng(1000 + 4)), "hard", 4)
+    st = reason(pp.positions, pp.ids, None, SceneConfig(seed=0))
+    line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
+    two = np.array([line_of.get(int(s), -1) == 2 for s in pp.source])
+    holding = sorted((int(two[ln.plants].sum()) for ln in st.lines if two[ln.plants].any()), reverse=True)
+    assert holding[0] >= 0.95 * two.sum() and holding[1:] == [], (holding, int(two.sum()))
+    m = scored(st, gt, pp)
+    assert len(st.lines) == 14 and m["lines"]["recall"] > 0.98 and m["sections"]["exact"], m["lines"]
+
+
 def test_long_bending_rows_stay_one_line():
     """Five 250 m lines of the `long` profile (bending 0.8 m over 200 m): one line each."""
     doc = profile_truth(ROOT / "config" / "farms" / "long.yaml")

@@ -416,11 +416,8 @@ def _across_block(hyp: np.ndarray, ext: np.ndarray, count: np.ndarray, lines: li
         return out
     arr = np.array([ln.line for ln in lines])
     size = np.array([len(ln.plants) for ln in lines], dtype=float)
-    a = np.array([ln.start for ln in lines])[None]
-    ab = np.array([ln.end for ln in lines])[None] - a
-    mid = support_midpoints(hyp, ext)[:, None, :]
-    u = np.clip(np.sum((mid - a) * ab, axis=2) / np.maximum(np.sum(ab * ab, axis=2), 1e-12), 0.0, 1.0)
-    near = np.linalg.norm(mid - (a + u[..., None] * ab), axis=2) <= 1.5 * cfg.row_spacing_max
+    near = _segment_distances(support_midpoints(hyp, ext), np.array([ln.start for ln in lines]),
+                              np.array([ln.end for ln in lines])) <= 1.5 * cfg.row_spacing_max
     nrm = _block_normals(arr, near * size[None])
     spread = angle_between(nrm[:, None, :], arr[None, :, :])
     agree = (near.sum(axis=1) >= 2) & np.all(~near | (spread <= np.radians(15.0)), axis=1)
@@ -428,6 +425,14 @@ def _across_block(hyp: np.ndarray, ext: np.ndarray, count: np.ndarray, lines: li
     length = np.maximum(ext[:, 1] - ext[:, 0], 1e-6)
     sd = max(scale.sigma, 1e-3) / np.sqrt(np.maximum(count, 2.0) * length ** 2 / 12.0)
     return agree & (tilt > np.maximum(2.0 * np.radians(cfg.match_angle_deg), 3.0 * sd))
+
+
+def _segment_distances(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(H, L) distances of points ``p`` (H, 2) to the segments from ``a`` to ``b`` (L, 2 each)."""
+    ab = (b - a)[None]
+    pa = p[:, None, :] - a[None]
+    u = np.clip(np.sum(pa * ab, axis=2) / np.maximum(np.sum(ab * ab, axis=2), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(pa - u[..., None] * ab, axis=2)
 
 
 def _block_normals(lines: np.ndarray, weight: np.ndarray) -> np.ndarray:
@@ -1588,9 +1593,10 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
     for _side, a, b in sorted(overlaps):  # the closest first
         join(a, b)
     # the pieces whose direction is known within the parallel tolerance (3 sd of the TLS direction)
-    # are chained first, so that a short piece tilted by noise, or across two lines, between two of
-    # them does not cut the line; then all pieces
-    big = np.array([3.0 * max(sig, p.rms) / np.sqrt(max(p.s_tt, 1e-9)) <= min_ang for p in pcs])
+    # and agrees with their block's are chained first, so that a short piece tilted by noise, or
+    # across two lines, between two of them does not cut the line; then all pieces
+    sd3 = np.array([3.0 * max(sig, p.rms) / np.sqrt(max(p.s_tt, 1e-9)) for p in pcs])
+    big = (sd3 <= min_ang) & ~_off_block_pieces(points, pcs, lines, sd3, cfg)
     for links in ([s for s in seq if big[s[2]] and big[s[3]]], seq):
         best_next: dict[int, tuple[float, int]] = {}
         best_prev: dict[int, tuple[float, int]] = {}
@@ -1609,6 +1615,29 @@ def chain_segments(points: np.ndarray, segments, cfg: LineFitConfig, scale: Line
     for k in range(m):
         comps.setdefault(root(k), []).append(k)
     return list(comps.values())
+
+
+def _off_block_pieces(points: np.ndarray, pcs: list[_Piece], lines: np.ndarray, sd3: np.ndarray,
+                      cfg: LineFitConfig) -> np.ndarray:
+    """(m,) mask of the pieces turned from their block: from the plant-weighted direction of the other
+    pieces around them (their supports within ``row_spacing_max`` of the piece's midpoint; at least
+    two) by more than the parallel tolerance and 3 standard deviations of their own direction
+    (``sd3``).  A piece of a few plants of a line and the clutter beside them is a well-fitted line
+    (rms 0.1 m) tilted by that clutter; as an anchor of the chaining it is the nearest piece after a
+    row's piece and cuts the row there (the alley vineyard's seed 4: a 6-plant piece, 3 of them
+    clutter, turned 7 deg across a 7 m in-row gap)."""
+    m = len(pcs)
+    out = np.zeros(m, dtype=bool)
+    if m < 3:
+        return out
+    near = _segment_distances(np.array([points[p.idx].mean(axis=0) for p in pcs]),
+                              np.array([points[p.idx[np.argmin(p.t)]] for p in pcs]),
+                              np.array([points[p.idx[np.argmax(p.t)]] for p in pcs])) <= cfg.row_spacing_max
+    np.fill_diagonal(near, False)
+    size = np.array([len(p.idx) for p in pcs], dtype=float)
+    nrm = _block_normals(lines, near * size[None])
+    tilt = angle_between(nrm, lines)
+    return (near.sum(axis=1) >= 2) & (tilt > np.maximum(np.radians(cfg.match_angle_deg), sd3))
 
 
 def _bridged(points, pcs, held, pair, lines, d, nrm, t0, t1, scale: LineScale, cfg: LineFitConfig) -> bool:
