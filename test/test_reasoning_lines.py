@@ -169,6 +169,22 @@ def test_alley_vineyard_row_not_cut_by_a_piece_turned_by_clutter():
     assert len(st.lines) == 14 and m["lines"]["recall"] > 0.98 and m["sections"]["exact"], m["lines"]
 
 
+def test_alley_vineyard_line_end_beyond_a_gap_joins_over_a_missing_plant():
+    """Alley vineyard hard, seed 2, search seed 0: line 8's last two vines (x 99.2 and 100.1 m) lie
+    9.8 m past the line's last plant, beyond a missing stretch its neighbours do not share; the end
+    run on the line's axis starts at a clutter point 6.8 m past the end, 1.99 m before the first of
+    them -- 1.52 in-row spacings, just over the 1.5 the run allowed, so the run was that one point and
+    the two vines stayed on no line.  Steps up to ``SLOT_STEP_SPACINGS`` (one plant missing) now hold
+    a run together: the line keeps all 20 of its detected plants."""
+    gt, pp = perturbed_case(vineyard_truth(np.random.default_rng(1000 + 2)), "hard", 2)
+    st = reason(pp.positions, pp.ids, None, SceneConfig(seed=0))
+    line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
+    eight = np.array([line_of.get(int(s), -1) == 8 for s in pp.source])
+    holding = sorted((int(eight[ln.plants].sum()) for ln in st.lines if eight[ln.plants].any()), reverse=True)
+    assert holding == [int(eight.sum())] == [20], holding
+    assert scored(st, gt, pp)["sections"]["exact"]
+
+
 def test_long_bending_rows_stay_one_line():
     """Five 250 m lines of the `long` profile (bending 0.8 m over 200 m): one line each."""
     doc = profile_truth(ROOT / "config" / "farms" / "long.yaml")

@@ -737,10 +737,10 @@ def _extend_over_gaps(points: np.ndarray, segments, chains: list[list[int]], cfg
                       scale: LineScale) -> bool:
     """A line's first or last few plants beyond an unobserved stretch (fewer than
     ``min_line_plants``, so no piece of their own): a run of at least two free plants on the axis of
-    the line's end piece (within the tolerance), its plants at most 1.5 in-row spacings apart,
-    beyond a gap up to ``line_gap_max`` that the neighbouring lines bridge (:func:`_bridged`) and
-    not within reach of another piece's axis, joins that end piece.  Edits ``segments`` in place;
-    True if any joined."""
+    the line's end piece (within the tolerance), its plants at most ``SLOT_STEP_SPACINGS`` in-row
+    spacings apart, beyond a gap up to ``line_gap_max`` that the neighbouring lines bridge
+    (:func:`_bridged`) and not within reach of another piece's axis, joins that end piece.  Edits
+    ``segments`` in place; True if any joined."""
     if not segments:
         return False
     pcs = _pieces(points, segments)
@@ -772,9 +772,10 @@ def _extend_over_gaps(points: np.ndarray, segments, chains: list[list[int]], cfg
                 continue
             cand = free[on][np.argsort(t[on])]
             tc = np.sort(t[on])
-            # consecutive plants of a line: steps of at most 1.5 in-row spacings (a chance pair of
-            # clutter plants on the axis is rarely that close)
-            run = cand[: 1 + int(np.argmax(np.r_[np.diff(tc) > 1.5 * scale.spacing, True]))]
+            # consecutive plants of a line: steps of at most SLOT_STEP_SPACINGS in-row spacings (at
+            # most every other plant missing; a chance pair of clutter plants on the axis is rarely
+            # that close)
+            run = cand[: 1 + int(np.argmax(np.r_[np.diff(tc) > SLOT_STEP_SPACINGS * scale.spacing, True]))]
             if len(run) < 2 or len(run) >= cfg.min_line_plants:
                 continue
             # the first plants of another piece on the same axis (a line beyond an alley) stay its own
