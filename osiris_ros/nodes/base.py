@@ -20,6 +20,7 @@ so that a node can save what it has built (e.g. the scene graph) before the proc
 from __future__ import annotations
 
 import array
+import os
 import re
 import sys
 import threading
@@ -301,7 +302,8 @@ def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | No
     others (OpenCV, numpy, onnxruntime and open3d release the GIL while they compute) and each node's
     callbacks stay serialised, as in a process of its own. Spins until SIGINT/SIGTERM or until any
     node requests a stop;
-    every node's :meth:`OsirisNode.on_shutdown` is called once, even if another one fails.
+    every node's :meth:`OsirisNode.on_shutdown` is called once, even if another one fails; then the
+    process ends with the exit status (:func:`_exit`).
     """
     argv = list(sys.argv if args is None else args)
     if _help_requested(argv):
@@ -351,9 +353,20 @@ def run_nodes(node_classes: Sequence[type[OsirisNode]], args: Sequence[str] | No
         for node, executor in zip(nodes, executors, strict=False):
             _shutdown(node, executor)
         rclpy.try_shutdown()
-    exit_code = max([exit_code, *(n.exit_code for n in nodes)])
-    if exit_code:
-        sys.exit(exit_code)
+    _exit(max([exit_code, *(n.exit_code for n in nodes)]))
+
+
+def _exit(code: int) -> None:
+    """End the process with ``code`` (stdout and stderr flushed) without running the destructors
+    left: every node has been saved and destroyed and rclpy shut down, and what remains is the
+    executors' teardown, where rclpy's EventsExecutor can abort ("Destroying callback manager with
+    callbacks remaining": its callback manager still holds an rcl callback, the class of
+    ros2/rclpy#1644). That turned a clean stop, its graph saved, into exit status -6 (scene_graph_node
+    on SIGINT, twice in the clean-clone CI runs of sessions 13-16), although the executor is shut
+    down before its node is destroyed."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def _name_thread(name: str) -> None:
