@@ -135,6 +135,15 @@ def test_blueberry_hard_one_line_per_planting_line():
     assert 0.15 <= st.state.lines.scale.sigma <= 0.35
 
 
+def _plants_per_line(st, gt, pp, true_line: int) -> tuple[list[int], int]:
+    """How many detected plants of ``true_line`` each found line holds (the lines holding any, most
+    first), and how many of them were detected."""
+    line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
+    mine = np.array([line_of.get(int(s), -1) == true_line for s in pp.source])
+    held = sorted((int(mine[ln.plants].sum()) for ln in st.lines if mine[ln.plants].any()), reverse=True)
+    return held, int(mine.sum())
+
+
 def test_blueberry_hard_row_end_not_cut_off_by_a_clutter_piece():
     """Blueberry hard, seed 9, search seed 2: a piece of 9 plants (2 of line 3) ran across the
     end of line 3, between its last long piece (ending at x 201 m) and its last 9 bushes (x 207-215),
@@ -145,10 +154,8 @@ def test_blueberry_hard_row_end_not_cut_off_by_a_clutter_piece():
     doc = blueberry_truth(np.random.default_rng(1000 + 9))
     gt, pp = perturbed_case(doc, "hard", 9)
     st = reason(pp.positions, pp.ids, None, SceneConfig(seed=2))
-    line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
-    three = np.array([line_of.get(int(s), -1) == 3 for s in pp.source])
-    holding = sorted((int(three[ln.plants].sum()) for ln in st.lines if three[ln.plants].any()), reverse=True)
-    assert holding[0] >= 0.95 * three.sum() and holding[1:] == [], (holding, int(three.sum()))
+    holding, n = _plants_per_line(st, gt, pp, 3)
+    assert holding[0] >= 0.95 * n and holding[1:] == [], (holding, n)
     assert scored(st, gt, pp)["sections"]["exact"]
 
 
@@ -161,10 +168,8 @@ def test_alley_vineyard_row_not_cut_by_a_piece_turned_by_clutter():
     chaining pass now (``_off_block_pieces``): the row is one line, holding nearly all its plants."""
     gt, pp = perturbed_case(vineyard_truth(np.random.default_rng(1000 + 4)), "hard", 4)
     st = reason(pp.positions, pp.ids, None, SceneConfig(seed=0))
-    line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
-    two = np.array([line_of.get(int(s), -1) == 2 for s in pp.source])
-    holding = sorted((int(two[ln.plants].sum()) for ln in st.lines if two[ln.plants].any()), reverse=True)
-    assert holding[0] >= 0.95 * two.sum() and holding[1:] == [], (holding, int(two.sum()))
+    holding, n = _plants_per_line(st, gt, pp, 2)
+    assert holding[0] >= 0.95 * n and holding[1:] == [], (holding, n)
     m = scored(st, gt, pp)
     assert len(st.lines) == 14 and m["lines"]["recall"] > 0.98 and m["sections"]["exact"], m["lines"]
 
@@ -178,10 +183,8 @@ def test_alley_vineyard_line_end_beyond_a_gap_joins_over_a_missing_plant():
     a run together: the line keeps all 20 of its detected plants."""
     gt, pp = perturbed_case(vineyard_truth(np.random.default_rng(1000 + 2)), "hard", 2)
     st = reason(pp.positions, pp.ids, None, SceneConfig(seed=0))
-    line_of = {p: lid for lid, ps in gt.lines.items() for p in ps}
-    eight = np.array([line_of.get(int(s), -1) == 8 for s in pp.source])
-    holding = sorted((int(eight[ln.plants].sum()) for ln in st.lines if eight[ln.plants].any()), reverse=True)
-    assert holding == [int(eight.sum())] == [20], holding
+    holding, n = _plants_per_line(st, gt, pp, 8)
+    assert holding == [n] == [20], holding
     assert scored(st, gt, pp)["sections"]["exact"]
 
 

@@ -176,14 +176,18 @@ def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(cos, 0.0, 1.0))
 
 
-def polyline_distances(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
-    """(N,) distance of each point to the polyline through ``vertices`` (K >= 2, (K, 2))."""
-    a, b = vertices[:-1], vertices[1:]
+def segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, L) distance of each point (N, 2) to each segment from ``a[l]`` to ``b[l]`` ((L, 2) each)."""
     ab = b - a
     den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
     t = np.clip(((points[:, None, :] - a[None]) * ab[None]).sum(axis=2) / den, 0.0, 1.0)
     foot = a[None] + t[..., None] * ab[None]
-    return np.sqrt(((points[:, None, :] - foot) ** 2).sum(axis=2)).min(axis=1)
+    return np.sqrt(((points[:, None, :] - foot) ** 2).sum(axis=2))
+
+
+def polyline_distances(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """(N,) distance of each point to the polyline through ``vertices`` (K >= 2, (K, 2))."""
+    return segment_distances(points, vertices[:-1], vertices[1:]).min(axis=1)
 
 
 def lateral(line: np.ndarray, d: np.ndarray, nrm: np.ndarray, t: float | np.ndarray) -> float | np.ndarray:

@@ -33,7 +33,7 @@ from .geometry import (
     local_inliers,
     median,
     planting_line_distances,
-    polyline_distances,
+    segment_distances,
     support_extents,
     support_midpoints,
     tls_fit,
@@ -354,11 +354,12 @@ def _refine_parallel(points: np.ndarray, hyp: np.ndarray, anchors: np.ndarray, r
     them tilts it out of its slot (the demo's block-edge line, 8 plants over 14 m: 10 degrees),
     where a dense line's refit stays parallel by itself."""
     free = refine_by_consensus(points, hyp, anchors, min_inliers=0, **refine)
-    held = refine_by_consensus(points, hyp, anchors, min_inliers=0, fixed=True, **refine)
     ok = free[2] >= cfg.min_line_plants
-    turned = ~ok | (angle_between(free[0], hyp) > np.radians(cfg.match_angle_deg))
-    also = np.flatnonzero(turned & (held[2] >= cfg.min_line_plants))
-    also = also[_slot_beta(points, held[0][also], held[3][also], lines, scale, cfg) == 0.0]
+    turned = np.flatnonzero(~ok | (angle_between(free[0], hyp) > np.radians(cfg.match_angle_deg)))
+    # each hypothesis is refit on its own, so only the turned ones need the direction-held refit
+    held = refine_by_consensus(points, hyp[turned], anchors[turned], min_inliers=cfg.min_line_plants,
+                               fixed=True, **refine)
+    also = _slot_beta(points, held[0], held[3], lines, scale, cfg) == 0.0
     return (np.vstack([free[0][ok], held[0][also]]), np.r_[free[2][ok], held[2][also]],
             np.vstack([free[3][ok], held[3][also]]))
 
@@ -416,7 +417,7 @@ def _across_block(hyp: np.ndarray, ext: np.ndarray, count: np.ndarray, lines: li
         return out
     arr = np.array([ln.line for ln in lines])
     size = np.array([len(ln.plants) for ln in lines], dtype=float)
-    near = _segment_distances(support_midpoints(hyp, ext), np.array([ln.start for ln in lines]),
+    near = segment_distances(support_midpoints(hyp, ext), np.array([ln.start for ln in lines]),
                               np.array([ln.end for ln in lines])) <= 1.5 * cfg.row_spacing_max
     nrm = _block_normals(arr, near * size[None])
     spread = angle_between(nrm[:, None, :], arr[None, :, :])
@@ -425,14 +426,6 @@ def _across_block(hyp: np.ndarray, ext: np.ndarray, count: np.ndarray, lines: li
     length = np.maximum(ext[:, 1] - ext[:, 0], 1e-6)
     sd = max(scale.sigma, 1e-3) / np.sqrt(np.maximum(count, 2.0) * length ** 2 / 12.0)
     return agree & (tilt > np.maximum(2.0 * np.radians(cfg.match_angle_deg), 3.0 * sd))
-
-
-def _segment_distances(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(H, L) distances of points ``p`` (H, 2) to the segments from ``a`` to ``b`` (L, 2 each)."""
-    ab = (b - a)[None]
-    pa = p[:, None, :] - a[None]
-    u = np.clip(np.sum(pa * ab, axis=2) / np.maximum(np.sum(ab * ab, axis=2), 1e-12), 0.0, 1.0)
-    return np.linalg.norm(pa - u[..., None] * ab, axis=2)
 
 
 def _block_normals(lines: np.ndarray, weight: np.ndarray) -> np.ndarray:
@@ -1017,9 +1010,11 @@ def _stray_line_verdicts(points: np.ndarray, lines: list[PlantingLine], cfg: Lin
     tol = scale.tolerance
     reach = 1.5 * cfg.row_spacing_max
     reach_along = cfg.gap_spacings * scale.spacing
+    long_start = np.array([lines[j].start[:2] for j in long_])
+    long_end = np.array([lines[j].end[:2] for j in long_])
     for k in np.flatnonzero(sizes < 3 * cfg.min_line_plants):
         ln = lines[k]
-        dist = np.array([_segment_distance(ln.midpoint, lines[j].start, lines[j].end) for j in long_])
+        dist = segment_distances(ln.midpoint[None, :2], long_start, long_end)[0]
         j = int(long_[np.argmin(dist)])
         pk = points[ln.plants]
         # across: beyond the parallel tolerance and beyond 3 standard deviations of the short line's
@@ -1106,10 +1101,13 @@ def _parallel_short_lines(points: np.ndarray, lines: list[PlantingLine], cfg: Li
     min_ang = np.radians(cfg.match_angle_deg)
     out = list(lines)
     drop: set[int] = set()
+    starts = np.array([ln.start[:2] for ln in lines])
+    ends = np.array([ln.end[:2] for ln in lines])
     for k in np.flatnonzero(sizes < 3 * cfg.min_line_plants):
         ln = out[k]
-        near = np.array([j != k and _segment_distance(ln.midpoint, lines[j].start, lines[j].end) <= reach
-                         and ang[k, j] < np.radians(30.0) for j in range(len(lines))])
+        near = segment_distances(ln.midpoint[None, :2], starts, ends)[0] <= reach
+        near &= ang[k] < np.radians(30.0)
+        near[k] = False
         if not near.any() or np.all(ang[k, near] <= min_ang):
             continue
         w = sizes[near].astype(float)
@@ -1346,10 +1344,6 @@ def _plant_log_likelihood(t: np.ndarray, r: np.ndarray, x: int, seq: np.ndarray,
     var = 2.0 * sig * sig + k * var_step
     steps = float(np.sum(-0.5 * (st - k * spacing) ** 2 / var - 0.5 * np.log(var)))
     return -0.5 * (r[x] / sig) ** 2 + steps
-
-
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    return float(polyline_distances(p[None, :2], np.stack([a[:2], b[:2]]))[0])
 
 
 def _stray_pieces(points: np.ndarray, segments, chains: list[list[int]], cfg: LineFitConfig,
@@ -1631,7 +1625,7 @@ def _off_block_pieces(points: np.ndarray, pcs: list[_Piece], lines: np.ndarray, 
     out = np.zeros(m, dtype=bool)
     if m < 3:
         return out
-    near = _segment_distances(np.array([points[p.idx].mean(axis=0) for p in pcs]),
+    near = segment_distances(np.array([points[p.idx].mean(axis=0) for p in pcs]),
                               np.array([points[p.idx[np.argmin(p.t)]] for p in pcs]),
                               np.array([points[p.idx[np.argmax(p.t)]] for p in pcs])) <= cfg.row_spacing_max
     np.fill_diagonal(near, False)
